@@ -1,0 +1,101 @@
+"""The HTTP API: FastAPI served by uvicorn on the ground station's own event loop.
+
+Every service adds its routes with `gs.add_router`; this module builds the app from them, adds
+`GET /api/state` and serves it. The dashboard uses exactly this API, like any script.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import socket
+from typing import TYPE_CHECKING
+
+import uvicorn
+from fastapi import FastAPI
+
+from ..config import ConfigError, split_hostport
+from .common import result_response, require_token
+from .state import router as state_router
+
+if TYPE_CHECKING:
+    from ..app import GroundStation
+
+__all__ = ["create_app", "serve", "result_response", "require_token"]
+
+log = logging.getLogger(__name__)
+
+
+def create_app(gs: GroundStation) -> FastAPI:
+    app = FastAPI(
+        title="groundstation",
+        version="0.1.0",
+        description=(
+            "Ground station for long-reach aerial manipulation with a Variable Stiffness Link. "
+            "Commands need `Authorization: Bearer TOKEN` when the server is not on loopback."
+        ),
+    )
+    app.state.gs = gs
+    app.include_router(state_router)
+    for r in gs.routers:
+        app.include_router(r)
+    return app
+
+
+def _bind(host: str, port: int) -> socket.socket:
+    """Bind the listening socket ourselves, so a busy port is an error, not a silent move."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError as exc:
+        sock.close()
+        raise ConfigError(
+            f"http: cannot listen on {host}:{port} ({exc.strerror}); another groundstation may be "
+            f"running: stop it or pick another address with --http HOST:PORT"
+        ) from None
+    sock.listen(128)
+    sock.setblocking(False)
+    return sock
+
+
+async def serve(gs: GroundStation) -> None:
+    """Start the HTTP server under the supervisor; returns once it accepts connections."""
+    host, port = split_hostport(gs.config.http, "http")
+    if not gs.config.http_is_loopback and not gs.config.token:
+        raise ConfigError(
+            f"http: {gs.config.http} is not a loopback address and no token is configured; "
+            "anyone on the network could command the aircraft. Set --token-file FILE or "
+            "GROUNDSTATION_TOKEN, or bind to 127.0.0.1"
+        )
+    sock = _bind(host, port)
+    real_port = sock.getsockname()[1]
+    app = create_app(gs)
+    config = uvicorn.Config(app, log_level="warning", lifespan="off", ws_ping_interval=5.0,
+                            ws_ping_timeout=10.0, timeout_graceful_shutdown=1)
+    server = uvicorn.Server(config)
+    server.install_signal_handlers = lambda: None  # type: ignore[method-assign]
+    gs.extras_http_server = server  # type: ignore[attr-defined]
+    shown_host = "127.0.0.1" if host in ("0.0.0.0", "") else host
+    gs.urls["dashboard"] = f"http://{shown_host}:{real_port}/"
+    gs.urls["api"] = f"http://{shown_host}:{real_port}/api/state"
+    gs.http_port = real_port  # type: ignore[attr-defined]
+
+    async def run_server() -> None:
+        try:
+            await server.serve(sockets=[sock])
+        finally:
+            sock.close()
+
+    gs.supervisor.start("http", run_server, restart=False)
+
+    async def stop_server() -> None:
+        server.should_exit = True
+
+    gs.on_stop(stop_server)
+    for _ in range(200):
+        if server.started:
+            return
+        await asyncio.sleep(0.01)
+    log.warning("http server did not report started within 2 s")

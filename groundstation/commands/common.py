@@ -1,0 +1,45 @@
+"""Flags shared by the commands, with the names INTERFACES.md fixes."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from .. import config as cfg
+
+ENDPOINT_HELP = {
+    "vehicle": "vehicle id, part of MQTT topics (default uav1)",
+    "mavlink": "autopilot connection, pymavlink style: udpin:0.0.0.0:14550 (default), "
+               "udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyACM0,115200",
+    "mavlink_out": "extra MAVLink output for another GCS (QGroundControl, MAVProxy); repeatable",
+    "leader": "UDP HOST:PORT where the LiCAS AC1 leader stream arrives (default 0.0.0.0:25000)",
+    "licas": "UDP HOST:PORT of the LiCAS control program's reference port (default 127.0.0.1:23000)",
+    "licas_feedback": "UDP HOST:PORT where LiCAS feedback arrives (default 0.0.0.0:24003)",
+    "licas_keepalive": "UDP HOST:PORT for LiCAS op-codes and keep-alive (default 127.0.0.1:22000)",
+    "mqtt": "MQTT broker: embedded (default, in-process), mqtt://HOST:PORT, mqtts://HOST:PORT, "
+            "mqtt://user:password@HOST:PORT",
+    "http": "HOST:PORT of the dashboard and API (default 127.0.0.1:8000); not loopback needs a token",
+    "viser": "HOST:PORT of the viser 3D view (default 127.0.0.1:8080)",
+    "token_file": "file holding the API bearer token (or set GROUNDSTATION_TOKEN)",
+    "record": "record the flight to this MCAP file or directory",
+}
+
+
+def add_config_flag(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="FILE", help="TOML config file; flags win over it")
+
+
+def add_endpoint_flags(p: argparse.ArgumentParser, names: list[str]) -> None:
+    """Add `--NAME` flags (default None, so the config file and env can fill them)."""
+    for name in names:
+        flag = "--" + name.replace("_", "-")
+        if name == "mavlink_out":
+            p.add_argument(flag, action="append", default=[], metavar="URL", help=ENDPOINT_HELP[name])
+        else:
+            p.add_argument(flag, default=None, metavar=name.upper(), help=ENDPOINT_HELP[name])
+
+
+def load_config(args: argparse.Namespace, names: list[str], extra: dict[str, Any] | None = None) -> cfg.Config:
+    overrides = {n: getattr(args, n, None) for n in names}
+    overrides.update(extra or {})
+    return cfg.load(getattr(args, "config", None), overrides)

@@ -1,0 +1,262 @@
+"""Configuration: defaults < TOML file (`--config`) < environment (`GROUNDSTATION_*`) < flags.
+
+Endpoints are top-level keys named like their flags (`mavlink`, `mavlink_out`, `leader`, ...).
+Each subsystem keeps its own tunables in a TOML table (`[teleop]`, `[vsl]`, `[mavlink]`, ...)
+described by a dataclass in its own module and read with `Config.section(name, cls)`, so a
+service's settings live next to the service. Every error names the field and the fix.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import ipaddress
+import os
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A configuration value is wrong; the message names the field and how to fix it."""
+
+
+@dataclass
+class Config:
+    """The ground station's endpoints (INTERFACES.md) and the subsystem tables."""
+
+    vehicle: str = "uav1"
+    mavlink: str = "udpin:0.0.0.0:14550"
+    mavlink_out: list[str] = field(default_factory=list)
+    leader: str = "0.0.0.0:25000"
+    licas: str = "127.0.0.1:23000"
+    licas_feedback: str = "0.0.0.0:24003"
+    licas_keepalive: str = "127.0.0.1:22000"
+    mqtt: str = "embedded"
+    http: str = "127.0.0.1:8000"
+    viser: str = "127.0.0.1:8080"
+    token_file: str | None = None
+    record: str | None = None
+    mocap_to_autopilot: bool = False
+    sections: dict[str, dict[str, Any]] = field(default_factory=dict)
+    token: str | None = field(default=None, repr=False)
+
+    # -------------------------------------------------------------- access
+
+    def section(self, name: str, cls: type[T]) -> T:
+        """Build the dataclass `cls` from the `[name]` table, checking names and types."""
+        return build_dataclass(cls, self.sections.get(name, {}), where=f"[{name}]")
+
+    @property
+    def http_is_loopback(self) -> bool:
+        host, _ = split_hostport(self.http, "http")
+        return is_loopback(host)
+
+    def validate(self) -> None:
+        if not self.vehicle or not all(c.isalnum() or c in "-_" for c in self.vehicle):
+            raise ConfigError(
+                f"vehicle: {self.vehicle!r} is not a valid id; use letters, digits, '-' or '_' "
+                "(it becomes part of MQTT topics), e.g. --vehicle uav1"
+            )
+        for name in ("leader", "licas", "licas_feedback", "licas_keepalive", "http", "viser"):
+            split_hostport(getattr(self, name), name)
+        check_mavlink_url(self.mavlink, "mavlink")
+        for i, url in enumerate(self.mavlink_out):
+            check_mavlink_url(url, f"mavlink_out[{i}]")
+        check_mqtt_url(self.mqtt, "mqtt")
+
+
+# ------------------------------------------------------------------ value checks
+
+
+def split_hostport(value: str, name: str) -> tuple[str, int]:
+    """`HOST:PORT` -> (host, port), or a ConfigError naming `name`."""
+    host, sep, port = str(value).rpartition(":")
+    if not sep or not host:
+        raise ConfigError(f"{name}: {value!r} is not HOST:PORT; write it like 127.0.0.1:8000")
+    host = host.strip("[]")
+    try:
+        p = int(port)
+    except ValueError:
+        raise ConfigError(f"{name}: port {port!r} in {value!r} is not a number") from None
+    if not 0 <= p <= 65535:
+        raise ConfigError(f"{name}: port {p} in {value!r} is outside 0..65535")
+    return host, p
+
+
+def is_loopback(host: str) -> bool:
+    if host in ("localhost",):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_mavlink_url(url: str, name: str) -> None:
+    """Accept pymavlink connection strings: udpin:, udpout:, udp:, udpbcast:, tcp:, tcpin:, serial."""
+    u = str(url)
+    for prefix in ("udpin:", "udpout:", "udp:", "udpbcast:", "tcp:", "tcpin:"):
+        if u.startswith(prefix):
+            split_hostport(u[len(prefix):], name)
+            return
+    if u.startswith("/dev/") or u.startswith("COM") or u.endswith((".tlog", ".raw")):
+        return
+    raise ConfigError(
+        f"{name}: {u!r} is not a MAVLink connection string; use udpin:0.0.0.0:14550, "
+        "udpout:HOST:PORT, tcp:HOST:PORT or a serial device like /dev/ttyUSB0,57600"
+    )
+
+
+def check_mqtt_url(url: str, name: str) -> None:
+    u = str(url)
+    if u == "embedded" or u.startswith("embedded://"):
+        if u.startswith("embedded://"):
+            split_hostport(u[len("embedded://"):], name)
+        return
+    for prefix in ("mqtt://", "mqtts://"):
+        if u.startswith(prefix):
+            rest = u[len(prefix):].rsplit("@", 1)[-1].split("/", 1)[0]
+            split_hostport(rest, name)
+            return
+    raise ConfigError(
+        f"{name}: {u!r} is not an MQTT URL; use embedded, mqtt://HOST:PORT, "
+        "mqtts://HOST:PORT or mqtt://user:password@HOST:PORT"
+    )
+
+
+# ------------------------------------------------------------------ building
+
+
+def build_dataclass(cls: type[T], data: dict[str, Any], where: str) -> T:
+    """Instantiate `cls` from a dict, with errors that name `where.field`."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a table, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(
+            f"{where}: unknown key(s) {', '.join(unknown)}; known keys: {', '.join(sorted(names))}"
+        )
+    kwargs = {}
+    for key, value in data.items():
+        kwargs[key] = _coerce(value, hints[key], f"{where}.{key}")
+    return cls(**kwargs)
+
+
+def _coerce(value: Any, tp: Any, where: str) -> Any:
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType")):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _coerce(value, a, where)
+            except ConfigError as e:
+                errors.append(str(e))
+        raise ConfigError(errors[0] if errors else f"{where}: bad value {value!r}")
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("1", "true", "yes", "on", "0", "false", "no", "off"):
+            return value.lower() in ("1", "true", "yes", "on")
+        raise ConfigError(f"{where}: expected true or false, got {value!r}")
+    if tp is float:
+        if isinstance(value, bool):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{where}: expected a number, got {value!r}") from None
+    if tp is int:
+        if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+            raise ConfigError(f"{where}: expected a whole number, got {value!r}")
+        try:
+            return int(value)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{where}: expected a whole number, got {value!r}") from None
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected text, got {value!r}")
+        return value
+    if origin is list:
+        if isinstance(value, str):
+            value = [value]
+        if not isinstance(value, list):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        return [_coerce(v, args[0], f"{where}[{i}]") for i, v in enumerate(value)] if args else value
+    if origin is dict or tp is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a table, got {value!r}")
+        return value
+    if dataclasses.is_dataclass(tp) and isinstance(tp, type):
+        return build_dataclass(tp, value, where)
+    return value
+
+
+ENDPOINT_KEYS = [f.name for f in dataclasses.fields(Config) if f.name not in ("sections", "token")]
+
+
+def load(
+    path: str | os.PathLike[str] | None = None,
+    overrides: dict[str, Any] | None = None,
+    env: dict[str, str] | None = None,
+) -> Config:
+    """Load a Config: defaults, then the TOML file, then GROUNDSTATION_* env, then overrides.
+
+    Args:
+        path: a TOML file; top-level keys are endpoint names, tables are subsystem sections.
+        overrides: values from flags (None values are ignored, so unset flags do not win).
+        env: the environment to read (os.environ by default).
+    """
+    env = dict(os.environ if env is None else env)
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"--config: no such file {str(p)!r}")
+        try:
+            data = tomllib.loads(p.read_text(encoding="utf-8"))
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"--config {p}: not valid TOML: {exc}") from None
+    endpoints = {k: v for k, v in data.items() if not isinstance(v, dict)}
+    sections = {k: v for k, v in data.items() if isinstance(v, dict)}
+    for key in ENDPOINT_KEYS:
+        ev = env.get(f"GROUNDSTATION_{key.upper()}")
+        if ev is not None:
+            endpoints[key] = ev.split(",") if key == "mavlink_out" and ev else ev
+    for key, value in (overrides or {}).items():
+        if value is None or (key == "mavlink_out" and value == []):
+            continue
+        if key == "sections":
+            for name, table in value.items():
+                sections.setdefault(name, {}).update(table)
+            continue
+        endpoints[key] = value
+    endpoints["sections"] = sections
+    cfg = build_dataclass(Config, endpoints, where="config")
+    cfg.token = _read_token(cfg, env)
+    cfg.validate()
+    return cfg
+
+
+def _read_token(cfg: Config, env: dict[str, str]) -> str | None:
+    if cfg.token_file:
+        p = Path(cfg.token_file)
+        try:
+            token = p.read_text(encoding="utf-8").strip()
+        except OSError as exc:
+            raise ConfigError(f"token_file: cannot read {str(p)!r}: {exc.strerror}") from None
+        if len(token) < 16:
+            raise ConfigError(f"token_file: the token in {str(p)!r} is shorter than 16 characters")
+        return token
+    token = env.get("GROUNDSTATION_TOKEN")
+    return token.strip() if token else None
