@@ -9,10 +9,29 @@ from typing import Any
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
+MAX_PAYLOAD = 1024
+_POSE_FORMAT = '{{"t":{!r},"p":[{!r},{!r},{!r}],"q":[{!r},{!r},{!r},{!r}]}}'
+
 
 def encode_pose(t: float, p: Vec3, q: Quat) -> bytes:
-    return json.dumps({"t": round(t, 6), "p": [round(v, 6) for v in p],
-                       "q": [round(v, 7) for v in q]}, separators=(",", ":")).encode()
+    """The pose payload, compact JSON (micrometres, 1e-7 in q: below any system's noise).
+
+    Formatted by hand (float repr is what `json.dumps` writes): three times faster than
+    `json.dumps` with custom separators, and the bridge does it for every body of every frame.
+
+    Args:
+        t: Unix time of the sample, s.
+        p: ENU position, m.
+        q: orientation (w, x, y, z), FLU body -> ENU.
+
+    Raises:
+        ValueError: a non-finite value (JSON has no NaN; a lost body is not published).
+    """
+    vals = (round(float(t), 6), round(float(p[0]), 6), round(float(p[1]), 6), round(float(p[2]), 6),
+            round(float(q[0]), 7), round(float(q[1]), 7), round(float(q[2]), 7), round(float(q[3]), 7))
+    if not all(math.isfinite(v) for v in vals):
+        raise ValueError("a pose with a non-finite value cannot be encoded")
+    return _POSE_FORMAT.format(*vals).encode()
 
 
 def _vec(obj: Any, n: int, name: str) -> tuple[float, ...]:
@@ -28,6 +47,8 @@ def _vec(obj: Any, n: int, name: str) -> tuple[float, ...]:
 
 def decode_pose(payload: bytes | str) -> tuple[float, Vec3, Quat]:
     """(t, p, q) from a pose payload; ValueError saying what is wrong (q is normalised)."""
+    if len(payload) > MAX_PAYLOAD:  # a pose is ~100 bytes: do not parse a flood
+        raise ValueError(f"payload of {len(payload)} bytes is longer than {MAX_PAYLOAD}")
     try:
         obj = json.loads(payload)
     except (ValueError, UnicodeDecodeError) as exc:
@@ -44,3 +65,44 @@ def decode_pose(payload: bytes | str) -> tuple[float, Vec3, Quat]:
         raise ValueError("'q' is not a rotation (zero norm)")
     qn = tuple(v / norm for v in q)
     return float(t), p, qn  # type: ignore[return-value]
+
+
+# ------------------------------------------------------------------ topics and tracking status
+
+BODIES = ("uav", "tip")
+TRACKING = "tracking"
+LOST = "lost"
+ONLINE = "online"
+OFFLINE = "offline"
+
+
+def pose_topic(vehicle: str, body: str) -> str:
+    """`mocap/{vehicle}/{body}/pose` (QoS 0, not retained)."""
+    return f"mocap/{vehicle}/{body}/pose"
+
+
+def status_topic(vehicle: str, body: str) -> str:
+    """`mocap/{vehicle}/{body}/status`: retained `"tracking"` or `"lost"` (QoS 1)."""
+    return f"mocap/{vehicle}/{body}/status"
+
+
+def bridge_status_topic(vehicle: str) -> str:
+    """`mocap/{vehicle}/status`: retained `"online"` / `"offline"` (the bridge's last will)."""
+    return f"mocap/{vehicle}/status"
+
+
+def parse_pose_topic(topic: str) -> tuple[str, str]:
+    """(vehicle, body) of a `mocap/{vehicle}/{body}/pose` topic; ValueError otherwise."""
+    parts = topic.split("/")
+    if len(parts) != 4 or parts[0] != "mocap" or parts[3] != "pose" or not parts[1] or not parts[2]:
+        raise ValueError(f"{topic!r} is not mocap/{{vehicle}}/{{body}}/pose")
+    return parts[1], parts[2]
+
+
+def decode_status(payload: bytes | str) -> str:
+    """`"tracking"` or `"lost"` from a status payload (plain text); ValueError otherwise."""
+    text = payload.decode("utf-8", "replace") if isinstance(payload, bytes) else payload
+    text = text.strip().strip('"')
+    if text not in (TRACKING, LOST):
+        raise ValueError(f"mocap status {text[:40]!r} is not {TRACKING!r} or {LOST!r}")
+    return text

@@ -7,7 +7,10 @@ reach at its `HOST:PORT` (default 127.0.0.1:1883).
 
 from __future__ import annotations
 
+import asyncio
+import socket
 import ssl
+import threading
 from dataclasses import dataclass
 from typing import Any
 from urllib.parse import unquote
@@ -85,3 +88,145 @@ def make_client(url: str | MqttUrl, *, identifier: str | None = None,
         u.host, u.port, identifier=identifier, username=u.username, password=u.password,
         will=will, tls_context=tls_context, **kwargs,
     )
+
+
+class BrokerError(RuntimeError):
+    """The embedded broker could not start (port taken, bad address)."""
+
+
+class EmbeddedBroker:
+    """An amqtt broker in its own thread with its own event loop.
+
+    Its own loop keeps the broker's work (every client's packets, retained messages) off the
+    ground station's loop, so the teleoperation relay's latency never pays for it.
+
+    Args:
+        host: address to listen on (127.0.0.1 keeps it on this machine).
+        port: TCP port; 0 picks a free one (read `port` after `start()`).
+    """
+
+    def __init__(self, host: str = DEFAULT_EMBEDDED[0], port: int = DEFAULT_EMBEDDED[1]) -> None:
+        self.host = host
+        self._asked_port = port
+        self.port = port
+        self._thread: threading.Thread | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._broker: Any = None
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+        self._stopped: asyncio.Event | None = None
+
+    @property
+    def url(self) -> str:
+        """The URL clients use: `mqtt://HOST:PORT`."""
+        return f"mqtt://{self.host}:{self.port}"
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive() and self._error is None
+
+    def start(self, timeout_s: float = 10.0) -> None:
+        """Start the broker; returns once it accepts connections.
+
+        Raises:
+            BrokerError: the port is taken (with the fix: `--mqtt mqtt://HOST:PORT` uses the
+                broker already there) or the broker failed to start.
+        """
+        if self.running:
+            return
+        self._probe_port()
+        self._ready.clear()
+        self._error = None
+        self._thread = threading.Thread(target=self._main, name="mqtt-broker", daemon=True)
+        self._thread.start()
+        if not self._ready.wait(timeout_s):
+            raise BrokerError(f"embedded MQTT broker on {self.host}:{self._asked_port} "
+                              f"did not start within {timeout_s:g} s")
+        if self._error is not None:
+            self._thread.join(1.0)
+            self._thread = None
+            raise BrokerError(f"embedded MQTT broker on {self.host}:{self._asked_port} "
+                              f"failed to start: {self._error}") from self._error
+
+    def _probe_port(self) -> None:
+        """Fail early, and clearly, when something already listens on the port."""
+        if self._asked_port == 0:
+            return
+        s = socket.socket(socket.AF_INET6 if ":" in self.host else socket.AF_INET, socket.SOCK_STREAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((self.host, self._asked_port))
+        except OSError as exc:
+            raise BrokerError(
+                f"cannot start the embedded MQTT broker: {self.host}:{self._asked_port} is taken "
+                f"({exc.strerror}); if a broker already runs there, use it with "
+                f"--mqtt mqtt://{self.host}:{self._asked_port}, or pick another port with "
+                f"--mqtt embedded://{self.host}:PORT"
+            ) from None
+        finally:
+            s.close()
+
+    def _main(self) -> None:
+        loop = asyncio.new_event_loop()
+        self._loop = loop
+        try:
+            loop.run_until_complete(self._serve())
+        except BaseException as exc:  # reported to start(); the thread just ends
+            if not self._ready.is_set():
+                self._error = exc
+                self._ready.set()
+        finally:
+            try:
+                loop.run_until_complete(loop.shutdown_asyncgens())
+            finally:
+                loop.close()
+                self._loop = None
+
+    async def _serve(self) -> None:
+        import logging
+
+        from amqtt.broker import Broker
+
+        # amqtt logs every connection at INFO: far too chatty beside a ground station
+        for name in ("amqtt", "transitions"):
+            logging.getLogger(name).setLevel(logging.WARNING)
+        config = {
+            "listeners": {"default": {"type": "tcp", "bind": f"{self.host}:{self._asked_port}"}},
+            "plugins": {"amqtt.plugins.authentication.AnonymousAuthPlugin": {"allow_anonymous": True}},
+        }
+        self._stopped = asyncio.Event()
+        broker = Broker(config)
+        await broker.start()
+        self._broker = broker
+        try:
+            server = broker._servers["default"].instance
+            self.port = int(server.sockets[0].getsockname()[1])
+        except (AttributeError, KeyError, IndexError):
+            self.port = self._asked_port
+        self._ready.set()
+        try:
+            await self._stopped.wait()
+        finally:
+            try:
+                await asyncio.wait_for(broker.shutdown(), 3.0)
+            except Exception:
+                pass
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Stop the broker and its thread (clients see the connection drop)."""
+        loop, stopped, thread = self._loop, self._stopped, self._thread
+        if loop is not None and stopped is not None:
+            try:
+                loop.call_soon_threadsafe(stopped.set)
+            except RuntimeError:
+                pass  # the loop already closed
+        if thread is not None:
+            thread.join(timeout_s)
+        self._thread = None
+
+    def __enter__(self) -> EmbeddedBroker:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

@@ -36,6 +36,7 @@ SERVICES: list[str] = [
     "groundstation.mocap",        # motion capture poses -> vehicle position, tip, alpha
     "groundstation.recorder",     # MCAP recording and markers
     "groundstation.scheduler",    # autonomous stiffness regulation
+    "groundstation.simcontrol",   # scenario control of the simulator (refused on a real aircraft)
     "groundstation.view3d",       # viser 3D view
     "groundstation.web",          # dashboard page and WebSocket
 ]

@@ -182,6 +182,29 @@ class MarkerCommand:
     text: str
 
 
+@dataclass(frozen=True, slots=True)
+class SimCommand:
+    """Scenario control of the SIMULATOR (groundstation/simcontrol.py -> `sim/{vehicle}/control`).
+
+    `cmd` is "impact", "fan", "fan_off", "parcel" or "payload"; `args` its JSON fields
+    (sim/control.py). Refused ("unavailable") unless a simulator says it is online.
+    """
+
+    cmd: str
+    args: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class MqttPublish:
+    """Publish on the ground station's MQTT client (groundstation/mqtt_link.py, docs/mqtt.md)."""
+
+    topic: str
+    payload: bytes
+    qos: int = 0
+    retain: bool = False
+    timeout_s: float = 1.0  # a QoS 1 publish not acknowledged by then is "unavailable"
+
+
 # ---------------------------------------------------------------- VSL
 
 
@@ -198,6 +221,15 @@ class VslState:
     moving: bool
     fault: str | None
     last_cmd_id: str | None
+
+
+@dataclass(frozen=True, slots=True)
+class VslNodeStatus:
+    """`vsl/{vehicle}/status`: the onboard node's retained "online"/"offline" (its last will)."""
+
+    t: float
+    online: bool
+    text: str  # the payload as received
 
 
 @dataclass(frozen=True, slots=True)
@@ -354,6 +386,7 @@ TOPICS: dict[str, type] = {
     "vsl/state": VslState,
     "vsl/progress": VslProgress,
     "vsl/cmd": VslCommand,
+    "vsl/status": VslNodeStatus,
     "teleop/leader": LeaderSample,
     "teleop/reference": FollowerReference,
     "teleop/state": TeleopState,
@@ -375,8 +408,11 @@ REQUESTS: dict[str, type] = {
     "cmd/vsl": VslCommand,
     "cmd/teleop": TeleopCommand,
     "cmd/licas/opcode": OpcodeCommand,
+    "cmd/teleop/virtual_leader": LeaderSample,  # the dashboard's virtual leader (teleop.py)
     "cmd/alarm/ack": AlarmAck,
     "cmd/marker": MarkerCommand,
+    "cmd/sim": SimCommand,  # groundstation/simcontrol.py: scenario control, simulator only
+    "cmd/mqtt/publish": MqttPublish,  # groundstation/mqtt_link.py
 }
 
 

@@ -31,6 +31,7 @@ if TYPE_CHECKING:
     from .app import GroundStation
 
 LINK_NAMES = ("mavlink", "leader", "licas", "vsl", "mqtt", "mocap")
+MOCAP_POSE_STALE_S = 0.5  # a mocap `vehicle/pose` older than this yields to the autopilot's
 
 
 def _finite(x: float | None) -> float | None:
@@ -54,6 +55,10 @@ def snapshot(gs: GroundStation) -> dict[str, Any]:
             if h else {"up": False, "age_s": None, "rate_hz": 0.0, "rx": 0, "rejected": 0,
                        "detail": "not configured"}
         )
+    if pose is not None and pose.source == "mocap" and lpos is not None and (
+        (bus.age_s("vehicle/pose") or 0.0) > MOCAP_POSE_STALE_S
+    ):
+        pose = None  # motion capture went quiet: the autopilot's position is the better one
     if pose is not None:
         position: list[float] | None = list(pose.position)
         position_source: str | None = pose.source

@@ -1,0 +1,156 @@
+"""Everything in one command: the simulated aircraft, the ground station and an embedded MQTT
+broker, on the default ports. Open the printed dashboard URL; Ctrl-C ends all of it.
+
+The simulator runs in its own thread with its own event loop (as the aircraft is its own
+machine), so its physics never sits in the ground station's teleop path.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import signal
+import threading
+from typing import TYPE_CHECKING
+
+from .common import add_config_flag, add_endpoint_flags, load_config
+
+if TYPE_CHECKING:
+    from sim.world import SimOptions
+
+    from ..config import Config
+
+HELP = "simulated aircraft + ground station + embedded broker, one command"
+NAMES = ["vehicle", "mavlink", "mavlink_out", "leader", "licas", "licas_feedback", "licas_keepalive",
+         "mqtt", "http", "viser", "token_file", "record"]
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_config_flag(p)
+    add_endpoint_flags(p, NAMES)
+    p.add_argument("--payload-kg", type=float, default=2.0, help="mass at the VSL tip (default 2: LiCAS)")
+    p.add_argument("--start", choices=["air", "ground"], default="air",
+                   help="air: hovering at 2 m in POSHOLD (default); ground: landed, disarmed")
+    p.add_argument("--leader-sim", choices=["on", "off"], default="on",
+                   help="the simulated AC1 leader (off: use the dashboard's virtual leader)")
+    p.add_argument("--mocap-to-autopilot", action="store_true", default=None,
+                   help="forward the simulated OptiTrack's UAV pose to the autopilot")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop by itself after S seconds (for scripts and tests)")
+
+
+def _peer(addr: str) -> str:
+    """The address a local peer sends to for a socket bound to `addr`."""
+    host, _, port = addr.rpartition(":")
+    return f"{'127.0.0.1' if host in ('0.0.0.0', '', '::') else host}:{port}"
+
+
+def sim_options(config: Config, args: argparse.Namespace) -> SimOptions:
+    from devices.mqtt import parse_mqtt_url
+    from sim.world import SimOptions
+
+    m = config.mavlink
+    if m.startswith(("udpin:", "udp:")):
+        sim_mavlink = "udpout:" + _peer(m.split(":", 1)[1])
+    elif m.startswith("tcpin:"):
+        sim_mavlink = "tcp:" + _peer(m.split(":", 1)[1])
+    else:
+        raise SystemExit(f"demo: --mavlink {m} is not a listening address (udpin:HOST:PORT)")
+    return SimOptions(
+        vehicle=config.vehicle,
+        mavlink=sim_mavlink,
+        licas=config.licas,
+        licas_keepalive=config.licas_keepalive,
+        licas_feedback=_peer(config.licas_feedback),
+        leader=_peer(config.leader) if args.leader_sim == "on" else "none",
+        mqtt=parse_mqtt_url(config.mqtt).client_url,
+        payload_kg=args.payload_kg,
+        start=args.start,
+    )
+
+
+class SimThread:
+    """The simulator on its own thread and loop."""
+
+    def __init__(self, opts: SimOptions) -> None:
+        self.opts = opts
+        self.ready = threading.Event()
+        self.error: BaseException | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._world = None
+        self._thread = threading.Thread(target=self._main, name="sim", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _main(self) -> None:
+        from sim.world import SimWorld
+
+        async def body() -> None:
+            self._loop = asyncio.get_running_loop()
+            world = SimWorld(self.opts)
+            self._world = world  # type: ignore[assignment]
+            try:
+                await world.start()
+            finally:
+                self.ready.set()
+            try:
+                await world.wait()
+            finally:
+                await world.stop()
+
+        try:
+            asyncio.run(body())
+        except BaseException as exc:  # reported to the main thread
+            self.error = exc
+            self.ready.set()
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        if self._loop is not None and self._world is not None:
+            self._loop.call_soon_threadsafe(self._world.request_stop)
+        self._thread.join(timeout_s)
+
+
+async def run_demo(config: Config, args: argparse.Namespace) -> int:
+    from ..app import GroundStation
+
+    gs = GroundStation(config)
+    await gs.start()  # starts the embedded broker first: the simulator's VSL node needs it
+    sim = SimThread(sim_options(config, args))
+    sim.start()
+    await asyncio.get_running_loop().run_in_executor(None, sim.ready.wait, 10.0)
+    if sim.error is not None:
+        await gs.stop()
+        raise SystemExit(f"demo: the simulator failed to start: {sim.error}")
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, gs.stopping.set)
+    print("groundstation demo: simulated aircraft, ground station and embedded MQTT broker running", flush=True)
+    print(f"  dashboard  {gs.urls.get('dashboard')}", flush=True)
+    if "viser" in gs.urls:
+        print(f"  3D view    {gs.urls['viser']}", flush=True)
+    print(f"  API        {gs.urls.get('dashboard')}docs", flush=True)
+    if config.record:
+        print(f"  recording  {config.record}", flush=True)
+    print("Ctrl-C to stop.", flush=True)
+    try:
+        if args.duration is not None:
+            try:
+                await asyncio.wait_for(gs.stopping.wait(), args.duration)
+            except TimeoutError:
+                pass
+        else:
+            await gs.stopping.wait()
+    finally:
+        await loop.run_in_executor(None, sim.stop)
+        await gs.stop()
+    print("groundstation demo: stopped", flush=True)
+    return 0
+
+
+def main(args: argparse.Namespace) -> int:
+    config = load_config(args, NAMES, {"mocap_to_autopilot": args.mocap_to_autopilot})
+    return asyncio.run(run_demo(config, args))

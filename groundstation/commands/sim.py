@@ -1,0 +1,108 @@
+"""Run the simulated aircraft: an ArduPilot Copter carrying the VSL and the LiCAS arms.
+
+Live (default): the paper's coupled dynamics in real time behind real protocols: MAVLink to the
+ground station (udpout:127.0.0.1:14550), the LiCAS control program (23000/22000, feedback to
+24003), the simulated VSL Arduino with the real VSL node on MQTT, a simulated AC1 leader sending
+to 25000 (`--leader none` turns it off), a simulated OptiTrack on MQTT. Start `groundstation run`
+beside it, or use `groundstation demo` for both in one command. It needs an MQTT broker (the
+demo's embedded one, or mosquitto): `--mqtt mqtt://HOST:PORT`.
+
+Headless (`--headless`): no sockets, as fast as the machine allows, writing a CSV trace:
+
+  groundstation sim --headless --scenario paper --sigma 1 --duration 10 --trace rigid.csv
+  groundstation sim --headless --scenario impacts --duration 60 --trace impacts.csv
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import signal
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from sim.world import SimOptions
+
+HELP = "run the simulated aircraft (live, or --headless scenarios writing CSV traces)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from sim.scenarios import add_headless_arguments
+
+    p.add_argument("--config", metavar="FILE", help="TOML config file (its [sim] table); flags win")
+    live = p.add_argument_group("live simulation endpoints (the other end of `groundstation run`)")
+    live.add_argument("--vehicle", default=None, help="vehicle id (default uav1)")
+    live.add_argument("--mavlink", default=None, metavar="URL",
+                      help="autopilot MAVLink connection (default udpout:127.0.0.1:14550)")
+    live.add_argument("--licas", default=None, metavar="HOST:PORT",
+                      help="LiCAS control program reference port to listen on (default 127.0.0.1:23000)")
+    live.add_argument("--licas-keepalive", default=None, metavar="HOST:PORT",
+                      help="LiCAS op-code/keep-alive port to listen on (default 127.0.0.1:22000)")
+    live.add_argument("--licas-feedback", default=None, metavar="HOST:PORT",
+                      help="where LiCAS feedback is sent (default 127.0.0.1:24003)")
+    live.add_argument("--leader", default=None, metavar="HOST:PORT|none",
+                      help="where the simulated AC1 leader sends (default 127.0.0.1:25000; none: off)")
+    live.add_argument("--leader-csv", default=None, metavar="FILE",
+                      help="replay leader joints from a CSV (t,qL1..qL4,qR1..qR4) instead of motions")
+    live.add_argument("--mqtt", default=None, metavar="URL",
+                      help="broker for the VSL node, OptiTrack and scenario control "
+                           "(default mqtt://127.0.0.1:1883)")
+    live.add_argument("--start", choices=["air", "ground"], default=None,
+                      help="air: armed, hovering at 2 m in POSHOLD (default); ground: landed, disarmed")
+    live.add_argument("--no-mocap-noise", action="store_true", help="exact OptiTrack poses")
+    live.add_argument("--no-mocap-dropouts", action="store_true", help="no OptiTrack dropouts")
+    add_headless_arguments(p)
+
+
+def options_from_args(args: argparse.Namespace) -> SimOptions:
+    from sim.world import SimOptions
+
+    from .. import config as cfgmod
+
+    file_cfg = cfgmod.load(args.config, env={}) if args.config else None
+    table = dict(file_cfg.sections.get("sim", {})) if file_cfg else {}
+    opts = cfgmod.build_dataclass(SimOptions, table, where="[sim]")
+    for name in ("vehicle", "mavlink", "licas", "licas_keepalive", "licas_feedback", "leader",
+                 "leader_csv", "mqtt", "start"):
+        value = getattr(args, name, None)
+        if value is not None:
+            setattr(opts, name, value)
+    if getattr(args, "payload_kg", None) is not None:
+        opts.payload_kg = float(args.payload_kg)
+    if args.no_mocap_noise:
+        opts.mocap_noise = False
+    if args.no_mocap_dropouts:
+        opts.mocap_dropouts = False
+    if opts.mqtt.startswith("embedded"):
+        from devices.mqtt import parse_mqtt_url
+
+        opts.mqtt = parse_mqtt_url(opts.mqtt).client_url
+    cfgmod.check_mavlink_url(opts.mavlink, "mavlink")
+    cfgmod.check_mqtt_url(opts.mqtt, "mqtt")
+    for name in ("licas", "licas_keepalive", "licas_feedback"):
+        cfgmod.split_hostport(getattr(opts, name), name)
+    if opts.leader != "none":
+        cfgmod.split_hostport(opts.leader, "leader")
+    return opts
+
+
+async def run_live(opts: SimOptions) -> None:
+    from sim.world import SimWorld
+
+    world = SimWorld(opts)
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, world.request_stop)
+    async with world:
+        print(f"simulated aircraft {opts.vehicle}: MAVLink {opts.mavlink}, LiCAS {opts.licas}, "
+              f"leader -> {opts.leader}, MQTT {opts.mqtt}; Ctrl-C to stop", flush=True)
+        await world.wait()
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.headless:
+        from sim.scenarios import run_headless
+
+        return int(run_headless(args) or 0)
+    asyncio.run(run_live(options_from_args(args)))
+    return 0

@@ -1,0 +1,52 @@
+import socket
+
+import httpx
+import pytest
+
+from groundstation.app import GroundStation
+from groundstation.config import Config, ConfigError
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+async def test_state_snapshot_has_the_interfaces_minimum():
+    gs = GroundStation(Config(http=f"127.0.0.1:{free_port()}"), services=[])
+    await gs.start()
+    try:
+        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}") as c:
+            s = (await c.get("/api/state")).json()
+            assert (await c.get("/docs")).status_code == 200
+            health = (await c.get("/api/health")).json()
+    finally:
+        await gs.stop()
+    assert s["vehicle"]["connected"] is False and s["vehicle"]["mode"] is None
+    assert set(s["vehicle"]) >= {"connected", "mode", "armed", "attitude", "position"}
+    assert set(s["vsl"]) >= {"sigma", "sigma_target", "moving", "tip"}
+    assert set(s["vsl"]["tip"]) >= {"position", "alpha"}
+    assert s["teleop"]["state"] == "disabled"
+    assert set(s["links"]) >= {"mavlink", "leader", "licas", "vsl", "mqtt"}
+    assert all(v["up"] is False for v in s["links"].values())
+    assert s["alarms"] == []
+    assert any(t["name"] == "http" for t in health["tasks"])
+
+
+async def test_refuses_non_loopback_without_token():
+    gs = GroundStation(Config(http=f"0.0.0.0:{free_port()}"), services=[])
+    with pytest.raises(ConfigError, match="token"):
+        await gs.start()
+    await gs.stop()
+
+
+async def test_busy_port_is_a_clear_error():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        gs = GroundStation(Config(http=f"127.0.0.1:{port}"), services=[])
+        with pytest.raises(ConfigError, match="cannot listen"):
+            await gs.start()
+        await gs.stop()

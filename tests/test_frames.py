@@ -1,0 +1,160 @@
+"""devices/frames.py: quaternion helpers, system frames -> ENU, alpha (docs/frames.md).
+
+Every expected value below is written by hand from the frame definitions, not computed with
+the functions under test.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from devices.frames import (
+    alpha_from_poses,
+    alpha_from_vector,
+    is_finite_pose,
+    quat_from_euler,
+    quat_from_matrix,
+    quat_multiply,
+    quat_normalize,
+    quat_rotate,
+    quat_to_euler,
+    quat_to_matrix,
+    system_to_enu,
+    yaw_of,
+)
+
+C45 = math.cos(math.radians(45))
+C15, S15 = math.cos(math.radians(15)), math.sin(math.radians(15))
+
+
+def close(a, b, tol=1e-9):
+    return all(abs(x - y) <= tol for x, y in zip(a, b, strict=True))
+
+
+def test_rotate_by_yaw_90_turns_east_into_north():
+    q = (C45, 0.0, 0.0, C45)  # 90 deg about +z
+    assert close(quat_rotate(q, (1.0, 0.0, 0.0)), (0.0, 1.0, 0.0))
+    assert close(quat_rotate(q, (0.0, 1.0, 0.0)), (-1.0, 0.0, 0.0))
+
+
+def test_euler_flu_signs():
+    # roll +30 deg: right side down, so the body's left (+y) axis tilts up
+    q = quat_from_euler(math.radians(30), 0.0, 0.0)
+    assert close(q, (math.cos(math.radians(15)), math.sin(math.radians(15)), 0.0, 0.0))
+    left = quat_rotate(q, (0.0, 1.0, 0.0))
+    assert left[2] > 0.4
+    # pitch +20 deg: nose down, so the body's forward (+x) axis points below the horizon
+    fwd = quat_rotate(quat_from_euler(0.0, math.radians(20), 0.0), (1.0, 0.0, 0.0))
+    assert fwd[2] == pytest.approx(-math.sin(math.radians(20)))
+    assert quat_to_euler(quat_from_euler(0.1, -0.2, 2.5)) == pytest.approx((0.1, -0.2, 2.5))
+    assert yaw_of(quat_from_euler(0.3, 0.2, -1.0)) == pytest.approx(-1.0)
+
+
+def test_matrix_round_trip_and_product():
+    q = quat_normalize((0.9, 0.1, -0.3, 0.2))
+    assert close(quat_from_matrix(quat_to_matrix(q)), q, 1e-12)
+    # a product applies the right factor first: yaw 90 after roll 90 maps y to z
+    roll90 = (C45, C45, 0.0, 0.0)
+    yaw90 = (C45, 0.0, 0.0, C45)
+    assert close(quat_rotate(quat_multiply(yaw90, roll90), (0.0, 1.0, 0.0)), (0.0, 0.0, 1.0))
+    with pytest.raises(ValueError):
+        quat_normalize((0.0, 0.0, 0.0, 0.0))
+
+
+# ------------------------------------------------------------------ Y-up and Z-up systems
+
+
+def test_y_up_position_mapping():
+    # Motive, Y up: x forward, y up, z to the right -> ENU (x, -z, y)
+    p, q = system_to_enu((1.0, 2.0, 3.0), (1.0, 0.0, 0.0, 0.0), "y")
+    assert close(p, (1.0, -3.0, 2.0))
+    assert close(q, (1.0, 0.0, 0.0, 0.0))
+
+
+def test_y_up_heading_90_is_enu_yaw_90():
+    # the body turned 90 deg to the left: about Motive's +y (up) axis, which is ENU's +z
+    p, q = system_to_enu((0.0, 1.5, 0.0), (C45, 0.0, C45, 0.0), "y")
+    assert close(p, (0.0, 0.0, 1.5))
+    assert close(q, (C45, 0.0, 0.0, C45))
+
+
+def test_y_up_roll_keeps_the_forward_axis():
+    # rolled 30 deg about the forward axis, which is x in both frames
+    _, q = system_to_enu((0.0, 0.0, 0.0), (C15, S15, 0.0, 0.0), "y")
+    assert close(q, (C15, S15, 0.0, 0.0))
+
+
+def test_y_up_pitch_about_motive_z_is_enu_minus_y():
+    # +15 deg about Motive's z (right) axis is -15 deg about ENU's y (left): nose up, so
+    # pitch (nose down positive) is -15 deg
+    c, s = math.cos(math.radians(7.5)), math.sin(math.radians(7.5))
+    _, q = system_to_enu((0.0, 0.0, 0.0), (c, 0.0, 0.0, s), "y")
+    assert close(q, (c, 0.0, -s, 0.0))
+    assert quat_to_euler(q)[1] == pytest.approx(math.radians(-15))
+
+
+def test_z_up_is_identity_and_normalises():
+    p, q = system_to_enu((1.0, 2.0, 3.0), (2.0, 0.0, 0.0, 2.0), "z")
+    assert close(p, (1.0, 2.0, 3.0))
+    assert close(q, (C45, 0.0, 0.0, C45))
+
+
+def test_unknown_up_axis_and_bad_quaternion_are_errors():
+    with pytest.raises(ValueError, match="up axis"):
+        system_to_enu((0, 0, 0), (1, 0, 0, 0), "x")
+    with pytest.raises(ValueError):
+        system_to_enu((0, 0, 0), (0, 0, 0, 0), "y")
+    assert not is_finite_pose((0.0, math.nan, 0.0), (1.0, 0.0, 0.0, 0.0))
+    assert not is_finite_pose((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0))
+    assert is_finite_pose((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+
+
+# ------------------------------------------------------------------ alpha
+
+
+def test_alpha_hanging_straight_down_is_zero():
+    assert alpha_from_poses((0, 0, 2), (1, 0, 0, 0), (0, 0, 1)) == pytest.approx((0.0, 0.0))
+
+
+def test_alpha_signs_level_uav_heading_east():
+    # tip swung to the left (+y, north) by 0.5 m below a 1 m drop: alpha_x = atan(0.5)
+    assert alpha_from_poses((0, 0, 2), (1, 0, 0, 0), (0, 0.5, 1)) == pytest.approx(
+        (math.atan(0.5), 0.0))
+    # tip behind the UAV (-x): alpha_y positive, like a nose-down pitch
+    assert alpha_from_poses((0, 0, 2), (1, 0, 0, 0), (-1, 0, 1)) == pytest.approx(
+        (0.0, math.pi / 4))
+
+
+def test_alpha_is_resolved_in_the_heading_frame():
+    # UAV facing north (yaw 90): a tip displaced to the west (-x ENU) is to its left
+    yaw90 = (C45, 0.0, 0.0, C45)
+    assert alpha_from_poses((0, 0, 2), yaw90, (-1, 0, 1)) == pytest.approx((math.pi / 4, 0.0))
+
+
+def test_rigid_link_along_body_minus_z_gives_roll_and_pitch():
+    # one axis at a time the rigid link reads exactly (roll, pitch): the paper's alpha ~ theta
+    for roll, pitch in ((math.radians(12), 0.0), (0.0, math.radians(-7))):
+        q = quat_from_euler(roll, pitch, math.radians(130))
+        down = quat_rotate(q, (0.0, 0.0, -1.0))
+        tip = (5 + down[0], -3 + down[1], 2 + down[2])
+        assert alpha_from_poses((5, -3, 2), q, tip) == pytest.approx((roll, pitch), abs=1e-12)
+
+
+def test_attach_offset_moves_the_pivot():
+    # pivot 0.1 m below the body origin, level UAV, tip 1 m below the pivot and 0.5 m forward
+    a = alpha_from_poses((0, 0, 2), (1, 0, 0, 0), (0.5, 0, 0.9), attach_offset=(0, 0, -0.1))
+    assert a == pytest.approx((0.0, math.atan2(-0.5, 1.0)))
+
+
+@given(st.floats(-1.2, 1.2), st.floats(-1.2, 1.2), st.floats(-3.1, 3.1))
+def test_alpha_of_a_rigid_link_on_both_axes(roll, pitch, yaw):
+    # heading frame: Ry(pitch) Rx(roll) (0, 0, -1) = (-sin p cos r, sin r, -cos p cos r), so
+    # alpha_y = pitch and alpha_x = atan2(sin r, cos p cos r), whatever the yaw
+    q = quat_from_euler(roll, pitch, yaw)
+    ax, ay = alpha_from_vector(quat_rotate(q, (0.0, 0.0, -1.0)), yaw)
+    assert ay == pytest.approx(pitch, abs=1e-9)
+    assert ax == pytest.approx(math.atan2(math.sin(roll), math.cos(pitch) * math.cos(roll)), abs=1e-9)

@@ -1,0 +1,700 @@
+/* groundstation dashboard.
+ *
+ * Reads: WS /ws (JSON frames: {type:"frame", seq, t, state: <GET /api/state>, series}) with a
+ * stale-detect watchdog and reconnect backoff. Writes: the HTTP API only (the same one scripts
+ * use); every answer is shown to the operator. The token (when the server is not on loopback)
+ * lives in sessionStorage and is sent as "Authorization: Bearer" on HTTP and as the
+ * "bearer.TOKEN" subprotocol (or ?token= when it has characters a subprotocol cannot carry).
+ */
+"use strict";
+
+const GS = (() => {
+  const $ = (id) => document.getElementById(id);
+  const TOKEN_KEY = "groundstation.token";
+  const STALE_MS = 3000;          // no frame for this long: the link to the ground station is stale
+  const WINDOW_S = 30;            // plot history
+  const PLOT_HZ = 10;             // plots redraw at this rate (frames arrive at 20-30 Hz)
+  const PLOT_H = 150;
+  const LINKS = [["mavlink", "MAVLink"], ["leader", "Leader"], ["licas", "LiCAS"], ["vsl", "VSL node"],
+                 ["mqtt", "MQTT"], ["mocap", "Mocap"]];
+  const JOINT_LIMITS_DEG = [[-90, 90], [-20, 90], [-90, 90], [-150, 150]];
+  const DEG = 180 / Math.PI;
+
+  const st = {
+    token: sessionStorage.getItem(TOKEN_KEY) || "",
+    ws: null, wsGen: 0, backoffMs: 500, lastMsgAt: 0, reconnectTimer: null, authFailed: false,
+    readOnly: false, pollTimer: null, frames: 0, lastState: null, viserUrl: null,
+    lastSeq: 0, fpsCount: 0, fpsAt: performance.now(), fps: 0,
+  };
+  const metrics = { frames: 0, reconnects: 0, opened: 0, plotRedraws: 0, maxGapMs: 0 };
+
+  // ------------------------------------------------------------------ helpers
+
+  const fmt = (v, nd = 2) => (v === null || v === undefined || !Number.isFinite(v)) ? "-" : v.toFixed(nd);
+  const fmtDeg = (v, nd = 1) => (v === null || v === undefined || !Number.isFinite(v)) ? "-" : (v * DEG).toFixed(nd);
+  function setText(el, text) { if (el && el.textContent !== text) el.textContent = text; }
+  function setClass(el, cls) { if (el && el.className !== cls) el.className = cls; }
+  function isLoopbackHost(h) { return h === "localhost" || h === "::1" || h === "[::1]" || /^127\./.test(h); }
+
+  // ------------------------------------------------------------------ commands (HTTP API)
+
+  function logCommand(label, kind, text) {
+    const li = document.createElement("li");
+    const t = new Date().toLocaleTimeString();
+    li.className = kind;
+    li.textContent = `${t}  ${label}: ${text}`;
+    const ul = $("cmdlog");
+    ul.prepend(li);
+    while (ul.children.length > 30) ul.lastChild.remove();
+  }
+
+  let toastTimer = null;
+  function toast(kind, text) {
+    const el = $("toast");
+    el.textContent = text;
+    el.className = `toast ${kind}`;
+    clearTimeout(toastTimer);
+    toastTimer = setTimeout(() => el.classList.add("hidden"), kind === "ok" ? 2500 : 6000);
+  }
+
+  function describe(status, body) {
+    let detail = "";
+    if (body && typeof body === "object") {
+      if (typeof body.detail === "string") detail = body.detail;
+      else if (Array.isArray(body.detail)) detail = body.detail.map((d) => `${(d.loc || []).slice(1).join(".")}: ${d.msg}`).join("; ");
+      if (body.id && !detail.includes(body.id)) detail += ` (id ${body.id})`;
+    }
+    const names = { 200: "accepted", 201: "accepted", 202: "accepted", 401: "token required", 404: "no such command on this ground station",
+                    409: "refused", 422: "invalid", 503: "unavailable", 504: "timeout" };
+    return `${status} ${names[status] || ""}${detail ? " — " + detail : ""}`;
+  }
+
+  /** POST a command; show the answer. Returns {status, body} (status 0: no answer). */
+  async function command(label, path, body, opts = {}) {
+    const headers = { "Accept": "application/json" };
+    if (body !== undefined) headers["Content-Type"] = "application/json";
+    if (st.token) headers["Authorization"] = `Bearer ${st.token}`;
+    let status = 0, data = null;
+    try {
+      const ctl = new AbortController();
+      const timer = setTimeout(() => ctl.abort(), 8000);
+      const r = await fetch(path, { method: "POST", headers, body: body === undefined ? undefined : JSON.stringify(body), signal: ctl.signal });
+      clearTimeout(timer);
+      status = r.status;
+      try { data = await r.json(); } catch (_) { data = null; }
+    } catch (e) {
+      logCommand(label, "error", "no answer from the ground station");
+      if (!opts.quiet) toast("error", `${label}: no answer from the ground station`);
+      return { status: 0, body: null };
+    }
+    const kind = status >= 200 && status < 300 ? "ok" : (status === 409 ? "refused" : "error");
+    const text = describe(status, data);
+    if (!(opts.quiet && kind === "ok")) {
+      logCommand(label, kind, text);
+      toast(kind, `${label}: ${text}`);
+    }
+    if (status === 401) askToken("The ground station refused the command: a valid token is required.");
+    return { status, body: data };
+  }
+
+  // ------------------------------------------------------------------ token
+
+  function askToken(why) {
+    if (st.readOnly && !why) return;
+    $("token-error").textContent = why || "";
+    $("token-error").classList.toggle("hidden", !why);
+    $("token-dialog").classList.remove("hidden");
+    $("token-input").value = "";
+    $("token-input").focus();
+  }
+
+  function setupToken() {
+    $("token-form").addEventListener("submit", (ev) => {
+      ev.preventDefault();
+      st.token = $("token-input").value.trim();
+      if (st.token) sessionStorage.setItem(TOKEN_KEY, st.token); else sessionStorage.removeItem(TOKEN_KEY);
+      $("token-dialog").classList.add("hidden");
+      stopReadOnly();
+      st.authFailed = false;
+      connect(true);
+    });
+    $("token-readonly").addEventListener("click", () => {
+      $("token-dialog").classList.add("hidden");
+      startReadOnly();
+    });
+  }
+
+  // Observers without a token may watch GET /api/state (open by INTERFACES), polled at 2 Hz.
+  function startReadOnly() {
+    st.readOnly = true;
+    clearInterval(st.pollTimer);
+    const poll = async () => {
+      try {
+        const r = await fetch("/api/state", { headers: { "Accept": "application/json" } });
+        if (r.ok) { render(await r.json()); st.lastMsgAt = performance.now(); }
+      } catch (_) { /* the stale banner says it */ }
+    };
+    poll();
+    st.pollTimer = setInterval(poll, 500);
+    setConn("ro", "read-only (no token)");
+  }
+  function stopReadOnly() { st.readOnly = false; clearInterval(st.pollTimer); st.pollTimer = null; }
+
+  // ------------------------------------------------------------------ WebSocket
+
+  function setConn(kind, text) { setClass($("conn"), `conn ${kind}`); setText($("conn"), text); }
+
+  function wsUrl() {
+    const proto = location.protocol === "https:" ? "wss:" : "ws:";
+    let url = `${proto}//${location.host}/ws`;
+    const protocols = ["groundstation.v1"];
+    if (st.token) {
+      // A subprotocol must be an HTTP token; anything else goes in the query string.
+      if (/^[A-Za-z0-9!#$%&'*+.^_`|~-]+$/.test(st.token)) protocols.push(`bearer.${st.token}`);
+      else url += `?token=${encodeURIComponent(st.token)}`;
+    }
+    return { url, protocols };
+  }
+
+  function dropSocket() {
+    const ws = st.ws;
+    st.ws = null;
+    if (ws) {
+      ws.onopen = ws.onmessage = ws.onclose = ws.onerror = null;  // an old socket never touches the page again
+      try { ws.close(1000, "reconnecting"); } catch (_) { /* already closed */ }
+    }
+  }
+
+  function scheduleReconnect() {
+    clearTimeout(st.reconnectTimer);
+    const delay = st.backoffMs * (0.75 + Math.random() * 0.5);
+    st.backoffMs = Math.min(st.backoffMs * 2, 3000);
+    st.reconnectTimer = setTimeout(() => connect(false), delay);
+  }
+
+  function connect(immediate) {
+    clearTimeout(st.reconnectTimer);
+    if (st.readOnly) return;
+    if (immediate) st.backoffMs = 500;
+    dropSocket();
+    const gen = ++st.wsGen;
+    const { url, protocols } = wsUrl();
+    let ws;
+    try { ws = new WebSocket(url, protocols); } catch (e) { scheduleReconnect(); return; }
+    st.ws = ws;
+    metrics.opened++;
+    st.lastMsgAt = performance.now();  // the watchdog also bounds a connect that hangs
+    setConn("bad", "connecting");
+    ws.onmessage = (ev) => {
+      if (gen !== st.wsGen) return;
+      const now = performance.now();
+      if (metrics.frames) metrics.maxGapMs = Math.max(metrics.maxGapMs, now - st.lastMsgAt);
+      st.lastMsgAt = now;
+      let msg;
+      try { msg = JSON.parse(ev.data); } catch (_) { return; }
+      if (msg.type === "hello") {
+        setText($("vehicle-id"), msg.vehicle_id || "");
+        if (msg.urls) setViser(msg.urls.viser);
+        return;
+      }
+      if (msg.type !== "frame") return;
+      st.backoffMs = 500;
+      metrics.frames++;
+      st.fpsCount++;
+      st.lastSeq = msg.seq;
+      render(msg.state);
+      plots.push(msg.series || {}, msg.state);
+    };
+    ws.onclose = (ev) => {
+      if (gen !== st.wsGen) return;
+      st.ws = null;
+      if (ev.code === 4401 || ev.code === 1008 && /token/.test(ev.reason || "")) {
+        st.authFailed = true;
+        setConn("bad", "token required");
+        askToken(st.token ? "The token was refused." : "");
+        return;  // no retry loop: the operator answers the dialog (or watches read-only)
+      }
+      metrics.reconnects++;
+      setConn("bad", "reconnecting");
+      scheduleReconnect();
+    };
+    ws.onerror = () => { /* onclose follows */ };
+  }
+
+  // Stale detection: frames come at 20-30 Hz; silence means a dead network, a frozen server or a
+  // laptop that slept. Close and reconnect; the banner says so at once.
+  let lastWatch = performance.now();
+  function watchdog() {
+    const now = performance.now();
+    if (now - lastWatch > 1500) {
+      // The page itself was frozen (a laptop's sleep, a busy renderer): queued frames may still be
+      // waiting to be delivered. Give the socket a short grace before calling it stale.
+      st.lastMsgAt = Math.max(st.lastMsgAt, now - STALE_MS + 1500);
+    }
+    lastWatch = now;
+    const silent = now - st.lastMsgAt;
+    if (now - st.fpsAt >= 1000) { st.fps = st.fpsCount * 1000 / (now - st.fpsAt); st.fpsCount = 0; st.fpsAt = now; }
+    const banner = $("banner");
+    if (st.readOnly) {
+      banner.textContent = silent > STALE_MS ? `NO ANSWER from the ground station for ${(silent / 1000).toFixed(0)} s`
+        : "READ-ONLY: watching without the token (2 Hz, no plots); commands need the token";
+      banner.className = silent > STALE_MS ? "banner" : "banner warn";
+    } else if (silent > STALE_MS && !st.authFailed) {
+      banner.textContent = `NO TELEMETRY for ${(silent / 1000).toFixed(0)} s — the values shown are old; reconnecting to the ground station`;
+      banner.className = "banner";
+      document.body.classList.add("stale");
+      markLinksUnknown();
+      if (!st.readOnly && st.ws && silent > STALE_MS) { metrics.reconnects++; dropSocket(); scheduleReconnect(); }
+    } else if (st.authFailed) {
+      banner.textContent = "Not connected: this ground station needs its access token";
+      banner.className = "banner warn";
+    } else {
+      banner.className = "banner hidden";
+      document.body.classList.remove("stale");
+      if (!st.readOnly && st.ws && st.ws.readyState === WebSocket.OPEN) setConn("ok", `live ${st.fps.toFixed(0)} Hz`);
+    }
+  }
+
+  // ------------------------------------------------------------------ rendering
+
+  function setViser(url) {
+    if (!url || url === st.viserUrl) return;
+    st.viserUrl = url;
+    const u = new URL(url);
+    const note = $("viser-note");
+    $("viser-link").href = url;
+    if (isLoopbackHost(u.hostname) && !isLoopbackHost(location.hostname)) {
+      note.textContent = `The 3D view listens on ${u.host} (loopback) on the ground station computer only: viser has no access control.`;
+      note.classList.remove("hidden");
+      $("viser").classList.add("hidden");
+      return;
+    }
+    note.classList.add("hidden");
+    $("viser").classList.remove("hidden");
+    $("viser").src = url;
+  }
+
+  const linkEls = {};
+  function buildLinks() {
+    for (const [key, label] of LINKS) {
+      const el = document.createElement("div");
+      el.className = "link off";
+      el.id = `link-${key}`;
+      el.innerHTML = `<b>${label}</b><span></span>`;
+      $("links").appendChild(el);
+      linkEls[key] = el;
+    }
+  }
+  function markLinksUnknown() {
+    for (const [key] of LINKS) { setClass(linkEls[key], "link off"); setText(linkEls[key].lastChild, "?"); }
+  }
+  function renderLinks(links) {
+    for (const [key] of LINKS) {
+      const h = links[key];
+      const el = linkEls[key];
+      if (!h || h.detail === "not configured") { setClass(el, "link off"); setText(el.lastChild, "not used"); el.title = ""; continue; }
+      const age = h.age_s === null ? "never" : `${h.age_s.toFixed(h.age_s < 10 ? 1 : 0)} s`;
+      if (h.up) { setClass(el, "link up"); setText(el.lastChild, `${age} · ${h.rate_hz.toFixed(0)} Hz`); }
+      else if (h.rx === 0 && h.age_s === null) { setClass(el, "link never"); setText(el.lastChild, h.detail || "never heard"); }
+      else { setClass(el, "link down"); setText(el.lastChild, `LOST ${age}${h.detail ? " · " + h.detail : ""}`); }
+      el.title = `${h.rx} messages, ${h.rejected} rejected${h.detail ? "; " + h.detail : ""}`;
+    }
+  }
+
+  function renderVsl(v) {
+    const prog = v.progress;
+    const sigma = v.sigma, target = v.sigma_target;
+    let name = "-", cls = "";
+    if (sigma !== null && sigma !== undefined) {
+      const moving = v.moving || (prog && prog.moving);
+      if (moving) { name = "TRANSITION"; cls = "transition"; }
+      else if (sigma <= 0.1) { name = "FLEXIBLE"; cls = "flexible"; }
+      else if (sigma >= 0.9) { name = "RIGID"; cls = "rigid"; }
+      else { name = `σ ${sigma.toFixed(2)}`; cls = "transition"; }
+    }
+    const stEl = $("vsl-state");
+    setText(stEl, name); setClass(stEl, cls);
+    setText($("sigma-meas"), fmt(sigma)); setText($("sigma-target"), fmt(target));
+    setText($("load"), fmt(v.load_n, 1));
+    $("btn-flexible").classList.toggle("active", target !== null && target !== undefined && target <= 0.001);
+    $("btn-rigid").classList.toggle("active", target !== null && target !== undefined && target >= 0.999);
+    const node = $("vsl-node");
+    if (prog) { setText(node, prog.node_online ? "node online" : "node OFFLINE"); setClass(node, prog.node_online ? "pill ok" : "pill bad"); }
+    else if (sigma !== null && sigma !== undefined) { setText(node, "node"); setClass(node, "pill"); }
+    else { setText(node, "no VSL data"); setClass(node, "pill warn"); }
+    let pct = 0, text = "idle";
+    if (prog) {
+      pct = Math.max(0, Math.min(1, prog.progress || 0));
+      if (prog.moving) text = `${(pct * 100).toFixed(0)} %  ·  ETA ${prog.eta_s === null ? "?" : prog.eta_s.toFixed(1) + " s"}  ·  ${fmt(prog.rate_per_s, 3)} /s`;
+      else text = pct >= 0.999 ? `done · σ ${fmt(prog.sigma)}` : `stopped at ${(pct * 100).toFixed(0)} %`;
+    }
+    $("vsl-progress-bar").style.width = `${(pct * 100).toFixed(1)}%`;
+    setText($("vsl-progress-text"), text);
+    const fault = v.fault || (prog && prog.fault);
+    setText($("vsl-fault"), fault ? `VSL fault: ${fault}` : "");
+    $("vsl-fault").classList.toggle("hidden", !fault);
+  }
+
+  function renderVehicle(veh, vsl) {
+    setText($("mode"), veh.mode || (veh.connected ? "?" : "NO LINK"));
+    const a = $("armed");
+    if (!veh.connected && !veh.mode) { setText(a, "-"); setClass(a, "armed"); }
+    else { setText(a, veh.armed ? "ARMED" : "DISARMED"); setClass(a, veh.armed ? "armed on" : "armed off"); }
+    const b = veh.battery;
+    setText($("battery"), b ? `${fmt(b.remaining_pct, 0)} %  ·  ${fmt(b.voltage_v, 1)} V  ·  ${fmt(b.current_a, 1)} A` : "-");
+    const att = veh.attitude || {};
+    setText($("att-roll"), fmtDeg(att.roll)); setText($("att-pitch"), fmtDeg(att.pitch)); setText($("att-yaw"), fmtDeg(att.yaw));
+    const p = veh.position || [];
+    setText($("pos-x"), fmt(p[0])); setText($("pos-y"), fmt(p[1])); setText($("pos-z"), fmt(p[2]));
+    const tp = (vsl.tip && vsl.tip.position) || [];
+    setText($("tip-x"), fmt(tp[0])); setText($("tip-y"), fmt(tp[1])); setText($("tip-z"), fmt(tp[2]));
+    const al = (vsl.tip && vsl.tip.alpha) || [];
+    setText($("alpha-x"), fmtDeg(al[0])); setText($("alpha-y"), fmtDeg(al[1]));
+    setText($("pos-source"), veh.position_source || "no position");
+  }
+
+  function renderTeleop(t) {
+    const el = $("teleop-state");
+    let s = t.state || "disabled";
+    if (s === "aligning" && t.align_progress) s = `aligning ${(t.align_progress * 100).toFixed(0)} %`;
+    setText(el, s); setClass(el, `teleop-state ${t.state || "disabled"}`);
+    setText($("teleop-reason"), t.reason || (t.leader_source ? `leader ${t.leader_source}` : ""));
+    const rows = $("joints").tBodies[0];
+    if (!rows.children.length) {
+      for (const arm of ["L", "R"]) for (let j = 1; j <= 4; j++) {
+        const tr = document.createElement("tr");
+        tr.innerHTML = `<td>${arm}${j}</td><td></td><td></td><td></td><td></td>`;
+        rows.appendChild(tr);
+      }
+    }
+    const ld = t.leader, rf = t.reference, fb = t.follower;
+    for (let k = 0; k < 8; k++) {
+      const arm = k < 4 ? "q_left" : "q_right", j = k % 4;
+      const leader = ld ? ld[arm][j] : null, sent = rf ? rf[arm][j] : null, fol = fb ? fb[arm][j] : null;
+      const cells = rows.children[k].children;
+      setText(cells[1], fmtDeg(leader)); setText(cells[2], fmtDeg(sent)); setText(cells[3], fmtDeg(fol));
+      const ref = sent !== null ? sent : leader;
+      const err = (ref !== null && fol !== null) ? fol - ref : null;
+      setText(cells[4], fmtDeg(err));
+      setClass(cells[4], err !== null && Math.abs(err * DEG) > 10 ? "err" : "");
+    }
+  }
+
+  let alarmKey = "";
+  function renderAlarms(alarms) {
+    const now = Date.now() / 1000;
+    const unacked = alarms.filter((a) => !a.acked);
+    const count = $("alarm-count");
+    setText(count, `${unacked.length} new / ${alarms.length}`);
+    setClass(count, unacked.some((a) => a.severity === "critical") ? "pill bad" : unacked.length ? "pill warn" : "pill");
+    // Rebuild the list only when its membership changes (a rebuilt Ack button under the mouse
+    // would swallow the click); texts ("no data for 3.1 s") and ages are updated in place.
+    const key = alarms.map((a) => `${a.id}|${a.severity}|${a.active}|${a.acked}`).join(";");
+    const ul = $("alarms");
+    if (key === alarmKey) {
+      alarms.forEach((a, i) => {
+        const li = ul.children[i];
+        if (!li) return;
+        setText(li.querySelector(".txt"), `${a.active ? "" : "(cleared) "}${a.text}`);
+        setText(li.querySelector(".age"), `${Math.max(0, now - a.t).toFixed(0)} s`);
+      });
+      return;
+    }
+    alarmKey = key;
+    ul.replaceChildren();
+    if (!alarms.length) { const li = document.createElement("li"); li.className = "muted"; li.textContent = "none"; ul.appendChild(li); return; }
+    for (const a of alarms) {
+      const li = document.createElement("li");
+      li.className = `${a.severity}${a.acked ? "" : " unacked"}${a.active ? "" : " cleared"}`;
+      li.dataset.id = a.id;
+      const txt = document.createElement("span");
+      txt.className = "txt";
+      txt.textContent = `${a.active ? "" : "(cleared) "}${a.text}`;
+      txt.title = `${a.id} from ${a.source}`;
+      const age = document.createElement("span");
+      age.className = "age"; age.dataset.t = a.t; age.textContent = `${Math.max(0, now - a.t).toFixed(0)} s`;
+      li.append(txt, age);
+      if (!a.acked) {
+        const btn = document.createElement("button");
+        btn.textContent = "Ack";
+        btn.addEventListener("click", () => command(`ack ${a.id}`, "/api/alarms/ack", { id: a.id }));
+        li.appendChild(btn);
+      }
+      ul.appendChild(li);
+    }
+  }
+
+  function renderRecorder(s) {
+    const r = s.record;  // the recorder's section of /api/state
+    const el = $("rec-state");
+    if (!r || typeof r !== "object") { setText(el, "no recorder"); setClass(el, "pill"); return; }
+    if (r.error) { setText(el, `error: ${r.error}`); setClass(el, "pill bad"); return; }
+    if (r.recording) {
+      const mb = (r.bytes || 0) / 1e6;
+      setText(el, `REC ${(r.duration_s || 0).toFixed(0)} s · ${mb.toFixed(1)} MB${r.dropped ? ` · ${r.dropped} dropped` : ""}`);
+      el.title = r.file || "";
+      setClass(el, "pill bad");
+    } else { setText(el, r.file ? "stopped" : "idle"); setClass(el, "pill"); }
+  }
+
+  function render(s) {
+    if (!s) return;
+    st.lastState = s;
+    st.frames++;
+    setText($("vehicle-id"), s.vehicle_id || "");
+    if (s.urls) setViser(s.urls.viser);
+    renderLinks(s.links || {});
+    renderVehicle(s.vehicle || {}, s.vsl || {});
+    renderVsl(s.vsl || {});
+    renderTeleop(s.teleop || {});
+    renderAlarms(s.alarms || []);
+    renderRecorder(s);
+  }
+
+  // ------------------------------------------------------------------ plots (uPlot)
+
+  const plots = (() => {
+    const cols = (n) => Array.from({ length: n }, () => []);
+    const data = { pos: cols(7), att: cols(6), sigma: cols(3), load: cols(2) };
+    let uplots = {};
+    let dirty = false;
+    // Hold-merge of two time-sorted streams into rows aligned on their union of timestamps.
+    const last = { uav: [null, null, null], tip: [null, null, null], att: [null, null, null], alpha: [null, null] };
+
+    function bandColor(sigma) {
+      if (sigma <= 0.1) return "rgba(47,111,228,0.22)";
+      if (sigma >= 0.9) return "rgba(217,54,54,0.22)";
+      return "rgba(155,89,208,0.20)";
+    }
+    // Background bands as in the paper's plots: blue flexible, red rigid (purple in between).
+    function drawBands(u) {
+      const ts = data.sigma[0], ss = data.sigma[2];
+      if (!ts.length) return;
+      const ctx = u.ctx, top = u.bbox.top, h = u.bbox.height;
+      ctx.save();
+      let start = 0;
+      for (let i = 1; i <= ts.length; i++) {
+        const c0 = bandColor(ss[start] ?? 0);
+        if (i < ts.length && bandColor(ss[i] ?? 0) === c0) continue;
+        const t1 = i < ts.length ? ts[i] : (u.scales.x.max ?? ts[ts.length - 1]);
+        const x0 = Math.max(u.bbox.left, u.valToPos(ts[start], "x", true));
+        const x1 = Math.min(u.bbox.left + u.bbox.width, u.valToPos(t1, "x", true));
+        if (x1 > x0) { ctx.fillStyle = c0; ctx.fillRect(x0, top, x1 - x0, h); }
+        start = i;
+      }
+      ctx.restore();
+    }
+
+    const axis = { stroke: "#aab3bf", grid: { stroke: "#2a313b", width: 1 }, ticks: { stroke: "#2a313b" } };
+    const two = (n) => String(n).padStart(2, "0");
+    const clock = (u, vals) => vals.map((v) => { const d = new Date(v * 1000); return `${two(d.getHours())}:${two(d.getMinutes())}:${two(d.getSeconds())}`; });
+    function make(el, series, yLabel, range) {
+      const width = Math.max(200, el.clientWidth);
+      const opts = {
+        width, height: PLOT_H, pxAlign: 0,
+        cursor: { drag: { x: false, y: false } },
+        scales: { x: { time: true }, y: range ? { range } : { auto: true } },
+        axes: [{ ...axis, values: clock, space: 70 }, { ...axis, label: yLabel, size: 48 }],
+        series: [{ label: "" }, ...series],
+        legend: { live: false },
+        hooks: { drawClear: [drawBands] },
+      };
+      return new uPlot(opts, [[]].concat(series.map(() => [])), el);
+    }
+
+    function init() {
+      if (typeof uPlot === "undefined") { console.warn("uPlot missing"); return; }
+      const c = { x: "#ff6b6b", y: "#4cd97b", z: "#5b9dff" };
+      uplots.pos = make($("plot-pos"), [
+        { label: "UAV x", stroke: c.x, width: 1.5 }, { label: "UAV y", stroke: c.y, width: 1.5 }, { label: "UAV z", stroke: c.z, width: 1.5 },
+        { label: "tip x", stroke: c.x, dash: [5, 4], width: 1.5 }, { label: "tip y", stroke: c.y, dash: [5, 4], width: 1.5 }, { label: "tip z", stroke: c.z, dash: [5, 4], width: 1.5 },
+      ], "m");
+      uplots.att = make($("plot-att"), [
+        { label: "roll", stroke: c.x, width: 1.5 }, { label: "pitch", stroke: c.y, width: 1.5 }, { label: "yaw", stroke: c.z, width: 1, show: false },
+        { label: "α x", stroke: c.x, dash: [5, 4], width: 1.5 }, { label: "α y", stroke: c.y, dash: [5, 4], width: 1.5 },
+      ], "deg");
+      uplots.sigma = make($("plot-sigma"), [
+        { label: "σ target", stroke: "#f0b429", width: 2, paths: uPlot.paths.stepped({ align: 1 }) },
+        { label: "σ measured", stroke: "#e8ecf1", width: 1.5 },
+      ], "σ", [-0.05, 1.05]);
+      uplots.load = make($("plot-load"), [{ label: "load", stroke: "#4cd97b", width: 1.5 }], "N");
+      window.addEventListener("resize", resize);
+      setInterval(redraw, 1000 / PLOT_HZ);
+    }
+
+    function resize() {
+      for (const [k, u] of Object.entries(uplots)) {
+        const el = $(`plot-${k}`);
+        u.setSize({ width: Math.max(200, el.clientWidth), height: PLOT_H });
+      }
+    }
+
+    function mergeInto(cols, streams) {
+      // streams: [{rows, key, pick: row -> values}], each rows sorted by t; emit hold-merged rows.
+      const events = [];
+      for (const s of streams) for (const r of s.rows) if (r && Number.isFinite(r[0])) events.push([r[0], s, r]);
+      events.sort((a, b) => a[0] - b[0]);
+      const lastT = cols[0].length ? cols[0][cols[0].length - 1] : -Infinity;
+      for (const [t, s, r] of events) {
+        last[s.key] = s.pick(r);
+        if (t < lastT) continue;  // out of order across frames: keep the held value only
+        const row = [];
+        for (const st2 of streams) row.push(...last[st2.key]);
+        if (cols[0].length && cols[0][cols[0].length - 1] === t) { for (let i = 0; i < row.length; i++) cols[i + 1][cols[0].length - 1] = row[i]; continue; }
+        cols[0].push(t);
+        for (let i = 0; i < row.length; i++) cols[i + 1].push(row[i]);
+      }
+    }
+
+    function trim(cols, now) {
+      const ts = cols[0];
+      let n = 0;
+      while (n < ts.length && ts[n] < now - WINDOW_S) n++;
+      if (n) for (const c of cols) c.splice(0, n);
+    }
+
+    const deg = (v) => (v === null || v === undefined) ? null : v * DEG;
+
+    function push(series, state) {
+      const now = state && state.t ? state.t : Date.now() / 1000;
+      mergeInto(data.pos, [
+        { rows: series.uav || [], key: "uav", pick: (r) => [r[1], r[2], r[3]] },
+        { rows: series.tip || [], key: "tip", pick: (r) => [r[1], r[2], r[3]] },
+      ]);
+      mergeInto(data.att, [
+        { rows: series.att || [], key: "att", pick: (r) => [deg(r[1]), deg(r[2]), deg(r[3])] },
+        { rows: series.tip || [], key: "alpha", pick: (r) => [deg(r[4]), deg(r[5])] },
+      ]);
+      for (const r of series.vsl || []) {
+        const ts = data.sigma[0];
+        if (ts.length && r[0] <= ts[ts.length - 1]) continue;
+        data.sigma[0].push(r[0]); data.sigma[1].push(r[1]); data.sigma[2].push(r[2]);
+        data.load[0].push(r[0]); data.load[1].push(r[3]);
+      }
+      for (const cols of Object.values(data)) trim(cols, now);
+      dirty = true;
+    }
+
+    function redraw() {
+      if (!dirty || document.hidden) return;
+      dirty = false;
+      const now = Date.now() / 1000;
+      for (const [k, u] of Object.entries(uplots)) {
+        u.batch(() => {
+          u.setData(data[k], false);
+          u.setScale("x", { min: now - WINDOW_S, max: now });
+        });
+      }
+      metrics.plotRedraws++;
+    }
+
+    return { init, push, data, get uplots() { return uplots; } };
+  })();
+
+  // ------------------------------------------------------------------ controls
+
+  function stiffness(mode) { return command(mode === "rigid" ? "RIGID" : "FLEXIBLE", "/api/vsl/stiffness", { mode }); }
+  function estop() {
+    const b = $("estop");
+    b.classList.add("active");
+    setTimeout(() => b.classList.remove("active"), 600);
+    return command("EMERGENCY STOP", "/api/estop");
+  }
+
+  function buildVirtualLeader() {
+    const box = $("vleader-sliders");
+    for (const arm of ["L", "R"]) for (let j = 0; j < 4; j++) {
+      const [lo, hi] = JOINT_LIMITS_DEG[j];
+      const label = document.createElement("span"); label.textContent = `${arm}${j + 1}`;
+      const input = document.createElement("input");
+      Object.assign(input, { type: "range", min: lo, max: hi, step: 1, value: 0, id: `vl-${arm}${j}` });
+      input.setAttribute("aria-label", `virtual leader ${arm}${j + 1}`);
+      const out = document.createElement("output"); out.textContent = "0°";
+      input.addEventListener("input", () => { out.textContent = `${input.value}°`; });
+      box.append(label, input, out);
+    }
+  }
+  function virtualLeaderBody() {
+    const q = (arm) => [0, 1, 2, 3].map((j) => Number($(`vl-${arm}${j}`).value) / DEG);
+    return { q_left: q("L"), q_right: q("R") };
+  }
+  let vlTimer = null, vlBusy = false;
+  async function sendVirtualLeader(quiet) {
+    if (vlBusy) return;  // one request in flight at a time: never queue up stale poses
+    vlBusy = true;
+    try {
+      const r = await command("virtual leader", "/api/teleop/virtual_leader", virtualLeaderBody(), { quiet });
+      setText($("vleader-status"), `last: ${describe(r.status, r.body)}`);
+      if (quiet && r.status !== 0 && (r.status < 200 || r.status >= 300)) {
+        $("vleader-stream").checked = false; clearInterval(vlTimer); vlTimer = null;
+      }
+    } finally { vlBusy = false; }
+  }
+
+  function setupControls() {
+    $("btn-flexible").addEventListener("click", () => stiffness("flexible"));
+    $("btn-rigid").addEventListener("click", () => stiffness("rigid"));
+    const slider = $("sigma-slider");
+    slider.addEventListener("input", () => setText($("sigma-slider-val"), Number(slider.value).toFixed(2)));
+    $("btn-sigma").addEventListener("click", () => command(`σ ${Number(slider.value).toFixed(2)}`, "/api/vsl/stiffness", { sigma: Number(slider.value) }));
+    $("estop").addEventListener("click", estop);
+    $("btn-teleop-enable").addEventListener("click", () => command("teleop enable", "/api/teleop/enable"));
+    $("btn-teleop-disable").addEventListener("click", () => command("teleop disable", "/api/teleop/disable"));
+    $("btn-mode").addEventListener("click", () => command(`mode ${$("mode-select").value}`, "/api/vehicle/mode", { mode: $("mode-select").value }));
+    $("btn-arm").addEventListener("click", () => { if (confirm("ARM the motors?")) command("arm", "/api/vehicle/arm"); });
+    $("btn-disarm").addEventListener("click", () => { if (confirm("DISARM the motors? In flight this drops the aircraft.")) command("disarm", "/api/vehicle/disarm"); });
+    $("btn-ack-all").addEventListener("click", () => command("ack all", "/api/alarms/ack", { id: "*" }));
+    $("btn-rec-start").addEventListener("click", () => command("record start", "/api/record/start"));
+    $("btn-rec-stop").addEventListener("click", () => command("record stop", "/api/record/stop"));
+    $("btn-marker").addEventListener("click", () => {
+      const text = $("marker-text").value.trim() || "marker";
+      command(`marker "${text}"`, "/api/record/marker", { text });
+      $("marker-text").value = "";
+    });
+    buildVirtualLeader();
+    $("btn-vleader-enable").addEventListener("click", () => command("teleop enable (virtual leader)", "/api/teleop/enable", { source: "virtual" }));
+    $("btn-vleader-send").addEventListener("click", () => sendVirtualLeader(false));
+    $("btn-vleader-zero").addEventListener("click", () => {
+      document.querySelectorAll("#vleader-sliders input").forEach((i) => { i.value = 0; i.dispatchEvent(new Event("input")); });
+    });
+    $("vleader-stream").addEventListener("change", (ev) => {
+      clearInterval(vlTimer); vlTimer = null;
+      if (ev.target.checked) vlTimer = setInterval(() => sendVirtualLeader(true), 100);
+      else setText($("vleader-status"), "not sending");
+    });
+
+    document.addEventListener("keydown", (ev) => {
+      if (ev.ctrlKey || ev.metaKey || ev.altKey) return;
+      const tag = (ev.target && ev.target.tagName) || "";
+      const typing = (tag === "INPUT" && !["range", "checkbox", "button"].includes(ev.target.type)) || tag === "TEXTAREA" || tag === "SELECT";
+      if (!$("token-dialog").classList.contains("hidden")) return;  // typing a token
+      if (ev.key === "Escape" || (ev.key === " " && !typing)) { ev.preventDefault(); if (!ev.repeat) estop(); return; }
+      if (typing || ev.repeat) return;
+      if (ev.key === "f" || ev.key === "F") { ev.preventDefault(); stiffness("flexible"); }
+      else if (ev.key === "r" || ev.key === "R") { ev.preventDefault(); stiffness("rigid"); }
+    });
+    // Space's default on a focused button is a click on keyup: never let it press that button too.
+    document.addEventListener("keyup", (ev) => {
+      const tag = (ev.target && ev.target.tagName) || "";
+      if (ev.key === " " && (tag === "BUTTON" || tag === "SUMMARY")) ev.preventDefault();
+    });
+    // Back from sleep, or the network is back: reconnect now rather than after the backoff.
+    document.addEventListener("visibilitychange", () => { if (!document.hidden && !st.readOnly && !st.authFailed && (!st.ws || performance.now() - st.lastMsgAt > STALE_MS)) connect(true); });
+    window.addEventListener("online", () => { if (!st.readOnly && !st.authFailed) connect(true); });
+    window.addEventListener("pagehide", () => dropSocket());  // no orphaned socket on navigation
+  }
+
+  function start() {
+    buildLinks();
+    setupToken();
+    setupControls();
+    plots.init();
+    setInterval(watchdog, 250);
+    connect(true);
+  }
+
+  return { start, st, metrics, plots, connect, command };
+})();
+
+window.GS = GS;
+document.addEventListener("DOMContentLoaded", GS.start);
