@@ -12,7 +12,7 @@ Sockets are left out on both sides (the kernel's cost is the same for both). Eac
 both, alternately; the figures are medians and percentiles of the rounds, and the ratio of
 our time per message to the baseline's. The machine is shared, so single runs are noisy.
 
-    python bench/bench_mavlink_ingest.py            # ~15 s
+    python bench/bench_mavlink_ingest.py            # ~10 s
     python bench/bench_mavlink_ingest.py --long     # ~60 s
 """
 
@@ -113,6 +113,9 @@ def main() -> None:
         print(f"{name:36s} median {statistics.median(r):9.0f} msg/s   p10 {pct(r, 0.1):9.0f}   p90 {pct(r, 0.9):9.0f}")
     print(f"time per message, ours / baseline: median {statistics.median(ratios):.2f}x "
           f"(p10 {pct(ratios, 0.1):.2f}x, p90 {pct(ratios, 0.9):.2f}x); aim < 2x")
+    # the least disturbed round of each (timeit's rule: noise only ever adds time)
+    print(f"best rounds: baseline {max(base_rates):.0f} msg/s, ours {max(our_rates):.0f} msg/s, "
+          f"ratio {max(base_rates) / max(our_rates):.2f}x")
     print("note: shared 2-core machine, other jobs running: expect +-20% between runs")
 
 

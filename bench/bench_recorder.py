@@ -108,7 +108,7 @@ async def recorder_drain(n: int, tmp: Path) -> None:
         bus.publish("vehicle/attitude", msg)
         if i % 1000 == 0:
             await asyncio.sleep(0)
-    while rec.written < rec.enqueued:  # noqa: ASYNC110 - polling the writer thread's counter
+    while rec.processed < rec.enqueued:  # noqa: ASYNC110 - polling the writer thread's counter
         await asyncio.sleep(0.005)
     rate = n / (time.perf_counter() - t)
     status = await rec.stop()

@@ -6,6 +6,7 @@
 
 Cases, each stepped at dt = 2.5 ms in a plain Python loop on one core:
 - full:   sim.dynamics.FullModel, position hold, rigid link, hit every second, fan gusts on;
+- full@100Hz: the same stepped with dt = 10 ms (one exact sub-step per controller period);
 - paper:  sim.dynamics.PaperModel (the paper's one-axis 4x4 model, exact discretisation);
 - numpy:  a bare x = Phi @ x + Gamma @ u loop on 4x4 numpy arrays (what "just use numpy"
           costs per step).
@@ -32,19 +33,23 @@ from sim.dynamics import FullModel, PaperModel  # noqa: E402
 DT = 0.0025
 
 
-def run_full(sim_s: float) -> float:
+def run_full(sim_s: float, dt: float = DT) -> float:
     m = FullModel(payload_kg=2.0)
     m.sigma = 1.0
     m.set_fan([0.5, 0.2], gust_n=0.3, seed=1)
-    n = int(sim_s / DT)
-    hit_every = int(1.0 / DT)
+    n = int(round(sim_s / dt))
+    hit_every = int(round(1.0 / dt))
     step = m.step
     t0 = time.perf_counter()
     for k in range(n):
         if k % hit_every == 0:
             m.apply_tip_impulse((0.3, -0.2))
-        step(DT)
+        step(dt)
     return time.perf_counter() - t0
+
+
+def run_full_100hz(sim_s: float) -> float:
+    return run_full(sim_s, 0.01)
 
 
 def run_paper(sim_s: float) -> float:
@@ -89,20 +94,24 @@ def main() -> int:
     repeats = a.repeats or (15 if a.long else 7)
     print(f"dt {DT * 1e3:g} ms (400 Hz), {repeats} repeats x {sim_s:g} s simulated per case, "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (noisy if others run)")
-    cases = (("full", run_full), ("paper", run_paper), ("numpy 4x4", run_numpy))
+    cases = (("full", run_full), ("full@100Hz", run_full_100hz), ("paper", run_paper),
+             ("numpy 4x4", run_numpy))
     results: dict[str, list[float]] = {name: [] for name, _ in cases}
     for _ in range(repeats):  # interleaved, so a burst of load from others hits all cases alike
         for name, fn in cases:
             results[name] += measure(fn, sim_s, 1)
-    print(f"{'case':<10} {'median RTF':>11} {'p10':>9} {'p90':>9} {'us/step':>9}")
+    print(f"{'case':<11} {'median RTF':>11} {'p10':>9} {'p90':>9} {'us/step':>9}")
     for name, v in results.items():
         med = statistics.median(v)
-        print(f"{name:<10} {med:>10.0f}x {pct(v, 10):>8.0f}x {pct(v, 90):>8.0f}x {DT / med * 1e6:>9.2f}")
+        dt = 0.01 if name.endswith("100Hz") else DT
+        print(f"{name:<11} {med:>10.0f}x {pct(v, 10):>8.0f}x {pct(v, 90):>8.0f}x {dt / med * 1e6:>9.2f}")
     full = statistics.median(results["full"])
     for name in ("paper", "numpy 4x4"):
         print(f"full / {name}: {full / statistics.median(results[name]):.2f} "
               f"(the full model costs {statistics.median(results[name]) / full:.1f}x a {name} step)")
-    print(f"target >= 1000x real time: {'met' if full >= 1000 else 'NOT met'} ({full:.0f}x)")
+    print(f"target >= 1000x real time at 400 Hz: {'met' if full >= 1000 else 'NOT met'} ({full:.0f}x); "
+          f"stepped at 100 Hz (same accuracy class, docs/model.md): "
+          f"{statistics.median(results['full@100Hz']):.0f}x")
     return 0
 
 

@@ -94,7 +94,8 @@ async def serve_gs(follower: tuple[str, int], keepalive: tuple[str, int], mavlin
 
         gc.freeze()
     tel = gs.teleop  # type: ignore[attr-defined]
-    print(json.dumps({"leader_port": tel.leader_port, "feedback_port": tel.feedback_port}), flush=True)
+    print(json.dumps({"leader_port": tel.leader_port, "feedback_port": tel.feedback_port,
+                      "http_port": gs.http_port}), flush=True)  # type: ignore[attr-defined]
     if os.environ.get("BENCH_LAG"):
         gs.supervisor.start("bench.lag", _lag_monitor)
     while True:
@@ -213,6 +214,55 @@ class LoadGen:
         self.run(to, rate_hz, seconds, drain_s=0.05)
 
 
+def cpu_cost(n: int = 20000, rounds: int = 5) -> None:
+    """In-process cost of one leader datagram: our callback against the minimal relay's."""
+    import gc
+
+    from groundstation import config
+    from groundstation.app import GroundStation
+    from groundstation.messages import TeleopCommand
+
+    async def run() -> tuple[list[float], list[float]]:
+        sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sink.bind(("127.0.0.1", 0))
+        to = f"127.0.0.1:{sink.getsockname()[1]}"
+        cfg = config.load(env={}, overrides={"leader": "127.0.0.1:0", "licas_feedback": "127.0.0.1:0",
+                                             "licas": to, "licas_keepalive": to, "http": "127.0.0.1:0"})
+        gs = GroundStation(cfg, services=["groundstation.teleop"])
+        await gs.start()
+        tel = gs.teleop  # type: ignore[attr-defined]
+        tel.on_feedback_datagram(FEEDBACK.pack(1, *([0.0] * 6), *POSE, *([0.0] * 24)), ("127.0.0.1", 1))
+        pkt = REFERENCE.pack(1, 0.001, 0, 0, 0, 0, 0, 0, *POSE, 1.0)
+        addr = ("127.0.0.1", 5)
+        tel.on_leader_datagram(pkt, addr)
+        await gs.bus.request("cmd/teleop", TeleopCommand("enable"))
+        await asyncio.sleep(0.05)
+        assert tel.state == "tracking", tel.state
+        sub = gs.bus.subscribe("teleop/*")  # one consumer, as the dashboard has
+        out = tel.ref_sock
+        ours, base = [], []
+        for _ in range(rounds):
+            gc.collect()
+            t0 = time.perf_counter()
+            for _ in range(n):
+                out.send(pkt)  # the minimal relay's datagram_received: one send
+            base.append((time.perf_counter() - t0) / n)
+            t0 = time.perf_counter()
+            for _ in range(n):
+                tel.on_leader_datagram(pkt, addr)
+            ours.append((time.perf_counter() - t0) / n)
+            sub.drain()
+        await gs.stop()
+        sink.close()
+        return ours, base
+
+    ours, base = asyncio.run(run())
+    o, b = statistics.median(ours) * 1e6, statistics.median(base) * 1e6
+    print(f"CPU per leader datagram (in process, median of {rounds} x {n}): ours {o:.1f} us "
+          f"(validate, gate, limits, pack, send, then 2 bus publishes), minimal relay's send {b:.1f} us, "
+          f"ratio {o / b:.1f}; socket read and loop wake-up excluded on both sides")
+
+
 def pct(xs: list[float], q: float) -> float:
     if not xs:
         return math.nan
@@ -279,7 +329,7 @@ def main() -> None:
         children.append(gs_p)
         if mav_port is not None:
             children.append(subprocess.Popen([sys.executable, os.path.abspath(__file__), "--serve", "mavlink",
-                                              "--mavlink-port", str(mav_port)]))
+                                              "--mavlink-port", str(mav_port)], text=True))
         gen.feedback_to = ("127.0.0.1", gs["feedback_port"])
         systems = {
             "direct": gen.follower,
@@ -315,6 +365,20 @@ def main() -> None:
                 r99 = f"{p99 / base['p99']:.2f}" if base else "-"
                 print(f"{rate:>6.0f} {name:>14} {p50:>8.0f} {p99:>8.0f} {p999:>9.0f} {mx:>8.0f} "
                       f"{drops:>6} {sent:>7} {r50:>9} {r99:>9}", flush=True)
+        import urllib.request
+
+        with urllib.request.urlopen(f"http://127.0.0.1:{gs['http_port']}/api/state", timeout=5) as resp:
+            snap = json.loads(resp.read())
+        st = snap["teleop_stats"]
+        # the leader pauses between runs (the other systems' turns): one hold per ground station run
+        # is expected; more mean a stall > 100 ms during a run (samples until the re-alignment are
+        # not forwarded: they are the drops above)
+        stalls = st["holds"] - (len(rates) * a.reps + 1)
+        print(f"ground station: forwarded {st['forwarded']}, aligning refs {st['aligning_refs']}, "
+              f"holds within runs {stalls}, "
+              f"rejected {st['leader_rejected']}, send errors {st['send_errors']}; MAVLink link rx "
+              f"{snap['links']['mavlink']['rx']} ({snap['links']['mavlink']['rate_hz']:.0f} Hz)")
+        cpu_cost()
     finally:
         for p in children:
             p.terminate()

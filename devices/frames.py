@@ -211,16 +211,6 @@ UP_AXES: dict[str, tuple[Vec3, Vec3, Vec3]] = {
 }
 
 
-def _up_quat(up_axis: str) -> Quat:
-    try:
-        return quat_from_matrix(UP_AXES[up_axis])
-    except KeyError:
-        raise ValueError(f"up axis {up_axis!r} is not one of {', '.join(sorted(UP_AXES))}") from None
-
-
-_UP_QUATS: dict[str, Quat] = {k: _up_quat(k) for k in UP_AXES}
-
-
 def system_to_enu(p: Sequence[float], q: Sequence[float], up_axis: str = "y") -> tuple[Vec3, Quat]:
     """A pose in a motion-capture system's frame -> ENU position and FLU->ENU orientation.
 
@@ -235,14 +225,19 @@ def system_to_enu(p: Sequence[float], q: Sequence[float], up_axis: str = "y") ->
     m = UP_AXES.get(up_axis)
     if m is None:
         raise ValueError(f"up axis {up_axis!r} is not one of {', '.join(sorted(UP_AXES))}")
-    c = _UP_QUATS[up_axis]
-    qn = quat_normalize(q)
+    w, x, y, z = quat_normalize(q)
     pe = (
         m[0][0] * p[0] + m[0][1] * p[1] + m[0][2] * p[2],
         m[1][0] * p[0] + m[1][1] * p[1] + m[1][2] * p[2],
         m[2][0] * p[0] + m[2][1] * p[1] + m[2][2] * p[2],
     )
-    qe = quat_multiply(quat_multiply(c, qn), quat_conjugate(c))
+    # c q c^-1 keeps w and rotates q's vector part by M: the same as the product, 4x cheaper
+    qe = (
+        w,
+        m[0][0] * x + m[0][1] * y + m[0][2] * z,
+        m[1][0] * x + m[1][1] * y + m[1][2] * z,
+        m[2][0] * x + m[2][1] * y + m[2][2] * z,
+    )
     if qe[0] < 0.0:  # one canonical sign, so golden values compare equal
         qe = (-qe[0], -qe[1], -qe[2], -qe[3])
     return pe, qe

@@ -102,6 +102,8 @@ class MavlinkLink:
         self.mav.robust_parsing = True  # bad CRC / garbage -> BAD_DATA messages, not exceptions
         self.stats = LinkStats()
         self.transport: Transport | None = transport
+        if transport is not None:
+            transport.on_data = self._on_data  # an injected transport now feeds this link
         # UDP carries whole frames per datagram; streams (TCP, serial) may split them anywhere.
         self._datagrams = parse_url(url).kind in ("udpin", "udpout")
 

@@ -36,6 +36,7 @@ class Endpoint:
     port: int = 0
     device: str = ""
     baud: int = 115200
+    broadcast: bool = False  # udpbcast: udpout to a broadcast address
 
 
 def parse_url(url: str) -> Endpoint:
@@ -50,7 +51,7 @@ def parse_url(url: str) -> Endpoint:
         ValueError: naming what is wrong and how a correct one looks.
     """
     u = str(url).strip()
-    for prefix, kind in (("udpin:", "udpin"), ("udpout:", "udpout"), ("udp:", "udpin"),
+    for prefix, kind in (("udpin:", "udpin"), ("udpout:", "udpout"), ("udp:", "udpin"), ("udpbcast:", "udpout"),
                          ("tcpin:", "tcpin"), ("tcp:", "tcp")):
         if u.startswith(prefix):
             host, sep, port = u[len(prefix):].rpartition(":")
@@ -62,7 +63,7 @@ def parse_url(url: str) -> Endpoint:
                 raise ValueError(f"{url!r}: port {port!r} is not a number") from None
             if not 0 <= p <= 65535:
                 raise ValueError(f"{url!r}: port {p} outside 0..65535")
-            return Endpoint(kind, host.strip("[]"), p)
+            return Endpoint(kind, host.strip("[]"), p, broadcast=prefix == "udpbcast:")
     if u.startswith("/dev/") or u.upper().startswith("COM") or u.startswith(SERIAL_URL_SCHEMES):
         device, _, baud = u.partition(",")
         try:
@@ -80,6 +81,7 @@ class Transport:
     """The common face of every transport: `send`, `close`, counters and the bound address."""
 
     url: str = ""
+    on_data: DataCallback
 
     def __init__(self) -> None:
         self.tx_bytes = 0
@@ -128,12 +130,13 @@ class UdpTransport(Transport):
     """
 
     def __init__(self, on_data: DataCallback, listen: bool, host: str, port: int,
-                 reply: str = "last") -> None:
+                 reply: str = "last", broadcast: bool = False) -> None:
         super().__init__()
         self.on_data = on_data
         self.listen = listen
         self.host, self.port = host, port
         self.reply = reply
+        self.broadcast = broadcast
         self.peers: dict[Any, None] = {}  # insertion-ordered set of senders (udpin)
         self.last_peer: Any = None if listen else (host, port)
         self._tr: asyncio.DatagramTransport | None = None
@@ -147,7 +150,7 @@ class UdpTransport(Transport):
             family = socket.AF_INET6 if ":" in self.host else socket.AF_INET
             tr, _ = await loop.create_datagram_endpoint(
                 lambda: _UdpProtocol(self), local_addr=("::" if family == socket.AF_INET6 else "0.0.0.0", 0),
-                family=family)
+                family=family, allow_broadcast=self.broadcast or None)
             self.connected = True
         self._tr = tr  # type: ignore[assignment]
 
@@ -380,7 +383,7 @@ async def open_transport(url: str, on_data: DataCallback, reply: str = "last") -
     ep = parse_url(url)
     t: Transport
     if ep.kind in ("udpin", "udpout"):
-        t = UdpTransport(on_data, ep.kind == "udpin", ep.host, ep.port, reply=reply)
+        t = UdpTransport(on_data, ep.kind == "udpin", ep.host, ep.port, reply=reply, broadcast=ep.broadcast)
     elif ep.kind == "tcp":
         t = TcpClientTransport(on_data, ep.host, ep.port)
     elif ep.kind == "tcpin":

@@ -163,9 +163,12 @@ class MocapBridge:
                         rb = rbs.get(name)
                         if rb is None:
                             continue
-                        pos, rot = rb.position, rb.rotation
-                        frame[name] = ((float(pos[0]), float(pos[1]), float(pos[2])),
-                                       (float(rot.w), float(rot.x), float(rot.y), float(rot.z)))
+                        try:
+                            pos, rot = rb.position, rb.rotation
+                            frame[name] = ((float(pos[0]), float(pos[1]), float(pos[2])),
+                                           (float(rot.w), float(rot.x), float(rot.y), float(rot.z)))
+                        except (AttributeError, IndexError, TypeError, ValueError):
+                            continue  # a malformed body is a body not seen, not a broken system
                     if not self._post(self._on_frame, t, frame):
                         return
             except Exception as exc:  # the library raises RuntimeError for every failure
@@ -291,11 +294,20 @@ class MocapBridge:
                     self.connected.set()
                     backoff = 0.5
                     log.info("mocap bridge: MQTT connected to %s", self.mqtt_url)
+                    me = asyncio.current_task()
                     while True:
                         topic, payload, qos, retain = await self._out.get()
                         await client.publish(topic, payload, qos, retain)
                         self.stats.published += 1
+                        if me is not None and me.cancelling():
+                            # Python 3.11's wait_for (inside aiomqtt's publish) can swallow a
+                            # cancellation that races with the publish's completion
+                            raise asyncio.CancelledError()
             except aiomqtt.MqttError as exc:
+                task = asyncio.current_task()
+                if task is not None and task.cancelling():
+                    # aiomqtt turns a cancellation inside `async with` into MqttError: stop
+                    raise asyncio.CancelledError() from exc
                 self.stats.last_error = f"MQTT: {exc}"
                 log.warning("mocap bridge: MQTT %s: %s (retrying in %.1f s)", self.mqtt_url, exc, backoff)
             finally:
@@ -328,16 +340,18 @@ class MocapBridge:
         fatal = asyncio.create_task(self._fatal_event.wait(), name="mocap-bridge.fatal")
         try:
             await asyncio.wait([*tasks, fatal], return_when=asyncio.FIRST_COMPLETED)
-            for t in tasks:
-                if t.done() and t.exception() is not None:
-                    raise t.exception()  # type: ignore[misc]
+            for task in tasks:
+                exc = task.exception() if task.done() else None
+                if exc is not None:
+                    raise exc
             if self.fatal is not None:
                 raise RuntimeError(self.fatal)
         finally:
             self._stop.set()
-            for t in (*tasks, fatal):
-                t.cancel()
-            await asyncio.gather(*tasks, fatal, return_exceptions=True)
+            fatal.cancel()
+            for task in tasks:
+                task.cancel()
+            await asyncio.wait([*tasks, fatal], timeout=2.0)  # bounded: see _mqtt
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(self._goodbye(), 2.0)
             self.stats.per_body = self.body_stats()

@@ -44,18 +44,22 @@ async def _cancel_all(tasks: list[asyncio.Task[Any]]) -> None:
             if not t.done():
                 t.cancel()
         await asyncio.wait(tasks, timeout=0.1)
+    for t in tasks:
+        if not t.cancelled():
+            t.exception()  # mark it retrieved: the caller decides what to report
 
 
 async def run_together(*coros: Any) -> None:
     """Run coroutines as tasks until one ends (its exception re-raised) or we are cancelled."""
     tasks = [asyncio.get_running_loop().create_task(c) for c in coros]
     try:
-        done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
-        for t in done:
-            if not t.cancelled() and t.exception() is not None:
-                raise t.exception()  # type: ignore[misc]
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
     finally:
         await _cancel_all(tasks)
+    # every task's outcome is read (no "exception never retrieved"); the first error is raised
+    errors = [t.exception() for t in tasks if not t.cancelled() and t.exception() is not None]
+    if errors:
+        raise errors[0]  # type: ignore[misc]
 
 
 class CommandError(ValueError):

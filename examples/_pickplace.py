@@ -37,7 +37,8 @@ async def stiffness(gs: Any, strategy: str, want: str) -> None:
 
 
 async def fly(gs: Any, strategy: str, sampler: Sampler, box_kg: float = BOX_KG,
-              grasp: Any = None, release: Any = None) -> dict[str, Any]:
+              grasp: Any = None, release: Any = None, home: Any = None,
+              tolerance_m: float = 0.15) -> dict[str, Any]:
     """One pick-and-place; the figures of its pickup, transit and release windows.
 
     Args:
@@ -46,9 +47,12 @@ async def fly(gs: Any, strategy: str, sampler: Sampler, box_kg: float = BOX_KG,
         sampler: where the windows are filed (labels `<strategy>/<window>`).
         box_kg: the parcel's mass.
         grasp / release: optional coroutines run at the pick-up / release (LiCAS arms).
+        home: the pick-up point A (x, y), default where the UAV is now.
+        tolerance_m: of the position waits at the work height.
     """
-    s = await gs.state()
-    ax, ay = s["vehicle"]["position"][0], s["vehicle"]["position"][1]
+    if home is None:
+        home = (await gs.state())["vehicle"]["position"]
+    ax, ay = float(home[0]), float(home[1])
     bx, by = ax + RELEASE_DX_M, ay
     if strategy == "scheduler":
         await gs.scheduler.set_targets([
@@ -62,10 +66,10 @@ async def fly(gs: Any, strategy: str, sampler: Sampler, box_kg: float = BOX_KG,
     await gs.vehicle.set_mode("GUIDED")
     t0 = time.monotonic()
     await gs.phase(f"{strategy}: approach pick-up")
-    await gs.vehicle.goto(ax, ay, CRUISE_Z_M, tolerance=0.15, timeout=30)
+    await gs.vehicle.goto(ax, ay, CRUISE_Z_M, tolerance=0.2, timeout=45)
     await stiffness(gs, strategy, "rigid")
     await gs.phase(f"{strategy}: descend and insert")
-    await gs.vehicle.goto(ax, ay, WORK_Z_M, tolerance=0.1, timeout=30)
+    await gs.vehicle.goto(ax, ay, WORK_Z_M, tolerance=tolerance_m, timeout=45)
     sampler.label = f"{strategy}/pickup"
     # Aligning the tip with the box, the paper's critical step: the tip touches the box's edge.
     for push in ([0.4, 0.2, 0.0], [-0.3, 0.3, 0.0]):
@@ -76,22 +80,22 @@ async def fly(gs: Any, strategy: str, sampler: Sampler, box_kg: float = BOX_KG,
     await gs.sim.parcel_attach(box_kg)
     sampler.label = None
     await gs.phase(f"{strategy}: lift")
-    await gs.vehicle.goto(ax, ay, CRUISE_Z_M, tolerance=0.15, timeout=30)
+    await gs.vehicle.goto(ax, ay, CRUISE_Z_M, tolerance=0.2, timeout=45)
     await stiffness(gs, strategy, "flexible")
     await gs.phase(f"{strategy}: transit")
     sampler.label = f"{strategy}/transit"
-    await gs.vehicle.goto(bx, by, CRUISE_Z_M, tolerance=0.15, timeout=40)
+    await gs.vehicle.goto(bx, by, CRUISE_Z_M, tolerance=0.2, timeout=60)
     sampler.label = None
     await stiffness(gs, strategy, "rigid")
     await gs.phase(f"{strategy}: descend and release")
-    await gs.vehicle.goto(bx, by, WORK_Z_M, tolerance=0.1, timeout=30)
+    await gs.vehicle.goto(bx, by, WORK_Z_M, tolerance=tolerance_m, timeout=45)
     sampler.label = f"{strategy}/release"
     await gs.sleep(3.0)
     if release is not None:
         await release()
     await gs.sim.parcel_release()
     sampler.label = None
-    await gs.vehicle.goto(bx, by, CRUISE_Z_M, tolerance=0.15, timeout=30)
+    await gs.vehicle.goto(bx, by, CRUISE_Z_M, tolerance=0.2, timeout=45)
     task_s = time.monotonic() - t0
     await gs.phase(f"{strategy}: back to the start")
     await stiffness(gs, strategy, "flexible")

@@ -47,4 +47,6 @@ async def main(gs):  # type: ignore[no-untyped-def]
     return {"experiment": "fans at the tip", "log": log, "results": rows,
             "paper_result_reproduced": {
                 "UAV attitude deviation larger when rigid":
-                    r.get("uav_tilt_rms_deg", 0) > f.get("uav_tilt_rms_deg", 0)}}
+                    r.get("uav_tilt_rms_deg", 0) > f.get("uav_tilt_rms_deg", 0),
+                "UAV position deviation larger when rigid":
+                    r.get("uav_pos_dev_max_m", 0) > f.get("uav_pos_dev_max_m", 0)}}

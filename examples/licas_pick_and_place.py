@@ -17,6 +17,8 @@ import contextlib
 from _metrics import Sampler, hover_ready, start_recording, stop_recording, table
 from _pickplace import fly
 
+from groundstation.client import Refused
+
 # q1..q4 per arm, rad; inside LiCAS A1's limits on both (mirrored) arms.
 REST = ([0.0, 0.2, 0.0, 0.6], [0.0, 0.2, 0.0, 0.6])
 OPEN = ([0.4, 0.3, 0.2, 1.1], [0.4, 0.3, 0.2, 1.1])
@@ -35,7 +37,10 @@ class ScriptedLeader:
             self.pose = tuple(
                 [a + max(-step, min(step, b - a)) for a, b in zip(cur, tgt, strict=True)]
                 for cur, tgt in zip(self.pose, self.target, strict=True))
-            await self.gs.teleop.leader(*self.pose)
+            try:
+                await self.gs.teleop.leader(*self.pose)
+            except Refused:
+                pass  # not enabled yet, or held by a gate: keep streaming like a real leader
             await asyncio.sleep(0.05)
 
     async def go(self, pose, settle_s: float = 1.8) -> None:  # type: ignore[no-untyped-def]
@@ -47,7 +52,7 @@ async def main(gs):  # type: ignore[no-untyped-def]
     await gs.phase("setup: LiCAS (2 kg) at the tip")
     await gs.sim.payload(2.0)
     log = await start_recording(gs, "licas_pick_and_place")
-    await hover_ready(gs)
+    home = await hover_ready(gs)
     leader = ScriptedLeader(gs)
     task = asyncio.get_running_loop().create_task(leader.run())
     try:
@@ -68,7 +73,8 @@ async def main(gs):  # type: ignore[no-untyped-def]
         async with Sampler(gs) as sampler:
             for strategy in ("flexible", "combined"):
                 await leader.go(REST, 0.5)
-                rows[strategy] = await fly(gs, strategy, sampler, box_kg=0.6, grasp=grasp, release=release)
+                rows[strategy] = await fly(gs, strategy, sampler, box_kg=0.6, grasp=grasp, release=release,
+                                           home=home, tolerance_m=0.25)
         await leader.go(REST)
         await gs.teleop.disable()
     finally:

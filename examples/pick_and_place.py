@@ -18,9 +18,9 @@ async def main(gs):  # type: ignore[no-untyped-def]
     await gs.phase("setup: VSL alone, scheduler on")
     await gs.sim.payload(0.0)
     log = await start_recording(gs, "pick_and_place")
-    await hover_ready(gs)
+    home = await hover_ready(gs)
     async with Sampler(gs) as sampler:
-        row = await fly(gs, "scheduler", sampler)
+        row = await fly(gs, "scheduler", sampler, home=home)
     await stop_recording(gs)
     await gs.sim.payload(2.0)
     print(table({"scheduler": row}, ["tip_alpha_rms_pickup_deg", "uav_tilt_rms_transit_deg",

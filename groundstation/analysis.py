@@ -12,7 +12,8 @@ Definitions (docs/recording.md has the long form):
 - **Swing**: the dominant alpha axis, mean removed; frequency and damping ratio from a damped
   sinusoid fitted to each impact-free stretch (seeded by zero crossings and log decrement).
 - **Disturbances**: spikes of the tip's angular acceleration |d2 alpha/dt2| (or of the
-  load-cell rate) above `k` robust standard deviations; the UAV's response is the peak of the
+  load-cell rate) above `k` robust standard deviations, kept if the tip then moves by at least
+  `min_alpha_response_rad` (where the tip is tracked); the UAV's response is the peak of the
   roll/pitch deviation from its pre-impact mean within the next `window_s`, and its settling time
   (after which it stays within max(20 % of the peak, 3 noise sigmas)).
 """
@@ -26,6 +27,7 @@ from typing import Any
 import numpy as np
 
 Array = np.ndarray
+MIN_SWING_PTP_RAD = 0.005  # below this (0.3 deg) an alpha trace is sensor noise, not a swing
 
 
 @dataclass
@@ -73,6 +75,8 @@ class Settings:
         impact_min_rad_s2: and at least this tip angular acceleration.
         refractory_s: detections closer than this are one disturbance.
         window_s: the UAV response to a disturbance is looked for this long after it.
+        min_alpha_response_rad: a tip-motion detection that moves the tip less than this is
+            sensor noise (motion-capture jitter differentiated twice), not an impact.
     """
 
     rigid_threshold: float = 0.5
@@ -83,6 +87,7 @@ class Settings:
     refractory_s: float = 1.0
     window_s: float = 5.0
     min_window_s: float = 1.0
+    min_alpha_response_rad: float = 0.01
 
 
 def _f(x: Any) -> float | None:
@@ -176,6 +181,16 @@ def _uniform(t: Array, x: Array, dt: float | None = None) -> tuple[Array, Array]
     return tu, np.column_stack([np.interp(tu, t, x[:, j]) for j in range(x.shape[1])])
 
 
+def _near_gap(t: Array, grid: Array, max_dt: float) -> Array:
+    """For each grid time, whether it lies in or next to an interval of `t` longer than max_dt."""
+    gaps = np.diff(t) > max_dt
+    if not len(gaps):
+        return np.zeros(len(grid), bool)
+    i = np.clip(np.searchsorted(t, grid) - 1, 0, len(gaps) - 1)
+    last = len(gaps) - 1
+    return gaps[i] | gaps[np.clip(i - 1, 0, last)] | gaps[np.clip(i + 1, 0, last)]
+
+
 def _robust_std(x: Array) -> float:
     med = np.median(x)
     return float(1.4826 * np.median(np.abs(x - med)))
@@ -190,7 +205,7 @@ def damped_fit(t: Array, x: Array) -> tuple[float | None, float | None]:
     if len(t) < 10:
         return None, None
     x = x - np.median(x[len(x) // 2:])
-    if np.ptp(x) < 1e-3:
+    if np.ptp(x) < MIN_SWING_PTP_RAD:
         return None, None
     sign = np.signbit(x)
     cross = np.flatnonzero(sign[1:] != sign[:-1])
@@ -198,6 +213,8 @@ def damped_fit(t: Array, x: Array) -> tuple[float | None, float | None]:
         return None, None
     tc = t[cross]
     half = np.diff(tc)
+    if float(np.std(half)) > 0.3 * float(np.median(half)):
+        return None, None  # irregular crossings: noise, not a swing
     freq = 1.0 / (2.0 * float(np.median(half)))
     peaks = np.array([np.max(np.abs(x[a:b + 1])) for a, b in zip(cross[:-1], cross[1:], strict=False)])
     peaks = peaks[peaks > 0]
@@ -243,15 +260,19 @@ def disturbances(f: Flight, segs: list[dict[str, Any]], trans: list[dict[str, An
         dt = float(tu[1] - tu[0])
         acc = np.gradient(np.gradient(au, dt, axis=0), dt, axis=0)
         mag = np.linalg.norm(acc, axis=1)
+        # a gap in the samples (a stalled link) makes a kink in the resampled trace, no impact
+        mag[_near_gap(f.tip_t, tu, 3 * dt)] = 0.0
         thr = max(s.impact_k * _robust_std(mag), s.impact_min_rad_s2)
         for i in np.flatnonzero(mag > thr):
             found.append((float(tu[i]), "alpha", float(mag[i])))
     if len(f.sigma_t) > 10 and np.any(np.isfinite(f.load_n)):
         tl, lu = _uniform(f.sigma_t, np.nan_to_num(f.load_n))
-        rate = np.abs(np.gradient(lu, float(tl[1] - tl[0])))
+        dtl = float(tl[1] - tl[0])
+        rate = np.abs(np.gradient(lu, dtl))
         moving = np.zeros(len(tl), bool)
-        for tr in trans:  # the motor's own effort during a transition is no impact
-            moving |= _window(tl, tr["t_start"], (tr["t_end"] or tr["t_start"] + 10.0) + 0.5)
+        for tr in trans:  # the motor's own effort, until well after 95 %, is no impact
+            moving |= _window(tl, tr["t_start"], (tr["t_end"] or tr["t_start"] + 10.0) + 3.0)
+        moving |= _near_gap(f.sigma_t, tl, 3 * dtl)
         thr = max(s.load_k * _robust_std(rate[~moving]) if np.any(~moving) else 0.0, s.load_min_n_s)
         for i in np.flatnonzero((rate > thr) & ~moving):
             found.append((float(tl[i]), "load", float(rate[i])))
@@ -276,7 +297,10 @@ def disturbances(f: Flight, segs: list[dict[str, Any]], trans: list[dict[str, An
             if seg["t_start"] <= t < seg["t_end"]:
                 ev["mode"] = seg["mode"] if t >= seg["t_settled"] else "transition"
         ev.update(_attitude_response(f, t, min(t + s.window_s, nxt - 0.05)))
-    return events
+    # an impact moves the tip: where the tip is tracked, that is the final test
+    has_tip = len(f.tip_t) > 10
+    return [e for e in events if (e["alpha_peak_rad"] is not None and e["alpha_peak_rad"] >= s.min_alpha_response_rad)
+            or (not has_tip and "load" in e["sources"])]
 
 
 def _attitude_response(f: Flight, t: float, t_stop: float) -> dict[str, Any]:

@@ -97,17 +97,18 @@ def is_loopback(host: str) -> bool:
 
 
 def check_mavlink_url(url: str, name: str) -> None:
-    """Accept pymavlink connection strings: udpin:, udpout:, udp:, udpbcast:, tcp:, tcpin:, serial."""
+    """Accept pymavlink connection strings: udpin:, udpout:, udp:, udpbcast:, tcp:, tcpin:, serial/pyserial URLs."""
     u = str(url)
     for prefix in ("udpin:", "udpout:", "udp:", "udpbcast:", "tcp:", "tcpin:"):
         if u.startswith(prefix):
             split_hostport(u[len(prefix):], name)
             return
-    if u.startswith("/dev/") or u.startswith("COM") or u.endswith((".tlog", ".raw")):
-        return
+    if u.startswith(("/dev/", "COM", "socket://", "rfc2217://", "loop://", "spy://")):
+        return  # a serial device or a pyserial URL, with an optional ",BAUD"
     raise ConfigError(
         f"{name}: {u!r} is not a MAVLink connection string; use udpin:0.0.0.0:14550, "
-        "udpout:HOST:PORT, tcp:HOST:PORT or a serial device like /dev/ttyUSB0,57600"
+        "udpout:HOST:PORT, tcp:HOST:PORT or a serial device like /dev/ttyUSB0,57600 "
+        "(a .tlog file is a log, not a link)"
     )
 
 
@@ -252,11 +253,11 @@ def _read_token(cfg: Config, env: dict[str, str]) -> str | None:
     if cfg.token_file:
         p = Path(cfg.token_file)
         try:
-            token = p.read_text(encoding="utf-8").strip()
+            file_token = p.read_text(encoding="utf-8").strip()
         except OSError as exc:
             raise ConfigError(f"token_file: cannot read {str(p)!r}: {exc.strerror}") from None
-        if len(token) < 16:
+        if len(file_token) < 16:
             raise ConfigError(f"token_file: the token in {str(p)!r} is shorter than 16 characters")
-        return token
+        return file_token
     token = env.get("GROUNDSTATION_TOKEN")
     return token.strip() if token else None

@@ -135,10 +135,13 @@ class MocapService:
         if not (math.isfinite(t) and all(math.isfinite(v) for v in p)):
             self._reject("not finite")
             return
-        if t <= body.t:  # a duplicate or a late QoS-0 packet: never step back in time
+        now = time.monotonic()
+        fresh = body.seen is not None and now - body.seen <= self.s.body_timeout_s
+        # a duplicate or a late QoS-0 packet: never step back in time; but after a dropout a
+        # restarted source whose clock went back is taken as it is, not shut out for good
+        if t <= body.t and fresh:
             self._reject("out of order")
             return
-        now = time.monotonic()
         body.t, body.seen, body.p, body.q = t, now, p, q
         body.rx += 1
         self.monitor.rx(now)

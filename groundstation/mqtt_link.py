@@ -164,6 +164,9 @@ class MqttLink:
                     await c.subscribe([(self.t_state, 0), (self.t_status, 1), (self.t_mocap, 0)])
                     self.mon_mqtt.set_down(None)
                     self.mon_mqtt.rx()
+                    # the node's retained status arrives again; until then its freshness decides
+                    self.node_online = None
+                    self.mon_vsl.set_down(None)
                     log.info("MQTT connected to %s", self.url)
                     try:
                         await c.publish(f"{self.t_gs}/status", b"online", qos=1, retain=True)
@@ -260,7 +263,9 @@ class MqttLink:
         every_s = max(1, round(self.settings.mirror_hz))  # ticks between the 1 Hz topics
         tick = 0
         last_alarms = ""
-        while True:
+        # the stopping flag, not only the cancellation: Python 3.11's wait_for (inside
+        # aiomqtt's publish) can swallow a cancellation
+        while not self.gs.stopping.is_set():
             await asyncio.sleep(period)
             client = self.client
             if client is None:

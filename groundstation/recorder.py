@@ -15,9 +15,10 @@ Channels (see docs/recording.md):
   `/pose/uav`, `/pose/tip` (`foxglove.PoseInFrame` in frame `world`) and `/log`
   (`foxglove.Log` from STATUSTEXT, alarms and markers).
 
-The writer thread yields the GIL every few messages, so the relay on the event loop waits at most
-a fraction of a millisecond for it (FIELD-NOTES: a busy thread otherwise holds it for the whole
-5 ms switch interval).
+The writer thread wakes on a timer (every 20 ms) rather than per message, and sleeps briefly
+every few messages, so the relay on the event loop runs uncontended between batches and waits
+little for the GIL during one (FIELD-NOTES: a busy thread otherwise holds it for the whole 5 ms
+switch interval). `bench/bench_recorder.py` measures what is left.
 """
 
 from __future__ import annotations
@@ -149,6 +150,8 @@ def _finite3(v: Any) -> bool:
 # ------------------------------------------------------------------ the file format
 
 _FIELDS: dict[type, tuple[tuple[str, ...], Callable[[Any], Any]]] = {}
+# one encoder, built once: `json.dumps(..., separators=...)` builds a new one on every call
+_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False, check_circular=False).encode
 
 
 def _encode(msg: Any) -> bytes:
@@ -165,10 +168,9 @@ def _encode(msg: Any) -> bytes:
         _FIELDS[cls] = spec
     names, getter = spec
     try:
-        return json.dumps(dict(zip(names, getter(msg), strict=True)), separators=(",", ":"),
-                          allow_nan=False).encode()
+        return _JSON(dict(zip(names, getter(msg), strict=True))).encode()
     except (TypeError, ValueError):
-        return json.dumps(m.to_dict(msg), separators=(",", ":"), allow_nan=False).encode()
+        return _JSON(m.to_dict(msg)).encode()
 
 
 
@@ -232,8 +234,10 @@ class LogWriter:
 
     # -------------------------------------------------------------- writing
 
-    def write(self, topic: str, msg: Any, log_ns: int) -> None:
+    def write(self, topic: str, msg: Any, log_ns: int) -> bool:
         """Write one bus message (a `messages` dataclass) recorded at `log_ns` (Unix ns).
+
+        Returns False (and counts it in `skipped`) for a value that cannot be encoded.
 
         Args:
             topic: the bus topic, which becomes the MCAP channel's topic.
@@ -246,14 +250,18 @@ class LogWriter:
             cid = self._channels.get((topic, name))
             if cid is None:
                 cid = self._channel_id(topic, name, m.json_schema(cls))
-            data = _encode(msg)
+            try:
+                data = _encode(msg)
+            except (TypeError, ValueError):  # a field JSON cannot hold (a numpy array, ...)
+                self.skipped += 1
+                return False
             t = getattr(msg, "t", None)
         else:
             try:
-                data = json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
+                data = _JSON(msg).encode()
             except (TypeError, ValueError):
                 self.skipped += 1
-                return
+                return False
             cid = self._channel_id(topic, "", None)
             t = None
         pub_ns = int(t * 1e9) if isinstance(t, float) and math.isfinite(t) and t > 0 else log_ns
@@ -264,13 +272,14 @@ class LogWriter:
         self.last_ns = log_ns
         if self._foxglove:
             self._derive(topic, msg, log_ns)
+        return True
 
     def _fox(self, topic: str, value: dict[str, Any], log_ns: int) -> None:
         name = _FOX_TOPIC_SCHEMA[topic]
         cid = self._channels.get((topic, name))
         if cid is None:
             cid = self._channel_id(topic, name, FOXGLOVE_SCHEMAS[name])
-        self._w.add_message(cid, log_ns, json.dumps(value, separators=(",", ":")).encode(), log_ns)
+        self._w.add_message(cid, log_ns, _JSON(value).encode(), log_ns)
 
     def _pose(self, child: str, p: Any, q: tuple[float, float, float, float], log_ns: int) -> None:
         pos = {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
@@ -348,8 +357,9 @@ class _WriterThread(threading.Thread):
     # Every YIELD_EVERY messages the thread sleeps YIELD_S: a real sleep, because a
     # `time.sleep(0)` lets this thread take the GIL straight back before the event loop's
     # thread has woken up, which then waits the whole 5 ms switch interval.
-    YIELD_EVERY = 8
-    YIELD_S = 0.0002
+    YIELD_EVERY = 4
+    YIELD_S = 0.0001
+    BATCH_S = 0.02  # how often the thread wakes to drain the queue
 
     def __init__(self, rec: Recorder, first_path: Path) -> None:
         # not a daemon: at exit the interpreter waits for the file's summary to be written
@@ -374,6 +384,7 @@ class _WriterThread(threading.Thread):
         assert self.writer is not None
         self.writer.close()
         self.rec.bytes_closed += self.writer.path.stat().st_size
+        self.rec.skipped += self.writer.skipped
         self._open(self.rec._next_path(self.writer.path))
         # each part stands alone: it starts with the last value of every topic
         now = time.time_ns()
@@ -396,22 +407,37 @@ class _WriterThread(threading.Thread):
         last_flush = time.monotonic()
         n = 0
         try:
-            while True:
-                timeout = max(0.0, last_flush + s.flush_s - time.monotonic())
-                try:
-                    item = q.get(timeout=timeout)
-                except queue.Empty:
-                    item = None
-                if item is _STOP:
-                    break
-                if item is not None:
+            stop = False
+            while not stop:
+                # wake on a timer, not per message: a thread woken by every publish grabs the
+                # GIL whenever the loop's thread makes a syscall (the relay's sendto), and the
+                # loop then waits for it; in batches the loop runs uncontended in between
+                time.sleep(self.BATCH_S)
+                while True:
+                    try:
+                        item = q.get_nowait()
+                    except queue.Empty:
+                        break
+                    if item is _STOP:
+                        stop = True
+                        break
                     log_ns, topic, msg = item
-                    self.writer.write(topic, msg, log_ns)
-                    rec.written += 1
-                    self.latest[topic] = (log_ns, msg)
+                    try:
+                        if self.writer.write(topic, msg, log_ns):
+                            rec.written += 1
+                            self.latest[topic] = (log_ns, msg)
+                    except OSError:
+                        raise
+                    except Exception as exc:  # one odd message must not end the recording
+                        rec.skipped += 1
+                        if rec.skipped == 1:
+                            log.warning("recorder: cannot encode %s (%s); skipped", topic, exc)
+                    rec.processed += 1
                     n += 1
                     if n % self.YIELD_EVERY == 0:
                         time.sleep(self.YIELD_S)  # let the event loop thread take the GIL
+                    if n % 256 == 0 and time.monotonic() - last_flush >= s.flush_s:
+                        break  # a long backlog must not hold back the flush
                 now = time.monotonic()
                 if now - last_flush >= s.flush_s:
                     self.writer.flush()
@@ -427,8 +453,10 @@ class _WriterThread(threading.Thread):
             log.exception("recorder: writing %s failed", rec.file)
         finally:
             try:
-                self.writer.close()
-                rec.bytes_closed += self.writer.path.stat().st_size
+                if not self.writer.closed:
+                    self.writer.close()
+                    rec.bytes_closed += self.writer.path.stat().st_size
+                    rec.skipped += self.writer.skipped
             except Exception as exc:
                 rec.error = rec.error or f"closing {rec.file}: {type(exc).__name__}: {exc}"
             rec.bytes_current = 0
@@ -463,8 +491,10 @@ class Recorder:
         self.file: str | None = None
         self.files: list[str] = []
         self.enqueued = 0
+        self.processed = 0  # taken off the queue (written or skipped)
         self.written = 0
         self.dropped = 0
+        self.skipped = 0
         self.bytes_closed = 0
         self.bytes_current = 0
         self.error: str | None = None
@@ -479,7 +509,7 @@ class Recorder:
 
     def _on_publish(self, topic: str, msg: Any) -> None:
         # the only recorder code on the publish path: a clock read and a queue append
-        if self.enqueued - self.written >= self.settings.max_queue:
+        if self.enqueued - self.processed >= self.settings.max_queue:
             self.dropped += 1
             return
         self._queue.put((time.time_ns(), topic, msg))
@@ -488,7 +518,7 @@ class Recorder:
     # -------------------------------------------------------------- paths
 
     def _resolve(self, path: str | None) -> Path:
-        target = Path(path or self.settings.directory).expanduser()
+        target = Path(path or self.settings.directory).expanduser().absolute()
         if target.suffix.lower() == ".mcap":
             target.parent.mkdir(parents=True, exist_ok=True)
             return _unused(target)
@@ -522,7 +552,7 @@ class Recorder:
             except OSError as exc:
                 raise RecordError(f"record: cannot create {path!r}: {exc.strerror}") from None
             self._queue = queue.SimpleQueue()
-            self.enqueued = self.written = self.dropped = 0
+            self.enqueued = self.processed = self.written = self.dropped = self.skipped = 0
             self.bytes_closed = self.bytes_current = 0
             self.files = []
             self.error = None
@@ -578,8 +608,10 @@ class Recorder:
             "files": list(self.files),
             "bytes": self.bytes_closed + self.bytes_current,
             "messages": self.written,
-            "queued": max(0, self.enqueued - self.written) if thread else 0,
+            "queued": max(0, self.enqueued - self.processed) if thread else 0,
             "dropped": self.dropped,
+            "skipped": self.skipped + (thread.writer.skipped if self.recording and thread and thread.writer
+                                       else 0),
             "started_t": self.started_t,
             "duration_s": (end - self.started_t) if self.started_t and end else 0.0,
             "error": self.error,

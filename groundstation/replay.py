@@ -1,6 +1,6 @@
 """Replay of a recorded log into a ground station with no aircraft: pause, seek and speed.
 
-The replayer publishes every recorded bus message (decoded with `messages.from_dict`) at its
+The replayer publishes every recorded bus message (decoded like `messages.from_dict`) at its
 recorded timing, scaled by `speed`, so the dashboard, the 3D view and `/api/state` show the
 flight as it happened; link states come from the recorded `link/*` and alarms from the
 recorded `alarm` topic (mirrored into `gs.alarms`). Seeking first publishes the last value of
@@ -17,7 +17,9 @@ import bisect
 import dataclasses
 import json
 import logging
+import math
 import time
+import typing
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -64,11 +66,12 @@ class LoadedLog:
     Args:
         path: the `.mcap` file.
         progress: called with (bytes read, file size).
+        salvage: read a file cut inside a record up to the cut.
     """
 
-    def __init__(self, path: str, progress: ProgressFn | None = None) -> None:
+    def __init__(self, path: str, progress: ProgressFn | None = None, salvage: bool = False) -> None:
         self.path = path
-        reader = LogReader(path, strict=False, progress=progress)
+        reader = LogReader(path, strict=False, progress=progress, salvage=salvage)
         self.times: list[int] = []
         self.topics: list[str] = []
         self.data: list[bytes] = []
@@ -105,7 +108,7 @@ class LoadedLog:
         return (self.times[-1] - self.times[0]) / 1e9
 
     def decode(self, i: int) -> Any:
-        return m.from_dict(self.classes[self.topics[i]], json.loads(self.data[i]))
+        return from_dict(self.classes[self.topics[i]], json.loads(self.data[i]))
 
     def index_at(self, t_ns: int) -> int:
         """The first message at or after `t_ns`."""
@@ -119,6 +122,39 @@ class LoadedLog:
             if k:
                 out.append(idx[k - 1])
         return sorted(out)
+
+
+_HINTS: dict[type, list[tuple[str, Any]]] = {}
+
+
+def from_dict(cls: type, data: dict[str, Any]) -> Any:
+    """`messages.from_dict` with each class's type hints computed once.
+
+    `typing.get_type_hints` costs tens of microseconds a call (far more on a busy machine), which
+    `messages.from_dict` pays per message; a replay decodes thousands a second.
+
+    Args:
+        cls: the message class.
+        data: `messages.to_dict` output (lists back to tuples, hex back to bytes, null floats NaN).
+    """
+    fields = _HINTS.get(cls)
+    if fields is None:
+        hints = typing.get_type_hints(cls)
+        fields = [(f.name, hints[f.name]) for f in dataclasses.fields(cls)]
+        _HINTS[cls] = fields
+    kwargs: dict[str, Any] = {}
+    for name, tp in fields:
+        if name not in data:
+            continue
+        v = data[name]
+        if tp is bytes and isinstance(v, str):
+            v = bytes.fromhex(v)
+        elif isinstance(v, list):
+            v = m._tupleize(v)
+        elif v is None and tp is float:
+            v = math.nan
+        kwargs[name] = v
+    return cls(**kwargs)
 
 
 def _class_of(topic: str, schema: str) -> type | None:

@@ -1,10 +1,10 @@
 """Reading recorded logs (tolerant to a crash), and the flight report: figures, HTML, metrics.
 
 `LogReader` reads an MCAP file record by record with the `mcap` package's record parsers,
-validating each chunk's CRC. A file whose recording was killed has no summary or footer and
-may end in a partial record: the reader yields everything before that point and says where it
-stopped (`truncated`). Damage in the middle (bad magic, a CRC mismatch, a record that does not
-parse) raises `LogError` with the byte offset.
+validating each chunk's CRC. A file whose recording was killed has no summary or footer: the
+reader yields everything in it and says where it stopped (`truncated`). A file cut inside a
+record (a partial copy, a full disk) raises `LogError` unless `salvage`; damage in the middle
+(bad magic, a CRC mismatch, a record that does not parse) always does, with the byte offset.
 
 `write_report(path, out_dir)` turns a log into the paper's figures (PNG, matplotlib Agg),
 `report.html`, `metrics.json` and CSV tables (`analysis.py` has the definitions).
@@ -65,14 +65,17 @@ class LogReader:
 
     Args:
         path: the `.mcap` file.
-        strict: make a truncated file (a recording that was killed) an error too.
+        strict: make a file without a footer (a recording that was killed) an error too.
         progress: called with (bytes read, file size) after each record.
+        salvage: a file cut inside a record (truncated by a copy, a full disk) is an error
+            unless this is set; then everything before the cut is read.
     """
 
     def __init__(self, path: str | os.PathLike[str], strict: bool = False,
-                 progress: ProgressFn | None = None) -> None:
+                 progress: ProgressFn | None = None, salvage: bool = False) -> None:
         self.path = Path(path)
         self.strict = strict
+        self.salvage = salvage
         self.progress = progress
         self.truncated: str | None = None  # set when the file ends early
         self.complete = False  # a footer was read
@@ -95,24 +98,23 @@ class LogReader:
         elif isinstance(rec, Metadata):
             self.metadata[rec.name] = dict(rec.metadata)
 
-    def _message(self, msg: Message, topics: set[str] | None) -> LogRecord | None:
-        ch = self.channels.get(msg.channel_id)
-        if ch is None:
-            return None
-        if topics is not None and ch.topic not in topics:
-            return None
-        sc = self.schemas.get(ch.schema_id)
-        return LogRecord(ch.topic, msg.log_time, msg.publish_time, bytes(msg.data),
-                         sc.name if sc else "", ch.message_encoding)
 
-    def _stop(self, offset: int, why: str) -> None:
+    def _stop(self, offset: int, why: str, partial: bool = False) -> None:
         text = f"{self._where(offset)}: {why}"
+        if partial and not self.salvage:
+            raise LogError(f"{text}; --salvage reads the messages before it")
         if self.strict:
             raise LogError(text)
         self.truncated = text
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[LogRecord]:
         """Every message in file order (which is recording order), optionally only `topics`."""
+        for ch, sc, msg in self.raw(topics):
+            yield LogRecord(ch.topic, msg.log_time, msg.publish_time, bytes(msg.data),
+                            sc.name if sc else "", ch.message_encoding)
+
+    def raw(self, topics: Iterable[str] | None = None) -> Iterator[tuple[Channel, Schema | None, Message]]:
+        """The MCAP records of every message: (channel, schema or None, message)."""
         wanted = set(topics) if topics is not None else None
         try:
             f = open(self.path, "rb")  # noqa: SIM115 - closed in finally
@@ -129,7 +131,7 @@ class LogReader:
                                        "everything before this point was read")
                     return
                 if len(head) < 9:
-                    self._stop(offset, "truncated inside a record header (the recording was interrupted)")
+                    self._stop(offset, "truncated inside a record header", partial=True)
                     return
                 opcode, length = struct.unpack("<BQ", head)
                 if opcode not in _KNOWN_OPCODES and opcode < 0x80:
@@ -137,13 +139,15 @@ class LogReader:
                 if length > self.size - offset - 9:
                     name = Opcode(opcode).name if opcode in _KNOWN_OPCODES else hex(opcode)
                     self._stop(offset, f"truncated {name} record ({length} bytes announced, "
-                                       f"{self.size - offset - 9} left): the recording was interrupted")
+                                       f"{self.size - offset - 9} left)", partial=True)
                     return
                 body = f.read(length)
                 if self.progress is not None:
                     self.progress(f.tell(), self.size)
                 if opcode == Opcode.FOOTER:
                     self.complete = True
+                    if self.progress is not None:
+                        self.progress(self.size, self.size)
                     return
                 if opcode not in (Opcode.CHUNK, Opcode.MESSAGE, Opcode.SCHEMA, Opcode.CHANNEL,
                                   Opcode.METADATA):
@@ -167,9 +171,9 @@ class LogReader:
                     raise LogError(f"{self._where(offset)}: corrupt {name} record: {why}") from None
                 for rec in records:
                     if isinstance(rec, Message):
-                        out = self._message(rec, wanted)
-                        if out is not None:
-                            yield out
+                        ch = self.channels.get(rec.channel_id)
+                        if ch is not None and (wanted is None or ch.topic in wanted):
+                            yield ch, self.schemas.get(ch.schema_id), rec
                     else:
                         self._register(rec)
         finally:
@@ -177,15 +181,16 @@ class LogReader:
 
 
 def iter_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None,
-             strict: bool = False) -> Iterator[LogRecord]:
+             strict: bool = False, salvage: bool = False) -> Iterator[LogRecord]:
     """The messages of a log (see `LogReader`); raises `LogError` on a corrupt file.
 
     Args:
         path: the `.mcap` file.
         topics: only these topics (default all).
-        strict: a truncated file is an error too.
+        strict: a file without a footer is an error too.
+        salvage: read a file cut inside a record up to the cut.
     """
-    yield from LogReader(path, strict).messages(topics)
+    yield from LogReader(path, strict, salvage=salvage).messages(topics)
 
 
 # ------------------------------------------------------------------ log -> Flight
@@ -208,17 +213,35 @@ def load_flight(reader: LogReader) -> analysis.Flight:
             except ValueError:
                 raise LogError(f"{reader.path}: message on {rec.topic} at log time "
                                f"{rec.log_ns / 1e9:.3f} is not valid JSON") from None
-            cols[rec.topic].append((rec.log_ns, d))
+            if isinstance(d, dict):  # anything else is not one of our messages
+                cols[rec.topic].append((rec.log_ns, d))
     if first_ns is None:
         where = reader.truncated or f"{reader.path}"
         raise LogError(f"{where}: no messages in the log")
     t0 = first_ns / 1e9
 
-    def times(rows: list[Any]) -> np.ndarray:
-        return np.array([(r[0] - first_ns) / 1e9 for r in rows], dtype=float)
-
     def num(v: Any) -> float:
-        return float(v) if isinstance(v, int | float) else math.nan
+        return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else math.nan
+
+    def vec(d: Any, key: str, n: int) -> list[float]:
+        v = d.get(key) if isinstance(d, dict) else None
+        if not isinstance(v, list) or len(v) != n:
+            return [math.nan] * n
+        return [num(x) for x in v]
+
+    def times(rows: list[Any]) -> np.ndarray:
+        """Each series on its source's clock (`t`: regular, so derivatives are clean), moved
+        onto the log's clock by the median offset (so the series line up); reception times
+        where a message has no usable `t`."""
+        log_t = np.array([(r[0] - first_ns) / 1e9 for r in rows], dtype=float)
+        src = np.array([num(r[1].get("t")) if isinstance(r[1], dict) else math.nan for r in rows],
+                       dtype=float)
+        if len(rows) < 2 or not np.all(np.isfinite(src)) or np.any(np.diff(src) < 0):
+            return log_t
+        offset = float(np.median(log_t - src))
+        aligned = src + offset
+        # a source clock that drifts from ours by more than a second is not to be trusted
+        return aligned if np.max(np.abs(aligned - log_t)) < 1.0 else log_t
 
     f = analysis.Flight(t0=t0)
     vs = cols["vsl/state"]
@@ -236,7 +259,7 @@ def load_flight(reader: LogReader) -> analysis.Flight:
     pose = cols["vehicle/pose"]
     if pose:
         f.uav_t = times(pose)
-        f.uav_p = np.array([[num(x) for x in d.get("position", [math.nan] * 3)] for _, d in pose])
+        f.uav_p = np.array([vec(d, "position", 3) for _, d in pose]).reshape(-1, 3)
     elif cols["vehicle/local_position"]:
         lp = cols["vehicle/local_position"]
         f.uav_t = times(lp)
@@ -244,14 +267,15 @@ def load_flight(reader: LogReader) -> analysis.Flight:
     tip = cols["tip/state"]
     if tip:
         f.tip_t = times(tip)
-        f.tip_p = np.array([[num(x) for x in d.get("position", [math.nan] * 3)] for _, d in tip])
-        f.alpha = np.array([[num(x) for x in d.get("alpha", [math.nan] * 2)] for _, d in tip])
+        f.tip_p = np.array([vec(d, "position", 3) for _, d in tip]).reshape(-1, 3)
+        f.alpha = np.array([vec(d, "alpha", 2) for _, d in tip]).reshape(-1, 2)
     elif cols["mocap/tip"] and len(f.uav_t):
         mt = cols["mocap/tip"]
         f.tip_t = times(mt)
-        f.tip_p = np.array([[num(x) for x in d.get("p", [math.nan] * 3)] for _, d in mt])
+        f.tip_p = np.array([vec(d, "p", 3) for _, d in mt]).reshape(-1, 3)
         f.alpha = alpha_from_positions(f.tip_t, f.tip_p, f.uav_t, f.uav_p, f.att_t, f.yaw)
-    f.markers = [((ns - first_ns) / 1e9, str(d.get("text", ""))) for ns, d in cols["marker"]]
+    f.markers = [((ns - first_ns) / 1e9, str(d.get("text", ""))) for ns, d in cols["marker"]
+                 if isinstance(d, dict)]
     for name in ("sigma_t", "att_t", "uav_t", "tip_t"):  # drop rows with non-finite values
         _drop_nonfinite(f, name)
     return f
@@ -305,8 +329,8 @@ def _bands(ax: Any, metrics: dict[str, Any]) -> None:
             continue
         settled = seg["t_settled"] if seg["t_settled"] is not None else seg["t_end"]
         if settled > seg["t_start"]:
-            ax.axvspan(seg["t_start"], settled, color=TRANS_COLOR, alpha=0.08, lw=0)
-        ax.axvspan(settled, seg["t_end"], color=color, alpha=0.12, lw=0)
+            ax.axvspan(seg["t_start"], settled, color=TRANS_COLOR, alpha=0.12, lw=0)
+        ax.axvspan(settled, seg["t_end"], color=color, alpha=0.18, lw=0)
     for ev in metrics["disturbances"]:
         ax.axvline(ev["t"], color="k", lw=0.6, ls=":", alpha=0.6)
     for mk in metrics["markers"]:
@@ -370,6 +394,7 @@ def figures(f: analysis.Flight, metrics: dict[str, Any], out: Path) -> list[tupl
                 ax.annotate(f"{tr['duration_s']:.1f} s", (tr["t_start"], 0.5), xytext=(3, 0),
                             textcoords="offset points", fontsize=8)
         ax.set_ylim(-0.05, 1.1)
+        _bands(ax, metrics)
         ax.set_ylabel("sigma")
         ax.set_xlabel("time (s)")
         ax.legend(loc="upper right")
@@ -382,6 +407,34 @@ def figures(f: analysis.Flight, metrics: dict[str, Any], out: Path) -> list[tupl
             ax.set_xlabel("time (s)")
             _bands(ax, metrics)
             save(fig, "load.png", "Load cell between the frame and the VSL")
+    events = [e for e in metrics["disturbances"] if e["attitude_peak_rad"] is not None][:12]
+    if events and len(f.att_t):
+        cols = min(4, len(events))
+        rows = (len(events) + cols - 1) // cols
+        fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.6 * rows), squeeze=False, sharey=True)
+        for ax, ev in zip(axes.flat, events, strict=False):
+            t = ev["t"]
+            color = RIGID_COLOR if ev["mode"] == "rigid" else FLEX_COLOR if ev["mode"] == "flexible" else TRANS_COLOR
+            # the same window as the metric: until the next disturbance or stiffness change
+            later = [e["t"] for e in metrics["disturbances"] if e["t"] > t]
+            later += [tr["t_start"] for tr in metrics["transitions"] if tr["t_start"] > t]
+            w = (f.att_t >= t - 1.0) & (f.att_t < min([t + 5.0] + later))
+            pre = (f.att_t >= t - 0.6) & (f.att_t < t - 0.05)
+            r0 = float(np.mean(f.roll[pre])) if pre.any() else 0.0
+            p0 = float(np.mean(f.pitch[pre])) if pre.any() else 0.0
+            dev = np.degrees(np.hypot(f.roll[w] - r0, f.pitch[w] - p0))
+            ax.plot(f.att_t[w] - t, dev, color=color, lw=1.0)
+            ax.axvline(0.0, color="k", lw=0.6, ls=":")
+            ax.set_title(f"{t:.1f} s, {ev['mode']}", fontsize=9, color=color)
+            ax.tick_params(labelsize=8)
+        for ax in list(axes.flat)[len(events):]:
+            ax.set_visible(False)
+        for ax in axes[:, 0]:
+            ax.set_ylabel("attitude dev. (deg)", fontsize=8)
+        for ax in axes[-1, :]:
+            ax.set_xlabel("s after the disturbance", fontsize=8)
+        save(fig, "disturbances.png", "UAV attitude deviation (roll/pitch norm, from its pre-impact mean) "
+                                      "after each detected disturbance; blue flexible, red rigid")
     return made
 
 
@@ -487,7 +540,8 @@ class Progress:
 
 
 def write_report(log: str | os.PathLike[str], out_dir: str | os.PathLike[str], *, strict: bool = False,
-                 progress: ProgressFn | None = None, figures_too: bool = True) -> dict[str, Any]:
+                 progress: ProgressFn | None = None, figures_too: bool = True,
+                 salvage: bool = False) -> dict[str, Any]:
     """Analyse a log and write `metrics.json`, the CSV tables, the PNGs and `report.html`.
 
     Args:
@@ -496,10 +550,11 @@ def write_report(log: str | os.PathLike[str], out_dir: str | os.PathLike[str], *
         strict: a truncated log is an error (default: use what is there and say so).
         progress: called with (bytes read, file size).
         figures_too: False skips the PNGs (the numbers only).
+        salvage: use a file cut inside a record up to the cut.
     """
     path = Path(log)
     out = Path(out_dir)
-    reader = LogReader(path, strict, progress)
+    reader = LogReader(path, strict, progress, salvage)
     flight = load_flight(reader)
     metrics = analysis.clean(analysis.analyse(flight))
     metrics["log"] = str(path)
@@ -521,10 +576,10 @@ def write_report(log: str | os.PathLike[str], out_dir: str | os.PathLike[str], *
 # ------------------------------------------------------------------ export (CSV, tlog)
 
 
-def topic_counts(path: str | os.PathLike[str], strict: bool = False) -> dict[str, int]:
+def topic_counts(path: str | os.PathLike[str], strict: bool = False, salvage: bool = False) -> dict[str, int]:
     """Messages per topic in a log."""
     counts: dict[str, int] = {}
-    for rec in LogReader(path, strict).messages():
+    for rec in LogReader(path, strict, salvage=salvage).messages():
         counts[rec.topic] = counts.get(rec.topic, 0) + 1
     return dict(sorted(counts.items()))
 
@@ -543,14 +598,15 @@ def flatten(value: Any, prefix: str = "", out: dict[str, Any] | None = None) -> 
     return out
 
 
-def to_csv(path: str | os.PathLike[str], topics: list[str], out: str, strict: bool = False) -> tuple[int, str | None]:
+def to_csv(path: str | os.PathLike[str], topics: list[str], out: str, strict: bool = False,
+           salvage: bool = False) -> tuple[int, str | None]:
     """Write the messages of `topics` (names or globs) as CSV; returns (rows, truncation warning).
 
     Columns: `log_time` (Unix s), `topic`, then the union of the flattened fields in first-seen order.
     """
     import fnmatch
 
-    reader = LogReader(path, strict)
+    reader = LogReader(path, strict, salvage=salvage)
     rows: list[tuple[float, str, dict[str, Any]]] = []
     columns: dict[str, None] = {}
     for rec in reader.messages():
@@ -577,14 +633,17 @@ def to_csv(path: str | os.PathLike[str], topics: list[str], out: str, strict: bo
     return len(rows), reader.truncated
 
 
-def to_tlog(path: str | os.PathLike[str], out: str, strict: bool = False) -> int:
+def to_tlog(path: str | os.PathLike[str], out: str, strict: bool = False, salvage: bool = False) -> int:
     """Write `mavlink/raw` (received packets) as a .tlog: each packet after its big-endian u64
     timestamp in microseconds, the format MAVProxy writes and QGC/MAVExplorer read."""
     n = 0
     with open(out, "wb") as fh:
-        for rec in LogReader(path, strict).messages(["mavlink/raw"]):
-            d = rec.json()
-            if d.get("direction", "in") != "in" or not isinstance(d.get("data"), str):
+        for rec in LogReader(path, strict, salvage=salvage).messages(["mavlink/raw"]):
+            try:
+                d = rec.json()
+            except ValueError:
+                continue
+            if not isinstance(d, dict) or d.get("direction", "in") != "in" or not isinstance(d.get("data"), str):
                 continue
             try:
                 packet = bytes.fromhex(d["data"])
@@ -593,3 +652,42 @@ def to_tlog(path: str | os.PathLike[str], out: str, strict: bool = False) -> int
             fh.write(struct.pack(">Q", rec.log_ns // 1000) + packet)
             n += 1
     return n
+
+
+
+def repair(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> tuple[int, str | None]:
+    """Rewrite a log (typically an interrupted recording) as a complete MCAP file with a summary,
+    so the `mcap` package's readers, Foxglove and PlotJuggler open it.
+
+    Args:
+        path: the damaged or unfinished log.
+        out: the new file (not `path`).
+
+    Returns:
+        (messages written, where the original stopped or None).
+    """
+    from mcap.writer import CompressionType, Writer
+
+    if Path(out).resolve() == Path(path).resolve():
+        raise LogError(f"{out}: the repaired file must be a new file")
+    reader = LogReader(path, salvage=True)
+    n = 0
+    with open(out, "wb") as fh:
+        w = Writer(fh, compression=CompressionType.ZSTD)
+        w.start(profile="groundstation", library="groundstation")
+        schema_ids: dict[int, int] = {}
+        channel_ids: dict[int, int] = {}
+        for channel, schema, message in reader.raw():
+            if schema is not None and schema.id not in schema_ids:
+                schema_ids[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channel_ids:
+                channel_ids[channel.id] = w.register_channel(
+                    channel.topic, channel.message_encoding,
+                    schema_ids.get(channel.schema_id, 0), dict(channel.metadata))
+            w.add_message(channel_ids[channel.id], message.log_time, message.data,
+                          message.publish_time, message.sequence)
+            n += 1
+        for name, meta in reader.metadata.items():
+            w.add_metadata(name, dict(meta, repaired_from=str(path)))
+        w.finish()
+    return n, reader.truncated

@@ -6,7 +6,8 @@
   `{"mode"|"sigma": ..., "id": ...}` on `vsl/{vehicle}/cmd` at QoS 1 through `cmd/mqtt/publish`
   (accepted once the broker acknowledged it).
 - Publishes VslProgress on `vsl/progress` at 10 Hz from `vsl/state`: target, measured sigma,
-  progress of the current step, the measured rate and the ETA from it.
+  progress of the current step, the measured d sigma/dt, and the ETA from the measured rate
+  of the rope twist (near-constant while the motor runs, unlike sigma's S-curve).
 - Alarms: `vsl.timeout` when a step has not reached its target in `timeout_factor` x the
   expected time (7.8 s for a full flexible <-> rigid step, proportionally less for a partial
   one), `vsl.offline` when the node's status goes "offline", `vsl.fault` while the node reports
@@ -192,8 +193,8 @@ class Stiffness:
             self.gs.alarms.raise_("vsl.offline", "warning", "vsl",
                                   "VSL node offline: the stiffness cannot be changed")
 
-    def rate_per_s(self, window_s: float = 0.5) -> float:
-        """d sigma / dt over the last `window_s` of states."""
+    def rate_per_s(self, window_s: float = 0.5, twist: bool = False) -> float:
+        """d sigma / dt (or, with `twist`, d twist / dt) over the last `window_s` of states."""
         if len(self._history) < 2:
             return 0.0
         t1, s1 = self._history[-1]
@@ -202,7 +203,11 @@ class Stiffness:
             if t1 - t > window_s:
                 break
             t0, s0 = t, s
-        return (s1 - s0) / (t1 - t0) if t1 > t0 else 0.0
+        if t1 <= t0:
+            return 0.0
+        if twist:
+            return (twist_from_sigma(s1) - twist_from_sigma(s0)) / (t1 - t0)
+        return (s1 - s0) / (t1 - t0)
 
     def progress(self) -> VslProgress | None:
         """The current VslProgress, also checking the timeout (None before any state)."""
@@ -223,10 +228,12 @@ class Stiffness:
         if done:
             eta: float | None = 0.0
             frac = 1.0
-        elif rate * remaining > 0 and abs(rate) > 1e-3:
-            eta = abs(remaining / rate)
         else:
-            eta = None
+            # the motor turns at a near-constant speed, so the twist (not sigma, which is an
+            # S-curve of it) extrapolates well: ETA from the measured twist rate
+            x_rate = self.rate_per_s(twist=True)
+            x_left = twist_from_sigma(target) - twist_from_sigma(st.sigma)
+            eta = abs(x_left / x_rate) if x_rate * x_left > 0 and abs(x_rate) > 1e-3 else None
         if step is not None:
             if done:
                 step.reached = True
@@ -244,7 +251,7 @@ class Stiffness:
 
     async def run(self) -> None:
         period = 1.0 / self.settings.progress_hz
-        while True:
+        while not self.gs.stopping.is_set():
             p = self.progress()
             if p is not None:
                 self.gs.bus.publish("vsl/progress", p)

@@ -200,7 +200,7 @@ class Teleop:
         self.feedback_rejected: dict[str, int] = {}
         self.counts = {"leader_valid": 0, "forwarded": 0, "aligning_refs": 0, "clamped": 0,
                        "speed_limited": 0, "send_errors": 0, "feedback": 0, "keepalive": 0,
-                       "opcodes": 0, "virtual": 0}
+                       "opcodes": 0, "virtual": 0, "holds": 0}
         # links
         self.leader_link = gs.links.add(LinkMonitor("leader", settings.leader_timeout_s))
         self.licas_link = gs.links.add(LinkMonitor("licas", settings.licas_timeout_s))
@@ -237,29 +237,35 @@ class Teleop:
             return
         if addr != self.locked and not self._admit(addr, now):
             return
-        self.leader_link.rx(now)
         if self.selected == VIRTUAL:
+            self.leader_link.rx(now)
             self._reject("not_selected")  # the virtual leader is driving: ignore the real one
             return
-        self._locked_rx = now
-        self._sample(v, now, _fmt(addr))
+        self._sample(v, now, addr)
+        self._locked_rx = now  # bookkeeping after the send (inside _sample)
+        self.leader_link.rx(now)
 
     def _reject(self, reason: str) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
         self.leader_link.reject()
 
     def _admit(self, addr: tuple[str, int], now: float) -> bool:
-        """Source control for a sender that is not the locked one."""
-        if self._allow_hostports or self._allow_hosts:
-            if (addr[0], addr[1]) in self._allow_hostports or addr[0] in self._allow_hosts:
-                self.locked = (addr[0], addr[1])  # the allowed one now speaking
-                return True
+        """Source control for a sender that is not the locked one.
+
+        With an allow-list only listed senders qualify; either way the first qualifying sender is
+        locked in (so two allowed leaders never fight), until `disable`, or until it has been
+        silent for `lock_release_s` outside tracking/aligning. `locked` keeps the address tuple
+        exactly as the socket reports it (IPv6 gives 4-tuples), so the hot path's `!=` is exact.
+        """
+        if (self._allow_hostports or self._allow_hosts) and not (
+            (addr[0], addr[1]) in self._allow_hostports or addr[0] in self._allow_hosts
+        ):
             self._foreign(addr)
             return False
         if self.locked is None or (
             self.state not in ("tracking", "aligning") and now - self._locked_rx > self.s.lock_release_s
         ):
-            self.locked = (addr[0], addr[1])
+            self.locked = addr
             self._locked_rx = now
             log.info("teleop: leader locked to %s", _fmt(addr))
             self.gs.alarms.clear("teleop.leader_foreign")
@@ -273,7 +279,7 @@ class Teleop:
         self.gs.alarms.raise_("teleop.leader_foreign", "warning", "teleop",
                               f"leader packets from {_fmt(addr)} ignored: locked to {locked}")
 
-    def _sample(self, v: tuple[float, ...], now: float, source: str) -> None:
+    def _sample(self, v: tuple[float, ...], now: float, source: tuple[str, int] | str) -> None:
         """A valid sample of the selected source (network or virtual): the relay proper.
 
         Written for speed (list comprehensions, list equality in C, one pack, one send): in
@@ -330,7 +336,8 @@ class Teleop:
             else:
                 self.gs.alarms.clear("teleop.joint_limit")
         t = time.time()
-        self.bus.publish("teleop/leader", LeaderSample(t, source, v[1], v[8:12], v[12:16], v[16]))  # type: ignore[arg-type]
+        src = source if isinstance(source, str) else _fmt(source)
+        self.bus.publish("teleop/leader", LeaderSample(t, src, v[1], v[8:12], v[12:16], v[16]))  # type: ignore[arg-type]
         if ref is not None:
             self.bus.publish("teleop/reference", FollowerReference(
                 t, MODE_JOINT_POSITION, self._play, (ref[0], ref[1], ref[2], ref[3]),
@@ -374,6 +381,8 @@ class Teleop:
         if state != "aligning":
             self.align_progress = 1.0 if state == "tracking" else 0.0
         if changed:
+            if state == "hold" and reason.startswith("leader silent"):
+                self.counts["holds"] += 1
             log.info("teleop: %s%s", state, f" ({reason})" if reason else "")
             self._publish_state()
 
@@ -494,6 +503,7 @@ class Teleop:
             return CommandResult(True, "accepted", f"already {self.state}", data={"state": self.state})
         if source != self.selected:
             self.selected = source
+            self._hold_s = self._hold_timeout()  # the period filter follows the source's timeout
             self._last_rx = None
             self.period_s = None
             self._target = None

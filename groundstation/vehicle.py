@@ -24,7 +24,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from devices.mavlink_link import MavlinkLink, mavlink, mode_name, mode_number
+from devices.mavlink_link import MavlinkLink, mavlink, mode_name, mode_number, parse_url
 
 from .config import ConfigError
 from .links import LinkMonitor
@@ -592,6 +592,12 @@ def install(gs: GroundStation) -> None:
 
     settings = gs.config.section("mavlink", MavlinkSettings)
     check_settings(settings)
+    for name, url in [("mavlink", gs.config.mavlink)] + [
+            (f"mavlink_out[{i}]", u) for i, u in enumerate(gs.config.mavlink_out)]:
+        try:
+            parse_url(url)
+        except ValueError as exc:  # e.g. a .tlog: replaying a log is `groundstation replay`'s job
+            raise ConfigError(f"{name}: {exc}") from None
     svc = VehicleService(gs, settings)
     gs.vehicle_service = svc  # type: ignore[attr-defined]  # for tests and benchmarks
     gs.links.add(svc.monitor)

@@ -16,12 +16,14 @@ Geometry (world ENU, body FLU, see docs/frames.md):
   segment i has the heading-frame tilt `theta0 + (i + 1/2)/N * 2 (alpha - theta0)`, theta0 the
   body's own tilt. Coloured blue (sigma 0, flexible) to red (sigma 1, rigid).
 - LiCAS A1 at the chain's end, its base frame x forward (UAV heading), y left, z along the
-  link (up). Shoulders at y = +-0.14 m. Joint axes (zero pose: both arms hanging straight down):
-  q1 shoulder pitch about -y (positive raises the arm forward), then 0.04 m down; q2 shoulder
-  roll about +x on the left arm and -x on the right (mirrored: positive opens the arm outwards);
-  q3 about the upper arm's own axis; 0.143 m upper arm; q4 elbow pitch about -y (positive bends
-  the forearm forward); 0.132 m forearm. Follower joints from `licas/feedback`, the leader's
-  (`teleop/leader`) drawn as thin orange ghost arms.
+  link (up). Shoulders at y = +-0.14 m. The project's convention (sim/licas.py), the same axes on
+  both arms, zero pose = both arms hanging straight down: q1 shoulder pitch about -y (positive
+  raises the arm forward), then 0.04 m down; q2 shoulder roll about +x (positive towards +y:
+  outwards for the left arm, inwards for the right, hence the right arm's mirrored limits
+  -90..+20 deg); q3 about the upper arm's own axis; 0.143 m upper arm; q4 elbow pitch about -y
+  (positive bends the forearm forward); 0.132 m forearm:
+  `p = P(q1) [(0,0,-0.04) + Rx(q2) Rz(q3) ((0,0,-0.143) + P(q4) (0,0,-0.132))]`.
+  Follower joints from `licas/feedback`, the leader's (`teleop/leader`) as thin orange ghost arms.
 """
 
 from __future__ import annotations
@@ -149,8 +151,8 @@ def direction_of(ax: float, ay: float) -> np.ndarray:
 
 
 def vsl_chain(position: np.ndarray, body: np.ndarray, yaw: float, alpha: tuple[float, float] | None,
-              cfg: View3dConfig) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Joint points (N+1) and per-vertebra rotations (N) of the bent link, world ENU.
+              cfg: View3dConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Joint points (N+1, 3) and per-vertebra rotations (N, 3, 3) of the bent link, world ENU.
 
     Args:
         position: UAV centre, ENU m.
@@ -164,27 +166,22 @@ def vsl_chain(position: np.ndarray, body: np.ndarray, yaw: float, alpha: tuple[f
     theta0 = np.array(tilt_of(heading.T @ body @ np.array([0.0, 0.0, -1.0])))
     want = theta0 if alpha is None else np.clip(np.array(alpha, dtype=float), -1.2, 1.2)
     n = max(1, cfg.segments)
-    seg = cfg.link_length_m / n
+    frac = ((np.arange(n) + 0.5) / n * 2.0)[:, None]
     end_tilt = want
-    dirs: list[np.ndarray] = []
-    # The arc's chord matches alpha only to first order when both axes bend: two fixed-point
-    # corrections of the end tilt bring it within a milliradian.
-    for _ in range(3):
-        dirs = []
-        for i in range(n):
-            a = np.clip(theta0 + (i + 0.5) / n * 2.0 * (end_tilt - theta0), -1.45, 1.45)  # tan() finite
-            dirs.append(direction_of(float(a[0]), float(a[1])))
-        got = np.array(tilt_of(np.sum(dirs, axis=0)))
-        end_tilt = end_tilt + (want - got)
-    points = [attach]
-    rots = []
-    for dh in dirs:
-        d = heading @ dh
-        points.append(points[-1] + seg * d)
-        z = -d
-        x = heading[:, 0] - np.dot(heading[:, 0], z) * z
-        x /= np.linalg.norm(x)
-        rots.append(np.column_stack([x, np.cross(z, x), z]))
+    dirs = np.zeros((n, 3))
+    # The arc's chord matches alpha only to first order when both axes bend: a few fixed-point
+    # corrections of the end tilt bring it within 2 mrad for |alpha|, |tilt| up to 0.6 rad.
+    for _ in range(5):
+        a = np.clip(theta0 + frac * (end_tilt - theta0), -1.45, 1.45)  # tan() stays finite
+        dirs = np.column_stack([-np.tan(a[:, 1]), np.tan(a[:, 0]), -np.ones(n)])
+        dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+        end_tilt = end_tilt + (want - np.array(tilt_of(dirs.sum(axis=0))))
+    d = dirs @ heading.T  # heading frame -> world
+    points = np.vstack([attach, attach + np.cumsum(d * (cfg.link_length_m / n), axis=0)])
+    z = -d
+    x = heading[:, 0] - (z @ heading[:, 0])[:, None] * z
+    x /= np.linalg.norm(x, axis=1)[:, None]
+    rots = np.stack([x, np.cross(z, x), z], axis=2)  # columns x, y, z
     return points, rots
 
 
@@ -200,11 +197,19 @@ def arm_points(q: tuple[float, ...] | list[float], side: int) -> np.ndarray:
     shoulder = np.array([0.0, side * SHOULDER_Y_M, 0.0])
     r = rot_y(-q1)
     p1 = shoulder + r @ (A1_SEGMENTS_M[0] * down)
-    r = r @ rot_x(side * q2) @ rot_z(side * q3)
+    r = r @ rot_x(q2) @ rot_z(q3)  # the same axes on both arms (sim/licas.py, docs/teleop.md)
     elbow = p1 + r @ (A1_SEGMENTS_M[1] * down)
     r = r @ rot_y(-q4)
     wrist = elbow + r @ (A1_SEGMENTS_M[2] * down)
     return np.array([np.zeros(3), shoulder, p1, elbow, wrist])
+
+
+def _box_mesh(dx: float, dy: float, dz: float) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (8, 3) and outward triangles (12, 3) of a box centred on the origin."""
+    v = np.array([[x, y, z] for x in (-dx / 2, dx / 2) for y in (-dy / 2, dy / 2) for z in (-dz / 2, dz / 2)])
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    faces = [tri for a, b, c, d in quads for tri in ((a, b, c), (a, c, d))]
+    return v, np.array(faces, dtype=np.uint32)
 
 
 def _segments(points: np.ndarray) -> np.ndarray:
@@ -277,10 +282,11 @@ class View3d:
                             position=(c * ARM_M, sn * ARM_M, 0.03))
         n = max(1, self.cfg.segments)
         seg = self.cfg.link_length_m / n
-        self.vertebrae = [
-            s.add_box(f"/vsl/v{i}", color=(40, 110, 230), dimensions=(0.05, 0.05, seg * 0.8))
-            for i in range(n)
-        ]
+        # One batched mesh for all vertebrae: one message per update instead of two per vertebra.
+        verts, faces = _box_mesh(0.05, 0.05, seg * 0.8)
+        self.vertebrae = s.add_batched_meshes_simple(
+            "/vsl", verts, faces, batched_wxyzs=np.tile([1.0, 0, 0, 0], (n, 1)),
+            batched_positions=np.zeros((n, 3)), batched_colors=(40, 110, 230), flat_shading=True)
         self.licas = s.add_frame("/licas", show_axes=False)
         s.add_box("/licas/body", color=(200, 200, 210), dimensions=(0.12, 0.32, 0.06), position=(0, 0, 0.03))
         zeros = np.zeros((8, 2, 3))
@@ -288,15 +294,14 @@ class View3d:
         self.ghost = s.add_line_segments("/licas/leader", zeros, colors=(255, 150, 0), thickness=0.008)
         self.tip = s.add_icosphere("/tip", radius=0.03, color=(0, 170, 90))
         self.trail = s.add_line_segments("/trail", np.zeros((1, 2, 3)), colors=(0, 170, 90), thickness=0.006)
-        self.server.gui.configure_theme(control_layout="collapsible", control_width="small",
+        # One read-only status line and no controls (the view carries no commands): a small
+        # floating panel that stays out of the way in the dashboard's iframe. (With no GUI at all
+        # viser opens its big settings panel instead.)
+        self.server.gui.configure_theme(control_layout="floating", control_width="small",
                                         show_logo=False, show_share_button=False)
         self.status = self.server.gui.add_markdown("waiting for data")
-        self.server.gui.add_markdown(
-            "Read-only view. Link blue = flexible, red = rigid; orange = leader arms. "
-            "Commands: the dashboard."
-        )
-        self.server.initial_camera.position = (-1.9, -1.7, 1.8)
-        self.server.initial_camera.look_at = (0.0, 0.0, 0.9)
+        self.server.initial_camera.position = (-2.8, -2.4, 1.7)
+        self.server.initial_camera.look_at = (0.0, 0.0, 0.95)
 
     # -------------------------------------------------------------- one update
 
@@ -351,12 +356,10 @@ class View3d:
         with self.server.atomic():
             self.uav.position = p
             self.uav.wxyz = matrix_quat(body)
-            for i, v in enumerate(self.vertebrae):
-                v.position = (points[i] + points[i + 1]) / 2
-                v.wxyz = matrix_quat(rots[i])
+            self.vertebrae.batched_positions = (points[:-1] + points[1:]) / 2
+            self.vertebrae.batched_wxyzs = np.array([matrix_quat(r) for r in rots])
             if color != self._last_color:
-                for v in self.vertebrae:
-                    v.color = color
+                self.vertebrae.batched_colors = np.tile(np.array(color, dtype=np.uint8), (len(rots), 1))
                 self._last_color = color
             self.licas.position = end
             self.licas.wxyz = matrix_quat(base_r)
@@ -384,7 +387,8 @@ class View3d:
         mode = f"{hb.mode} {'ARMED' if hb.armed else 'disarmed'}" if hb else "no autopilot"
         a = (f"alpha {math.degrees(alpha[0]):+.1f} / {math.degrees(alpha[1]):+.1f} deg"
              if alpha else "alpha -")
-        return f"{mode} | sigma {sigma:.2f} | {a}"
+        kind = "rigid" if sigma >= 0.9 else "flexible" if sigma <= 0.1 else "transition"
+        return f"{mode} · σ {sigma:.2f} {kind} · {a}"
 
     async def run(self) -> None:
         """The supervised update loop at `rate_hz`."""

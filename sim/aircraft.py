@@ -178,8 +178,8 @@ class AircraftEndpoint:
             if loop.time() - next_t > 0.2:
                 next_t = loop.time()  # fell behind (busy machine): no burst to catch up
             now = time.time()
-            if self._last_tick is not None and now - self._last_tick < 0.05 and not self.step_model:
-                continue  # the world is ticking us
+            if self._last_tick is not None and now - self._last_tick < 0.05:
+                continue  # the world is ticking us (and stepping the model): never step it twice
             if self.step_model:
                 self.model.step(dt)
             self._tick(now)
@@ -401,6 +401,12 @@ class AircraftEndpoint:
 
     def _command(self, msg: Any) -> None:
         self.stats["commands"] += 1
+        try:
+            self._command_checked(msg)
+        except (ValueError, OverflowError):  # NaN/inf where a number was needed: refuse, like ArduPilot
+            self._ack(msg, mavlink.MAV_RESULT_DENIED)
+
+    def _command_checked(self, msg: Any) -> None:
         c = msg.command
         m = self.model
         ok, failed = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_FAILED
@@ -439,6 +445,8 @@ class AircraftEndpoint:
             if self.mode != "GUIDED" or not m.armed:
                 self._ack(msg, failed)
                 return
+            if not math.isfinite(msg.param7):
+                raise ValueError("takeoff altitude must be finite")
             alt = max(0.5, float(msg.param7))
             sp = [float(m.position[0]), float(m.position[1]), alt]
             m.position_setpoint = np.array(sp, dtype=float)

@@ -18,8 +18,8 @@ Two models:
   couples the pendulum to the moving attachment), ArduPilot-like position, altitude and yaw
   hold, thrust, drag, payload changes, CoM offset, tip impulses, fans and battery drain.
   The linear part of each axis is discretised exactly (6x6 matrix exponential, cached by
-  quantised sigma and payload); the controller and the nonlinear remainders (sin terms,
-  thrust changes) are held over each sub-step of at most 2.5 ms, as an autopilot's outputs
+  quantised sigma and payload); the controller (100 Hz) and the nonlinear remainders (sin
+  terms, thrust changes) are held over each sub-step (<= 10 ms), as an autopilot's outputs
   are. docs/model.md has the equations and the tested accuracy.
 
 No numpy in the per-step path: the matrices are flattened to tuples of floats, because numpy's
@@ -38,12 +38,20 @@ import numpy as np
 from .params import PaperParams, SimParams
 
 CONTROL_MODES = ("position", "land", "attitude", "off")
-SIGMA_STEPS = 1000  # FullModel quantises sigma to 1e-3 for its matrix cache (|error| <= 5e-4)
-MAX_SUBSTEP_S = 0.0025  # the autopilot's 400 Hz loop: FullModel sub-steps to at most this
+VecLike = Sequence[float] | np.ndarray  # what the vector inputs accept
+# FullModel quantises sigma to 1/200 for its matrix cache (|error| <= 0.0025, i.e. k_s within
+# 1.5 N m/rad): a 7.8 s transition then costs 200 matrix exponentials per axis, not 1000
+SIGMA_STEPS = 200
 # The position/altitude controller runs at 100 Hz here (ArduPilot: at the 400 Hz loop rate); its
 # outputs are held in between. Its loops are ~1 Hz, so this costs no accuracy and saves time.
 CONTROL_HZ = 100.0
 CONTROL_PERIOD_S = 1.0 / CONTROL_HZ
+# FullModel sub-steps to at most the controller period: between controller updates the linear
+# part is integrated exactly: 10 ms steps stay within 2e-4 of a 0.3 ms reference (tested).
+MAX_SUBSTEP_S = CONTROL_PERIOD_S
+# The position target's shaping filter (triple pole, rad/s): with a 5 m/s carrot its acceleration
+# peaks near WPNAV_ACCEL (2.5 m/s^2) and it does not ring the rigid link's ~0.4 Hz rocking mode.
+SHAPE_OMEGA = 1.2
 _CACHE_LIMIT = 8192
 
 
@@ -283,6 +291,19 @@ class _Axis:
         return c
 
 
+_AXES: dict[tuple[float, ...], _Axis] = {}
+
+
+def _shared_axis(key: tuple[float, ...]) -> _Axis:
+    """One `_Axis` (and its matrix cache) per set of constants, shared by every FullModel."""
+    ax = _AXES.get(key)
+    if ax is None:
+        if len(_AXES) >= 64:
+            _AXES.clear()
+        ax = _AXES[key] = _Axis(*key)
+    return ax
+
+
 class FullModel:
     """The full two-axis simulator; see docs/architecture.md "Simulator contract".
 
@@ -323,6 +344,10 @@ class FullModel:
         self._next_ctrl = 0.0
         self._last_ctrl: float | None = None
         self._u = (0.0, 0.0)
+        self._vt = (0.0, 0.0)  # the shaped target's velocity, ENU m/s
+        self._pt = (0.0, 0.0)  # and its position, ENU m
+        self._at = (0.0, 0.0)  # and its acceleration, ENU m/s^2
+        self._carrot = (0.0, 0.0)  # the point running to the setpoint that the target follows
         self._ckey: tuple[int, float, float] | None = None
         self._c: tuple[tuple[float, ...], tuple[float, ...]] = ((), ())
         self._fan = (0.0, 0.0, 0.0)
@@ -354,7 +379,10 @@ class FullModel:
 
     @sigma.setter
     def sigma(self, value: float) -> None:
-        v = float(value)
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            v = math.nan
         if math.isnan(v):
             self.rejected += 1
             return
@@ -381,10 +409,10 @@ class FullModel:
         axes = self._axes.get(v)
         if axes is None:
             p = self.params
-            common = dict(mt=self._mt, s=self._s, ip=self._ip, g=p.g, l=pv.length_m, cp=pv.c_p,
-                          kmax=pv.k_max, cmax=pv.c_max, drag=p.uav.drag_n_per_m_s)
-            axes = (_Axis(p.uav.inertia_xx, p.attitude.k_c, p.attitude.d_c, **common),
-                    _Axis(p.uav.inertia_yy, p.attitude.k_c_pitch, p.attitude.d_c_pitch, **common))
+            common = (self._mt, self._s, self._ip, p.g, pv.length_m, pv.c_p, pv.k_max, pv.c_max,
+                      p.uav.drag_n_per_m_s)
+            axes = (_shared_axis((p.uav.inertia_xx, p.attitude.k_c, p.attitude.d_c) + common),
+                    _shared_axis((p.uav.inertia_yy, p.attitude.k_c_pitch, p.attitude.d_c_pitch) + common))
             self._axes[v] = axes
         self._axis = axes
         self._w = axes[0].w
@@ -397,7 +425,7 @@ class FullModel:
         return np.array(self._com)
 
     @payload_com_offset.setter
-    def payload_com_offset(self, value: Sequence[float]) -> None:
+    def payload_com_offset(self, value: VecLike) -> None:
         x, y, _ = _vec(value, "payload_com_offset", (2,))
         if abs(x) > 2.0 or abs(y) > 2.0:
             raise ValueError(f"payload_com_offset beyond 2 m: {value!r}")
@@ -417,7 +445,7 @@ class FullModel:
         return a
 
     @position_setpoint.setter
-    def position_setpoint(self, value: Sequence[float]) -> None:
+    def position_setpoint(self, value: VecLike) -> None:
         self._sp = _vec(value, "position_setpoint", (3,))
 
     @property
@@ -455,9 +483,12 @@ class FullModel:
         if value and not self._armed:
             self._m_ctrl = self._mt  # hover throttle as learnt for the current mass
             self._ivx = self._ivy = self._ivz = self._iaz = 0.0
+            self._vt = (0.0, 0.0)
+            self._pt = self._carrot = (self._x, self._y)
+            self._at = (0.0, 0.0)
         self._armed = value
 
-    def apply_tip_impulse(self, impulse: Sequence[float]) -> None:
+    def apply_tip_impulse(self, impulse: VecLike) -> None:
         """An impact at the tip (ignored while landed).
 
         The impulse J acts on the generalised momenta of each axis (J on q, J l on alpha);
@@ -482,7 +513,7 @@ class FullModel:
         self._qd, self._ald = (qd[0], qd[1]), (ald[0], ald[1])
         self._vz += jz / self._mt
 
-    def set_fan(self, force: Sequence[float], gust_n: float = 0.0, gust_hz: float = 0.5,
+    def set_fan(self, force: VecLike, gust_n: float = 0.0, gust_hz: float = 0.5,
                 seed: int = 0) -> None:
         """A fan blowing on the tip: a steady force plus a gust along its direction.
 
@@ -524,7 +555,7 @@ class FullModel:
     # --------------------------------------------------------------- stepping
 
     def step(self, dt: float) -> None:
-        """Advance by `dt` seconds, in sub-steps of at most 2.5 ms (the autopilot's loop).
+        """Advance by `dt` seconds, in sub-steps of at most 10 ms (the controller's period).
 
         Args:
             dt: s, finite, 0 < dt <= 1 (stable and accurate at any size up to that).
@@ -587,28 +618,55 @@ class FullModel:
             # horizontal (ArduPilot PSC: pos P -> vel PI -> lean angle)
             if mode == "position" or mode == "land":
                 # world velocity from the heading frame: v_h = (-q'_pitch, q'_roll)
-                evx = posxy_p * (spx - self._x)
-                evy = posxy_p * (spy - self._y)
-                sp_norm = math.hypot(evx, evy)
-                if sp_norm > speed_max:
-                    evx, evy = evx * speed_max / sp_norm, evy * speed_max / sp_norm
-                evx += cy * qd1 + sy * qd0
-                evy += sy * qd1 - cy * qd0
-                ivx = self._ivx + velxy_i * evx * hc
-                ivy = self._ivy + velxy_i * evy * hc
-                ivx = -imax if ivx < -imax else imax if ivx > imax else ivx
-                ivy = -imax if ivy < -imax else imax if ivy > imax else ivy
-                self._ivx, self._ivy = ivx, ivy
-                ax = velxy_p * evx + ivx
-                ay = velxy_p * evy + ivy
+                # the kinematic target (ArduPilot shapes one from the setpoint): a carrot runs to
+                # the setpoint at <= speed_max and a critically damped 3rd-order filter follows
+                # it, so the target's acceleration (fed forward) is smooth and bounded
+                ccx, ccy = self._carrot
+                dx, dy = spx - ccx, spy - ccy
+                dist = math.hypot(dx, dy)
+                step_ = speed_max * hc
+                if dist > step_:
+                    ccx, ccy = ccx + dx * step_ / dist, ccy + dy * step_ / dist
+                else:
+                    ccx, ccy = spx, spy
+                self._carrot = (ccx, ccy)
+                ptx, pty = self._pt
+                vtx, vty = self._vt
+                atx, aty = self._at
+                w1, w2, w3 = SHAPE_OMEGA * 3.0, SHAPE_OMEGA ** 2 * 3.0, SHAPE_OMEGA ** 3
+                atx += (w3 * (ccx - ptx) - w2 * vtx - w1 * atx) * hc
+                aty += (w3 * (ccy - pty) - w2 * vty - w1 * aty) * hc
+                vtx += atx * hc
+                vty += aty * hc
+                ptx += vtx * hc
+                pty += vty * hc
+                self._pt, self._vt, self._at = (ptx, pty), (vtx, vty), (atx, aty)
+                # PSC: velocity = target velocity + P x position error; accel = target accel +
+                # P x velocity error + I (the target's acceleration is a feedforward)
+                evx = vtx + posxy_p * (ptx - self._x) + cy * qd1 + sy * qd0
+                evy = vty + posxy_p * (pty - self._y) + sy * qd1 - cy * qd0
+                ivx, ivy = self._ivx, self._ivy
+                ax = velxy_p * evx + ivx + atx
+                ay = velxy_p * evy + ivy + aty
                 af, al_ = cy * ax + sy * ay, -sy * ax + cy * ay  # heading frame
                 amag = math.hypot(af, al_)
                 if amag > amax:
                     af, al_ = af * amax / amag, al_ * amax / amag
+                else:
+                    # the integrator only runs while the lean angle is not limited (ArduPilot
+                    # freezes it on a limit too): a wound-up I destabilises the loop
+                    ivx += velxy_i * evx * hc
+                    ivy += velxy_i * evy * hc
+                    self._ivx = -imax if ivx < -imax else imax if ivx > imax else ivx
+                    self._ivy = -imax if ivy < -imax else imax if ivy > imax else ivy
                 u_roll = self._axis[0].kc * math.atan2(-al_, g)
                 u_pitch = self._axis[1].kc * math.atan2(af, g)
             else:
                 u_roll = u_pitch = 0.0
+                # bumpless switch back: the target starts where the vehicle is
+                self._pt = self._carrot = (self._x, self._y)
+                self._at = (0.0, 0.0)
+                self._vt = (-cy * qd1 - sy * qd0, -sy * qd1 + cy * qd0)
             # vertical: pos P -> vel PI -> accel I -> thrust
             if mode == "off":
                 thrust = 0.0
@@ -747,6 +805,9 @@ class FullModel:
         self._qd = (0.0, 0.0)
         self._yaw_rate = 0.0
         self._ivx = self._ivy = self._ivz = self._iaz = 0.0
+        self._vt = (0.0, 0.0)
+        self._pt = self._carrot = (self._x, self._y)
+        self._at = (0.0, 0.0)
         if self._control == "land":
             self._armed = False  # ArduPilot disarms on landing detection in LAND
 

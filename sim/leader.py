@@ -76,6 +76,7 @@ class LeaderSim:
         csv: a replay file (t,qL1..qL4,qR1..qR4).
         local: address to send from (port 0: ephemeral; read `local_port`).
         pose: the "fixed" pose ((qL1..4), (qR1..4)), rad.
+        csv_path: the same as `csv` (the name `sim/world.py` uses).
     """
 
     def __init__(
@@ -86,7 +87,9 @@ class LeaderSim:
         csv: str | Path | None = None,
         local: tuple[str, int] = ("127.0.0.1", 0),
         pose: Pose = ((0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0)),
+        csv_path: str | Path | None = None,
     ) -> None:
+        csv = csv if csv is not None else csv_path
         if pattern not in ("cycle", "sines", "fixed"):
             raise ValueError(f"pattern {pattern!r}: use cycle, sines or fixed")
         if not (math.isfinite(rate_hz) and 0 < rate_hz <= 5000):

@@ -156,6 +156,8 @@ class LicasSim:
         self.record = record
         self.history: list[tuple[float, float, tuple[float, ...]]] = []
         self._packet_id = 0
+        self._com: tuple[float, float] | None = None  # com_offset() cache, reset when the arms move
+        self._com_q: np.ndarray | None = None
         self._t = 0.0
         self._transports: list[Any] = []
         self._fb_sock: Any = None
@@ -304,6 +306,7 @@ class LicasSim:
             self.dq[at_limit] = 0.0
             self.tau = np.clip(2.0 * (s - self.q), -3.0, 3.0)
         self._t = t
+        self._com = None
 
     def step_to(self, t: float) -> None:
         """Advance the arms to monotonic time `t` (the control loop does this at feedback rate)."""
@@ -345,8 +348,11 @@ class LicasSim:
 
         The moving masses (each upper arm at its middle, each forearm at 2/3 of its length) are
         taken about the base centre and divided by the whole payload mass; both arms hanging
-        straight down give (0, 0). Feed it to `FullModel.payload_com_offset`.
+        straight down give (0, 0). Feed it to `FullModel.payload_com_offset`. Cached between
+        servo steps (the physics may ask at 400 Hz).
         """
+        if self._com is not None and self._com_q is not None and np.array_equal(self._com_q, self.q):
+            return self._com
         moment = np.zeros(2)
         for side, sign in ((0, 1.0), (4, -1.0)):
             roll, elbow, tip = arm_points(self.q[side:side + 4])
@@ -355,4 +361,6 @@ class LicasSim:
             fore = shoulder + elbow + (2.0 / 3.0) * (tip - elbow)
             moment += self.upper_arm_kg * upper[:2] + self.forearm_kg * fore[:2]
         dx, dy = moment / self.payload_kg
-        return float(dx), float(dy)
+        self._com = (float(dx), float(dy))
+        self._com_q = self.q.copy()
+        return self._com

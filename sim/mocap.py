@@ -199,7 +199,7 @@ class MocapSim:
         """Stop publishing; the bodies are left "lost" and the system "offline" (retained)."""
         if self._task is not None:
             self._task.cancel()
-            await asyncio.gather(self._task, return_exceptions=True)
+            await asyncio.wait([self._task], timeout=2.0)
             self._task = None
 
     async def _run(self) -> None:
@@ -223,7 +223,13 @@ class MocapSim:
                         with contextlib.suppress(Exception):
                             await asyncio.wait_for(self._goodbye(client), 0.5)
             except aiomqtt.MqttError as exc:
+                task = asyncio.current_task()
+                if task is not None and task.cancelling():
+                    # aiomqtt turns a cancellation inside `async with` into MqttError: stop
+                    raise asyncio.CancelledError() from exc
                 log.warning("sim mocap: MQTT %s: %s (retrying in %.1f s)", self.mqtt_url, exc, backoff)
+            except Exception:  # a model that raises must not end the OptiTrack silently
+                log.exception("sim mocap: frame failed (retrying in %.1f s)", backoff)
             finally:
                 self._client = None
                 self.connected.clear()
@@ -233,10 +239,14 @@ class MocapSim:
     async def _stream(self, client: aiomqtt.Client, loop: asyncio.AbstractEventLoop) -> None:
         period = 1.0 / self.rate_hz
         next_t = loop.time()
+        me = asyncio.current_task()
         while True:
             for topic, payload, qos, retain in self.frame_messages(self.clock()):
                 await client.publish(topic, payload, qos, retain)
                 self.published += 1
+            if me is not None and me.cancelling():
+                # Python 3.11's wait_for (inside aiomqtt's publish) can swallow a cancellation
+                raise asyncio.CancelledError()
             next_t += period
             delay = next_t - loop.time()
             if delay < -0.1:  # far behind (busy machine): skip frames, as a camera would

@@ -1,14 +1,14 @@
 """Headless simulations: no sockets, no asyncio, as fast as the CPU allows.
 
 `groundstation sim --headless --scenario paper --sigma S --duration T --trace FILE.csv` runs the
-paper's one-axis model (INTERFACES.md "Model trace"); `impacts` and `fans` run the full
-two-axis model (sim.dynamics.FullModel) through the paper's experiments. The CLI owner wires
+paper's one-axis model (INTERFACES.md "Model trace"); `impacts`, `fans` and `pickup` run the
+full two-axis model (sim.dynamics.FullModel) through the paper's experiments. The CLI owner wires
 `add_headless_arguments(parser)` and `run_headless(args)` into `groundstation sim`.
 
 Every trace is a CSV whose first line is `# params: {JSON}` (the paper's nine parameters
 J, Dc, Kc, m_p, l, c_p, k_max, c_max, g, plus a "scenario" object describing the run), then a
 header row, then one row per sample. Scenarios are also plain generators (`paper_rows`,
-`impacts_rows`, `fans_rows`) for use from Python.
+`impacts_rows`, `fans_rows`, `pickup_rows`) for use from Python.
 """
 
 from __future__ import annotations
@@ -29,10 +29,30 @@ from .params import SimParams
 PAPER_COLUMNS = ("t", "sigma", "theta", "theta_dot", "alpha", "alpha_dot", "tau_w", "tau_d")
 FULL_COLUMNS = ("t", "sigma", "x", "y", "z", "roll", "pitch", "yaw", "tip_x", "tip_y", "tip_z",
                 "alpha_x", "alpha_y", "alpha_x_dot", "alpha_y_dot", "thrust_n", "tension_n",
-                "battery", "impulse_n_s", "fan_n")
-SCENARIOS = ("paper", "impacts", "fans")
-DEFAULT_DURATION_S = {"paper": 10.0, "impacts": 40.0, "fans": 40.0}
-DEFAULT_PAYLOAD_KG = {"paper": 2.0, "impacts": 2.0, "fans": 0.2}  # plate, plate, empty box
+                "battery", "impulse_n_s", "fan_n", "payload_kg", "sp_x", "sp_y", "sp_z")
+SCENARIOS = ("paper", "impacts", "fans", "pickup")
+DEFAULT_DURATION_S = {"paper": 10.0, "impacts": 40.0, "fans": 40.0, "pickup": 64.0}
+# plate, plate, empty box, bare tip (the VSL-standalone pick-and-place)
+# the full model's controller runs at 100 Hz and its sub-steps are exact: 10 ms steps are as
+# good as 2.5 ms ones to 2e-4 (tests/test_dynamics.py) and 4x cheaper
+DEFAULT_DT_S = {"paper": 0.0025, "impacts": 0.01, "fans": 0.01, "pickup": 0.01}
+DEFAULT_PAYLOAD_KG = {"paper": 2.0, "impacts": 2.0, "fans": 0.2, "pickup": 0.0}
+# The paper's VSL-standalone pick-and-place: (time s, action, argument). Approach flexible,
+# stiffen, lower the tip into the box, lift it, relax for transport, stiffen, lower, release.
+PICKUP_PLAN: tuple[tuple[float, str, Any], ...] = (
+    (2.0, "goto", (2.0, 0.0, 2.0)),
+    (8.0, "sigma", 1.0),
+    (16.0, "goto", (2.0, 0.0, 1.3)),
+    (20.0, "attach", None),
+    (21.0, "goto", (2.0, 0.0, 2.0)),
+    (24.0, "sigma", 0.0),
+    (32.0, "goto", (-2.0, 0.0, 2.0)),
+    (38.0, "sigma", 1.0),
+    (46.0, "goto", (-2.0, 0.0, 1.3)),
+    (50.0, "release", None),
+    (51.0, "goto", (-2.0, 0.0, 2.0)),
+    (54.0, "sigma", 0.0),
+)
 PROGRESS_EVERY_S = 2.0  # wall time between progress lines on long runs
 
 
@@ -57,6 +77,7 @@ class Scenario:
         tau_d: paper: amplitude of the disturbance torque pulse at the tip, N m.
         pulse_s: paper: pulse length, s (starts at t = 1 s).
         fan_n: fans: steady force on the tip along +x, N.
+        box_kg: pickup: mass of the parcel picked up (the paper's box with a 2 kg plate).
         gust_n, gust_hz: fans: gust amplitude (N) and main frequency (Hz).
         trace_hz: trace sample rate; None = every step (paper) or 100 Hz (full model).
     """
@@ -72,6 +93,7 @@ class Scenario:
     tau_d: float = 2.0
     pulse_s: float = 0.2
     fan_n: float = 1.0
+    box_kg: float = 2.0
     gust_n: float = 0.5
     gust_hz: float = 0.5
     trace_hz: float | None = None
@@ -106,6 +128,9 @@ class Scenario:
             finite(flag, v)
             if v <= 0.0:
                 raise ScenarioError(f"{flag} must be > 0, got {v}")
+        finite("--box-kg", self.box_kg)
+        if not 0.0 <= self.box_kg <= 10.0:
+            raise ScenarioError(f"--box-kg must be in [0, 10], got {self.box_kg}")
         finite("--gust-n", self.gust_n)
         if self.gust_n < 0.0:
             raise ScenarioError(f"--gust-n must be >= 0, got {self.gust_n}")
@@ -185,9 +210,10 @@ def impact_times(sc: Scenario, params: SimParams) -> list[float]:
 def _full_row(m: FullModel, impulse: float, fan: float) -> tuple[float, ...]:
     pos, att, tip = m.position, m.attitude, m.tip_position()
     al, ald = m.alpha, m.alpha_dot
+    sp = m.position_setpoint
     return (m.t, m.sigma, pos[0], pos[1], pos[2], att[0], att[1], att[2], tip[0], tip[1], tip[2],
             al[0], al[1], ald[0], ald[1], m.thrust_n, m.link_tension_n(), m.battery_fraction(),
-            impulse, fan)
+            impulse, fan, m.payload_kg, sp[0], sp[1], sp[2])
 
 
 def _full_rows(sc: Scenario, params: SimParams | None, fans: bool) -> Iterator[tuple[float, ...]]:
@@ -230,6 +256,39 @@ def fans_rows(sc: Scenario, params: SimParams | None = None) -> Iterator[tuple[f
     return _full_rows(sc, params, fans=True)
 
 
+def pickup_rows(sc: Scenario, params: SimParams | None = None) -> Iterator[tuple[float, ...]]:
+    """Rows of FULL_COLUMNS for the pick-and-place of PICKUP_PLAN (box of `box_kg`).
+
+    sigma follows the plan's targets at the paper's transition rate (1 / 7.8 s), or stays at
+    `sc.sigma` when given (the paper's flexible-only trial: `--sigma 0`).
+    """
+    p = params or SimParams()
+    m = FullModel(p, payload_kg=sc.payload_kg, start="air")
+    events: dict[int, list[tuple[str, Any]]] = {}
+    for t, action, arg in PICKUP_PLAN:
+        events.setdefault(int(round(t / sc.dt)), []).append((action, arg))
+    rate = sc.dt / p.vsl.transition_s
+    target = sigma = 0.0 if sc.sigma is None else sc.sigma
+    m.sigma = sigma
+    every = sc.decimation()
+    yield _full_row(m, 0.0, 0.0)
+    for k in range(sc.steps):
+        for action, arg in events.get(k, ()):
+            if action == "goto":
+                m.position_setpoint = arg
+            elif action == "sigma" and sc.sigma is None:
+                target = float(arg)
+            elif action == "attach":
+                m.payload_kg = sc.payload_kg + sc.box_kg
+            elif action == "release":
+                m.payload_kg = sc.payload_kg
+        sigma += min(max(target - sigma, -rate), rate)
+        m.sigma = sigma
+        m.step(sc.dt)
+        if (k + 1) % every == 0:
+            yield _full_row(m, 0.0, 0.0)
+
+
 def trace_header(sc: Scenario, params: SimParams | None = None) -> dict[str, Any]:
     """The `# params:` JSON: the nine paper parameters plus a "scenario" object."""
     p = params or SimParams()
@@ -240,6 +299,8 @@ def trace_header(sc: Scenario, params: SimParams | None = None) -> dict[str, Any
         info["disturbance"] = f"tau_d pulse {sc.tau_d} N m at the tip from t=1 s for {sc.pulse_s} s"
     else:
         info["model"] = "FullModel"
+        if sc.name == "pickup":
+            info["plan"] = [list(e) for e in PICKUP_PLAN]
         if sc.name == "impacts":
             info["impact_times_s"] = impact_times(sc, p)
     head["scenario"] = info
@@ -257,7 +318,8 @@ def write_trace(sc: Scenario, out: TextIO, params: SimParams | None = None,
         progress: called with the simulated time now and then (on long runs).
     """
     sc.validate()
-    rows_fn = {"paper": paper_rows, "impacts": impacts_rows, "fans": fans_rows}[sc.name]
+    rows_fn = {"paper": paper_rows, "impacts": impacts_rows, "fans": fans_rows,
+               "pickup": pickup_rows}[sc.name]
     columns = PAPER_COLUMNS if sc.name == "paper" else FULL_COLUMNS
     out.write("# params: " + json.dumps(trace_header(sc, params), separators=(",", ":")) + "\n")
     out.write(",".join(columns) + "\n")
@@ -303,11 +365,12 @@ def add_headless_arguments(parser: argparse.ArgumentParser) -> None:
     addg("--sigma", type=float, default=None,
          help="stiffness 0 (flexible) .. 1 (rigid); default: paper 0, others flexible then rigid")
     addg("--duration", type=float, default=None, metavar="S",
-         help="simulated seconds (default paper 10, impacts 40, fans 40)")
+         help="simulated seconds (default paper 10, impacts 40, fans 40, pickup 64)")
     addg("--trace", default=None, metavar="FILE.csv", help="write the CSV trace here")
-    addg("--dt", type=float, default=0.0025, metavar="S", help="integration step (default 0.0025)")
+    addg("--dt", type=float, default=None, metavar="S",
+         help="integration step (default: paper 0.0025, full-model scenarios 0.01)")
     add("--payload-kg", type=float, default=None,
-        help="mass at the VSL tip, kg (headless default: paper/impacts 2, fans 0.2)")
+        help="mass at the VSL tip, kg (live default 2; headless: paper/impacts 2, fans 0.2, pickup 0)")
     addg("--seed", type=int, default=0, help="random seed (fan gusts)")
     addg("--impulse", type=float, default=1.0, metavar="N_S", help="impacts: tip impulse along +x, N s")
     addg("--impact-every", type=float, default=4.0, metavar="S", help="impacts: seconds between hits")
@@ -315,6 +378,7 @@ def add_headless_arguments(parser: argparse.ArgumentParser) -> None:
          help="paper: disturbance torque pulse at the tip, N m (from t=1 s)")
     addg("--pulse-s", type=float, default=0.2, metavar="S", help="paper: length of the torque pulse")
     addg("--fan-n", type=float, default=1.0, metavar="N", help="fans: steady force on the tip along +x")
+    addg("--box-kg", type=float, default=2.0, metavar="KG", help="pickup: mass of the parcel")
     addg("--gust-n", type=float, default=0.5, metavar="N", help="fans: gust amplitude")
     addg("--gust-hz", type=float, default=0.5, metavar="HZ", help="fans: main gust frequency")
     addg("--trace-hz", type=float, default=None, metavar="HZ",
@@ -330,7 +394,7 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         name=name,
         sigma=getattr(args, "sigma", None),
         duration_s=DEFAULT_DURATION_S.get(name, 10.0) if duration is None else duration,
-        dt=getattr(args, "dt", None) or 0.0025,
+        dt=DEFAULT_DT_S.get(name, 0.0025) if getattr(args, "dt", None) is None else args.dt,
         payload_kg=DEFAULT_PAYLOAD_KG.get(name, 2.0) if payload is None else payload,
         seed=int(getattr(args, "seed", 0) or 0),
         impulse_n_s=getattr(args, "impulse", 1.0),
@@ -338,6 +402,7 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         tau_d=getattr(args, "tau_d", 2.0),
         pulse_s=getattr(args, "pulse_s", 0.2),
         fan_n=getattr(args, "fan_n", 1.0),
+        box_kg=getattr(args, "box_kg", 2.0),
         gust_n=getattr(args, "gust_n", 0.5),
         gust_hz=getattr(args, "gust_hz", 0.5),
         trace_hz=getattr(args, "trace_hz", None),
@@ -383,7 +448,9 @@ def run_headless(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - wall0
     sim_t = sc.steps * sc.dt
     rtf = sim_t / wall if wall > 0 else float("inf")
-    sigma = "flexible->rigid" if sc.sigma is None and sc.name != "paper" else f"{sc.sigma or 0.0:g}"
+    sigma = f"{sc.sigma or 0.0:g}"
+    if sc.sigma is None and sc.name != "paper":
+        sigma = "per the pickup plan" if sc.name == "pickup" else "flexible->rigid"
     print(f"{sc.name}: sigma {sigma}, {rows} rows, {sim_t:.3f} s simulated in {wall:.3f} s wall "
           f"({rtf:.0f}x real time) at dt {sc.dt:g} s" + (f" -> {path}" if path else ""))
     return 0

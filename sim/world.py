@@ -92,8 +92,8 @@ class SimWorld:
 
             hw = VslHardware(tension_n=self.model.link_tension_n)
             self.parts["vsl_hardware"] = hw
-            await hw.start()
-            self.parts["vsl_node"] = VslNode(serial_url=hw.url, mqtt_url=o.mqtt, vehicle=o.vehicle,
+            serial_url = await hw.start()
+            self.parts["vsl_node"] = VslNode(serial_url=serial_url, mqtt_url=o.mqtt, vehicle=o.vehicle,
                                              **o.vsl_calibration)
             if o.mocap:
                 from .mocap import MocapSim

@@ -337,6 +337,11 @@ async def test_bad_input_never_stops_the_aircraft() -> None:
             g.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             assert await g.ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_ACCEPTED
             assert ac.stats["set_position_target"] == 0  # the NaN target never reached the model
+            g.command(mavlink.MAV_CMD_DO_SET_MODE, 1, float("nan"))
+            assert await g.ack(mavlink.MAV_CMD_DO_SET_MODE, 1) == mavlink.MAV_RESULT_DENIED
+            g.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float("inf"))
+            assert await g.ack(mavlink.MAV_CMD_NAV_TAKEOFF, 0) == mavlink.MAV_RESULT_DENIED
+            assert ac.mode == "GUIDED" and np.all(np.isfinite(model.position_setpoint))
             assert np.all(np.isfinite(model.position_setpoint))
         finally:
             await ac.stop()

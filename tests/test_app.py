@@ -50,3 +50,33 @@ async def test_busy_port_is_a_clear_error():
         with pytest.raises(ConfigError, match="cannot listen"):
             await gs.start()
         await gs.stop()
+
+
+async def test_bad_bodies_get_a_clean_422_even_with_nan():
+    from fastapi import APIRouter
+    from pydantic import BaseModel, Field
+
+    class Body(BaseModel):
+        sigma: float = Field(allow_inf_nan=False)
+
+    router = APIRouter()
+    seen = []
+
+    @router.post("/api/test")
+    async def post(body: Body) -> dict:
+        seen.append(body)
+        return {"ok": True}
+
+    gs = GroundStation(Config(http=f"127.0.0.1:{free_port()}"), services=[])
+    gs.add_router(router)
+    await gs.start()
+    try:
+        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}") as c:
+            r = await c.post("/api/test", content=b'{"sigma": NaN, "x": Infinity}',
+                             headers={"content-type": "application/json"})
+            r2 = await c.post("/api/test", json={"sigma": "soft"})
+    finally:
+        await gs.stop()
+    assert r.status_code == 422 and r.json()["status"] == "invalid"
+    assert r2.status_code == 422 and "sigma" in r2.json()["detail"]
+    assert seen == []

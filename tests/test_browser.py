@@ -62,7 +62,7 @@ class Feeder:
         self.seen.set()
         self.start_sigma = self.sigma
         self.target = {"rigid": 1.0, "flexible": 0.0}.get(cmd.mode or "", cmd.sigma or 0.0)
-        return m.CommandResult(True, "accepted", f"sent to the VSL node", id=cmd.id or "c42")
+        return m.CommandResult(True, "accepted", "sent to the VSL node", id=cmd.id or "c42")
 
     async def _on_teleop(self, cmd: m.TeleopCommand) -> m.CommandResult:
         self.commands.append(cmd)
@@ -225,7 +225,7 @@ async def test_embedded_3d_view_connects(browser: Any) -> None:
         errors = console_errors(page, ignore_prefix=gs.urls["viser"])
         await page.goto(url(gs))
         assert await page.get_attribute("#viser", "src") in (gs.urls["viser"], "about:blank")
-        await page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=30000)
+        await page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=45000)
         view_clients = 0
         for _ in range(100):
             view_clients = len(gs.view3d.server.get_clients())  # type: ignore[attr-defined]

@@ -41,6 +41,7 @@ from groundstation.messages import (
     CommandResult,
     GotoCommand,
     Heartbeat,
+    LeaderSample,
     LocalPosition,
     Marker,
     MarkerCommand,
@@ -74,6 +75,8 @@ class FakeAircraft:
     last_cmd: str | None = None
     teleop: list[str] = field(default_factory=list)
     markers: list[str] = field(default_factory=list)
+    leader: list[tuple[float, ...]] = field(default_factory=list)
+    recording: str | None = None
 
     def install(self) -> None:
         bus = self.gs.bus
@@ -85,6 +88,7 @@ class FakeAircraft:
         bus.handle("cmd/vsl", self.on_vsl)
         bus.handle("cmd/teleop", self.on_teleop)
         bus.handle("cmd/marker", self.on_marker)
+        bus.handle("cmd/teleop/virtual_leader", self.on_virtual)
         self.gs.supervisor.start("fake-aircraft", self.run)
 
     async def on_mode(self, c: SetModeCommand) -> CommandResult:
@@ -117,6 +121,10 @@ class FakeAircraft:
         state = {"enable": "tracking", "disable": "disabled", "estop": "estop"}[c.action]
         self.gs.bus.publish("teleop/state", TeleopState(time.time(), state))  # type: ignore[arg-type]
         return CommandResult(True, "accepted", state)
+
+    async def on_virtual(self, sample: LeaderSample) -> CommandResult:
+        self.leader.append(sample.q_left + sample.q_right)
+        return CommandResult(True, "accepted")
 
     async def on_marker(self, c: MarkerCommand) -> CommandResult:
         self.markers.append(c.text)
@@ -160,6 +168,20 @@ def standin_router() -> APIRouter:
             cmd = VslCommand(id=f"c{time.monotonic_ns()}", t=time.time(), mode=mode, sigma=sigma)
             return result_response(await get_gs(request).bus.request("cmd/vsl", cmd), 202)
 
+    @r.post("/api/record/start", dependencies=[Depends(require_token)])
+    async def rec_start(body: dict[str, Any], request: Request) -> JSONResponse:
+        fake = request.app.state.fake
+        if fake.recording:
+            return JSONResponse({"ok": False, "status": "refused",
+                                 "detail": f"already recording to {fake.recording}"}, 409)
+        fake.recording = body.get("path") or "/tmp/auto.mcap"
+        return JSONResponse({"ok": True, "status": "accepted", "path": fake.recording})
+
+    @r.post("/api/record/stop", dependencies=[Depends(require_token)])
+    async def rec_stop(request: Request) -> JSONResponse:
+        request.app.state.fake.recording = None
+        return JSONResponse({"ok": True, "status": "accepted"})
+
     @r.post("/api/record/marker", dependencies=[Depends(require_token)])
     async def marker(body: dict[str, Any], request: Request) -> JSONResponse:
         res = await get_gs(request).bus.request("cmd/marker", MarkerCommand(str(body.get("text", ""))))
@@ -197,6 +219,7 @@ async def station(token: str | None = None, ws: bool = True) -> AsyncIterator[tu
         router.routes[:] = [rt for rt in router.routes if getattr(rt, "path", "") != "/ws"]
     gs.add_router(router)
     await gs.start()
+    gs.extras_http_server.config.app.state.fake = fake  # type: ignore[attr-defined]
     try:
         yield gs, fake, f"http://127.0.0.1:{gs.http_port}"  # type: ignore[attr-defined]
     finally:
@@ -276,6 +299,15 @@ async def test_teleop_record_phase(live) -> None:  # type: ignore[no-untyped-def
         assert fake.markers == ["box lifted", "phase: pickup"] and seen == ["pickup"]
         st = await c.wait_for(lambda s: s["teleop"]["state"] == "estop", timeout=2)
         assert st["teleop"]["state"] == "estop"
+        await c.teleop.leader([0.1, 0.2, 0.3, 0.4], [0.5, 0.6, 0.7, 0.8])
+        assert fake.leader == [(0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)]
+        with pytest.raises(InvalidRequest):
+            await c.teleop.leader([0.1, 0.2, 0.3], [0.5, 0.6, 0.7, 0.8])
+        assert (await c.record.start("/tmp/x.mcap"))["path"] == "/tmp/x.mcap"
+        with pytest.raises(Refused, match="already recording"):
+            await c.record.start()
+        await c.record.stop()
+        assert fake.recording is None
 
 
 async def test_scheduler_calls(live) -> None:  # type: ignore[no-untyped-def]

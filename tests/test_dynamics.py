@@ -351,7 +351,8 @@ def test_full_battery_drains_plausibly() -> None:
 def test_full_bad_input_is_refused() -> None:
     m = FullModel()
     m.sigma = float("nan")
-    assert m.sigma == 0.0 and m.rejected == 1
+    m.sigma = None  # type: ignore[assignment]
+    assert m.sigma == 0.0 and m.rejected == 2
     m.sigma = 3.0
     assert m.sigma == 1.0
     for bad in (-1.0, float("nan"), 50.0):
@@ -377,3 +378,36 @@ def test_full_bad_input_is_refused() -> None:
         m.position_setpoint[0] = 3.0  # read-only view: assign a new vector instead
     run(m, 1.0)
     assert np.abs(m.position - [0, 0, 2]).max() < 1e-9  # nothing reached the dynamics
+
+
+@pytest.mark.parametrize("sigma, payload", [(0.0, 2.0), (1.0, 0.0), (1.0, 2.0)])
+def test_full_guided_move_is_smooth_and_arrives(sigma: float, payload: float) -> None:
+    """A 4 m setpoint jump: the shaped target keeps the lean moderate, also with a rigid link."""
+    m = FullModel(payload_kg=payload)
+    m.sigma = sigma
+    m.position_setpoint = [4.0, 0.0, 2.0]
+    states = np.array(run(m, 25.0))  # the rigid link's rocking is lightly damped (zeta ~0.06)
+    assert np.abs(states[:, 4]).max() < 0.3  # pitch stays under ~17 deg (limit 30)
+    assert np.abs(states[:, 0] - 4.0).max() > 3.9  # it did start from 0
+    assert abs(states[-1, 0] - 4.0) < 0.05 and abs(states[-1, 1]) < 1e-6
+    assert states[:, 0].max() < 4.25  # little overshoot (rigid: the rocking adds ~0.2 m)
+
+
+def test_full_attitude_mode_drifts_and_position_mode_is_bumpless() -> None:
+    m = FullModel()
+    m.control = "attitude"
+    m.apply_tip_impulse([3.0, 0.0])
+    run(m, 3.0)
+    drifted = m.position.copy()
+    assert np.linalg.norm(drifted[:2]) > 0.05  # no position hold in ALT_HOLD-like mode
+    assert m.position[2] == pytest.approx(2.0, abs=0.02)  # but the altitude is held
+    m.position_setpoint = m.position
+    m.control = "position"
+    states = np.array(run(m, 10.0))
+    assert np.abs(states[:, 4]).max() < 0.1
+    assert np.linalg.norm(m.velocity) < 0.02
+
+
+def test_paper_params_defaults_match_the_simulator() -> None:
+    assert PaperParams() == SimParams().paper()
+    assert SimParams().paper(0.0).m_p == pytest.approx(0.4)  # the bare VSL's tip equivalent

@@ -255,3 +255,33 @@ def test_a_failing_consumer_is_counted_and_the_link_goes_on() -> None:
     link.feed(HB_FRAME)
     link.feed(ATT_FRAME)
     assert len(seen) == 2 and link.stats.handler_errors == 1 and link.stats.rx_messages == 2
+
+
+def test_mavlink1_frames_decode_too() -> None:
+    # MAVLink 1: 0xFE, len, seq, sysid, compid, msgid u8, payload, CRC (over len..payload + extra)
+    header = bytes([0xFE, len(HB_PAYLOAD), 3, 1, 1, 0])
+    crc = crc_x25(header[1:] + HB_PAYLOAD + bytes([50]))
+    v1 = header + HB_PAYLOAD + struct.pack("<H", crc)
+    got: list[Any] = []
+    link = MavlinkLink("udpin:127.0.0.1:0", on_message=got.append)
+    link.feed(v1)
+    assert len(got) == 1 and got[0].custom_mode == 4 and got[0].get_seq() == 3
+    assert bytes(got[0].get_msgbuf()) == v1
+
+
+async def test_an_injected_transport_feeds_the_link() -> None:
+    from devices.mavlink_transport import UdpTransport
+
+    tr = UdpTransport(lambda d: None, listen=True, host="127.0.0.1", port=0)
+    await tr.start()
+    got: list[Any] = []
+    link = MavlinkLink("udpin:127.0.0.1:0", on_message=got.append, transport=tr)
+    await link.start()  # uses the injected transport, opens nothing of its own
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.sendto(HB_FRAME, tr.local_address)  # type: ignore[arg-type]
+        await wait_for(lambda: got)
+        assert link.transport is tr and got[0].custom_mode == 4
+    finally:
+        s.close()
+        await link.stop()

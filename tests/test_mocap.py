@@ -84,6 +84,7 @@ async def test_vehicle_pose_tip_and_alpha_reach_api_state():
         assert vp == VehiclePose(t, (1.0, 2.0, 3.0), "mocap")
         assert tip.position == (0.5, 2.0, 2.0) and tip.source == "mocap"
         assert tip.alpha == pytest.approx((math.atan(0.5), 0.0))
+        gs.links.check()  # publish link/mocap now rather than at the next 10 Hz tick
         s = await api_state(gs)
     assert s["vehicle"]["position"] == [1.0, 2.0, 3.0]
     assert s["vehicle"]["position_source"] == "mocap"
@@ -158,6 +159,18 @@ async def test_bad_poses_are_rejected_and_counted():
     assert vp.position == (0.0, 0.0, 2.0) and gs.bus.count("vehicle/pose") == 1
     assert s["links"]["mocap"]["rejected"] == 6 and s["links"]["mocap"]["rx"] == 1
     assert s["mocap"]["rejected"] == {"not finite": 2, "malformed": 1, "wrong body": 2, "out of order": 1}
+
+
+async def test_a_source_whose_clock_went_back_is_accepted_after_a_dropout():
+    async with station() as gs:
+        await asyncio.sleep(0.05)
+        t = time.time()
+        gs.bus.publish("mocap/uav", pose("uav", t))
+        await wait_for(lambda: gs.bus.count("vehicle/pose") == 1)
+        await asyncio.sleep(0.3)  # stale: the bridge restarted on a machine 60 s behind
+        gs.bus.publish("mocap/uav", pose("uav", t - 60.0, (5.0, 0.0, 1.0)))
+        await wait_for(lambda: gs.bus.count("vehicle/pose") == 2)
+        assert gs.bus.latest("vehicle/pose").position == (5.0, 0.0, 1.0)
 
 
 def test_bad_settings_name_the_field():
@@ -407,3 +420,31 @@ def test_stand_in_model_is_consistent_with_frames():
     assert a == pytest.approx(tuple(m.alpha), abs=1e-12)
     # pitch -0.03 is nose up: the body's forward axis points above the horizon
     assert quat_rotate(tuple(m.uav_quaternion()), (1.0, 0.0, 0.0))[2] > 0
+
+
+async def test_simulated_optitrack_becomes_the_simulated_autopilots_position_source(embedded_broker):
+    """The whole loop: MocapSim -> MQTT -> ground station -> MAVLink -> simulated ArduPilot."""
+    from sim.aircraft import AircraftEndpoint
+    from sim.dynamics import FullModel
+
+    model = FullModel(payload_kg=2.0, start="air")
+    async with station(["groundstation.vehicle", "groundstation.mqtt_link", MOCAP],
+                       mqtt=embedded_broker.url, mocap_to_autopilot=True) as gs:
+        svc = gs.vehicle_service  # type: ignore[attr-defined]
+        await asyncio.wait_for(svc.ready.wait(), 3)
+        aircraft = AircraftEndpoint(model, url=f"udpout:127.0.0.1:{svc.link.local_address[1]}",
+                                    step_model=True)
+        await aircraft.start()
+        sim = MocapSim(model, embedded_broker.url, noise=False, dropouts=False)
+        try:
+            await wait_for(lambda: gs.bus.latest("vehicle/heartbeat") is not None, 5.0)
+            await sim.start()
+            await wait_for(lambda: aircraft.position_source == "vision", 5.0)
+            await sim.stop()  # the OptiTrack goes dark
+            await wait_for(lambda: gs.alarms.is_active("mocap.uav.lost"), 1.0)
+            alarm = next(a for a in gs.alarms.listed() if a.id == "mocap.uav.lost")
+            await wait_for(lambda: aircraft.position_source == "gps", 3.0)
+        finally:
+            await sim.stop()
+            await aircraft.stop()
+    assert alarm.severity == "critical"

@@ -212,6 +212,23 @@ async def test_dropout_reported_within_half_a_second_and_never_republished(embed
     assert bridge.body_stats()["tip"]["lost_events"] == 1
 
 
+async def test_malformed_body_is_lost_not_a_system_failure(embedded_broker):
+    system = StandInSystem()
+    bridge = MocapBridge("vicon", "10.0.0.1", {"uav": "drone", "tip": "tip"}, embedded_broker.url,
+                         up_axis="z", connect=lambda kind, cfg: system)
+    try:
+        async with listening(embedded_broker.url) as lst, running(bridge):
+            await lst.wait_for(lambda: len(lst.poses("tip")) >= 2)
+            system.bodies["tip"].position = np.array([1.0])  # a short array from a broken SDK
+            await lst.wait_for(lambda: lst.statuses("tip")[-1][1] == "lost", 2.0)
+            n = len(lst.poses("uav"))
+            await lst.wait_for(lambda: len(lst.poses("uav")) > n + 5, 2.0)
+    finally:
+        system.closed.set()
+    assert bridge.stats.system_errors == 0
+    assert bridge.body_stats()["tip"]["invalid"] > 0
+
+
 async def test_silent_stream_marks_every_body_lost(embedded_broker):
     system = StandInSystem()
     bridge = MocapBridge("vicon", "10.0.0.1", {"uav": "drone", "tip": "tip"}, embedded_broker.url,

@@ -23,7 +23,7 @@ from groundstation.app import GroundStation
 from groundstation.bus import Bus
 from groundstation.config import Config
 from groundstation.recorder import Recorder, RecordSettings
-from groundstation.report import LogError, LogReader
+from groundstation.report import LogError, LogReader, repair
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -245,3 +245,38 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path):
     # strict mode makes the same file an error that says where
     with pytest.raises(LogError, match=r"at byte \d+"):
         list(LogReader(path, strict=True).messages())
+    # the mcap package cannot read a file without a footer; the repaired copy it can
+    fixed = tmp_path / "fixed.mcap"
+    n, where = repair(path, fixed)
+    assert where is not None and n >= len(ts)
+    with open(fixed, "rb") as fh:
+        got = [json.loads(msg.data)["t"] for _, c, msg in make_reader(fh).iter_messages()
+               if c.topic == "vehicle/attitude"]
+    assert got == ts
+
+
+async def test_an_unencodable_message_is_skipped_and_recording_goes_on(tmp_path):
+    bus = Bus()
+    bus.bind_loop()
+    rec = Recorder(bus, RecordSettings(flush_s=0.05))
+    await rec.start(str(tmp_path / "odd.mcap"))
+    bus.publish("marker", m.Marker(1.0, object()))  # type: ignore[arg-type]
+    bus.publish("vehicle/attitude", att(1))
+    status = await rec.stop()
+    assert status["skipped"] == 1 and status["dropped"] == 0 and status["error"] is None
+    assert [r.topic for r in LogReader(tmp_path / "odd.mcap").messages()] == ["vehicle/attitude"]
+
+
+async def test_rotation_by_time(tmp_path):
+    bus = Bus()
+    bus.bind_loop()
+    rec = Recorder(bus, RecordSettings(max_s=0.2, flush_s=0.05, foxglove=False))
+    await rec.start(str(tmp_path / "t.mcap"))
+    for i in range(60):
+        bus.publish("vehicle/attitude", att(i))
+        await asyncio.sleep(0.01)
+    status = await rec.stop()
+    assert len(status["files"]) >= 2 and Path(status["files"][1]).name == "t-001.mcap"
+    got = sorted({json.loads(r.data)["t"] for f in status["files"] for r in LogReader(f).messages()
+                  if r.topic == "vehicle/attitude"})
+    assert got == [1000.0 + i for i in range(60)]

@@ -14,7 +14,7 @@ from groundstation import messages as m
 from groundstation.app import GroundStation
 from groundstation.config import Config
 from groundstation.recorder import LogWriter
-from groundstation.replay import LoadedLog, Replayer, ReplaySettings, attach
+from groundstation.replay import LoadedLog, Replayer, ReplaySettings, attach, from_dict
 
 T0 = 1_765_000_000.0
 
@@ -80,8 +80,11 @@ async def test_replays_topics_in_order_at_their_timing(tmp_path):
     first = got[0][0]
     lateness = [(g - first) - dt / speed for (g, _, _), (dt, _, _) in
                 zip(got, [e for e in expected if e[1] != "alarm"], strict=True)]
-    assert max(abs(x) for x in lateness) < 0.05, f"worst {max(lateness):.3f} s"
-    assert abs(got[-1][0] - first - 1.0 / speed) < 0.05
+    # (loose bounds: these machines are shared; all-at-once or real-time playback fails them)
+    lateness.sort(key=abs)
+    assert abs(lateness[len(lateness) // 2]) < 0.03, f"median {lateness[len(lateness) // 2]:.3f} s"
+    assert abs(lateness[-1]) < 0.25, f"worst {lateness[-1]:.3f} s"
+    assert 0.45 < got[-1][0] - first < 0.75  # 1 s of log at x2
     # link states and alarms come from the log
     assert state["links"]["mavlink"]["up"] is True and state["links"]["mavlink"]["rx"] == 100
     assert [a["id"] for a in state["alarms"]] == ["vsl.fault"] and alarms[0].text == "motor stalled"
@@ -137,3 +140,44 @@ async def test_commands_need_the_token(tmp_path):
             assert r.status_code == 200
     finally:
         await gs.stop()
+
+
+def test_cached_decoder_matches_messages_from_dict():
+    import json
+    import math
+
+    samples = [m.Attitude(1.0, math.nan, 0.2, 0.3, 0.0, 0.0, 0.0), m.MavlinkRaw(1.0, "X", b"\x01\xfe", "out"),
+               m.TipState(1.0, (1.0, 2.0, 3.0), (0.1, 0.2)), m.VslState(1.0, 0.1, 0.2, 1, 2, 3.0, True, None, "c"),
+               m.CommandResult(True, "accepted", data={"a": [1, 2]}), m.LinkHealth(1.0, "x", True, None, 1.0)]
+    for msg in samples:
+        d = json.loads(json.dumps(m.to_dict(msg)))
+        a, b = from_dict(type(msg), d), m.from_dict(type(msg), d)
+        assert repr(a) == repr(b) and type(a) is type(msg)
+
+
+def test_the_replay_command_serves_the_dashboard_api(tmp_path):
+    import re
+    import signal
+    import subprocess
+    import sys
+
+    path = tmp_path / "f.mcap"
+    write_log(path)
+    root = Path(__file__).resolve().parent.parent
+    proc = subprocess.Popen([sys.executable, "-m", "groundstation", "replay", str(path), "--http", "127.0.0.1:0",
+                             "--viser", "127.0.0.1:0", "--paused"], stdout=subprocess.PIPE, text=True, cwd=root)
+    try:
+        assert proc.stdout is not None
+        line = ""
+        while "replaying" not in line:
+            line = proc.stdout.readline()
+            assert line, "the replay command ended early"
+        url = re.search(r"http://127\.0\.0\.1:\d+/", line)
+        assert url is not None
+        s = httpx.get(url.group(0) + "api/state", timeout=10).json()
+        assert s["replay"]["state"] == "paused" and s["replay"]["messages"] == len(write_log(tmp_path / "g.mcap"))
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(15) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()

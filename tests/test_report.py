@@ -123,7 +123,7 @@ def test_finds_each_impact_and_the_papers_rigid_over_flexible_direction(report):
 
 def test_writes_figures_html_json_and_csv(report):
     out, metrics = report
-    for name in ("positions.png", "attitude.png", "sigma.png", "load.png", "alpha.png"):
+    for name in ("positions.png", "attitude.png", "sigma.png", "load.png", "alpha.png", "disturbances.png"):
         data = (out / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
     page = (out / "report.html").read_text()
@@ -178,16 +178,27 @@ def _main(capsys, *args: str) -> tuple[int, str]:
 
 def test_truncated_and_corrupt_logs_give_one_clear_line(flight, tmp_path, capsys):
     data = flight.read_bytes()
-    # a recording killed mid-chunk: the report still runs on what is there, and says so
-    cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: len(data) // 2])
-    r = LogReader(cut)
+    chunks = _record_offsets(data, opcode=0x06)
+    # a recording killed between two flushes ends after a complete record, with no footer: the
+    # report runs on what is there and says so in one line (--strict: an error)
+    killed = tmp_path / "killed.mcap"
+    killed.write_bytes(data[: chunks[len(chunks) // 2]])
+    r = LogReader(killed)
     n = sum(1 for _ in r.messages())
     assert n > 1000 and r.truncated and "interrupted" in r.truncated
-    code, err = _main(capsys, "report", str(cut), "-o", str(tmp_path / "r1"), "--no-figures")
-    assert code == 0 and "warning" in err and (tmp_path / "r1" / "metrics.json").exists()
-    code, err = _main(capsys, "report", str(cut), "-o", str(tmp_path / "r2"), "--strict")
+    code, err = _main(capsys, "report", str(killed), "-o", str(tmp_path / "r1"), "--no-figures")
+    assert code == 0 and err.startswith("groundstation report: warning:") and len(err.splitlines()) == 1
+    assert (tmp_path / "r1" / "metrics.json").exists()
+    code, err = _main(capsys, "report", str(killed), "-o", str(tmp_path / "r2"), "--strict")
     assert code == 2 and len(err.strip().splitlines()) == 1 and "at byte" in err
+    # a file cut inside a record (a partial copy): an error naming where, unless --salvage
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: chunks[len(chunks) // 2] + 100])
+    code, err = _main(capsys, "report", str(cut), "-o", str(tmp_path / "r5"), "--no-figures")
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert f"at byte {chunks[len(chunks) // 2]} of" in err and "truncated CHUNK record" in err
+    code, err = _main(capsys, "report", str(cut), "-o", str(tmp_path / "r5"), "--no-figures", "--salvage")
+    assert code == 0 and "warning" in err
     # a flipped byte inside the third chunk's compressed data: the CRC check catches it
     bad = bytearray(data)
     off = _record_offsets(data, opcode=0x06)[2]
@@ -247,3 +258,19 @@ def test_full_simulator_flight_when_available(tmp_path):
     assert all(t["duration_s"] == pytest.approx(7.8, abs=0.2) for t in metrics["transitions"])
     assert [d["mode"] for d in metrics["disturbances"]][:3] == ["flexible", "rigid", "flexible"]
     assert metrics["ratios"]["attitude_response_rigid_over_flexible"] > 1
+
+
+def test_odd_messages_neither_crash_the_report_nor_the_recorder(tmp_path):
+    log = tmp_path / "odd.mcap"
+    with LogWriter(log) as w:
+        for i in range(50):
+            ns = 1_000_000_000 * (i + 1)
+            w.write("vsl/state", {"t": "soon", "sigma": None}, ns)  # not a message class: schema-less JSON
+            w.write("tip/state", [1, 2, 3], ns)
+            w.write("vehicle/pose", m.VehiclePose(float(i), (1.0, 2.0), "mocap"), ns)  # type: ignore[arg-type]
+            w.write("vehicle/attitude", m.Attitude(float(i), math.nan, 0.0, 0.0, 0.0, 0.0, 0.0), ns)
+        w.write("vehicle/attitude", m.Attitude(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 10**12)
+        w.write("x", m.Marker(1.0, object()), 10**12)  # type: ignore[arg-type]  # not JSON: skipped
+        assert w.skipped == 1
+    metrics = write_report(log, tmp_path / "out", figures_too=False)
+    assert metrics["transitions"] == [] and metrics["disturbances"] == []

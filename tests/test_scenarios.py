@@ -166,3 +166,33 @@ def test_module_entry_point_runs(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, "-m", "sim.scenarios", "--sigma", "7"], capture_output=True,
                           text=True, timeout=60, check=False)
     assert proc.returncode == 2 and "--sigma must be in [0, 1]" in proc.stderr
+
+
+def test_pickup_trace(tmp_path: Path) -> None:
+    out = tmp_path / "pickup.csv"
+    assert run_headless(parse_args("--scenario", "pickup", "--trace-hz", "20", "--trace", str(out))) == 0
+    params, header, rows = read_trace(out)
+    assert header == list(FULL_COLUMNS) and params["scenario"]["plan"][0][1] == "goto"
+    assert rows[0]["payload_kg"] == 0.0 and max(r["payload_kg"] for r in rows) == 2.0
+    assert rows[-1]["payload_kg"] == 0.0  # released
+    lifted = [r for r in rows if 22.0 < r["t"] < 24.0]
+    assert all(r["sigma"] == 1.0 for r in lifted)  # rigid while lifting the box
+    transport = [r for r in rows if 32.0 < r["t"] < 38.0]
+    assert all(r["sigma"] == 0.0 for r in transport)  # flexible while carrying it
+    assert rows[-1]["x"] == pytest.approx(-2.0, abs=0.05) and rows[-1]["z"] == pytest.approx(2.0, abs=0.05)
+    low = min(r["tip_z"] for r in rows if 18.0 < r["t"] < 20.0)
+    assert low == pytest.approx(0.3, abs=0.05)  # the tip went down into the box
+    assert max(abs(r["pitch"]) for r in rows) < 0.3
+
+
+def test_groundstation_sim_headless_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The wired `groundstation sim --headless` command (INTERFACES.md "Model trace")."""
+    from groundstation.cli import main
+
+    out = tmp_path / "rigid.csv"
+    assert main(["sim", "--headless", "--scenario", "paper", "--sigma", "1", "--duration", "2",
+                 "--trace", str(out)]) == 0
+    params, header, rows = read_trace(out)
+    assert PAPER_KEYS <= set(params) and header[:8] == list(PAPER_COLUMNS) and len(rows) == 801
+    assert main(["sim", "--headless", "--scenario", "paper", "--duration", "-1"]) == 2
+    assert "--duration" in capsys.readouterr().err

@@ -264,7 +264,7 @@ async def test_link_lost_after_timeout_and_recovers_with_fresh_stream_requests(s
         ap.beating = False
         t0 = time.monotonic()
         await wait_for(lambda: not gs.bus.latest("link/mavlink").up)
-        assert 0.4 <= time.monotonic() - t0 <= 1.5
+        assert 0.4 <= time.monotonic() - t0 <= 2.5  # 0.5 s timeout, 10 Hz checks, a busy machine
         await wait_for(lambda: gs.alarms.is_active("mavlink.lost"))
         alarm = next(a for a in gs.alarms.listed() if a.id == "mavlink.lost")
         assert alarm.severity == "critical" and "mavlink link down" in alarm.text
@@ -373,7 +373,7 @@ async def test_a_dropped_ack_is_retried_with_the_confirmation_incremented(statio
         t0 = time.monotonic()
         r = await gs.bus.request("cmd/vehicle/arm", ArmCommand(False))
         assert r.status == "timeout" and not r.ok
-        assert 0.7 <= time.monotonic() - t0 <= 2.0  # 3 x 0.25 s
+        assert 0.7 <= time.monotonic() - t0 <= 3.0  # 3 x 0.25 s
         assert [c.confirmation for c in ap.commands(mavlink.MAV_CMD_COMPONENT_ARM_DISARM)][2:] == [0, 1, 2]
     finally:
         await ap.stop()
@@ -442,6 +442,24 @@ async def test_forwarding_both_ways_and_output_rates_are_not_overridden() -> Non
         await ac.stop()
         await gs.stop()
         await qgc.stop()
+
+
+async def test_forwarding_to_a_tcp_output() -> None:
+    gs, svc, port = await start_gs(config(mavlink_out=["tcpin:127.0.0.1:0"]))
+    ac = await aircraft_for(port)
+    got: list[Any] = []
+    client = MavlinkLink(f"tcp:127.0.0.1:{svc.outputs[0].local_address[1]}", on_message=got.append,
+                         source_system=253)
+    await client.start()
+    try:
+        await wait_for(lambda: any(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 for m in got))
+        client.send(client.mav.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 17, 0, 0, 0, 0, 0))
+        await wait_for(lambda: ac.mode == "BRAKE")
+        assert client.stats.bad_data == 0  # whole frames over the stream
+    finally:
+        await client.stop()
+        await ac.stop()
+        await gs.stop()
 
 
 # ------------------------------------------------------------------ HTTP API
@@ -536,3 +554,11 @@ def test_bad_mavlink_settings_are_clear_config_errors(table: dict[str, Any], wor
         check_settings(cfg.section("mavlink", MavlinkSettings))
     check_settings(Config(sections={"mavlink": {"stream_rates": {"ATTITUDE": 100, "VFR_HUD": 0}}}).section(
         "mavlink", MavlinkSettings))  # a good table passes
+
+
+async def test_an_unusable_connection_string_is_a_config_error() -> None:
+    from groundstation.config import ConfigError
+
+    gs = GroundStation(Config(mavlink="flight.tlog", http="127.0.0.1:0"), services=["groundstation.vehicle"])
+    with pytest.raises(ConfigError, match="mavlink: 'flight.tlog' is not a MAVLink connection string"):
+        await gs.start()

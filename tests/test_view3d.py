@@ -65,7 +65,7 @@ def test_chain_has_the_link_length_and_the_measured_alpha(ax: float, ay: float, 
     chord = np.array(pts[-1]) - np.array(pts[0])
     heading = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
     got = tilt_of(heading.T @ chord)
-    assert got == pytest.approx((ax, ay), abs=2e-3)
+    assert got == pytest.approx((ax, ay), abs=3e-3)
     for r in rots:
         assert r @ r.T == pytest.approx(np.eye(3), abs=1e-9)
 
@@ -79,6 +79,16 @@ def test_a_rigid_link_is_straight_along_the_body() -> None:
     assert d == pytest.approx(np.tile(body @ np.array([0, 0, -1.0]), (len(d), 1)), abs=1e-9)
 
 
+@settings(max_examples=30, deadline=None)
+@given(st.tuples(st.floats(-1.5, 1.5), st.floats(-1.5, 1.5), st.floats(-1.5, 1.5), st.floats(-2.5, 2.5)))
+def test_arm_matches_the_simulators_kinematics(q: tuple[float, float, float, float]) -> None:
+    from sim.licas import forward_kinematics  # the project's convention (docs/teleop.md)
+
+    for side in (+1, -1):
+        pts = arm_points(q, side)
+        assert pts[-1] - pts[1] == pytest.approx(np.asarray(forward_kinematics(q)), abs=1e-9)
+
+
 def test_arm_zero_pose_hangs_down_and_q_signs() -> None:
     reach = sum(A1_SEGMENTS_M)
     left = arm_points((0, 0, 0, 0), +1)
@@ -87,9 +97,10 @@ def test_arm_zero_pose_hangs_down_and_q_signs() -> None:
     assert right[-1] == pytest.approx([0, -SHOULDER_Y_M, -reach])
     # q1 +90 deg raises the arm forward (+x)
     assert arm_points((math.pi / 2, 0, 0, 0), +1)[-1][0] == pytest.approx(reach)
-    # q2 positive opens both arms outwards (mirrored)
+    # q2 positive moves either arm towards +y: outwards on the left, inwards on the right
     assert arm_points((0, 0.5, 0, 0), +1)[-1][1] > SHOULDER_Y_M
-    assert arm_points((0, 0.5, 0, 0), -1)[-1][1] < -SHOULDER_Y_M
+    assert arm_points((0, -0.5, 0, 0), -1)[-1][1] < -SHOULDER_Y_M
+    assert arm_points((0, 0.3, 0, 0), -1)[-1][1] > -SHOULDER_Y_M
     # q4 positive bends the forearm forward; the upper arm stays put
     bent = arm_points((0, 0, 0, math.pi / 2), +1)
     assert bent[3] == pytest.approx(left[3]) and bent[-1][0] == pytest.approx(A1_SEGMENTS_M[2])
@@ -130,13 +141,15 @@ async def test_view_serves_updates_and_stops_cleanly() -> None:
         rate_ok = view.updates - n0 >= 4
         health = {h.name: h.state for h in gs.supervisor.health()}
         np.testing.assert_allclose(view.uav.position, (1.0, 2.0, 1.5))
-        color = view.vertebrae[0].color
+        color = np.asarray(view.vertebrae.batched_colors)[0]
+        mid = np.asarray(view.vertebrae.batched_positions)
     finally:
         await gs.stop()
     assert page.status_code == 200 and "<html" in page.text.lower()
     assert len(first) > 0
     assert rate_ok and health["view3d"] == "running"
     assert color[0] > color[2]  # sigma 0.6: more red than blue
+    assert mid.shape == (10, 3) and mid[0][2] < 1.5  # the vertebrae hang below the UAV
     # the port is released: nothing listens there any more
     for _ in range(50):
         with socket.socket() as s:

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import asyncio
 import json
+import sys
 import time
 import uuid
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -18,7 +20,7 @@ from devices.vsl_node import CommandError, VslNode, VslNodeOptions, parse_comman
 from sim.vsl_hardware import VslHardware
 from tests.brokers import BrokerHandle
 
-FAST = {"reconnect_min_s": 0.05, "reconnect_max_s": 0.3}
+FAST: dict[str, Any] = {"reconnect_min_s": 0.05, "reconnect_max_s": 0.3}
 
 
 async def wait_for(pred: Callable[[], Any], timeout_s: float = 5.0, what: str = "") -> Any:
@@ -131,10 +133,11 @@ async def test_command_moves_the_motor_and_state_follows(rig: Rig) -> None:
     assert set(st) >= {"t", "sigma_target", "sigma", "encoder", "motor_target", "load_n", "moving",
                        "fault", "last_cmd_id"}
     # >= 20 Hz
-    n0, t0 = len(rig.obs.states()), time.monotonic()
-    await asyncio.sleep(0.6)
-    rate = (len(rig.obs.states()) - n0) / (time.monotonic() - t0)
-    assert rate >= 20.0, rate
+    n0, p0, t0 = len(rig.obs.states()), rig.node.states_published, time.monotonic()
+    await asyncio.sleep(1.0)
+    dt = time.monotonic() - t0
+    assert (rig.node.states_published - p0) / dt >= 20.0  # the node keeps a fixed 25 Hz grid
+    assert (len(rig.obs.states()) - n0) / dt >= 15.0  # what arrives, on a busy shared machine
     # measured sigma rises with the encoder
     assert rig.obs.last_state()["sigma"] > 0.0  # type: ignore[index]
     await publish(rig.broker.url, "vsl/uav1/cmd", json.dumps({"mode": "flexible", "id": "c2"}))
@@ -163,7 +166,8 @@ async def test_every_bad_command_is_refused_with_a_fault_and_changes_nothing(rig
     target, sent = rig.hw.target, rig.node.tgt_sent
     for i, bad in enumerate(BAD):
         await publish(rig.broker.url, "vsl/uav1/cmd", bad)
-        await wait_for(lambda i=i: rig.node.commands_refused == i + 1, what=f"refusal of {bad!r}")
+        n = i + 1
+        await wait_for(lambda: rig.node.commands_refused == n, what=f"refusal of {bad!r}")  # noqa: B023
         st = await wait_for(lambda: (s := rig.obs.last_state()) and s["fault"] and s, what="fault")
         assert "refused" in st["fault"]
     await asyncio.sleep(0.1)
@@ -317,14 +321,79 @@ async def test_two_vehicles_on_one_broker_without_crosstalk(mqtt_broker: BrokerH
         await close_rig(a)
 
 
-async def test_unclean_death_fires_the_last_will(embedded_broker: BrokerHandle) -> None:
-    r = await make_rig(embedded_broker)
+ROOT = str(Path(__file__).resolve().parents[1])
+NODE_SCRIPT = """
+import asyncio, sys
+from devices.vsl_node import VslNode
+asyncio.run(VslNode(sys.argv[1], sys.argv[2], "uav1", reconnect_min_s=0.05).run())
+"""
+
+
+async def test_killed_node_process_fires_the_last_will(embedded_broker: BrokerHandle) -> None:
+    hw = VslHardware()
+    port = hw.serve_tcp()
+    hw.start_clock()
+    obs = await Observer(embedded_broker.url).start()
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-c", NODE_SCRIPT, f"socket://127.0.0.1:{port}", embedded_broker.url,
+        cwd=ROOT)
     try:
-        client = r.node._client
-        assert client is not None
-        # drop the TCP connection without DISCONNECT, as a crashed process would
-        client._client.socket().close()  # type: ignore[union-attr]
-        await wait_for(lambda: r.obs.status() == "offline", what="last will")
-        await wait_for(lambda: r.obs.status() == "online", what="reconnected")
+        await wait_for(lambda: obs.status() == "online" and obs.last_state(), timeout_s=15, what="online")
+        proc.kill()  # SIGKILL by its pid: no chance to say goodbye
+        await proc.wait()
+        await wait_for(lambda: obs.status() == "offline", what="the last will")
+        assert hw.target == 0  # and nothing moved
     finally:
-        await close_rig(r)
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+        await obs.stop()
+        hw.close()
+
+
+CLI_SCRIPT = """
+import argparse, sys
+from groundstation.commands import vsl_node
+p = argparse.ArgumentParser()
+vsl_node.add_arguments(p)
+sys.exit(vsl_node.main(p.parse_args(sys.argv[1:])))
+"""
+
+
+async def test_cli_runs_with_a_config_file_and_stops_cleanly(embedded_broker: BrokerHandle,
+                                                             tmp_path: Path) -> None:
+    import signal
+
+    cfg = tmp_path / "node.toml"
+    cfg.write_text('[vsl_node]\nrigid_counts = 40000\nmax_safe_counts = 41000\nstate_rate_hz = 30\n')
+    hw = VslHardware()
+    port = hw.serve_tcp()
+    hw.start_clock()
+    obs = await Observer(embedded_broker.url).start()
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-c", CLI_SCRIPT, "--serial", f"socket://127.0.0.1:{port}", "--mqtt",
+        embedded_broker.url, "--vehicle", "uav7", "--config", str(cfg), cwd=ROOT)
+    try:
+        await wait_for(lambda: obs.status("uav7") == "online" and obs.last_state("uav7"), timeout_s=15,
+                       what="CLI node online")
+        await publish(embedded_broker.url, "vsl/uav7/cmd", json.dumps({"mode": "rigid"}))
+        await wait_for(lambda: hw.target == 40000, what="the config's calibration used")
+        proc.send_signal(signal.SIGTERM)
+        assert await asyncio.wait_for(proc.wait(), 10) == 0
+        await wait_for(lambda: obs.status("uav7") == "offline", what="offline on a clean stop")
+    finally:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+        await obs.stop()
+        hw.close()
+
+
+async def test_cli_refuses_a_bad_calibration(tmp_path: Path) -> None:
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text('[vsl_node]\nrigid_counts = 40000\nmax_safe_counts = 1000\n')
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-c", CLI_SCRIPT, "--serial", "socket://127.0.0.1:1", "--config", str(cfg),
+        cwd=ROOT, stderr=asyncio.subprocess.PIPE)
+    _, err = await asyncio.wait_for(proc.communicate(), 15)
+    assert proc.returncode != 0 and b"max_safe_counts" in err

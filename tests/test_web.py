@@ -9,7 +9,6 @@ import math
 import os
 import socket
 import time
-from collections.abc import Callable
 
 import httpx
 import pytest
@@ -47,15 +46,6 @@ async def next_frame(ws: websockets.ClientConnection, timeout_s: float = 3.0) ->
         msg = await recv_json(ws, timeout_s)
         if msg["type"] == "frame":
             return msg
-
-
-async def until(pred: Callable[[], bool], timeout_s: float) -> bool:
-    """Poll a condition that no event signals (a server-side counter)."""
-    for _ in range(int(timeout_s / 0.05)):
-        if pred():
-            return True
-        await asyncio.sleep(0.05)
-    return pred()
 
 
 def test_mailbox_keeps_only_the_latest_frame() -> None:
@@ -135,8 +125,8 @@ async def test_a_stalled_client_does_not_slow_a_fast_one() -> None:
     dash = gs.dashboard  # type: ignore[attr-defined]
     stalled = await _stalled_ws_client(gs.http_port)  # type: ignore[attr-defined]
     # big frames, so the stalled client's socket buffers fill within a fraction of a second
-    for i in range(300):
-        gs.alarms.raise_(f"test.{i}", "warning", "test", "x" * 200)
+    for i in range(50):
+        gs.alarms.raise_(f"test.{i}", "warning", "test", "x" * 1000)
     try:
         async with websockets.connect(ws_url(gs), max_size=None) as ws:
             await next_frame(ws)
@@ -146,8 +136,10 @@ async def test_a_stalled_client_does_not_slow_a_fast_one() -> None:
                 await next_frame(ws)
                 n += 1
             rate = n / (time.monotonic() - t0)
-            # the stalled one has been dropped after send_timeout_s; the fast one is still there
-            await until(lambda: len(dash.clients) <= 1, 3.0)
+            # the stalled one is dropped after send_timeout_s; the fast one (still reading) stays
+            deadline = time.monotonic() + 3.0
+            while len(dash.clients) > 1 and time.monotonic() < deadline:
+                await next_frame(ws)
             remaining = len(dash.clients)
     finally:
         stalled.close()

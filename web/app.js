@@ -17,12 +17,14 @@ const GS = (() => {
   const PLOT_H = 150;
   const LINKS = [["mavlink", "MAVLink"], ["leader", "Leader"], ["licas", "LiCAS"], ["vsl", "VSL node"],
                  ["mqtt", "MQTT"], ["mocap", "Mocap"]];
-  const JOINT_LIMITS_DEG = [[-90, 90], [-20, 90], [-90, 90], [-150, 150]];
+  // LiCAS A1 limits (INTERFACES), per arm; the right arm's q2 is mirrored.
+  const JOINT_LIMITS_DEG = { L: [[-90, 90], [-20, 90], [-90, 90], [-150, 150]],
+                             R: [[-90, 90], [-90, 20], [-90, 90], [-150, 150]] };
   const DEG = 180 / Math.PI;
 
   const st = {
     token: sessionStorage.getItem(TOKEN_KEY) || "",
-    ws: null, wsGen: 0, backoffMs: 500, lastMsgAt: 0, reconnectTimer: null, authFailed: false,
+    ws: null, wsGen: 0, backoffMs: 500, lastMsgAt: 0, lastFrameAt: 0, connectAt: 0, reconnectTimer: null, authFailed: false,
     readOnly: false, pollTimer: null, frames: 0, lastState: null, viserUrl: null,
     lastSeq: 0, fpsCount: 0, fpsAt: performance.now(), fps: 0,
   };
@@ -183,7 +185,7 @@ const GS = (() => {
     try { ws = new WebSocket(url, protocols); } catch (e) { scheduleReconnect(); return; }
     st.ws = ws;
     metrics.opened++;
-    st.lastMsgAt = performance.now();  // the watchdog also bounds a connect that hangs
+    st.connectAt = performance.now();  // the watchdog bounds a connect that hangs
     setConn("bad", "connecting");
     ws.onmessage = (ev) => {
       if (gen !== st.wsGen) return;
@@ -198,6 +200,7 @@ const GS = (() => {
         return;
       }
       if (msg.type !== "frame") return;
+      st.lastFrameAt = now;
       st.backoffMs = 500;
       metrics.frames++;
       st.fpsCount++;
@@ -222,8 +225,9 @@ const GS = (() => {
   }
 
   // Stale detection: frames come at 20-30 Hz; silence means a dead network, a frozen server or a
-  // laptop that slept. Close and reconnect; the banner says so at once.
+  // laptop that slept. Close and reconnect; the banner says so at once (within 250 ms).
   let lastWatch = performance.now();
+  const pageStart = performance.now();
   function watchdog() {
     const now = performance.now();
     if (now - lastWatch > 1500) {
@@ -235,24 +239,37 @@ const GS = (() => {
     const silent = now - st.lastMsgAt;
     if (now - st.fpsAt >= 1000) { st.fps = st.fpsCount * 1000 / (now - st.fpsAt); st.fpsCount = 0; st.fpsAt = now; }
     const banner = $("banner");
+    const ws = st.ws;
+    const open = ws && ws.readyState === WebSocket.OPEN;
+    const live = open && silent <= STALE_MS && st.lastFrameAt >= st.connectAt;
     if (st.readOnly) {
       banner.textContent = silent > STALE_MS ? `NO ANSWER from the ground station for ${(silent / 1000).toFixed(0)} s`
         : "READ-ONLY: watching without the token (2 Hz, no plots); commands need the token";
       banner.className = silent > STALE_MS ? "banner" : "banner warn";
-    } else if (silent > STALE_MS && !st.authFailed) {
-      banner.textContent = `NO TELEMETRY for ${(silent / 1000).toFixed(0)} s — the values shown are old; reconnecting to the ground station`;
+      return;
+    }
+    if (st.authFailed) {
+      banner.textContent = "Not connected: this ground station needs its access token";
+      banner.className = "banner warn";
+      return;
+    }
+    if (live) {
+      banner.className = "banner hidden";
+      document.body.classList.remove("stale");
+      setConn("ok", `live ${st.fps.toFixed(0)} Hz`);
+      return;
+    }
+    if (!st.lastFrameAt) {
+      if (now - pageStart > 1000) { banner.textContent = "Connecting to the ground station…"; banner.className = "banner warn"; }
+    } else {
+      const lost = (now - st.lastFrameAt) / 1000;
+      banner.textContent = `NO TELEMETRY for ${lost.toFixed(0)} s — the values shown are old; reconnecting to the ground station`;
       banner.className = "banner";
       document.body.classList.add("stale");
       markLinksUnknown();
-      if (!st.readOnly && st.ws && silent > STALE_MS) { metrics.reconnects++; dropSocket(); scheduleReconnect(); }
-    } else if (st.authFailed) {
-      banner.textContent = "Not connected: this ground station needs its access token";
-      banner.className = "banner warn";
-    } else {
-      banner.className = "banner hidden";
-      document.body.classList.remove("stale");
-      if (!st.readOnly && st.ws && st.ws.readyState === WebSocket.OPEN) setConn("ok", `live ${st.fps.toFixed(0)} Hz`);
     }
+    if (open && silent > STALE_MS) { metrics.reconnects++; dropSocket(); scheduleReconnect(); }
+    else if (ws && ws.readyState === WebSocket.CONNECTING && now - st.connectAt > 5000) { metrics.reconnects++; dropSocket(); scheduleReconnect(); }
   }
 
   // ------------------------------------------------------------------ rendering
@@ -337,6 +354,13 @@ const GS = (() => {
 
   function renderVehicle(veh, vsl) {
     setText($("mode"), veh.mode || (veh.connected ? "?" : "NO LINK"));
+    // The mode select follows the aircraft's mode, unless the operator is choosing one.
+    const sel = $("mode-select");
+    if (veh.mode && veh.mode !== st.lastMode && document.activeElement !== sel) {
+      st.lastMode = veh.mode;
+      if (![...sel.options].some((o) => o.value === veh.mode)) sel.add(new Option(veh.mode));
+      sel.value = veh.mode;
+    }
     const a = $("armed");
     if (!veh.connected && !veh.mode) { setText(a, "-"); setClass(a, "armed"); }
     else { setText(a, veh.armed ? "ARMED" : "DISARMED"); setClass(a, veh.armed ? "armed on" : "armed off"); }
@@ -387,6 +411,17 @@ const GS = (() => {
     const count = $("alarm-count");
     setText(count, `${unacked.length} new / ${alarms.length}`);
     setClass(count, unacked.some((a) => a.severity === "critical") ? "pill bad" : unacked.length ? "pill warn" : "pill");
+    // The header chip: the most severe unacknowledged alarm, visible without scrolling.
+    const chip = $("alarm-chip");
+    const active = alarms.filter((a) => a.active);
+    const top = active.find((a) => !a.acked) || active[0];  // alarms() lists critical first
+    if (top) {
+      setText(chip, `${active.length > 1 ? active.length + " alarms: " : ""}${top.text}`);
+      setClass(chip, `alarm-chip ${top.severity}${top.acked ? " acked" : ""}`);
+    } else if (unacked.length) {
+      setText(chip, `${unacked.length} cleared alarm${unacked.length > 1 ? "s" : ""} to acknowledge`);
+      setClass(chip, "alarm-chip cleared");
+    } else { setText(chip, "no alarms"); setClass(chip, "alarm-chip none"); }
     // Rebuild the list only when its membership changes (a rebuilt Ack button under the mouse
     // would swallow the click); texts ("no data for 3.1 s") and ages are updated in place.
     const key = alarms.map((a) => `${a.id}|${a.severity}|${a.active}|${a.acked}`).join(";");
@@ -443,6 +478,12 @@ const GS = (() => {
     st.frames++;
     setText($("vehicle-id"), s.vehicle_id || "");
     if (s.urls) setViser(s.urls.viser);
+    if (s.urls && !s.urls.viser && st.viserUrl === null) {
+      st.viserUrl = "";
+      $("viser").classList.add("hidden");
+      $("viser-note").textContent = "3D view not running on this ground station (groundstation.view3d).";
+      $("viser-note").classList.remove("hidden");
+    }
     renderLinks(s.links || {});
     renderVehicle(s.vehicle || {}, s.vsl || {});
     renderVsl(s.vsl || {});
@@ -604,7 +645,7 @@ const GS = (() => {
   function buildVirtualLeader() {
     const box = $("vleader-sliders");
     for (const arm of ["L", "R"]) for (let j = 0; j < 4; j++) {
-      const [lo, hi] = JOINT_LIMITS_DEG[j];
+      const [lo, hi] = JOINT_LIMITS_DEG[arm][j];
       const label = document.createElement("span"); label.textContent = `${arm}${j + 1}`;
       const input = document.createElement("input");
       Object.assign(input, { type: "range", min: lo, max: hi, step: 1, value: 0, id: `vl-${arm}${j}` });
@@ -679,7 +720,7 @@ const GS = (() => {
       if (ev.key === " " && (tag === "BUTTON" || tag === "SUMMARY")) ev.preventDefault();
     });
     // Back from sleep, or the network is back: reconnect now rather than after the backoff.
-    document.addEventListener("visibilitychange", () => { if (!document.hidden && !st.readOnly && !st.authFailed && (!st.ws || performance.now() - st.lastMsgAt > STALE_MS)) connect(true); });
+    document.addEventListener("visibilitychange", () => { if (!document.hidden && !st.readOnly && !st.authFailed && (!st.ws || st.ws.readyState !== WebSocket.OPEN)) connect(true); });
     window.addEventListener("online", () => { if (!st.readOnly && !st.authFailed) connect(true); });
     window.addEventListener("pagehide", () => dropSocket());  // no orphaned socket on navigation
   }

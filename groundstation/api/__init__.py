@@ -7,12 +7,16 @@ Every service adds its routes with `gs.add_router`; this module builds the app f
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import socket
+from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 import uvicorn
-from fastapi import FastAPI
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
 
 from ..config import ConfigError, split_hostport
 from .common import result_response, require_token
@@ -36,10 +40,22 @@ def create_app(gs: GroundStation) -> FastAPI:
         ),
     )
     app.state.gs = gs
+    app.add_exception_handler(RequestValidationError, _invalid_body)  # type: ignore[arg-type]
     app.include_router(state_router)
     for r in gs.routers:
         app.include_router(r)
     return app
+
+
+async def _invalid_body(request: Request, exc: RequestValidationError) -> JSONResponse:
+    """422 for any bad body, without echoing the input back (a NaN in it cannot be JSON)."""
+    errors = [
+        {"loc": list(e.get("loc", ())), "msg": str(e.get("msg", "")), "type": str(e.get("type", ""))}
+        for e in exc.errors()
+    ]
+    where = "; ".join(f"{'.'.join(str(x) for x in e['loc'][1:]) or 'body'}: {e['msg']}" for e in errors)
+    return JSONResponse({"ok": False, "status": "invalid", "detail": where or "invalid request",
+                         "errors": errors}, status_code=422)
 
 
 def _bind(host: str, port: int) -> socket.socket:
@@ -60,6 +76,14 @@ def _bind(host: str, port: int) -> socket.socket:
     return sock
 
 
+class _Server(uvicorn.Server):
+    """uvicorn without its own signal handling: the ground station owns SIGINT/SIGTERM."""
+
+    @contextlib.contextmanager
+    def capture_signals(self) -> Iterator[None]:
+        yield
+
+
 async def serve(gs: GroundStation) -> None:
     """Start the HTTP server under the supervisor; returns once it accepts connections."""
     host, port = split_hostport(gs.config.http, "http")
@@ -74,8 +98,7 @@ async def serve(gs: GroundStation) -> None:
     app = create_app(gs)
     config = uvicorn.Config(app, log_level="warning", lifespan="off", ws_ping_interval=5.0,
                             ws_ping_timeout=10.0, timeout_graceful_shutdown=1)
-    server = uvicorn.Server(config)
-    server.install_signal_handlers = lambda: None  # type: ignore[method-assign]
+    server = _Server(config)
     gs.extras_http_server = server  # type: ignore[attr-defined]
     shown_host = "127.0.0.1" if host in ("0.0.0.0", "") else host
     gs.urls["dashboard"] = f"http://{shown_host}:{real_port}/"

@@ -1,6 +1,7 @@
 """Export topics of a recorded log to CSV (one row per message, fields flattened to columns:
 `position[0]`, `alpha[1]`, ...), or the raw MAVLink stream to a `.tlog` for MAVProxy, QGC or
-MAVExplorer. `--list` shows the topics in the log with their message counts.
+MAVExplorer. `--list` shows the topics in the log with their message counts; `--repair OUT.mcap`
+rewrites an interrupted recording (no footer) as a complete file other MCAP tools open.
 """
 
 from __future__ import annotations
@@ -18,7 +19,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--output", metavar="FILE.csv", help="CSV output (- for stdout)")
     p.add_argument("--tlog", metavar="FILE.tlog", help="write mavlink/raw as a telemetry log")
     p.add_argument("--list", action="store_true", help="list the topics and counts")
-    p.add_argument("--strict", action="store_true", help="a truncated log is an error too")
+    p.add_argument("--repair", metavar="OUT.mcap",
+                   help="rewrite an interrupted recording as a complete MCAP (for Foxglove, mcap readers)")
+    p.add_argument("--strict", action="store_true",
+                   help="a log without a footer (an interrupted recording) is an error too")
+    p.add_argument("--salvage", action="store_true",
+                   help="use a file cut inside a record (a partial copy) up to the cut")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -27,18 +33,24 @@ def main(args: argparse.Namespace) -> int:
 
     try:
         if args.list:
-            for topic, count in export.topic_counts(args.file, strict=args.strict).items():
+            for topic, count in export.topic_counts(args.file, strict=args.strict, salvage=args.salvage).items():
                 print(f"{count:9d}  {topic}")
             return 0
+        if args.repair:
+            n, where = export.repair(args.file, args.repair)
+            print(f"{args.repair}: {n} messages" + (f" (the original {where.split(': ', 1)[1]})"
+                                                    if where else ""), file=sys.stderr)
+            return 0
         if not args.tlog and not (args.topic and args.output):
-            print("groundstation export: give --topic T ... -o FILE.csv, --tlog FILE, or --list",
-                  file=sys.stderr)
+            print("groundstation export: give --topic T ... -o FILE.csv, --tlog FILE, --repair OUT.mcap "
+                  "or --list", file=sys.stderr)
             return 2
         if args.tlog:
-            n = export.to_tlog(args.file, args.tlog, strict=args.strict)
+            n = export.to_tlog(args.file, args.tlog, strict=args.strict, salvage=args.salvage)
             print(f"{args.tlog}: {n} MAVLink packets", file=sys.stderr)
         if args.topic and args.output:
-            n, warning = export.to_csv(args.file, args.topic, args.output, strict=args.strict)
+            n, warning = export.to_csv(args.file, args.topic, args.output, strict=args.strict,
+                                        salvage=args.salvage)
             if warning:
                 print(f"groundstation export: warning: {warning}", file=sys.stderr)
             print(f"{args.output}: {n} rows", file=sys.stderr)

@@ -32,6 +32,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--start", type=float, default=0.0, metavar="S", help="start S seconds into the log")
     p.add_argument("--paused", action="store_true", help="start paused (POST /api/replay/play)")
     p.add_argument("--loop", action="store_true", help="start over at the end")
+    p.add_argument("--salvage", action="store_true",
+                   help="use a file cut inside a record (a partial copy) up to the cut")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -45,7 +47,7 @@ def main(args: argparse.Namespace) -> int:
         return 2
     bar = Progress("loading") if sys.stderr.isatty() else None
     try:
-        loaded = LoadedLog(args.file, progress=bar)
+        loaded = LoadedLog(args.file, progress=bar, salvage=args.salvage)
     except LogError as exc:
         if bar:
             bar.end()

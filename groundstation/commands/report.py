@@ -2,7 +2,8 @@
 numbers in `metrics.json` plus CSV tables (transitions, segments, disturbances).
 
 A log whose recording was interrupted (no footer) is reported up to where it ends, with a
-warning; a corrupt file is an error (exit code 2) naming what is wrong and at which byte.
+warning (`--strict`: an error); a file cut inside a record or corrupt is an error (exit code 2)
+naming what is wrong and at which byte (`--salvage` uses what comes before a cut).
 """
 
 from __future__ import annotations
@@ -16,7 +17,10 @@ HELP = "flight report (figures, report.html, metrics.json) from an MCAP log"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", metavar="FILE.mcap", help="a log written by --record")
     p.add_argument("-o", "--output", metavar="DIR", required=True, help="output directory")
-    p.add_argument("--strict", action="store_true", help="a truncated log is an error too")
+    p.add_argument("--strict", action="store_true",
+                   help="a log without a footer (an interrupted recording) is an error too")
+    p.add_argument("--salvage", action="store_true",
+                   help="use a file cut inside a record (a partial copy) up to the cut")
     p.add_argument("--no-figures", action="store_true", help="only the numbers (faster)")
     p.add_argument("--progress", choices=["auto", "on", "off"], default="auto",
                    help="progress bar on stderr (auto: for logs over 5 MB)")
@@ -36,7 +40,7 @@ def main(args: argparse.Namespace) -> int:
     bar = Progress("reading") if show else None
     try:
         metrics = write_report(args.file, args.output, strict=args.strict, progress=bar,
-                               figures_too=not args.no_figures)
+                               figures_too=not args.no_figures, salvage=args.salvage)
     except LogError as exc:
         if bar:
             bar.end()
