@@ -110,8 +110,10 @@ class LinkWatch:
                 m.was_up = True
                 self._alarms.clear(alarm_id)
             elif m.was_up or m.expected:
+                # the text stays the same while the link stays down (the age is in the link's
+                # state), so the alarm keeps the time it was first raised and is not re-sent
                 why = m.forced_down or (
-                    f"no data for {h.age_s:.1f} s" if h.age_s is not None else "never heard"
+                    f"no data for more than {m.timeout_s:g} s" if h.age_s is not None else "never heard"
                 )
                 self._alarms.raise_(alarm_id, m.severity, m.name, f"{m.name} link down: {why}")
 

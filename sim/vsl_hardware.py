@@ -163,6 +163,7 @@ class VslHardware:
         self.pty_path: str | None = None
         self._rx_partial = bytearray()
         self.connections = 0
+        self.busy_refused = 0
         self._run_thread: threading.Thread | None = None
         self._run_stop = threading.Event()
         self.url: str | None = None  # set by start(): the pyserial URL of the serial port
@@ -437,7 +438,8 @@ class VslHardware:
     def serve_tcp(self, host: str = "127.0.0.1", port: int = 0) -> int:
         """Listen for one serial client at a time; returns the port (`socket://host:port`).
 
-        A new connection replaces the previous one, as re-plugging a USB cable would.
+        Like a serial device, it opens once: a second connection is closed at once while the
+        first is open. `drop_client()` or `stop_serving()` simulate the cable being pulled.
         """
         ls = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         ls.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -562,7 +564,12 @@ class VslHardware:
             conn, _ = self._listener.accept()
         except BlockingIOError:
             return
-        self._close_client(sel)
+        if self._client is not None:
+            # a serial port opens once: a second opener is refused while the first holds it
+            # (and on a shared machine a stray client reusing our port cannot steal it)
+            self.busy_refused += 1
+            conn.close()
+            return
         conn.setblocking(False)
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         with self._lock:

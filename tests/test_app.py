@@ -80,3 +80,15 @@ async def test_bad_bodies_get_a_clean_422_even_with_nan():
     assert r.status_code == 422 and r.json()["status"] == "invalid"
     assert r2.status_code == 422 and "sigma" in r2.json()["detail"]
     assert seen == []
+
+
+async def test_a_second_ground_station_on_the_same_port_and_loop_is_served():
+    port = free_port()
+    for _ in range(2):
+        gs = GroundStation(Config(http=f"127.0.0.1:{port}"), services=[])
+        await gs.start()
+        try:
+            async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", timeout=3) as c:
+                assert (await c.get("/api/state")).status_code == 200
+        finally:
+            await gs.stop()

@@ -20,6 +20,7 @@ from groundstation.mqtt_link import decode_vsl_state
 from tests.brokers import BrokerHandle, free_port
 from tests.test_vsl_node import wait_for
 
+V = f"t{uuid.uuid4().hex[:6]}"  # this run's vehicle id: stray clients on reused ports say "uav1"
 FAST = {"mqtt": {"reconnect_min_s": 0.05, "reconnect_max_s": 0.3, "mirror_hz": 10.0}}
 
 STATE = {"t": 1.0, "sigma_target": 1.0, "sigma": 0.25, "encoder": 1000, "motor_target": 58000,
@@ -31,7 +32,7 @@ def client(url: str) -> aiomqtt.Client:
 
 
 async def start_gs(mqtt: str, services: list[str] | None = None) -> GroundStation:
-    gs = GroundStation(Config(http=f"127.0.0.1:{free_port()}", mqtt=mqtt, sections=dict(FAST)),
+    gs = GroundStation(Config(http=f"127.0.0.1:{free_port()}", mqtt=mqtt, sections=dict(FAST), vehicle=V),
                        services=services or ["groundstation.mqtt_link"])
     await gs.start()
     return gs
@@ -73,7 +74,7 @@ async def test_ground_station_runs_its_embedded_broker() -> None:
         await wait_for(lambda: gs.links.monitors["mqtt"].up(), what="connected to its own broker")
         assert gs.urls["mqtt"] == f"mqtt://127.0.0.1:{port}"
         async with client(f"mqtt://127.0.0.1:{port}") as c:
-            await c.subscribe("gs/uav1/status", qos=1)
+            await c.subscribe(f"gs/{V}/status", qos=1)
             msg = await asyncio.wait_for(anext(aiter(c.messages)), 5)
             assert msg.payload == b"online" and msg.retain
     finally:
@@ -125,15 +126,15 @@ async def test_link_decodes_state_status_mocap_and_counts_rejections(mqtt_broker
     try:
         await wait_for(lambda: gs.links.monitors["mqtt"].up(), what="connected")
         async with client(mqtt_broker.url) as c:
-            await c.publish("vsl/uav1/status", b"online", qos=1)
-            await c.publish("vsl/uav1/state", json.dumps(STATE), qos=1)
-            await c.publish("vsl/uav1/state", b"{broken", qos=1)
-            await c.publish("vsl/uav1/state", json.dumps({**STATE, "sigma": 7}), qos=1)
-            await c.publish("vsl/uav2/state", json.dumps({**STATE, "last_cmd_id": "other"}), qos=1)
-            await c.publish("mocap/uav1/uav/pose", json.dumps({"t": 2.0, "p": [1, 2, 3], "q": [1, 0, 0, 0]}), qos=1)
-            await c.publish("mocap/uav1/tip/pose", json.dumps({"t": 2.0, "p": [1, 2, 2], "q": [2, 0, 0, 0]}), qos=1)
-            await c.publish("mocap/uav1/tip/pose", json.dumps({"t": 2.0, "p": [1, 2], "q": [1, 0, 0, 0]}), qos=1)
-            await c.publish("mocap/uav1/arm/pose", json.dumps({"t": 2.0, "p": [1, 2, 3], "q": [1, 0, 0, 0]}), qos=1)
+            await c.publish(f"vsl/{V}/status", b"online", qos=1)
+            await c.publish(f"vsl/{V}/state", json.dumps(STATE), qos=1)
+            await c.publish(f"vsl/{V}/state", b"{broken", qos=1)
+            await c.publish(f"vsl/{V}/state", json.dumps({**STATE, "sigma": 7}), qos=1)
+            await c.publish(f"vsl/{V}x/state", json.dumps({**STATE, "last_cmd_id": "other"}), qos=1)
+            await c.publish(f"mocap/{V}/uav/pose", json.dumps({"t": 2.0, "p": [1, 2, 3], "q": [1, 0, 0, 0]}), qos=1)
+            await c.publish(f"mocap/{V}/tip/pose", json.dumps({"t": 2.0, "p": [1, 2, 2], "q": [2, 0, 0, 0]}), qos=1)
+            await c.publish(f"mocap/{V}/tip/pose", json.dumps({"t": 2.0, "p": [1, 2], "q": [1, 0, 0, 0]}), qos=1)
+            await c.publish(f"mocap/{V}/arm/pose", json.dumps({"t": 2.0, "p": [1, 2, 3], "q": [1, 0, 0, 0]}), qos=1)
         await wait_for(lambda: len(seen) >= 4, what="four good messages")
         await wait_for(lambda: gs.links.monitors["vsl"].rejected == 2, what="state rejections")
         await asyncio.sleep(0.1)
@@ -153,7 +154,7 @@ async def test_link_decodes_state_status_mocap_and_counts_rejections(mqtt_broker
 
 async def test_retained_state_alone_does_not_make_the_link_up(embedded_broker: BrokerHandle) -> None:
     async with client(embedded_broker.url) as c:
-        await c.publish("vsl/uav1/state", json.dumps(STATE), qos=1, retain=True)
+        await c.publish(f"vsl/{V}/state", json.dumps(STATE), qos=1, retain=True)
     gs = await start_gs(embedded_broker.url)
     try:
         await wait_for(lambda: gs.bus.latest("vsl/state"), what="the retained state on the bus")
@@ -170,7 +171,7 @@ async def test_publish_request_and_503_style_refusal_without_broker() -> None:
     gs = await start_gs(f"mqtt://127.0.0.1:{free_port()}")  # nothing listens there
     try:
         await asyncio.sleep(0.2)
-        res = await gs.bus.request("cmd/mqtt/publish", MqttPublish("vsl/uav1/cmd", b"{}", qos=1))
+        res = await gs.bus.request("cmd/mqtt/publish", MqttPublish(f"vsl/{V}/cmd", b"{}", qos=1))
         assert res.status == "unavailable" and "not connected" in res.detail
         assert not gs.links.monitors["mqtt"].up()
     finally:
@@ -198,7 +199,7 @@ async def test_mirror_publishes_every_documented_topic(mqtt_broker: BrokerHandle
     got: dict[str, Any] = {}
     try:
         async with client(mqtt_broker.url) as c:
-            await c.subscribe("gs/uav1/#", qos=0)
+            await c.subscribe(f"gs/{V}/#", qos=0)
             gs.alarms.raise_("test.alarm", "warning", "test", "a test alarm")
 
             async def collect() -> None:
@@ -212,12 +213,12 @@ async def test_mirror_publishes_every_documented_topic(mqtt_broker: BrokerHandle
             await asyncio.wait_for(collect(), 5)
     finally:
         await gs.stop()
-    assert got["gs/uav1/status"] == b"online"
-    assert set(got["gs/uav1/vehicle"]) >= {"t", "connected", "mode", "armed", "attitude", "position"}
-    assert set(got["gs/uav1/vsl"]) >= {"sigma", "sigma_target", "moving", "tip", "progress"}
-    assert got["gs/uav1/teleop"]["state"] == "disabled"
-    assert got["gs/uav1/links"]["mqtt"]["up"] is True
-    assert any(a["id"] == "test.alarm" for a in got["gs/uav1/alarms"])
+    assert got[f"gs/{V}/status"] == b"online"
+    assert set(got[f"gs/{V}/vehicle"]) >= {"t", "connected", "mode", "armed", "attitude", "position"}
+    assert set(got[f"gs/{V}/vsl"]) >= {"sigma", "sigma_target", "moving", "tip", "progress"}
+    assert got[f"gs/{V}/teleop"]["state"] == "disabled"
+    assert got[f"gs/{V}/links"]["mqtt"]["up"] is True
+    assert any(a["id"] == "test.alarm" for a in got[f"gs/{V}/alarms"])
 
 
 # ------------------------------------------------------------------ credentials (mosquitto)

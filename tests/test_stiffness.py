@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import uuid
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from typing import Any
@@ -44,9 +45,14 @@ async def make_chain(broker: BrokerHandle, **sections: dict[str, Any]) -> Chain:
     hw = VslHardware()
     port = hw.serve_tcp()
     hw.start_clock()
-    node = VslNode(f"socket://127.0.0.1:{port}", broker.url, "uav1", **FAST)
+    # a vehicle id of its own: on a shared machine a stray client of someone else's run may
+    # reconnect to a port this test's broker reused
+    vehicle = f"t{uuid.uuid4().hex[:8]}"
+    node = VslNode(f"socket://127.0.0.1:{port}", broker.url, vehicle, **FAST)
     await node.start()
-    gs = GroundStation(gs_config(broker.url, **sections), services=SERVICES)
+    cfg = gs_config(broker.url, **sections)
+    cfg.vehicle = vehicle
+    gs = GroundStation(cfg, services=SERVICES)
     await gs.start()
     http = httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}")  # type: ignore[attr-defined]
     c = Chain(broker, hw, node, gs, http)
@@ -183,7 +189,7 @@ async def test_node_fault_raises_an_alarm(embedded_broker: BrokerHandle) -> None
         from devices.mqtt import make_client
 
         async with make_client(embedded_broker.url, identifier="t-fault") as m:
-            await m.publish("vsl/uav1/cmd", json.dumps({"mode": "floppy"}), qos=1)
+            await m.publish(f"vsl/{c.node.vehicle}/cmd", json.dumps({"mode": "floppy"}), qos=1)
         await wait_for(lambda: c.gs.alarms.is_active("vsl.fault"), what="vsl.fault")
         r = await c.http.post("/api/vsl/stiffness", json={"mode": "flexible"})
         assert r.status_code == 202

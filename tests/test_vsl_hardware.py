@@ -153,6 +153,15 @@ def test_tcp_serial_keeps_target_across_reconnect() -> None:
                     pass
             assert b"$VSL,CUR,12345," in got
         assert hw.connections == 2
+        with socket.create_connection(("127.0.0.1", port)) as first:
+            first.sendall(vp.encode(vp.QRY))
+            deadline = time.monotonic() + 2
+            while hw.connections < 3 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            with socket.create_connection(("127.0.0.1", port)) as second:
+                second.settimeout(2)
+                assert second.recv(100) == b""  # refused: the port is open elsewhere
+            assert hw.busy_refused == 1 and hw.connections == 3
     finally:
         hw.close()
 

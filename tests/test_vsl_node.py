@@ -20,6 +20,11 @@ from devices.vsl_node import CommandError, VslNode, VslNodeOptions, parse_comman
 from sim.vsl_hardware import VslHardware
 from tests.brokers import BrokerHandle
 
+# vehicle ids of this run: on a shared machine a stray client of someone else's run may
+# reconnect to a port one of our brokers reused, so no test relies on "uav1" being ours alone
+_RUN = uuid.uuid4().hex[:6]
+V1, V2, V7 = f"a{_RUN}", f"b{_RUN}", f"c{_RUN}"
+
 FAST: dict[str, Any] = {"reconnect_min_s": 0.05, "reconnect_max_s": 0.3}
 
 
@@ -65,14 +70,14 @@ class Observer:
             self.task.cancel()
             await asyncio.gather(self.task, return_exceptions=True)
 
-    def states(self, vehicle: str = "uav1") -> list[dict[str, Any]]:
+    def states(self, vehicle: str = V1) -> list[dict[str, Any]]:
         return [p for t, p, _ in self.messages if t == f"vsl/{vehicle}/state"]
 
-    def last_state(self, vehicle: str = "uav1") -> dict[str, Any] | None:
+    def last_state(self, vehicle: str = V1) -> dict[str, Any] | None:
         s = self.states(vehicle)
         return s[-1] if s else None
 
-    def status(self, vehicle: str = "uav1") -> str | None:
+    def status(self, vehicle: str = V1) -> str | None:
         s = [p for t, p, _ in self.messages if t == f"vsl/{vehicle}/status"]
         return s[-1] if s else None
 
@@ -91,7 +96,7 @@ class Rig:
     obs: Observer
 
 
-async def make_rig(broker: BrokerHandle, vehicle: str = "uav1", **opts: Any) -> Rig:
+async def make_rig(broker: BrokerHandle, vehicle: str = V1, **opts: Any) -> Rig:
     hw = VslHardware()
     port = hw.serve_tcp()
     hw.start_clock()
@@ -123,7 +128,7 @@ async def rig(mqtt_broker: BrokerHandle) -> AsyncIterator[Rig]:
 
 async def test_command_moves_the_motor_and_state_follows(rig: Rig) -> None:
     assert rig.obs.status() == "online"
-    await publish(rig.broker.url, "vsl/uav1/cmd", json.dumps({"sigma": 0.5, "id": "c1"}))
+    await publish(rig.broker.url, f"vsl/{V1}/cmd", json.dumps({"sigma": 0.5, "id": "c1"}))
     st = await wait_for(lambda: (s := rig.obs.last_state()) and s["last_cmd_id"] == "c1" and s, what="c1")
     assert st["sigma_target"] == pytest.approx(0.5, abs=1e-4)
     assert st["fault"] is None and st["moving"] is True
@@ -140,7 +145,7 @@ async def test_command_moves_the_motor_and_state_follows(rig: Rig) -> None:
     assert (len(rig.obs.states()) - n0) / dt >= 15.0  # what arrives, on a busy shared machine
     # measured sigma rises with the encoder
     assert rig.obs.last_state()["sigma"] > 0.0  # type: ignore[index]
-    await publish(rig.broker.url, "vsl/uav1/cmd", json.dumps({"mode": "flexible", "id": "c2"}))
+    await publish(rig.broker.url, f"vsl/{V1}/cmd", json.dumps({"mode": "flexible", "id": "c2"}))
     await wait_for(lambda: rig.hw.target == 0, what="flexible target")
 
 
@@ -165,7 +170,7 @@ BAD = [
 async def test_every_bad_command_is_refused_with_a_fault_and_changes_nothing(rig: Rig) -> None:
     target, sent = rig.hw.target, rig.node.tgt_sent
     for i, bad in enumerate(BAD):
-        await publish(rig.broker.url, "vsl/uav1/cmd", bad)
+        await publish(rig.broker.url, f"vsl/{V1}/cmd", bad)
         n = i + 1
         await wait_for(lambda: rig.node.commands_refused == n, what=f"refusal of {bad!r}")  # noqa: B023
         st = await wait_for(lambda: (s := rig.obs.last_state()) and s["fault"] and s, what="fault")
@@ -174,7 +179,7 @@ async def test_every_bad_command_is_refused_with_a_fault_and_changes_nothing(rig
     assert rig.hw.target == target and rig.node.tgt_sent == sent
     assert rig.obs.last_state()["sigma_target"] == pytest.approx(0.0)  # type: ignore[index]
     # an accepted command on a healthy device clears the fault
-    await publish(rig.broker.url, "vsl/uav1/cmd", json.dumps({"mode": "rigid", "id": "ok"}))
+    await publish(rig.broker.url, f"vsl/{V1}/cmd", json.dumps({"mode": "rigid", "id": "ok"}))
     st = await wait_for(lambda: (s := rig.obs.last_state()) and s["last_cmd_id"] == "ok" and s, what="ok")
     assert st["fault"] is None and st["sigma_target"] == 1.0
 
@@ -209,11 +214,11 @@ async def test_firmware_refusal_becomes_a_fault(embedded_broker: BrokerHandle) -
     r = await make_rig(embedded_broker, rigid_counts=60000, max_safe_counts=60000)
     try:
         # the node knows the firmware limits from INF and refuses before sending
-        await publish(embedded_broker.url, "vsl/uav1/cmd", json.dumps({"mode": "rigid"}))
+        await publish(embedded_broker.url, f"vsl/{V1}/cmd", json.dumps({"mode": "rigid"}))
         st = await wait_for(lambda: (s := r.obs.last_state()) and s["fault"] and s, what="fault")
         assert "limits" in st["fault"] and r.hw.target == 0
         r.node.info = None  # without INF the Arduino itself refuses
-        await publish(embedded_broker.url, "vsl/uav1/cmd", json.dumps({"mode": "rigid"}))
+        await publish(embedded_broker.url, f"vsl/{V1}/cmd", json.dumps({"mode": "rigid"}))
         await wait_for(lambda: r.hw.refused == 1, what="NAK")
         st = await wait_for(lambda: (s := r.obs.last_state()) and s["fault"] and "refused the target"
                             in s["fault"] and s, what="NAK fault")
@@ -236,7 +241,7 @@ async def test_garbage_serial_lines_are_counted_and_skipped(rig: Rig) -> None:
 
 
 async def test_serial_port_vanishes_and_comes_back(rig: Rig) -> None:
-    await publish(rig.broker.url, "vsl/uav1/cmd", json.dumps({"sigma": 0.3, "id": "before"}))
+    await publish(rig.broker.url, f"vsl/{V1}/cmd", json.dumps({"sigma": 0.3, "id": "before"}))
     want = rig.node.opt.counts_for_sigma(0.3)
     await wait_for(lambda: rig.hw.target == want, what="target")
     sent = rig.node.tgt_sent
@@ -245,7 +250,7 @@ async def test_serial_port_vanishes_and_comes_back(rig: Rig) -> None:
                         what="serial fault")
     assert st["serial"] is False
     # a command while the Arduino is away is refused, not queued
-    await publish(rig.broker.url, "vsl/uav1/cmd", json.dumps({"mode": "rigid", "id": "during"}))
+    await publish(rig.broker.url, f"vsl/{V1}/cmd", json.dumps({"mode": "rigid", "id": "during"}))
     await wait_for(lambda: rig.node.commands_refused == 1, what="refused during outage")
     await asyncio.sleep(0.3)  # a few failed reconnects
     rig.hw.serve_tcp(port=rig.port)
@@ -256,7 +261,7 @@ async def test_serial_port_vanishes_and_comes_back(rig: Rig) -> None:
     assert st["motor_target"] == want and st["sigma_target"] == pytest.approx(0.3, abs=1e-3)
     # the refused command's fault stays until an accepted command clears it
     assert "not applied" in st["fault"]
-    await publish(rig.broker.url, "vsl/uav1/cmd", json.dumps({"sigma": 0.3, "id": "again"}))
+    await publish(rig.broker.url, f"vsl/{V1}/cmd", json.dumps({"sigma": 0.3, "id": "again"}))
     await wait_for(lambda: (s := rig.obs.last_state()) and s["fault"] is None and s["last_cmd_id"] == "again",
                    what="fault cleared")
 
@@ -264,12 +269,12 @@ async def test_serial_port_vanishes_and_comes_back(rig: Rig) -> None:
 async def test_restarted_node_reads_the_target_back(embedded_broker: BrokerHandle) -> None:
     r = await make_rig(embedded_broker)
     try:
-        await publish(embedded_broker.url, "vsl/uav1/cmd", json.dumps({"sigma": 0.7}))
+        await publish(embedded_broker.url, f"vsl/{V1}/cmd", json.dumps({"sigma": 0.7}))
         want = r.node.opt.counts_for_sigma(0.7)
         await wait_for(lambda: r.hw.target == want, what="target")
         await r.node.stop()
         await wait_for(lambda: r.obs.status() == "offline", what="offline")
-        node2 = VslNode(f"socket://127.0.0.1:{r.port}", embedded_broker.url, "uav1", **FAST)
+        node2 = VslNode(f"socket://127.0.0.1:{r.port}", embedded_broker.url, V1, **FAST)
         await node2.start()
         try:
             await wait_for(lambda: node2.readback.is_set(), what="readback")
@@ -298,22 +303,22 @@ async def test_broker_killed_and_restarted(rig: Rig) -> None:
     rig.obs = obs
     await wait_for(lambda: len(obs.states()) > 3, what="states resume")
     assert obs.status() == "online"
-    await publish(rig.broker.url, "vsl/uav1/cmd", json.dumps({"sigma": 0.2, "id": "after"}))
+    await publish(rig.broker.url, f"vsl/{V1}/cmd", json.dumps({"sigma": 0.2, "id": "after"}))
     await wait_for(lambda: rig.hw.target == rig.node.opt.counts_for_sigma(0.2), what="command after")
 
 
 async def test_two_vehicles_on_one_broker_without_crosstalk(mqtt_broker: BrokerHandle) -> None:
-    a = await make_rig(mqtt_broker, "uav1")
-    b = await make_rig(mqtt_broker, "uav2")
+    a = await make_rig(mqtt_broker, V1)
+    b = await make_rig(mqtt_broker, V2)
     try:
-        await publish(mqtt_broker.url, "vsl/uav1/cmd", json.dumps({"mode": "rigid", "id": "for-1"}))
+        await publish(mqtt_broker.url, f"vsl/{V1}/cmd", json.dumps({"mode": "rigid", "id": "for-1"}))
         await wait_for(lambda: a.hw.target == a.node.opt.counts_for_sigma(1.0), what="uav1 moves")
-        await publish(mqtt_broker.url, "vsl/uav2/cmd", b"{broken")
+        await publish(mqtt_broker.url, f"vsl/{V2}/cmd", b"{broken")
         await wait_for(lambda: b.node.commands_refused == 1, what="uav2 refusal")
         await asyncio.sleep(0.2)
         assert b.hw.target == 0 and b.node.commands_ok == 0
         assert a.node.commands_refused == 0 and a.node.commands_ok == 1
-        sa, sb = a.obs.last_state("uav1"), a.obs.last_state("uav2")
+        sa, sb = a.obs.last_state(V1), a.obs.last_state(V2)
         assert sa and sb and sa["last_cmd_id"] == "for-1" and sb["last_cmd_id"] is None
         assert sb["fault"] and not sa["fault"]
     finally:
@@ -325,7 +330,7 @@ ROOT = str(Path(__file__).resolve().parents[1])
 NODE_SCRIPT = """
 import asyncio, sys
 from devices.vsl_node import VslNode
-asyncio.run(VslNode(sys.argv[1], sys.argv[2], "uav1", reconnect_min_s=0.05).run())
+asyncio.run(VslNode(sys.argv[1], sys.argv[2], sys.argv[3], reconnect_min_s=0.05).run())
 """
 
 
@@ -335,7 +340,7 @@ async def test_killed_node_process_fires_the_last_will(embedded_broker: BrokerHa
     hw.start_clock()
     obs = await Observer(embedded_broker.url).start()
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-c", NODE_SCRIPT, f"socket://127.0.0.1:{port}", embedded_broker.url,
+        sys.executable, "-c", NODE_SCRIPT, f"socket://127.0.0.1:{port}", embedded_broker.url, V1,
         cwd=ROOT)
     try:
         await wait_for(lambda: obs.status() == "online" and obs.last_state(), timeout_s=15, what="online")
@@ -372,15 +377,15 @@ async def test_cli_runs_with_a_config_file_and_stops_cleanly(embedded_broker: Br
     obs = await Observer(embedded_broker.url).start()
     proc = await asyncio.create_subprocess_exec(
         sys.executable, "-c", CLI_SCRIPT, "--serial", f"socket://127.0.0.1:{port}", "--mqtt",
-        embedded_broker.url, "--vehicle", "uav7", "--config", str(cfg), cwd=ROOT)
+        embedded_broker.url, "--vehicle", V7, "--config", str(cfg), cwd=ROOT)
     try:
-        await wait_for(lambda: obs.status("uav7") == "online" and obs.last_state("uav7"), timeout_s=15,
+        await wait_for(lambda: obs.status(V7) == "online" and obs.last_state(V7), timeout_s=15,
                        what="CLI node online")
-        await publish(embedded_broker.url, "vsl/uav7/cmd", json.dumps({"mode": "rigid"}))
+        await publish(embedded_broker.url, f"vsl/{V7}/cmd", json.dumps({"mode": "rigid"}))
         await wait_for(lambda: hw.target == 40000, what="the config's calibration used")
         proc.send_signal(signal.SIGTERM)
         assert await asyncio.wait_for(proc.wait(), 10) == 0
-        await wait_for(lambda: obs.status("uav7") == "offline", what="offline on a clean stop")
+        await wait_for(lambda: obs.status(V7) == "offline", what="offline on a clean stop")
     finally:
         if proc.returncode is None:
             proc.kill()

@@ -397,8 +397,9 @@ const GS = (() => {
       const leader = ld ? ld[arm][j] : null, sent = rf ? rf[arm][j] : null, fol = fb ? fb[arm][j] : null;
       const cells = rows.children[k].children;
       setText(cells[1], fmtDeg(leader)); setText(cells[2], fmtDeg(sent)); setText(cells[3], fmtDeg(fol));
-      const ref = sent !== null ? sent : leader;
-      const err = (ref !== null && fol !== null) ? fol - ref : null;
+      // the follower's error against what was sent (not the leader: while the gate is shut the
+      // follower rightly holds still, and that is no error)
+      const err = (sent !== null && fol !== null) ? fol - sent : null;
       setText(cells[4], fmtDeg(err));
       setClass(cells[4], err !== null && Math.abs(err * DEG) > 10 ? "err" : "");
     }

@@ -63,6 +63,8 @@ def _bind(host: str, port: int) -> socket.socket:
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     sock = socket.socket(family, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    # accepted sockets inherit it: without it Nagle + delayed ACK add ~40 ms to every answer
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     try:
         sock.bind((host, port))
     except OSError as exc:
@@ -109,6 +111,10 @@ async def serve(gs: GroundStation) -> None:
         try:
             await server.serve(sockets=[sock])
         finally:
+            # uvicorn's asyncio servers stay registered on the loop unless closed: a later
+            # server on the same port in this process would never be served
+            for srv in getattr(server, "servers", []):
+                srv.close()
             sock.close()
 
     gs.supervisor.start("http", run_server, restart=False)
