@@ -1,6 +1,8 @@
 """Configuration: defaults < TOML file (`--config`) < environment (`GROUNDSTATION_*`) < flags.
 
-Endpoints are top-level keys named like their flags (`mavlink`, `mavlink_out`, `leader`, ...).
+Endpoints are top-level keys named like their flags (`mavlink`, `mavlink_out`, `leader`, ...);
+where a subsystem table has the endpoint's name (`[mavlink]`, `[mqtt]`, `[record]`), the endpoint
+goes inside it as `url` (or `path` for `[record]`), since TOML cannot hold both.
 Each subsystem keeps its own tunables in a TOML table (`[teleop]`, `[vsl]`, `[mavlink]`, ...)
 described by a dataclass in its own module and read with `Config.section(name, cls)`, so a
 service's settings live next to the service. Every error names the field and the fix.
@@ -229,7 +231,16 @@ def load(
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"--config {p}: not valid TOML: {exc}") from None
     endpoints = {k: v for k, v in data.items() if not isinstance(v, dict)}
-    sections = {k: v for k, v in data.items() if isinstance(v, dict)}
+    sections = {k: dict(v) for k, v in data.items() if isinstance(v, dict)}
+    # TOML cannot hold both `mavlink = "..."` and a `[mavlink]` table: a table named like an
+    # endpoint carries the endpoint itself as `url` (mavlink, mqtt) or `path` (record)
+    for key in ("mavlink", "mqtt", "record"):
+        table = sections.get(key)
+        if table is None:
+            continue
+        for alias in ("url", "path"):
+            if alias in table:
+                endpoints[key] = table.pop(alias)
     for key in ENDPOINT_KEYS:
         ev = env.get(f"GROUNDSTATION_{key.upper()}")
         if ev is not None:

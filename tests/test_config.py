@@ -83,3 +83,22 @@ def test_token_file(tmp_path):
     with pytest.raises(ConfigError, match="shorter than 16"):
         load(None, overrides={"token_file": str(short)}, env={})
     assert load(None, env={"GROUNDSTATION_TOKEN": "from-env-token-123456"}).token == "from-env-token-123456"
+
+
+def test_the_documented_example_loads_and_builds_its_sections(tmp_path):
+    """docs/configuration.md's example is a real, valid configuration."""
+    import re
+    from pathlib import Path
+
+    from groundstation.teleop import TeleopSettings
+    from groundstation.vehicle import MavlinkSettings
+
+    doc = (Path(__file__).parent.parent / "docs" / "configuration.md").read_text()
+    example = re.search(r"```toml\n(.*?)```", doc, re.S).group(1)
+    f = tmp_path / "gs.toml"
+    f.write_text(example)
+    c = load(f, env={})
+    assert c.section("teleop", TeleopSettings).hold_timeout_s == 0.1
+    assert c.section("mavlink", MavlinkSettings).stream_rates["ATTITUDE"] == 50.0
+    assert c.mavlink == "udpin:0.0.0.0:14550"  # the endpoint inside its own table
+    assert c.mqtt == "mqtt://192.168.1.10:1883"
