@@ -78,6 +78,12 @@ class GroundStation:
     async def start(self) -> None:
         """Install every service and start the HTTP server. Returns once listening."""
         self.bus.bind_loop()
+        if not self.config.http_is_loopback and not self.config.token:
+            raise ConfigError(
+                f"http: {self.config.http} is not a loopback address and no token is configured; "
+                "anyone on the network could command the aircraft. Set --token-file FILE or "
+                "GROUNDSTATION_TOKEN, or bind to 127.0.0.1"
+            )
         for name in self.service_names:
             module = importlib.import_module(name)
             module.install(self)

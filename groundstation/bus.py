@@ -40,9 +40,10 @@ class Subscription:
         self.closed = False
         self._exact = {p for p in patterns if not any(c in p for c in "*?[")}
         self._globs = [p for p in patterns if p not in self._exact]
+        self._all = "*" in patterns  # the recorder and the web take everything: skip fnmatch
 
     def matches(self, topic: str) -> bool:
-        if topic in self._exact:
+        if self._all or topic in self._exact:
             return True
         return any(fnmatch.fnmatchcase(topic, g) for g in self._globs)
 
@@ -200,6 +201,6 @@ class Bus:
 
 def _match_any(topic: str, patterns: tuple[str, ...]) -> bool:
     for p in patterns:
-        if p == topic or fnmatch.fnmatchcase(topic, p):
+        if p == "*" or p == topic or fnmatch.fnmatchcase(topic, p):
             return True
     return False

@@ -17,6 +17,7 @@ vehicle id is not part of a bus topic (it is part of the MQTT topics).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -489,11 +490,17 @@ def json_schema(cls: type) -> dict[str, Any]:
     }
 
 
+@functools.cache
+def _fields_and_hints(cls: type) -> tuple[tuple[dataclasses.Field[Any], ...], dict[str, Any]]:
+    # typing.get_type_hints costs 60-700 us a call here: once per class is enough
+    return dataclasses.fields(cls), typing.get_type_hints(cls)
+
+
 def from_dict(cls: type, data: dict[str, Any]) -> Any:
     """Rebuild a message from `to_dict` output (lists back to tuples, hex back to bytes)."""
-    hints = typing.get_type_hints(cls)
+    fields, hints = _fields_and_hints(cls)
     kwargs: dict[str, Any] = {}
-    for f in dataclasses.fields(cls):
+    for f in fields:
         if f.name not in data:
             continue
         v = data[f.name]

@@ -17,9 +17,7 @@ import bisect
 import dataclasses
 import json
 import logging
-import math
 import time
-import typing
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -124,37 +122,7 @@ class LoadedLog:
         return sorted(out)
 
 
-_HINTS: dict[type, list[tuple[str, Any]]] = {}
-
-
-def from_dict(cls: type, data: dict[str, Any]) -> Any:
-    """`messages.from_dict` with each class's type hints computed once.
-
-    `typing.get_type_hints` costs tens of microseconds a call (far more on a busy machine), which
-    `messages.from_dict` pays per message; a replay decodes thousands a second.
-
-    Args:
-        cls: the message class.
-        data: `messages.to_dict` output (lists back to tuples, hex back to bytes, null floats NaN).
-    """
-    fields = _HINTS.get(cls)
-    if fields is None:
-        hints = typing.get_type_hints(cls)
-        fields = [(f.name, hints[f.name]) for f in dataclasses.fields(cls)]
-        _HINTS[cls] = fields
-    kwargs: dict[str, Any] = {}
-    for name, tp in fields:
-        if name not in data:
-            continue
-        v = data[name]
-        if tp is bytes and isinstance(v, str):
-            v = bytes.fromhex(v)
-        elif isinstance(v, list):
-            v = m._tupleize(v)
-        elif v is None and tp is float:
-            v = math.nan
-        kwargs[name] = v
-    return cls(**kwargs)
+from_dict = m.from_dict  # caches each class's type hints: cheap enough per message
 
 
 def _class_of(topic: str, schema: str) -> type | None:

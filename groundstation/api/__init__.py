@@ -89,12 +89,6 @@ class _Server(uvicorn.Server):
 async def serve(gs: GroundStation) -> None:
     """Start the HTTP server under the supervisor; returns once it accepts connections."""
     host, port = split_hostport(gs.config.http, "http")
-    if not gs.config.http_is_loopback and not gs.config.token:
-        raise ConfigError(
-            f"http: {gs.config.http} is not a loopback address and no token is configured; "
-            "anyone on the network could command the aircraft. Set --token-file FILE or "
-            "GROUNDSTATION_TOKEN, or bind to 127.0.0.1"
-        )
     sock = _bind(host, port)
     real_port = sock.getsockname()[1]
     app = create_app(gs)
