@@ -10,9 +10,44 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Any
+
+
+# `GS_MISSION_QUICK=1`: the same missions with fewer impacts and shorter holds (tests, CI).
+QUICK = os.environ.get("GS_MISSION_QUICK", "") not in ("", "0")
+
+
+def quick(full: float, short: float) -> float:
+    """`short` in quick mode, `full` otherwise."""
+    return short if QUICK else full
+
+
+async def set_stiffness(gs: Any, mode: str, timeout: float = 25.0, attempts: int = 3) -> None:
+    """`gs.vsl.set(mode)`, tried again when the VSL node refuses with a momentary fault.
+
+    On a loaded machine (or a noisy serial line) the node can see its controller silent for
+    half a second and refuse one command; a pilot would simply ask again.
+
+    Args:
+        gs: the mission's client.
+        mode: "rigid" or "flexible".
+        timeout: of each attempt, s.
+        attempts: how many times to ask.
+    """
+    from groundstation.client import Refused
+
+    for k in range(attempts):
+        try:
+            await gs.vsl.set(mode, timeout=timeout)
+            return
+        except Refused as exc:
+            if k == attempts - 1 or "fault" not in str(exc):
+                raise
+            print(f"(vsl.set({mode!r}) refused: {exc}; asking again)", flush=True)
+            await gs.sleep(1.0)
 
 
 @dataclass

@@ -15,7 +15,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from _metrics import Sampler
+from _metrics import QUICK, Sampler, quick, set_stiffness
 
 RELEASE_DX_M = 3.0
 CRUISE_Z_M = 2.0
@@ -26,7 +26,7 @@ BOX_KG = 2.0  # the paper's box with a 2 kg plate inside (VSL standalone)
 async def stiffness(gs: Any, strategy: str, want: str) -> None:
     """Set the link for the next step as the strategy does it."""
     if strategy == "combined":
-        await gs.vsl.set(want, timeout=25)
+        await set_stiffness(gs, want)
     elif strategy == "scheduler":
         # The mission tells the scheduler the phase (transit) or hands back to the target
         # points (None); the scheduler switches, and a careful pilot waits for the link.
@@ -34,6 +34,22 @@ async def stiffness(gs: Any, strategy: str, want: str) -> None:
         lo, hi = (0.95, 1.0) if want == "rigid" else (0.0, 0.05)
         await gs.wait_for(lambda s: lo <= (s["vsl"]["sigma"] or 0) <= hi, timeout=30,
                           what=f"the scheduler's {want} link", links=["vsl"])
+
+
+async def window(gs: Any, sampler: Sampler, strategy: str, name: str | None) -> None:
+    """Open the measuring window `name` ("pick-up", "transit", "release"), or close it (None).
+
+    The sampler files what follows under `<strategy>/<name>`, and the recording gets the marker
+    "<name> (<strategy>)" / "end of <name> (<strategy>)": `groundstation report` measures the
+    same window from the log (a phase runs from its marker to the next marker).
+    """
+    if name is None:
+        if sampler.label is not None:
+            await gs.record.marker(f"end of {sampler.label.split('/', 1)[1]} ({strategy})")
+        sampler.label = None
+        return
+    await gs.record.marker(f"{name} ({strategy})")
+    sampler.label = f"{strategy}/{name}"
 
 
 async def fly(gs: Any, strategy: str, sampler: Sampler, box_kg: float = BOX_KG,
@@ -62,7 +78,7 @@ async def fly(gs: Any, strategy: str, sampler: Sampler, box_kg: float = BOX_KG,
         await gs.scheduler.enable("combined")
     else:
         await gs.scheduler.disable()
-        await gs.vsl.set("rigid" if strategy == "rigid" else "flexible", timeout=25)
+        await set_stiffness(gs, "rigid" if strategy == "rigid" else "flexible")
     await gs.vehicle.set_mode("GUIDED")
     t0 = time.monotonic()
     await gs.phase(f"{strategy}: approach pick-up")
@@ -70,43 +86,44 @@ async def fly(gs: Any, strategy: str, sampler: Sampler, box_kg: float = BOX_KG,
     await stiffness(gs, strategy, "rigid")
     await gs.phase(f"{strategy}: descend and insert")
     await gs.vehicle.goto(ax, ay, WORK_Z_M, tolerance=tolerance_m, timeout=45)
-    sampler.label = f"{strategy}/pickup"
+    await window(gs, sampler, strategy, "pick-up")
     # Aligning the tip with the box, the paper's critical step: the tip touches the box's edge.
     for push in ([0.4, 0.2, 0.0], [-0.3, 0.3, 0.0]):
         await gs.sim.impact(push)
-        await gs.sleep(2.0)
+        await gs.sleep(quick(2.0, 1.5))
     if grasp is not None:
         await grasp()
     await gs.sim.parcel_attach(box_kg)
-    sampler.label = None
+    await window(gs, sampler, strategy, None)
     await gs.phase(f"{strategy}: lift")
     await gs.vehicle.goto(ax, ay, CRUISE_Z_M, tolerance=0.2, timeout=45)
     await stiffness(gs, strategy, "flexible")
     await gs.phase(f"{strategy}: transit")
-    sampler.label = f"{strategy}/transit"
+    await window(gs, sampler, strategy, "transit")
     await gs.vehicle.goto(bx, by, CRUISE_Z_M, tolerance=0.2, timeout=60)
-    sampler.label = None
+    await window(gs, sampler, strategy, None)
     await stiffness(gs, strategy, "rigid")
     await gs.phase(f"{strategy}: descend and release")
     await gs.vehicle.goto(bx, by, WORK_Z_M, tolerance=tolerance_m, timeout=45)
-    sampler.label = f"{strategy}/release"
-    await gs.sleep(3.0)
+    await window(gs, sampler, strategy, "release")
+    await gs.sleep(quick(3.0, 1.5))
     if release is not None:
         await release()
     await gs.sim.parcel_release()
-    sampler.label = None
+    await window(gs, sampler, strategy, None)
     await gs.vehicle.goto(bx, by, CRUISE_Z_M, tolerance=0.2, timeout=45)
     task_s = time.monotonic() - t0
-    await gs.phase(f"{strategy}: back to the start")
-    await stiffness(gs, strategy, "flexible")
-    await gs.vehicle.goto(ax, ay, CRUISE_Z_M, tolerance=0.2, timeout=40)
+    if not QUICK:  # quick mode: the next flight's approach brings the UAV back to A
+        await gs.phase(f"{strategy}: back to the start")
+        await stiffness(gs, strategy, "flexible")
+        await gs.vehicle.goto(ax, ay, CRUISE_Z_M, tolerance=0.2, timeout=40)
     if strategy == "scheduler":
         st = await gs.scheduler.status()
         await gs.scheduler.disable()
     else:
         st = {}
     await gs.vehicle.set_mode("LOITER")
-    pick = sampler.summary(f"{strategy}/pickup")
+    pick = sampler.summary(f"{strategy}/pick-up")
     transit = sampler.summary(f"{strategy}/transit")
     rel = sampler.summary(f"{strategy}/release")
     return {

@@ -10,12 +10,12 @@ transmitted mechanically to the UAV position and attitude." An empty box at the 
 
 from __future__ import annotations
 
-from _metrics import Sampler, hover_ready, start_recording, stop_recording, table
+from _metrics import Sampler, hover_ready, quick, set_stiffness, start_recording, stop_recording, table
 
 FAN_N = [0.0, 2.5, 0.0]  # two fans pushing the tip towards +y
 GUST_N = 1.0
 GUST_HZ = 0.6
-WINDOW_S = 15.0
+WINDOW_S = quick(15.0, 6.0)
 
 
 async def main(gs):  # type: ignore[no-untyped-def]
@@ -27,7 +27,7 @@ async def main(gs):  # type: ignore[no-untyped-def]
     async with Sampler(gs) as sampler:
         for config in ("flexible", "rigid"):
             await gs.phase(f"{config}: stiffness")
-            await gs.vsl.set(config, timeout=20)
+            await set_stiffness(gs, config)
             await gs.phase(f"{config}: fans on")
             await gs.sim.fan(FAN_N, gust_n=GUST_N, gust_hz=GUST_HZ)
             await gs.sleep(2.0)  # the steady deflection builds up
@@ -36,7 +36,7 @@ async def main(gs):  # type: ignore[no-untyped-def]
             sampler.label = None
             await gs.sim.fan_off()
             await gs.phase(f"{config}: fans off")
-            await gs.sleep(4.0)
+            await gs.sleep(quick(4.0, 2.0))
             rows[config] = sampler.summary(config)
     await stop_recording(gs)
     await gs.sim.payload(2.0)

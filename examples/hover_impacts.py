@@ -14,11 +14,11 @@ relative to the UAV (the link's bend, alpha - attitude) more when flexible.
 
 from __future__ import annotations
 
-from _metrics import Sampler, hover_ready, start_recording, stop_recording, table
+from _metrics import Sampler, hover_ready, quick, set_stiffness, start_recording, stop_recording, table
 
 IMPULSE_N_S = [2.0, 0.0, 0.0]  # a firm push along +x at the tip
-HITS = 3
-HIT_EVERY_S = 4.0
+HITS = int(quick(3, 2))
+HIT_EVERY_S = quick(4.0, 3.0)
 
 
 async def main(gs):  # type: ignore[no-untyped-def]
@@ -30,8 +30,8 @@ async def main(gs):  # type: ignore[no-untyped-def]
     async with Sampler(gs) as sampler:
         for config in ("flexible", "rigid"):
             await gs.phase(f"{config}: stiffness")
-            await gs.vsl.set(config, timeout=20)
-            await gs.sleep(3.0)  # let the transition's own motion settle
+            await set_stiffness(gs, config)
+            await gs.sleep(quick(3.0, 2.0))  # let the transition's own motion settle
             await gs.phase(f"{config}: impacts")
             sampler.label = config
             for k in range(HITS):

@@ -154,7 +154,7 @@ def build_dataclass(cls: type[T], data: dict[str, Any], where: str) -> T:
 def _coerce(value: Any, tp: Any, where: str) -> Any:
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
-    if origin in (typing.Union, getattr(__import__("types"), "UnionType")):
+    if origin in (typing.Union, __import__("types").UnionType):
         if value is None and type(None) in args:
             return None
         errors = []

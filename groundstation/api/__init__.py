@@ -19,7 +19,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from ..config import ConfigError, split_hostport
-from .common import result_response, require_token
+from .common import require_token, result_response
 from .state import router as state_router
 
 if TYPE_CHECKING:

@@ -19,6 +19,7 @@ from .common import add_config_flag, add_endpoint_flags, load_config
 if TYPE_CHECKING:
     from sim.world import SimOptions
 
+    from ..app import GroundStation
     from ..config import Config
 
 HELP = "simulated aircraft + ground station + embedded broker, one command"
@@ -36,6 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="air: hovering at 2 m in POSHOLD (default); ground: landed, disarmed")
     p.add_argument("--leader-sim", choices=["on", "off"], default="on",
                    help="the simulated AC1 leader (off: use the dashboard's virtual leader)")
+    p.add_argument("--teleop", choices=["on", "off"], default="on",
+                   help="enable teleoperation once the arms report (default on, so the arms follow "
+                        "the simulated leader; off: start disabled as `run` always does)")
     p.add_argument("--mocap-to-autopilot", action="store_true", default=None,
                    help="forward the simulated OptiTrack's UAV pose to the autopilot")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -114,6 +118,22 @@ class SimThread:
         self._thread.join(timeout_s)
 
 
+async def _enable_teleop(gs: GroundStation, timeout_s: float = 20.0) -> None:
+    """Enable teleoperation once the follower reports and the leader streams (demo only)."""
+    from ..messages import TeleopCommand
+
+    deadline = asyncio.get_running_loop().time() + timeout_s
+    while asyncio.get_running_loop().time() < deadline:
+        if gs.bus.latest("licas/feedback") is not None and gs.bus.latest("teleop/leader") is not None:
+            result = await gs.bus.request("cmd/teleop", TeleopCommand("enable", source="demo"))
+            if result.ok:
+                log.info("demo: teleoperation enabled: the arms align to the simulated leader")
+                return
+            log.info("demo: teleop not enabled yet: %s", result.detail)
+        await asyncio.sleep(0.5)
+    log.warning("demo: teleoperation left disabled: no LiCAS feedback or leader within %.0f s", timeout_s)
+
+
 async def run_demo(config: Config, args: argparse.Namespace) -> int:
     from ..app import GroundStation
 
@@ -128,6 +148,8 @@ async def run_demo(config: Config, args: argparse.Namespace) -> int:
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, gs.stopping.set)
+    if args.teleop == "on" and args.leader_sim == "on":
+        gs.supervisor.start("demo.teleop", lambda: _enable_teleop(gs), restart=False)
     print("groundstation demo: simulated aircraft, ground station and embedded MQTT broker running", flush=True)
     print(f"  dashboard  {gs.urls.get('dashboard')}", flush=True)
     if "viser" in gs.urls:

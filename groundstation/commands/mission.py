@@ -189,6 +189,10 @@ def _token(args: argparse.Namespace) -> str | None:
 
 
 def main(args: argparse.Namespace) -> int:
+    import logging
+
+    # httpx logs every request at INFO (20 a second from a sampler): keep the mission's own lines readable.
+    logging.getLogger("httpx").setLevel(logging.WARNING)
     return asyncio.run(run_mission(args.script, args.url, _token(args), not args.no_safe_abort,
                                    args.safe_mode))
 
