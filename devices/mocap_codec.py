@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-import json
 import math
 from typing import Any
+
+from .jsonobj import load_object
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -47,14 +48,7 @@ def _vec(obj: Any, n: int, name: str) -> tuple[float, ...]:
 
 def decode_pose(payload: bytes | str) -> tuple[float, Vec3, Quat]:
     """(t, p, q) from a pose payload; ValueError saying what is wrong (q is normalised)."""
-    if len(payload) > MAX_PAYLOAD:  # a pose is ~100 bytes: do not parse a flood
-        raise ValueError(f"payload of {len(payload)} bytes is longer than {MAX_PAYLOAD}")
-    try:
-        obj = json.loads(payload)
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise ValueError(f"not valid JSON: {exc}") from None
-    if not isinstance(obj, dict):
-        raise ValueError("payload must be a JSON object")
+    obj = load_object(payload, MAX_PAYLOAD)  # a pose is ~100 bytes: do not parse a flood
     t = obj.get("t")
     if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t):
         raise ValueError("'t' must be a finite number (Unix time, s)")

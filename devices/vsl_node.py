@@ -31,6 +31,7 @@ from typing import Any
 import aiomqtt
 
 from . import vsl_protocol as vp
+from .jsonobj import load_object
 from .mqtt import make_client
 
 log = logging.getLogger(__name__)
@@ -134,14 +135,10 @@ def parse_command(payload: bytes | str) -> tuple[float, str | None]:
     Args:
         payload: `{"mode": "flexible"|"rigid"}` or `{"sigma": 0..1}`, optional `"id": str`.
     """
-    if len(payload) > 4096:
-        raise CommandError("command too long (> 4096 bytes)")
     try:
-        obj = json.loads(payload)
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise CommandError(f"command is not valid JSON: {exc}") from None
-    if not isinstance(obj, dict):
-        raise CommandError("command must be a JSON object")
+        obj = load_object(payload, 4096, what="command")
+    except ValueError as exc:
+        raise CommandError(str(exc)) from None
     cmd_id = obj.get("id")
     if cmd_id is not None and (not isinstance(cmd_id, str) or len(cmd_id) > 128):
         raise CommandError("'id' must be a string of at most 128 characters")

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 import aiomqtt
 
+from devices.jsonobj import load_object
 from devices.mocap_codec import decode_pose
 from devices.mqtt import BrokerError, EmbeddedBroker, make_client, parse_mqtt_url
 
@@ -61,12 +62,7 @@ class MqttSettings:
 
 def decode_vsl_state(payload: bytes | str) -> tuple[VslState, dict[str, Any]]:
     """A `vsl/{vehicle}/state` payload as VslState (and the raw dict); ValueError if invalid."""
-    try:
-        obj = json.loads(payload)
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise ValueError(f"not valid JSON: {exc}") from None
-    if not isinstance(obj, dict):
-        raise ValueError("payload must be a JSON object")
+    obj = load_object(payload)
 
     def num(name: str, lo: float = -math.inf, hi: float = math.inf) -> float:
         v = obj.get(name)
