@@ -15,7 +15,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-
 # `GS_MISSION_QUICK=1`: the same missions with fewer impacts and shorter holds (tests, CI).
 QUICK = os.environ.get("GS_MISSION_QUICK", "") not in ("", "0")
 
@@ -25,7 +24,7 @@ def quick(full: float, short: float) -> float:
     return short if QUICK else full
 
 
-async def set_stiffness(gs: Any, mode: str, timeout: float = 25.0, attempts: int = 3) -> None:
+async def set_stiffness(gs: Any, mode: str, timeout_s: float = 25.0, attempts: int = 3) -> None:
     """`gs.vsl.set(mode)`, tried again when the VSL node refuses with a momentary fault.
 
     On a loaded machine (or a noisy serial line) the node can see its controller silent for
@@ -34,14 +33,14 @@ async def set_stiffness(gs: Any, mode: str, timeout: float = 25.0, attempts: int
     Args:
         gs: the mission's client.
         mode: "rigid" or "flexible".
-        timeout: of each attempt, s.
+        timeout_s: of each attempt, s.
         attempts: how many times to ask.
     """
     from groundstation.client import Refused
 
     for k in range(attempts):
         try:
-            await gs.vsl.set(mode, timeout=timeout)
+            await gs.vsl.set(mode, timeout=timeout_s)
             return
         except Refused as exc:
             if k == attempts - 1 or "fault" not in str(exc):

@@ -11,6 +11,10 @@ Definitions (docs/recording.md has the long form):
 - **Attitude**: roll/pitch deviation from the window's mean; RMS and peak of its norm.
 - **Swing**: the dominant alpha axis, mean removed; frequency and damping ratio from a damped
   sinusoid fitted to each impact-free stretch (seeded by zero crossings and log decrement).
+- **Phases**: the mission's windows from its markers ("pick-up (scheduler)" to the next
+  marker), with the UAV's attitude, alpha and the tip's oscillation relative to the UAV, and
+  `phase_ratios` of each strategy over flexible only (see `phases`).
+- **Claims**: the paper's statements this log speaks to, with the number and whether it holds.
 - **Disturbances**: spikes of the tip's angular acceleration |d2 alpha/dt2| (or of the
   load-cell rate) above `k` robust standard deviations, kept if the tip then moves by at least
   `min_alpha_response_rad` (where the tip is tracked); the UAV's response is the peak of the
@@ -381,6 +385,107 @@ def segment_metrics(f: Flight, seg: dict[str, Any], events: list[dict[str, Any]]
     return out
 
 
+# ------------------------------------------------------------------ per mission phase
+
+PHASES = ("pick-up", "transit", "release")
+
+
+def phases(f: Flight) -> list[dict[str, Any]]:
+    """The mission's measuring windows, from its markers.
+
+    A window opens at a marker whose text starts with a phase name (`PHASES`), e.g.
+    "pick-up (scheduler)", and runs to the next marker (the missions put "end of pick-up
+    (scheduler)" there); the word in parentheses is the strategy flown. Per window: the UAV's
+    attitude deviation (norm of roll/pitch, RMS and max, about zero: level is the reference in
+    transit too), the tip's deflection alpha (RMS of its norm) and the tip's oscillation: the
+    RMS of the tip's horizontal position relative to the UAV, around its mean (what the
+    examples' Sampler and examples/compare_policies.py call the tip oscillation).
+    """
+    out: list[dict[str, Any]] = []
+    marks = sorted(f.markers)
+    for k, (t, text) in enumerate(marks):
+        name = next((ph for ph in PHASES if text.lower().startswith(ph)), None)
+        if name is None:
+            continue
+        end = marks[k + 1][0] if k + 1 < len(marks) else f.duration_s
+        strategy = text[text.find("(") + 1:text.rfind(")")].strip() if "(" in text and ")" in text else ""
+        row: dict[str, Any] = {"phase": name, "strategy": strategy, "marker": text, "t_start": float(t),
+                               "t_end": float(end), "window_s": float(end - t),
+                               "sigma_mean": None, "attitude_rms_rad": None, "attitude_max_rad": None,
+                               "alpha_rms_rad": None, "tip_swing_rms_m": None}
+        w = _window(f.sigma_t, t, end)
+        if w.sum():
+            row["sigma_mean"] = float(np.mean(f.sigma[w]))
+        w = _window(f.att_t, t, end)
+        if w.sum() > 3:
+            n = np.hypot(f.roll[w], f.pitch[w])
+            row.update(attitude_rms_rad=float(np.sqrt(np.mean(n ** 2))), attitude_max_rad=float(n.max()))
+        w = _window(f.tip_t, t, end)
+        if w.sum() > 3:
+            row["alpha_rms_rad"] = float(np.sqrt(np.mean(np.sum(f.alpha[w] ** 2, axis=1))))
+            if len(f.uav_t) > 1:
+                tt = f.tip_t[w]
+                rel = np.stack([f.tip_p[w, i] - np.interp(tt, f.uav_t, f.uav_p[:, i]) for i in (0, 1)], axis=1)
+                d = np.linalg.norm(rel - rel.mean(axis=0), axis=1)
+                row["tip_swing_rms_m"] = float(np.sqrt(np.mean(d ** 2)))
+        out.append(row)
+    return out
+
+
+def phase_ratios(rows: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, float | None]]]:
+    """`<strategy>_over_flexible` -> phase -> metric: each strategy against flexible only.
+
+    Args:
+        rows: from `phases`; a strategy flown more than once is averaged.
+    """
+    keys = ("attitude_rms_rad", "attitude_max_rad", "alpha_rms_rad", "tip_swing_rms_m")
+
+    def mean(strategy: str, phase: str, key: str) -> float | None:
+        xs = [r[key] for r in rows if r["strategy"] == strategy and r["phase"] == phase and r[key] is not None]
+        return float(np.mean(xs)) if xs else None
+
+    out: dict[str, dict[str, dict[str, float | None]]] = {}
+    for strategy in sorted({r["strategy"] for r in rows} - {"flexible", ""}):
+        out[f"{strategy}_over_flexible"] = {
+            ph: {k: _ratio(mean(strategy, ph, k), mean("flexible", ph, k)) for k in keys} for ph in PHASES}
+    return out
+
+
+def claims(m: dict[str, Any]) -> list[dict[str, Any]]:
+    """The paper's claims, each with this flight's number and whether it holds here.
+
+    Only the claims this log can speak to are listed (a hover with impacts has no pick-up).
+
+    Args:
+        m: what `analyse` computed (transitions, ratios, phase_ratios).
+    """
+    out: list[dict[str, Any]] = []
+
+    def add(claim: str, metric: str, value: float | None, holds: bool | None) -> None:
+        out.append({"claim": claim, "metric": metric, "value": value, "holds": holds})
+
+    done = [t["duration_s"] for t in m["transitions"] if t["duration_s"] is not None]
+    if done:
+        mean = float(np.mean(done))
+        add("a stiffness transition takes ~7.8 s", "transition_mean_s (to 95 %)", mean, 5.0 <= mean <= 12.0)
+    r = m["ratios"]
+    if r.get("attitude_response_rigid_over_flexible") is not None:
+        v = r["attitude_response_rigid_over_flexible"]
+        add("impacts at the tip reach the UAV's attitude more when rigid",
+            "attitude_response_rigid_over_flexible (median peak after a disturbance)", v, v > 1.0)
+    for strategy, by in m.get("phase_ratios", {}).items():
+        name = strategy.removesuffix("_over_flexible")
+        pick = by.get("pick-up", {}).get("tip_swing_rms_m")
+        if pick is not None:
+            add(f"{name}: less tip oscillation at pick-up than flexible only",
+                f"phase_ratios.{strategy}.pick-up.tip_swing_rms_m", pick, pick < 1.0)
+        transit = by.get("transit", {}).get("attitude_rms_rad")
+        if transit is not None:
+            add(f"{name}: no more UAV attitude deviation in transit than flexible only (within 15 %)",
+                f"phase_ratios.{strategy}.transit.attitude_rms_rad", transit, transit <= 1.15)
+    return out
+
+
 def _mode_mean(rows: list[dict[str, Any]], key: str) -> float | None:
     vals = [(r[key], r["window_s"]) for r in rows if r.get(key) is not None]
     if not vals:
@@ -426,7 +531,8 @@ def analyse(f: Flight, s: Settings | None = None) -> dict[str, Any]:
         "swing_freq_rigid_over_flexible": _ratio(rg["swing_freq_hz"], fx["swing_freq_hz"]),
     }
     done = [tr["duration_s"] for tr in trans if tr["duration_s"] is not None]
-    return {
+    phase_rows = phases(f)
+    out = {
         "t0": f.t0,
         "duration_s": f.duration_s,
         "transitions": trans,
@@ -436,7 +542,11 @@ def analyse(f: Flight, s: Settings | None = None) -> dict[str, Any]:
         "modes": modes,
         "ratios": ratios,
         "markers": [{"t": t, "text": text} for t, text in f.markers],
+        "phases": phase_rows,
+        "phase_ratios": phase_ratios(phase_rows),
     }
+    out["claims"] = claims(out)
+    return out
 
 
 def clean(value: Any) -> Any:

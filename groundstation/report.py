@@ -334,7 +334,44 @@ def _bands(ax: Any, metrics: dict[str, Any]) -> None:
     for ev in metrics["disturbances"]:
         ax.axvline(ev["t"], color="k", lw=0.6, ls=":", alpha=0.6)
     for mk in metrics["markers"]:
-        ax.axvline(mk["t"], color="#2ca02c", lw=0.8, ls="--", alpha=0.8)
+        if not mk["text"].startswith("phase: "):  # phases are in the HTML's list; events are drawn
+            ax.axvline(mk["t"], color="#2ca02c", lw=0.8, ls="--", alpha=0.8)
+
+
+def _band_legend(fig: Any, metrics: dict[str, Any]) -> None:
+    """The key to the backgrounds and vertical lines, once per figure, above the plots."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles: list[Any] = [Patch(color=FLEX_COLOR, alpha=0.35, label="flexible (settled)"),
+               Patch(color=RIGID_COLOR, alpha=0.35, label="rigid (settled)"),
+               Patch(color=TRANS_COLOR, alpha=0.25, label="transition")]
+    if metrics["disturbances"]:
+        handles.append(Line2D([], [], color="k", lw=0.8, ls=":", label="detected disturbance"))
+    if any(not m["text"].startswith("phase: ") for m in metrics["markers"]):
+        handles.append(Line2D([], [], color="#2ca02c", lw=0.8, ls="--", label="operator marker (impact, phase window)"))
+    fig.legend(handles=handles, loc="upper center", ncol=len(handles), fontsize=8, frameon=False,
+               bbox_to_anchor=(0.5, 1.0))
+
+
+def _marker_labels(ax: Any, metrics: dict[str, Any]) -> None:
+    """Short names of the operator markers along the top of `ax` (not the phase announcements)."""
+    import matplotlib.transforms as mtransforms
+
+    trans = mtransforms.blended_transform_factory(ax.transData, ax.transAxes)
+    for mk in metrics["markers"]:
+        if mk["text"].startswith(("phase: ", "end of ")):
+            continue
+        ax.text(mk["t"], 0.98, " " + mk["text"][:28], transform=trans, rotation=90, va="top", ha="right",
+                fontsize=6, color="#2ca02c")
+
+
+def _min_span(ax: Any, span: float) -> None:
+    """At least `span` of range on the y axis, so sensor noise is not drawn as motion."""
+    lo, hi = ax.get_ylim()
+    if hi - lo < span:
+        mid = (lo + hi) / 2
+        ax.set_ylim(mid - span / 2, mid + span / 2)
 
 
 def figures(f: analysis.Flight, metrics: dict[str, Any], out: Path) -> list[tuple[str, str]]:
@@ -347,7 +384,8 @@ def figures(f: analysis.Flight, metrics: dict[str, Any], out: Path) -> list[tupl
     made: list[tuple[str, str]] = []
 
     def save(fig: Any, name: str, caption: str) -> None:
-        fig.tight_layout()
+        _band_legend(fig, metrics)
+        fig.tight_layout(rect=(0, 0, 1, 0.94 if fig.get_figheight() < 5 else 0.965))
         fig.savefig(out / name, dpi=110)
         plt.close(fig)
         made.append((name, caption))
@@ -360,11 +398,14 @@ def figures(f: analysis.Flight, metrics: dict[str, Any], out: Path) -> list[tupl
             if len(f.tip_t):
                 ax.plot(f.tip_t, f.tip_p[:, j], color="#ff7f0e", lw=1.0, label="VSL tip")
             ax.set_ylabel(f"{lab} (m)")
+            _min_span(ax, 0.2)
             _bands(ax, metrics)
         axes[0].legend(loc="upper right")
+        _marker_labels(axes[0], metrics)
         axes[-1].set_xlabel("time (s)")
         save(fig, "positions.png", "UAV and VSL tip positions (ENU); blue flexible, red rigid, "
-                                   "violet transition; dotted: detected disturbances")
+                                   "violet transition; dotted: detected disturbances; green dashed: "
+                                   "operator markers (impacts, pick-up / transit / release windows)")
     if len(f.att_t):
         fig, ax = plt.subplots(figsize=(11, 3.8))
         ax.plot(f.att_t, np.degrees(f.roll), lw=0.9, label="roll")
@@ -372,8 +413,10 @@ def figures(f: analysis.Flight, metrics: dict[str, Any], out: Path) -> list[tupl
         ax.set_ylabel("attitude (deg)")
         ax.set_xlabel("time (s)")
         ax.legend(loc="upper right")
+        _min_span(ax, 2.0)
         _bands(ax, metrics)
-        save(fig, "attitude.png", "UAV attitude (FLU roll, pitch)")
+        _marker_labels(ax, metrics)
+        save(fig, "attitude.png", "UAV attitude (FLU roll, pitch): an impact reaches it when the link is rigid")
     if len(f.tip_t):
         fig, ax = plt.subplots(figsize=(11, 3.8))
         ax.plot(f.tip_t, np.degrees(f.alpha[:, 0]), lw=0.9, label="alpha_x")
@@ -382,7 +425,8 @@ def figures(f: analysis.Flight, metrics: dict[str, Any], out: Path) -> list[tupl
         ax.set_xlabel("time (s)")
         ax.legend(loc="upper right")
         _bands(ax, metrics)
-        save(fig, "alpha.png", "VSL tip deflection alpha")
+        save(fig, "alpha.png", "VSL tip deflection alpha (link angle from the vertical, heading frame; "
+                               "when rigid it follows the UAV's attitude)")
     if len(f.sigma_t):
         fig, ax = plt.subplots(figsize=(11, 3.8))
         ax.plot(f.sigma_t, f.sigma_target, color="k", lw=1.2, ls="--", label="target")
@@ -457,6 +501,8 @@ SEGMENT_COLUMNS = ["mode", "sigma_target", "t_start", "t_settled", "t_end", "win
                    "swing_damping_ratio", "disturbances"]
 TRANSITION_COLUMNS = ["from", "to", "sigma_from", "sigma_to", "t_start", "duration_s", "rise_10_90_s",
                       "t_end", "complete"]
+PHASE_COLUMNS = ["phase", "strategy", "t_start", "t_end", "window_s", "sigma_mean", "attitude_rms_rad",
+                 "attitude_max_rad", "alpha_rms_rad", "tip_swing_rms_m"]
 DISTURBANCE_COLUMNS = ["t", "mode", "sources", "alpha_acc_rad_s2", "attitude_peak_rad",
                        "attitude_t_peak_s", "settling_s", "alpha_peak_rad"]
 
@@ -488,6 +534,15 @@ def _html(log: Path, metrics: dict[str, Any], figs: list[tuple[str, str]], note:
     imgs = "".join(f'<figure><img src="{html.escape(n)}" alt="{html.escape(c)}"><figcaption>'
                    f"{html.escape(c)}</figcaption></figure>" for n, c in figs)
     markers = "".join(f"<li>{m['t']:.1f} s: {html.escape(m['text'])}</li>" for m in metrics["markers"])
+    claims = "".join(
+        f"<tr><td style='text-align:left'>{html.escape(c['claim'])}</td><td style='text-align:left'>"
+        f"{html.escape(c['metric'])}</td><td>{_fmt(c['value'])}</td>"
+        f"<td>{'yes' if c['holds'] else 'no' if c['holds'] is not None else '–'}</td></tr>"
+        for c in metrics.get("claims", []))
+    claims_html = ("<h2>The paper's claims, in numbers</h2><table><tr><th>claim</th><th>metric</th>"
+                   f"<th>value</th><th>holds here</th></tr>{claims}</table>") if claims else ""
+    phase_html = (f"<h2>Mission phases (from the markers)</h2>{_table(PHASE_COLUMNS, metrics['phases'])}"
+                  if metrics.get("phases") else "")
     warn = f'<p class="warn">{html.escape(note)}</p>' if note else ""
     started = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(metrics["t0"]))
     return f"""<!doctype html>
@@ -500,6 +555,7 @@ th{{background:#f3f3f3}}img{{max-width:100%}}.warn{{color:#a33}}figcaption{{colo
 <p><b>{html.escape(str(log))}</b>, started {started}, {metrics['duration_s']:.1f} s.
 Transitions: {len(metrics['transitions'])} (mean {_fmt(metrics['transition_mean_s'])} s);
 disturbances: {len(metrics['disturbances'])}.</p>{warn}
+{claims_html}{phase_html}
 <h2>Rigid / flexible</h2><table>{ratios}</table>{modes}
 {imgs}
 <h2>Transitions</h2>{_table(TRANSITION_COLUMNS, metrics['transitions'])}
@@ -568,6 +624,8 @@ def write_report(log: str | os.PathLike[str], out_dir: str | os.PathLike[str], *
     _csv(out / "transitions.csv", TRANSITION_COLUMNS, metrics["transitions"])
     _csv(out / "segments.csv", SEGMENT_COLUMNS, metrics["segments"])
     _csv(out / "disturbances.csv", DISTURBANCE_COLUMNS, metrics["disturbances"])
+    if metrics.get("phases"):
+        _csv(out / "phases.csv", PHASE_COLUMNS, metrics["phases"])
     figs = figures(flight, metrics, out) if figures_too else []
     (out / "report.html").write_text(_html(path, metrics, figs, reader.truncated), encoding="utf-8")
     return metrics

@@ -62,6 +62,7 @@ ARM_M = 0.25
 ROTOR_R_M = 0.12
 BLUE = np.array([40, 110, 230], dtype=float)
 RED = np.array([220, 40, 40], dtype=float)
+CAMERA_OFFSET = np.array([-2.3, -1.9, 0.85])  # from the aim point: behind-left, a little above
 
 
 @dataclass
@@ -253,12 +254,17 @@ class View3d:
                 "stop whatever uses it or pick another with --viser HOST:PORT"
             )
         self.port = real
-        shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
+        self.bind_host = host
+        # Whether viser is reachable only from this computer: the page then shows a note to
+        # remote viewers; otherwise it embeds the view through the host the page came from.
+        self.loopback_only = host in ("localhost", "::1") or host.startswith("127.")
+        shown = "127.0.0.1" if host in ("0.0.0.0", "", "::") else host
         self.url = f"http://{shown}:{real}/"
         self.updates = 0
         self.update_ms = 0.0
         self._trail: deque[tuple[float, np.ndarray]] = deque()
         self._last_color: tuple[int, int, int] | None = None
+        self._aim: np.ndarray | None = None  # midpoint of the UAV and the chain's end
         self._build()
 
     def _build(self) -> None:
@@ -300,8 +306,20 @@ class View3d:
         self.server.gui.configure_theme(control_layout="floating", control_width="small",
                                         show_logo=False, show_share_button=False)
         self.status = self.server.gui.add_markdown("waiting for data")
-        self.server.initial_camera.position = (-2.8, -2.4, 1.7)
-        self.server.initial_camera.look_at = (0.0, 0.0, 0.95)
+        # A hover at ~2 m with the tip ~1 m lower: frame both from 3 m away. Each new viewer is
+        # then aimed at where the aircraft is now (it may be metres away from the origin).
+        self.server.initial_camera.position = (-2.3, -1.9, 2.3)
+        self.server.initial_camera.look_at = (0.0, 0.0, 1.45)
+        self.server.on_client_connect(self._aim_camera)
+
+    def _aim_camera(self, client: Any) -> None:
+        # Called in viser's thread; `_aim` is replaced (never mutated) by our loop's update.
+        aim = self._aim
+        if aim is None:
+            return
+        with client.atomic():
+            client.camera.look_at = tuple(float(v) for v in aim)
+            client.camera.position = tuple(float(v) for v in aim + CAMERA_OFFSET)
 
     # -------------------------------------------------------------- one update
 
@@ -348,6 +366,8 @@ class View3d:
         ql = (_finite_q(leader.q_left), _finite_q(leader.q_right)) if leader else (None, None)
         base_r = rots[-1]
         end = points[-1]
+        if np.all(np.isfinite(p)) and np.all(np.isfinite(end)):
+            self._aim = (np.asarray(p, dtype=float) + end) / 2
         now = time.monotonic()
         measured_tip = _finite3(tip.position) if tip is not None else None
         self._trail.append((now, measured_tip if measured_tip is not None else end))
@@ -422,7 +442,8 @@ def install(gs: GroundStation) -> None:
     view = View3d(gs, cfg)
     gs.view3d = view  # type: ignore[attr-defined]
     gs.urls["viser"] = view.url
-    gs.add_state("view3d", lambda: {"url": view.url, "updates": view.updates,
+    gs.add_state("view3d", lambda: {"url": view.url, "port": view.port, "bind_host": view.bind_host,
+                                     "loopback_only": view.loopback_only, "updates": view.updates,
                                      "update_ms": round(view.update_ms, 3)})
     gs.supervisor.start("view3d", view.run)
     gs.on_stop(view.stop)

@@ -336,3 +336,160 @@ async def test_token_prompt_then_access(browser: Any) -> None:
         await gs.stop()
     assert cmd.mode == "rigid"
     assert len(feeder.commands) == n  # the refused command had no effect
+
+
+async def test_scheduler_card_override_and_quick_markers(browser: Any, tmp_path: Any) -> None:
+    """The scheduler's state, its automatic switch with the reason, an operator override, and
+    the recording card's quick markers, all from the page."""
+    services = ["groundstation.web", "groundstation.scheduler", "groundstation.recorder"]
+    gs = GroundStation(Config(http="127.0.0.1:0", sections={
+        "scheduler": {"policy": "disturbance", "override_s": 30.0, "min_dwell_s": 1.0},
+        "record": {"directory": str(tmp_path)}}), services=services)
+    feeder = Feeder(gs)
+    feeder.install()
+    await gs.start()
+    gs.supervisor.start("feeder", feeder.run)
+    try:
+        page = await browser.new_page(viewport={"width": 1366, "height": 768})
+        errors = console_errors(page)
+        await page.goto(url(gs))
+        await page.wait_for_function("GS.metrics.frames > 3", timeout=10000)
+        await page.wait_for_selector("#sched-card:not(.hidden)", timeout=5000)
+        assert (await page.text_content("#sched-state") or "").startswith("OFF")
+        assert await page.input_value("#sched-policy") == "disturbance"
+        # on: undisturbed, the disturbance policy wants the link rigid, and says so
+        await page.click("#btn-sched-toggle")
+        auto = await feeder.wait_for(lambda c: isinstance(c, m.VslCommand) and c.source == "scheduler")
+        await page.wait_for_function("document.getElementById('sched-last').textContent.includes('RIGID')")
+        last = await page.text_content("#sched-last")
+        assert (await page.text_content("#sched-state") or "").startswith("AUTO")
+        # an operator command overrides it, visibly, for override_s
+        await page.click("#btn-flexible")
+        await feeder.wait_for(lambda c: isinstance(c, m.VslCommand) and c.source == "api" and c.mode == "flexible")
+        await page.wait_for_selector("#sched-override:not(.hidden)", timeout=5000)
+        override = await page.text_content("#sched-override")
+        assert await page.text_content("#sched-state") == "OVERRIDDEN"
+        assert await page.text_content("#btn-sched-toggle") == "Resume auto"
+        # the policy select posts the change
+        await page.select_option("#sched-policy", "combined")
+        await page.wait_for_function("document.getElementById('toast').textContent.includes('policy combined')")
+        # quick markers reach the recorder (recording first)
+        await page.click("#btn-rec-start")
+        await page.wait_for_function("document.getElementById('rec-state').textContent.startsWith('REC')", timeout=5000)
+        await page.click("#btn-marker-pickup")
+        await page.wait_for_function("document.getElementById('rec-last-marker').textContent.includes('pick-up')")
+        await page.click("#btn-marker-release")
+        await page.wait_for_function("document.getElementById('rec-last-marker').textContent.includes('release')")
+        await page.click("#btn-rec-stop")
+        await page.wait_for_function("!document.getElementById('rec-state').textContent.startsWith('REC')", timeout=5000)
+    finally:
+        await gs.stop()
+    assert auto.mode == "rigid" and auto.reason
+    assert auto.reason in (last or "")
+    assert "Operator command overrides" in (override or "")
+    assert gs.scheduler.policy.config.policy == "combined"  # type: ignore[attr-defined]
+    # both markers are in the file
+    from groundstation.replay import LoadedLog
+    files = list(tmp_path.glob("*.mcap"))
+    assert len(files) == 1
+    log = LoadedLog(str(files[0]))
+    texts = [str(getattr(log.decode(i), "text", "")) for i in range(len(log)) if "marker" in log.topics[i]]
+    assert "pick-up" in texts and "release" in texts
+    assert errors == []
+
+
+def _write_flight(path: Any, t0: float, seconds: float = 20.0) -> None:
+    """A short flight: flexible for the first half, rigid after; attitude, pose, tip, VSL."""
+    from groundstation.recorder import LogWriter
+    with LogWriter(path) as w:
+        for k in range(int(seconds * 20) + 1):
+            t = t0 + k / 20
+            ns = int(round(t * 1e9))
+            sigma = 0.0 if t - t0 < seconds / 2 else 1.0
+            w.write("vehicle/attitude", m.Attitude(t, 0.05 * math.sin(t), 0.0, 0.0, 0, 0, 0), ns)
+            w.write("vehicle/pose", m.VehiclePose(t, (0.1 * math.sin(t), 0.0, 2.0), "mocap"), ns)
+            w.write("tip/state", m.TipState(t, (0.0, 0.0, 1.0), (0.1 * math.sin(2 * t), 0.0)), ns)
+            w.write("vsl/state", m.VslState(t, sigma, sigma, 0, 0, 19.6, False, None, "c1"), ns)
+
+
+async def test_replay_controls_and_plots_from_the_log(browser: Any, tmp_path: Any) -> None:
+    """A replay shows its bar (play/pause, seek, speed) and plots the log's own times; a live
+    station shows no replay bar."""
+    from groundstation.replay import LoadedLog, ReplaySettings, attach
+    path = tmp_path / "flight.mcap"
+    t0 = time.time() - 3600.0  # an hour ago: the plots must follow the log's clock, not ours
+    _write_flight(path, t0)
+    gs = GroundStation(Config(http="127.0.0.1:0"), services=["groundstation.web"])
+    rep = attach(gs, ReplaySettings(file=str(path), paused=True), LoadedLog(str(path)))
+    await gs.start()
+    gs.supervisor.start("replay", rep.run, restart=False)
+    try:
+        page = await browser.new_page(viewport={"width": 1366, "height": 768})
+        errors = console_errors(page)
+        await page.goto(url(gs))
+        await page.wait_for_selector("#replay-bar:not(.hidden)", timeout=8000)
+        assert await page.text_content("#btn-replay-toggle") == "Play"
+        assert "flight.mcap" in (await page.text_content("#replay-file") or "")
+        # seek to 12 s (into the rigid half), 5x, play
+        await page.evaluate("""() => { const s = document.getElementById('replay-seek');
+            s.value = '12'; s.dispatchEvent(new Event('input')); s.dispatchEvent(new Event('change')); }""")
+        await page.wait_for_function("document.getElementById('replay-time').textContent.startsWith('12.')")
+        await page.select_option("#replay-speed", "5")
+        await page.click("#btn-replay-toggle")
+        await page.wait_for_function("document.getElementById('btn-replay-toggle').textContent === 'Pause'")
+        await page.wait_for_function("GS.plots.uplots.att.data[0].length > 10", timeout=8000)
+        span = await page.evaluate("[GS.plots.uplots.att.data[0][0], GS.plots.clockNow()]")
+        await page.wait_for_function("document.getElementById('vsl-state').textContent === 'RIGID'")
+        await page.click("#btn-replay-toggle")
+        await page.wait_for_function("document.getElementById('btn-replay-toggle').textContent === 'Play'")
+        status = rep.status()
+    finally:
+        await gs.stop()
+    assert rep.speed == 5.0
+    assert status["state"] == "paused" and status["t_s"] > 12.0
+    assert abs(span[0] - (t0 + 12.0)) < 3.0  # the plotted rows carry the log's times
+    assert abs(span[1] - status["t_unix"]) < 3.0
+    assert errors == []
+
+
+async def test_read_only_observer_sees_plots_and_no_replay_bar(browser: Any) -> None:
+    gs, _ = await start(token=TOKEN)
+    try:
+        page = await browser.new_page()
+        await page.goto(url(gs))
+        await page.wait_for_selector("#token-dialog:not(.hidden)", timeout=8000)
+        await page.click("#token-readonly")
+        await page.wait_for_function("GS.plots.uplots.pos.data[0].length >= 4 && GS.plots.uplots.sigma.data[0].length >= 4",
+                                     timeout=8000)
+        redraws = await page.evaluate("GS.metrics.plotRedraws")
+        await page.wait_for_function(f"GS.metrics.plotRedraws > {redraws + 3}")
+        tip_z = await page.evaluate("GS.plots.uplots.pos.data[6].filter((v) => v !== null)")
+        hidden = await page.get_attribute("#replay-bar", "class")
+        rendered = int(await page.evaluate("GS.st.frames"))
+        ws_frames = await frames(page)
+    finally:
+        await gs.stop()
+    assert tip_z and all(abs(z - 0.42) < 1e-6 for z in tip_z)  # the feeder's tip height, from /api/state
+    assert "hidden" in (hidden or "")
+    assert rendered >= 4 and ws_frames == 0  # renders from the 2 Hz poll, no socket
+
+
+async def test_viser_url_uses_the_page_host_when_viser_is_not_on_loopback(browser: Any) -> None:
+    gs, _ = await start()
+    try:
+        page = await browser.new_page()
+        await page.goto(url(gs))
+        await page.wait_for_function("GS.metrics.frames > 1", timeout=10000)
+        f = "([u, info, host]) => GS.viserUrlFor(u, info, host)"
+        wildcard = {"loopback_only": False, "port": 8123, "bind_host": "0.0.0.0"}
+        remote = await page.evaluate(f, ["http://127.0.0.1:8123/", wildcard, "192.168.7.20"])
+        named = await page.evaluate(f, ["http://127.0.0.1:8123/", wildcard, "gs-laptop.local"])
+        local = await page.evaluate(f, ["http://127.0.0.1:8123/", wildcard, "127.0.0.1"])
+        loop_only = await page.evaluate(f, ["http://127.0.0.1:8123/", {"loopback_only": True, "port": 8123},
+                                            "192.168.7.20"])
+    finally:
+        await gs.stop()
+    assert remote == {"href": "http://192.168.7.20:8123/", "loopbackOnly": False}
+    assert named["href"] == "http://gs-laptop.local:8123/"
+    assert local["href"] == "http://127.0.0.1:8123/"
+    assert loop_only == {"href": "http://127.0.0.1:8123/", "loopbackOnly": True}

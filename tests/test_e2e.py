@@ -106,11 +106,16 @@ def test_run_and_sim_find_each_other_and_fly(pair):
     assert s["teleop"]["follower"] is not None
 
     code, body = post(base + "/api/vsl/stiffness", {"mode": "rigid"})
+    t0 = time.monotonic()
     assert code == 202 and body["id"]
     s = wait_until(lambda: (lambda s: s if s["vsl"]["sigma_target"] == 1.0 and s["vsl"]["moving"] else None)(
         get(base + "/api/state")), 5, "the VSL moving to rigid")
+    assert s["vsl"]["progress"]["eta_s"] is not None
     code, body = post(base + "/api/vsl/stiffness", {"sigma": 1.5})
     assert code == 422
+    wait_until(lambda: (get(base + "/api/state")["vsl"]["sigma"] or 0) >= 0.95, 15, "sigma 0.95")
+    elapsed = time.monotonic() - t0
+    assert 6.0 < elapsed < 10.5, elapsed  # the paper's ~7.8 s (2 kg at the tip), polled at 10 Hz
 
     code, body = post(base + "/api/vehicle/mode", {"mode": "GUIDED"})
     assert code == 200, body

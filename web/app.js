@@ -133,7 +133,12 @@ const GS = (() => {
     const poll = async () => {
       try {
         const r = await fetch("/api/state", { headers: { "Accept": "application/json" } });
-        if (r.ok) { render(await r.json()); st.lastMsgAt = performance.now(); }
+        if (r.ok) {
+          const s = await r.json();
+          render(s);
+          plots.push(seriesFromState(s), s);
+          st.lastMsgAt = performance.now();
+        }
       } catch (_) { /* the stale banner says it */ }
     };
     poll();
@@ -244,7 +249,7 @@ const GS = (() => {
     const live = open && silent <= STALE_MS && st.lastFrameAt >= st.connectAt;
     if (st.readOnly) {
       banner.textContent = silent > STALE_MS ? `NO ANSWER from the ground station for ${(silent / 1000).toFixed(0)} s`
-        : "READ-ONLY: watching without the token (2 Hz, no plots); commands need the token";
+        : "READ-ONLY: watching without the token (2 Hz); commands need the token";
       banner.className = silent > STALE_MS ? "banner" : "banner warn";
       return;
     }
@@ -274,13 +279,26 @@ const GS = (() => {
 
   // ------------------------------------------------------------------ rendering
 
-  function setViser(url) {
-    if (!url || url === st.viserUrl) return;
+  /** The URL to embed: viser bound beyond loopback is reached through the host this page came
+   * from (its own URL names 127.0.0.1 for a wildcard bind, useless on another computer). */
+  function viserUrlFor(url, info, pageHost = location.hostname) {
+    const u = new URL(url);
+    if (info && info.loopback_only === false && !isLoopbackHost(pageHost)) {
+      u.hostname = pageHost;
+      if (info.port) u.port = String(info.port);
+    }
+    return { href: u.href, loopbackOnly: info ? info.loopback_only !== false : isLoopbackHost(u.hostname) };
+  }
+
+  function setViser(rawUrl, info) {
+    if (!rawUrl) return;
+    const { href: url, loopbackOnly } = viserUrlFor(rawUrl, info);
+    if (url === st.viserUrl) return;
     st.viserUrl = url;
     const u = new URL(url);
     const note = $("viser-note");
     $("viser-link").href = url;
-    if (isLoopbackHost(u.hostname) && !isLoopbackHost(location.hostname)) {
+    if (loopbackOnly && isLoopbackHost(u.hostname) && !isLoopbackHost(location.hostname)) {
       note.textContent = `The 3D view listens on ${u.host} (loopback) on the ground station computer only: viser has no access control.`;
       note.classList.remove("hidden");
       $("viser").classList.add("hidden");
@@ -478,7 +496,7 @@ const GS = (() => {
     st.lastState = s;
     st.frames++;
     setText($("vehicle-id"), s.vehicle_id || "");
-    if (s.urls) setViser(s.urls.viser);
+    if (s.urls) setViser(s.urls.viser, s.view3d);
     if (s.urls && !s.urls.viser && st.viserUrl === null) {
       st.viserUrl = "";
       $("viser").classList.add("hidden");
@@ -491,6 +509,87 @@ const GS = (() => {
     renderTeleop(s.teleop || {});
     renderAlarms(s.alarms || []);
     renderRecorder(s);
+    renderScheduler(s.scheduler);
+    renderReplay(s.replay);
+  }
+
+  // Automatic stiffness regulation (groundstation/scheduler.py): on/off, policy, its last switch
+  // and why, and whether an operator command has suspended it.
+  function renderScheduler(sc) {
+    const card = $("sched-card");
+    card.classList.toggle("hidden", !sc || typeof sc !== "object");
+    if (!sc || typeof sc !== "object") return;
+    const pill = $("sched-state");
+    if (!sc.enabled) { setText(pill, "OFF (manual)"); setClass(pill, "pill"); }
+    else if (sc.overridden) { setText(pill, "OVERRIDDEN"); setClass(pill, "pill warn"); }
+    else if (sc.disturbed) { setText(pill, `AUTO · disturbed`); setClass(pill, "pill ok"); }
+    else { setText(pill, `AUTO · ${sc.policy}`); setClass(pill, "pill ok"); }
+    const btn = $("btn-sched-toggle");
+    setText(btn, sc.enabled ? (sc.overridden ? "Resume auto" : "Disable auto") : "Enable auto");
+    setClass(btn, sc.enabled && !sc.overridden ? "" : "go");
+    const sel = $("sched-policy");
+    if (document.activeElement !== sel && sel.value !== sc.policy) sel.value = sc.policy;
+    const phase = sc.effective_phase || sc.phase;
+    setText($("sched-phase"), `phase ${phase || "-"}${sc.disturbed && sc.disturbed_reason ? ` · ${sc.disturbed_reason}` : ""}`);
+    const ov = $("sched-override");
+    if (sc.enabled && sc.overridden) {
+      const left = sc.override_remaining_s;
+      setText(ov, `Operator command overrides the scheduler${left === null || left === undefined ? " until re-enabled" : ` for ${left.toFixed(0)} s more`}`
+        + " (Resume auto hands it back now)");
+      ov.classList.remove("hidden");
+    } else ov.classList.add("hidden");
+    const h = (sc.history || [])[sc.history ? sc.history.length - 1 : 0];
+    if (h) {
+      const ago = Math.max(0, Date.now() / 1000 - h.t);
+      const res = h.result ? ` · ${h.result}` : " · sent";
+      setText($("sched-last"), `last auto switch: ${String(h.mode).toUpperCase()} ${ago < 90 ? ago.toFixed(0) + " s" : (ago / 60).toFixed(0) + " min"} ago — ${h.reason}${res}`);
+    } else setText($("sched-last"), `no automatic switch yet${sc.switches ? "" : ""}`);
+  }
+
+  // Replay of a recorded log (groundstation replay FILE.mcap): play/pause, seek, speed.
+  let replaySeeking = false;
+  function renderReplay(r) {
+    const bar = $("replay-bar");
+    const on = !!r && typeof r === "object";
+    bar.classList.toggle("hidden", !on);
+    document.body.classList.toggle("replaying", on);
+    st.replay = on ? r : null;
+    if (!on) return;
+    const name = String(r.file || "").split("/").pop();
+    setText($("replay-file"), name); $("replay-file").title = r.file || "";
+    const pill = $("replay-state");
+    setText(pill, r.error ? `error: ${r.error}` : (r.state || "-"));
+    setClass(pill, r.error || r.state === "failed" ? "pill bad" : r.state === "playing" ? "pill ok" : "pill warn");
+    const btn = $("btn-replay-toggle");
+    setText(btn, r.state === "playing" ? "Pause" : "Play");
+    setClass(btn, r.state === "playing" ? "" : "go");
+    const dur = Number(r.duration_s) || 0, t = Number(r.t_s) || 0;
+    const seek = $("replay-seek");
+    if (String(seek.max) !== String(dur)) seek.max = String(dur);
+    if (!replaySeeking) seek.value = String(t);
+    setText($("replay-time"), `${(replaySeeking ? Number(seek.value) : t).toFixed(1)} / ${dur.toFixed(1)} s`);
+    const sp = $("replay-speed");
+    if (document.activeElement !== sp && Number(sp.value) !== r.speed) {
+      if (![...sp.options].some((o) => Number(o.value) === r.speed)) sp.add(new Option(`${r.speed}×`, String(r.speed)));
+      sp.value = [...sp.options].find((o) => Number(o.value) === r.speed).value;
+    }
+  }
+
+  // The plots' rows from one /api/state snapshot (read-only observers poll it at 2 Hz).
+  function seriesFromState(s) {
+    const t = s.t, out = { att: [], uav: [], tip: [], vsl: [] };
+    const veh = s.vehicle || {}, v = s.vsl || {};
+    const num = (x) => (typeof x === "number" && Number.isFinite(x)) ? x : null;
+    if (!Number.isFinite(t)) return out;
+    if (veh.attitude) out.att.push([t, num(veh.attitude.roll), num(veh.attitude.pitch), num(veh.attitude.yaw)]);
+    if (Array.isArray(veh.position)) out.uav.push([t, num(veh.position[0]), num(veh.position[1]), num(veh.position[2])]);
+    const tip = v.tip;
+    if (tip && Array.isArray(tip.position)) {
+      const a = tip.alpha || [];
+      out.tip.push([t, num(tip.position[0]), num(tip.position[1]), num(tip.position[2]), num(a[0]), num(a[1])]);
+    }
+    if (num(v.sigma) !== null) out.vsl.push([t, num(v.sigma_target), num(v.sigma), num(v.load_n)]);
+    return out;
   }
 
   // ------------------------------------------------------------------ plots (uPlot)
@@ -597,8 +696,27 @@ const GS = (() => {
 
     const deg = (v) => (v === null || v === undefined) ? null : v * DEG;
 
+    // The plots' clock is the ground station's (state.t), or the log's in a replay, carried on by
+    // the local monotonic clock between frames: the browser's own wall clock may be off.
+    const pclock = { t: null, at: 0, rate: 1 };
+    function clockNow() {
+      return pclock.t === null ? Date.now() / 1000 : pclock.t + pclock.rate * (performance.now() - pclock.at) / 1000;
+    }
+    function clear() {
+      for (const cols of Object.values(data)) for (const c of cols) c.length = 0;
+      for (const k of Object.keys(last)) last[k] = last[k].map(() => null);
+    }
+
     function push(series, state) {
-      const now = state && state.t ? state.t : Date.now() / 1000;
+      const rep = state && state.replay;
+      const t = rep && Number.isFinite(rep.t_unix) ? rep.t_unix : (state && Number.isFinite(state.t) ? state.t : null);
+      if (t !== null) {
+        // A seek backwards in a replay (or a restarted log): the old rows are of another time.
+        if (rep && pclock.t !== null && t < clockNow() - 2.0) clear();
+        pclock.t = t; pclock.at = performance.now();
+        pclock.rate = rep ? (rep.state === "playing" ? (Number(rep.speed) || 1) : 0) : 1;
+      }
+      const now = clockNow();
       mergeInto(data.pos, [
         { rows: series.uav || [], key: "uav", pick: (r) => [r[1], r[2], r[3]] },
         { rows: series.tip || [], key: "tip", pick: (r) => [r[1], r[2], r[3]] },
@@ -618,9 +736,10 @@ const GS = (() => {
     }
 
     function redraw() {
-      if (!dirty || document.hidden) return;
+      // Read-only observers get data at 2 Hz: keep the time axis moving smoothly in between.
+      if ((!dirty && !(st.readOnly && pclock.rate > 0)) || document.hidden) return;
       dirty = false;
-      const now = Date.now() / 1000;
+      const now = clockNow();
       for (const [k, u] of Object.entries(uplots)) {
         u.batch(() => {
           u.setData(data[k], false);
@@ -630,7 +749,7 @@ const GS = (() => {
       metrics.plotRedraws++;
     }
 
-    return { init, push, data, get uplots() { return uplots; } };
+    return { init, push, data, clear, clockNow, get uplots() { return uplots; } };
   })();
 
   // ------------------------------------------------------------------ controls
@@ -693,6 +812,42 @@ const GS = (() => {
       command(`marker "${text}"`, "/api/record/marker", { text });
       $("marker-text").value = "";
     });
+    for (const id of ["btn-marker-pickup", "btn-marker-release"]) {
+      $(id).addEventListener("click", async () => {
+        const text = $(id).dataset.marker;
+        const r = await command(`marker "${text}"`, "/api/record/marker", { text });
+        if (r.status >= 200 && r.status < 300) setText($("rec-last-marker"), `last: ${text} at ${new Date().toLocaleTimeString()}`);
+      });
+    }
+    // Scheduler: the button toggles (and, when an operator command has suspended it, re-enabling
+    // hands control back at once); the policy applies on change.
+    $("btn-sched-toggle").addEventListener("click", () => {
+      const sc = st.lastState && st.lastState.scheduler;
+      const enable = !(sc && sc.enabled && !sc.overridden);
+      command(enable ? "auto stiffness on" : "auto stiffness off", "/api/scheduler", { enabled: enable });
+    });
+    $("sched-policy").addEventListener("change", (ev) => {
+      command(`auto stiffness policy ${ev.target.value}`, "/api/scheduler", { policy: ev.target.value });
+      ev.target.blur();
+    });
+    // Replay: play/pause, seek on release of the slider, speed.
+    $("btn-replay-toggle").addEventListener("click", () => {
+      const playing = st.replay && st.replay.state === "playing";
+      command(playing ? "replay pause" : "replay play", playing ? "/api/replay/pause" : "/api/replay/play", undefined, { quiet: true });
+    });
+    const seek = $("replay-seek");
+    seek.addEventListener("input", () => {
+      replaySeeking = true;
+      setText($("replay-time"), `${Number(seek.value).toFixed(1)} / ${Number(seek.max).toFixed(1)} s`);
+    });
+    seek.addEventListener("change", async () => {
+      await command(`replay seek ${Number(seek.value).toFixed(1)} s`, "/api/replay/seek", { t_s: Number(seek.value) }, { quiet: true });
+      replaySeeking = false;
+    });
+    $("replay-speed").addEventListener("change", (ev) => {
+      command(`replay speed ${ev.target.value}×`, "/api/replay/speed", { speed: Number(ev.target.value) }, { quiet: true });
+      ev.target.blur();
+    });
     buildVirtualLeader();
     $("btn-vleader-enable").addEventListener("click", () => command("teleop enable (virtual leader)", "/api/teleop/enable", { source: "virtual" }));
     $("btn-vleader-send").addEventListener("click", () => sendVirtualLeader(false));
@@ -735,7 +890,7 @@ const GS = (() => {
     connect(true);
   }
 
-  return { start, st, metrics, plots, connect, command };
+  return { start, st, metrics, plots, connect, command, viserUrlFor };
 })();
 
 window.GS = GS;
