@@ -71,7 +71,8 @@ async def serve_relay(follower: tuple[str, int]) -> None:
     await asyncio.Event().wait()
 
 
-async def serve_gs(follower: tuple[str, int], keepalive: tuple[str, int], mavlink_port: int | None) -> None:
+async def serve_gs(follower: tuple[str, int], keepalive: tuple[str, int], mavlink_port: int | None,
+                   dashboard: bool = False) -> None:
     """A ground station with the teleop service, enabled as soon as feedback arrives."""
     from groundstation import config
     from groundstation.app import GroundStation
@@ -83,6 +84,8 @@ async def serve_gs(follower: tuple[str, int], keepalive: tuple[str, int], mavlin
         "licas": f"{follower[0]}:{follower[1]}", "licas_keepalive": f"{keepalive[0]}:{keepalive[1]}",
         "http": "127.0.0.1:0",
     }
+    if dashboard:
+        services.append("groundstation.web")  # builds and sends 25 Hz frames to the client
     if mavlink_port is not None:
         services.insert(0, "groundstation.vehicle")
         overrides["mavlink"] = f"udpin:127.0.0.1:{mavlink_port}"
@@ -112,6 +115,19 @@ async def _lag_monitor() -> None:
         w, c = time.perf_counter() - w0, time.process_time() - c0
         if w > 0.005:
             print(f"stall {w * 1e3:.1f} ms, cpu {c * 1e3:.1f} ms", file=sys.stderr, flush=True)
+
+
+def serve_dashboard_client(http_port: int, seconds: float) -> None:
+    """A dashboard's WebSocket client reading every frame, as an operator's browser does."""
+    import websockets.sync.client as wsc
+
+    t0 = time.perf_counter()
+    frames = 0
+    with wsc.connect(f"ws://127.0.0.1:{http_port}/ws", max_size=None) as ws:
+        while time.perf_counter() - t0 < seconds:
+            ws.recv(timeout=5)
+            frames += 1
+    print(json.dumps({"dashboard_frames": frames}), file=sys.stderr, flush=True)
 
 
 def serve_mavlink(port: int, seconds: float) -> None:
@@ -294,7 +310,10 @@ def main() -> None:
     ap.add_argument("--rates", default="100,500,1000", help="leader rates, Hz")
     ap.add_argument("--with-sim-mavlink", action="store_true",
                     help="also stream a vehicle's MAVLink (full rates) into the ground station")
-    ap.add_argument("--serve", choices=["relay", "gs", "mavlink"], help=argparse.SUPPRESS)
+    ap.add_argument("--with-dashboard", action="store_true",
+                    help="the ground station also serves the dashboard, with one WebSocket client reading it")
+    ap.add_argument("--serve", choices=["relay", "gs", "mavlink", "dashboard"], help=argparse.SUPPRESS)
+    ap.add_argument("--http-port", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--follower", help=argparse.SUPPRESS)
     ap.add_argument("--keepalive", help=argparse.SUPPRESS)
     ap.add_argument("--mavlink-port", type=int, help=argparse.SUPPRESS)
@@ -304,6 +323,9 @@ def main() -> None:
     if a.serve == "mavlink":
         serve_mavlink(a.mavlink_port, a.seconds)
         return
+    if a.serve == "dashboard":
+        serve_dashboard_client(a.http_port, a.seconds)
+        return
     if a.serve:
         host, port = a.follower.rsplit(":", 1)
         follower = (host, int(port))
@@ -311,7 +333,7 @@ def main() -> None:
             asyncio.run(serve_relay(follower))
         else:
             kh, kp = a.keepalive.rsplit(":", 1)
-            asyncio.run(serve_gs(follower, (kh, int(kp)), a.mavlink_port))
+            asyncio.run(serve_gs(follower, (kh, int(kp)), a.mavlink_port, a.with_dashboard))
         return
 
     gen = LoadGen()
@@ -325,8 +347,13 @@ def main() -> None:
         if a.with_sim_mavlink:
             mav_port = free_port()
             gs_args += ["--mavlink-port", str(mav_port)]
+        if a.with_dashboard:
+            gs_args.append("--with-dashboard")
         gs_p, gs = spawn(gs_args)
         children.append(gs_p)
+        if a.with_dashboard:
+            children.append(subprocess.Popen([sys.executable, os.path.abspath(__file__), "--serve", "dashboard",
+                                              "--http-port", str(gs["http_port"])], text=True))
         if mav_port is not None:
             children.append(subprocess.Popen([sys.executable, os.path.abspath(__file__), "--serve", "mavlink",
                                               "--mavlink-port", str(mav_port)], text=True))
@@ -340,7 +367,8 @@ def main() -> None:
         rates = [float(r) for r in a.rates.split(",")]
         results: dict[tuple[float, str], list[tuple[list[float], int, int]]] = {}
         print(f"leader -> follower over loopback, {a.duration:g} s per run, {a.reps} rep(s); "
-              f"shared 2-core machine: expect noise{' ; with MAVLink load' if mav_port else ''}",
+              f"shared 2-core machine: expect noise{' ; with MAVLink load' if mav_port else ''}"
+              f"{' ; with a dashboard client' if a.with_dashboard else ''}",
               flush=True)
         for _ in range(a.reps):
             for rate in rates:

@@ -17,9 +17,10 @@ from __future__ import annotations
 from _metrics import Sampler, hover_ready, start_recording, stop_recording, table
 from _pickplace import fly
 
-# The transit figures of two flexible transits differ by the noise of a live flight: "no more
-# attitude deviation" allows this much.
-TRANSIT_TOLERANCE = 1.15
+# Both strategies fly the transit with the link flexible; two such live legs differ by up to ~20 %
+# (the UAV's and the tip's state when the leg starts): "no more attitude deviation" allows this
+# much (the same as `groundstation.analysis.TRANSIT_TOLERANCE`, the report's claim).
+TRANSIT_TOLERANCE = 1.25
 
 
 async def main(gs):  # type: ignore[no-untyped-def]

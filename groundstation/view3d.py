@@ -62,7 +62,6 @@ ARM_M = 0.25
 ROTOR_R_M = 0.12
 BLUE = np.array([40, 110, 230], dtype=float)
 RED = np.array([220, 40, 40], dtype=float)
-CAMERA_OFFSET = np.array([-2.3, -1.9, 0.85])  # from the aim point: behind-left, a little above
 
 
 @dataclass
@@ -264,7 +263,6 @@ class View3d:
         self.update_ms = 0.0
         self._trail: deque[tuple[float, np.ndarray]] = deque()
         self._last_color: tuple[int, int, int] | None = None
-        self._aim: np.ndarray | None = None  # midpoint of the UAV and the chain's end
         self._build()
 
     def _build(self) -> None:
@@ -306,20 +304,9 @@ class View3d:
         self.server.gui.configure_theme(control_layout="floating", control_width="small",
                                         show_logo=False, show_share_button=False)
         self.status = self.server.gui.add_markdown("waiting for data")
-        # A hover at ~2 m with the tip ~1 m lower: frame both from 3 m away. Each new viewer is
-        # then aimed at where the aircraft is now (it may be metres away from the origin).
+        # A hover at ~2 m with the tip ~1 m lower: frame both from ~3 m away, behind-left.
         self.server.initial_camera.position = (-2.3, -1.9, 2.3)
         self.server.initial_camera.look_at = (0.0, 0.0, 1.45)
-        self.server.on_client_connect(self._aim_camera)
-
-    def _aim_camera(self, client: Any) -> None:
-        # Called in viser's thread; `_aim` is replaced (never mutated) by our loop's update.
-        aim = self._aim
-        if aim is None:
-            return
-        with client.atomic():
-            client.camera.look_at = tuple(float(v) for v in aim)
-            client.camera.position = tuple(float(v) for v in aim + CAMERA_OFFSET)
 
     # -------------------------------------------------------------- one update
 
@@ -366,8 +353,6 @@ class View3d:
         ql = (_finite_q(leader.q_left), _finite_q(leader.q_right)) if leader else (None, None)
         base_r = rots[-1]
         end = points[-1]
-        if np.all(np.isfinite(p)) and np.all(np.isfinite(end)):
-            self._aim = (np.asarray(p, dtype=float) + end) / 2
         now = time.monotonic()
         measured_tip = _finite3(tip.position) if tip is not None else None
         self._trail.append((now, measured_tip if measured_tip is not None else end))

@@ -321,9 +321,15 @@ class FullModel:
     All public vectors are numpy arrays, world ENU / body FLU (docs/frames.md).
     """
 
-    # True: step with `_substep` (the plain version of one sub-step) instead of the fast `_fly`;
-    # tests compare the two
-    _reference = False
+    # Slots: the model has ~60 attributes, past CPython's 30-key limit for a shared-key instance
+    # dict, whose attribute loads and stores are then dict lookups; slots are array accesses.
+    __slots__ = ("t", "params", "rejected", "on_ground", "_reference", "_th", "_thd", "_al", "_ald",
+                 "_qd", "_x", "_y", "_z", "_vz", "_az", "_yaw", "_yaw_rate", "_sigma", "_sigma_idx",
+                 "_payload", "_com", "_com_torque", "_k", "_sp", "_yaw_sp", "_next_ctrl", "_last_ctrl",
+                 "_u", "_vt", "_pt", "_at", "_carrot", "_ckey", "_c", "_pk", "_kk", "_ycs", "_fan",
+                 "_gust_n", "_fan_on", "_gust", "_gust_dir", "_ivx", "_ivy", "_ivz", "_iaz", "_thrust",
+                 "_energy_j", "_alt_hold", "_axes", "_yaw_cache", "_control", "_armed", "_m_ctrl",
+                 "_mlink", "_mt", "_s", "_ip", "_axis", "_w")
 
     def __init__(self, params: SimParams | None = None, payload_kg: float = 2.0,
                  start: str = "air") -> None:
@@ -336,6 +342,9 @@ class FullModel:
         if start not in ("air", "ground"):
             raise ValueError(f"start must be 'air' or 'ground', got {start!r}")
         self.params = p = params or SimParams()
+        # True: step with `_substep` (the plain version of one sub-step) instead of the fast
+        # `_fly`; tests compare the two
+        self._reference = False
         self.t = 0.0
         # per-axis state: index 0 roll axis (alpha_x), 1 pitch axis (alpha_y)
         self._th = (0.0, 0.0)

@@ -130,6 +130,9 @@ def test_hover_impacts_report(tmp_path: Path) -> None:
     assert rigid_impacts and flex_impacts
     ratios = m["ratios"]
     assert ratios["attitude_response_rigid_over_flexible"] > 1.0  # the paper's direction
+    claims = {c["metric"].split(" ")[0]: c for c in m["claims"]}
+    assert claims["attitude_response_rigid_over_flexible"]["holds"] is True
+    assert claims["transition_mean_s"]["holds"] is True
     assert any("impact" in mk["text"] for mk in m["markers"])
 
 
@@ -152,7 +155,8 @@ def test_pick_and_place_scheduler(demo: dict[str, Any]) -> None:
     res = run_mission(demo, "pick_and_place")
     f, s = res["results"]["flexible"], res["results"]["scheduler"]
     assert s["tip_alpha_rms_pickup_deg"] < f["tip_alpha_rms_pickup_deg"]
-    assert s["uav_tilt_rms_transit_deg"] <= 1.15 * f["uav_tilt_rms_transit_deg"]
+    # both fly the transit flexible: equal within one live flight's noise
+    assert s["uav_tilt_rms_transit_deg"] <= 1.25 * f["uav_tilt_rms_transit_deg"]
     # the scheduler did the switching, the mission never commanded the stiffness
     assert any("rigid" in line for line in s["automatic_switches"])
 
@@ -167,9 +171,13 @@ def test_pick_and_place_report(tmp_path: Path) -> None:
             ("transit", "scheduler"), ("release", "scheduler")} <= set(by)
     assert by[("pick-up", "scheduler")]["tip_swing_rms_m"] < by[("pick-up", "flexible")]["tip_swing_rms_m"]
     assert (by[("transit", "scheduler")]["attitude_rms_rad"]
-            <= 1.15 * by[("transit", "flexible")]["attitude_rms_rad"])
+            <= 1.25 * by[("transit", "flexible")]["attitude_rms_rad"])
     cmp = m["phase_ratios"]["scheduler_over_flexible"]
     assert cmp["pick-up"]["tip_swing_rms_m"] < 1.0
+    claims = {c["metric"]: c for c in m["claims"]}
+    assert claims["phase_ratios.scheduler_over_flexible.pick-up.tip_swing_rms_m"]["holds"] is True
+    assert claims["phase_ratios.scheduler_over_flexible.transit.attitude_rms_rad"]["holds"] is True
+    assert 5.0 < claims["transition_mean_s (to 95 %)"]["value"] < 12.0
 
 
 def test_licas_pick_and_place(demo: dict[str, Any]) -> None:

@@ -144,7 +144,6 @@ async def test_view_serves_updates_and_stops_cleanly() -> None:
         color = np.asarray(view.vertebrae.batched_colors)[0]
         mid = np.asarray(view.vertebrae.batched_positions)
         section = gs.extras["view3d"]()
-        aim = view._aim
     finally:
         await gs.stop()
     assert page.status_code == 200 and "<html" in page.text.lower()
@@ -154,8 +153,6 @@ async def test_view_serves_updates_and_stops_cleanly() -> None:
     assert mid.shape == (10, 3) and mid[0][2] < 1.5  # the vertebrae hang below the UAV
     # the page needs the bind to know whether remote viewers can reach viser
     assert section["loopback_only"] is True and section["port"] == port and section["bind_host"] == "127.0.0.1"
-    # new viewers are aimed between the UAV and the arms: x, y near the UAV, z 0.5 m lower or so
-    assert aim is not None and abs(aim[0] - 1.0) < 0.5 and abs(aim[1] - 2.0) < 0.5 and 0.8 < aim[2] < 1.3
     # the port is released: nothing listens there any more
     for _ in range(50):
         with socket.socket() as s:
