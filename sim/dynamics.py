@@ -23,7 +23,10 @@ Two models:
   are. docs/model.md has the equations and the tested accuracy.
 
 No numpy in the per-step path: the matrices are flattened to tuples of floats, because numpy's
-per-call overhead on 6x6 products costs more than the arithmetic.
+per-call overhead on 6x6 products costs more than the arithmetic. `FullModel` steps through
+`_fly` (state, constants and coefficients in local variables, unpacked once per call, the held
+inputs folded into per-row constants; `step_many` runs many sub-steps per call) and keeps
+`_substep`, the same sub-step written plainly, as the reference the tests hold it to (1e-9).
 """
 
 from __future__ import annotations
@@ -599,6 +602,9 @@ class FullModel:
         Args:
             dt: s, finite, 0 < dt <= 1 (stable and accurate at any size up to that).
         """
+        if 0.0 < dt <= MAX_SUBSTEP_S and not self.on_ground and not self._reference:
+            self._fly(1, dt)  # the common case, one sub-step, without the detour (-0.3 us)
+            return
         m, h = _split(dt)
         self._advance(m, h)
 
@@ -920,6 +926,7 @@ class FullModel:
                 1.0 / (math.sqrt(2.0 * bp.air_density * area) * bp.efficiency), bp.avionics_w)
 
     def _substep(self, h: float) -> None:
+        """One sub-step, written plainly: the reference `_fly` (the fast path) is tested against."""
         if self.on_ground:
             self._ground_step(h)
             return

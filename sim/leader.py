@@ -25,13 +25,15 @@ Pose = tuple[tuple[float, float, float, float], tuple[float, float, float, float
 D = math.pi / 180.0
 
 # (time s, left q1..q4, right q1..q4), deg; right q2 mirrored
+# Timed so no joint moves faster than ~0.45 rad/s: an operator's pace, and slower than the
+# relay's 0.5 rad/s alignment, so re-aligning after a hold catches up with the leader.
 _CYCLE: list[tuple[float, tuple[float, ...], tuple[float, ...]]] = [
     (0.0, (0, 5, 0, 10), (0, -5, 0, 10)),        # rest
-    (2.5, (50, 12, 0, 40), (50, -12, 0, 40)),    # reach
-    (4.0, (50, -5, 0, 45), (50, 5, 0, 45)),      # grasp (inwards)
-    (6.0, (70, -5, 0, 55), (70, 5, 0, 55)),      # lift
-    (7.5, (60, 15, 0, 40), (60, -15, 0, 40)),    # release (outwards)
-    (10.0, (0, 5, 0, 10), (0, -5, 0, 10)),       # back to rest
+    (3.5, (50, 12, 0, 40), (50, -12, 0, 40)),    # reach
+    (5.5, (50, -5, 0, 45), (50, 5, 0, 45)),      # grasp (inwards)
+    (8.0, (70, -5, 0, 55), (70, 5, 0, 55)),      # lift
+    (10.0, (60, 15, 0, 40), (60, -15, 0, 40)),   # release (outwards)
+    (14.0, (0, 5, 0, 10), (0, -5, 0, 10)),       # back to rest
 ]
 
 

@@ -4,6 +4,7 @@ behaviour (hover, position hold, flexible vs rigid, frames, bad input)."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -411,3 +412,134 @@ def test_full_attitude_mode_drifts_and_position_mode_is_bumpless() -> None:
 def test_paper_params_defaults_match_the_simulator() -> None:
     assert PaperParams() == SimParams().paper()
     assert SimParams().paper(0.0).m_p == pytest.approx(0.4)  # the bare VSL's tip equivalent
+
+
+# ------------------------------------------------------------------ the fast path
+
+
+def _state(m: FullModel) -> np.ndarray:
+    """Every output of the contract plus the controller's internal state, as one vector."""
+    return np.concatenate([
+        [m.t, m.thrust_n, m.battery_fraction() * 1e3, m.link_tension_n(), float(m.on_ground),
+         float(m.armed)],
+        m.position, m.velocity, m.attitude, m.rates, m.alpha, m.alpha_dot, m.tip_position(),
+        m.tip_velocity(), [m._ivx, m._ivy, m._ivz, m._iaz], m._pt, m._vt, m._at, m._carrot])
+
+
+def _busy_flight(m: FullModel, dt: float, seconds: float, many: bool = False) -> np.ndarray:
+    """Every input the contract has, changed between steps: fan + gusts, hits, a sigma ramp, a
+    move with a yaw turn, payload pick-up with a CoM offset, ALT_HOLD, position again, land.
+
+    `many`: the stretches between input changes go through step_many instead of step.
+    """
+    events: dict[int, Any] = {}
+
+    def at(t: float, fn: Any) -> None:
+        events.setdefault(int(round(t / dt)), []).append(fn)
+
+    at(0.0, lambda: m.set_fan([0.5, 0.2], gust_n=0.3, seed=1))
+    for s in range(int(seconds)):
+        at(s + 0.5, lambda: m.apply_tip_impulse((0.3, -0.2)))
+    at(3.0, lambda: setattr(m, "position_setpoint", (2.0, -1.0, 2.5)))
+    at(3.0, lambda: setattr(m, "yaw_setpoint", 1.0))
+    at(6.0, lambda: setattr(m, "payload_kg", 2.6))
+    at(6.0, lambda: setattr(m, "payload_com_offset", (0.05, -0.02)))
+    at(8.0, lambda: setattr(m, "control", "attitude"))
+    at(9.0, lambda: setattr(m, "control", "position"))
+    at(9.0, lambda: m.set_fan([0.0, 1.0, 0.2]))
+    at(11.0, lambda: setattr(m, "control", "land"))
+    n = int(round(seconds / dt))
+    rows = []
+    k = 0
+    while k < n:
+        for fn in events.get(k, ()):
+            fn()
+        t = k * dt
+        sigma = min(1.0, max(0.0, (t - 1.0) / 7.8 * 4.0))  # ramps over 1..2.95 s
+        m.sigma = sigma
+        if many:
+            # up to the next event, the next sigma change or the next sample, whichever first
+            j = k + 1
+            while (j < n and j not in events and j % 20 != 0
+                   and min(1.0, max(0.0, (j * dt - 1.0) / 7.8 * 4.0)) == sigma):
+                j += 1
+            m.step_many(j - k, dt)
+            k = j
+        else:
+            m.step(dt)
+            k += 1
+        if k % 20 == 0:
+            rows.append(_state(m))
+    return np.array(rows)
+
+
+@pytest.mark.parametrize(("dt", "start"), [(0.0025, "air"), (0.01, "air"), (0.03, "air"),
+                                           (0.0025, "ground")])
+def test_fast_path_matches_the_plain_substep(dt: float, start: str) -> None:
+    """`_fly` (what step and step_many run) against `_substep`, the plain version, to 1e-9."""
+    def flight(reference: bool, many: bool) -> np.ndarray:
+        m = FullModel(payload_kg=2.0, start=start)
+        m._reference = reference
+        if start == "ground":
+            m.armed = True
+            m.position_setpoint = (0.0, 0.0, 1.5)
+        return _busy_flight(m, dt, 17.0, many)
+
+    plain = flight(True, False)
+    fast = flight(False, False)
+    many = flight(False, True)
+    assert plain[-1][4] == 1.0 and plain[-1][5] == 0.0  # landed and disarmed in the end
+    assert np.ptp(plain[:, 6], axis=0) > 1.0 and np.abs(plain[:, 15:19]).max() > 1e-3  # it moved
+    assert np.abs(fast - plain).max() < 1e-9  # measured ~3e-11
+    assert np.abs(many - plain).max() < 1e-9
+
+
+def test_step_many_equals_steps_and_refuses_bad_counts() -> None:
+    a, b = FullModel(payload_kg=2.0), FullModel(payload_kg=2.0)
+    for m in (a, b):
+        m.sigma = 1.0
+        m.apply_tip_impulse((0.5, 0.0))
+    for _ in range(150):
+        a.step(0.005)
+    b.step_many(150, 0.005)
+    assert np.abs(_state(a) - _state(b)).max() < 1e-12
+    assert abs(b.t - 0.75) < 1e-9
+    b.step_many(0, 0.005)
+    assert abs(b.t - 0.75) < 1e-9
+    b.step_many(np.int64(2), 0.02)  # numpy integers count; 0.02 s steps are sub-stepped
+    assert abs(b.t - 0.79) < 1e-9
+    for bad_n in (-1, 1.5, "3", True, None):
+        with pytest.raises(ValueError):
+            b.step_many(bad_n, 0.01)  # type: ignore[arg-type]
+    for bad_dt in (0.0, -0.01, 1.5, math.nan, math.inf):
+        with pytest.raises(ValueError):
+            b.step_many(3, bad_dt)
+    assert abs(b.t - 0.79) < 1e-9 and np.isfinite(_state(b)).all()
+
+
+def test_fast_path_sees_every_input_change() -> None:
+    """Each setter between two steps must reach the cached constants (a stale pack would not)."""
+    changes = [
+        lambda m: setattr(m, "sigma", 0.7),
+        lambda m: setattr(m, "payload_kg", 0.6),
+        lambda m: setattr(m, "payload_com_offset", (0.1, 0.0)),
+        lambda m: setattr(m, "position_setpoint", (0.5, 0.0, 2.0)),
+        lambda m: setattr(m, "yaw_setpoint", 0.5),
+        lambda m: setattr(m, "control", "attitude"),
+        lambda m: setattr(m, "armed", False),
+        lambda m: m.set_fan((1.0, 0.0), gust_n=0.5),
+        lambda m: m.apply_tip_impulse((0.2, 0.1)),
+    ]
+    for change in changes:
+        ms = [FullModel(payload_kg=2.0) for _ in range(3)]
+        ms[0]._reference = True
+        for i, m in enumerate(ms):
+            m.set_fan((0.0, 0.3))
+            for _ in range(8):
+                m.step(0.0025)  # the fast ones now have their constants cached
+            if i < 2:
+                change(m)
+            for _ in range(40):
+                m.step(0.0025)
+        assert np.abs(_state(ms[0]) - _state(ms[1])).max() < 1e-9
+        assert np.abs(_state(ms[0]) - _state(ms[2])).max() > 1e-6  # the change did something

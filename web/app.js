@@ -360,7 +360,8 @@ const GS = (() => {
     let pct = 0, text = "idle";
     if (prog) {
       pct = Math.max(0, Math.min(1, prog.progress || 0));
-      if (prog.moving) text = `${(pct * 100).toFixed(0)} %  ·  ETA ${prog.eta_s === null ? "?" : prog.eta_s.toFixed(1) + " s"}  ·  ${fmt(prog.rate_per_s, 3)} /s`;
+      if (prog.moving && pct >= 0.999) text = `settling at σ ${fmt(prog.sigma)}`;
+      else if (prog.moving) text = `${(pct * 100).toFixed(0)} %  ·  ETA ${prog.eta_s === null ? "?" : prog.eta_s.toFixed(1) + " s"}  ·  ${fmt(prog.rate_per_s, 3)} /s`;
       else text = pct >= 0.999 ? `done · σ ${fmt(prog.sigma)}` : `stopped at ${(pct * 100).toFixed(0)} %`;
     }
     $("vsl-progress-bar").style.width = `${(pct * 100).toFixed(1)}%`;
@@ -530,12 +531,12 @@ const GS = (() => {
     const sel = $("sched-policy");
     if (document.activeElement !== sel && sel.value !== sc.policy) sel.value = sc.policy;
     const phase = sc.effective_phase || sc.phase;
-    setText($("sched-phase"), `phase ${phase || "-"}${sc.disturbed && sc.disturbed_reason ? ` · ${sc.disturbed_reason}` : ""}`);
+    setText($("sched-phase"), `phase: ${phase || "none"}${sc.disturbed && sc.disturbed_reason ? ` · ${sc.disturbed_reason}` : ""}`);
     const ov = $("sched-override");
     if (sc.enabled && sc.overridden) {
       const left = sc.override_remaining_s;
-      setText(ov, `Operator command overrides the scheduler${left === null || left === undefined ? " until re-enabled" : ` for ${left.toFixed(0)} s more`}`
-        + " (Resume auto hands it back now)");
+      setText(ov, `Operator command overrides the scheduler ${left === null || left === undefined ? "until resumed" : `for ${left.toFixed(0)} s more`}`);
+      ov.title = "Resume auto hands control back now";
       ov.classList.remove("hidden");
     } else ov.classList.add("hidden");
     const h = (sc.history || [])[sc.history ? sc.history.length - 1 : 0];
@@ -543,7 +544,7 @@ const GS = (() => {
       const ago = Math.max(0, Date.now() / 1000 - h.t);
       const res = h.result ? ` · ${h.result}` : " · sent";
       setText($("sched-last"), `last auto switch: ${String(h.mode).toUpperCase()} ${ago < 90 ? ago.toFixed(0) + " s" : (ago / 60).toFixed(0) + " min"} ago — ${h.reason}${res}`);
-    } else setText($("sched-last"), `no automatic switch yet${sc.switches ? "" : ""}`);
+    } else setText($("sched-last"), "no automatic switch yet");
   }
 
   // Replay of a recorded log (groundstation replay FILE.mcap): play/pause, seek, speed.

@@ -1,7 +1,7 @@
 """Everything in one command: the simulated aircraft, the ground station and an embedded MQTT
 broker, on the default ports. Open the printed dashboard URL; Ctrl-C ends all of it.
 
-The simulator runs in its own thread with its own event loop (as the aircraft is its own
+The simulator runs as its own process (`groundstation sim`, as the aircraft is its own
 machine), so its physics never sits in the ground station's teleop path.
 """
 
@@ -11,7 +11,10 @@ import argparse
 import asyncio
 import logging
 import signal
+import subprocess
+import sys
 import threading
+import time
 from typing import TYPE_CHECKING
 
 from .common import add_config_flag, add_endpoint_flags, load_config
@@ -76,46 +79,59 @@ def sim_options(config: Config, args: argparse.Namespace) -> SimOptions:
     )
 
 
-class SimThread:
-    """The simulator on its own thread and loop."""
+class SimProcess:
+    """The simulator as its own process (`groundstation sim`), as the aircraft is its own machine.
+
+    A process rather than a thread: the simulator's physics, MQTT clients and device loops do
+    not share a GIL with the ground station's teleop relay, and the two use both cores.
+    """
+
+    READY = "simulated aircraft"
 
     def __init__(self, opts: SimOptions) -> None:
         self.opts = opts
-        self.ready = threading.Event()
-        self.error: BaseException | None = None
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._world = None
-        self._thread = threading.Thread(target=self._main, name="sim", daemon=True)
+        self.proc: subprocess.Popen[str] | None = None
 
-    def start(self) -> None:
-        self._thread.start()
+    def argv(self) -> list[str]:
+        o = self.opts
+        return [sys.executable, "-m", "groundstation", "sim", "--vehicle", o.vehicle, "--mavlink", o.mavlink,
+                "--licas", o.licas, "--licas-keepalive", o.licas_keepalive, "--licas-feedback",
+                o.licas_feedback, "--leader", o.leader, "--mqtt", o.mqtt, "--payload-kg", str(o.payload_kg),
+                "--start", o.start]
 
-    def _main(self) -> None:
-        from sim.world import SimWorld
+    def start(self, timeout_s: float = 30.0) -> None:
+        """Start it and wait for its ready line; SystemExit with its output if it fails."""
+        self.proc = subprocess.Popen(self.argv(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                     start_new_session=True)  # our Ctrl-C stops it through stop()
+        lines: list[str] = []
+        deadline = time.monotonic() + timeout_s
+        assert self.proc.stdout is not None
+        while time.monotonic() < deadline:
+            line = self.proc.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+            if line.startswith(self.READY):
+                threading.Thread(target=self._pump, name="sim-log", daemon=True).start()
+                return
+        self.stop()
+        raise SystemExit("demo: the simulator failed to start:\n" + "".join(lines[-20:]))
 
-        async def body() -> None:
-            self._loop = asyncio.get_running_loop()
-            world = SimWorld(self.opts)
-            self._world = world  # type: ignore[assignment]
-            try:
-                await world.start()
-            finally:
-                self.ready.set()
-            try:
-                await world.wait()
-            finally:
-                await world.stop()
+    def _pump(self) -> None:
+        """Pass the simulator's log on, prefixed, so one terminal shows both."""
+        assert self.proc is not None and self.proc.stdout is not None
+        for line in self.proc.stdout:
+            sys.stderr.write("[sim] " + line)
 
+    def stop(self, timeout_s: float = 3.0) -> None:
+        if self.proc is None or self.proc.poll() is not None:
+            return
+        self.proc.send_signal(signal.SIGTERM)
         try:
-            asyncio.run(body())
-        except BaseException as exc:  # reported to the main thread
-            self.error = exc
-            self.ready.set()
-
-    def stop(self, timeout_s: float = 2.0) -> None:
-        if self._loop is not None and self._world is not None:
-            self._loop.call_soon_threadsafe(self._world.request_stop)
-        self._thread.join(timeout_s)
+            self.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(1.0)
 
 
 async def _enable_teleop(gs: GroundStation, timeout_s: float = 20.0) -> None:
@@ -139,12 +155,12 @@ async def run_demo(config: Config, args: argparse.Namespace) -> int:
 
     gs = GroundStation(config)
     await gs.start()  # starts the embedded broker first: the simulator's VSL node needs it
-    sim = SimThread(sim_options(config, args))
-    sim.start()
-    await asyncio.get_running_loop().run_in_executor(None, sim.ready.wait, 10.0)
-    if sim.error is not None:
+    sim = SimProcess(sim_options(config, args))
+    try:
+        await asyncio.get_running_loop().run_in_executor(None, sim.start)
+    except SystemExit:
         await gs.stop()
-        raise SystemExit(f"demo: the simulator failed to start: {sim.error}")
+        raise
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, gs.stopping.set)
