@@ -130,6 +130,8 @@ async def fly(gs: Any, strategy: str, sampler: Sampler, box_kg: float = BOX_KG,
         "tip_alpha_rms_pickup_deg": pick.get("tip_alpha_rms_deg"),
         "tip_swing_rms_pickup_m": pick.get("tip_swing_rms_m"),
         "uav_tilt_rms_transit_deg": transit.get("uav_tilt_rms_deg"),
+        # the peak does not depend on how long the goto takes to settle at B (the RMS does)
+        "uav_tilt_max_transit_deg": transit.get("uav_tilt_max_deg"),
         "tip_alpha_rms_release_deg": rel.get("tip_alpha_rms_deg"),
         "task_time_s": round(task_s, 1),
         "automatic_switches": [f"{h['mode']}: {h['reason']}" for h in st.get("history", [])],

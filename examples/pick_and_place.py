@@ -17,9 +17,11 @@ from __future__ import annotations
 from _metrics import Sampler, hover_ready, start_recording, stop_recording, table
 from _pickplace import fly
 
-# Both strategies fly the transit with the link flexible; two such live legs differ by up to ~20 %
-# (the UAV's and the tip's state when the leg starts): "no more attitude deviation" allows this
-# much (the same as `groundstation.analysis.TRANSIT_TOLERANCE`, the report's claim).
+# Both strategies fly the transit with the link flexible; the peak tilt of two such live legs
+# differs by up to ~15 % (the UAV's and the tip's state when the leg starts): "no more attitude
+# deviation" allows 25 % (as `groundstation.analysis.TRANSIT_TOLERANCE`, the report's claim).
+# The RMS over the leg is printed too but not compared: it shrinks the longer the goto takes
+# to settle at B.
 TRANSIT_TOLERANCE = 1.25
 
 
@@ -37,7 +39,7 @@ async def main(gs):  # type: ignore[no-untyped-def]
         await stop_recording(gs)
     await gs.sim.payload(2.0)
     print(table(rows, ["tip_alpha_rms_pickup_deg", "tip_swing_rms_pickup_m", "uav_tilt_rms_transit_deg",
-                       "task_time_s"]))
+                       "uav_tilt_max_transit_deg", "task_time_s"]))
     for line in rows["scheduler"]["automatic_switches"]:
         print("  automatic switch ->", line)
     f, s = rows["flexible"], rows["scheduler"]
@@ -45,5 +47,5 @@ async def main(gs):  # type: ignore[no-untyped-def]
             "paper_result_reproduced": {
                 "less tip oscillation at pick-up with the scheduler":
                     (s["tip_alpha_rms_pickup_deg"] or 0) < (f["tip_alpha_rms_pickup_deg"] or 0),
-                "no more UAV attitude deviation in transit":
-                    (s["uav_tilt_rms_transit_deg"] or 0) <= TRANSIT_TOLERANCE * (f["uav_tilt_rms_transit_deg"] or 0)}}
+                "no more UAV attitude deviation in transit (peak tilt)":
+                    (s["uav_tilt_max_transit_deg"] or 0) <= TRANSIT_TOLERANCE * (f["uav_tilt_max_transit_deg"] or 0)}}

@@ -388,8 +388,8 @@ def segment_metrics(f: Flight, seg: dict[str, Any], events: list[dict[str, Any]]
 # ------------------------------------------------------------------ per mission phase
 
 PHASES = ("pick-up", "transit", "release")
-# Two flexible transits of one live flight each differ by up to ~20 % (the UAV's and the tip's
-# state when the leg starts): "no more attitude deviation in transit" allows this much.
+# The peak tilts of two flexible transits, one live flight each, differ by up to ~15 % (the UAV's
+# and the tip's state when the leg starts): "no more attitude deviation in transit" allows 25 %.
 TRANSIT_TOLERANCE = 1.25
 
 
@@ -484,11 +484,12 @@ def claims(m: dict[str, Any]) -> list[dict[str, Any]]:
         if pick is not None:
             add(f"{name}: less tip oscillation at pick-up than flexible only",
                 f"phase_ratios.{strategy}.pick-up.tip_swing_rms_m", pick, pick < 1.0)
-        transit = by.get("transit", {}).get("attitude_rms_rad")
+        # the peak: the RMS over the leg also depends on how long the goto takes to settle
+        transit = by.get("transit", {}).get("attitude_max_rad")
         if transit is not None:
-            add(f"{name}: no more UAV attitude deviation in transit than flexible only (within "
-                f"{round(100 * (TRANSIT_TOLERANCE - 1))} %: both fly the transit flexible)",
-                f"phase_ratios.{strategy}.transit.attitude_rms_rad", transit, transit <= TRANSIT_TOLERANCE)
+            add(f"{name}: no more UAV attitude deviation (peak tilt) in transit than flexible only "
+                f"(within {round(100 * (TRANSIT_TOLERANCE - 1))} %: both fly the transit flexible)",
+                f"phase_ratios.{strategy}.transit.attitude_max_rad", transit, transit <= TRANSIT_TOLERANCE)
     return out
 
 

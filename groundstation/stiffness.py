@@ -234,6 +234,11 @@ class Stiffness:
             x_rate = self.rate_per_s(twist=True)
             x_left = twist_from_sigma(target) - twist_from_sigma(st.sigma)
             eta = abs(x_left / x_rate) if x_rate * x_left > 0 and abs(x_rate) > 1e-3 else None
+            elapsed = time.monotonic() - step.t0 if step is not None else None
+            if step is not None and elapsed is not None and elapsed < 1.0:
+                # while the motor spins up the measured rate under-reads: the expected duration
+                # is the better guess for that first second
+                eta = max(0.0, step.expected_s - elapsed)
         if step is not None:
             if done:
                 step.reached = True

@@ -304,10 +304,10 @@ class View3d:
         self.server.gui.configure_theme(control_layout="floating", control_width="small",
                                         show_logo=False, show_share_button=False)
         self.status = self.server.gui.add_markdown("waiting for data")
-        # A hover at ~2 m with the tip ~1 m lower: frame both from ~2.4 m away, behind-left and
+        # A hover at ~2 m with the tip ~1 m lower: frame both from ~2 m away, behind-left and
         # a little above, so the arms are visible even in the dashboard's small frame.
-        self.server.initial_camera.position = (-1.8, -1.5, 2.1)
-        self.server.initial_camera.look_at = (0.0, 0.0, 1.4)
+        self.server.initial_camera.position = (-1.45, -1.2, 2.0)
+        self.server.initial_camera.look_at = (0.0, 0.0, 1.35)
 
     # -------------------------------------------------------------- one update
 

@@ -108,9 +108,11 @@ def test_run_and_sim_find_each_other_and_fly(pair):
     code, body = post(base + "/api/vsl/stiffness", {"mode": "rigid"})
     t0 = time.monotonic()
     assert code == 202 and body["id"]
-    s = wait_until(lambda: (lambda s: s if s["vsl"]["sigma_target"] == 1.0 and s["vsl"]["moving"] else None)(
-        get(base + "/api/state")), 5, "the VSL moving to rigid")
-    assert s["vsl"]["progress"]["eta_s"] is not None
+    s = wait_until(lambda: (lambda s: s if s["vsl"]["sigma_target"] == 1.0 and s["vsl"]["moving"]
+                            and s["vsl"]["progress"]["sigma_target"] == 1.0
+                            and s["vsl"]["progress"]["eta_s"] is not None else None)(
+        get(base + "/api/state")), 5, "the VSL moving to rigid, with an ETA")
+    assert 0 < s["vsl"]["progress"]["eta_s"] < 15
     code, body = post(base + "/api/vsl/stiffness", {"sigma": 1.5})
     assert code == 422
     wait_until(lambda: (get(base + "/api/state")["vsl"]["sigma"] or 0) >= 0.95, 15, "sigma 0.95")

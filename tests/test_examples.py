@@ -155,8 +155,8 @@ def test_pick_and_place_scheduler(demo: dict[str, Any]) -> None:
     res = run_mission(demo, "pick_and_place")
     f, s = res["results"]["flexible"], res["results"]["scheduler"]
     assert s["tip_alpha_rms_pickup_deg"] < f["tip_alpha_rms_pickup_deg"]
-    # both fly the transit flexible: equal within one live flight's noise
-    assert s["uav_tilt_rms_transit_deg"] <= 1.25 * f["uav_tilt_rms_transit_deg"]
+    # both fly the transit flexible: the peak tilt equal within one live flight's noise
+    assert s["uav_tilt_max_transit_deg"] <= 1.25 * f["uav_tilt_max_transit_deg"]
     # the scheduler did the switching, the mission never commanded the stiffness
     assert any("rigid" in line for line in s["automatic_switches"])
 
@@ -170,13 +170,13 @@ def test_pick_and_place_report(tmp_path: Path) -> None:
     assert {("pick-up", "flexible"), ("pick-up", "scheduler"), ("transit", "flexible"),
             ("transit", "scheduler"), ("release", "scheduler")} <= set(by)
     assert by[("pick-up", "scheduler")]["tip_swing_rms_m"] < by[("pick-up", "flexible")]["tip_swing_rms_m"]
-    assert (by[("transit", "scheduler")]["attitude_rms_rad"]
-            <= 1.25 * by[("transit", "flexible")]["attitude_rms_rad"])
+    assert (by[("transit", "scheduler")]["attitude_max_rad"]
+            <= 1.25 * by[("transit", "flexible")]["attitude_max_rad"])
     cmp = m["phase_ratios"]["scheduler_over_flexible"]
     assert cmp["pick-up"]["tip_swing_rms_m"] < 1.0
     claims = {c["metric"]: c for c in m["claims"]}
     assert claims["phase_ratios.scheduler_over_flexible.pick-up.tip_swing_rms_m"]["holds"] is True
-    assert claims["phase_ratios.scheduler_over_flexible.transit.attitude_rms_rad"]["holds"] is True
+    assert claims["phase_ratios.scheduler_over_flexible.transit.attitude_max_rad"]["holds"] is True
     assert 5.0 < claims["transition_mean_s (to 95 %)"]["value"] < 20.0
 
 
