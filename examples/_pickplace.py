@@ -32,7 +32,9 @@ async def stiffness(gs: Any, strategy: str, want: str) -> None:
         # points (None); the scheduler switches, and a careful pilot waits for the link.
         await gs.scheduler.set_phase("transit" if want == "flexible" else None)
         lo, hi = (0.95, 1.0) if want == "rigid" else (0.0, 0.05)
-        await gs.wait_for(lambda s: lo <= (s["vsl"]["sigma"] or 0) <= hi, timeout=30,
+        # Up to a minute: the scheduler waits for a calm tip (settle), its dwell and the 7.8 s
+        # transition, and a swinging arrival at A can take two rounds of that.
+        await gs.wait_for(lambda s: lo <= (s["vsl"]["sigma"] or 0) <= hi, timeout=60,
                           what=f"the scheduler's {want} link", links=["vsl"])
 
 

@@ -24,9 +24,11 @@ Two models:
 
 No numpy in the per-step path: the matrices are flattened to tuples of floats, because numpy's
 per-call overhead on 6x6 products costs more than the arithmetic. `FullModel` steps through
-`_fly` (state, constants and coefficients in local variables, unpacked once per call, the held
-inputs folded into per-row constants; `step_many` runs many sub-steps per call) and keeps
-`_substep`, the same sub-step written plainly, as the reference the tests hold it to (1e-9).
+`_flyer`, a generator whose local variables hold the state, constants and coefficients between
+calls (reloaded only when something changed from outside; the held inputs folded into per-row
+constants; `step_many` runs many sub-steps per call), and keeps `_substep`, the same sub-step
+written plainly, as the reference the tests hold the fast path to (1e-9). docs/model.md
+section 4 has the speed figures.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ from __future__ import annotations
 import math
 import operator
 import random
-from collections.abc import Sequence
+from collections.abc import Generator, Sequence
 from typing import Any
 
 import numpy as np
@@ -329,10 +331,10 @@ class FullModel:
     __slots__ = ("t", "params", "rejected", "on_ground", "_reference", "_th", "_thd", "_al", "_ald",
                  "_qd", "_x", "_y", "_z", "_vz", "_az", "_yaw", "_yaw_rate", "_sigma", "_sigma_idx",
                  "_payload", "_com", "_com_torque", "_k", "_sp", "_yaw_sp", "_next_ctrl", "_last_ctrl",
-                 "_u", "_vt", "_pt", "_at", "_carrot", "_ckey", "_c", "_pk", "_kk", "_ycs", "_fan",
+                 "_u", "_vt", "_pt", "_at", "_carrot", "_ckey", "_c", "_pk", "_gen", "_send", "_fan",
                  "_gust_n", "_fan_on", "_gust", "_gust_dir", "_ivx", "_ivy", "_ivz", "_iaz", "_thrust",
                  "_energy_j", "_alt_hold", "_axes", "_yaw_cache", "_control", "_armed", "_m_ctrl",
-                 "_mlink", "_mt", "_s", "_ip", "_axis", "_w")
+                 "_mlink", "_mt", "_s", "_ip", "_axis", "_w", "__weakref__")
 
     def __init__(self, params: SimParams | None = None, payload_kg: float = 2.0,
                  start: str = "air") -> None:
@@ -377,11 +379,9 @@ class FullModel:
         self._carrot = (0.0, 0.0)  # the point running to the setpoint that the target follows
         self._ckey: tuple[int, float, float] | None = None
         self._c: tuple[tuple[float, ...], tuple[float, ...]] = ((), ())
-        # _fly's caches: its constants (None: rebuild; every input setter clears it), the
-        # folded held inputs (None: recompute) and (yaw, cos, sin) of the last heading
+        # the fast path's constants (None: reload them and the state; every setter clears it)
         self._pk: tuple[Any, ...] | None = None
-        self._kk: tuple[float, ...] | None = None
-        self._ycs = (0.0, 1.0, 0.0)
+        self._start_flyer()
         self._fan = (0.0, 0.0, 0.0)
         self._gust_n = 0.0
         self._fan_on = False
@@ -553,6 +553,7 @@ class FullModel:
             ald[i] += m[2] * jq[i] + m[3] * jq[i] * l_
         self._qd, self._ald = (qd[0], qd[1]), (ald[0], ald[1])
         self._vz += jz / self._mt
+        self._pk = None  # the fast path holds the state: reload it
 
     def set_fan(self, force: VecLike, gust_n: float = 0.0, gust_hz: float = 0.5,
                 seed: int = 0) -> None:
@@ -603,7 +604,12 @@ class FullModel:
             dt: s, finite, 0 < dt <= 1 (stable and accurate at any size up to that).
         """
         if 0.0 < dt <= MAX_SUBSTEP_S and not self.on_ground and not self._reference:
-            self._fly(1, dt)  # the common case, one sub-step, without the detour (-0.3 us)
+            # the common case, one sub-step: straight into the fast path (`_fly`, inlined)
+            try:
+                self._send((1, dt))
+            except BaseException:
+                self._start_flyer()
+                raise
             return
         m, h = _split(dt)
         self._advance(m, h)
@@ -641,11 +647,35 @@ class FullModel:
             else:
                 n = self._fly(n, h)
 
+    def _start_flyer(self) -> None:
+        gen = self._flyer()
+        next(gen)
+        self._gen, self._send = gen, gen.send
+        self._pk = None
+
+    def _fly(self, n: int, h: float) -> int:
+        """Up to `n` airborne sub-steps of `h` (the fast path); how many are left after a touchdown."""
+        try:
+            return self._send((n, h))
+        except BaseException:
+            self._start_flyer()  # a generator that raised is finished: the next call needs a new one
+            raise
+
+    def __getstate__(self) -> dict[str, Any]:
+        """For copy and pickle: every slot but the fast path's generator (rebuilt on restore)."""
+        return {k: getattr(self, k) for k in self.__slots__
+                if k not in ("_gen", "_send", "__weakref__") and hasattr(self, k)}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        for k, v in state.items():
+            setattr(self, k, v)
+        self._start_flyer()
+
     def _pack(self, h: float) -> tuple[Any, ...]:
         """Everything `_fly` holds constant for sub-steps of `h`, as one tuple (unpacked per call).
 
-        Rebuilt when `_pk` is None: every setter that changes an input (and touchdown, take-off)
-        clears it, so a stale pack never outlives the input it was built from.
+        `_flyer` reloads it (and the state) when `_pk` is None: every setter that changes an
+        input or the state (and touchdown, take-off) clears it.
         """
         key = (self._sigma_idx, h, self._payload)
         if key != self._ckey:
@@ -671,52 +701,54 @@ class FullModel:
             + (self._fan_on, self._fan[0], self._fan[1], self._fan[2], self._gust_n,
                om0, ph0, gw0, om1, ph1, gw1, om2, ph2, gw2, self._gust_dir[0], self._gust_dir[1]))
         self._pk = pk
-        self._kk = None  # the folded constants depend on the coefficients and the CoM torque
         return pk
 
-    def _fly(self, n: int, h: float) -> int:
-        """Up to `n` airborne sub-steps of `h`; returns how many are left after a touchdown.
+    def _flyer(self) -> Generator[int, tuple[int, float], None]:
+        """The fast path: sends of (n, h) run up to `n` airborne sub-steps of `h` and get back how
+        many are left after a touchdown (0 otherwise).
 
         The same arithmetic as `_substep` (the plain, readable version of one sub-step: tests
-        hold the two to 1e-9) with everything in local variables for the whole run: the state
-        and the 2 x 48 matrix coefficients are unpacked once per call, not once per sub-step,
-        and the inputs held between controller updates (its torques, the CoM offset's torque,
-        the rotor power) are folded into per-row constants when the controller runs (100 Hz).
+        hold the two to 1e-9) with everything in the local variables of this generator, which
+        persist between calls: the state, the constants and the 2 x 48 matrix coefficients are
+        loaded once, not once per step, and reloaded only when an input or the state changed
+        from outside (every setter, impulse, touchdown and take-off clears `_pk`). The inputs
+        held between controller updates (its torques, the CoM offset's torque, the rotor power)
+        are folded into per-row constants when the controller runs (100 Hz). The state is
+        written back to the attributes after every send (the outputs read them).
         """
         sin, cos, atan2, hypot = math.sin, math.cos, math.atan2, math.hypot
         pi, tau = math.pi, 2.0 * math.pi
-        pk = self._pk
-        if pk is None or pk[0] != h:
+        n, h = yield 0
+        while True:  # (re)load
             pk = self._pack(h)
-        (h_, g, posxy_p, speed_max, velxy_i, imax, velxy_p, amax, land_speed, posz_p, dn_max, up_max, velz_i,
-         accz_max, velz_p, tmax, accz_i, l_, drag, pow_k, avionics_w, a0, a1, a2, a3, a4, a5, a6, a7, a8, a9,
-         a10, a11, a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23, a24, a25, a26, a27, a28, a29,
-         a30, a31, a32, a33, a34, a35, a36, a37, a38, a39, a40, a41, a42, a43, a44, a45, a46, a47, b0, b1, b2,
-         b3, b4, b5, b6, b7, b8, b9, b10, b11, b12, b13, b14, b15, b16, b17, b18, b19, b20, b21, b22, b23,
-         b24, b25, b26, b27, b28, b29, b30, b31, b32, b33, b34, b35, b36, b37, b38, b39, b40, b41, b42, b43,
-         b44, b45, b46, b47, steer, vert, land, spx, spy, zt, yaw_sp, m_ctrl, mt, w, s_g, kc0, kc1, com0,
-         com1, w1, w2, w3, ye0, ye1, ye2, ye3, fan_on, fanx, fany, fanz, gust_n, om0, ph0, gw0, om1, ph1, gw1,
-         om2, ph2, gw2, gdx, gdy) = pk
-        # the state
-        t = self.t
-        x, y, z, vz, az = self._x, self._y, self._z, self._vz, self._az
-        yaw, yaw_rate = self._yaw, self._yaw_rate
-        th0, th1 = self._th
-        thd0, thd1 = self._thd
-        al0, al1 = self._al
-        ald0, ald1 = self._ald
-        qd0, qd1 = self._qd
-        energy = self._energy_j
-        next_ctrl, last_ctrl = self._next_ctrl, self._last_ctrl
-        ccx, ccy = self._carrot
-        ptx, pty = self._pt
-        vtx, vty = self._vt
-        atx, aty = self._at
-        ivx, ivy, ivz, iaz = self._ivx, self._ivy, self._ivz, self._iaz
-        thrust = self._thrust
-        u_roll, u_pitch = self._u
-        kk = self._kk  # what is held between controller updates, folded (None: recompute)
-        if kk is None:
+            (h_, g, posxy_p, speed_max, velxy_i, imax, velxy_p, amax, land_speed, posz_p, dn_max, up_max, velz_i,
+             accz_max, velz_p, tmax, accz_i, l_, drag, pow_k, avionics_w, a0, a1, a2, a3, a4, a5, a6, a7, a8, a9,
+             a10, a11, a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23, a24, a25, a26, a27, a28, a29,
+             a30, a31, a32, a33, a34, a35, a36, a37, a38, a39, a40, a41, a42, a43, a44, a45, a46, a47, b0, b1, b2,
+             b3, b4, b5, b6, b7, b8, b9, b10, b11, b12, b13, b14, b15, b16, b17, b18, b19, b20, b21, b22, b23,
+             b24, b25, b26, b27, b28, b29, b30, b31, b32, b33, b34, b35, b36, b37, b38, b39, b40, b41, b42, b43,
+             b44, b45, b46, b47, steer, vert, land, spx, spy, zt, yaw_sp, m_ctrl, mt, w, s_g, kc0, kc1, com0,
+             com1, w1, w2, w3, ye0, ye1, ye2, ye3, fan_on, fanx, fany, fanz, gust_n, om0, ph0, gw0, om1, ph1, gw1,
+             om2, ph2, gw2, gdx, gdy) = pk
+            # the state
+            t = self.t
+            x, y, z, vz, az = self._x, self._y, self._z, self._vz, self._az
+            yaw, yaw_rate = self._yaw, self._yaw_rate
+            th0, th1 = self._th
+            thd0, thd1 = self._thd
+            al0, al1 = self._al
+            ald0, ald1 = self._ald
+            qd0, qd1 = self._qd
+            energy = self._energy_j
+            next_ctrl, last_ctrl = self._next_ctrl, self._last_ctrl
+            ccx, ccy = self._carrot
+            ptx, pty = self._pt
+            vtx, vty = self._vt
+            atx, aty = self._at
+            ivx, ivy, ivz, iaz = self._ivx, self._ivy, self._ivz, self._iaz
+            thrust = self._thrust
+            u_roll, u_pitch = self._u
+            # what is held between controller updates
             ka0, ka1, ka2, ka3, ka4, ka5 = (
                 a6 * u_roll + a7 * com0, a14 * u_roll + a15 * com0, a22 * u_roll + a23 * com0,
                 a30 * u_roll + a31 * com0, a38 * u_roll + a39 * com0, a46 * u_roll + a47 * com0)
@@ -724,184 +756,181 @@ class FullModel:
                 b6 * u_pitch + b7 * com1, b14 * u_pitch + b15 * com1, b22 * u_pitch + b23 * com1,
                 b30 * u_pitch + b31 * com1, b38 * u_pitch + b39 * com1, b46 * u_pitch + b47 * com1)
             pw = (thrust * math.sqrt(thrust) * pow_k + avionics_w) * h
-        else:
-            ka0, ka1, ka2, ka3, ka4, ka5, kb0, kb1, kb2, kb3, kb4, kb5, pw = kk
-        yaw_cs, cy, sy = self._ycs  # the yaw that cy, sy belong to
-        if yaw != yaw_cs:
+            yaw_cs = yaw  # the yaw that cy, sy belong to
             cy, sy = (1.0, 0.0) if yaw == 0.0 else (cos(yaw), sin(yaw))
-            yaw_cs = yaw
-        left = 0
-        for i in range(n):
-            if yaw != yaw_cs:
-                cy, sy = (1.0, 0.0) if yaw == 0.0 else (cos(yaw), sin(yaw))
-                yaw_cs = yaw
-            c0c1 = cos(th0) * cos(th1)
+            while True:  # sends
+                left = 0
+                for i in range(n):
+                    if yaw != yaw_cs:
+                        cy, sy = (1.0, 0.0) if yaw == 0.0 else (cos(yaw), sin(yaw))
+                        yaw_cs = yaw
+                    c0c1 = cos(th0) * cos(th1)
 
-            # ---- the autopilot's position controller at CONTROL_HZ (see _substep)
-            if t >= next_ctrl:
-                hc = t - last_ctrl if last_ctrl is not None else CONTROL_PERIOD_S
-                hc = CONTROL_PERIOD_S if hc > 4.0 * CONTROL_PERIOD_S else hc
-                last_ctrl = t
-                next_ctrl = t + CONTROL_PERIOD_S - 1e-9
-                if steer:
-                    dx, dy = spx - ccx, spy - ccy
-                    dist = hypot(dx, dy)
-                    step_ = speed_max * hc
-                    if dist > step_:
-                        ccx, ccy = ccx + dx * step_ / dist, ccy + dy * step_ / dist
+                    # ---- the autopilot's position controller at CONTROL_HZ (see _substep)
+                    if t >= next_ctrl:
+                        hc = t - last_ctrl if last_ctrl is not None else CONTROL_PERIOD_S
+                        hc = CONTROL_PERIOD_S if hc > 4.0 * CONTROL_PERIOD_S else hc
+                        last_ctrl = t
+                        next_ctrl = t + CONTROL_PERIOD_S - 1e-9
+                        if steer:
+                            dx, dy = spx - ccx, spy - ccy
+                            dist = hypot(dx, dy)
+                            step_ = speed_max * hc
+                            if dist > step_:
+                                ccx, ccy = ccx + dx * step_ / dist, ccy + dy * step_ / dist
+                            else:
+                                ccx, ccy = spx, spy
+                            atx += (w3 * (ccx - ptx) - w2 * vtx - w1 * atx) * hc
+                            aty += (w3 * (ccy - pty) - w2 * vty - w1 * aty) * hc
+                            vtx += atx * hc
+                            vty += aty * hc
+                            ptx += vtx * hc
+                            pty += vty * hc
+                            evx = vtx + posxy_p * (ptx - x) + cy * qd1 + sy * qd0
+                            evy = vty + posxy_p * (pty - y) + sy * qd1 - cy * qd0
+                            ax = velxy_p * evx + ivx + atx
+                            ay = velxy_p * evy + ivy + aty
+                            af, al_ = cy * ax + sy * ay, -sy * ax + cy * ay
+                            amag = hypot(af, al_)
+                            if amag > amax:
+                                af, al_ = af * amax / amag, al_ * amax / amag
+                            else:
+                                ivx += velxy_i * evx * hc
+                                ivy += velxy_i * evy * hc
+                                ivx = -imax if ivx < -imax else imax if ivx > imax else ivx
+                                ivy = -imax if ivy < -imax else imax if ivy > imax else ivy
+                            u_roll = kc0 * atan2(-al_, g)
+                            u_pitch = kc1 * atan2(af, g)
+                        else:
+                            u_roll = u_pitch = 0.0
+                            ptx, pty = ccx, ccy = x, y
+                            atx = aty = 0.0
+                            vtx, vty = -cy * qd1 - sy * qd0, -sy * qd1 + cy * qd0
+                        if vert:
+                            if land:
+                                vzt = -land_speed
+                            else:
+                                vzt = posz_p * (zt - z)
+                                vzt = -dn_max if vzt < -dn_max else up_max if vzt > up_max else vzt
+                            ez = vzt - vz
+                            ivz = ivz + velz_i * ez * hc
+                            ivz = -accz_max if ivz < -accz_max else accz_max if ivz > accz_max else ivz
+                            azc = velz_p * ez + ivz
+                            azc = -accz_max if azc < -accz_max else accz_max if azc > accz_max else azc
+                            iaz = iaz + accz_i * (azc - az) * hc
+                            iaz = -g if iaz < -g else g if iaz > g else iaz
+                            thrust = m_ctrl * (g + azc + iaz) / (c0c1 if c0c1 > 0.5 else 0.5)
+                            thrust = 0.0 if thrust < 0.0 else tmax if thrust > tmax else thrust
+                        else:
+                            thrust = 0.0
+                        # held over the sub-steps to the next update: folded into per-row constants
+                        ka0, ka1, ka2, ka3, ka4, ka5 = (
+                            a6 * u_roll + a7 * com0, a14 * u_roll + a15 * com0, a22 * u_roll + a23 * com0,
+                            a30 * u_roll + a31 * com0, a38 * u_roll + a39 * com0, a46 * u_roll + a47 * com0)
+                        kb0, kb1, kb2, kb3, kb4, kb5 = (
+                            b6 * u_pitch + b7 * com1, b14 * u_pitch + b15 * com1, b22 * u_pitch + b23 * com1,
+                            b30 * u_pitch + b31 * com1, b38 * u_pitch + b39 * com1, b46 * u_pitch + b47 * com1)
+                        pw = (thrust * math.sqrt(thrust) * pow_k + avionics_w) * h
+
+                    # ---- generalised forces held over the sub-step (the CoM torque is in the k's)
+                    fq0 = w * th0 - thrust * sin(th0)
+                    fq1 = w * th1 - thrust * sin(th1)
+                    fa0 = s_g * (al0 - sin(al0))
+                    fa1 = s_g * (al1 - sin(al1))
+                    if fan_on:
+                        if gust_n > 0.0:
+                            gust = gust_n * (gw0 * sin(om0 * t + ph0) + gw1 * sin(om1 * t + ph1)
+                                             + gw2 * sin(om2 * t + ph2))
+                            fx, fy = fanx + gust * gdx, fany + gust * gdy
+                        else:
+                            fx, fy = fanx, fany
+                        fz = fanz
+                        fh_x, fh_y = cy * fx + sy * fy, -sy * fx + cy * fy
+                        fq0 += fh_y
+                        fq1 -= fh_x
+                        fa0 += fh_y * l_
+                        fa1 -= fh_x * l_
                     else:
-                        ccx, ccy = spx, spy
-                    atx += (w3 * (ccx - ptx) - w2 * vtx - w1 * atx) * hc
-                    aty += (w3 * (ccy - pty) - w2 * vty - w1 * aty) * hc
-                    vtx += atx * hc
-                    vty += aty * hc
-                    ptx += vtx * hc
-                    pty += vty * hc
-                    evx = vtx + posxy_p * (ptx - x) + cy * qd1 + sy * qd0
-                    evy = vty + posxy_p * (pty - y) + sy * qd1 - cy * qd0
-                    ax = velxy_p * evx + ivx + atx
-                    ay = velxy_p * evy + ivy + aty
-                    af, al_ = cy * ax + sy * ay, -sy * ax + cy * ay
-                    amag = hypot(af, al_)
-                    if amag > amax:
-                        af, al_ = af * amax / amag, al_ * amax / amag
-                    else:
-                        ivx += velxy_i * evx * hc
-                        ivy += velxy_i * evy * hc
-                        ivx = -imax if ivx < -imax else imax if ivx > imax else ivx
-                        ivy = -imax if ivy < -imax else imax if ivy > imax else ivy
-                    u_roll = kc0 * atan2(-al_, g)
-                    u_pitch = kc1 * atan2(af, g)
-                else:
-                    u_roll = u_pitch = 0.0
-                    ptx, pty = ccx, ccy = x, y
-                    atx = aty = 0.0
-                    vtx, vty = -cy * qd1 - sy * qd0, -sy * qd1 + cy * qd0
-                if vert:
-                    if land:
-                        vzt = -land_speed
-                    else:
-                        vzt = posz_p * (zt - z)
-                        vzt = -dn_max if vzt < -dn_max else up_max if vzt > up_max else vzt
-                    ez = vzt - vz
-                    ivz = ivz + velz_i * ez * hc
-                    ivz = -accz_max if ivz < -accz_max else accz_max if ivz > accz_max else ivz
-                    azc = velz_p * ez + ivz
-                    azc = -accz_max if azc < -accz_max else accz_max if azc > accz_max else azc
-                    iaz = iaz + accz_i * (azc - az) * hc
-                    iaz = -g if iaz < -g else g if iaz > g else iaz
-                    thrust = m_ctrl * (g + azc + iaz) / (c0c1 if c0c1 > 0.5 else 0.5)
-                    thrust = 0.0 if thrust < 0.0 else tmax if thrust > tmax else thrust
-                else:
-                    thrust = 0.0
-                # held over the sub-steps to the next update: folded into per-row constants
-                ka0, ka1, ka2, ka3, ka4, ka5 = (
-                    a6 * u_roll + a7 * com0, a14 * u_roll + a15 * com0, a22 * u_roll + a23 * com0,
-                    a30 * u_roll + a31 * com0, a38 * u_roll + a39 * com0, a46 * u_roll + a47 * com0)
-                kb0, kb1, kb2, kb3, kb4, kb5 = (
-                    b6 * u_pitch + b7 * com1, b14 * u_pitch + b15 * com1, b22 * u_pitch + b23 * com1,
-                    b30 * u_pitch + b31 * com1, b38 * u_pitch + b39 * com1, b46 * u_pitch + b47 * com1)
-                pw = (thrust * math.sqrt(thrust) * pow_k + avionics_w) * h
+                        fz = 0.0
+                    # the exact sub-step of both axes, unrolled
+                    v = qd0
+                    dq0 = (a0 * th0 + a1 * al0 + a2 * v + a3 * thd0
+                           + a4 * ald0 + a5 * fq0 + a7 * fa0 + ka0)
+                    n_th = (a8 * th0 + a9 * al0 + a10 * v + a11 * thd0
+                            + a12 * ald0 + a13 * fq0 + a15 * fa0 + ka1)
+                    n_al = (a16 * th0 + a17 * al0 + a18 * v + a19 * thd0
+                            + a20 * ald0 + a21 * fq0 + a23 * fa0 + ka2)
+                    qd0 = (a24 * th0 + a25 * al0 + a26 * v + a27 * thd0
+                           + a28 * ald0 + a29 * fq0 + a31 * fa0 + ka3)
+                    n_thd = (a32 * th0 + a33 * al0 + a34 * v + a35 * thd0
+                             + a36 * ald0 + a37 * fq0 + a39 * fa0 + ka4)
+                    ald0 = (a40 * th0 + a41 * al0 + a42 * v + a43 * thd0
+                            + a44 * ald0 + a45 * fq0 + a47 * fa0 + ka5)
+                    th0, al0, thd0 = n_th, n_al, n_thd
+                    v = qd1
+                    dq1 = (b0 * th1 + b1 * al1 + b2 * v + b3 * thd1
+                           + b4 * ald1 + b5 * fq1 + b7 * fa1 + kb0)
+                    n_th = (b8 * th1 + b9 * al1 + b10 * v + b11 * thd1
+                            + b12 * ald1 + b13 * fq1 + b15 * fa1 + kb1)
+                    n_al = (b16 * th1 + b17 * al1 + b18 * v + b19 * thd1
+                            + b20 * ald1 + b21 * fq1 + b23 * fa1 + kb2)
+                    qd1 = (b24 * th1 + b25 * al1 + b26 * v + b27 * thd1
+                           + b28 * ald1 + b29 * fq1 + b31 * fa1 + kb3)
+                    n_thd = (b32 * th1 + b33 * al1 + b34 * v + b35 * thd1
+                             + b36 * ald1 + b37 * fq1 + b39 * fa1 + kb4)
+                    ald1 = (b40 * th1 + b41 * al1 + b42 * v + b43 * thd1
+                            + b44 * ald1 + b45 * fq1 + b47 * fa1 + kb5)
+                    th1, al1, thd1 = n_th, n_al, n_thd
+                    x += -cy * dq1 - sy * dq0
+                    y += -sy * dq1 + cy * dq0
 
-            # ---- generalised forces held over the sub-step (the CoM torque is in the k's)
-            fq0 = w * th0 - thrust * sin(th0)
-            fq1 = w * th1 - thrust * sin(th1)
-            fa0 = s_g * (al0 - sin(al0))
-            fa1 = s_g * (al1 - sin(al1))
-            if fan_on:
-                if gust_n > 0.0:
-                    gust = gust_n * (gw0 * sin(om0 * t + ph0) + gw1 * sin(om1 * t + ph1)
-                                     + gw2 * sin(om2 * t + ph2))
-                    fx, fy = fanx + gust * gdx, fany + gust * gdy
-                else:
-                    fx, fy = fanx, fany
-                fz = fanz
-                fh_x, fh_y = cy * fx + sy * fy, -sy * fx + cy * fy
-                fq0 += fh_y
-                fq1 -= fh_x
-                fa0 += fh_y * l_
-                fa1 -= fh_x * l_
-            else:
-                fz = 0.0
-            # the exact sub-step of both axes, unrolled
-            v = qd0
-            dq0 = (a0 * th0 + a1 * al0 + a2 * v + a3 * thd0
-                   + a4 * ald0 + a5 * fq0 + a7 * fa0 + ka0)
-            n_th = (a8 * th0 + a9 * al0 + a10 * v + a11 * thd0
-                    + a12 * ald0 + a13 * fq0 + a15 * fa0 + ka1)
-            n_al = (a16 * th0 + a17 * al0 + a18 * v + a19 * thd0
-                    + a20 * ald0 + a21 * fq0 + a23 * fa0 + ka2)
-            qd0 = (a24 * th0 + a25 * al0 + a26 * v + a27 * thd0
-                   + a28 * ald0 + a29 * fq0 + a31 * fa0 + ka3)
-            n_thd = (a32 * th0 + a33 * al0 + a34 * v + a35 * thd0
-                     + a36 * ald0 + a37 * fq0 + a39 * fa0 + ka4)
-            ald0 = (a40 * th0 + a41 * al0 + a42 * v + a43 * thd0
-                    + a44 * ald0 + a45 * fq0 + a47 * fa0 + ka5)
-            th0, al0, thd0 = n_th, n_al, n_thd
-            v = qd1
-            dq1 = (b0 * th1 + b1 * al1 + b2 * v + b3 * thd1
-                   + b4 * ald1 + b5 * fq1 + b7 * fa1 + kb0)
-            n_th = (b8 * th1 + b9 * al1 + b10 * v + b11 * thd1
-                    + b12 * ald1 + b13 * fq1 + b15 * fa1 + kb1)
-            n_al = (b16 * th1 + b17 * al1 + b18 * v + b19 * thd1
-                    + b20 * ald1 + b21 * fq1 + b23 * fa1 + kb2)
-            qd1 = (b24 * th1 + b25 * al1 + b26 * v + b27 * thd1
-                   + b28 * ald1 + b29 * fq1 + b31 * fa1 + kb3)
-            n_thd = (b32 * th1 + b33 * al1 + b34 * v + b35 * thd1
-                     + b36 * ald1 + b37 * fq1 + b39 * fa1 + kb4)
-            ald1 = (b40 * th1 + b41 * al1 + b42 * v + b43 * thd1
-                    + b44 * ald1 + b45 * fq1 + b47 * fa1 + kb5)
-            th1, al1, thd1 = n_th, n_al, n_thd
-            x += -cy * dq1 - sy * dq0
-            y += -sy * dq1 + cy * dq0
+                    # ---- vertical translation
+                    az = (thrust * c0c1 - mt * g + fz - drag * vz) / mt
+                    z += vz * h + 0.5 * az * h * h
+                    vz = vz + az * h
 
-            # ---- vertical translation
-            az = (thrust * c0c1 - mt * g + fz - drag * vz) / mt
-            z += vz * h + 0.5 * az * h * h
-            vz = vz + az * h
+                    # ---- yaw hold (see _substep)
+                    if vert:
+                        e0 = yaw_sp - yaw
+                        if e0 != 0.0 or yaw_rate != 0.0:
+                            e0 = (e0 + pi) % tau - pi
+                            ed0 = -yaw_rate
+                            e1 = ye0 * e0 + ye1 * ed0
+                            dyaw = e0 - e1
+                            yaw = (yaw + dyaw + pi) % tau - pi
+                            yaw_rate = -(ye2 * e0 + ye3 * ed0)
+                            if abs(yaw_rate) < 1e-12 and abs(e1) < 1e-12:
+                                yaw, yaw_rate = yaw_sp, 0.0
+                            cd, sd = cos(dyaw), sin(dyaw)
+                            qd0, qd1 = -sd * (-qd1) + cd * qd0, -(cd * (-qd1) + sd * qd0)
+                            al0, al1 = cd * al0 + sd * al1, -sd * al0 + cd * al1
+                            ald0, ald1 = cd * ald0 + sd * ald1, -sd * ald0 + cd * ald1
 
-            # ---- yaw hold (see _substep)
-            if vert:
-                e0 = yaw_sp - yaw
-                if e0 != 0.0 or yaw_rate != 0.0:
-                    e0 = (e0 + pi) % tau - pi
-                    ed0 = -yaw_rate
-                    e1 = ye0 * e0 + ye1 * ed0
-                    dyaw = e0 - e1
-                    yaw = (yaw + dyaw + pi) % tau - pi
-                    yaw_rate = -(ye2 * e0 + ye3 * ed0)
-                    if abs(yaw_rate) < 1e-12 and abs(e1) < 1e-12:
-                        yaw, yaw_rate = yaw_sp, 0.0
-                    cd, sd = cos(dyaw), sin(dyaw)
-                    qd0, qd1 = -sd * (-qd1) + cd * qd0, -(cd * (-qd1) + sd * qd0)
-                    al0, al1 = cd * al0 + sd * al1, -sd * al0 + cd * al1
-                    ald0, ald1 = cd * ald0 + sd * ald1, -sd * ald0 + cd * ald1
+                    energy += pw
+                    t += h
+                    if z <= 0.0 and vz <= 0.0:
+                        left = n - i - 1
+                        break
 
-            energy += pw
-            t += h
-            if z <= 0.0 and vz <= 0.0:
-                left = n - i - 1
-                break
-
-        self.t = t
-        self._x, self._y, self._z, self._vz, self._az = x, y, z, vz, az
-        self._yaw, self._yaw_rate = yaw, yaw_rate
-        self._th = (th0, th1)
-        self._thd = (thd0, thd1)
-        self._al = (al0, al1)
-        self._ald = (ald0, ald1)
-        self._qd = (qd0, qd1)
-        self._energy_j = energy
-        self._next_ctrl, self._last_ctrl = next_ctrl, last_ctrl
-        self._carrot, self._pt, self._vt, self._at = (ccx, ccy), (ptx, pty), (vtx, vty), (atx, aty)
-        self._ivx, self._ivy, self._ivz, self._iaz = ivx, ivy, ivz, iaz
-        self._thrust = thrust
-        self._u = (u_roll, u_pitch)
-        self._kk = (ka0, ka1, ka2, ka3, ka4, ka5, kb0, kb1, kb2, kb3, kb4, kb5, pw)
-        self._ycs = (yaw_cs, cy, sy)
-        if z <= 0.0 and vz <= 0.0:
-            self._touchdown()
-        return left
+                self.t = t
+                self._x, self._y, self._z, self._vz, self._az = x, y, z, vz, az
+                self._yaw, self._yaw_rate = yaw, yaw_rate
+                self._th = (th0, th1)
+                self._thd = (thd0, thd1)
+                self._al = (al0, al1)
+                self._ald = (ald0, ald1)
+                self._qd = (qd0, qd1)
+                self._energy_j = energy
+                self._next_ctrl, self._last_ctrl = next_ctrl, last_ctrl
+                self._carrot, self._pt, self._vt, self._at = (ccx, ccy), (ptx, pty), (vtx, vty), (atx, aty)
+                self._ivx, self._ivy, self._ivz, self._iaz = ivx, ivy, ivz, iaz
+                self._thrust = thrust
+                self._u = (u_roll, u_pitch)
+                if z <= 0.0 and vz <= 0.0:
+                    self._touchdown()
+                n, h = yield left
+                if self._pk is not pk or h != h_ or self.t != t:
+                    break  # changed from outside: reload
 
     def _yaw_coefficients(self, h: float) -> tuple[float, float, float, float]:
         c = self._yaw_cache.get(h)

@@ -464,6 +464,7 @@ async def test_read_only_observer_sees_plots_and_no_replay_bar(browser: Any) -> 
         redraws = await page.evaluate("GS.metrics.plotRedraws")
         await page.wait_for_function(f"GS.metrics.plotRedraws > {redraws + 3}")
         tip_z = await page.evaluate("GS.plots.uplots.pos.data[6].filter((v) => v !== null)")
+        await page.screenshot(path="/tmp/dashboard-readonly.png")
         hidden = await page.get_attribute("#replay-bar", "class")
         rendered = int(await page.evaluate("GS.st.frames"))
         ws_frames = await frames(page)
@@ -474,8 +475,11 @@ async def test_read_only_observer_sees_plots_and_no_replay_bar(browser: Any) -> 
     assert rendered >= 4 and ws_frames == 0  # renders from the 2 Hz poll, no socket
 
 
-async def test_viser_url_uses_the_page_host_when_viser_is_not_on_loopback(browser: Any) -> None:
-    gs, _ = await start()
+async def test_viser_url_and_a_lagging_stream_in_the_plots(browser: Any) -> None:
+    """Page helpers: the embedded 3D view's URL, and a stream whose rows arrive late (a stalled
+    simulator, a slow link) lands at its own times instead of being dropped."""
+    gs = GroundStation(Config(http="127.0.0.1:0"), services=["groundstation.web"])  # no data at all
+    await gs.start()
     try:
         page = await browser.new_page()
         await page.goto(url(gs))
@@ -487,9 +491,28 @@ async def test_viser_url_uses_the_page_host_when_viser_is_not_on_loopback(browse
         local = await page.evaluate(f, ["http://127.0.0.1:8123/", wildcard, "127.0.0.1"])
         loop_only = await page.evaluate(f, ["http://127.0.0.1:8123/", {"loopback_only": True, "port": 8123},
                                             "192.168.7.20"])
+        # attitude keeps coming for 5 s, the tip's rows of the same 5 s arrive afterwards
+        att = await page.evaluate("""() => {
+            const t0 = GS.plots.clockNow() - 10;
+            const att = [], tip = [];
+            for (let k = 0; k < 50; k++) att.push([t0 + k * 0.1, 0.01, 0.02, 0.0]);
+            for (let k = 0; k < 25; k++) tip.push([t0 + 0.05 + k * 0.2, 0, 0, 1, 0.1, -0.1]);
+            GS.plots.push({ att }, null);
+            GS.plots.push({ tip }, null);
+            GS.plots.push({ att: [[t0 + 2.0, 0.03, 0.0, 0.0]] }, null);  // the same t as a row already there
+            const d = GS.plots.data.att;
+            return { t: d[0], roll: d[1], ax: d[4], t0 };
+        }""")
     finally:
         await gs.stop()
     assert remote == {"href": "http://192.168.7.20:8123/", "loopbackOnly": False}
     assert named["href"] == "http://gs-laptop.local:8123/"
     assert local["href"] == "http://127.0.0.1:8123/"
     assert loop_only == {"href": "http://127.0.0.1:8123/", "loopbackOnly": True}
+    ts = att["t"]
+    assert ts == sorted(ts) and len(ts) == 75  # every row kept, in time order, no duplicate t
+    alpha = [(t, a) for t, a in zip(ts, att["ax"], strict=True) if a is not None]
+    assert len(alpha) == 25 and all(abs(a - math.degrees(0.1)) < 1e-9 for _, a in alpha)
+    assert all(abs((t - att["t0"] - 0.05) / 0.2 - round((t - att["t0"] - 0.05) / 0.2)) < 1e-6 for t, _ in alpha)
+    i = min(range(len(ts)), key=lambda k: abs(ts[k] - (att["t0"] + 2.0)))
+    assert abs(att["roll"][i] - math.degrees(0.03)) < 1e-9

@@ -543,3 +543,27 @@ def test_fast_path_sees_every_input_change() -> None:
                 m.step(0.0025)
         assert np.abs(_state(ms[0]) - _state(ms[1])).max() < 1e-9
         assert np.abs(_state(ms[0]) - _state(ms[2])).max() > 1e-6  # the change did something
+
+
+def test_fast_path_survives_copy_and_pickle_and_external_time() -> None:
+    """The fast path's generator holds the state between steps: copies, pickles and an assigned
+    `t` must neither share it nor go stale."""
+    import copy
+    import pickle
+
+    m = FullModel(payload_kg=2.0)
+    m.sigma = 1.0
+    m.apply_tip_impulse((0.4, 0.1))
+    for _ in range(50):
+        m.step(0.0025)
+    twins = [copy.deepcopy(m), pickle.loads(pickle.dumps(m))]
+    for x in [m, *twins]:
+        for _ in range(100):
+            x.step(0.0025)
+    for x in twins:
+        assert np.array_equal(_state(x), _state(m))
+    twins[0].step(0.0025)  # stepping a copy leaves the original alone
+    assert twins[0].t > m.t and np.array_equal(_state(twins[1]), _state(m))
+    m.t = 100.0  # an assigned clock is seen by the next step
+    m.step(0.0025)
+    assert abs(m.t - 100.0025) < 1e-12

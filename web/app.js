@@ -601,7 +601,6 @@ const GS = (() => {
     let uplots = {};
     let dirty = false;
     // Hold-merge of two time-sorted streams into rows aligned on their union of timestamps.
-    const last = { uav: [null, null, null], tip: [null, null, null], att: [null, null, null], alpha: [null, null] };
 
     function bandColor(sigma) {
       if (sigma <= 0.1) return "rgba(47,111,228,0.22)";
@@ -614,15 +613,20 @@ const GS = (() => {
       if (!ts.length) return;
       const ctx = u.ctx, top = u.bbox.top, h = u.bbox.height;
       ctx.save();
-      let start = 0;
+      // A sample without a measured sigma (null) keeps the band of the one before it.
+      let start = 0, held = ss[0] ?? 0, c0 = bandColor(held);
       for (let i = 1; i <= ts.length; i++) {
-        const c0 = bandColor(ss[start] ?? 0);
-        if (i < ts.length && bandColor(ss[i] ?? 0) === c0) continue;
+        let c = c0;
+        if (i < ts.length) {
+          if (ss[i] !== null && ss[i] !== undefined) held = ss[i];
+          c = bandColor(held);
+          if (c === c0) continue;
+        }
         const t1 = i < ts.length ? ts[i] : (u.scales.x.max ?? ts[ts.length - 1]);
         const x0 = Math.max(u.bbox.left, u.valToPos(ts[start], "x", true));
         const x1 = Math.min(u.bbox.left + u.bbox.width, u.valToPos(t1, "x", true));
         if (x1 > x0) { ctx.fillStyle = c0; ctx.fillRect(x0, top, x1 - x0, h); }
-        start = i;
+        start = i; c0 = c;
       }
       ctx.restore();
     }
@@ -637,7 +641,7 @@ const GS = (() => {
         cursor: { drag: { x: false, y: false } },
         scales: { x: { time: true }, y: range ? { range } : { auto: true } },
         axes: [{ ...axis, values: clock, space: 70 }, { ...axis, label: yLabel, size: 48 }],
-        series: [{ label: "" }, ...series],
+        series: [{ label: "" }, ...series.map((x) => ({ spanGaps: true, ...x }))],
         legend: { live: false },
         hooks: { drawClear: [drawBands] },
       };
@@ -671,20 +675,34 @@ const GS = (() => {
       }
     }
 
+    // Put one stream's values at time t: a row of its own (the other streams' columns null, drawn
+    // across by spanGaps), or into the row that already has exactly that t. A stream that lags
+    // (a stalled simulator, a slow link) lands in its place in time instead of being dropped.
+    function insertAt(cols, t, offset, values) {
+      const ts = cols[0];
+      let i = ts.length;
+      if (i && ts[i - 1] >= t) {  // late: binary search its place (rare, so the splice is fine)
+        let lo = 0, hi = ts.length;
+        while (lo < hi) { const mid = (lo + hi) >> 1; if (ts[mid] < t) lo = mid + 1; else hi = mid; }
+        i = lo;
+      }
+      if (i < ts.length && ts[i] === t) {
+        for (let k = 0; k < values.length; k++) cols[offset + k][i] = values[k];
+        return;
+      }
+      for (let c = 0; c < cols.length; c++) {
+        const v = c === 0 ? t : (c >= offset && c < offset + values.length ? values[c - offset] : null);
+        if (i === ts.length) cols[c].push(v); else cols[c].splice(i, 0, v);
+      }
+    }
+
     function mergeInto(cols, streams) {
-      // streams: [{rows, key, pick: row -> values}], each rows sorted by t; emit hold-merged rows.
-      const events = [];
-      for (const s of streams) for (const r of s.rows) if (r && Number.isFinite(r[0])) events.push([r[0], s, r]);
-      events.sort((a, b) => a[0] - b[0]);
-      const lastT = cols[0].length ? cols[0][cols[0].length - 1] : -Infinity;
-      for (const [t, s, r] of events) {
-        last[s.key] = s.pick(r);
-        if (t < lastT) continue;  // out of order across frames: keep the held value only
-        const row = [];
-        for (const st2 of streams) row.push(...last[st2.key]);
-        if (cols[0].length && cols[0][cols[0].length - 1] === t) { for (let i = 0; i < row.length; i++) cols[i + 1][cols[0].length - 1] = row[i]; continue; }
-        cols[0].push(t);
-        for (let i = 0; i < row.length; i++) cols[i + 1].push(row[i]);
+      // streams: [{rows, pick: row -> values}]; each stream owns the next columns in order.
+      let offset = 1;
+      for (const s of streams) {
+        const width = s.width;
+        for (const r of s.rows) if (r && Number.isFinite(r[0])) insertAt(cols, r[0], offset, s.pick(r));
+        offset += width;
       }
     }
 
@@ -705,7 +723,6 @@ const GS = (() => {
     }
     function clear() {
       for (const cols of Object.values(data)) for (const c of cols) c.length = 0;
-      for (const k of Object.keys(last)) last[k] = last[k].map(() => null);
     }
 
     function push(series, state) {
@@ -719,19 +736,15 @@ const GS = (() => {
       }
       const now = clockNow();
       mergeInto(data.pos, [
-        { rows: series.uav || [], key: "uav", pick: (r) => [r[1], r[2], r[3]] },
-        { rows: series.tip || [], key: "tip", pick: (r) => [r[1], r[2], r[3]] },
+        { rows: series.uav || [], width: 3, pick: (r) => [r[1], r[2], r[3]] },
+        { rows: series.tip || [], width: 3, pick: (r) => [r[1], r[2], r[3]] },
       ]);
       mergeInto(data.att, [
-        { rows: series.att || [], key: "att", pick: (r) => [deg(r[1]), deg(r[2]), deg(r[3])] },
-        { rows: series.tip || [], key: "alpha", pick: (r) => [deg(r[4]), deg(r[5])] },
+        { rows: series.att || [], width: 3, pick: (r) => [deg(r[1]), deg(r[2]), deg(r[3])] },
+        { rows: series.tip || [], width: 2, pick: (r) => [deg(r[4]), deg(r[5])] },
       ]);
-      for (const r of series.vsl || []) {
-        const ts = data.sigma[0];
-        if (ts.length && r[0] <= ts[ts.length - 1]) continue;
-        data.sigma[0].push(r[0]); data.sigma[1].push(r[1]); data.sigma[2].push(r[2]);
-        data.load[0].push(r[0]); data.load[1].push(r[3]);
-      }
+      mergeInto(data.sigma, [{ rows: series.vsl || [], width: 2, pick: (r) => [r[1], r[2]] }]);
+      mergeInto(data.load, [{ rows: series.vsl || [], width: 1, pick: (r) => [r[3]] }]);
       for (const cols of Object.values(data)) trim(cols, now);
       dirty = true;
     }
