@@ -93,6 +93,7 @@ class LinkWatch:
         self._alarms = alarms
         self._period_s = period_s
         self.monitors: dict[str, LinkMonitor] = {}
+        self._started: float | None = None
 
     def add(self, monitor: LinkMonitor) -> LinkMonitor:
         if monitor.name in self.monitors:
@@ -102,6 +103,8 @@ class LinkWatch:
 
     def check(self) -> None:
         now = time.monotonic()
+        if self._started is None:
+            self._started = now
         for m in self.monitors.values():
             h = m.health(now)
             self._bus.publish(f"link/{m.name}", h)
@@ -109,7 +112,9 @@ class LinkWatch:
             if h.up:
                 m.was_up = True
                 self._alarms.clear(alarm_id)
-            elif m.was_up or m.expected:
+            elif m.was_up or (m.expected and (m.forced_down or now - self._started > m.timeout_s)):
+                # an expected link gets its timeout to show up before "never heard" is an alarm:
+                # otherwise every start-up leaves a cleared alarm for the operator to acknowledge
                 # the text stays the same while the link stays down (the age is in the link's
                 # state), so the alarm keeps the time it was first raised and is not re-sent
                 why = m.forced_down or (

@@ -50,7 +50,12 @@ def test_expected_link_alarms_from_the_start_and_rate():
     bus = Bus()
     al = Alarms(bus)
     watch = LinkWatch(bus, al)
-    m = watch.add(LinkMonitor("mavlink", timeout_s=3, severity="critical", expected=True))
+    m = watch.add(LinkMonitor("mavlink", timeout_s=0.05, severity="critical", expected=True))
+    watch.check()
+    assert not al.is_active("mavlink.lost")  # it gets its timeout to show up first
+    import time
+
+    time.sleep(0.06)
     watch.check()
     assert al.is_active("mavlink.lost")
     for i in range(100):

@@ -370,6 +370,10 @@ async def test_scheduler_card_override_and_quick_markers(browser: Any, tmp_path:
         override = await page.text_content("#sched-override")
         assert await page.text_content("#sched-state") == "OVERRIDDEN"
         assert await page.text_content("#btn-sched-toggle") == "Resume auto"
+        # resuming hands control back at once
+        await page.click("#btn-sched-toggle")
+        await page.wait_for_selector("#sched-override.hidden", state="attached", timeout=5000)
+        resumed = await page.text_content("#sched-state")
         # the policy select posts the change
         await page.select_option("#sched-policy", "combined")
         await page.wait_for_function("document.getElementById('toast').textContent.includes('policy combined')")
@@ -387,6 +391,7 @@ async def test_scheduler_card_override_and_quick_markers(browser: Any, tmp_path:
     assert auto.mode == "rigid" and auto.reason
     assert auto.reason in (last or "")
     assert "Operator command overrides" in (override or "")
+    assert (resumed or "").startswith("AUTO")
     assert gs.scheduler.policy.config.policy == "combined"  # type: ignore[attr-defined]
     # both markers are in the file
     from groundstation.replay import LoadedLog

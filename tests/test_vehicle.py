@@ -501,8 +501,8 @@ async def test_api_status_codes() -> None:
                 r = await c.post("/api/vehicle/arm")
                 assert r.status_code == 200
                 state = (await c.get("/api/state")).json()
-                assert state["vehicle"]["connected"] and state["vehicle"]["mode"] == "GUIDED"
-                assert state["links"]["mavlink"]["up"] and state["mavlink"]["target"] == [1, 1]
+                assert state["vehicle"]["connected"] and state["vehicle"]["mode"] == "GUIDED", (state["links"]["mavlink"], state["vehicle"]["mode"])
+                assert state["links"]["mavlink"]["up"] and state["mavlink"]["target"] == [1, 1], (state["links"]["mavlink"], state.get("mavlink"))
             finally:
                 await ac.stop()
             # a vehicle that hears but never answers: 504
