@@ -38,8 +38,8 @@ from sim.dynamics import FullModel  # noqa: E402
 DT = 0.01
 POLICY_HZ = 20
 TRANSITION_S = 7.8
-A = np.array([0.0, 0.0])
-B = np.array([3.0, 0.0])
+A: tuple[float, float] = (0.0, 0.0)
+B: tuple[float, float] = (3.0, 0.0)
 CRUISE_Z, WORK_Z = 2.0, 1.5
 BOX_KG = 2.0
 STRATEGIES = ("flexible", "rigid", "combined", "scheduler")

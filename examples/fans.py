@@ -22,23 +22,25 @@ async def main(gs):  # type: ignore[no-untyped-def]
     await gs.phase("setup: empty box at the tip, hover")
     await gs.sim.payload(0.2)
     log = await start_recording(gs, "fans")
-    await hover_ready(gs)
-    rows = {}
-    async with Sampler(gs) as sampler:
-        for config in ("flexible", "rigid"):
-            await gs.phase(f"{config}: stiffness")
-            await set_stiffness(gs, config)
-            await gs.phase(f"{config}: fans on")
-            await gs.sim.fan(FAN_N, gust_n=GUST_N, gust_hz=GUST_HZ)
-            await gs.sleep(2.0)  # the steady deflection builds up
-            sampler.label = config
-            await gs.sleep(WINDOW_S)
-            sampler.label = None
-            await gs.sim.fan_off()
-            await gs.phase(f"{config}: fans off")
-            await gs.sleep(quick(4.0, 2.0))
-            rows[config] = sampler.summary(config)
-    await stop_recording(gs)
+    try:
+        await hover_ready(gs)
+        rows = {}
+        async with Sampler(gs) as sampler:
+            for config in ("flexible", "rigid"):
+                await gs.phase(f"{config}: stiffness")
+                await set_stiffness(gs, config)
+                await gs.phase(f"{config}: fans on")
+                await gs.sim.fan(FAN_N, gust_n=GUST_N, gust_hz=GUST_HZ)
+                await gs.sleep(2.0)  # the steady deflection builds up
+                sampler.label = config
+                await gs.sleep(WINDOW_S)
+                sampler.label = None
+                await gs.sim.fan_off()
+                await gs.phase(f"{config}: fans off")
+                await gs.sleep(quick(4.0, 2.0))
+                rows[config] = sampler.summary(config)
+    finally:
+        await stop_recording(gs)
     await gs.sim.payload(2.0)
     keys = ["uav_tilt_max_deg", "uav_tilt_rms_deg", "uav_pos_dev_max_m", "tip_alpha_rms_deg",
             "tip_bend_rms_deg", "tip_swing_rms_m"]

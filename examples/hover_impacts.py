@@ -25,22 +25,24 @@ async def main(gs):  # type: ignore[no-untyped-def]
     await gs.phase("setup: 2 kg plate, hover")
     await gs.sim.payload(2.0)
     log = await start_recording(gs, "hover_impacts")
-    await hover_ready(gs)
-    rows = {}
-    async with Sampler(gs) as sampler:
-        for config in ("flexible", "rigid"):
-            await gs.phase(f"{config}: stiffness")
-            await set_stiffness(gs, config)
-            await gs.sleep(quick(3.0, 2.0))  # let the transition's own motion settle
-            await gs.phase(f"{config}: impacts")
-            sampler.label = config
-            for k in range(HITS):
-                await gs.record.marker(f"impact {k + 1} ({config})")
-                await gs.sim.impact(IMPULSE_N_S)
-                await gs.sleep(HIT_EVERY_S)
-            sampler.label = None
-            rows[config] = sampler.summary(config)
-    await stop_recording(gs)
+    try:
+        await hover_ready(gs)
+        rows = {}
+        async with Sampler(gs) as sampler:
+            for config in ("flexible", "rigid"):
+                await gs.phase(f"{config}: stiffness")
+                await set_stiffness(gs, config)
+                await gs.sleep(quick(3.0, 2.0))  # let the transition's own motion settle
+                await gs.phase(f"{config}: impacts")
+                sampler.label = config
+                for k in range(HITS):
+                    await gs.record.marker(f"impact {k + 1} ({config})")
+                    await gs.sim.impact(IMPULSE_N_S)
+                    await gs.sleep(HIT_EVERY_S)
+                sampler.label = None
+                rows[config] = sampler.summary(config)
+    finally:
+        await stop_recording(gs)
     keys = ["uav_tilt_max_deg", "uav_tilt_rms_deg", "uav_pos_dev_max_m", "tip_alpha_rms_deg",
             "tip_alpha_peak_deg", "tip_bend_rms_deg"]
     f, r = rows["flexible"], rows["rigid"]

@@ -81,7 +81,7 @@ async def main(gs):  # type: ignore[no-untyped-def]
         task.cancel()
         with contextlib.suppress(asyncio.CancelledError, Exception):
             await task
-    await stop_recording(gs)
+        await stop_recording(gs)  # a failed mission must not leave the recorder running
     keys = ["tip_alpha_rms_pickup_deg", "tip_swing_rms_pickup_m", "uav_tilt_rms_transit_deg", "task_time_s"]
     print(table(rows, keys))
     f, c = rows["flexible"], rows["combined"]

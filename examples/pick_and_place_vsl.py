@@ -17,12 +17,14 @@ async def main(gs):  # type: ignore[no-untyped-def]
     await gs.phase("setup: VSL alone, no payload")
     await gs.sim.payload(0.0)
     log = await start_recording(gs, "pick_and_place_vsl")
-    home = await hover_ready(gs)
-    rows = {}
-    async with Sampler(gs) as sampler:
-        for strategy in ("flexible", "combined"):
-            rows[strategy] = await fly(gs, strategy, sampler, home=home)
-    await stop_recording(gs)
+    try:
+        home = await hover_ready(gs)
+        rows = {}
+        async with Sampler(gs) as sampler:
+            for strategy in ("flexible", "combined"):
+                rows[strategy] = await fly(gs, strategy, sampler, home=home)
+    finally:
+        await stop_recording(gs)
     await gs.sim.payload(2.0)
     keys = ["tip_alpha_rms_pickup_deg", "tip_swing_rms_pickup_m", "uav_tilt_rms_transit_deg", "task_time_s"]
     print(table(rows, keys))

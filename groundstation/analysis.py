@@ -15,6 +15,8 @@ Definitions (docs/recording.md has the long form):
   marker), with the UAV's attitude, alpha and the tip's oscillation relative to the UAV, and
   `phase_ratios` of each strategy over flexible only (see `phases`).
 - **Claims**: the paper's statements this log speaks to, with the number and whether it holds.
+- **Impacts**: the simulator's commanded impacts (`cmd/sim`), with the same UAV response as a
+  disturbance's; `modes.*.impact_response_rad` and `impact_response_rigid_over_flexible`.
 - **Disturbances**: spikes of the tip's angular acceleration |d2 alpha/dt2| (or of the
   load-cell rate) above `k` robust standard deviations, kept if the tip then moves by at least
   `min_alpha_response_rad` (where the tip is tracked); the UAV's response is the peak of the
@@ -45,6 +47,8 @@ class Flight:
         uav_t, uav_p: UAV position (N, 3), ENU m.
         tip_t, tip_p, alpha: tip position (N, 3) and deflection (N, 2), rad.
         markers: (t, text) operator markers.
+        impacts: (t, impulse N s) impacts commanded to the SIMULATOR (`cmd/sim` "impact"):
+            the ground truth the detected disturbances can be checked against.
     """
 
     t0: float = 0.0
@@ -62,6 +66,7 @@ class Flight:
     tip_p: Array = field(default_factory=lambda: np.zeros((0, 3)))
     alpha: Array = field(default_factory=lambda: np.zeros((0, 2)))
     markers: list[tuple[float, str]] = field(default_factory=list)
+    impacts: list[tuple[float, list[float]]] = field(default_factory=list)
 
     @property
     def duration_s(self) -> float:
@@ -307,6 +312,30 @@ def disturbances(f: Flight, segs: list[dict[str, Any]], trans: list[dict[str, An
             or (not has_tip and "load" in e["sources"])]
 
 
+def commanded_impacts(f: Flight, segs: list[dict[str, Any]], trans: list[dict[str, Any]],
+                      s: Settings | None = None) -> list[dict[str, Any]]:
+    """The simulator's commanded impacts (`Flight.impacts`) and the UAV's response to each.
+
+    The same response as a detected disturbance's (window to the next impact or stiffness
+    change, at most `window_s`), at the known time: in a hover experiment this is the paper's
+    comparison of the attitude deviation after an impact, flexible against rigid.
+    """
+    s = s or Settings()
+    out: list[dict[str, Any]] = []
+    times = [t for t, _ in f.impacts]
+    for k, (t, impulse) in enumerate(f.impacts):
+        nxt = min([times[k + 1] if k + 1 < len(times) else math.inf]
+                  + [tr["t_start"] for tr in trans if tr["t_start"] > t])
+        mode = "transition"
+        for seg in segs:
+            if seg["t_start"] <= t < seg["t_end"]:
+                mode = seg["mode"] if t >= seg["t_settled"] else "transition"
+        ev: dict[str, Any] = {"t": t, "impulse_n_s": impulse, "mode": mode}
+        ev.update(_attitude_response(f, t, min(t + s.window_s, nxt - 0.05)))
+        out.append(ev)
+    return out
+
+
 def _attitude_response(f: Flight, t: float, t_stop: float) -> dict[str, Any]:
     out: dict[str, Any] = {"attitude_peak_rad": None, "attitude_t_peak_s": None,
                            "settling_s": None, "alpha_peak_rad": None}
@@ -402,7 +431,9 @@ def phases(f: Flight) -> list[dict[str, Any]]:
     attitude deviation (norm of roll/pitch, RMS and max, about zero: level is the reference in
     transit too), the tip's deflection alpha (RMS of its norm) and the tip's oscillation: the
     RMS of the tip's horizontal position relative to the UAV, around its mean (what the
-    examples' Sampler and examples/compare_policies.py call the tip oscillation).
+    examples' Sampler and examples/compare_policies.py call the tip oscillation); and, since a
+    rigid link moves the tip with the UAV, the tip's and the UAV's horizontal position in the
+    world around their means (`tip_world_rms_m`, `uav_pos_rms_m`).
     """
     out: list[dict[str, Any]] = []
     marks = sorted(f.markers)
@@ -415,7 +446,8 @@ def phases(f: Flight) -> list[dict[str, Any]]:
         row: dict[str, Any] = {"phase": name, "strategy": strategy, "marker": text, "t_start": float(t),
                                "t_end": float(end), "window_s": float(end - t),
                                "sigma_mean": None, "attitude_rms_rad": None, "attitude_max_rad": None,
-                               "alpha_rms_rad": None, "tip_swing_rms_m": None}
+                               "alpha_rms_rad": None, "tip_swing_rms_m": None, "tip_world_rms_m": None,
+                               "uav_pos_rms_m": None}
         w = _window(f.sigma_t, t, end)
         if w.sum():
             row["sigma_mean"] = float(np.mean(f.sigma[w]))
@@ -431,6 +463,14 @@ def phases(f: Flight) -> list[dict[str, Any]]:
                 rel = np.stack([f.tip_p[w, i] - np.interp(tt, f.uav_t, f.uav_p[:, i]) for i in (0, 1)], axis=1)
                 d = np.linalg.norm(rel - rel.mean(axis=0), axis=1)
                 row["tip_swing_rms_m"] = float(np.sqrt(np.mean(d ** 2)))
+            xy = f.tip_p[w, :2]
+            d = np.linalg.norm(xy - xy.mean(axis=0), axis=1)
+            row["tip_world_rms_m"] = float(np.sqrt(np.mean(d ** 2)))
+        w = _window(f.uav_t, t, end)
+        if w.sum() > 3:
+            xy = f.uav_p[w, :2]
+            d = np.linalg.norm(xy - xy.mean(axis=0), axis=1)
+            row["uav_pos_rms_m"] = float(np.sqrt(np.mean(d ** 2)))
         out.append(row)
     return out
 
@@ -441,7 +481,8 @@ def phase_ratios(rows: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, fl
     Args:
         rows: from `phases`; a strategy flown more than once is averaged.
     """
-    keys = ("attitude_rms_rad", "attitude_max_rad", "alpha_rms_rad", "tip_swing_rms_m")
+    keys = ("attitude_rms_rad", "attitude_max_rad", "alpha_rms_rad", "tip_swing_rms_m", "tip_world_rms_m",
+            "uav_pos_rms_m")
 
     def mean(strategy: str, phase: str, key: str) -> float | None:
         xs = [r[key] for r in rows if r["strategy"] == strategy and r["phase"] == phase and r[key] is not None]
@@ -472,6 +513,10 @@ def claims(m: dict[str, Any]) -> list[dict[str, Any]]:
         mean = float(np.mean(done))
         add("a stiffness transition takes ~7.8 s", "transition_mean_s (to 95 %)", mean, 5.0 <= mean <= 12.0)
     r = m["ratios"]
+    if r.get("impact_response_rigid_over_flexible") is not None:
+        v = r["impact_response_rigid_over_flexible"]
+        add("impacts at the tip reach the UAV's attitude more when rigid (commanded impacts)",
+            "impact_response_rigid_over_flexible (median peak attitude deviation after each)", v, v > 1.0)
     # Detected disturbances compare like with like only in a hover experiment; in a mission with
     # phase windows they are mostly manoeuvres and contacts of different kinds per mode.
     if r.get("attitude_response_rigid_over_flexible") is not None and not m.get("phases"):
@@ -484,6 +529,10 @@ def claims(m: dict[str, Any]) -> list[dict[str, Any]]:
         if pick is not None:
             add(f"{name}: less tip oscillation at pick-up than flexible only",
                 f"phase_ratios.{strategy}.pick-up.tip_swing_rms_m", pick, pick < 1.0)
+        world = by.get("pick-up", {}).get("tip_world_rms_m")
+        if world is not None:  # the rigid tip moves with the UAV: smaller gain in the world frame
+            add(f"{name}: less tip oscillation at pick-up than flexible only, tip in the world frame",
+                f"phase_ratios.{strategy}.pick-up.tip_world_rms_m", world, world < 1.0)
         # the peak: the RMS over the leg also depends on how long the goto takes to settle
         transit = by.get("transit", {}).get("attitude_max_rad")
         if transit is not None:
@@ -501,6 +550,11 @@ def _mode_mean(rows: list[dict[str, Any]], key: str) -> float | None:
     return float(sum(v * w for v, w in vals) / total) if total > 0 else float(np.mean([v for v, _ in vals]))
 
 
+def _median(xs: list[Any]) -> float | None:
+    vals = [x for x in xs if x is not None]
+    return float(np.median(vals)) if vals else None
+
+
 def _ratio(a: float | None, b: float | None) -> float | None:
     if a is None or b is None or b == 0:
         return None
@@ -513,6 +567,7 @@ def analyse(f: Flight, s: Settings | None = None) -> dict[str, Any]:
     trans = transitions(f, s)
     segs = segments(f, trans, s)
     events = disturbances(f, segs, trans, s)
+    impacts = commanded_impacts(f, segs, trans, s)
     rows = [segment_metrics(f, seg, events, s) for seg in segs]
     keys = ("attitude_rms_rad", "attitude_peak_rad", "position_dev_rms_m", "position_dev_max_m",
             "alpha_rms_rad", "alpha_ptp_rad", "swing_freq_hz", "swing_damping_ratio")
@@ -527,10 +582,13 @@ def analyse(f: Flight, s: Settings | None = None) -> dict[str, Any]:
             "disturbances": len(evs),
             "attitude_response_rad": float(np.median([e["attitude_peak_rad"] for e in evs])) if evs else None,
             "settling_s": float(np.median(settle)) if settle else None,
+            "impacts": len([e for e in impacts if e["mode"] == mode]),
+            "impact_response_rad": _median([e["attitude_peak_rad"] for e in impacts if e["mode"] == mode]),
         }
     fx, rg = modes["flexible"], modes["rigid"]
     ratios = {
         "attitude_response_rigid_over_flexible": _ratio(rg["attitude_response_rad"], fx["attitude_response_rad"]),
+        "impact_response_rigid_over_flexible": _ratio(rg["impact_response_rad"], fx["impact_response_rad"]),
         "attitude_rms_rigid_over_flexible": _ratio(rg["attitude_rms_rad"], fx["attitude_rms_rad"]),
         "position_dev_rigid_over_flexible": _ratio(rg["position_dev_rms_m"], fx["position_dev_rms_m"]),
         "alpha_rms_rigid_over_flexible": _ratio(rg["alpha_rms_rad"], fx["alpha_rms_rad"]),
@@ -546,6 +604,7 @@ def analyse(f: Flight, s: Settings | None = None) -> dict[str, Any]:
         "transition_mean_s": float(np.mean(done)) if done else None,
         "segments": rows,
         "disturbances": events,
+        "impacts": impacts,
         "modes": modes,
         "ratios": ratios,
         "markers": [{"t": t, "text": text} for t, text in f.markers],

@@ -197,7 +197,7 @@ def iter_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None,
 
 
 REPORT_TOPICS = ("vsl/state", "vehicle/attitude", "vehicle/pose", "vehicle/local_position",
-                 "tip/state", "mocap/tip", "marker")
+                 "tip/state", "mocap/tip", "marker", "cmd/sim")
 
 
 def load_flight(reader: LogReader) -> analysis.Flight:
@@ -276,6 +276,11 @@ def load_flight(reader: LogReader) -> analysis.Flight:
         f.alpha = alpha_from_positions(f.tip_t, f.tip_p, f.uav_t, f.uav_p, f.att_t, f.yaw)
     f.markers = [((ns - first_ns) / 1e9, str(d.get("text", ""))) for ns, d in cols["marker"]
                  if isinstance(d, dict)]
+    for ns, d in cols["cmd/sim"]:
+        args = d.get("args") if isinstance(d.get("args"), dict) else {}
+        imp = args.get("impulse") if isinstance(args, dict) else None
+        if d.get("cmd") == "impact" and isinstance(imp, list) and imp:
+            f.impacts.append(((ns - first_ns) / 1e9, [num(x) for x in imp]))
     for name in ("sigma_t", "att_t", "uav_t", "tip_t"):  # drop rows with non-finite values
         _drop_nonfinite(f, name)
     return f
@@ -502,7 +507,7 @@ SEGMENT_COLUMNS = ["mode", "sigma_target", "t_start", "t_settled", "t_end", "win
 TRANSITION_COLUMNS = ["from", "to", "sigma_from", "sigma_to", "t_start", "duration_s", "rise_10_90_s",
                       "t_end", "complete"]
 PHASE_COLUMNS = ["phase", "strategy", "t_start", "t_end", "window_s", "sigma_mean", "attitude_rms_rad",
-                 "attitude_max_rad", "alpha_rms_rad", "tip_swing_rms_m"]
+                 "attitude_max_rad", "alpha_rms_rad", "tip_swing_rms_m", "tip_world_rms_m", "uav_pos_rms_m"]
 DISTURBANCE_COLUMNS = ["t", "mode", "sources", "alpha_acc_rad_s2", "attitude_peak_rad",
                        "attitude_t_peak_s", "settling_s", "alpha_peak_rad"]
 
@@ -541,6 +546,11 @@ def _html(log: Path, metrics: dict[str, Any], figs: list[tuple[str, str]], note:
         for c in metrics.get("claims", []))
     claims_html = ("<h2>The paper's claims, in numbers</h2><table><tr><th>claim</th><th>metric</th>"
                    f"<th>value</th><th>holds here</th></tr>{claims}</table>") if claims else ""
+    impacts_html = ("<h2>Impacts commanded to the simulator</h2>"
+                    + _table(["t", "mode", "impulse_n_s", "attitude_peak_rad", "attitude_t_peak_s", "settling_s",
+                              "alpha_peak_rad"],
+                             [{**e, "impulse_n_s": " ".join(f"{x:g}" for x in e["impulse_n_s"] if x is not None)}
+                              for e in metrics["impacts"]])) if metrics.get("impacts") else ""
     phase_html = (f"<h2>Mission phases (from the markers)</h2>{_table(PHASE_COLUMNS, metrics['phases'])}"
                   if metrics.get("phases") else "")
     warn = f'<p class="warn">{html.escape(note)}</p>' if note else ""
@@ -560,7 +570,7 @@ disturbances: {len(metrics['disturbances'])}.</p>{warn}
 {imgs}
 <h2>Transitions</h2>{_table(TRANSITION_COLUMNS, metrics['transitions'])}
 <h2>Segments</h2>{_table(SEGMENT_COLUMNS, metrics['segments'])}
-<h2>Disturbances</h2>{_table(DISTURBANCE_COLUMNS, metrics['disturbances'])}
+{impacts_html}<h2>Disturbances (detected)</h2>{_table(DISTURBANCE_COLUMNS, metrics['disturbances'])}
 <h2>Markers</h2><ul>{markers}</ul>
 <p>Angles in rad, times in s from the start of the log. Definitions: docs/recording.md.</p>
 </body></html>

@@ -134,6 +134,10 @@ def test_hover_impacts_report(tmp_path: Path) -> None:
     assert claims["attitude_response_rigid_over_flexible"]["holds"] is True
     assert 5.0 < claims["transition_mean_s"]["value"] < 20.0  # slower than 7.8 s on a loaded machine
     assert any("impact" in mk["text"] for mk in m["markers"])
+    # the simulator's commanded impacts (cmd/sim in the log): 2 per configuration in quick mode
+    by_mode = [e["mode"] for e in m["impacts"]]
+    assert by_mode.count("flexible") == 2 and by_mode.count("rigid") == 2, by_mode
+    assert ratios["impact_response_rigid_over_flexible"] > 1.0
 
 
 def test_fans(demo: dict[str, Any]) -> None:
@@ -206,3 +210,37 @@ def test_compare_policies_headless(tmp_path: Path) -> None:
     for s in ("combined", "scheduler"):
         assert mean(s, "tip_osc_pickup_m") < mean("flexible", "tip_osc_pickup_m")
         assert mean(s, "tilt_rms_transit_deg") < mean("rigid", "tilt_rms_transit_deg")
+
+
+def test_phases_and_claims_from_markers() -> None:
+    """`analysis.phases` on a hand-made flight: windows from the markers, numbers by hand."""
+    import numpy as np
+
+    from groundstation import analysis
+
+    t = np.arange(0.0, 20.0, 0.01)
+    f = analysis.Flight(sigma_t=t, sigma=np.zeros_like(t), sigma_target=np.zeros_like(t),
+                        load_n=np.zeros_like(t), att_t=t, roll=np.zeros_like(t), pitch=np.zeros_like(t),
+                        yaw=np.zeros_like(t), uav_t=t, uav_p=np.zeros((len(t), 3)), tip_t=t,
+                        tip_p=np.zeros((len(t), 3)), alpha=np.zeros((len(t), 2)))
+    f.pitch[(t >= 12) & (t < 16)] = 0.1  # 0.1 rad tilt in the scheduler's transit only
+    # the tip swings +-0.05 m in x relative to the UAV during the flexible pick-up only
+    w = (t >= 1) & (t < 5)
+    f.tip_p[w, 0] = 0.05 * np.sign(np.sin(2 * np.pi * t[w]))
+    f.markers = [(1.0, "pick-up (flexible)"), (5.0, "end of pick-up (flexible)"),
+                 (6.0, "transit (flexible)"), (10.0, "end of transit (flexible)"),
+                 (11.0, "pick-up (scheduler)"), (11.5, "end of pick-up (scheduler)"),
+                 (12.0, "transit (scheduler)"), (16.0, "phase: scheduler: descend")]
+    m = analysis.analyse(f)
+    by = {(p["phase"], p["strategy"]): p for p in m["phases"]}
+    assert set(by) == {("pick-up", "flexible"), ("transit", "flexible"), ("pick-up", "scheduler"),
+                       ("transit", "scheduler")}
+    assert by[("pick-up", "flexible")]["tip_swing_rms_m"] == pytest.approx(0.05, rel=0.02)
+    assert by[("pick-up", "scheduler")]["tip_swing_rms_m"] == pytest.approx(0.0, abs=1e-9)
+    assert by[("transit", "scheduler")]["attitude_max_rad"] == pytest.approx(0.1)
+    assert by[("transit", "scheduler")]["window_s"] == pytest.approx(4.0)  # ends at the next marker
+    r = m["phase_ratios"]["scheduler_over_flexible"]
+    assert r["pick-up"]["tip_swing_rms_m"] == 0.0
+    assert r["transit"]["attitude_max_rad"] is None  # flexible's transit was level: no ratio
+    claims = {c["metric"]: c for c in m["claims"]}
+    assert claims["phase_ratios.scheduler_over_flexible.pick-up.tip_swing_rms_m"]["holds"] is True
