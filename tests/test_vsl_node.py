@@ -255,7 +255,9 @@ async def test_serial_port_vanishes_and_comes_back(rig: Rig) -> None:
     await asyncio.sleep(0.3)  # a few failed reconnects
     rig.hw.serve_tcp(port=rig.port)
     await wait_for(lambda: rig.node.serial_connects == 2 and rig.node.readback.is_set(), what="reconnect")
-    st = await wait_for(lambda: (s := rig.obs.last_state()) and s["serial"] and s, what="serial back")
+    # (the first states after the reconnect may still say the controller was silent)
+    st = await wait_for(lambda: (s := rig.obs.last_state()) and s["serial"]
+                        and "no state" not in (s["fault"] or "") and s, what="serial back")
     # the target was read back, not reset
     assert rig.hw.target == want and rig.node.tgt_sent == sent
     assert st["motor_target"] == want and st["sigma_target"] == pytest.approx(0.3, abs=1e-3)
