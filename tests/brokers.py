@@ -102,7 +102,8 @@ class MosquittoHandle(BrokerHandle):
         self.port = free_port()
         self.proc: subprocess.Popen[bytes] | None = None
         lines = [f"listener {self.port} 127.0.0.1",
-                 "persistence false", f"log_dest file {self.dir / 'mosquitto.log'}",
+                 "persistence false", "set_tcp_nodelay true",  # as docs/mqtt.md advises
+                 f"log_dest file {self.dir / 'mosquitto.log'}",
                  "log_type error", "log_type warning"]
         if passwords:
             pw = self.dir / "passwd"
