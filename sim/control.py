@@ -188,6 +188,7 @@ class SimControl:
 
     async def _run(self) -> None:
         will = aiomqtt.Will(self.topic_status, "offline", qos=1, retain=True)
+        delay = 0.5
         while True:
             try:
                 async with make_client(self.mqtt_url, will=will,
@@ -196,14 +197,16 @@ class SimControl:
                     await client.subscribe(self.topic_control, qos=1)
                     await client.publish(self.topic_status, "online", qos=1, retain=True)
                     self.connected.set()
+                    delay = 0.5
                     async for msg in client.messages:
                         ack = self.handle(bytes(msg.payload) if isinstance(msg.payload, bytes | bytearray)
                                           else str(msg.payload).encode())
                         log.info("sim control: %s", ack["detail"])
                         await client.publish(self.topic_ack, json.dumps(ack), qos=1)
             except aiomqtt.MqttError as exc:
-                log.warning("sim control: MQTT %s: %s; retrying in 1 s", self.mqtt_url, exc)
+                log.warning("sim control: MQTT %s: %s; retrying in %.0f s", self.mqtt_url, exc, delay)
             finally:
                 self._client = None
                 self.connected.clear()
-            await asyncio.sleep(1.0)
+            await asyncio.sleep(delay)
+            delay = min(delay * 2.0, 8.0)  # a broker that is not there yet: back off, quietly
