@@ -98,7 +98,7 @@ async def serve_gs(follower: tuple[str, int], keepalive: tuple[str, int], mavlin
         gc.freeze()
     tel = gs.teleop  # type: ignore[attr-defined]
     print(json.dumps({"leader_port": tel.leader_port, "feedback_port": tel.feedback_port,
-                      "http_port": gs.http_port}), flush=True)  # type: ignore[attr-defined]
+                      "http_port": gs.http_port}), flush=True)
     if os.environ.get("BENCH_LAG"):
         gs.supervisor.start("bench.lag", _lag_monitor)
     while True:

@@ -89,7 +89,7 @@ async def chain(url: str, n: int) -> tuple[list[float], list[float]]:
     try:
         while not (gs.links.monitors["vsl"].up() and node.readback.is_set()):  # noqa: ASYNC110
             await asyncio.sleep(0.02)
-        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}") as http:  # type: ignore[attr-defined]
+        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}") as http:
             for i in range(n):
                 arrived.clear()
                 t0 = time.perf_counter()

@@ -112,10 +112,10 @@ async def bench_fanout(seconds: float) -> None:
     await gs.start()
     for i in range(200):  # ~50 kB frames: stalled sockets fill up fast
         gs.alarms.raise_(f"bench.{i}", "warning", "bench", "y" * 200)
-    url = f"ws://127.0.0.1:{gs.http_port}/ws"  # type: ignore[attr-defined]
+    url = f"ws://127.0.0.1:{gs.http_port}/ws"
     try:
         alone = await _intervals(url, seconds)
-        stalled = [await _stalled(gs.http_port) for _ in range(5)]  # type: ignore[attr-defined]
+        stalled = [await _stalled(gs.http_port) for _ in range(5)]
         beside_stalled = await _intervals(url, seconds)
         skipped = sum(c.skipped for c in gs.dashboard.clients)  # type: ignore[attr-defined]
         for w in stalled:

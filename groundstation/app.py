@@ -60,6 +60,8 @@ class GroundStation:
         self.started_at = time.time()
         self.service_names = list(SERVICES if services is None else services)
         self.urls: dict[str, str] = {}  # what the operator opens: "dashboard", "viser", ...
+        self.http_port: int | None = None  # the real HTTP port once started (port 0 in tests)
+        self.http_server: Any = None  # the uvicorn server, for tests that reach into the app
         self.extras: dict[str, Any] = {}  # snapshot contributions: name -> callable() -> dict
         self._on_stop: list[Callable[[], Awaitable[None]]] = []
         self.stopping = asyncio.Event()

@@ -35,7 +35,7 @@ async def station() -> AsyncIterator[tuple[GroundStation, str]]:
     gs = GroundStation(config)
     await gs.start()
     try:
-        yield gs, f"http://127.0.0.1:{gs.http_port}"  # type: ignore[attr-defined]
+        yield gs, f"http://127.0.0.1:{gs.http_port}"
     finally:
         await gs.stop()
 

@@ -28,7 +28,7 @@ async def gs():
 
 
 def base(g: GroundStation) -> str:
-    return f"127.0.0.1:{g.http_port}"  # type: ignore[attr-defined]
+    return f"127.0.0.1:{g.http_port}"
 
 
 def acked(g: GroundStation) -> bool:

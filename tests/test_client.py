@@ -219,9 +219,9 @@ async def station(token: str | None = None, ws: bool = True) -> AsyncIterator[tu
         router.routes[:] = [rt for rt in router.routes if getattr(rt, "path", "") != "/ws"]
     gs.add_router(router)
     await gs.start()
-    gs.extras_http_server.config.app.state.fake = fake  # type: ignore[attr-defined]
+    gs.http_server.config.app.state.fake = fake
     try:
-        yield gs, fake, f"http://127.0.0.1:{gs.http_port}"  # type: ignore[attr-defined]
+        yield gs, fake, f"http://127.0.0.1:{gs.http_port}"
     finally:
         await gs.stop()
 

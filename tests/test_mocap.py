@@ -62,7 +62,7 @@ def pose(body: str, t: float, p=(0.0, 0.0, 2.0), q=(1.0, 0.0, 0.0, 0.0)) -> Moca
 
 async def api_state(gs: GroundStation) -> dict[str, Any]:
     async with httpx.AsyncClient() as c:
-        r = await c.get(f"http://127.0.0.1:{gs.http_port}/api/state")  # type: ignore[attr-defined]
+        r = await c.get(f"http://127.0.0.1:{gs.http_port}/api/state")
         r.raise_for_status()
         return r.json()
 

@@ -171,7 +171,7 @@ async def station():
 
     gs.bus.handle("cmd/vsl", on_vsl)
     await gs.start()
-    url = f"http://127.0.0.1:{gs.http_port}"  # type: ignore[attr-defined]
+    url = f"http://127.0.0.1:{gs.http_port}"
     try:
         yield gs, url, got, arrived
     finally:

@@ -73,7 +73,7 @@ async def gs_on_broker(embedded_broker) -> AsyncIterator[tuple[GroundStation, st
     await gs.start()
     await asyncio.wait_for(gs.simcontrol.connected.wait(), 5)  # type: ignore[attr-defined]
     try:
-        yield gs, f"http://127.0.0.1:{gs.http_port}", embedded_broker.url  # type: ignore[attr-defined]
+        yield gs, f"http://127.0.0.1:{gs.http_port}", embedded_broker.url
     finally:
         await gs.stop()
 

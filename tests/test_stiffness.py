@@ -54,7 +54,7 @@ async def make_chain(broker: BrokerHandle, **sections: dict[str, Any]) -> Chain:
     cfg.vehicle = vehicle
     gs = GroundStation(cfg, services=SERVICES)
     await gs.start()
-    http = httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}")  # type: ignore[attr-defined]
+    http = httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}")
     c = Chain(broker, hw, node, gs, http)
     await wait_for(lambda: gs.links.monitors["vsl"].up() and node.readback.is_set(), what="vsl link up")
     # /api/state reads the link health LinkWatch publishes at 10 Hz: wait for that too

@@ -34,7 +34,7 @@ class Rig:
         self.tel: Any = gs.teleop  # type: ignore[attr-defined]
         self.leader_addr = ("127.0.0.1", self.tel.leader_port)
         self.feedback_addr = ("127.0.0.1", self.tel.feedback_port)
-        self.http = f"http://127.0.0.1:{gs.http_port}"  # type: ignore[attr-defined]
+        self.http = f"http://127.0.0.1:{gs.http_port}"
         self.states: list[tuple[float, str]] = []
         gs.bus.listen("teleop/state", lambda _t, m: self.states.append((time.monotonic(), m.state)))
 

@@ -468,7 +468,7 @@ async def test_forwarding_to_a_tcp_output() -> None:
 async def test_api_status_codes() -> None:
     gs, svc, port = await start_gs(config())
     try:
-        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}") as c:  # type: ignore[attr-defined]
+        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}") as c:
             r = await c.post("/api/vehicle/mode", json={"mode": "GUIDED"})
             assert r.status_code == 503 and r.json()["status"] == "unavailable"  # no vehicle yet
             for path, body in [("/api/vehicle/mode", {"mode": 5}), ("/api/vehicle/mode", {}),
@@ -521,7 +521,7 @@ async def test_api_needs_the_token_when_one_is_set() -> None:
     gs, svc, port = await start_gs(config(token="s3cret-token-0123456789"))
     ap = await Peer(port, ack=lambda m: 0).start()
     try:
-        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}") as c:  # type: ignore[attr-defined]
+        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}") as c:
             await wait_for(lambda: svc.connected)
             n = len(ap.commands(mavlink.MAV_CMD_COMPONENT_ARM_DISARM))
             r = await c.post("/api/vehicle/arm")

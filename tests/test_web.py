@@ -30,11 +30,11 @@ async def start_gs(**kw: object) -> GroundStation:
 
 
 def ws_url(gs: GroundStation) -> str:
-    return f"ws://127.0.0.1:{gs.http_port}/ws"  # type: ignore[attr-defined]
+    return f"ws://127.0.0.1:{gs.http_port}/ws"
 
 
 def http_url(gs: GroundStation) -> str:
-    return f"http://127.0.0.1:{gs.http_port}"  # type: ignore[attr-defined]
+    return f"http://127.0.0.1:{gs.http_port}"
 
 
 async def recv_json(ws: websockets.ClientConnection, timeout_s: float = 3.0) -> dict:
@@ -123,7 +123,7 @@ async def _stalled_ws_client(port: int) -> asyncio.StreamWriter:
 async def test_a_stalled_client_does_not_slow_a_fast_one() -> None:
     gs = await start_gs(sections={"web": {"rate_hz": 25.0, "send_timeout_s": 1.5}})
     dash = gs.dashboard  # type: ignore[attr-defined]
-    stalled = await _stalled_ws_client(gs.http_port)  # type: ignore[attr-defined]
+    stalled = await _stalled_ws_client(gs.http_port)
     # big frames, so the stalled client's socket buffers fill within a fraction of a second
     for i in range(50):
         gs.alarms.raise_(f"test.{i}", "warning", "test", "x" * 1000)

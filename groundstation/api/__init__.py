@@ -95,11 +95,11 @@ async def serve(gs: GroundStation) -> None:
     config = uvicorn.Config(app, log_level="warning", lifespan="off", ws_ping_interval=5.0,
                             ws_ping_timeout=10.0, timeout_graceful_shutdown=1)
     server = _Server(config)
-    gs.extras_http_server = server  # type: ignore[attr-defined]
+    gs.http_server = server
     shown_host = "127.0.0.1" if host in ("0.0.0.0", "") else host
     gs.urls["dashboard"] = f"http://{shown_host}:{real_port}/"
     gs.urls["api"] = f"http://{shown_host}:{real_port}/api/state"
-    gs.http_port = real_port  # type: ignore[attr-defined]
+    gs.http_port = real_port
 
     async def run_server() -> None:
         try:
