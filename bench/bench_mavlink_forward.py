@@ -104,14 +104,14 @@ async def baseline_forwarder(out_port: int) -> tuple[int, Any]:
 
 async def our_forwarder(out_port: int) -> tuple[int, Any]:
     from groundstation.app import GroundStation
-    from groundstation.config import Config
+    from groundstation.core.config import Config
 
     cfg = Config(mavlink="udpin:127.0.0.1:0", http="127.0.0.1:0",
                  mavlink_out=[f"udpout:127.0.0.1:{out_port}"],
                  sections={"mavlink": {"ack_timeout_s": 0.05, "retries": 1}})
     gs = GroundStation(cfg, services=["groundstation.vehicle"])
     await gs.start()
-    svc = gs.vehicle_service  # type: ignore[attr-defined]
+    svc = gs.services["vehicle"]
     await svc.ready.wait()
     return svc.link.local_address[1], gs
 

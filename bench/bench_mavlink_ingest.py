@@ -25,8 +25,8 @@ import time
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from groundstation.app import GroundStation
-from groundstation.config import Config
-from groundstation.vehicle import MavlinkSettings, VehicleService
+from groundstation.core.config import Config
+from groundstation.vehicle.service import MavlinkSettings, VehicleService
 
 
 def vehicle_datagrams(seconds: float) -> list[bytes]:

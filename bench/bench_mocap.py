@@ -23,13 +23,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from devices.mocap_bridge import MocapBridge  # noqa: E402
-from devices.mocap_codec import encode_pose  # noqa: E402
+from devices.mocap.bridge import MocapBridge  # noqa: E402
+from devices.mocap.codec import encode_pose  # noqa: E402
 from devices.mqtt import EmbeddedBroker, make_client  # noqa: E402
 from groundstation.app import GroundStation  # noqa: E402
-from groundstation.config import Config  # noqa: E402
-from groundstation.messages import MocapPose  # noqa: E402
-from groundstation.mocap import MocapService, MocapSettings  # noqa: E402
+from groundstation.core.config import Config  # noqa: E402
+from groundstation.core.messages import MocapPose  # noqa: E402
+from groundstation.mocap.service import MocapService, MocapSettings  # noqa: E402
 
 
 def pct(xs: list[float], p: float) -> float:
@@ -106,7 +106,7 @@ async def bench_latency(n: int) -> None:
     broker.start()
     try:
         gs = GroundStation(Config(http="127.0.0.1:0", mqtt=broker.url),
-                           services=["groundstation.mqtt_link", "groundstation.mocap"])
+                           services=["groundstation.mqtt", "groundstation.mocap"])
         await gs.start()
         sent: dict[float, float] = {}
         lat: list[float] = []

@@ -26,8 +26,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from groundstation import messages as m  # noqa: E402
-from groundstation.bus import Bus  # noqa: E402
-from groundstation.recorder import LogWriter, Recorder, RecordSettings  # noqa: E402
+from groundstation.core.bus import Bus  # noqa: E402
+from groundstation.recording.recorder import LogWriter, Recorder, RecordSettings  # noqa: E402
 
 
 def pct(xs: list[float], p: float) -> float:

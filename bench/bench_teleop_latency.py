@@ -43,7 +43,7 @@ from typing import Any
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from devices.licas_codec import FEEDBACK, REFERENCE  # noqa: E402
+from devices.licas.codec import FEEDBACK, REFERENCE  # noqa: E402
 
 POSE = (0.3, 0.1, 0.0, 0.5, 0.3, -0.1, 0.0, 0.5)
 TS_OFFSET = 61  # timeStamp: the last float of the 65-byte reference
@@ -74,9 +74,9 @@ async def serve_relay(follower: tuple[str, int]) -> None:
 async def serve_gs(follower: tuple[str, int], keepalive: tuple[str, int], mavlink_port: int | None,
                    dashboard: bool = False) -> None:
     """A ground station with the teleop service, enabled as soon as feedback arrives."""
-    from groundstation import config
     from groundstation.app import GroundStation
-    from groundstation.messages import TeleopCommand
+    from groundstation.core import config as config
+    from groundstation.core.messages import TeleopCommand
 
     services = ["groundstation.teleop"]
     overrides: dict[str, Any] = {
@@ -85,7 +85,7 @@ async def serve_gs(follower: tuple[str, int], keepalive: tuple[str, int], mavlin
         "http": "127.0.0.1:0",
     }
     if dashboard:
-        services.append("groundstation.web")  # builds and sends 25 Hz frames to the client
+        services.append("groundstation.dashboard")  # builds and sends 25 Hz frames to the client
     if mavlink_port is not None:
         services.insert(0, "groundstation.vehicle")
         overrides["mavlink"] = f"udpin:127.0.0.1:{mavlink_port}"
@@ -96,7 +96,7 @@ async def serve_gs(follower: tuple[str, int], keepalive: tuple[str, int], mavlin
         import gc
 
         gc.freeze()
-    tel = gs.teleop  # type: ignore[attr-defined]
+    tel = gs.services["teleop"]
     print(json.dumps({"leader_port": tel.leader_port, "feedback_port": tel.feedback_port,
                       "http_port": gs.http_port}), flush=True)
     if os.environ.get("BENCH_LAG"):
@@ -234,9 +234,9 @@ def cpu_cost(n: int = 20000, rounds: int = 5) -> None:
     """In-process cost of one leader datagram: our callback against the minimal relay's."""
     import gc
 
-    from groundstation import config
     from groundstation.app import GroundStation
-    from groundstation.messages import TeleopCommand
+    from groundstation.core import config as config
+    from groundstation.core.messages import TeleopCommand
 
     async def run() -> tuple[list[float], list[float]]:
         sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -246,7 +246,7 @@ def cpu_cost(n: int = 20000, rounds: int = 5) -> None:
                                              "licas": to, "licas_keepalive": to, "http": "127.0.0.1:0"})
         gs = GroundStation(cfg, services=["groundstation.teleop"])
         await gs.start()
-        tel = gs.teleop  # type: ignore[attr-defined]
+        tel = gs.services["teleop"]
         tel.on_feedback_datagram(FEEDBACK.pack(1, *([0.0] * 6), *POSE, *([0.0] * 24)), ("127.0.0.1", 1))
         pkt = REFERENCE.pack(1, 0.001, 0, 0, 0, 0, 0, 0, *POSE, 1.0)
         addr = ("127.0.0.1", 5)

@@ -27,9 +27,9 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import httpx  # noqa: E402
 
 from devices.mqtt import EmbeddedBroker, make_client  # noqa: E402
-from devices.vsl_node import VslNode  # noqa: E402
+from devices.vsl.node import VslNode  # noqa: E402
 from groundstation.app import GroundStation  # noqa: E402
-from groundstation.config import Config  # noqa: E402
+from groundstation.core.config import Config  # noqa: E402
 from sim.vsl_hardware import VslHardware  # noqa: E402
 
 
@@ -82,7 +82,7 @@ async def chain(url: str, n: int) -> tuple[list[float], list[float]]:
     node = VslNode(f"socket://127.0.0.1:{port}", url, "uav1")
     await node.start()
     gs = GroundStation(Config(http=f"127.0.0.1:{free_port()}", mqtt=url, sections={"mqtt": {"mirror": False}}),
-                       services=["groundstation.mqtt_link", "groundstation.stiffness"])
+                       services=["groundstation.mqtt", "groundstation.vsl"])
     await gs.start()
     e2e: list[float] = []
     api: list[float] = []

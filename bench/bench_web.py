@@ -26,10 +26,10 @@ import time
 import numpy as np
 import websockets
 
-from groundstation import messages as m
 from groundstation.app import GroundStation
-from groundstation.config import Config
-from groundstation.state import snapshot
+from groundstation.core import messages as m
+from groundstation.core.config import Config
+from groundstation.core.state import snapshot
 
 
 def pct(xs: list[float], q: float) -> float:
@@ -61,9 +61,9 @@ def populate(gs: GroundStation) -> None:
 
 
 async def bench_build(n: int) -> None:
-    gs = GroundStation(Config(http="127.0.0.1:0"), services=["groundstation.web"])
+    gs = GroundStation(Config(http="127.0.0.1:0"), services=["groundstation.dashboard"])
     await gs.start()
-    dash = gs.dashboard  # type: ignore[attr-defined]
+    dash = gs.services["dashboard"]
     base, build = [], []
     try:
         for _ in range(n):
@@ -108,7 +108,7 @@ async def _intervals(url: str, seconds: float) -> list[float]:
 
 async def bench_fanout(seconds: float) -> None:
     gs = GroundStation(Config(http="127.0.0.1:0", sections={"web": {"rate_hz": 25.0, "send_timeout_s": 60.0}}),
-                       services=["groundstation.web"])
+                       services=["groundstation.dashboard"])
     await gs.start()
     for i in range(200):  # ~50 kB frames: stalled sockets fill up fast
         gs.alarms.raise_(f"bench.{i}", "warning", "bench", "y" * 200)
@@ -117,7 +117,7 @@ async def bench_fanout(seconds: float) -> None:
         alone = await _intervals(url, seconds)
         stalled = [await _stalled(gs.http_port) for _ in range(5)]
         beside_stalled = await _intervals(url, seconds)
-        skipped = sum(c.skipped for c in gs.dashboard.clients)  # type: ignore[attr-defined]
+        skipped = sum(c.skipped for c in gs.services["dashboard"].clients)
         for w in stalled:
             w.close()
         many = await asyncio.gather(*(_intervals(url, seconds) for _ in range(10)))
@@ -133,7 +133,7 @@ async def bench_fanout(seconds: float) -> None:
 async def bench_view3d(n: int) -> None:
     gs = GroundStation(Config(http="127.0.0.1:0", viser="127.0.0.1:0"), services=["groundstation.view3d"])
     await gs.start()
-    view = gs.view3d  # type: ignore[attr-defined]
+    view = gs.services["view3d"]
     await gs.supervisor.stop("view3d")  # drive update() ourselves
     populate(gs)
     base, full = [], []

@@ -32,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from groundstation.scheduler import Inputs, SchedulerConfig, StiffnessPolicy, Target  # noqa: E402
+from groundstation.scheduler.service import Inputs, SchedulerConfig, StiffnessPolicy, Target  # noqa: E402
 from sim.dynamics import FullModel  # noqa: E402
 
 DT = 0.01

@@ -19,7 +19,7 @@ from _pickplace import fly
 
 # Both strategies fly the transit with the link flexible; the peak tilt of two such live legs
 # differs by up to ~15 % (the UAV's and the tip's state when the leg starts): "no more attitude
-# deviation" allows 25 % (as `groundstation.analysis.TRANSIT_TOLERANCE`, the report's claim).
+# deviation" allows 25 % (as `groundstation.report.analysis.TRANSIT_TOLERANCE`, the report's claim).
 # The RMS over the leg is printed too but not compared: it shrinks the longer the goto takes
 # to settle at B.
 TRANSIT_TOLERANCE = 1.25

@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(asctime)s %(levelname)-7s %(name)s: %(message)s", datefmt="%H:%M:%S")
     if args.verbose >= 2:
         logging.getLogger().setLevel(logging.DEBUG)
-    from .config import ConfigError
+    from groundstation.core.config import ConfigError
 
     try:
         return int(args._main(args) or 0)

@@ -8,16 +8,16 @@ import sys
 from pathlib import Path
 
 SECTIONS = [
-    ("mavlink", "groundstation.vehicle", "MavlinkSettings"),
-    ("teleop", "groundstation.teleop", "TeleopSettings"),
-    ("stiffness", "groundstation.stiffness", "StiffnessSettings"),
-    ("mqtt", "groundstation.mqtt_link", "MqttSettings"),
-    ("mocap", "groundstation.mocap", "MocapSettings"),
-    ("record", "groundstation.recorder", "RecordSettings"),
-    ("replay", "groundstation.replay", "ReplaySettings"),
-    ("scheduler", "groundstation.scheduler", "SchedulerConfig"),
-    ("web", "groundstation.web", "WebConfig"),
-    ("view3d", "groundstation.view3d", "View3dConfig"),
+    ("mavlink", "groundstation.vehicle.service", "MavlinkSettings"),
+    ("teleop", "groundstation.teleop.service", "TeleopSettings"),
+    ("stiffness", "groundstation.vsl.service", "StiffnessSettings"),
+    ("mqtt", "groundstation.mqtt.service", "MqttSettings"),
+    ("mocap", "groundstation.mocap.service", "MocapSettings"),
+    ("record", "groundstation.recording.recorder", "RecordSettings"),
+    ("replay", "groundstation.replay.service", "ReplaySettings"),
+    ("scheduler", "groundstation.scheduler.service", "SchedulerConfig"),
+    ("web", "groundstation.dashboard.service", "WebConfig"),
+    ("view3d", "groundstation.view3d.service", "View3dConfig"),
     ("sim", "sim.world", "SimOptions"),
 ]
 
@@ -32,7 +32,7 @@ def default_of(f: dataclasses.Field) -> str:  # type: ignore[type-arg]
 
 def main() -> int:
     from groundstation.commands.common import ENDPOINT_HELP
-    from groundstation.config import Config
+    from groundstation.core.config import Config
 
     out = ["# Configuration", "",
            "Precedence: defaults < the TOML file (`--config FILE`) < `GROUNDSTATION_<KEY>` environment "

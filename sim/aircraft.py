@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from devices.mavlink_link import COPTER_MODES, MavlinkLink, mavlink, mode_number
+from devices.mavlink.link import COPTER_MODES, MavlinkLink, mavlink, mode_number
 
 log = logging.getLogger(__name__)
 

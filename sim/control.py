@@ -35,13 +35,10 @@ from typing import Any, Protocol
 import aiomqtt
 
 from devices.mqtt import make_client
+from devices.simcontrol import MAX_FAN_N, MAX_IMPULSE_NS, MAX_PARCEL_KG, MAX_PAYLOAD_KG
 
 log = logging.getLogger(__name__)
 
-MAX_IMPULSE_NS = 20.0
-MAX_FAN_N = 50.0
-MAX_PARCEL_KG = 5.0
-MAX_PAYLOAD_KG = 6.0
 
 
 class ScenarioModel(Protocol):

@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from .params import PaperParams, SimParams
+from sim.params import PaperParams, SimParams
 
 CONTROL_MODES = ("position", "land", "attitude", "off")
 VecLike = Sequence[float] | np.ndarray  # what the vector inputs accept

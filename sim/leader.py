@@ -18,7 +18,7 @@ import time
 from collections.abc import Iterable
 from pathlib import Path
 
-from devices.licas_codec import MODE_JOINT_POSITION, pack_reference
+from devices.licas.codec import MODE_JOINT_POSITION, pack_reference
 from devices.udp import open_sender, send_quietly
 
 Pose = tuple[tuple[float, float, float, float], tuple[float, float, float, float]]

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from devices.licas_codec import (
+from devices.licas.codec import (
     FEEDBACK,
     MODE_JOINT_POSITION,
     OPCODE_KEEPALIVE,

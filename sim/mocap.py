@@ -27,8 +27,8 @@ from typing import Any
 import aiomqtt
 import numpy as np
 
-from devices import mocap_codec as codec
 from devices.frames import quat_from_axis_angle, quat_multiply, quat_normalize
+from devices.mocap import codec as codec
 from devices.mqtt import make_client, parse_mqtt_url
 
 log = logging.getLogger(__name__)

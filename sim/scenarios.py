@@ -23,8 +23,8 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, TextIO
 
-from .dynamics import FullModel, PaperModel
-from .params import SimParams
+from sim.dynamics import FullModel, PaperModel
+from sim.params import SimParams
 
 PAPER_COLUMNS = ("t", "sigma", "theta", "theta_dot", "alpha", "alpha_dot", "tau_w", "tau_d")
 FULL_COLUMNS = ("t", "sigma", "x", "y", "z", "roll", "pitch", "yaw", "tip_x", "tip_y", "tip_z",

@@ -16,7 +16,7 @@ estimates where not; all are in `VslHardwareParams`):
   only runs while the output is not saturated and the error is inside a 600-count band) and
   a clamp on its contribution. In-position band +-25 counts (the `moving` flag).
 - **The ropes**: normalised twist `x = enc / rigid_counts` (0 flexible, 1 the maximum safe
-  twist before the material saturates); sigma = `devices.vsl_protocol.sigma_from_twist(x)`
+  twist before the material saturates); sigma = `devices.vsl.serial.sigma_from_twist(x)`
   (a smoothstep: slack first, then the vertebrae lock, then saturation). The twisted ropes
   pull internally with `F_int = 60 N * x^2` (steeper past x = 1); twisting them back-drives
   the motor with `tau = 2.5 mm * (F_int + tension)`, so a payload raises the torque demand a
@@ -53,7 +53,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from devices import vsl_protocol as vp
+from devices.vsl import serial as vp
 
 COUNTS_PER_REV = 11 * 4 * 90  # 3960: 11 PPR hall encoder, quadrature x4, 90:1 gearbox
 G = 9.81

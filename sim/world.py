@@ -15,7 +15,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from .dynamics import FullModel
+from sim.dynamics import FullModel
 
 log = logging.getLogger(__name__)
 
@@ -82,13 +82,12 @@ class SimWorld:
 
     async def start(self) -> None:
         o = self.opts
-        from .aircraft import AircraftEndpoint
+        from sim.aircraft import AircraftEndpoint
 
         self.parts["aircraft"] = AircraftEndpoint(self.model, url=o.mavlink)
         if o.mqtt != "none":
-            from devices.vsl_node import VslNode
-
-            from .vsl_hardware import VslHardware
+            from devices.vsl.node import VslNode
+            from sim.vsl_hardware import VslHardware
 
             hw = VslHardware(tension_n=self.model.link_tension_n)
             self.parts["vsl_hardware"] = hw
@@ -96,24 +95,24 @@ class SimWorld:
             self.parts["vsl_node"] = VslNode(serial_url=serial_url, mqtt_url=o.mqtt, vehicle=o.vehicle,
                                              **o.vsl_calibration)
             if o.mocap:
-                from .mocap import MocapSim
+                from sim.mocap import MocapSim
 
                 self.parts["mocap"] = MocapSim(
                     self.model, o.mqtt, vehicle=o.vehicle, rate_hz=o.mocap_rate_hz,
                     noise=o.mocap_noise, dropouts=o.mocap_dropouts, seed=o.seed,
                 )
-            from .control import SimControl
+            from sim.control import SimControl
 
             self.parts["control"] = SimControl(self.model, o.mqtt, vehicle=o.vehicle)
         if o.licas_sim:
-            from .licas import LicasSim
+            from sim.licas import LicasSim
 
             self.parts["licas"] = LicasSim(
                 ref_addr=_hostport(o.licas), opcode_addr=_hostport(o.licas_keepalive),
                 feedback_to=_hostport(o.licas_feedback),
             )
         if o.leader != "none":
-            from .leader import LeaderSim
+            from sim.leader import LeaderSim
 
             self.parts["leader"] = LeaderSim(to=_hostport(o.leader), rate_hz=o.leader_rate_hz,
                                              csv_path=o.leader_csv)

@@ -8,19 +8,19 @@ from typing import TYPE_CHECKING, Any
 from fastapi import HTTPException, Request
 from fastapi.responses import JSONResponse
 
-from ..messages import CommandResult
+from groundstation.core.messages import CommandResult
 
 if TYPE_CHECKING:
-    from ..app import GroundStation
+    from groundstation.core.station import Station
 
 STATUS_CODES = {"accepted": 200, "refused": 409, "timeout": 504, "unavailable": 503, "invalid": 422}
 
 
-def get_gs(request: Request) -> GroundStation:
+def get_gs(request: Request) -> Station:
     return request.app.state.gs  # type: ignore[no-any-return]
 
 
-def token_ok(gs: GroundStation, header: str | None) -> bool:
+def token_ok(gs: Station, header: str | None) -> bool:
     """True when no token is configured (loopback), or the bearer token matches."""
     token = gs.config.token
     if not token:

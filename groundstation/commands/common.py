@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from .. import config as cfg
+from groundstation.core import config as cfg
 
 ENDPOINT_HELP = {
     "vehicle": "vehicle id, part of MQTT topics (default uav1)",

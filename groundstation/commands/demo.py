@@ -17,13 +17,12 @@ import threading
 import time
 from typing import TYPE_CHECKING
 
-from .common import add_config_flag, add_endpoint_flags, load_config
+from groundstation.commands.common import add_config_flag, add_endpoint_flags, load_config
 
 if TYPE_CHECKING:
+    from groundstation.app import GroundStation
+    from groundstation.core.config import Config
     from sim.world import SimOptions
-
-    from ..app import GroundStation
-    from ..config import Config
 
 HELP = "simulated aircraft + ground station + embedded broker, one command"
 NAMES = ["vehicle", "mavlink", "mavlink_out", "leader", "licas", "licas_feedback", "licas_keepalive",
@@ -136,7 +135,7 @@ class SimProcess:
 
 async def _enable_teleop(gs: GroundStation, timeout_s: float = 20.0) -> None:
     """Enable teleoperation once the follower reports and the leader streams (demo only)."""
-    from ..messages import TeleopCommand
+    from groundstation.core.messages import TeleopCommand
 
     deadline = asyncio.get_running_loop().time() + timeout_s
     while asyncio.get_running_loop().time() < deadline:
@@ -151,7 +150,7 @@ async def _enable_teleop(gs: GroundStation, timeout_s: float = 20.0) -> None:
 
 
 async def run_demo(config: Config, args: argparse.Namespace) -> int:
-    from ..app import GroundStation
+    from groundstation.app import GroundStation
 
     gs = GroundStation(config)
     await gs.start()  # starts the embedded broker first: the simulator's VSL node needs it

@@ -28,8 +28,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from .. import report as export
-    from ..report import LogError
+    from groundstation.report import report as export
+    from groundstation.report.report import LogError
 
     try:
         if args.list:

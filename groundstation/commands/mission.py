@@ -88,7 +88,7 @@ async def make_safe(gs: Any, safe_mode: str = "LOITER") -> list[str]:
         gs: a connected client.
         safe_mode: the flight mode to leave the vehicle in.
     """
-    from ..client import GroundStationError
+    from groundstation.client import GroundStationError
 
     report = []
     for what, coro in (("teleop disabled", gs.teleop.disable()),
@@ -121,7 +121,7 @@ async def run_mission(script: str, url: str, token: str | None, safe_abort: bool
         safe_abort: make the aircraft safe after a failure or interruption.
         safe_mode: the mode for that.
     """
-    from ..client import GroundStationError, LinkLost, connect
+    from groundstation.client import GroundStationError, LinkLost, connect
 
     try:
         module = load_script(script)

@@ -20,7 +20,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from ..config import ConfigError
+from groundstation.core.config import ConfigError
 
 HELP = "motion-capture system (OptiTrack, Vicon, Qualisys, VRPN) -> MQTT poses"
 
@@ -37,7 +37,7 @@ DEFAULTS: dict[str, Any] = {
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from devices.mocap_bridge import SYSTEMS
+    from devices.mocap.bridge import SYSTEMS
 
     p.add_argument("--config", metavar="FILE", help="TOML file with a [mocap_bridge] table; flags win")
     p.add_argument("--system", choices=SYSTEMS, default=None,
@@ -127,7 +127,7 @@ def main(args: argparse.Namespace) -> int:
         print("groundstation mocap-bridge: the motioncapture package is missing: "
               "pip install 'groundstation[mocap]'", file=sys.stderr)
         return 2
-    from devices.mocap_bridge import MocapBridge
+    from devices.mocap.bridge import MocapBridge
 
     try:
         bridge = MocapBridge(s["system"], s["host"], s["bodies"], s["mqtt"], vehicle=s["vehicle"],

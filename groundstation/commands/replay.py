@@ -15,11 +15,11 @@ import logging
 import signal
 import sys
 
-from .common import add_config_flag, add_endpoint_flags, load_config
+from groundstation.commands.common import add_config_flag, add_endpoint_flags, load_config
 
 HELP = "play a recorded MCAP log into the dashboard (pause, seek, speed)"
 NAMES = ["http", "viser", "token_file"]
-VIEW_SERVICES = ["groundstation.view3d", "groundstation.web"]
+VIEW_SERVICES = ["groundstation.view3d", "groundstation.dashboard"]
 
 log = logging.getLogger(__name__)
 
@@ -37,9 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from ..app import GroundStation
-    from ..replay import MAX_SPEED, LoadedLog, ReplaySettings, attach
-    from ..report import LogError, Progress
+    from groundstation.app import GroundStation
+    from groundstation.replay.service import MAX_SPEED, LoadedLog, ReplaySettings, attach
+    from groundstation.report.report import LogError, Progress
 
     if not 0 < args.speed <= MAX_SPEED:
         print(f"groundstation replay: --speed {args.speed:g} must be > 0 and <= {MAX_SPEED:g}",

@@ -29,7 +29,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     import os
 
-    from ..report import LogError, Progress, write_report
+    from groundstation.report.report import LogError, Progress, write_report
 
     try:
         size = os.path.getsize(args.file)

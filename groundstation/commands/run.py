@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import add_config_flag, add_endpoint_flags, load_config
+from groundstation.commands.common import add_config_flag, add_endpoint_flags, load_config
 
 HELP = "run the ground station (MAVLink + VSL + LiCAS + dashboard)"
 NAMES = ["vehicle", "mavlink", "mavlink_out", "leader", "licas", "licas_feedback", "licas_keepalive",
@@ -23,7 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from ..app import run
+    from groundstation.app import run
 
     config = load_config(args, NAMES, {"mocap_to_autopilot": args.mocap_to_autopilot})
     return run(config)

@@ -55,9 +55,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def options_from_args(args: argparse.Namespace) -> SimOptions:
+    from groundstation.core import config as cfgmod
     from sim.world import SimOptions
-
-    from .. import config as cfgmod
 
     file_cfg = cfgmod.load(args.config, env={}) if args.config else None
     table = dict(file_cfg.sections.get("sim", {})) if file_cfg else {}

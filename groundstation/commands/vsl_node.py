@@ -19,10 +19,10 @@ import logging
 import signal
 from typing import TYPE_CHECKING
 
-from .common import add_config_flag
+from groundstation.commands.common import add_config_flag
 
 if TYPE_CHECKING:
-    from devices.vsl_node import VslNode
+    from devices.vsl.node import VslNode
 
 HELP = "run the onboard VSL node (VSL Arduino serial <-> MQTT)"
 
@@ -41,9 +41,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from devices.vsl_node import VslNode, VslNodeOptions
-
-    from .. import config as cfg
+    from devices.vsl.node import VslNode, VslNodeOptions
+    from groundstation.core import config as cfg
 
     overrides = {"vehicle": args.vehicle, "mqtt": args.mqtt}
     config = cfg.load(getattr(args, "config", None), overrides)

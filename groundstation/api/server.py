@@ -1,0 +1,124 @@
+"""The HTTP API: FastAPI served by uvicorn on the ground station's own event loop.
+
+Every service adds its routes with `gs.add_router`; this module builds the app from them, adds
+`GET /api/state` and serves it. The dashboard uses exactly this API, like any script.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import socket
+from collections.abc import Iterator
+from typing import TYPE_CHECKING
+
+import uvicorn
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+
+from groundstation.api.common import require_token, result_response
+from groundstation.api.state_routes import router as state_router
+from groundstation.core.config import ConfigError, split_hostport
+
+if TYPE_CHECKING:
+    from groundstation.core.station import Station
+
+__all__ = ["create_app", "serve", "result_response", "require_token"]
+
+log = logging.getLogger(__name__)
+
+
+def create_app(gs: Station) -> FastAPI:
+    app = FastAPI(
+        title="groundstation",
+        version="0.1.0",
+        description=(
+            "Ground station for long-reach aerial manipulation with a Variable Stiffness Link. "
+            "Commands need `Authorization: Bearer TOKEN` when the server is not on loopback."
+        ),
+    )
+    app.state.gs = gs
+    app.add_exception_handler(RequestValidationError, _invalid_body)  # type: ignore[arg-type]
+    app.include_router(state_router)
+    for r in gs.routers:
+        app.include_router(r)
+    return app
+
+
+async def _invalid_body(request: Request, exc: RequestValidationError) -> JSONResponse:
+    """422 for any bad body, without echoing the input back (a NaN in it cannot be JSON)."""
+    errors = [
+        {"loc": list(e.get("loc", ())), "msg": str(e.get("msg", "")), "type": str(e.get("type", ""))}
+        for e in exc.errors()
+    ]
+    where = "; ".join(f"{'.'.join(str(x) for x in e['loc'][1:]) or 'body'}: {e['msg']}" for e in errors)
+    return JSONResponse({"ok": False, "status": "invalid", "detail": where or "invalid request",
+                         "errors": errors}, status_code=422)
+
+
+def _bind(host: str, port: int) -> socket.socket:
+    """Bind the listening socket ourselves, so a busy port is an error, not a silent move."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    # accepted sockets inherit it: without it Nagle + delayed ACK add ~40 ms to every answer
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    try:
+        sock.bind((host, port))
+    except OSError as exc:
+        sock.close()
+        raise ConfigError(
+            f"http: cannot listen on {host}:{port} ({exc.strerror}); another groundstation may be "
+            f"running: stop it or pick another address with --http HOST:PORT"
+        ) from None
+    sock.listen(128)
+    sock.setblocking(False)
+    return sock
+
+
+class _Server(uvicorn.Server):
+    """uvicorn without its own signal handling: the ground station owns SIGINT/SIGTERM."""
+
+    @contextlib.contextmanager
+    def capture_signals(self) -> Iterator[None]:
+        yield
+
+
+async def serve(gs: Station) -> None:
+    """Start the HTTP server under the supervisor; returns once it accepts connections."""
+    host, port = split_hostport(gs.config.http, "http")
+    sock = _bind(host, port)
+    real_port = sock.getsockname()[1]
+    app = create_app(gs)
+    config = uvicorn.Config(app, log_level="warning", lifespan="off", ws_ping_interval=5.0,
+                            ws_ping_timeout=10.0, timeout_graceful_shutdown=1)
+    server = _Server(config)
+    gs.http_server = server
+    shown_host = "127.0.0.1" if host in ("0.0.0.0", "") else host
+    gs.urls["dashboard"] = f"http://{shown_host}:{real_port}/"
+    gs.urls["api"] = f"http://{shown_host}:{real_port}/api/state"
+    gs.http_port = real_port
+
+    async def run_server() -> None:
+        try:
+            await server.serve(sockets=[sock])
+        finally:
+            # uvicorn's asyncio servers stay registered on the loop unless closed: a later
+            # server on the same port in this process would never be served
+            for srv in getattr(server, "servers", []):
+                srv.close()
+            sock.close()
+
+    gs.supervisor.start("http", run_server, restart=False)
+
+    async def stop_server() -> None:
+        server.should_exit = True
+
+    gs.on_stop(stop_server)
+    for _ in range(200):
+        if server.started:
+            return
+        await asyncio.sleep(0.01)
+    log.warning("http server did not report started within 2 s")

@@ -1,0 +1,128 @@
+"""Link health: one `LinkMonitor` per external link (mavlink, leader, licas, vsl, mqtt, mocap).
+
+A link's owner calls `monitor.rx()` on every valid message and `monitor.reject()` on every
+rejected one; `LinkWatch` checks all monitors at 10 Hz, publishes `link/<name>` on the bus,
+and raises the `<name>.lost` alarm the moment a link that was up goes silent for its timeout
+(and clears it when data comes back).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections import deque
+
+from groundstation.core.alarms import Alarms, Severity
+from groundstation.core.bus import Bus
+from groundstation.core.messages import LinkHealth
+
+
+class LinkMonitor:
+    """Counts, rate and age of one link's messages.
+
+    Args:
+        name: the link's name in `/api/state` (`links.<name>`).
+        timeout_s: silence after which the link is down.
+        severity: of the alarm raised when it goes down.
+        expected: whether silence from the start is an alarm (the autopilot link is; an
+            optional leader is not until it has been heard once).
+    """
+
+    def __init__(
+        self, name: str, timeout_s: float, severity: Severity = "warning", expected: bool = False
+    ) -> None:
+        self.name = name
+        self.timeout_s = timeout_s
+        self.severity: Severity = severity
+        self.expected = expected
+        self.rx_count = 0
+        self.rejected = 0
+        self.last_rx: float | None = None  # monotonic
+        self.detail = ""
+        self.forced_down: str | None = None  # an owner's explicit "down, because ..."
+        self._stamps: deque[float] = deque(maxlen=2000)
+        self.was_up = False
+
+    def rx(self, now: float | None = None) -> None:
+        now = time.monotonic() if now is None else now
+        self.rx_count += 1
+        self.last_rx = now
+        self._stamps.append(now)
+
+    def reject(self, n: int = 1) -> None:
+        self.rejected += n
+
+    def set_down(self, reason: str | None) -> None:
+        """Force the link down with a reason (socket error, broker gone), or None to release."""
+        self.forced_down = reason
+
+    def age_s(self, now: float | None = None) -> float | None:
+        if self.last_rx is None:
+            return None
+        return (time.monotonic() if now is None else now) - self.last_rx
+
+    def up(self, now: float | None = None) -> bool:
+        if self.forced_down is not None:
+            return False
+        age = self.age_s(now)
+        return age is not None and age <= self.timeout_s
+
+    def rate_hz(self, now: float | None = None, window_s: float = 2.0) -> float:
+        now = time.monotonic() if now is None else now
+        n = 0
+        for s in reversed(self._stamps):
+            if now - s > window_s:
+                break
+            n += 1
+        return n / window_s
+
+    def health(self, now: float | None = None) -> LinkHealth:
+        now = time.monotonic() if now is None else now
+        detail = self.forced_down or self.detail
+        return LinkHealth(
+            time.time(), self.name, self.up(now), self.age_s(now), self.rate_hz(now),
+            self.rx_count, self.rejected, detail,
+        )
+
+
+class LinkWatch:
+    """Publishes every monitor's health and turns silence into alarms."""
+
+    def __init__(self, bus: Bus, alarms: Alarms, period_s: float = 0.1) -> None:
+        self._bus = bus
+        self._alarms = alarms
+        self._period_s = period_s
+        self.monitors: dict[str, LinkMonitor] = {}
+        self._started: float | None = None
+
+    def add(self, monitor: LinkMonitor) -> LinkMonitor:
+        if monitor.name in self.monitors:
+            raise ValueError(f"link {monitor.name!r} is already monitored")
+        self.monitors[monitor.name] = monitor
+        return monitor
+
+    def check(self) -> None:
+        now = time.monotonic()
+        if self._started is None:
+            self._started = now
+        for m in self.monitors.values():
+            h = m.health(now)
+            self._bus.publish(f"link/{m.name}", h)
+            alarm_id = f"{m.name}.lost"
+            if h.up:
+                m.was_up = True
+                self._alarms.clear(alarm_id)
+            elif m.was_up or (m.expected and (m.forced_down or now - self._started > m.timeout_s)):
+                # an expected link gets its timeout to show up before "never heard" is an alarm:
+                # otherwise every start-up leaves a cleared alarm for the operator to acknowledge
+                # the text stays the same while the link stays down (the age is in the link's
+                # state), so the alarm keeps the time it was first raised and is not re-sent
+                why = m.forced_down or (
+                    f"no data for more than {m.timeout_s:g} s" if h.age_s is not None else "never heard"
+                )
+                self._alarms.raise_(alarm_id, m.severity, m.name, f"{m.name} link down: {why}")
+
+    async def run(self) -> None:
+        while True:
+            self.check()
+            await asyncio.sleep(self._period_s)

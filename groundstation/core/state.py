@@ -1,0 +1,134 @@
+"""`/api/state`: one JSON snapshot, derived from the bus's latest-value cache.
+
+Nothing here keeps state of its own; every field comes from a message on the bus, so the
+snapshot, the WebSocket frames and the recorder can never disagree.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import TYPE_CHECKING, Any
+
+from groundstation.core.messages import (
+    Attitude,
+    Battery,
+    FollowerReference,
+    Heartbeat,
+    LeaderSample,
+    LicasFeedback,
+    LinkHealth,
+    LocalPosition,
+    TeleopState,
+    TipState,
+    VehiclePose,
+    VslProgress,
+    VslState,
+    to_dict,
+)
+
+if TYPE_CHECKING:
+    from groundstation.core.station import Station
+
+LINK_NAMES = ("mavlink", "leader", "licas", "vsl", "mqtt", "mocap")
+MOCAP_POSE_STALE_S = 0.5  # a mocap `vehicle/pose` older than this yields to the autopilot's
+
+
+def _finite(x: float | None) -> float | None:
+    return x if x is not None and math.isfinite(x) else None
+
+
+def snapshot(gs: Station) -> dict[str, Any]:
+    bus = gs.bus
+    now = time.time()
+    hb: Heartbeat | None = bus.latest("vehicle/heartbeat")
+    att: Attitude | None = bus.latest("vehicle/attitude")
+    lpos: LocalPosition | None = bus.latest("vehicle/local_position")
+    pose: VehiclePose | None = bus.latest("vehicle/pose")
+    bat: Battery | None = bus.latest("vehicle/battery")
+    links: dict[str, Any] = {}
+    for name in LINK_NAMES:
+        h: LinkHealth | None = bus.latest(f"link/{name}")
+        links[name] = (
+            {"up": h.up, "age_s": _finite(h.age_s), "rate_hz": h.rate_hz, "rx": h.rx,
+             "rejected": h.rejected, "detail": h.detail}
+            if h else {"up": False, "age_s": None, "rate_hz": 0.0, "rx": 0, "rejected": 0,
+                       "detail": "not configured"}
+        )
+    if pose is not None and pose.source == "mocap" and lpos is not None and (
+        (bus.age_s("vehicle/pose") or 0.0) > MOCAP_POSE_STALE_S
+    ):
+        pose = None  # motion capture went quiet: the autopilot's position is the better one
+    if pose is not None:
+        position: list[float] | None = list(pose.position)
+        position_source: str | None = pose.source
+    elif lpos is not None:
+        position, position_source = [lpos.x, lpos.y, lpos.z], "autopilot"
+    else:
+        position, position_source = None, None
+    vehicle = {
+        "connected": links["mavlink"]["up"],
+        "mode": hb.mode if hb else None,
+        "armed": hb.armed if hb else False,
+        "sysid": hb.sysid if hb else None,
+        "attitude": (
+            {"roll": att.roll, "pitch": att.pitch, "yaw": att.yaw,
+             "rollspeed": att.rollspeed, "pitchspeed": att.pitchspeed, "yawspeed": att.yawspeed}
+            if att else None
+        ),
+        "position": position,
+        "position_source": position_source,
+        "velocity": [lpos.vx, lpos.vy, lpos.vz] if lpos else None,
+        "battery": (
+            {"voltage_v": bat.voltage_v, "current_a": bat.current_a,
+             "remaining_pct": bat.remaining_pct} if bat else None
+        ),
+    }
+    vs: VslState | None = bus.latest("vsl/state")
+    prog: VslProgress | None = bus.latest("vsl/progress")
+    tip: TipState | None = bus.latest("tip/state")
+    vsl = {
+        "sigma": vs.sigma if vs else None,
+        "sigma_target": vs.sigma_target if vs else None,
+        "moving": vs.moving if vs else False,
+        "encoder": vs.encoder if vs else None,
+        "motor_target": vs.motor_target if vs else None,
+        "load_n": vs.load_n if vs else None,
+        "fault": vs.fault if vs else None,
+        "last_cmd_id": vs.last_cmd_id if vs else None,
+        "progress": to_dict(prog) if prog else None,
+        "tip": {"position": list(tip.position) if tip else None,
+                "alpha": list(tip.alpha) if tip else None,
+                "source": tip.source if tip else None},
+    }
+    ts: TeleopState | None = bus.latest("teleop/state")
+    fb: LicasFeedback | None = bus.latest("licas/feedback")
+    leader: LeaderSample | None = bus.latest("teleop/leader")
+    ref: FollowerReference | None = bus.latest("teleop/reference")
+    teleop = {
+        "state": ts.state if ts else "disabled",
+        "reason": ts.reason if ts else "",
+        "leader_source": ts.leader_source if ts else None,
+        "align_progress": ts.align_progress if ts else 0.0,
+        "leader": {"q_left": list(leader.q_left), "q_right": list(leader.q_right)} if leader else None,
+        "reference": ({"q_left": list(ref.q_left), "q_right": list(ref.q_right),
+                       "play_time": ref.play_time, "clamped": ref.clamped} if ref else None),
+        "follower": to_dict(fb) if fb else None,
+    }
+    snap: dict[str, Any] = {
+        "t": now,
+        "vehicle_id": gs.config.vehicle,
+        "vehicle": vehicle,
+        "vsl": vsl,
+        "teleop": teleop,
+        "links": links,
+        "alarms": [to_dict(a) for a in gs.alarms.listed()],
+        "tasks": [to_dict(h) for h in gs.supervisor.health()],
+        "urls": dict(gs.urls),
+    }
+    for name, fn in gs.extras.items():
+        try:
+            snap[name] = fn()
+        except Exception as exc:  # a broken contributor must not break the snapshot
+            snap[name] = {"error": f"{type(exc).__name__}: {exc}"}
+    return snap

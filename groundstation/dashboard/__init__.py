@@ -1,0 +1,25 @@
+"""The operator's dashboard: the page, `WS /ws` frames and acks."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from groundstation.dashboard.service import Dashboard, WebConfig, make_router
+
+if TYPE_CHECKING:
+    from groundstation.core.station import Station
+
+
+def install(gs: Station) -> None:
+    """Serve the dashboard page and `WS /ws`, and start the frame task.
+
+    Args:
+        gs: the ground station.
+    """
+    cfg = gs.config.section("web", WebConfig)
+    dash = Dashboard(gs, cfg)
+    gs.services.register("dashboard", dash)
+    gs.add_router(make_router(dash))
+    gs.supervisor.start("web.frames", dash.run)
+
+    gs.on_stop(dash.close)

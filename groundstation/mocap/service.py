@@ -1,0 +1,264 @@
+"""Motion capture in the ground station: UAV pose, VSL tip and alpha, and mocap to the autopilot.
+
+Consumes `mocap/uav` and `mocap/tip` (`MocapPose`, ENU, put on the bus by the MQTT link from
+`mocap/{vehicle}/+/pose`) and publishes:
+
+- `vehicle/pose` (`VehiclePose`, source "mocap") for every fresh UAV pose. When motion capture
+  goes quiet it publishes nothing, and `/api/state` falls back to the autopilot's position.
+- `tip/state` (`TipState`): the tip position and alpha (docs/frames.md) from the tip pose, the
+  UAV pose and the UAV's heading, whenever both bodies are fresh.
+
+Health: the link monitor `mocap` (down after `timeout_s` of silence), a per-body alarm
+`mocap.<body>.lost` within `body_timeout_s` (+ one 50 ms check) of a body's last pose, and
+rejected poses (non-finite, wrong body, out of order) counted on the link.
+
+With `--mocap-to-autopilot` the UAV pose goes to ArduPilot at `vision_rate_hz` (rate limited
+from the mocap stream) through `cmd/vehicle/vision`, sent from its own supervised task through a
+small queue so a slow autopilot link never holds up the pose stream. Settings: `[mocap]`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from devices.frames import alpha_from_poses, quat_normalize
+from groundstation.core.config import ConfigError
+from groundstation.core.links import LinkMonitor
+from groundstation.core.messages import MocapPose, TipState, VehiclePose, VisionPoseCommand
+
+if TYPE_CHECKING:
+    from groundstation.core.station import Station
+
+log = logging.getLogger(__name__)
+
+BODIES = ("uav", "tip")
+
+
+@dataclass
+class MocapSettings:
+    """The `[mocap]` table.
+
+    Args:
+        timeout_s: silence after which the `mocap` link is down.
+        body_timeout_s: silence of one body after which its dropout alarm is raised.
+        vision_rate_hz: poses per second forwarded to the autopilot (ArduPilot wants >= 30).
+        max_skew_s: largest time difference between the UAV and tip poses combined into alpha.
+        attach_offset_m: the link's attachment point in the UAV body frame (FLU, m) relative to
+            the UAV rigid body's pivot; zero when the pivot is at the attachment (the CoM).
+    """
+
+    timeout_s: float = 0.3
+    body_timeout_s: float = 0.25
+    vision_rate_hz: float = 50.0
+    max_skew_s: float = 0.05
+    attach_offset_m: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+    def check(self) -> None:
+        for name in ("timeout_s", "body_timeout_s", "vision_rate_hz", "max_skew_s"):
+            v = getattr(self, name)
+            if not math.isfinite(v) or v <= 0:
+                raise ConfigError(f"[mocap].{name}: {v!r} must be a positive number")
+        if len(self.attach_offset_m) != 3 or not all(math.isfinite(v) for v in self.attach_offset_m):
+            raise ConfigError("[mocap].attach_offset_m: give three numbers (FLU metres), e.g. [0, 0, -0.05]")
+
+
+@dataclass
+class VisionStats:
+    """What `--mocap-to-autopilot` did: poses queued, sent, refused, dropped (queue full)."""
+
+    queued: int = 0
+    sent: int = 0
+    failed: int = 0
+    dropped: int = 0
+    last: str = ""  # the last refusal
+
+
+@dataclass
+class _Body:
+    name: str
+    t: float = -math.inf  # the last accepted pose's own timestamp
+    seen: float | None = None  # monotonic reception of that pose
+    p: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    q: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    rx: int = 0
+    dropouts: int = 0
+    lost: bool = False
+
+
+class MocapService:
+    """The ground station's motion-capture consumer (see the module docstring).
+
+    Args:
+        gs: the ground station.
+        settings: the `[mocap]` table.
+    """
+
+    def __init__(self, gs: Station, settings: MocapSettings) -> None:
+        self.gs = gs
+        self.s = settings
+        self.monitor = gs.links.add(LinkMonitor("mocap", settings.timeout_s, "warning"))
+        self.bodies = {b: _Body(b) for b in BODIES}
+        self.rejected: dict[str, int] = {}
+        self.offset = tuple(settings.attach_offset_m)
+        self.vision_enabled = bool(gs.config.mocap_to_autopilot)
+        self.vision_interval_s = 1.0 / settings.vision_rate_hz
+        self._vision_due = 0.0
+        self._vision_q: asyncio.Queue[VisionPoseCommand] = asyncio.Queue(maxsize=4)
+        self.vision = VisionStats()
+        self._vision_stamps: list[float] = []
+        self._vision_fail_run = 0
+        self._vision_fail_since = 0.0
+
+    # ------------------------------------------------------------------ poses
+
+    def on_pose(self, topic: str, msg: Any) -> None:
+        """Take one `mocap/<body>` message: check it, then update the pose, the tip, the autopilot."""
+        body_name = topic.rpartition("/")[2]
+        body = self.bodies.get(body_name)
+        if body is None or not isinstance(msg, MocapPose) or msg.body != body_name:
+            self._reject("wrong body")
+            return
+        try:
+            t = float(msg.t)
+            p = (float(msg.p[0]), float(msg.p[1]), float(msg.p[2]))
+            q = quat_normalize(msg.q)
+        except (TypeError, ValueError, IndexError):
+            self._reject("malformed")
+            return
+        if not (math.isfinite(t) and all(math.isfinite(v) for v in p)):
+            self._reject("not finite")
+            return
+        now = time.monotonic()
+        fresh = body.seen is not None and now - body.seen <= self.s.body_timeout_s
+        # a duplicate or a late QoS-0 packet: never step back in time; but after a dropout a
+        # restarted source whose clock went back is taken as it is, not shut out for good
+        if t <= body.t and fresh:
+            self._reject("out of order")
+            return
+        body.t, body.seen, body.p, body.q = t, now, p, q
+        body.rx += 1
+        self.monitor.rx(now)
+        if body_name == "uav":
+            self.gs.bus.publish("vehicle/pose", VehiclePose(t, p, "mocap"))
+            if self.vision_enabled:
+                self._queue_vision(t, p, q, now)
+        else:
+            self._publish_tip(body, now)
+
+    def _publish_tip(self, tip: _Body, now: float) -> None:
+        uav = self.bodies["uav"]
+        if uav.seen is None or now - uav.seen > self.s.body_timeout_s:
+            return  # no alpha without the UAV's pose; better nothing than a wrong angle
+        if abs(tip.t - uav.t) > self.s.max_skew_s:
+            return
+        alpha = alpha_from_poses(uav.p, uav.q, tip.p, self.offset)
+        self.gs.bus.publish("tip/state", TipState(tip.t, tip.p, alpha, "mocap"))
+
+    def _reject(self, why: str) -> None:
+        self.rejected[why] = self.rejected.get(why, 0) + 1
+        self.monitor.reject()
+        if sum(self.rejected.values()) in (1, 100, 10000):
+            log.warning("mocap: rejected a pose (%s); %s so far", why, self.rejected)
+
+    # ------------------------------------------------------------------ dropouts
+
+    def check(self, now: float | None = None) -> None:
+        """Raise or clear each body's dropout alarm (called every 50 ms)."""
+        now = time.monotonic() if now is None else now
+        for b in self.bodies.values():
+            if b.seen is None:
+                continue  # never tracked: the `mocap` link monitor says so, no alarm per body
+            stale = now - b.seen > self.s.body_timeout_s
+            alarm_id = f"mocap.{b.name}.lost"
+            if stale and not b.lost:
+                b.lost = True
+                b.dropouts += 1
+                critical = b.name == "uav" and self.vision_enabled
+                self.gs.alarms.raise_(
+                    alarm_id, "critical" if critical else "warning", "mocap",
+                    f"motion capture lost the {b.name} (no pose for {self.s.body_timeout_s:g} s)"
+                    + ("; the autopilot has no position source" if critical else ""),
+                )
+            elif not stale and b.lost:
+                b.lost = False
+                self.gs.alarms.clear(alarm_id)
+
+    async def watch(self) -> None:
+        while True:
+            self.check()
+            await asyncio.sleep(0.05)
+
+    async def consume(self) -> None:
+        sub = self.gs.bus.subscribe("mocap/uav", "mocap/tip", maxsize=512)
+        try:
+            async for topic, msg in sub:
+                self.on_pose(topic, msg)
+        finally:
+            sub.close()
+
+    # ------------------------------------------------------------------ mocap -> autopilot
+
+    def _queue_vision(self, t: float, p: tuple[float, float, float],
+                      q: tuple[float, float, float, float], now: float) -> None:
+        if now < self._vision_due:
+            return
+        due = self._vision_due + self.vision_interval_s
+        # keep the average rate through jitter, but do not burst after a gap
+        self._vision_due = due if now - due < self.vision_interval_s else now + self.vision_interval_s
+        cmd = VisionPoseCommand(t, p, q, int(round(t * 1e6)))
+        if self._vision_q.full():
+            self._vision_q.get_nowait()  # the newest pose is the one worth sending
+            self.vision.dropped += 1
+        self._vision_q.put_nowait(cmd)
+        self.vision.queued += 1
+
+    async def forward_vision(self) -> None:
+        while True:
+            cmd = await self._vision_q.get()
+            result = await self.gs.bus.request("cmd/vehicle/vision", cmd, timeout_s=0.5)
+            if result.ok:
+                self.vision.sent += 1
+                self._vision_stamps.append(time.monotonic())
+                del self._vision_stamps[:-200]
+                if self._vision_fail_run:
+                    self._vision_fail_run = 0
+                    self.gs.alarms.clear("mocap.vision")
+            else:
+                self.vision.failed += 1
+                self.vision.last = f"{result.status}: {result.detail}"
+                now = time.monotonic()
+                if self._vision_fail_run == 0:
+                    self._vision_fail_since = now
+                self._vision_fail_run += 1
+                # ArduPilot's EKF gives up on external navigation after ~0.5 s without it
+                if self._vision_fail_run >= 10 or now - self._vision_fail_since >= 0.3:
+                    self.gs.alarms.raise_("mocap.vision", "critical", "mocap",
+                                          "mocap poses are not reaching the autopilot")
+
+    def vision_rate_hz(self, window_s: float = 2.0) -> float:
+        now = time.monotonic()
+        return sum(1 for s in self._vision_stamps if now - s <= window_s) / window_s
+
+    # ------------------------------------------------------------------ /api/state
+
+    def state(self) -> dict[str, Any]:
+        now = time.monotonic()
+        return {
+            "bodies": {
+                b.name: {"tracking": b.seen is not None and not b.lost
+                         and now - b.seen <= self.s.body_timeout_s,
+                         "age_s": None if b.seen is None else now - b.seen,
+                         "rx": b.rx, "dropouts": b.dropouts,
+                         "position": list(b.p) if b.seen is not None else None}
+                for b in self.bodies.values()
+            },
+            "rejected": dict(self.rejected),
+            "to_autopilot": {"enabled": self.vision_enabled, "rate_hz": self.vision_rate_hz(),
+                             **dataclasses.asdict(self.vision)},
+        }

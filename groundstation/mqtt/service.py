@@ -1,0 +1,293 @@
+"""The ground station's one MQTT client (and, for `--mqtt embedded`, the broker itself).
+
+- Subscribes `vsl/{vehicle}/state` -> bus `vsl/state` (VslState), `vsl/{vehicle}/status` ->
+  `vsl/status` (VslNodeStatus), `mocap/{vehicle}/+/pose` -> `mocap/uav` / `mocap/tip`
+  (MocapPose). Payloads that do not decode are counted as rejections, never published.
+- Answers `cmd/mqtt/publish` (MqttPublish): the way other services (the stiffness service)
+  publish; "unavailable" at once while the broker is not connected, or when a QoS 1 publish
+  is not acknowledged within its `timeout_s`, so nothing is ever queued for later.
+- Link monitors `mqtt` (the broker connection) and `vsl` (node online and its state fresh).
+- Mirrors what the ground station knows under `gs/{vehicle}/...` (docs/mqtt.md).
+
+Tunables: the `[mqtt]` table (`MqttSettings`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import aiomqtt
+
+from devices.jsonobj import load_object
+from devices.mocap.codec import decode_pose
+from devices.mqtt import BrokerError, EmbeddedBroker, make_client, parse_mqtt_url
+from groundstation.core.config import ConfigError
+from groundstation.core.links import LinkMonitor
+from groundstation.core.messages import CommandResult, MocapPose, MqttPublish, VslNodeStatus, VslState
+from groundstation.core.state import snapshot
+
+if TYPE_CHECKING:
+    from groundstation.core.station import Station
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class MqttSettings:
+    """The `[mqtt]` table.
+
+    Args:
+        mirror: publish the `gs/{vehicle}/...` mirror.
+        mirror_hz: rate of the vehicle/vsl/teleop summaries (links and alarms go at 1 Hz and
+            on change).
+        vsl_timeout_s: the `vsl` link is down after this long without a live state.
+        keepalive_s: MQTT keep-alive; a silent broker is detected within ~1.5x this.
+        reconnect_min_s: first reconnect delay, doubled up to reconnect_max_s.
+    """
+
+    mirror: bool = True
+    mirror_hz: float = 5.0
+    vsl_timeout_s: float = 1.0
+    keepalive_s: int = 5
+    reconnect_min_s: float = 0.2
+    reconnect_max_s: float = 5.0
+
+
+def decode_vsl_state(payload: bytes | str) -> tuple[VslState, dict[str, Any]]:
+    """A `vsl/{vehicle}/state` payload as VslState (and the raw dict); ValueError if invalid."""
+    obj = load_object(payload)
+
+    def num(name: str, lo: float = -math.inf, hi: float = math.inf) -> float:
+        v = obj.get(name)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ValueError(f"'{name}' must be a finite number")
+        if not lo <= v <= hi:
+            raise ValueError(f"'{name}' {v} is outside [{lo}, {hi}]")
+        return float(v)
+
+    def integer(name: str) -> int:
+        v = obj.get(name)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ValueError(f"'{name}' must be an integer")
+        return v
+
+    def text(name: str) -> str | None:
+        v = obj.get(name)
+        if v is not None and not isinstance(v, str):
+            raise ValueError(f"'{name}' must be text or null")
+        return v
+
+    moving = obj.get("moving")
+    if not isinstance(moving, bool):
+        raise ValueError("'moving' must be true or false")
+    st = VslState(
+        t=num("t"), sigma_target=num("sigma_target", 0.0, 1.0), sigma=num("sigma", 0.0, 1.0),
+        encoder=integer("encoder"), motor_target=integer("motor_target"), load_n=num("load_n"),
+        moving=moving, fault=text("fault"), last_cmd_id=text("last_cmd_id"),
+    )
+    return st, obj
+
+
+class MqttLink:
+    """The MQTT client service of one ground station.
+
+    Args:
+        gs: the ground station (its config, bus, links, supervisor).
+    """
+
+    def __init__(self, gs: Station) -> None:
+        self.gs = gs
+        self.vehicle = gs.config.vehicle
+        self.settings = gs.config.section("mqtt", MqttSettings)
+        url = parse_mqtt_url(gs.config.mqtt)
+        self.url = url
+        self.broker: EmbeddedBroker | None = EmbeddedBroker(url.host, url.port) if url.embedded else None
+        self.client: aiomqtt.Client | None = None
+        self.mon_mqtt = LinkMonitor("mqtt", timeout_s=1.0 + 1.5 * self.settings.keepalive_s,
+                                    expected=True)
+        self.mon_vsl = LinkMonitor("vsl", timeout_s=self.settings.vsl_timeout_s)
+        self.mon_mqtt.set_down("not connected yet")
+        self.node_online: bool | None = None
+        self.connects = 0
+        self.rejected: dict[str, int] = {}
+        self.t_state = f"vsl/{self.vehicle}/state"
+        self.t_status = f"vsl/{self.vehicle}/status"
+        self.t_mocap = f"mocap/{self.vehicle}/+/pose"
+        self.t_gs = f"gs/{self.vehicle}"
+
+    # ------------------------------------------------------------ life cycle
+
+    def install(self) -> None:
+        gs = self.gs
+        if self.broker is not None:
+            try:
+                self.broker.start()  # ~0.1 s once at start-up, before anything else runs
+            except BrokerError as exc:
+                raise ConfigError(f"mqtt: {exc}") from None
+            self.url = parse_mqtt_url(f"mqtt://{self.broker.host}:{self.broker.port}")
+            gs.urls["mqtt"] = self.broker.url
+            broker = self.broker
+
+            async def stop_broker() -> None:
+                await asyncio.to_thread(broker.stop, 2.0)
+
+            gs.on_stop(stop_broker)
+        gs.links.add(self.mon_mqtt)
+        gs.links.add(self.mon_vsl)
+        gs.bus.handle("cmd/mqtt/publish", self.on_publish)
+        gs.supervisor.start("mqtt", self.run)
+        gs.supervisor.start("mqtt.mirror", self.mirror)
+
+    async def run(self) -> None:
+        """Connect, subscribe, dispatch; reconnect with backoff while the broker is gone."""
+        delay = self.settings.reconnect_min_s
+        will = aiomqtt.Will(f"{self.t_gs}/status", b"offline", qos=1, retain=True)
+        ident = f"groundstation-{self.vehicle}-{os.getpid()}-{id(self) & 0xFFFF:x}"
+        while True:
+            try:
+                async with make_client(self.url, identifier=ident, will=will,
+                                       keepalive=self.settings.keepalive_s, timeout=3.0) as c:
+                    self.client = c
+                    self.connects += 1
+                    delay = self.settings.reconnect_min_s
+                    await c.subscribe([(self.t_state, 0), (self.t_status, 1), (self.t_mocap, 0)])
+                    self.mon_mqtt.set_down(None)
+                    self.mon_mqtt.rx()
+                    # the node's retained status arrives again; until then its freshness decides
+                    self.node_online = None
+                    self.mon_vsl.set_down(None)
+                    log.info("MQTT connected to %s", self.url)
+                    try:
+                        await c.publish(f"{self.t_gs}/status", b"online", qos=1, retain=True)
+                        async for msg in c.messages:
+                            self.on_message(msg)
+                    except asyncio.CancelledError:
+                        try:
+                            await asyncio.wait_for(
+                                c.publish(f"{self.t_gs}/status", b"offline", qos=1, retain=True), 0.3)
+                        except Exception:
+                            pass
+                        raise
+            except aiomqtt.MqttError as exc:
+                self.mon_mqtt.set_down(f"broker {self.url}: {exc}")
+                log.info("MQTT %s: %s (retrying in %.1f s)", self.url, exc, delay)
+            finally:
+                self.client = None
+                if self.mon_mqtt.forced_down is None:
+                    self.mon_mqtt.set_down(f"broker {self.url}: disconnected")
+                self.mon_vsl.set_down("MQTT broker not connected")
+            await asyncio.sleep(delay)
+            delay = min(delay * 2.0, self.settings.reconnect_max_s)
+
+    # ------------------------------------------------------------ incoming
+
+    def _reject(self, what: str, monitor: LinkMonitor, why: str) -> None:
+        monitor.reject()
+        self.rejected[what] = self.rejected.get(what, 0) + 1
+        log.debug("rejected %s: %s", what, why)
+
+    def on_message(self, msg: aiomqtt.Message) -> None:
+        """Dispatch one MQTT message to the bus (bad payloads are counted, never published)."""
+        self.mon_mqtt.rx()
+        topic = str(msg.topic)
+        payload = msg.payload if isinstance(msg.payload, bytes | str) else b""
+        if topic == self.t_state:
+            try:
+                st, raw = decode_vsl_state(payload)
+            except ValueError as exc:
+                self._reject("vsl/state", self.mon_vsl, str(exc))
+                return
+            self.gs.bus.publish("vsl/state", st)
+            # a retained state is a snapshot of the past, not a sign of life; nor is a state of
+            # a node that lost its Arduino
+            if not msg.retain and raw.get("serial", True) is not False and self.node_online is not False:
+                self.mon_vsl.rx()
+                self.mon_vsl.detail = st.fault or ""
+            elif raw.get("serial", True) is False:
+                self.mon_vsl.detail = st.fault or "VSL node: serial link to the Arduino down"
+        elif topic == self.t_status:
+            text = payload.decode("utf-8", "replace") if isinstance(payload, bytes) else payload
+            text = text.strip().strip('"')
+            if text not in ("online", "offline"):
+                self._reject("vsl/status", self.mon_vsl, f"unknown status {text!r}")
+                return
+            self.node_online = text == "online"
+            self.mon_vsl.set_down(None if self.node_online else "VSL node offline")
+            self.gs.bus.publish("vsl/status", VslNodeStatus(time.time(), self.node_online, text))
+        elif topic.startswith(f"mocap/{self.vehicle}/") and topic.endswith("/pose"):
+            body = topic.split("/")[2]
+            mon_mocap = self.gs.links.monitors.get("mocap")
+            if body not in ("uav", "tip"):
+                self._reject("mocap", mon_mocap or self.mon_mqtt, f"unknown body {body!r}")
+                return
+            try:
+                t, p, q = decode_pose(payload)
+            except ValueError as exc:
+                self._reject("mocap", mon_mocap or self.mon_mqtt, str(exc))
+                return
+            self.gs.bus.publish(f"mocap/{body}", MocapPose(t, body, p, q))
+
+    # ------------------------------------------------------------ outgoing
+
+    async def on_publish(self, cmd: MqttPublish) -> CommandResult:
+        """Handle `cmd/mqtt/publish`: accepted once the broker has it (PUBACK for QoS 1)."""
+        client = self.client
+        if client is None or self.mon_mqtt.forced_down is not None:
+            return CommandResult(False, "unavailable", f"MQTT broker {self.url} is not connected")
+        if not cmd.topic or any(c in cmd.topic for c in "+#") or cmd.qos not in (0, 1, 2):
+            return CommandResult(False, "invalid", f"cannot publish to {cmd.topic!r} with QoS {cmd.qos}")
+        try:
+            await asyncio.wait_for(client.publish(cmd.topic, cmd.payload, qos=cmd.qos, retain=cmd.retain),
+                                   cmd.timeout_s)
+        except (TimeoutError, aiomqtt.MqttError) as exc:
+            return CommandResult(False, "unavailable",
+                                 f"MQTT publish to {cmd.topic} failed: {type(exc).__name__} {exc}".strip())
+        return CommandResult(True, "accepted", f"published to {cmd.topic}")
+
+    async def mirror(self) -> None:
+        """Keep the `mqtt` link's age fresh while connected; publish the `gs/{vehicle}/...` mirror."""
+        period = 1.0 / max(0.1, self.settings.mirror_hz)
+        every_s = max(1, round(self.settings.mirror_hz))  # ticks between the 1 Hz topics
+        tick = 0
+        last_alarms = ""
+        # the stopping flag, not only the cancellation: Python 3.11's wait_for (inside
+        # aiomqtt's publish) can swallow a cancellation
+        while not self.gs.stopping.is_set():
+            await asyncio.sleep(period)
+            client = self.client
+            if client is None:
+                continue
+            self.mon_mqtt.last_rx = time.monotonic()  # connected: the link is alive
+            if not self.settings.mirror:
+                continue
+            tick += 1
+            snap = snapshot(self.gs)
+            out: list[tuple[str, Any, bool]] = [
+                ("vehicle", {"t": snap["t"], **snap["vehicle"]}, False),
+                ("vsl", {"t": snap["t"], **snap["vsl"]}, False),
+                ("teleop", {"t": snap["t"], **{k: snap["teleop"][k] for k in
+                                                ("state", "reason", "leader_source", "align_progress")}},
+                 False),
+            ]
+            alarms = json.dumps(snap["alarms"], sort_keys=True)
+            if alarms != last_alarms or tick % every_s == 0:
+                last_alarms = alarms
+                out.append(("alarms", snap["alarms"], True))
+            if tick % every_s == 0:
+                out.append(("links", {"t": snap["t"], **snap["links"]}, True))
+            try:
+                for name, obj, retain in out:
+                    await client.publish(f"{self.t_gs}/{name}", json.dumps(obj, default=str),
+                                         qos=0, retain=retain)
+            except aiomqtt.MqttError:
+                continue  # the client task sees the same loss and reconnects
+
+
+__all__ = ["MqttLink", "MqttSettings", "decode_vsl_state"]

@@ -1,0 +1,50 @@
+"""Recording: the MCAP recorder, markers, the log reader, export and repair."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from typing import TYPE_CHECKING
+
+from groundstation.recording.recorder import Recorder, RecordError, RecordSettings
+from groundstation.recording.routes import make_router
+
+if TYPE_CHECKING:
+    from groundstation.core.station import Station
+
+
+def install(gs: Station) -> None:
+    """The recorder service: API routes, `cmd/marker`, and recording from start if configured.
+
+    Args:
+        gs: the ground station; `gs.config.record` (a FILE.mcap or a directory) starts a
+            recording at start-up; `[record]` holds `RecordSettings`.
+    """
+    settings = gs.config.section("record", RecordSettings)
+    rec = Recorder(gs.bus, settings, {"vehicle": gs.config.vehicle})
+    gs.bus.handle("cmd/marker", rec.on_marker)
+    gs.add_router(make_router(rec))
+    gs.add_state("record", rec.status)
+
+    async def watch() -> None:
+        if gs.config.record:
+            try:
+                await rec.start(gs.config.record)
+            except RecordError as exc:
+                gs.alarms.raise_("record.error", "warning", "recorder", str(exc))
+        while True:
+            rec.check()
+            if rec.error:
+                gs.alarms.raise_("record.error", "warning", "recorder", f"recording failed: {rec.error}")
+            if rec.dropped:
+                gs.alarms.raise_("record.dropped", "warning", "recorder",
+                                 f"recorder dropped {rec.dropped} messages (disk too slow?)")
+            await asyncio.sleep(1.0)
+
+    async def stop() -> None:
+        if rec.recording:
+            with contextlib.suppress(RecordError):
+                await rec.stop()
+
+    gs.supervisor.start("recorder", watch)
+    gs.on_stop(stop)

@@ -1,0 +1,761 @@
+"""Reading recorded logs (tolerant to a crash), and the flight report: figures, HTML, metrics.
+
+`LogReader` reads an MCAP file record by record with the `mcap` package's record parsers,
+validating each chunk's CRC. A file whose recording was killed has no summary or footer: the
+reader yields everything in it and says where it stopped (`truncated`). A file cut inside a
+record (a partial copy, a full disk) raises `LogError` unless `salvage`; damage in the middle
+(bad magic, a CRC mismatch, a record that does not parse) always does, with the byte offset.
+
+`write_report(path, out_dir)` turns a log into the paper's figures (PNG, matplotlib Agg),
+`report.html`, `metrics.json` and CSV tables (`analysis.py` has the definitions).
+"""
+
+from __future__ import annotations
+
+import csv
+import html
+import io
+import json
+import math
+import os
+import struct
+import sys
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Message, Metadata, Schema
+from mcap.stream_reader import breakup_chunk
+
+from groundstation.report import analysis
+
+MAGIC = b"\x89MCAP0\r\n"
+_KNOWN_OPCODES = {int(o) for o in Opcode}
+
+
+class LogError(Exception):
+    """A log cannot be read; the message says what is wrong and where (byte offset)."""
+
+
+@dataclass(frozen=True, slots=True)
+class LogRecord:
+    """One message of a log, undecoded."""
+
+    topic: str
+    log_ns: int
+    publish_ns: int
+    data: bytes
+    schema: str  # "groundstation.Attitude", "foxglove.Log", or "" (schema-less)
+    encoding: str  # "json"
+
+    def json(self) -> Any:
+        return json.loads(self.data)
+
+
+ProgressFn = Callable[[int, int], None]
+
+
+class LogReader:
+    """Sequential, crash-tolerant reader of one MCAP log.
+
+    Args:
+        path: the `.mcap` file.
+        strict: make a file without a footer (a recording that was killed) an error too.
+        progress: called with (bytes read, file size) after each record.
+        salvage: a file cut inside a record (truncated by a copy, a full disk) is an error
+            unless this is set; then everything before the cut is read.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], strict: bool = False,
+                 progress: ProgressFn | None = None, salvage: bool = False) -> None:
+        self.path = Path(path)
+        self.strict = strict
+        self.salvage = salvage
+        self.progress = progress
+        self.truncated: str | None = None  # set when the file ends early
+        self.complete = False  # a footer was read
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.channels: dict[int, Channel] = {}
+        self.schemas: dict[int, Schema] = {}
+        try:
+            self.size = self.path.stat().st_size
+        except OSError as exc:
+            raise LogError(f"{self.path}: cannot open: {exc.strerror}") from None
+
+    def _where(self, offset: int) -> str:
+        return f"{self.path}: at byte {offset} of {self.size}"
+
+    def _register(self, rec: Any) -> None:
+        if isinstance(rec, Schema):
+            self.schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            self.channels[rec.id] = rec
+        elif isinstance(rec, Metadata):
+            self.metadata[rec.name] = dict(rec.metadata)
+
+
+    def _stop(self, offset: int, why: str, partial: bool = False) -> None:
+        text = f"{self._where(offset)}: {why}"
+        if partial and not self.salvage:
+            raise LogError(f"{text}; --salvage reads the messages before it")
+        if self.strict:
+            raise LogError(text)
+        self.truncated = text
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[LogRecord]:
+        """Every message in file order (which is recording order), optionally only `topics`."""
+        for ch, sc, msg in self.raw(topics):
+            yield LogRecord(ch.topic, msg.log_time, msg.publish_time, bytes(msg.data),
+                            sc.name if sc else "", ch.message_encoding)
+
+    def raw(self, topics: Iterable[str] | None = None) -> Iterator[tuple[Channel, Schema | None, Message]]:
+        """The MCAP records of every message: (channel, schema or None, message)."""
+        wanted = set(topics) if topics is not None else None
+        try:
+            f = open(self.path, "rb")  # noqa: SIM115 - closed in finally
+        except OSError as exc:
+            raise LogError(f"{self.path}: cannot open: {exc.strerror}") from None
+        try:
+            if f.read(8) != MAGIC:
+                raise LogError(f"{self._where(0)}: not an MCAP file (bad magic)")
+            while True:
+                offset = f.tell()
+                head = f.read(9)
+                if not head:
+                    self._stop(offset, "ends without a footer (the recording was interrupted); "
+                                       "everything before this point was read")
+                    return
+                if len(head) < 9:
+                    self._stop(offset, "truncated inside a record header", partial=True)
+                    return
+                opcode, length = struct.unpack("<BQ", head)
+                if opcode not in _KNOWN_OPCODES and opcode < 0x80:
+                    raise LogError(f"{self._where(offset)}: corrupt: unknown record type 0x{opcode:02x}")
+                if length > self.size - offset - 9:
+                    name = Opcode(opcode).name if opcode in _KNOWN_OPCODES else hex(opcode)
+                    self._stop(offset, f"truncated {name} record ({length} bytes announced, "
+                                       f"{self.size - offset - 9} left)", partial=True)
+                    return
+                body = f.read(length)
+                if self.progress is not None:
+                    self.progress(f.tell(), self.size)
+                if opcode == Opcode.FOOTER:
+                    self.complete = True
+                    if self.progress is not None:
+                        self.progress(self.size, self.size)
+                    return
+                if opcode not in (Opcode.CHUNK, Opcode.MESSAGE, Opcode.SCHEMA, Opcode.CHANNEL,
+                                  Opcode.METADATA):
+                    continue  # indexes, statistics, summary repeats: nothing we need
+                try:
+                    stream = ReadDataStream(io.BytesIO(body))
+                    if opcode == Opcode.CHUNK:
+                        chunk = Chunk.read(stream)
+                        records = breakup_chunk(chunk, validate_crc=True)
+                    elif opcode == Opcode.MESSAGE:
+                        records = [Message.read(stream, length)]
+                    elif opcode == Opcode.SCHEMA:
+                        records = [Schema.read(stream)]
+                    elif opcode == Opcode.CHANNEL:
+                        records = [Channel.read(stream)]
+                    else:
+                        records = [Metadata.read(stream)]
+                except Exception as exc:
+                    name = Opcode(opcode).name
+                    why = str(exc) or type(exc).__name__
+                    raise LogError(f"{self._where(offset)}: corrupt {name} record: {why}") from None
+                for rec in records:
+                    if isinstance(rec, Message):
+                        ch = self.channels.get(rec.channel_id)
+                        if ch is not None and (wanted is None or ch.topic in wanted):
+                            yield ch, self.schemas.get(ch.schema_id), rec
+                    else:
+                        self._register(rec)
+        finally:
+            f.close()
+
+
+def iter_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None,
+             strict: bool = False, salvage: bool = False) -> Iterator[LogRecord]:
+    """The messages of a log (see `LogReader`); raises `LogError` on a corrupt file.
+
+    Args:
+        path: the `.mcap` file.
+        topics: only these topics (default all).
+        strict: a file without a footer is an error too.
+        salvage: read a file cut inside a record up to the cut.
+    """
+    yield from LogReader(path, strict, salvage=salvage).messages(topics)
+
+
+# ------------------------------------------------------------------ log -> Flight
+
+
+REPORT_TOPICS = ("vsl/state", "vehicle/attitude", "vehicle/pose", "vehicle/local_position",
+                 "tip/state", "mocap/tip", "marker", "cmd/sim")
+
+
+def load_flight(reader: LogReader) -> analysis.Flight:
+    """The report's time series from a log (times from its first message)."""
+    cols: dict[str, list[Any]] = {k: [] for k in REPORT_TOPICS}
+    first_ns: int | None = None
+    for rec in reader.messages():
+        if first_ns is None:
+            first_ns = rec.log_ns
+        if rec.topic in cols:
+            try:
+                d = rec.json()
+            except ValueError:
+                raise LogError(f"{reader.path}: message on {rec.topic} at log time "
+                               f"{rec.log_ns / 1e9:.3f} is not valid JSON") from None
+            if isinstance(d, dict):  # anything else is not one of our messages
+                cols[rec.topic].append((rec.log_ns, d))
+    if first_ns is None:
+        where = reader.truncated or f"{reader.path}"
+        raise LogError(f"{where}: no messages in the log")
+    t0 = first_ns / 1e9
+
+    def num(v: Any) -> float:
+        return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else math.nan
+
+    def vec(d: Any, key: str, n: int) -> list[float]:
+        v = d.get(key) if isinstance(d, dict) else None
+        if not isinstance(v, list) or len(v) != n:
+            return [math.nan] * n
+        return [num(x) for x in v]
+
+    def times(rows: list[Any]) -> np.ndarray:
+        """Each series on its source's clock (`t`: regular, so derivatives are clean), moved
+        onto the log's clock by the median offset (so the series line up); reception times
+        where a message has no usable `t`."""
+        log_t = np.array([(r[0] - first_ns) / 1e9 for r in rows], dtype=float)
+        src = np.array([num(r[1].get("t")) if isinstance(r[1], dict) else math.nan for r in rows],
+                       dtype=float)
+        if len(rows) < 2 or not np.all(np.isfinite(src)) or np.any(np.diff(src) < 0):
+            return log_t
+        offset = float(np.median(log_t - src))
+        aligned = src + offset
+        # a source clock that drifts from ours by more than a second is not to be trusted
+        return aligned if np.max(np.abs(aligned - log_t)) < 1.0 else log_t
+
+    f = analysis.Flight(t0=t0)
+    vs = cols["vsl/state"]
+    if vs:
+        f.sigma_t = times(vs)
+        f.sigma = np.array([num(d.get("sigma")) for _, d in vs])
+        f.sigma_target = np.array([num(d.get("sigma_target")) for _, d in vs])
+        f.load_n = np.array([num(d.get("load_n")) for _, d in vs])
+    att = cols["vehicle/attitude"]
+    if att:
+        f.att_t = times(att)
+        f.roll = np.array([num(d.get("roll")) for _, d in att])
+        f.pitch = np.array([num(d.get("pitch")) for _, d in att])
+        f.yaw = np.array([num(d.get("yaw")) for _, d in att])
+    pose = cols["vehicle/pose"]
+    if pose:
+        f.uav_t = times(pose)
+        f.uav_p = np.array([vec(d, "position", 3) for _, d in pose]).reshape(-1, 3)
+    elif cols["vehicle/local_position"]:
+        lp = cols["vehicle/local_position"]
+        f.uav_t = times(lp)
+        f.uav_p = np.array([[num(d.get("x")), num(d.get("y")), num(d.get("z"))] for _, d in lp])
+    tip = cols["tip/state"]
+    if tip:
+        f.tip_t = times(tip)
+        f.tip_p = np.array([vec(d, "position", 3) for _, d in tip]).reshape(-1, 3)
+        f.alpha = np.array([vec(d, "alpha", 2) for _, d in tip]).reshape(-1, 2)
+    elif cols["mocap/tip"] and len(f.uav_t):
+        mt = cols["mocap/tip"]
+        f.tip_t = times(mt)
+        f.tip_p = np.array([vec(d, "p", 3) for _, d in mt]).reshape(-1, 3)
+        f.alpha = alpha_from_positions(f.tip_t, f.tip_p, f.uav_t, f.uav_p, f.att_t, f.yaw)
+    f.markers = [((ns - first_ns) / 1e9, str(d.get("text", ""))) for ns, d in cols["marker"]
+                 if isinstance(d, dict)]
+    for ns, d in cols["cmd/sim"]:
+        args = d.get("args") if isinstance(d.get("args"), dict) else {}
+        imp = args.get("impulse") if isinstance(args, dict) else None
+        if d.get("cmd") == "impact" and isinstance(imp, list) and imp:
+            f.impacts.append(((ns - first_ns) / 1e9, [num(x) for x in imp]))
+    for name in ("sigma_t", "att_t", "uav_t", "tip_t"):  # drop rows with non-finite values
+        _drop_nonfinite(f, name)
+    return f
+
+
+def alpha_from_positions(tip_t: np.ndarray, tip_p: np.ndarray, uav_t: np.ndarray, uav_p: np.ndarray,
+                         att_t: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """alpha from the tip and UAV positions and the heading (docs/frames.md)."""
+    up = np.column_stack([np.interp(tip_t, uav_t, uav_p[:, j]) for j in range(3)])
+    psi = np.interp(tip_t, att_t, np.unwrap(yaw)) if len(att_t) else np.zeros(len(tip_t))
+    d = tip_p - up
+    c, s = np.cos(-psi), np.sin(-psi)
+    dx, dy = c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]
+    return np.column_stack([np.arctan2(dy, -d[:, 2]), np.arctan2(-dx, -d[:, 2])])
+
+
+_SERIES = {
+    "sigma_t": ("sigma", "sigma_target", "load_n"),
+    "att_t": ("roll", "pitch", "yaw"),
+    "uav_t": ("uav_p",),
+    "tip_t": ("tip_p", "alpha"),
+}
+
+
+def _drop_nonfinite(f: analysis.Flight, tname: str) -> None:
+    t = getattr(f, tname)
+    if not len(t):
+        return
+    ok = np.isfinite(t)
+    for name in _SERIES[tname]:
+        if name == "load_n":
+            continue  # a missing load cell reading must not drop the sigma sample
+        v = getattr(f, name)
+        ok &= np.isfinite(v) if v.ndim == 1 else np.all(np.isfinite(v), axis=1)
+    order = np.argsort(t[ok], kind="stable")
+    setattr(f, tname, t[ok][order])
+    for name in _SERIES[tname]:
+        setattr(f, name, getattr(f, name)[ok][order])
+
+
+# ------------------------------------------------------------------ figures
+
+FLEX_COLOR, RIGID_COLOR, TRANS_COLOR = "#4c72b0", "#c44e52", "#9b59b6"
+
+
+def _bands(ax: Any, metrics: dict[str, Any]) -> None:
+    """Flexible (blue) and rigid (red) backgrounds; transitions lighter."""
+    for seg in metrics["segments"]:
+        color = RIGID_COLOR if seg["mode"] == "rigid" else FLEX_COLOR if seg["mode"] == "flexible" else None
+        if color is None:
+            continue
+        settled = seg["t_settled"] if seg["t_settled"] is not None else seg["t_end"]
+        if settled > seg["t_start"]:
+            ax.axvspan(seg["t_start"], settled, color=TRANS_COLOR, alpha=0.12, lw=0)
+        ax.axvspan(settled, seg["t_end"], color=color, alpha=0.18, lw=0)
+    for ev in metrics["disturbances"]:
+        ax.axvline(ev["t"], color="k", lw=0.6, ls=":", alpha=0.6)
+    for mk in metrics["markers"]:
+        if not mk["text"].startswith("phase: "):  # phases are in the HTML's list; events are drawn
+            ax.axvline(mk["t"], color="#2ca02c", lw=0.8, ls="--", alpha=0.8)
+
+
+def _band_legend(fig: Any, metrics: dict[str, Any]) -> None:
+    """The key to the backgrounds and vertical lines, once per figure, above the plots."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles: list[Any] = [Patch(color=FLEX_COLOR, alpha=0.35, label="flexible (settled)"),
+               Patch(color=RIGID_COLOR, alpha=0.35, label="rigid (settled)"),
+               Patch(color=TRANS_COLOR, alpha=0.25, label="transition")]
+    if metrics["disturbances"]:
+        handles.append(Line2D([], [], color="k", lw=0.8, ls=":", label="detected disturbance"))
+    if any(not m["text"].startswith("phase: ") for m in metrics["markers"]):
+        handles.append(Line2D([], [], color="#2ca02c", lw=0.8, ls="--", label="operator marker (impact, phase window)"))
+    fig.legend(handles=handles, loc="upper center", ncol=len(handles), fontsize=8, frameon=False,
+               bbox_to_anchor=(0.5, 1.0))
+
+
+def _marker_labels(ax: Any, metrics: dict[str, Any]) -> None:
+    """Short names of the operator markers along the top of `ax` (not the phase announcements)."""
+    import matplotlib.transforms as mtransforms
+
+    trans = mtransforms.blended_transform_factory(ax.transData, ax.transAxes)
+    for mk in metrics["markers"]:
+        if mk["text"].startswith(("phase: ", "end of ")):
+            continue
+        ax.text(mk["t"], 0.98, " " + mk["text"][:28], transform=trans, rotation=90, va="top", ha="right",
+                fontsize=6, color="#2ca02c")
+
+
+def _min_span(ax: Any, span: float) -> None:
+    """At least `span` of range on the y axis, so sensor noise is not drawn as motion."""
+    lo, hi = ax.get_ylim()
+    if hi - lo < span:
+        mid = (lo + hi) / 2
+        ax.set_ylim(mid - span / 2, mid + span / 2)
+
+
+def figures(f: analysis.Flight, metrics: dict[str, Any], out: Path) -> list[tuple[str, str]]:
+    """Write the PNGs; returns (file name, caption) for each."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    made: list[tuple[str, str]] = []
+
+    def save(fig: Any, name: str, caption: str) -> None:
+        _band_legend(fig, metrics)
+        fig.tight_layout(rect=(0, 0, 1, 0.94 if fig.get_figheight() < 5 else 0.965))
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+        made.append((name, caption))
+
+    if len(f.uav_t) or len(f.tip_t):
+        fig, axes = plt.subplots(3, 1, figsize=(11, 7.5), sharex=True)
+        for j, (ax, lab) in enumerate(zip(axes, "xyz", strict=False)):
+            if len(f.uav_t):
+                ax.plot(f.uav_t, f.uav_p[:, j], color="k", lw=1.0, label="UAV")
+            if len(f.tip_t):
+                ax.plot(f.tip_t, f.tip_p[:, j], color="#ff7f0e", lw=1.0, label="VSL tip")
+            ax.set_ylabel(f"{lab} (m)")
+            _min_span(ax, 0.2)
+            _bands(ax, metrics)
+        axes[0].legend(loc="upper right")
+        _marker_labels(axes[0], metrics)
+        axes[-1].set_xlabel("time (s)")
+        save(fig, "positions.png", "UAV and VSL tip positions (ENU); blue flexible, red rigid, "
+                                   "violet transition; dotted: detected disturbances; green dashed: "
+                                   "operator markers (impacts, pick-up / transit / release windows)")
+    if len(f.att_t):
+        fig, ax = plt.subplots(figsize=(11, 3.8))
+        ax.plot(f.att_t, np.degrees(f.roll), lw=0.9, label="roll")
+        ax.plot(f.att_t, np.degrees(f.pitch), lw=0.9, label="pitch")
+        ax.set_ylabel("attitude (deg)")
+        ax.set_xlabel("time (s)")
+        ax.legend(loc="upper right")
+        _min_span(ax, 2.0)
+        _bands(ax, metrics)
+        _marker_labels(ax, metrics)
+        save(fig, "attitude.png", "UAV attitude (FLU roll, pitch): an impact reaches it when the link is rigid")
+    if len(f.tip_t):
+        fig, ax = plt.subplots(figsize=(11, 3.8))
+        ax.plot(f.tip_t, np.degrees(f.alpha[:, 0]), lw=0.9, label="alpha_x")
+        ax.plot(f.tip_t, np.degrees(f.alpha[:, 1]), lw=0.9, label="alpha_y")
+        ax.set_ylabel("tip deflection (deg)")
+        ax.set_xlabel("time (s)")
+        ax.legend(loc="upper right")
+        _bands(ax, metrics)
+        save(fig, "alpha.png", "VSL tip deflection alpha (link angle from the vertical, heading frame; "
+                               "when rigid it follows the UAV's attitude)")
+    if len(f.sigma_t):
+        fig, ax = plt.subplots(figsize=(11, 3.8))
+        ax.plot(f.sigma_t, f.sigma_target, color="k", lw=1.2, ls="--", label="target")
+        ax.plot(f.sigma_t, f.sigma, color="#d62728", lw=1.2, label="measured")
+        for tr in metrics["transitions"]:
+            ax.axvline(tr["t_start"], color="grey", lw=0.8)
+            if tr["t_end"] is not None:
+                ax.axvline(tr["t_end"], color="grey", lw=0.8, ls=":")
+                ax.annotate(f"{tr['duration_s']:.1f} s", (tr["t_start"], 0.5), xytext=(3, 0),
+                            textcoords="offset points", fontsize=8)
+        ax.set_ylim(-0.05, 1.1)
+        _bands(ax, metrics)
+        ax.set_ylabel("sigma")
+        ax.set_xlabel("time (s)")
+        ax.legend(loc="upper right")
+        save(fig, "sigma.png", "Stiffness sigma: target and measured; each transition's start "
+                               "(solid) and 95 % (dotted) with its duration")
+        if np.any(np.isfinite(f.load_n)):
+            fig, ax = plt.subplots(figsize=(11, 3.2))
+            ax.plot(f.sigma_t, f.load_n, color="#8c564b", lw=0.9)
+            ax.set_ylabel("load cell (N)")
+            ax.set_xlabel("time (s)")
+            _bands(ax, metrics)
+            save(fig, "load.png", "Load cell between the frame and the VSL")
+    events = [e for e in metrics["disturbances"] if e["attitude_peak_rad"] is not None][:12]
+    if events and len(f.att_t):
+        cols = min(4, len(events))
+        rows = (len(events) + cols - 1) // cols
+        fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.6 * rows), squeeze=False, sharey=True)
+        for ax, ev in zip(axes.flat, events, strict=False):
+            t = ev["t"]
+            color = RIGID_COLOR if ev["mode"] == "rigid" else FLEX_COLOR if ev["mode"] == "flexible" else TRANS_COLOR
+            # the same window as the metric: until the next disturbance or stiffness change
+            later = [e["t"] for e in metrics["disturbances"] if e["t"] > t]
+            later += [tr["t_start"] for tr in metrics["transitions"] if tr["t_start"] > t]
+            w = (f.att_t >= t - 1.0) & (f.att_t < min([t + 5.0] + later))
+            pre = (f.att_t >= t - 0.6) & (f.att_t < t - 0.05)
+            r0 = float(np.mean(f.roll[pre])) if pre.any() else 0.0
+            p0 = float(np.mean(f.pitch[pre])) if pre.any() else 0.0
+            dev = np.degrees(np.hypot(f.roll[w] - r0, f.pitch[w] - p0))
+            ax.plot(f.att_t[w] - t, dev, color=color, lw=1.0)
+            ax.axvline(0.0, color="k", lw=0.6, ls=":")
+            ax.set_title(f"{t:.1f} s, {ev['mode']}", fontsize=9, color=color)
+            ax.tick_params(labelsize=8)
+        for ax in list(axes.flat)[len(events):]:
+            ax.set_visible(False)
+        for ax in axes[:, 0]:
+            ax.set_ylabel("attitude dev. (deg)", fontsize=8)
+        for ax in axes[-1, :]:
+            ax.set_xlabel("s after the disturbance", fontsize=8)
+        save(fig, "disturbances.png", "UAV attitude deviation (roll/pitch norm, from its pre-impact mean) "
+                                      "after each detected disturbance; blue flexible, red rigid")
+    return made
+
+
+# ------------------------------------------------------------------ outputs
+
+
+def _fmt(v: Any, unit: str = "") -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        if unit == "deg":
+            return f"{math.degrees(v):.2f}"
+        return f"{v:.3g}"
+    return html.escape(str(v))
+
+
+SEGMENT_COLUMNS = ["mode", "sigma_target", "t_start", "t_settled", "t_end", "window_s", "attitude_rms_rad",
+                   "attitude_peak_rad", "roll_rms_rad", "pitch_rms_rad", "position_dev_rms_m",
+                   "position_dev_max_m", "alpha_rms_rad", "alpha_ptp_rad", "swing_freq_hz",
+                   "swing_damping_ratio", "disturbances"]
+TRANSITION_COLUMNS = ["from", "to", "sigma_from", "sigma_to", "t_start", "duration_s", "rise_10_90_s",
+                      "t_end", "complete"]
+PHASE_COLUMNS = ["phase", "strategy", "t_start", "t_end", "window_s", "sigma_mean", "attitude_rms_rad",
+                 "attitude_max_rad", "alpha_rms_rad", "tip_swing_rms_m", "tip_world_rms_m", "uav_pos_rms_m"]
+DISTURBANCE_COLUMNS = ["t", "mode", "sources", "alpha_acc_rad_s2", "attitude_peak_rad",
+                       "attitude_t_peak_s", "settling_s", "alpha_peak_rad"]
+
+
+def _csv(path: Path, columns: list[str], rows: list[dict[str, Any]]) -> None:
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(columns)
+        for r in rows:
+            w.writerow(["" if r.get(c) is None else "+".join(r[c]) if isinstance(r.get(c), list)
+                        else r.get(c) for c in columns])
+
+
+def _table(columns: list[str], rows: list[dict[str, Any]]) -> str:
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in columns)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{_fmt('+'.join(r[c]) if isinstance(r.get(c), list) else r.get(c))}</td>"
+                         for c in columns) + "</tr>" for r in rows)
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def _html(log: Path, metrics: dict[str, Any], figs: list[tuple[str, str]], note: str | None) -> str:
+    ratios = "".join(f"<tr><td>{html.escape(k)}</td><td>{_fmt(v)}</td></tr>"
+                     for k, v in metrics["ratios"].items())
+    modes = _table(["mode", "time_s", "attitude_rms_rad", "attitude_response_rad", "settling_s",
+                    "position_dev_rms_m", "alpha_rms_rad", "alpha_ptp_rad", "swing_freq_hz",
+                    "swing_damping_ratio", "disturbances"],
+                   [{"mode": k, **v} for k, v in metrics["modes"].items()])
+    imgs = "".join(f'<figure><img src="{html.escape(n)}" alt="{html.escape(c)}"><figcaption>'
+                   f"{html.escape(c)}</figcaption></figure>" for n, c in figs)
+    markers = "".join(f"<li>{m['t']:.1f} s: {html.escape(m['text'])}</li>" for m in metrics["markers"])
+    claims = "".join(
+        f"<tr><td style='text-align:left'>{html.escape(c['claim'])}</td><td style='text-align:left'>"
+        f"{html.escape(c['metric'])}</td><td>{_fmt(c['value'])}</td>"
+        f"<td>{'yes' if c['holds'] else 'no' if c['holds'] is not None else '–'}</td></tr>"
+        for c in metrics.get("claims", []))
+    claims_html = ("<h2>The paper's claims, in numbers</h2><table><tr><th>claim</th><th>metric</th>"
+                   f"<th>value</th><th>holds here</th></tr>{claims}</table>") if claims else ""
+    impacts_html = ("<h2>Impacts commanded to the simulator</h2>"
+                    + _table(["t", "mode", "impulse_n_s", "attitude_peak_rad", "attitude_t_peak_s", "settling_s",
+                              "alpha_peak_rad"],
+                             [{**e, "impulse_n_s": " ".join(f"{x:g}" for x in e["impulse_n_s"] if x is not None)}
+                              for e in metrics["impacts"]])) if metrics.get("impacts") else ""
+    phase_html = (f"<h2>Mission phases (from the markers)</h2>{_table(PHASE_COLUMNS, metrics['phases'])}"
+                  if metrics.get("phases") else "")
+    warn = f'<p class="warn">{html.escape(note)}</p>' if note else ""
+    started = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(metrics["t0"]))
+    return f"""<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>Flight report: {html.escape(log.name)}</title>
+<style>body{{font-family:system-ui,sans-serif;margin:2em;max-width:1200px}}table{{border-collapse:collapse;
+margin:1em 0;font-size:90%}}td,th{{border:1px solid #ccc;padding:3px 7px;text-align:right}}
+th{{background:#f3f3f3}}img{{max-width:100%}}.warn{{color:#a33}}figcaption{{color:#555}}</style>
+</head><body>
+<h1>Flight report</h1>
+<p><b>{html.escape(str(log))}</b>, started {started}, {metrics['duration_s']:.1f} s.
+Transitions: {len(metrics['transitions'])} (mean {_fmt(metrics['transition_mean_s'])} s);
+disturbances: {len(metrics['disturbances'])}.</p>{warn}
+{claims_html}{phase_html}
+<h2>Rigid / flexible</h2><table>{ratios}</table>{modes}
+{imgs}
+<h2>Transitions</h2>{_table(TRANSITION_COLUMNS, metrics['transitions'])}
+<h2>Segments</h2>{_table(SEGMENT_COLUMNS, metrics['segments'])}
+{impacts_html}<h2>Disturbances (detected)</h2>{_table(DISTURBANCE_COLUMNS, metrics['disturbances'])}
+<h2>Markers</h2><ul>{markers}</ul>
+<p>Angles in rad, times in s from the start of the log. Definitions: docs/recording.md.</p>
+</body></html>
+"""
+
+
+class Progress:
+    """A one-line progress bar on stderr.
+
+    Args:
+        label: shown before the bar.
+        stream: default sys.stderr.
+    """
+
+    def __init__(self, label: str, stream: Any = None) -> None:
+        self.label = label
+        self.stream = stream or sys.stderr
+        self._last = 0.0
+
+    def __call__(self, done: int, total: int) -> None:
+        now = time.monotonic()
+        if now - self._last < 0.1 and done < total:
+            return
+        self._last = now
+        frac = done / total if total else 1.0
+        bar = "#" * int(frac * 30)
+        self.stream.write(f"\r{self.label} [{bar:<30}] {frac * 100:5.1f} %")
+        self.stream.flush()
+
+    def end(self) -> None:
+        self.stream.write("\n")
+        self.stream.flush()
+
+
+def write_report(log: str | os.PathLike[str], out_dir: str | os.PathLike[str], *, strict: bool = False,
+                 progress: ProgressFn | None = None, figures_too: bool = True,
+                 salvage: bool = False) -> dict[str, Any]:
+    """Analyse a log and write `metrics.json`, the CSV tables, the PNGs and `report.html`.
+
+    Args:
+        log: the `.mcap` file.
+        out_dir: created if missing.
+        strict: a truncated log is an error (default: use what is there and say so).
+        progress: called with (bytes read, file size).
+        figures_too: False skips the PNGs (the numbers only).
+        salvage: use a file cut inside a record up to the cut.
+    """
+    path = Path(log)
+    out = Path(out_dir)
+    reader = LogReader(path, strict, progress, salvage)
+    flight = load_flight(reader)
+    metrics = analysis.clean(analysis.analyse(flight))
+    metrics["log"] = str(path)
+    metrics["truncated"] = reader.truncated
+    metrics["metadata"] = reader.metadata.get("groundstation", {})
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise LogError(f"{out}: cannot create the output directory: {exc.strerror}") from None
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2), encoding="utf-8")
+    _csv(out / "transitions.csv", TRANSITION_COLUMNS, metrics["transitions"])
+    _csv(out / "segments.csv", SEGMENT_COLUMNS, metrics["segments"])
+    _csv(out / "disturbances.csv", DISTURBANCE_COLUMNS, metrics["disturbances"])
+    if metrics.get("phases"):
+        _csv(out / "phases.csv", PHASE_COLUMNS, metrics["phases"])
+    figs = figures(flight, metrics, out) if figures_too else []
+    (out / "report.html").write_text(_html(path, metrics, figs, reader.truncated), encoding="utf-8")
+    return metrics
+
+
+# ------------------------------------------------------------------ export (CSV, tlog)
+
+
+def topic_counts(path: str | os.PathLike[str], strict: bool = False, salvage: bool = False) -> dict[str, int]:
+    """Messages per topic in a log."""
+    counts: dict[str, int] = {}
+    for rec in LogReader(path, strict, salvage=salvage).messages():
+        counts[rec.topic] = counts.get(rec.topic, 0) + 1
+    return dict(sorted(counts.items()))
+
+
+def flatten(value: Any, prefix: str = "", out: dict[str, Any] | None = None) -> dict[str, Any]:
+    """`{"p": [1, 2], "a": {"b": 3}}` -> `{"p[0]": 1, "p[1]": 2, "a.b": 3}`."""
+    out = {} if out is None else out
+    if isinstance(value, dict):
+        for k, v in value.items():
+            flatten(v, f"{prefix}.{k}" if prefix else str(k), out)
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            flatten(v, f"{prefix}[{i}]", out)
+    else:
+        out[prefix] = value
+    return out
+
+
+def to_csv(path: str | os.PathLike[str], topics: list[str], out: str, strict: bool = False,
+           salvage: bool = False) -> tuple[int, str | None]:
+    """Write the messages of `topics` (names or globs) as CSV; returns (rows, truncation warning).
+
+    Columns: `log_time` (Unix s), `topic`, then the union of the flattened fields in first-seen order.
+    """
+    import fnmatch
+
+    reader = LogReader(path, strict, salvage=salvage)
+    rows: list[tuple[float, str, dict[str, Any]]] = []
+    columns: dict[str, None] = {}
+    for rec in reader.messages():
+        if not any(rec.topic == t or fnmatch.fnmatchcase(rec.topic, t) for t in topics):
+            continue
+        try:
+            flat = flatten(rec.json())
+        except ValueError:
+            raise LogError(f"{path}: message on {rec.topic} at {rec.log_ns / 1e9:.3f} is not JSON") from None
+        for k in flat:
+            columns.setdefault(k, None)
+        rows.append((rec.log_ns / 1e9, rec.topic, flat))
+    if not rows:
+        raise LogError(f"{path}: no messages on {', '.join(topics)} (see --list)")
+    fh = sys.stdout if out == "-" else open(out, "w", newline="", encoding="utf-8")  # noqa: SIM115
+    try:
+        w = csv.writer(fh)
+        w.writerow(["log_time", "topic", *columns])
+        for t, topic, flat in rows:
+            w.writerow([f"{t:.6f}", topic, *("" if flat.get(c) is None else flat[c] for c in columns)])
+    finally:
+        if fh is not sys.stdout:
+            fh.close()
+    return len(rows), reader.truncated
+
+
+def to_tlog(path: str | os.PathLike[str], out: str, strict: bool = False, salvage: bool = False) -> int:
+    """Write `mavlink/raw` (received packets) as a .tlog: each packet after its big-endian u64
+    timestamp in microseconds, the format MAVProxy writes and QGC/MAVExplorer read."""
+    n = 0
+    with open(out, "wb") as fh:
+        for rec in LogReader(path, strict, salvage=salvage).messages(["mavlink/raw"]):
+            try:
+                d = rec.json()
+            except ValueError:
+                continue
+            if not isinstance(d, dict) or d.get("direction", "in") != "in" or not isinstance(d.get("data"), str):
+                continue
+            try:
+                packet = bytes.fromhex(d["data"])
+            except ValueError:
+                continue
+            fh.write(struct.pack(">Q", rec.log_ns // 1000) + packet)
+            n += 1
+    return n
+
+
+
+def repair(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> tuple[int, str | None]:
+    """Rewrite a log (typically an interrupted recording) as a complete MCAP file with a summary,
+    so the `mcap` package's readers, Foxglove and PlotJuggler open it.
+
+    Args:
+        path: the damaged or unfinished log.
+        out: the new file (not `path`).
+
+    Returns:
+        (messages written, where the original stopped or None).
+    """
+    from mcap.writer import CompressionType, Writer
+
+    if Path(out).resolve() == Path(path).resolve():
+        raise LogError(f"{out}: the repaired file must be a new file")
+    reader = LogReader(path, salvage=True)
+    n = 0
+    with open(out, "wb") as fh:
+        w = Writer(fh, compression=CompressionType.ZSTD)
+        w.start(profile="groundstation", library="groundstation")
+        schema_ids: dict[int, int] = {}
+        channel_ids: dict[int, int] = {}
+        for channel, schema, message in reader.raw():
+            if schema is not None and schema.id not in schema_ids:
+                schema_ids[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channel_ids:
+                channel_ids[channel.id] = w.register_channel(
+                    channel.topic, channel.message_encoding,
+                    schema_ids.get(channel.schema_id, 0), dict(channel.metadata))
+            w.add_message(channel_ids[channel.id], message.log_time, message.data,
+                          message.publish_time, message.sequence)
+            n += 1
+        for name, meta in reader.metadata.items():
+            w.add_metadata(name, dict(meta, repaired_from=str(path)))
+        w.finish()
+    return n, reader.truncated

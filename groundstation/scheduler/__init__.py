@@ -1,0 +1,26 @@
+"""The stiffness scheduler: autonomous flexible/rigid regulation and its routes."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from groundstation.core.config import ConfigError
+from groundstation.scheduler.routes import make_router
+from groundstation.scheduler.service import SchedulerConfig, SchedulerService
+
+if TYPE_CHECKING:
+    from groundstation.core.station import Station
+
+
+def install(gs: Station) -> None:
+    """Add the scheduler: its task, its routes, its `/api/state` section."""
+    try:
+        config = gs.config.section("scheduler", SchedulerConfig)
+        config.check()
+    except ValueError as exc:
+        raise ConfigError(f"[scheduler]: {exc}") from None
+    svc = SchedulerService(gs, config)
+    gs.services.register("scheduler", svc)
+    gs.add_state("scheduler", svc.status)
+    gs.add_router(make_router(svc))
+    gs.supervisor.start("scheduler", svc.run)

@@ -1,0 +1,104 @@
+"""Vehicle commands over HTTP: mode, arm, disarm, goto. Each answers with the autopilot's word.
+
+200 accepted; 422 a bad body (nothing sent); 409 refused, with the MAV_RESULT name or the
+reason; 504 no COMMAND_ACK; 503 no vehicle.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Coroutine
+from typing import Any
+
+from fastapi import APIRouter, Depends, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, Response
+from fastapi.routing import APIRoute
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from groundstation.api.common import get_gs, require_token, result_response
+from groundstation.core.messages import ArmCommand, GotoCommand, SetModeCommand
+
+
+class _InvalidBodyRoute(APIRoute):
+    """422 with a JSON-safe body: FastAPI's default echoes the input, and a NaN in it breaks the
+    response (500). Same shape as `result_response`'s answers."""
+
+    def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
+        handler = super().get_route_handler()
+
+        async def guarded(request: Request) -> Response:
+            try:
+                return await handler(request)
+            except RequestValidationError as exc:
+                errors: list[dict[str, Any]] = [
+                    {"loc": [str(x) for x in e.get("loc", ())], "msg": str(e.get("msg", "")),
+                     "type": str(e.get("type", ""))} for e in exc.errors()]
+                detail = "; ".join(f"{'.'.join(e['loc'][1:]) or 'body'}: {e['msg']}" for e in errors)
+                return JSONResponse({"ok": False, "status": "invalid", "detail": detail,
+                                     "errors": errors}, status_code=422)
+
+        return guarded
+
+
+router = APIRouter(prefix="/api/vehicle", tags=["vehicle"], route_class=_InvalidBodyRoute)
+
+
+class ModeBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    mode: str = Field(min_length=1, max_length=32, examples=["GUIDED"],
+                      description="ArduPilot Copter mode: STABILIZE, ALT_HOLD, LOITER, POSHOLD, "
+                                  "GUIDED, LAND, RTL, BRAKE")
+
+
+class ArmBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    force: bool = Field(False, description="bypass the autopilot's checks (magic 21196)")
+
+
+def _finite(v: float) -> float:
+    if not math.isfinite(v):
+        raise ValueError("must be a finite number")
+    return v
+
+
+class GotoBody(BaseModel):
+    """A GUIDED position target, ENU metres, yaw ENU rad (counter-clockwise from east)."""
+
+    model_config = ConfigDict(extra="forbid")
+    x: float = Field(ge=-500.0, le=500.0, description="east, m")
+    y: float = Field(ge=-500.0, le=500.0, description="north, m")
+    z: float = Field(ge=-10.0, le=120.0, description="up, m")
+    yaw: float | None = Field(None, ge=-2 * math.pi, le=2 * math.pi, description="ENU rad")
+
+    @field_validator("x", "y", "z", "yaw")
+    @classmethod
+    def finite(cls, v: float | None) -> float | None:
+        return None if v is None else _finite(v)
+
+
+@router.post("/mode", dependencies=[Depends(require_token)], summary="Set the flight mode")
+async def set_mode(body: ModeBody, request: Request) -> JSONResponse:
+    gs = get_gs(request)
+    return result_response(await gs.bus.request("cmd/vehicle/mode", SetModeCommand(body.mode)))
+
+
+@router.post("/arm", dependencies=[Depends(require_token)], summary="Arm the motors")
+async def arm(request: Request, body: ArmBody | None = None) -> JSONResponse:
+    gs = get_gs(request)
+    force = body.force if body is not None else False
+    return result_response(await gs.bus.request("cmd/vehicle/arm", ArmCommand(True, force)))
+
+
+@router.post("/disarm", dependencies=[Depends(require_token)], summary="Disarm the motors")
+async def disarm(request: Request, body: ArmBody | None = None) -> JSONResponse:
+    gs = get_gs(request)
+    force = body.force if body is not None else False
+    return result_response(await gs.bus.request("cmd/vehicle/arm", ArmCommand(False, force)))
+
+
+@router.post("/goto", dependencies=[Depends(require_token)], summary="Fly to an ENU position (GUIDED)")
+async def goto(body: GotoBody, request: Request) -> JSONResponse:
+    gs = get_gs(request)
+    return result_response(await gs.bus.request(
+        "cmd/vehicle/goto", GotoCommand(body.x, body.y, body.z, body.yaw)))

@@ -1,0 +1,585 @@
+"""The vehicle service: the MAVLink link to the autopilot, forwarding, and vehicle commands.
+
+- Finds the vehicle from the autopilot's heartbeat only (a companion computer's or another
+  GCS's heartbeat is never taken for it) and locks on its sysid/compid.
+- Publishes its telemetry on the bus, converted from NED/FRD to ENU/FLU (docs/frames.md) here
+  and nowhere else; raw bytes go to `mavlink/raw` for the recorder.
+- Sends the GCS heartbeat, asks for stream rates on every (re)connection, and answers the
+  `cmd/vehicle/*` requests with COMMAND_ACK-confirmed `CommandResult`s.
+- Forwards every byte from the vehicle to each `--mavlink-out` output in the datagram callback,
+  before any decoding, and every byte from the outputs to the vehicle, so a QGroundControl
+  beside us keeps working. A rate an output asked for is never overridden by ours.
+
+Settings are the `[mavlink]` config table (`MavlinkSettings`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from devices.mavlink.link import MavlinkLink, mavlink, mode_name, mode_number
+from groundstation.core.config import ConfigError
+from groundstation.core.links import LinkMonitor
+from groundstation.core.messages import (
+    ArmCommand,
+    Attitude,
+    Battery,
+    CommandResult,
+    GlobalPosition,
+    GotoCommand,
+    Heartbeat,
+    LocalPosition,
+    MavlinkRaw,
+    SetModeCommand,
+    StatusText,
+    VisionPoseCommand,
+)
+
+if TYPE_CHECKING:
+    from groundstation.core.station import Station
+
+log = logging.getLogger(__name__)
+
+DEFAULT_STREAM_RATES: dict[str, float] = {
+    "ATTITUDE": 50.0,
+    "LOCAL_POSITION_NED": 20.0,
+    "GLOBAL_POSITION_INT": 5.0,
+    "SYS_STATUS": 2.0,
+    "BATTERY_STATUS": 2.0,
+}
+
+# Heartbeat types that are never the vehicle, even with an autopilot field set.
+NOT_A_VEHICLE = {
+    mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_TYPE_GIMBAL,
+    mavlink.MAV_TYPE_ADSB, mavlink.MAV_TYPE_CAMERA, mavlink.MAV_TYPE_CHARGING_STATION,
+    mavlink.MAV_TYPE_FLARM, mavlink.MAV_TYPE_SERVO, mavlink.MAV_TYPE_ODID,
+    mavlink.MAV_TYPE_BATTERY, mavlink.MAV_TYPE_PARACHUTE, mavlink.MAV_TYPE_LOG,
+    mavlink.MAV_TYPE_OSD, mavlink.MAV_TYPE_IMU, mavlink.MAV_TYPE_GPS, mavlink.MAV_TYPE_WINCH,
+    mavlink.MAV_TYPE_ANTENNA_TRACKER, mavlink.MAV_TYPE_ILLUMINATOR, mavlink.MAV_TYPE_GRIPPER,
+}
+
+# REQUEST_DATA_STREAM stream ids -> the messages ArduPilot puts in them (of those we ask for).
+DATA_STREAM_MESSAGES: dict[int, tuple[str, ...]] = {
+    mavlink.MAV_DATA_STREAM_ALL: tuple(DEFAULT_STREAM_RATES),
+    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS",),
+    mavlink.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
+    mavlink.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
+    mavlink.MAV_DATA_STREAM_EXTRA3: ("BATTERY_STATUS",),
+}
+
+MODE_NAMES_ALLOWED = ("STABILIZE", "ALT_HOLD", "LOITER", "POSHOLD", "GUIDED", "LAND", "RTL", "BRAKE",
+                      "AUTO", "ACRO", "SMART_RTL", "CIRCLE", "DRIFT", "SPORT", "GUIDED_NOGPS")
+
+FORCE_MAGIC = 21196.0  # COMPONENT_ARM_DISARM param2: arm/disarm regardless of checks
+
+# Sane bounds for a GUIDED target in the lab frame (ENU m): a typo must not send the aircraft away.
+GOTO_MAX_XY_M = 500.0
+GOTO_MIN_Z_M = -10.0
+GOTO_MAX_Z_M = 120.0
+
+
+@dataclass
+class MavlinkSettings:
+    """The `[mavlink]` config table."""
+
+    sysid: int = 255  # our GCS system id
+    compid: int = 190  # MAV_COMP_ID_MISSIONPLANNER, what GCSs use
+    heartbeat_hz: float = 1.0
+    link_timeout_s: float = 3.0  # lost after this long without an autopilot heartbeat
+    ack_timeout_s: float = 1.0
+    retries: int = 3  # attempts per command (confirmation 0, 1, 2)
+    mode_confirm_s: float = 2.0  # how long the heartbeat may take to show a new mode
+    stream_rates: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_STREAM_RATES))
+    reply: str = "last"  # udpin: reply to the "last" sender or "all" peers heard
+
+
+# ------------------------------------------------------------------ frame conversion (NED <-> ENU)
+
+
+def ned_to_enu(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """NED (north, east, down) -> ENU (east, north, up)."""
+    return (y, x, -z)
+
+
+def enu_to_ned(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """ENU -> NED; the same swap, its own inverse."""
+    return (y, x, -z)
+
+
+def wrap_pi(a: float) -> float:
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+def attitude_frd_to_flu(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
+    """MAVLink ATTITUDE (FRD body in NED) -> FLU body in ENU, as MAVROS does (docs/frames.md)."""
+    return (roll, -pitch, wrap_pi(math.pi / 2 - yaw))
+
+
+def attitude_flu_to_frd(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
+    """FLU/ENU Euler -> FRD/NED Euler (the same map, its own inverse)."""
+    return (roll, -pitch, wrap_pi(math.pi / 2 - yaw))
+
+
+def rates_frd_to_flu(p: float, q: float, r: float) -> tuple[float, float, float]:
+    return (p, -q, -r)
+
+
+def quat_to_euler(q: tuple[float, float, float, float]) -> tuple[float, float, float]:
+    """(w, x, y, z) -> ZYX Euler (roll, pitch, yaw)."""
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z) or 1.0
+    w, x, y, z = w / n, x / n, y / n, z / n
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def statustext_severity(sev: int) -> str:
+    """MAV_SEVERITY -> alarm severity: 0-2 critical, 3-4 warning, 5-7 info."""
+    if sev <= 2:
+        return "critical"
+    if sev <= 4:
+        return "warning"
+    return "info"
+
+
+def result_name(result: int) -> str:
+    e = mavlink.enums["MAV_RESULT"].get(result)
+    return e.name if e is not None else f"MAV_RESULT({result})"
+
+
+def _finite(*xs: float) -> bool:
+    return all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in xs)
+
+
+# ------------------------------------------------------------------ the service
+
+
+class VehicleService:
+    """The MAVLink side of one ground station.
+
+    Args:
+        gs: the ground station (bus, alarms, links, supervisor, config).
+        settings: the `[mavlink]` table.
+    """
+
+    def __init__(self, gs: Station, settings: MavlinkSettings) -> None:
+        self.gs = gs
+        self.s = settings
+        self.bus = gs.bus
+        self.link = MavlinkLink(gs.config.mavlink, on_message=self._on_message,
+                                on_bytes=self._forward_from_vehicle if gs.config.mavlink_out else None,
+                                source_system=settings.sysid,
+                                source_component=settings.compid, reply=settings.reply)
+        self.outputs: list[MavlinkLink] = []
+        for url in gs.config.mavlink_out:
+            out = MavlinkLink(url, source_system=settings.sysid, source_component=settings.compid)
+            out.on_bytes = self._forward_to_vehicle
+            out.on_message = self._make_output_handler(out)
+            self.outputs.append(out)
+        self.monitor = LinkMonitor("mavlink", timeout_s=settings.link_timeout_s,
+                                   severity="critical", expected=True)
+        self.target: tuple[int, int] | None = None
+        self.last_heartbeat: Heartbeat | None = None
+        self.last_hb_mono: float | None = None
+        self.connected = False
+        self.connections = 0
+        self.overridden: set[str] = set()  # messages whose rate an output asked for
+        self.stream_results: dict[str, str] = {}
+        self._pending: dict[int, asyncio.Future[Any]] = {}
+        self._cmd_locks: dict[int, asyncio.Lock] = {}
+        self._connect_event = asyncio.Event()
+        self._hb_event = asyncio.Event()
+        self.handler_errors = 0
+        self.ids = {cls.msgname: mid for mid, cls in mavlink.mavlink_map.items()}
+        self.ready = asyncio.Event()  # set once the sockets are open
+        self._handlers: dict[str, Callable[[Any, float], None]] = {
+            "ATTITUDE": self._on_attitude,
+            "LOCAL_POSITION_NED": self._on_local_position,
+            "GLOBAL_POSITION_INT": self._on_global_position,
+            "SYS_STATUS": self._on_sys_status,
+            "BATTERY_STATUS": self._on_battery_status,
+            "STATUSTEXT": self._on_statustext,
+            "COMMAND_ACK": self._on_command_ack,
+        }
+
+    # ------------------------------------------------------------ lifecycle
+
+    async def start(self) -> None:
+        await self.link.start()
+        for out in self.outputs:
+            await out.start()
+        self.ready.set()
+
+    async def stop(self) -> None:
+        self.ready.clear()
+        await self.link.stop()
+        for out in self.outputs:
+            await out.stop()
+
+    # ------------------------------------------------------------ forwarding (hot path)
+
+    def _forward_from_vehicle(self, data: bytes) -> None:
+        for out in self.outputs:
+            out.send_bytes(data)
+
+    def _forward_to_vehicle(self, data: bytes) -> None:
+        self.link.send_bytes(data)
+
+    def _make_output_handler(self, out: MavlinkLink) -> Any:
+        def on_output_message(m: Any) -> None:
+            # An output (QGroundControl, MAVProxy) asked for a rate: remember it, never override.
+            t = m._type
+            if t in ("COMMAND_LONG", "COMMAND_INT") and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                cls = mavlink.mavlink_map.get(int(m.param1))
+                if cls is not None:
+                    self.overridden.add(cls.msgname)
+            elif t == "REQUEST_DATA_STREAM":
+                self.overridden.update(DATA_STREAM_MESSAGES.get(int(m.req_stream_id), ()))
+        return on_output_message
+
+    # ------------------------------------------------------------ receive
+
+    def _on_message(self, m: Any) -> None:
+        try:
+            self._dispatch(m)
+        except Exception:  # a malformed field must never take the link down
+            self.handler_errors += 1
+            log.debug("mavlink handler failed on %s", m._type, exc_info=True)
+
+    def _dispatch(self, m: Any) -> None:
+        now = time.time()
+        t = m._type
+        self.bus.publish("mavlink/raw", MavlinkRaw(now, t, bytes(m._msgbuf)))
+        h = m._header
+        src = (h.srcSystem, h.srcComponent)
+        if t == "HEARTBEAT":
+            if not self._is_autopilot(m):
+                return
+            if self.target is None or (src != self.target and not self._heartbeat_fresh()):
+                if self.target != src:
+                    log.info("vehicle found: sysid %d compid %d", *src)
+                self.target = src
+            if src != self.target:
+                return
+            self.monitor.rx()
+            self._on_heartbeat(m, now)
+            return
+        if src != self.target:
+            return  # a companion's, a gimbal's, another GCS's: forwarded and recorded, not ours
+        self.monitor.rx()
+        handler = self._handlers.get(t)
+        if handler is not None:
+            handler(m, now)
+
+    def _on_attitude(self, m: Any, now: float) -> None:
+        # FRD/NED -> FLU/ENU (docs/frames.md), inlined: this is the 50 Hz hot path
+        y = math.pi / 2 - m.yaw
+        if y > math.pi:
+            y -= 2 * math.pi
+        elif y <= -math.pi:
+            y += 2 * math.pi
+        self.bus.publish("vehicle/attitude", Attitude(
+            now, m.roll, -m.pitch, y, m.rollspeed, -m.pitchspeed, -m.yawspeed))
+
+    def _on_local_position(self, m: Any, now: float) -> None:
+        # NED -> ENU: (x, y, z) = (y_ned, x_ned, -z_ned)
+        self.bus.publish("vehicle/local_position", LocalPosition(now, m.y, m.x, -m.z, m.vy, m.vx, -m.vz))
+
+    def _on_global_position(self, m: Any, now: float) -> None:
+        self.bus.publish("vehicle/global_position", GlobalPosition(
+            now, m.lat / 1e7, m.lon / 1e7, m.alt / 1000.0, m.relative_alt / 1000.0))
+
+    def _on_sys_status(self, m: Any, now: float) -> None:
+        self.bus.publish("vehicle/battery", Battery(
+            now, m.voltage_battery / 1000.0,
+            m.current_battery / 100.0 if m.current_battery >= 0 else math.nan,
+            float(m.battery_remaining) if m.battery_remaining >= 0 else math.nan))
+
+    def _on_battery_status(self, m: Any, now: float) -> None:
+        if m.id != 0:
+            return
+        cells = [v for v in m.voltages if v != 65535]
+        self.bus.publish("vehicle/battery", Battery(
+            now, sum(cells) / 1000.0,
+            m.current_battery / 100.0 if m.current_battery >= 0 else math.nan,
+            float(m.battery_remaining) if m.battery_remaining >= 0 else math.nan))
+
+    def _on_statustext(self, m: Any, now: float) -> None:
+        text = m.text if isinstance(m.text, str) else bytes(m.text).decode("utf-8", "replace")
+        text = text.rstrip("\x00").strip()
+        self.bus.publish("vehicle/statustext", StatusText(now, int(m.severity), text))
+        sev = statustext_severity(int(m.severity))
+        # One alarm id per distinct text, so a repeating message does not flood the list.
+        key = f"autopilot.statustext.{zlib.crc32(text.encode()) & 0xffffffff:08x}"
+        self.gs.alarms.event(key, sev, "autopilot", text)  # type: ignore[arg-type]
+
+    def _on_command_ack(self, m: Any, now: float) -> None:
+        if m.target_system not in (0, self.s.sysid):
+            return  # the answer to another GCS's command (forwarded from an output)
+        fut = self._pending.get(int(m.command))
+        if fut is not None and not fut.done() and m.result != mavlink.MAV_RESULT_IN_PROGRESS:
+            fut.set_result(m)
+
+    @staticmethod
+    def _is_autopilot(m: Any) -> bool:
+        return m.autopilot != mavlink.MAV_AUTOPILOT_INVALID and m.type not in NOT_A_VEHICLE
+
+    def _heartbeat_fresh(self) -> bool:
+        return self.last_hb_mono is not None and time.monotonic() - self.last_hb_mono <= self.s.link_timeout_s
+
+    def _on_heartbeat(self, m: Any, now: float) -> None:
+        armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        hb = Heartbeat(now, mode_name(m.custom_mode), int(m.custom_mode), armed,
+                       int(m.system_status), int(m.type), int(m.autopilot),
+                       m.get_srcSystem(), m.get_srcComponent())
+        was = self.connected
+        self.last_heartbeat = hb
+        self.last_hb_mono = time.monotonic()
+        self.connected = True
+        self.monitor.set_down(None)
+        self.bus.publish("vehicle/heartbeat", hb)
+        self._hb_event.set()
+        self._hb_event = asyncio.Event()
+        if not was:
+            self.connections += 1
+            self._connect_event.set()
+
+    # ------------------------------------------------------------ tasks
+
+    async def run_heartbeat(self) -> None:
+        """Our GCS heartbeat to the vehicle, at `heartbeat_hz`."""
+        period = 1.0 / max(self.s.heartbeat_hz, 0.01)
+        while True:
+            self.send_heartbeat()
+            await asyncio.sleep(period)
+
+    def send_heartbeat(self) -> None:
+        self.link.send(self.link.mav.heartbeat_encode(
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE))
+
+    def send(self, msg: Any) -> None:
+        """Send a command-type message to the vehicle and record it on `mavlink/raw` ("out")."""
+        data = self.link.send(msg)
+        self.bus.publish("mavlink/raw", MavlinkRaw(time.time(), msg.get_type(), data, "out"))
+
+    async def run_watch(self) -> None:
+        """Turns a silent autopilot into a lost link (and a reconnection later into stream requests)."""
+        while True:
+            # garbage, bad CRCs and malformed fields count as the link's rejected messages
+            self.monitor.rejected = self.link.stats.bad_data + self.handler_errors
+            if self.connected and not self._heartbeat_fresh():
+                self.connected = False
+                age = time.monotonic() - (self.last_hb_mono or 0.0)
+                self.monitor.set_down(f"no autopilot heartbeat for {age:.1f} s")
+                log.warning("mavlink: vehicle lost (no heartbeat for %.1f s)", age)
+            await asyncio.sleep(0.1)
+
+    async def run_streams(self) -> None:
+        """On each (re)connection, ask for our stream rates, except those an output set."""
+        while True:
+            await self._connect_event.wait()
+            self._connect_event.clear()
+            # a udpin link could not send before it heard the vehicle: introduce ourselves now
+            self.send_heartbeat()
+            await self.request_streams()
+
+    async def request_streams(self) -> dict[str, str]:
+        for name, rate_hz in self.s.stream_rates.items():
+            if name in self.overridden:
+                self.stream_results[name] = "left to an output"
+                continue
+            msg_id = self.ids.get(name)
+            if msg_id is None:
+                self.stream_results[name] = "unknown message"
+                continue
+            interval_us = -1.0 if rate_hz < 0 else (0.0 if rate_hz == 0 else 1e6 / rate_hz)
+            res = await self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), interval_us)
+            self.stream_results[name] = res.detail if not res.ok else f"{rate_hz:g} Hz"
+        return dict(self.stream_results)
+
+    # ------------------------------------------------------------ commands
+
+    def _unavailable(self) -> CommandResult | None:
+        if self.target is None:
+            return CommandResult(False, "unavailable", "no vehicle: no autopilot heartbeat heard yet")
+        if not self._heartbeat_fresh():
+            return CommandResult(False, "unavailable", "vehicle link lost: no autopilot heartbeat")
+        return None
+
+    async def command_long(self, command: int, *params: float) -> CommandResult:
+        """COMMAND_LONG to the vehicle, awaiting COMMAND_ACK with timeout and retries.
+
+        Args:
+            command: MAV_CMD number.
+            params: up to 7 parameters (the rest are 0).
+        """
+        bad = self._unavailable()
+        if bad is not None:
+            return bad
+        assert self.target is not None
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        name = mavlink.enums["MAV_CMD"][command].name if command in mavlink.enums["MAV_CMD"] else str(command)
+        lock = self._cmd_locks.setdefault(command, asyncio.Lock())
+        async with lock:  # one in flight per command id: acks carry only the command id
+            loop = asyncio.get_running_loop()
+            for confirmation in range(max(1, self.s.retries)):
+                fut: asyncio.Future[Any] = loop.create_future()
+                self._pending[command] = fut
+                self.send(self.link.mav.command_long_encode(
+                    self.target[0], self.target[1], command, confirmation, *p))
+                try:
+                    ack = await asyncio.wait_for(fut, self.s.ack_timeout_s)
+                except TimeoutError:
+                    continue
+                finally:
+                    self._pending.pop(command, None)
+                rname = result_name(int(ack.result))
+                if ack.result == mavlink.MAV_RESULT_ACCEPTED:
+                    return CommandResult(True, "accepted", f"{name}: {rname}",
+                                         data={"result": rname, "attempts": confirmation + 1})
+                return CommandResult(False, "refused", f"{name}: {rname}",
+                                     data={"result": rname, "attempts": confirmation + 1})
+        return CommandResult(False, "timeout",
+                             f"{name}: no COMMAND_ACK after {self.s.retries} tries of {self.s.ack_timeout_s:g} s")
+
+    async def wait_heartbeat(self, pred: Any, timeout_s: float) -> bool:
+        """Wait until a heartbeat satisfies `pred` (or the current one does)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            hb = self.last_heartbeat
+            if hb is not None and pred(hb):
+                return True
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            try:
+                await asyncio.wait_for(self._hb_event.wait(), left)
+            except TimeoutError:
+                return False
+
+    async def set_mode(self, cmd: SetModeCommand) -> CommandResult:
+        name = str(getattr(cmd, "mode", "")).strip().upper()
+        number = mode_number(name)
+        if number is None or name not in MODE_NAMES_ALLOWED:
+            return CommandResult(False, "invalid", f"unknown mode {cmd.mode!r}; use one of "
+                                 + ", ".join(MODE_NAMES_ALLOWED[:8]))
+        res = await self.command_long(mavlink.MAV_CMD_DO_SET_MODE,
+                                      mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number)
+        unsupported = res.status == "refused" and res.data.get("result") == "MAV_RESULT_UNSUPPORTED"
+        if (unsupported or res.status == "timeout") and self.target is not None:
+            # An autopilot without DO_SET_MODE (refuses or ignores it): the legacy SET_MODE
+            # message, which has no ack; the heartbeat is the confirmation.
+            self.send(self.link.mav.set_mode_encode(
+                self.target[0], mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number))
+            res = CommandResult(True, "accepted", "SET_MODE sent (DO_SET_MODE not answered)")
+        if not res.ok:
+            return res
+        if await self.wait_heartbeat(lambda hb: hb.custom_mode == number, self.s.mode_confirm_s):
+            return CommandResult(True, "accepted", f"mode {name}", data={**res.data, "mode": name})
+        shown = self.last_heartbeat.mode if self.last_heartbeat else "?"
+        return CommandResult(False, "timeout",
+                             f"mode {name} acknowledged but the heartbeat still shows {shown}")
+
+    async def arm(self, cmd: ArmCommand) -> CommandResult:
+        arm = bool(cmd.arm)
+        res = await self.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0,
+                                      FORCE_MAGIC if cmd.force else 0.0)
+        if not res.ok:
+            return res
+        confirmed = await self.wait_heartbeat(lambda hb: hb.armed == arm, self.s.mode_confirm_s)
+        return CommandResult(True, "accepted", "armed" if arm else "disarmed",
+                             data={**res.data, "armed": arm, "confirmed": confirmed})
+
+    async def goto(self, cmd: GotoCommand) -> CommandResult:
+        if not _finite(cmd.x, cmd.y, cmd.z) or (cmd.yaw is not None and not _finite(cmd.yaw)):
+            return CommandResult(False, "invalid", "goto: x, y, z (and yaw) must be finite numbers")
+        if abs(cmd.x) > GOTO_MAX_XY_M or abs(cmd.y) > GOTO_MAX_XY_M or not GOTO_MIN_Z_M <= cmd.z <= GOTO_MAX_Z_M:
+            return CommandResult(False, "invalid", f"goto: target outside |x|,|y| <= {GOTO_MAX_XY_M:g} m, "
+                                 f"{GOTO_MIN_Z_M:g} <= z <= {GOTO_MAX_Z_M:g} m")
+        bad = self._unavailable()
+        if bad is not None:
+            return bad
+        hb = self.last_heartbeat
+        assert hb is not None and self.target is not None
+        if hb.mode != "GUIDED":
+            return CommandResult(False, "refused", f"goto needs GUIDED mode; the vehicle is in {hb.mode}")
+        if not hb.armed:
+            return CommandResult(False, "refused", "goto: the vehicle is not armed")
+        xn, yn, zn = enu_to_ned(cmd.x, cmd.y, cmd.z)
+        mask = 0b0000_1101_1111_1000  # use position only: ignore velocity, acceleration, yaw rate, yaw
+        yaw_ned = 0.0
+        if cmd.yaw is not None:
+            mask &= ~1024
+            yaw_ned = wrap_pi(math.pi / 2 - cmd.yaw)
+        self.send(self.link.mav.set_position_target_local_ned_encode(
+            0, self.target[0], self.target[1], mavlink.MAV_FRAME_LOCAL_NED, mask,
+            xn, yn, zn, 0, 0, 0, 0, 0, 0, yaw_ned, 0))
+        return CommandResult(True, "accepted", "position target sent",
+                             data={"target_ned": [xn, yn, zn]})
+
+    async def vision(self, cmd: VisionPoseCommand) -> CommandResult:
+        if not _finite(*cmd.p, *cmd.q):
+            return CommandResult(False, "invalid", "vision: non-finite pose")
+        bad = self._unavailable()
+        if bad is not None:
+            return bad
+        xn, yn, zn = enu_to_ned(*cmd.p)
+        roll, pitch, yaw = attitude_flu_to_frd(*quat_to_euler(cmd.q))
+        self.send(self.link.mav.vision_position_estimate_encode(
+            int(cmd.usec), xn, yn, zn, roll, pitch, yaw))
+        return CommandResult(True, "accepted", "sent")
+
+    # ------------------------------------------------------------ state
+
+    def state(self) -> dict[str, Any]:
+        return {
+            "url": self.link.url,
+            "target": list(self.target) if self.target else None,
+            "connected": self.connected,
+            "connections": self.connections,
+            "stats": self.link.stats.as_dict(),
+            "handler_errors": self.handler_errors,
+            "streams": dict(self.stream_results),
+            "rates_set_by_outputs": sorted(self.overridden),
+            "outputs": [{"url": o.url, "rx_bytes": o.stats.rx_bytes,
+                         "tx_bytes": o.transport.tx_bytes if o.transport else 0} for o in self.outputs],
+        }
+
+
+def check_settings(s: MavlinkSettings) -> None:
+    """Validate the `[mavlink]` table beyond its types, with errors that name the fix.
+
+    Args:
+        s: the table as read.
+
+    Raises:
+        ConfigError: naming the key and a correct value.
+    """
+    known = {cls.msgname for cls in mavlink.mavlink_map.values()}
+    for name, rate in s.stream_rates.items():
+        if name not in known:
+            raise ConfigError(f"[mavlink].stream_rates: {name!r} is not a MAVLink message name; "
+                              "use names like ATTITUDE or LOCAL_POSITION_NED")
+        if isinstance(rate, bool) or not isinstance(rate, int | float) or not math.isfinite(rate) \
+                or rate > 1000:
+            raise ConfigError(f"[mavlink].stream_rates.{name}: {rate!r} is not a rate in Hz "
+                              "(a number up to 1000; 0 = the autopilot's default, -1 = off)")
+    if not 1 <= s.sysid <= 255 or not 0 <= s.compid <= 255:
+        raise ConfigError(f"[mavlink]: sysid {s.sysid} / compid {s.compid} out of range (1..255 / 0..255)")
+    for key in ("heartbeat_hz", "link_timeout_s", "ack_timeout_s", "mode_confirm_s"):
+        v = getattr(s, key)
+        if not math.isfinite(v) or v <= 0:
+            raise ConfigError(f"[mavlink].{key}: {v!r} must be a positive number")
+    if s.retries < 1:
+        raise ConfigError(f"[mavlink].retries: {s.retries} must be at least 1")
+    if s.reply not in ("last", "all"):
+        raise ConfigError(f"[mavlink].reply: {s.reply!r} must be 'last' or 'all'")

@@ -1,0 +1,415 @@
+"""The viser 3D view: the UAV, the VSL bending with alpha, the LiCAS arms, the tip's trail.
+
+viser runs its own thread and event loop. This module never lets viser call into ours: a
+supervised task (`view3d`) reads the bus's latest values on our loop at `rate_hz` and pushes the
+scene to viser inside `with server.atomic():` (viser's handle setters are thread-safe: they queue
+messages for viser's loop). viser carries no commands: its GUI panel is read-only text.
+
+Geometry (world ENU, body FLU, see docs/frames.md):
+
+- UAV: a body box and a quad "X" frame (arms 0.25 m, rotors 0.12 m radius), posed from
+  `vehicle/pose` (else the autopilot's local position, else motion capture) and
+  `vehicle/attitude` (else the motion-capture quaternion).
+- VSL: `segments` vertebrae from the attachment (`attach_z` below the UAV's centre along body
+  -z) over `link_length_m`. The chain leaves the mount along the body's -z axis (clamped) and
+  bends at constant curvature so that its chord has the measured deflection alpha, i.e.
+  segment i has the heading-frame tilt `theta0 + (i + 1/2)/N * 2 (alpha - theta0)`, theta0 the
+  body's own tilt. Coloured blue (sigma 0, flexible) to red (sigma 1, rigid).
+- LiCAS A1 at the chain's end, its base frame x forward (UAV heading), y left, z along the
+  link (up). Shoulders at y = +-0.14 m. The project's convention (sim/licas.py), the same axes on
+  both arms, zero pose = both arms hanging straight down: q1 shoulder pitch about -y (positive
+  raises the arm forward), then 0.04 m down; q2 shoulder roll about +x (positive towards +y:
+  outwards for the left arm, inwards for the right, hence the right arm's mirrored limits
+  -90..+20 deg); q3 about the upper arm's own axis; 0.143 m upper arm; q4 elbow pitch about -y
+  (positive bends the forearm forward); 0.132 m forearm:
+  `p = P(q1) [(0,0,-0.04) + Rx(q2) Rz(q3) ((0,0,-0.143) + P(q4) (0,0,-0.132))]`.
+  Follower joints from `licas/feedback`, the leader's (`teleop/leader`) as thin orange ghost arms.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import viser
+
+from groundstation.core.config import ConfigError, split_hostport
+from groundstation.core.messages import (
+    Attitude,
+    LeaderSample,
+    LicasFeedback,
+    LocalPosition,
+    MocapPose,
+    TipState,
+    VehiclePose,
+    VslState,
+)
+
+if TYPE_CHECKING:
+    from groundstation.core.station import Station
+
+log = logging.getLogger(__name__)
+
+SHOULDER_Y_M = 0.14
+A1_SEGMENTS_M = (0.04, 0.143, 0.132)
+ARM_M = 0.25
+ROTOR_R_M = 0.12
+BLUE = np.array([40, 110, 230], dtype=float)
+RED = np.array([220, 40, 40], dtype=float)
+
+
+@dataclass
+class View3dConfig:
+    """`[view3d]` table of the config file.
+
+    Args:
+        rate_hz: scene updates per second.
+        segments: vertebrae drawn along the VSL.
+        link_length_m: VSL length, attachment to tip.
+        attach_z: attachment below the UAV's centre along body -z, m.
+        trail_s: how long the tip's trail is kept.
+    """
+
+    rate_hz: float = 30.0
+    segments: int = 10
+    link_length_m: float = 1.0
+    attach_z: float = 0.08
+    trail_s: float = 20.0
+
+
+# ------------------------------------------------------------------ small rotation helpers
+
+
+def rot_x(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def rot_y(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
+
+
+def rot_z(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Body FLU -> world ENU for ZYX Euler angles (docs/frames.md)."""
+    return rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
+
+
+def quat_matrix(q: tuple[float, float, float, float] | np.ndarray) -> np.ndarray:
+    w, x, y, z = (float(v) for v in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z) or 1.0
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def matrix_quat(m: np.ndarray) -> np.ndarray:
+    """Rotation matrix -> (w, x, y, z), the robust branch for each case."""
+    t = m[0, 0] + m[1, 1] + m[2, 2]
+    if t > 0:
+        s = math.sqrt(t + 1.0) * 2
+        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
+    qa = np.array(q)
+    return qa / np.linalg.norm(qa)
+
+
+def tilt_of(d: np.ndarray) -> tuple[float, float]:
+    """(alpha_x, alpha_y) of a heading-frame direction that points down (docs/frames.md)."""
+    return math.atan2(d[1], -d[2]), math.atan2(-d[0], -d[2])
+
+
+def direction_of(ax: float, ay: float) -> np.ndarray:
+    """The unit heading-frame direction with tilt (alpha_x, alpha_y): inverse of `tilt_of`."""
+    d = np.array([-math.tan(ay), math.tan(ax), -1.0])
+    return d / np.linalg.norm(d)
+
+
+# ------------------------------------------------------------------ kinematics (pure, tested)
+
+
+def vsl_chain(position: np.ndarray, body: np.ndarray, yaw: float, alpha: tuple[float, float] | None,
+              cfg: View3dConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Joint points (N+1, 3) and per-vertebra rotations (N, 3, 3) of the bent link, world ENU.
+
+    Args:
+        position: UAV centre, ENU m.
+        body: body FLU -> world rotation.
+        yaw: heading, ENU rad (for the heading frame alpha is resolved in).
+        alpha: measured deflection, or None (drawn straight along the body's -z).
+        cfg: segments, length and attachment.
+    """
+    heading = rot_z(yaw)
+    attach = position + body @ np.array([0.0, 0.0, -cfg.attach_z])
+    theta0 = np.array(tilt_of(heading.T @ body @ np.array([0.0, 0.0, -1.0])))
+    want = theta0 if alpha is None else np.clip(np.array(alpha, dtype=float), -1.2, 1.2)
+    n = max(1, cfg.segments)
+    frac = ((np.arange(n) + 0.5) / n * 2.0)[:, None]
+    end_tilt = want
+    dirs = np.zeros((n, 3))
+    # The arc's chord matches alpha only to first order when both axes bend: a few fixed-point
+    # corrections of the end tilt bring it within 2 mrad for |alpha|, |tilt| up to 0.6 rad.
+    for _ in range(5):
+        a = np.clip(theta0 + frac * (end_tilt - theta0), -1.45, 1.45)  # tan() stays finite
+        dirs = np.column_stack([-np.tan(a[:, 1]), np.tan(a[:, 0]), -np.ones(n)])
+        dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+        end_tilt = end_tilt + (want - np.array(tilt_of(dirs.sum(axis=0))))
+    d = dirs @ heading.T  # heading frame -> world
+    points = np.vstack([attach, attach + np.cumsum(d * (cfg.link_length_m / n), axis=0)])
+    z = -d
+    x = heading[:, 0] - (z @ heading[:, 0])[:, None] * z
+    x /= np.linalg.norm(x, axis=1)[:, None]
+    rots = np.stack([x, np.cross(z, x), z], axis=2)  # columns x, y, z
+    return points, rots
+
+
+def arm_points(q: tuple[float, ...] | list[float], side: int) -> np.ndarray:
+    """Points base-shoulder-q2-elbow-wrist of one LiCAS A1 arm in the LiCAS base frame.
+
+    Args:
+        q: the arm's 4 joint angles, rad (see the module docstring for the axes).
+        side: +1 left arm, -1 right arm.
+    """
+    q1, q2, q3, q4 = (float(v) for v in q[:4])
+    down = np.array([0.0, 0.0, -1.0])
+    shoulder = np.array([0.0, side * SHOULDER_Y_M, 0.0])
+    r = rot_y(-q1)
+    p1 = shoulder + r @ (A1_SEGMENTS_M[0] * down)
+    r = r @ rot_x(q2) @ rot_z(q3)  # the same axes on both arms (sim/licas.py, docs/teleop.md)
+    elbow = p1 + r @ (A1_SEGMENTS_M[1] * down)
+    r = r @ rot_y(-q4)
+    wrist = elbow + r @ (A1_SEGMENTS_M[2] * down)
+    return np.array([np.zeros(3), shoulder, p1, elbow, wrist])
+
+
+def _box_mesh(dx: float, dy: float, dz: float) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (8, 3) and outward triangles (12, 3) of a box centred on the origin."""
+    v = np.array([[x, y, z] for x in (-dx / 2, dx / 2) for y in (-dy / 2, dy / 2) for z in (-dz / 2, dz / 2)])
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    faces = [tri for a, b, c, d in quads for tri in ((a, b, c), (a, c, d))]
+    return v, np.array(faces, dtype=np.uint32)
+
+
+def _segments(points: np.ndarray) -> np.ndarray:
+    return np.stack([points[:-1], points[1:]], axis=1)
+
+
+def _finite3(v: Any) -> np.ndarray | None:
+    a = np.asarray(v, dtype=float)
+    return a if a.shape == (3,) and np.all(np.isfinite(a)) else None
+
+
+def _finite_q(q: Any) -> tuple[float, ...] | None:
+    try:
+        t = tuple(float(x) for x in q)
+    except (TypeError, ValueError):
+        return None
+    return t if len(t) == 4 and all(math.isfinite(x) for x in t) else None
+
+
+# ------------------------------------------------------------------ the scene
+
+
+class View3d:
+    """The viser server and the scene handles of one ground station.
+
+    Args:
+        gs: the ground station whose bus is drawn.
+        cfg: `[view3d]` settings.
+    """
+
+    def __init__(self, gs: Station, cfg: View3dConfig) -> None:
+        self.gs = gs
+        self.cfg = cfg
+        host, port = split_hostport(gs.config.viser, "viser")
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        real = self.server.get_port()
+        if port != 0 and real != port:
+            self.server.stop()
+            raise ConfigError(
+                f"viser: port {port} on {host} is busy (viser would have moved to {real}); "
+                "stop whatever uses it or pick another with --viser HOST:PORT"
+            )
+        self.port = real
+        self.bind_host = host
+        # Whether viser is reachable only from this computer: the page then shows a note to
+        # remote viewers; otherwise it embeds the view through the host the page came from.
+        self.loopback_only = host in ("localhost", "::1") or host.startswith("127.")
+        shown = "127.0.0.1" if host in ("0.0.0.0", "", "::") else host
+        self.url = f"http://{shown}:{real}/"
+        self.updates = 0
+        self.update_ms = 0.0
+        self._trail: deque[tuple[float, np.ndarray]] = deque()
+        self._last_color: tuple[int, int, int] | None = None
+        self._build()
+
+    def _build(self) -> None:
+        s = self.server.scene
+        s.set_up_direction("+z")
+        s.add_grid("/ground", width=10.0, height=10.0, cell_size=0.5, section_size=1.0,
+                   plane="xy")
+        s.add_frame("/world", show_axes=True, axes_length=0.3, axes_radius=0.008)
+        self.uav = s.add_frame("/uav", show_axes=False)
+        s.add_box("/uav/body", color=(60, 60, 70), dimensions=(0.22, 0.14, 0.08))
+        s.add_box("/uav/nose", color=(240, 200, 0), dimensions=(0.06, 0.04, 0.03), position=(0.13, 0, 0))
+        for k in range(4):
+            ang = math.pi / 4 + k * math.pi / 2
+            c, sn = math.cos(ang), math.sin(ang)
+            wxyz = (math.cos(ang / 2), 0.0, 0.0, math.sin(ang / 2))
+            s.add_box(f"/uav/arm{k}", color=(90, 90, 100), dimensions=(ARM_M, 0.02, 0.02),
+                      position=(c * ARM_M / 2, sn * ARM_M / 2, 0.0), wxyz=wxyz)
+            rotor_color = (230, 120, 30) if k in (0, 3) else (80, 80, 80)  # front rotors orange
+            s.add_icosphere(f"/uav/rotor{k}", radius=1.0, color=rotor_color, opacity=0.6,
+                            scale=(ROTOR_R_M, ROTOR_R_M, 0.006),
+                            position=(c * ARM_M, sn * ARM_M, 0.03))
+        n = max(1, self.cfg.segments)
+        seg = self.cfg.link_length_m / n
+        # One batched mesh for all vertebrae: one message per update instead of two per vertebra.
+        verts, faces = _box_mesh(0.05, 0.05, seg * 0.8)
+        self.vertebrae = s.add_batched_meshes_simple(
+            "/vsl", verts, faces, batched_wxyzs=np.tile([1.0, 0, 0, 0], (n, 1)),
+            batched_positions=np.zeros((n, 3)), batched_colors=(40, 110, 230), flat_shading=True)
+        self.licas = s.add_frame("/licas", show_axes=False)
+        s.add_box("/licas/body", color=(200, 200, 210), dimensions=(0.12, 0.32, 0.06), position=(0, 0, 0.03))
+        zeros = np.zeros((8, 2, 3))
+        self.arms = s.add_line_segments("/licas/arms", zeros, colors=(30, 30, 30), thickness=0.025)
+        self.ghost = s.add_line_segments("/licas/leader", zeros, colors=(255, 150, 0), thickness=0.008)
+        self.tip = s.add_icosphere("/tip", radius=0.03, color=(0, 170, 90))
+        self.trail = s.add_line_segments("/trail", np.zeros((1, 2, 3)), colors=(0, 170, 90), thickness=0.006)
+        # One read-only status line and no controls (the view carries no commands): a small
+        # floating panel that stays out of the way in the dashboard's iframe. (With no GUI at all
+        # viser opens its big settings panel instead.)
+        self.server.gui.configure_theme(control_layout="floating", control_width="small",
+                                        show_logo=False, show_share_button=False)
+        self.status = self.server.gui.add_markdown("waiting for data")
+        # A hover at ~2 m with the tip ~1 m lower: frame both from ~2 m away, behind-left and
+        # a little above, so the arms are visible even in the dashboard's small frame.
+        self.server.initial_camera.position = (-1.45, -1.2, 2.0)
+        self.server.initial_camera.look_at = (0.0, 0.0, 1.35)
+
+    # -------------------------------------------------------------- one update
+
+    def _uav_pose(self) -> tuple[np.ndarray, np.ndarray, float]:
+        bus = self.gs.bus
+        pose: VehiclePose | None = bus.latest("vehicle/pose")
+        lpos: LocalPosition | None = bus.latest("vehicle/local_position")
+        mocap: MocapPose | None = bus.latest("mocap/uav")
+        att: Attitude | None = bus.latest("vehicle/attitude")
+        p = None
+        if pose is not None:
+            p = _finite3(pose.position)
+        if p is None and lpos is not None:
+            p = _finite3((lpos.x, lpos.y, lpos.z))
+        if p is None and mocap is not None:
+            p = _finite3(mocap.p)
+        if p is None:
+            p = np.array([0.0, 0.0, 1.5])
+        if att is not None and all(math.isfinite(v) for v in (att.roll, att.pitch, att.yaw)):
+            return p, rpy_matrix(att.roll, att.pitch, att.yaw), att.yaw
+        if mocap is not None and all(math.isfinite(v) for v in mocap.q):
+            r = quat_matrix(mocap.q)
+            return p, r, math.atan2(r[1, 0], r[0, 0])
+        return p, np.eye(3), 0.0
+
+    def update(self) -> None:
+        """Push one frame of the scene to viser (called from our loop)."""
+        t0 = time.perf_counter()
+        bus = self.gs.bus
+        p, body, yaw = self._uav_pose()
+        tip: TipState | None = bus.latest("tip/state")
+        alpha = None
+        if tip is not None and all(math.isfinite(a) for a in tip.alpha):
+            alpha = (float(tip.alpha[0]), float(tip.alpha[1]))
+        points, rots = vsl_chain(p, body, yaw, alpha, self.cfg)
+        vs: VslState | None = bus.latest("vsl/state")
+        sigma = vs.sigma if vs is not None and math.isfinite(vs.sigma) else 0.0
+        sigma = min(1.0, max(0.0, sigma))
+        mix = BLUE + (RED - BLUE) * sigma
+        color = (int(mix[0]), int(mix[1]), int(mix[2]))
+        fb: LicasFeedback | None = bus.latest("licas/feedback")
+        leader: LeaderSample | None = bus.latest("teleop/leader")
+        qf = (_finite_q(fb.q_left), _finite_q(fb.q_right)) if fb else (None, None)
+        ql = (_finite_q(leader.q_left), _finite_q(leader.q_right)) if leader else (None, None)
+        base_r = rots[-1]
+        end = points[-1]
+        now = time.monotonic()
+        measured_tip = _finite3(tip.position) if tip is not None else None
+        self._trail.append((now, measured_tip if measured_tip is not None else end))
+        while self._trail and now - self._trail[0][0] > self.cfg.trail_s:
+            self._trail.popleft()
+        with self.server.atomic():
+            self.uav.position = p
+            self.uav.wxyz = matrix_quat(body)
+            self.vertebrae.batched_positions = (points[:-1] + points[1:]) / 2
+            self.vertebrae.batched_wxyzs = np.array([matrix_quat(r) for r in rots])
+            if color != self._last_color:
+                self.vertebrae.batched_colors = np.tile(np.array(color, dtype=np.uint8), (len(rots), 1))
+                self._last_color = color
+            self.licas.position = end
+            self.licas.wxyz = matrix_quat(base_r)
+            self.arms.points = self._arms(qf)
+            self.ghost.visible = ql[0] is not None or ql[1] is not None
+            if self.ghost.visible:
+                self.ghost.points = self._arms(ql)
+            self.tip.position = self._trail[-1][1]
+            if self.updates % 3 == 0 and len(self._trail) > 1:
+                pts = np.array([x for _, x in self._trail])
+                self.trail.points = _segments(pts)
+            if self.updates % 10 == 0:
+                self.status.content = self._status_text(sigma, alpha)
+        self.updates += 1
+        self.update_ms = (time.perf_counter() - t0) * 1e3
+
+    @staticmethod
+    def _arms(q: tuple[tuple[float, ...] | None, tuple[float, ...] | None]) -> np.ndarray:
+        left = arm_points(q[0] or (0.0,) * 4, +1)
+        right = arm_points(q[1] or (0.0,) * 4, -1)
+        return np.concatenate([_segments(left), _segments(right)])
+
+    def _status_text(self, sigma: float, alpha: tuple[float, float] | None) -> str:
+        hb = self.gs.bus.latest("vehicle/heartbeat")
+        mode = f"{hb.mode} {'ARMED' if hb.armed else 'disarmed'}" if hb else "no autopilot"
+        a = (f"alpha {math.degrees(alpha[0]):+.1f} / {math.degrees(alpha[1]):+.1f} deg"
+             if alpha else "alpha -")
+        kind = "rigid" if sigma >= 0.9 else "flexible" if sigma <= 0.1 else "transition"
+        return f"{mode} · σ {sigma:.2f} {kind} · {a}"
+
+    async def run(self) -> None:
+        """The supervised update loop at `rate_hz`."""
+        period = 1.0 / max(1.0, min(self.cfg.rate_hz, 120.0))
+        loop = asyncio.get_running_loop()
+        next_t = loop.time()
+        while True:
+            self.update()
+            next_t += period
+            delay = next_t - loop.time()
+            if delay < -period:
+                next_t = loop.time()
+                delay = 0.0
+            await asyncio.sleep(max(0.0, delay))
+
+    async def stop(self) -> None:
+        # viser's stop joins its thread (up to seconds): keep our loop free meanwhile.
+        await asyncio.to_thread(self.server.stop)

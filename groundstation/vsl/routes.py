@@ -1,0 +1,85 @@
+"""VSL routes: `POST /api/vsl/stiffness` and `GET /api/vsl`.
+
+The route only checks the body and sends `cmd/vsl` to the stiffness service
+(`groundstation/stiffness.py`): 202 with the command id once the broker has the command,
+422 on a bad body (nothing sent), 503 when the VSL node is offline or the broker unreachable.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Depends, Request
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, ValidationError, model_validator
+
+from groundstation.api.common import get_gs, require_token, result_response
+from groundstation.core.messages import VslCommand, VslProgress, VslState, to_dict
+
+router = APIRouter(tags=["vsl"])
+
+Sigma = Annotated[StrictFloat | StrictInt, Field(ge=0.0, le=1.0, allow_inf_nan=False,
+                                                 description="0 fully flexible .. 1 fully rigid")]
+
+
+class StiffnessBody(BaseModel):
+    """Exactly one of `mode` and `sigma`; `id` optional (one is made up when missing)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={
+        "examples": [{"mode": "rigid"}, {"sigma": 0.4}, {"mode": "flexible", "id": "grasp-1"}]})
+
+    mode: Literal["flexible", "rigid"] | None = None
+    sigma: Sigma | None = None
+    id: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:-]+$")] | None = None
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> StiffnessBody:
+        if (self.mode is None) == (self.sigma is None):
+            raise ValueError("give exactly one of 'mode' (flexible/rigid) and 'sigma' (0..1)")
+        return self
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a number")
+
+
+def _invalid(detail: Any) -> JSONResponse:
+    return JSONResponse({"ok": False, "status": "invalid", "detail": detail}, status_code=422)
+
+
+@router.post("/api/vsl/stiffness", dependencies=[Depends(require_token)], status_code=202,
+             summary="Set the VSL stiffness: flexible, rigid or a sigma in [0, 1]",
+             openapi_extra={"requestBody": {"required": True, "content": {
+                 "application/json": {"schema": StiffnessBody.model_json_schema()}}}},
+             responses={202: {"description": "sent to the VSL node; the body holds its `id`"},
+                        422: {"description": "bad body: nothing was sent"},
+                        503: {"description": "the VSL node is offline or the broker unreachable"}})
+async def set_stiffness(request: Request) -> JSONResponse:
+    # the body is parsed here, not by FastAPI: Python's json takes NaN/Infinity, and an error
+    # report quoting a NaN back could not itself be encoded as JSON (a 500 instead of a 422)
+    raw = await request.body()
+    try:
+        obj = json.loads(raw, parse_constant=_reject_constant)
+    except (ValueError, UnicodeDecodeError) as exc:
+        return _invalid(f"body is not valid JSON: {exc}")
+    try:
+        body = StiffnessBody.model_validate(obj)
+    except ValidationError as exc:
+        return _invalid([{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()])
+    gs = get_gs(request)
+    cmd = VslCommand(id=body.id or "", t=time.time(), mode=body.mode,
+                     sigma=None if body.sigma is None else float(body.sigma), source="api")
+    res = await gs.bus.request("cmd/vsl", cmd, timeout_s=3.0)
+    return result_response(res, accepted_code=202)
+
+
+@router.get("/api/vsl", summary="The VSL node's last state and the transition progress")
+async def get_vsl(request: Request) -> dict[str, Any]:
+    gs = get_gs(request)
+    st: VslState | None = gs.bus.latest("vsl/state")
+    prog: VslProgress | None = gs.bus.latest("vsl/progress")
+    link = gs.bus.latest("link/vsl")
+    return {"state": to_dict(st) if st else None, "progress": to_dict(prog) if prog else None,
+            "link": to_dict(link) if link else None}

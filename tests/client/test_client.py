@@ -1,0 +1,423 @@
+"""The mission client against a live ground station on ephemeral ports.
+
+The station runs the real API layer (`/api/state`, the vehicle and teleop routes, the scheduler);
+a stand-in vehicle, VSL node and marker handler answer on its bus, and stand-in routes cover
+what is not written yet (`/api/vsl/stiffness`, `/api/record/marker`, `WS /ws`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import importlib.util
+import json
+import math
+import time
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import pytest
+from fastapi import APIRouter, Depends, Request, WebSocket
+from fastapi.responses import JSONResponse
+
+from groundstation.api.common import get_gs, require_token, result_response
+from groundstation.app import GroundStation
+from groundstation.client import (
+    AuthError,
+    Client,
+    GroundStationError,
+    InvalidRequest,
+    LinkLost,
+    Refused,
+    Timeout,
+    Unavailable,
+    connect,
+)
+from groundstation.core.config import Config
+from groundstation.core.links import LinkMonitor
+from groundstation.core.messages import (
+    ArmCommand,
+    CommandResult,
+    GotoCommand,
+    Heartbeat,
+    LeaderSample,
+    LocalPosition,
+    Marker,
+    MarkerCommand,
+    SetModeCommand,
+    TeleopCommand,
+    TeleopState,
+    VslCommand,
+    VslState,
+)
+from groundstation.core.state import snapshot
+
+TOKEN = "s3cret-token-of-20-chars"
+
+
+@dataclass
+class FakeAircraft:
+    """Stand-in vehicle + VSL node on the bus: modes, arming, GUIDED goto, a VSL ramp."""
+
+    gs: GroundStation
+    mode: str = "LOITER"
+    armed: bool = False
+    pos: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    target: list[float] | None = None
+    sigma: float = 0.0
+    sigma_target: float = 0.0
+    vsl_rate: float = 4.0  # 1/s: a fast VSL, so tests stay short
+    prearm_fail: str | None = None
+    vsl_stuck: bool = False
+    vsl_silent: bool = False
+    mode_no_ack: bool = False
+    last_cmd: str | None = None
+    teleop: list[str] = field(default_factory=list)
+    markers: list[str] = field(default_factory=list)
+    leader: list[tuple[float, ...]] = field(default_factory=list)
+    recording: str | None = None
+
+    def install(self) -> None:
+        bus = self.gs.bus
+        self.mav = self.gs.links.add(LinkMonitor("mavlink", 0.5))
+        self.vsl = self.gs.links.add(LinkMonitor("vsl", 0.3))
+        bus.handle("cmd/vehicle/mode", self.on_mode)
+        bus.handle("cmd/vehicle/arm", self.on_arm)
+        bus.handle("cmd/vehicle/goto", self.on_goto)
+        bus.handle("cmd/vsl", self.on_vsl)
+        bus.handle("cmd/teleop", self.on_teleop)
+        bus.handle("cmd/marker", self.on_marker)
+        bus.handle("cmd/teleop/virtual_leader", self.on_virtual)
+        self.gs.supervisor.start("fake-aircraft", self.run)
+
+    async def on_mode(self, c: SetModeCommand) -> CommandResult:
+        if self.mode_no_ack:
+            return CommandResult(False, "timeout", "no COMMAND_ACK for SET_MODE within 1.5 s")
+        if c.mode not in ("LOITER", "GUIDED", "LAND", "STABILIZE"):
+            return CommandResult(False, "refused", f"unknown mode {c.mode}")
+        self.mode = c.mode
+        return CommandResult(True, "accepted", f"mode {c.mode}")
+
+    async def on_arm(self, c: ArmCommand) -> CommandResult:
+        if c.arm and self.prearm_fail:
+            return CommandResult(False, "refused", f"MAV_RESULT_FAILED: {self.prearm_fail}")
+        self.armed = c.arm
+        return CommandResult(True, "accepted", "armed" if c.arm else "disarmed")
+
+    async def on_goto(self, c: GotoCommand) -> CommandResult:
+        if self.mode != "GUIDED":
+            return CommandResult(False, "refused", f"goto needs GUIDED (mode is {self.mode})")
+        self.target = [c.x, c.y, c.z]
+        return CommandResult(True, "accepted", "target set")
+
+    async def on_vsl(self, c: VslCommand) -> CommandResult:
+        self.sigma_target = 1.0 if c.mode == "rigid" else 0.0 if c.mode == "flexible" else float(c.sigma or 0)
+        self.last_cmd = c.id or f"fake-{time.monotonic_ns()}"  # the stiffness service names it
+        return CommandResult(True, "accepted", id=self.last_cmd)
+
+    async def on_teleop(self, c: TeleopCommand) -> CommandResult:
+        self.teleop.append(c.action)
+        state = {"enable": "tracking", "disable": "disabled", "estop": "estop"}[c.action]
+        self.gs.bus.publish("teleop/state", TeleopState(time.time(), state))  # type: ignore[arg-type]
+        return CommandResult(True, "accepted", state)
+
+    async def on_virtual(self, sample: LeaderSample) -> CommandResult:
+        self.leader.append(sample.q_left + sample.q_right)
+        return CommandResult(True, "accepted")
+
+    async def on_marker(self, c: MarkerCommand) -> CommandResult:
+        self.markers.append(c.text)
+        self.gs.bus.publish("marker", Marker(time.time(), c.text))
+        return CommandResult(True, "accepted")
+
+    async def run(self) -> None:
+        dt = 0.02
+        while True:
+            t = time.time()
+            if self.target is not None and self.mode == "GUIDED":
+                d = [b - a for a, b in zip(self.pos, self.target, strict=True)]
+                n = math.sqrt(sum(x * x for x in d))
+                step = min(n, 10.0 * dt)
+                if n > 0:
+                    self.pos = [a + step * x / n for a, x in zip(self.pos, d, strict=True)]
+            self.gs.bus.publish("vehicle/heartbeat", Heartbeat(t, self.mode, 0, self.armed, 4, 2, 3, 1, 1))
+            self.gs.bus.publish("vehicle/local_position", LocalPosition(t, *self.pos, 0.0, 0.0, 0.0))
+            self.mav.rx()
+            if not self.vsl_stuck:
+                e = self.sigma_target - self.sigma
+                self.sigma += max(-self.vsl_rate * dt, min(self.vsl_rate * dt, e))
+            if not self.vsl_silent:
+                self.gs.bus.publish("vsl/state", VslState(
+                    t, self.sigma_target, self.sigma, 0, 0, 20.0, abs(self.sigma_target - self.sigma) > 0.01,
+                    None, self.last_cmd))
+                self.vsl.rx()
+            await asyncio.sleep(dt)
+
+
+def standin_router() -> APIRouter:
+    """Routes whose owners have not written them yet, per INTERFACES.md."""
+    r = APIRouter()
+    if importlib.util.find_spec("groundstation.vsl.routes") is None:
+        @r.post("/api/vsl/stiffness", dependencies=[Depends(require_token)], status_code=202)
+        async def stiffness(body: dict[str, Any], request: Request) -> JSONResponse:
+            mode, sigma = body.get("mode"), body.get("sigma")
+            if (mode not in (None, "rigid", "flexible") or (mode is None) == (sigma is None)
+                    or (sigma is not None and not (isinstance(sigma, int | float) and 0 <= sigma <= 1))):
+                return JSONResponse({"detail": "body must be {mode: rigid|flexible} or {sigma: 0..1}"}, 422)
+            cmd = VslCommand(id=f"c{time.monotonic_ns()}", t=time.time(), mode=mode, sigma=sigma)
+            return result_response(await get_gs(request).bus.request("cmd/vsl", cmd), 202)
+
+    @r.post("/api/record/start", dependencies=[Depends(require_token)])
+    async def rec_start(body: dict[str, Any], request: Request) -> JSONResponse:
+        fake = request.app.state.fake
+        if fake.recording:
+            return JSONResponse({"ok": False, "status": "refused",
+                                 "detail": f"already recording to {fake.recording}"}, 409)
+        fake.recording = body.get("path") or "/tmp/auto.mcap"
+        return JSONResponse({"ok": True, "status": "accepted", "path": fake.recording})
+
+    @r.post("/api/record/stop", dependencies=[Depends(require_token)])
+    async def rec_stop(request: Request) -> JSONResponse:
+        request.app.state.fake.recording = None
+        return JSONResponse({"ok": True, "status": "accepted"})
+
+    @r.post("/api/record/marker", dependencies=[Depends(require_token)])
+    async def marker(body: dict[str, Any], request: Request) -> JSONResponse:
+        res = await get_gs(request).bus.request("cmd/marker", MarkerCommand(str(body.get("text", ""))))
+        return result_response(res)
+
+    @r.websocket("/ws")
+    async def ws(websocket: WebSocket) -> None:
+        await websocket.accept()
+        gs = websocket.app.state.gs
+        with contextlib.suppress(Exception):
+            while True:
+                await websocket.send_text(json.dumps(snapshot(gs)))
+                await asyncio.sleep(0.04)
+
+    return r
+
+
+@contextlib.asynccontextmanager
+async def station(token: str | None = None, ws: bool = True) -> AsyncIterator[tuple[GroundStation, FakeAircraft, str]]:
+    from groundstation.teleop import routes as teleop_api
+    from groundstation.vehicle import routes as vehicle_api
+
+    gs = GroundStation(Config(http="127.0.0.1:0", token=token), services=["groundstation.scheduler"])
+    fake = FakeAircraft(gs)
+    gs.bus.bind_loop()
+    fake.install()
+    gs.add_router(vehicle_api.router)
+    gs.add_router(teleop_api.router)
+    if importlib.util.find_spec("groundstation.vsl.routes") is not None:
+        from groundstation.vsl import routes as vsl_api
+
+        gs.add_router(vsl_api.router)
+    router = standin_router()
+    if not ws:
+        router.routes[:] = [rt for rt in router.routes if getattr(rt, "path", "") != "/ws"]
+    gs.add_router(router)
+    await gs.start()
+    gs.http_server.config.app.state.fake = fake
+    try:
+        yield gs, fake, f"http://127.0.0.1:{gs.http_port}"
+    finally:
+        await gs.stop()
+
+
+@pytest.fixture
+async def live() -> AsyncIterator[tuple[GroundStation, FakeAircraft, str]]:
+    async with station() as s:
+        yield s
+
+
+# ---------------------------------------------------------------- every call
+
+
+async def test_state_and_stream(live) -> None:  # type: ignore[no-untyped-def]
+    gs, fake, url = live
+    async with connect(url) as c:
+        s = await c.state()
+        assert s["vehicle_id"] == "uav1" and "scheduler" in s
+        frames = []
+        async for f in c.stream():
+            frames.append(f)
+            if len(frames) == 3:
+                break
+        assert all("vehicle" in f for f in frames) and frames[-1]["t"] > frames[0]["t"]
+
+
+async def test_stream_without_websocket_polls() -> None:
+    async with station(ws=False) as (_, _, url), connect(url) as c:
+        n = 0
+        async for f in c.stream(rate_hz=50):
+            n += 1
+            assert "vsl" in f
+            if n == 2:
+                break
+        assert n == 2
+
+
+async def test_vsl_set_waits_for_measured_sigma(live) -> None:  # type: ignore[no-untyped-def]
+    gs, fake, url = live
+    async with connect(url) as c:
+        res = await c.vsl.set("rigid", timeout=5)
+        assert res["sigma"] == pytest.approx(1.0, abs=0.05) and res["id"]
+        assert fake.sigma > 0.95  # the measured value, not just the target, got there
+        assert res["elapsed_s"] > 0.15  # a 4/s ramp from 0 cannot be instant
+        await c.vsl.set(0.4, timeout=5, tolerance=0.02)
+        assert abs(await c.vsl.sigma() - 0.4) <= 0.03  # type: ignore[operator]
+        res = await c.vsl.set("flexible", wait=False)
+        assert res["sigma"] is None and fake.sigma_target == 0.0
+
+
+async def test_vehicle_mode_arm_goto_disarm(live) -> None:  # type: ignore[no-untyped-def]
+    gs, fake, url = live
+    async with connect(url) as c:
+        await c.vehicle.set_mode("guided")
+        assert (await c.state())["vehicle"]["mode"] == "GUIDED"
+        await c.vehicle.arm()
+        assert fake.armed
+        await c.vehicle.goto(1.0, 2.0, 1.5, tolerance=0.05, timeout=5)
+        assert math.dist(await c.vehicle.position() or [], [1.0, 2.0, 1.5]) <= 0.05
+        await c.vehicle.disarm()
+        assert not fake.armed
+
+
+async def test_teleop_record_phase(live) -> None:  # type: ignore[no-untyped-def]
+    gs, fake, url = live
+    async with connect(url) as c:
+        await c.teleop.enable()
+        await c.teleop.disable()
+        await c.teleop.estop()
+        assert fake.teleop == ["enable", "disable", "estop"]
+        await c.record.marker("box lifted")
+        seen: list[str] = []
+        c.on_phase = lambda name, t: seen.append(name)
+        await c.phase("pickup")
+        assert fake.markers == ["box lifted", "phase: pickup"] and seen == ["pickup"]
+        st = await c.wait_for(lambda s: s["teleop"]["state"] == "estop", timeout=2)
+        assert st["teleop"]["state"] == "estop"
+        await c.teleop.leader([0.1, 0.2, 0.3, 0.4], [0.5, 0.6, 0.7, 0.8])
+        assert fake.leader == [(0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)]
+        with pytest.raises(InvalidRequest):
+            await c.teleop.leader([0.1, 0.2, 0.3], [0.5, 0.6, 0.7, 0.8])
+        assert (await c.record.start("/tmp/x.mcap"))["path"] == "/tmp/x.mcap"
+        with pytest.raises(Refused, match="already recording"):
+            await c.record.start()
+        await c.record.stop()
+        assert fake.recording is None
+
+
+async def test_scheduler_calls(live) -> None:  # type: ignore[no-untyped-def]
+    gs, fake, url = live
+    async with connect(url) as c:
+        st = await c.scheduler.enable("phase", min_dwell_s=0.0)
+        assert st["enabled"] and st["policy"] == "phase"
+        await c.scheduler.set_targets([{"kind": "pickup", "x": 5, "y": 5, "radius_m": 1}])
+        await c.scheduler.set_phase("pickup")
+        await c.wait_for(lambda s: s["vsl"]["sigma_target"] == 1.0, timeout=3)
+        assert (await c.scheduler.status())["history"][-1]["mode"] == "rigid"
+        await c.scheduler.disable()
+        assert not (await c.scheduler.status())["enabled"]
+        with pytest.raises(InvalidRequest):
+            await c.scheduler.enable("random")
+
+
+# ---------------------------------------------------------------- every failure
+
+
+async def test_refused_says_why(live) -> None:  # type: ignore[no-untyped-def]
+    gs, fake, url = live
+    fake.prearm_fail = "PreArm: Battery below minimum arming voltage"
+    async with connect(url) as c:
+        with pytest.raises(Refused, match="Battery below minimum") as ei:
+            await c.vehicle.arm()
+        assert ei.value.status_code == 409 and ei.value.call == "POST /api/vehicle/arm"
+        with pytest.raises(Refused, match="needs GUIDED"):
+            await c.vehicle.goto(1, 1, 1)
+
+
+async def test_timeouts(live) -> None:  # type: ignore[no-untyped-def]
+    gs, fake, url = live
+    async with connect(url) as c:
+        fake.mode_no_ack = True
+        with pytest.raises(Timeout, match="COMMAND_ACK") as ei:
+            await c.vehicle.set_mode("GUIDED")
+        assert ei.value.status_code == 504
+        fake.vsl_stuck = True
+        t0 = time.monotonic()
+        with pytest.raises(Timeout, match="measured sigma 1"):
+            await c.vsl.set("rigid", timeout=0.5)
+        assert 0.4 < time.monotonic() - t0 < 3.0
+
+
+async def test_unavailable(live) -> None:  # type: ignore[no-untyped-def]
+    gs, fake, url = live
+    gs.bus.unhandle("cmd/teleop")
+    async with connect(url) as c:
+        with pytest.raises(Unavailable, match="no service handles cmd/teleop") as ei:
+            await c.teleop.enable()
+        assert ei.value.status_code == 503
+        with pytest.raises(Unavailable, match="/api/sim/impact"):  # no scenario control here
+            await c.sim.impact([1.0, 0.0, 0.0])
+        assert await c.sim.online() is False
+
+
+async def test_invalid_nothing_sent(live) -> None:  # type: ignore[no-untyped-def]
+    gs, fake, url = live
+    async with connect(url) as c:
+        await c.vehicle.set_mode("GUIDED")
+        with pytest.raises(InvalidRequest, match="x"):
+            await c.vehicle.goto(1000.0, 0.0, 1.0)  # the route's range check
+        assert fake.target is None
+        for bad in (1.5, -0.1, math.nan, "wobbly"):
+            with pytest.raises(InvalidRequest):
+                await c.vsl.set(bad)  # type: ignore[arg-type]
+        with pytest.raises(InvalidRequest):
+            await c.vehicle.goto(math.inf, 0, 1)
+        assert fake.last_cmd is None
+        with pytest.raises(InvalidRequest):
+            await c.sim.impact([1.0])
+
+
+async def test_link_lost_during_a_wait(live) -> None:  # type: ignore[no-untyped-def]
+    gs, fake, url = live
+    async with connect(url) as c:
+        await c.vsl.set("rigid", timeout=5)
+        fake.vsl_stuck = True
+        fake.vsl_silent = True  # the VSL node goes quiet mid-transition
+        with pytest.raises(LinkLost, match="vsl link is down"):
+            await c.vsl.set("flexible", timeout=5)
+
+
+async def test_ground_station_gone() -> None:
+    async with station() as (gs, fake, url):
+        c = Client(url)
+        await c.state()
+        await gs.stop()
+        # A fresh connection: the stopped server's keep-alive connections may linger in-process.
+        c2 = Client(url)
+        with pytest.raises(LinkLost, match="unreachable"):
+            await c2.state()
+        await c.aclose()
+        await c2.aclose()
+    with pytest.raises(LinkLost):
+        async with connect(url):
+            pass
+
+
+async def test_auth() -> None:
+    async with station(token=TOKEN) as (gs, fake, url):
+        async with connect(url) as c:  # reading needs no token
+            with pytest.raises(AuthError, match="bearer token") as ei:
+                await c.teleop.enable()
+            assert ei.value.status_code == 401 and fake.teleop == []
+        async with connect(url, token="wrong-token-xxxxxxxxxx") as c:
+            with pytest.raises(AuthError):
+                await c.vsl.set("rigid", wait=False)
+        async with connect(url, token=TOKEN) as c:
+            await c.teleop.enable()
+            assert fake.teleop == ["enable"]
+    assert issubclass(AuthError, GroundStationError)

@@ -1,0 +1,89 @@
+"""The VSL serial line codec against hand-made golden lines (docs/vsl-serial-protocol.md)."""
+
+import math
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from devices.vsl import serial as vp
+
+# Golden lines written from the spec: checksum = XOR of the bytes between '$' and '*'.
+# "VSL,QRY": 56^53^4C^2C^51^52^59 = 3F (worked through in docs/vsl-serial-protocol.md).
+GOLDEN = [
+    (b"$VSL,QRY*3F\r\n", "QRY", []),
+    (b"$VSL,TGT,1200*0D\r\n", "TGT", ["1200"]),
+    (b"$VSL,CUR,29000,20650*2B\r\n", "CUR", ["29000", "20650"]),
+    (b"$VSL,ST,123456,20650,29000,255,1250000,0x03*20\r\n", "ST",
+     ["123456", "20650", "29000", "255", "1250000", "0x03"]),
+]
+
+
+@pytest.mark.parametrize("line,kind,fields", GOLDEN)
+def test_golden_lines_decode(line: bytes, kind: str, fields: list[str]) -> None:
+    assert vp.decode(line) == (kind, fields)
+
+
+def test_encoder_matches_golden() -> None:
+    assert vp.encode("QRY") == GOLDEN[0][0]
+    assert vp.encode("TGT", 1200) == GOLDEN[1][0]
+    assert vp.encode("CUR", 29000, 20650) == GOLDEN[2][0]
+    assert vp.StateLine(123456, 20650, 29000, 255, 1250000, 0x03).encode() == GOLDEN[3][0]
+
+
+def test_state_line_fields() -> None:
+    kind, fields = vp.decode(GOLDEN[3][0])
+    s = vp.StateLine.parse(fields)
+    assert (s.ms, s.enc, s.tgt, s.pwm, s.load_raw, s.flags) == (123456, 20650, 29000, 255, 1250000, 3)
+    assert s.flags & vp.FLAG_MOVING and s.flags & vp.FLAG_SATURATED
+
+
+@pytest.mark.parametrize("bad", [
+    b"$VSL,TGT,1200*0E\r\n",  # wrong checksum
+    b"$VSL,TGT,1201*0D\r\n",  # a flipped digit
+    b"$VSL,TGT,1200\r\n",  # no checksum
+    b"VSL,TGT,1200*0D\r\n",  # no '$'
+    b"$VSL,TGT,1200*0\r\n",  # short checksum
+    b"$VSL,TGT,1200*ZZ\r\n",  # not hex
+    b"$GPS,TGT,1200*1A\r\n",  # another talker
+    b"\xff\xfe$VSL\x00*00\r\n",  # not ASCII
+    b"$" + b"A" * 200 + b"*00\r\n",  # too long
+])
+def test_bad_lines_raise(bad: bytes) -> None:
+    with pytest.raises(vp.ProtocolError):
+        vp.decode(bad)
+
+
+def test_garbage_before_a_line_resynchronises() -> None:
+    assert vp.decode(b"#$%noise$VSL,QRY*3F\r\n") == ("QRY", [])
+
+
+def test_reserved_characters_cannot_be_encoded() -> None:
+    with pytest.raises(ValueError):
+        vp.encode("INF", "a,b")
+
+
+def test_field_count_and_type_checked() -> None:
+    with pytest.raises(vp.ProtocolError):
+        vp.StateLine.parse(["1", "2", "3"])
+    with pytest.raises(vp.ProtocolError):
+        vp.ints(["x"], 1, "TGT")
+
+
+def test_info_line_round_trip() -> None:
+    info = vp.InfoLine("vsl-fw-1.2", 3960, -990, 59500, 50, 7)
+    kind, fields = vp.decode(info.encode())
+    assert kind == "INF" and vp.InfoLine.parse(fields) == info
+
+
+@given(st.floats(0.0, 1.0))
+def test_sigma_map_inverts(s: float) -> None:
+    assert math.isclose(vp.sigma_from_twist(vp.twist_from_sigma(s)), s, abs_tol=1e-9)
+
+
+def test_sigma_map_ends_and_monotonic() -> None:
+    assert vp.sigma_from_twist(0.0) == 0.0 and vp.sigma_from_twist(1.0) == 1.0
+    xs = [i / 100 for i in range(101)]
+    ys = [vp.sigma_from_twist(x) for x in xs]
+    assert all(b > a for a, b in zip(ys, ys[1:], strict=False))
+    assert vp.sigma_from_twist(-3.0) == 0.0 and vp.sigma_from_twist(7.0) == 1.0

@@ -1,0 +1,232 @@
+"""The stiffness scheduler: its pure policy on scripted traces, then the service on a live bus."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import httpx
+import pytest
+
+from groundstation.app import GroundStation
+from groundstation.core.config import Config
+from groundstation.core.messages import Attitude, CommandResult, TipState, VslCommand, VslState
+from groundstation.scheduler.service import (
+    Decision,
+    Inputs,
+    SchedulerConfig,
+    StiffnessPolicy,
+    Target,
+    swing_energy,
+)
+from tests import ROOT
+
+CALM = {"attitude": (0.0, 0.0), "alpha": (0.0, 0.0), "alpha_dot": (0.0, 0.0), "load_n": 20.0}
+
+
+def run(policy: StiffnessPolicy, t0: float, t1: float, dt: float = 0.05, **kw: object) -> list[Decision]:
+    """Feed a constant sample from t0 to t1; return the decisions."""
+    out = []
+    n = int(round((t1 - t0) / dt))
+    for k in range(n):
+        d = policy.step(Inputs(t=t0 + k * dt, **{**CALM, **kw}))  # type: ignore[arg-type]
+        if d:
+            out.append(d)
+    return out
+
+
+def test_swing_energy_matches_the_pendulum() -> None:
+    # 0.1 rad at rest on a 1 m link: g l (1 - cos 0.1)
+    assert swing_energy((0.1, 0.0), (0.0, 0.0), 1.0) == pytest.approx(9.81 * (1 - math.cos(0.1)))
+    # 1 rad/s through the bottom: l^2 w^2 / 2
+    assert swing_energy((0.0, 0.0), (0.0, 1.0), 1.0) == pytest.approx(0.5)
+
+
+def test_phase_policy_rigid_at_pickup_flexible_in_transit() -> None:
+    p = StiffnessPolicy(SchedulerConfig(policy="phase", min_dwell_s=9.0))
+    assert run(p, 0, 1, phase=None, sigma=0.0) == []  # no phase: no opinion
+    ds = run(p, 1, 2, phase="pickup")
+    assert [d.mode for d in ds] == ["rigid"] and "pickup" in ds[0].reason
+    # transit requested 2 s later: waits for the dwell, then goes flexible exactly once
+    ds = run(p, 2, 9.5, phase="transit")
+    assert ds == []
+    ds = run(p, 9.5, 20, phase="transit")
+    assert [d.mode for d in ds] == ["flexible"]
+    assert ds[0].t >= 1.0 + 9.0 - 1e-9
+
+
+def test_target_points_give_the_phase() -> None:
+    p = StiffnessPolicy(SchedulerConfig(policy="phase", min_dwell_s=0.0),
+                        [Target("pickup", 0, 0, 0, 0.5), Target("release", 5, 0, 0, 0.5)])
+    p.commanded = "flexible"
+    assert [d.mode for d in run(p, 0, 1, position=(0.2, 0.1, 1.5))] == ["rigid"]
+    assert [d.mode for d in run(p, 1, 2, position=(2.5, 0, 1.5))] == ["flexible"]
+    ds = run(p, 2, 3, position=(5.1, 0, 1.5))
+    assert [d.mode for d in ds] == ["rigid"] and "release" in ds[0].reason
+
+
+def test_disturbance_hysteresis_and_settling() -> None:
+    c = SchedulerConfig(policy="disturbance", min_dwell_s=0.0, settle_s=2.0,
+                        attitude_on_rad=0.10, attitude_off_rad=0.04)
+    p = StiffnessPolicy(c)
+    p.commanded = "rigid"
+    assert run(p, 0, 1, attitude=(0.09, 0.0)) == []  # under the on-threshold
+    ds = run(p, 1, 1.2, attitude=(0.08, 0.08))  # tilt 0.113 > 0.10
+    assert [d.mode for d in ds] == ["flexible"] and "attitude" in ds[0].reason
+    # between off and on: still disturbed, however long
+    assert run(p, 1.2, 10, attitude=(0.06, 0.0)) == []
+    # calm, but only 1.5 s: not settled
+    assert run(p, 10, 11.5, attitude=(0.01, 0.0)) == []
+    assert run(p, 11.5, 11.6, attitude=(0.06, 0.0)) == []  # a bump restarts the settle timer
+    ds = run(p, 11.6, 14, attitude=(0.01, 0.0))
+    assert [d.mode for d in ds] == ["rigid"]
+    assert ds[0].t == pytest.approx(11.6 + 2.0, abs=0.06)
+
+
+def test_swing_and_load_triggers() -> None:
+    c = SchedulerConfig(policy="disturbance", min_dwell_s=0.0)
+    p = StiffnessPolicy(c)
+    p.commanded = "rigid"
+    ds = run(p, 0, 0.1, alpha=(0.0, 0.0), alpha_dot=(0.0, 1.0))  # 0.5 J/kg > 0.25
+    assert [d.mode for d in ds] == ["flexible"] and "swing" in ds[0].reason
+    p2 = StiffnessPolicy(c)
+    p2.commanded = "rigid"
+    assert run(p2, 0, 5, load_n=20.0) == []  # the baseline learns the steady pull
+    assert run(p2, 5, 5.1, load_n=46.0) == []  # a parcel's ~26 N more is no disturbance
+    p2 = StiffnessPolicy(c)
+    p2.commanded = "rigid"
+    run(p2, 0, 5, load_n=20.0)
+    ds = run(p2, 5, 5.1, load_n=65.0)  # a snag: 45 N more
+    assert [d.mode for d in ds] == ["flexible"] and "load" in ds[0].reason
+    # the baseline follows the new steady load, so a parcel that stays on settles again
+    assert [d.mode for d in run(p2, 5.1, 40, load_n=65.0)] == ["rigid"]
+
+
+def test_dwell_blocks_a_fast_reversal() -> None:
+    p = StiffnessPolicy(SchedulerConfig(policy="combined", min_dwell_s=9.0))
+    p.commanded = "flexible"
+    assert [d.mode for d in run(p, 0, 0.1, phase="pickup")] == ["rigid"]
+    # an impact 2 s later: flexible is wanted, but the link is still moving
+    ds = run(p, 2, 9.0, phase="pickup", attitude=(0.2, 0.0))
+    assert ds == []
+    ds = run(p, 9.0, 9.2, phase="pickup", attitude=(0.2, 0.0))
+    assert [d.mode for d in ds] == ["flexible"] and "disturbance" in ds[0].reason
+
+
+def test_combined_does_not_go_rigid_in_transit_after_settling() -> None:
+    p = StiffnessPolicy(SchedulerConfig(policy="combined", min_dwell_s=0.0, settle_s=1.0))
+    p.commanded = "flexible"
+    assert run(p, 0, 5, phase="transit", attitude=(0.3, 0.0)) == []  # already flexible
+    assert run(p, 5, 10, phase="transit") == []  # settled, but transit wants flexible
+    assert [d.mode for d in run(p, 10, 11, phase="release")] == ["rigid"]
+
+
+def test_operator_override_suspends_then_expires() -> None:
+    p = StiffnessPolicy(SchedulerConfig(policy="phase", min_dwell_s=0.0, override_s=30.0))
+    p.commanded = "flexible"
+    p.step(Inputs(t=0.0, phase="transit", operator=True))
+    assert p.overridden(1.0)
+    assert run(p, 0.05, 29.9, phase="pickup") == []  # the operator's word holds
+    ds = run(p, 30.0, 31.0, phase="pickup")
+    assert [d.mode for d in ds] == ["rigid"]
+
+
+def test_override_until_reenabled() -> None:
+    p = StiffnessPolicy(SchedulerConfig(policy="phase", min_dwell_s=0.0, override_s=0.0))
+    p.commanded = "flexible"
+    p.operator_command(0.0, "flexible")
+    assert run(p, 0, 1000, dt=1.0, phase="pickup") == []
+    p.resume()
+    assert [d.mode for d in run(p, 1000, 1001, phase="pickup")] == ["rigid"]
+
+
+def test_disabled_only_observes() -> None:
+    p = StiffnessPolicy(SchedulerConfig(policy="phase", min_dwell_s=0.0))
+    p.commanded = "flexible"
+    assert p.step(Inputs(t=0, phase="pickup"), act=False) is None
+    assert p.commanded == "flexible" and p.switches == 0
+
+
+def test_config_rejects_inverted_hysteresis() -> None:
+    with pytest.raises(ValueError, match="hysteresis"):
+        StiffnessPolicy(SchedulerConfig(attitude_on_rad=0.05, attitude_off_rad=0.1))
+    with pytest.raises(ValueError, match="policy"):
+        StiffnessPolicy(SchedulerConfig(policy="random"))
+
+
+# ---------------------------------------------------------------- the service, on a live bus
+
+
+@pytest.fixture
+async def station():
+    cfg = Config(http="127.0.0.1:0", sections={"scheduler": {"min_dwell_s": 0.5, "settle_s": 0.3,
+                                                               "override_s": 0.0}})
+    gs = GroundStation(cfg, services=["groundstation.scheduler"])
+    got: list[VslCommand] = []
+    arrived = asyncio.Event()
+
+    async def on_vsl(cmd: VslCommand) -> CommandResult:  # stand-in for groundstation.vsl.service
+        got.append(cmd)
+        arrived.set()
+        return CommandResult(True, "accepted", id=cmd.id)
+
+    gs.bus.handle("cmd/vsl", on_vsl)
+    await gs.start()
+    url = f"http://127.0.0.1:{gs.http_port}"
+    try:
+        yield gs, url, got, arrived
+    finally:
+        await gs.stop()
+
+
+async def test_service_switches_logs_and_yields_to_operator(station) -> None:  # type: ignore[no-untyped-def]
+    gs, url, got, arrived = station
+    gs.bus.publish("vsl/state", VslState(0, 0.0, 0.0, 0, 0, 20.0, False, None, None))
+    gs.bus.publish("vehicle/attitude", Attitude(0, 0, 0, 0, 0, 0, 0))
+    async with httpx.AsyncClient(base_url=url) as http:
+        r = await http.post("/api/scheduler", json={"enabled": True, "policy": "bogus"})
+        assert r.status_code == 422
+        r = await http.post("/api/scheduler", json={"enabled": True, "policy": "combined"})
+        assert r.status_code == 200 and r.json()["enabled"] is True
+        r = await http.post("/api/scheduler/phase", json={"phase": "pickup"})
+        assert r.status_code == 200
+        await asyncio.wait_for(arrived.wait(), 3.0)
+        assert got[0].mode == "rigid" and got[0].source == "scheduler" and "pickup" in got[0].reason
+        alarms = [a for a in gs.alarms.listed() if a.id == "scheduler.switch"]
+        assert alarms and "rigid" in alarms[0].text
+        state = (await http.get("/api/state")).json()["scheduler"]
+        assert state["enabled"] and state["history"][-1]["mode"] == "rigid"
+        # an operator's command wins: it suspends the scheduler until re-enabled
+        await gs.bus.request("cmd/vsl", VslCommand("op1", 0.0, mode="flexible", source="api"))
+        n = len(got)
+        await asyncio.sleep(0.8)  # longer than the dwell: the scheduler would have acted by now
+        assert len(got) == n
+        assert (await http.get("/api/scheduler")).json()["overridden"] is True
+        # a disturbance while in pickup would switch flexible, once re-enabled
+        gs.bus.publish("vsl/state", VslState(0, 1.0, 1.0, 0, 0, 20.0, False, None, None))
+        gs.bus.publish("tip/state", TipState(1.0, (0, 0, 0), (0.3, 0.0)))
+        gs.bus.publish("vehicle/attitude", Attitude(0, 0.25, 0, 0, 0, 0, 0))
+        arrived.clear()
+        r = await http.post("/api/scheduler", json={"enabled": True})
+        await asyncio.wait_for(arrived.wait(), 3.0)
+        assert got[-1].mode == "flexible" and "disturbance" in got[-1].reason
+        r = await http.post("/api/scheduler/phase", json={"targets": [{"kind": "pickup", "x": "nan", "y": 0}]})
+        assert r.status_code == 422
+
+
+def test_compare_policies_reproduces_the_ranking() -> None:
+    """examples/compare_policies.py on one seed: the scheduler switches at A, in transit, at B,
+    and rigid-at-pick-up beats flexible-only there (the paper's result)."""
+    import importlib.util
+    import sys
+
+    path = ROOT / "examples" / "compare_policies.py"
+    spec = importlib.util.spec_from_file_location("compare_policies", path)
+    assert spec and spec.loader
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["compare_policies"] = mod  # dataclasses look their module up there
+    spec.loader.exec_module(mod)
+    sched = mod.Flight("scheduler", 0).fly()
+    flex = mod.Flight("flexible", 0).fly()
+    assert sched.switches >= 3
+    assert sched.tip_osc_pickup_m < 0.8 * flex.tip_osc_pickup_m
