@@ -32,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from groundstation.scheduler.service import Inputs, SchedulerConfig, StiffnessPolicy, Target  # noqa: E402
+from groundstation.scheduler.service import Inputs, SchedulerSettings, StiffnessPolicy, Target  # noqa: E402
 from sim.dynamics import FullModel  # noqa: E402
 
 DT = 0.01
@@ -71,7 +71,7 @@ class Flight:
                        gust_hz=float(self.rng.uniform(0.3, 0.8)), seed=seed)
         self.sigma_target = 1.0 if strategy == "rigid" else 0.0
         self.m.sigma = self.sigma_target
-        self.policy = (StiffnessPolicy(SchedulerConfig(policy="combined", enabled=True),
+        self.policy = (StiffnessPolicy(SchedulerSettings(policy="combined", enabled=True),
                                        [Target("pickup", *A, 0.0, 0.6), Target("release", *B, 0.0, 0.6)])
                        if strategy == "scheduler" else None)
         self.k = 0

@@ -15,10 +15,10 @@ SECTIONS = [
     ("mocap", "groundstation.mocap.service", "MocapSettings"),
     ("record", "groundstation.recording.recorder", "RecordSettings"),
     ("replay", "groundstation.replay.service", "ReplaySettings"),
-    ("scheduler", "groundstation.scheduler.service", "SchedulerConfig"),
-    ("web", "groundstation.dashboard.service", "WebConfig"),
-    ("view3d", "groundstation.view3d.service", "View3dConfig"),
-    ("sim", "sim.world", "SimOptions"),
+    ("scheduler", "groundstation.scheduler.service", "SchedulerSettings"),
+    ("web", "groundstation.dashboard.service", "WebSettings"),
+    ("view3d", "groundstation.view3d.service", "View3dSettings"),
+    ("sim", "sim.world", "SimSettings"),
 ]
 
 

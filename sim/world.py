@@ -3,7 +3,7 @@ LiCAS control program, AC1 leader, OptiTrack, scenario control; `groundstation s
 
 The physics steps in real time at `physics_hz` on this loop; every device speaks its real wire
 protocol on real sockets, so the ground station cannot tell it from the aircraft. Each part can
-be switched off, and every endpoint moved, for tests (`SimOptions`).
+be switched off, and every endpoint moved, for tests (`SimSettings`).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ def _hostport(value: str) -> tuple[str, int]:
 
 
 @dataclass
-class SimOptions:
+class SimSettings:
     """Where the simulated aircraft's devices listen and talk (INTERFACES.md defaults).
 
     Args:
@@ -69,8 +69,8 @@ class SimWorld:
     Use as `async with SimWorld(opts) as world: await world.wait()` or `await world.run()`.
     """
 
-    def __init__(self, opts: SimOptions | None = None) -> None:
-        self.opts = opts or SimOptions()
+    def __init__(self, opts: SimSettings | None = None) -> None:
+        self.opts = opts or SimSettings()
         self.model = FullModel(payload_kg=self.opts.payload_kg, start=self.opts.start)
         self.parts: dict[str, Any] = {}
         self._stop = asyncio.Event()

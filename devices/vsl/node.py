@@ -68,7 +68,7 @@ class CommandError(ValueError):
 
 
 @dataclass
-class VslNodeOptions:
+class VslNodeSettings:
     """Calibration and tunables of the node (the `[vsl_node]` table of `--config FILE`).
 
     Args:
@@ -206,16 +206,16 @@ class VslNode:
         mqtt_url: `mqtt://HOST:PORT`, `mqtts://...`, with optional `user:password@`.
         vehicle: the id in the MQTT topics.
         options: calibration and tunables.
-        overrides: `VslNodeOptions` fields by name (e.g. `rigid_counts=58000`), applied over
+        overrides: `VslNodeSettings` fields by name (e.g. `rigid_counts=58000`), applied over
             `options`.
     """
 
     def __init__(self, serial_url: str, mqtt_url: str, vehicle: str,
-                 options: VslNodeOptions | None = None, **overrides: Any) -> None:
+                 options: VslNodeSettings | None = None, **overrides: Any) -> None:
         self.serial_url = serial_url
         self.mqtt_url = mqtt_url
         self.vehicle = vehicle
-        self.opt = dataclasses.replace(options or VslNodeOptions(), **overrides)
+        self.opt = dataclasses.replace(options or VslNodeSettings(), **overrides)
         self.opt.validate()
         self._task: asyncio.Task[None] | None = None
         self.topic_cmd = f"vsl/{vehicle}/cmd"

@@ -22,7 +22,7 @@ from groundstation.commands.common import add_config_flag, add_endpoint_flags, l
 if TYPE_CHECKING:
     from groundstation.app import GroundStation
     from groundstation.core.config import Config
-    from sim.world import SimOptions
+    from sim.world import SimSettings
 
 HELP = "simulated aircraft + ground station + embedded broker, one command"
 NAMES = ["vehicle", "mavlink", "mavlink_out", "leader", "licas", "licas_feedback", "licas_keepalive",
@@ -54,9 +54,9 @@ def _peer(addr: str) -> str:
     return f"{'127.0.0.1' if host in ('0.0.0.0', '', '::') else host}:{port}"
 
 
-def sim_options(config: Config, args: argparse.Namespace) -> SimOptions:
+def sim_options(config: Config, args: argparse.Namespace) -> SimSettings:
     from devices.mqtt import parse_mqtt_url
-    from sim.world import SimOptions
+    from sim.world import SimSettings
 
     m = config.mavlink
     if m.startswith(("udpin:", "udp:")):
@@ -65,7 +65,7 @@ def sim_options(config: Config, args: argparse.Namespace) -> SimOptions:
         sim_mavlink = "tcp:" + _peer(m.split(":", 1)[1])
     else:
         raise SystemExit(f"demo: --mavlink {m} is not a listening address (udpin:HOST:PORT)")
-    return SimOptions(
+    return SimSettings(
         vehicle=config.vehicle,
         mavlink=sim_mavlink,
         licas=config.licas,
@@ -87,7 +87,7 @@ class SimProcess:
 
     READY = "simulated aircraft"
 
-    def __init__(self, opts: SimOptions) -> None:
+    def __init__(self, opts: SimSettings) -> None:
         self.opts = opts
         self.proc: subprocess.Popen[str] | None = None
 

@@ -21,7 +21,7 @@ import signal
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from sim.world import SimOptions
+    from sim.world import SimSettings
 
 HELP = "run the simulated aircraft (live, or --headless scenarios writing CSV traces)"
 
@@ -54,13 +54,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_headless_arguments(p)
 
 
-def options_from_args(args: argparse.Namespace) -> SimOptions:
+def options_from_args(args: argparse.Namespace) -> SimSettings:
     from groundstation.core import config as cfgmod
-    from sim.world import SimOptions
+    from sim.world import SimSettings
 
     file_cfg = cfgmod.load(args.config, env={}) if args.config else None
     table = dict(file_cfg.sections.get("sim", {})) if file_cfg else {}
-    opts = cfgmod.build_dataclass(SimOptions, table, where="[sim]")
+    opts = cfgmod.build_dataclass(SimSettings, table, where="[sim]")
     for name in ("vehicle", "mavlink", "licas", "licas_keepalive", "licas_feedback", "leader",
                  "leader_csv", "mqtt", "start"):
         value = getattr(args, name, None)
@@ -85,7 +85,7 @@ def options_from_args(args: argparse.Namespace) -> SimOptions:
     return opts
 
 
-async def run_live(opts: SimOptions) -> None:
+async def run_live(opts: SimSettings) -> None:
     from sim.world import SimWorld
 
     world = SimWorld(opts)

@@ -41,7 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from devices.vsl.node import VslNode, VslNodeOptions
+    from devices.vsl.node import VslNode, VslNodeSettings
     from groundstation.core import config as cfg
 
     overrides = {"vehicle": args.vehicle, "mqtt": args.mqtt}
@@ -53,7 +53,7 @@ def main(args: argparse.Namespace) -> int:
         raise cfg.ConfigError("serial: no serial URL; give --serial /dev/ttyACM0 (or socket://HOST:PORT)")
     if args.baudrate is not None:
         table["baudrate"] = args.baudrate
-    options = cfg.build_dataclass(VslNodeOptions, table, where="[vsl_node]")
+    options = cfg.build_dataclass(VslNodeSettings, table, where="[vsl_node]")
     try:
         options.validate()
     except ValueError as exc:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from groundstation.dashboard.service import Dashboard, WebConfig, make_router
+from groundstation.dashboard.service import Dashboard, WebSettings, make_router
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
@@ -16,7 +16,7 @@ def install(gs: Station) -> None:
     Args:
         gs: the ground station.
     """
-    cfg = gs.config.section("web", WebConfig)
+    cfg = gs.config.section("web", WebSettings)
     dash = Dashboard(gs, cfg)
     gs.services.register("dashboard", dash)
     gs.add_router(make_router(dash))

@@ -49,7 +49,7 @@ SERIES_TOPICS = ("vehicle/attitude", "vehicle/pose", "vehicle/local_position", "
 
 
 @dataclass
-class WebConfig:
+class WebSettings:
     """`[web]` table of the config file.
 
     Args:
@@ -112,7 +112,7 @@ class Dashboard:
         cfg: rates and limits (`[web]`).
     """
 
-    def __init__(self, gs: Station, cfg: WebConfig) -> None:
+    def __init__(self, gs: Station, cfg: WebSettings) -> None:
         self.gs = gs
         self.cfg = cfg
         self.clients: set[_Client] = set()

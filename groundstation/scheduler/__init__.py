@@ -6,7 +6,7 @@ from typing import TYPE_CHECKING
 
 from groundstation.core.config import ConfigError
 from groundstation.scheduler.routes import make_router
-from groundstation.scheduler.service import SchedulerConfig, SchedulerService
+from groundstation.scheduler.service import SchedulerSettings, SchedulerService
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
@@ -15,7 +15,7 @@ if TYPE_CHECKING:
 def install(gs: Station) -> None:
     """Add the scheduler: its task, its routes, its `/api/state` section."""
     try:
-        config = gs.config.section("scheduler", SchedulerConfig)
+        config = gs.config.section("scheduler", SchedulerSettings)
         config.check()
     except ValueError as exc:
         raise ConfigError(f"[scheduler]: {exc}") from None

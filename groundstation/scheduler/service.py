@@ -55,7 +55,7 @@ G = 9.81
 
 
 @dataclass
-class SchedulerConfig:
+class SchedulerSettings:
     """The `[scheduler]` table of the config file.
 
     Args:
@@ -177,8 +177,8 @@ class StiffnessPolicy:
         targets: pick-up / release points for the phase policy.
     """
 
-    def __init__(self, config: SchedulerConfig | None = None, targets: Sequence[Target] = ()) -> None:
-        self.config = config or SchedulerConfig()
+    def __init__(self, config: SchedulerSettings | None = None, targets: Sequence[Target] = ()) -> None:
+        self.config = config or SchedulerSettings()
         self.config.check()
         self.targets: list[Target] = list(targets)
         self.phase: str | None = None  # set explicitly (API); wins over target points
@@ -338,7 +338,7 @@ class SchedulerService:
         config: the `[scheduler]` table.
     """
 
-    def __init__(self, gs: Station, config: SchedulerConfig) -> None:
+    def __init__(self, gs: Station, config: SchedulerSettings) -> None:
         self.gs = gs
         self.config = config
         self.enabled = config.enabled

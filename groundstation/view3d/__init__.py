@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from groundstation.view3d.service import View3d, View3dConfig
+from groundstation.view3d.service import View3d, View3dSettings
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
@@ -19,7 +19,7 @@ def install(gs: Station) -> None:
     Raises:
         ConfigError: when the requested port is busy (viser would silently move).
     """
-    cfg = gs.config.section("view3d", View3dConfig)
+    cfg = gs.config.section("view3d", View3dSettings)
     view = View3d(gs, cfg)
     gs.services.register("view3d", view)
     gs.urls["viser"] = view.url

@@ -65,7 +65,7 @@ RED = np.array([220, 40, 40], dtype=float)
 
 
 @dataclass
-class View3dConfig:
+class View3dSettings:
     """`[view3d]` table of the config file.
 
     Args:
@@ -151,7 +151,7 @@ def direction_of(ax: float, ay: float) -> np.ndarray:
 
 
 def vsl_chain(position: np.ndarray, body: np.ndarray, yaw: float, alpha: tuple[float, float] | None,
-              cfg: View3dConfig) -> tuple[np.ndarray, np.ndarray]:
+              cfg: View3dSettings) -> tuple[np.ndarray, np.ndarray]:
     """Joint points (N+1, 3) and per-vertebra rotations (N, 3, 3) of the bent link, world ENU.
 
     Args:
@@ -240,7 +240,7 @@ class View3d:
         cfg: `[view3d]` settings.
     """
 
-    def __init__(self, gs: Station, cfg: View3dConfig) -> None:
+    def __init__(self, gs: Station, cfg: View3dSettings) -> None:
         self.gs = gs
         self.cfg = cfg
         host, port = split_hostport(gs.config.viser, "viser")

@@ -14,7 +14,7 @@ from groundstation.core.messages import Attitude, CommandResult, TipState, VslCo
 from groundstation.scheduler.service import (
     Decision,
     Inputs,
-    SchedulerConfig,
+    SchedulerSettings,
     StiffnessPolicy,
     Target,
     swing_energy,
@@ -43,7 +43,7 @@ def test_swing_energy_matches_the_pendulum() -> None:
 
 
 def test_phase_policy_rigid_at_pickup_flexible_in_transit() -> None:
-    p = StiffnessPolicy(SchedulerConfig(policy="phase", min_dwell_s=9.0))
+    p = StiffnessPolicy(SchedulerSettings(policy="phase", min_dwell_s=9.0))
     assert run(p, 0, 1, phase=None, sigma=0.0) == []  # no phase: no opinion
     ds = run(p, 1, 2, phase="pickup")
     assert [d.mode for d in ds] == ["rigid"] and "pickup" in ds[0].reason
@@ -56,7 +56,7 @@ def test_phase_policy_rigid_at_pickup_flexible_in_transit() -> None:
 
 
 def test_target_points_give_the_phase() -> None:
-    p = StiffnessPolicy(SchedulerConfig(policy="phase", min_dwell_s=0.0),
+    p = StiffnessPolicy(SchedulerSettings(policy="phase", min_dwell_s=0.0),
                         [Target("pickup", 0, 0, 0, 0.5), Target("release", 5, 0, 0, 0.5)])
     p.commanded = "flexible"
     assert [d.mode for d in run(p, 0, 1, position=(0.2, 0.1, 1.5))] == ["rigid"]
@@ -66,7 +66,7 @@ def test_target_points_give_the_phase() -> None:
 
 
 def test_disturbance_hysteresis_and_settling() -> None:
-    c = SchedulerConfig(policy="disturbance", min_dwell_s=0.0, settle_s=2.0,
+    c = SchedulerSettings(policy="disturbance", min_dwell_s=0.0, settle_s=2.0,
                         attitude_on_rad=0.10, attitude_off_rad=0.04)
     p = StiffnessPolicy(c)
     p.commanded = "rigid"
@@ -84,7 +84,7 @@ def test_disturbance_hysteresis_and_settling() -> None:
 
 
 def test_swing_and_load_triggers() -> None:
-    c = SchedulerConfig(policy="disturbance", min_dwell_s=0.0)
+    c = SchedulerSettings(policy="disturbance", min_dwell_s=0.0)
     p = StiffnessPolicy(c)
     p.commanded = "rigid"
     ds = run(p, 0, 0.1, alpha=(0.0, 0.0), alpha_dot=(0.0, 1.0))  # 0.5 J/kg > 0.25
@@ -103,7 +103,7 @@ def test_swing_and_load_triggers() -> None:
 
 
 def test_dwell_blocks_a_fast_reversal() -> None:
-    p = StiffnessPolicy(SchedulerConfig(policy="combined", min_dwell_s=9.0))
+    p = StiffnessPolicy(SchedulerSettings(policy="combined", min_dwell_s=9.0))
     p.commanded = "flexible"
     assert [d.mode for d in run(p, 0, 0.1, phase="pickup")] == ["rigid"]
     # an impact 2 s later: flexible is wanted, but the link is still moving
@@ -114,7 +114,7 @@ def test_dwell_blocks_a_fast_reversal() -> None:
 
 
 def test_combined_does_not_go_rigid_in_transit_after_settling() -> None:
-    p = StiffnessPolicy(SchedulerConfig(policy="combined", min_dwell_s=0.0, settle_s=1.0))
+    p = StiffnessPolicy(SchedulerSettings(policy="combined", min_dwell_s=0.0, settle_s=1.0))
     p.commanded = "flexible"
     assert run(p, 0, 5, phase="transit", attitude=(0.3, 0.0)) == []  # already flexible
     assert run(p, 5, 10, phase="transit") == []  # settled, but transit wants flexible
@@ -122,7 +122,7 @@ def test_combined_does_not_go_rigid_in_transit_after_settling() -> None:
 
 
 def test_operator_override_suspends_then_expires() -> None:
-    p = StiffnessPolicy(SchedulerConfig(policy="phase", min_dwell_s=0.0, override_s=30.0))
+    p = StiffnessPolicy(SchedulerSettings(policy="phase", min_dwell_s=0.0, override_s=30.0))
     p.commanded = "flexible"
     p.step(Inputs(t=0.0, phase="transit", operator=True))
     assert p.overridden(1.0)
@@ -132,7 +132,7 @@ def test_operator_override_suspends_then_expires() -> None:
 
 
 def test_override_until_reenabled() -> None:
-    p = StiffnessPolicy(SchedulerConfig(policy="phase", min_dwell_s=0.0, override_s=0.0))
+    p = StiffnessPolicy(SchedulerSettings(policy="phase", min_dwell_s=0.0, override_s=0.0))
     p.commanded = "flexible"
     p.operator_command(0.0, "flexible")
     assert run(p, 0, 1000, dt=1.0, phase="pickup") == []
@@ -141,7 +141,7 @@ def test_override_until_reenabled() -> None:
 
 
 def test_disabled_only_observes() -> None:
-    p = StiffnessPolicy(SchedulerConfig(policy="phase", min_dwell_s=0.0))
+    p = StiffnessPolicy(SchedulerSettings(policy="phase", min_dwell_s=0.0))
     p.commanded = "flexible"
     assert p.step(Inputs(t=0, phase="pickup"), act=False) is None
     assert p.commanded == "flexible" and p.switches == 0
@@ -149,9 +149,9 @@ def test_disabled_only_observes() -> None:
 
 def test_config_rejects_inverted_hysteresis() -> None:
     with pytest.raises(ValueError, match="hysteresis"):
-        StiffnessPolicy(SchedulerConfig(attitude_on_rad=0.05, attitude_off_rad=0.1))
+        StiffnessPolicy(SchedulerSettings(attitude_on_rad=0.05, attitude_off_rad=0.1))
     with pytest.raises(ValueError, match="policy"):
-        StiffnessPolicy(SchedulerConfig(policy="random"))
+        StiffnessPolicy(SchedulerSettings(policy="random"))
 
 
 # ---------------------------------------------------------------- the service, on a live bus

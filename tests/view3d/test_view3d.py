@@ -20,7 +20,7 @@ from groundstation.core.config import Config, ConfigError
 from groundstation.view3d.service import (
     A1_SEGMENTS_M,
     SHOULDER_Y_M,
-    View3dConfig,
+    View3dSettings,
     arm_points,
     direction_of,
     matrix_quat,
@@ -30,7 +30,7 @@ from groundstation.view3d.service import (
     vsl_chain,
 )
 
-CFG = View3dConfig()
+CFG = View3dSettings()
 angle = st.floats(-0.6, 0.6)
 
 

@@ -16,7 +16,7 @@ import pytest
 
 from devices.mqtt import make_client
 from devices.vsl import serial as vp
-from devices.vsl.node import CommandError, VslNode, VslNodeOptions, parse_command
+from devices.vsl.node import CommandError, VslNode, VslNodeSettings, parse_command
 from sim.vsl_hardware import VslHardware
 from tests import ROOT
 from tests.brokers import BrokerHandle
@@ -200,14 +200,14 @@ def test_parse_command_refuses_all_bad() -> None:
 
 
 def test_calibration_never_beyond_the_safe_twist() -> None:
-    o = VslNodeOptions(flexible_counts=100, rigid_counts=50100, max_safe_counts=50100)
+    o = VslNodeSettings(flexible_counts=100, rigid_counts=50100, max_safe_counts=50100)
     assert o.counts_for_sigma(1.0) == 50100 and o.counts_for_sigma(0.0) == 100
     assert o.counts_for_sigma(7.0) == 50100 and o.counts_for_sigma(-1.0) == 100
-    rev = VslNodeOptions(flexible_counts=0, rigid_counts=-40000, max_safe_counts=-40000)
+    rev = VslNodeSettings(flexible_counts=0, rigid_counts=-40000, max_safe_counts=-40000)
     assert rev.counts_for_sigma(1.0) == -40000 and rev.sigma_for_counts(-20000) == pytest.approx(0.5)
     for bad in ({"max_safe_counts": 100}, {"rigid_counts": 0}, {"load_scale": 0.0}):
         with pytest.raises(ValueError):
-            VslNodeOptions(**bad).validate()  # type: ignore[arg-type]
+            VslNodeSettings(**bad).validate()  # type: ignore[arg-type]
 
 
 async def test_firmware_refusal_becomes_a_fault(embedded_broker: BrokerHandle) -> None:
