@@ -6,7 +6,7 @@ from typing import TYPE_CHECKING
 
 from groundstation.core.config import ConfigError
 from groundstation.scheduler.routes import make_router
-from groundstation.scheduler.service import SchedulerSettings, SchedulerService
+from groundstation.scheduler.service import SchedulerService, SchedulerSettings
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
