@@ -14,6 +14,9 @@ QGroundControl, MAVProxy, the ground station) takes it for an ArduPilot quadroto
   REQUEST_MESSAGE answered with COMMAND_ACK, refusing what ArduPilot would; SET_MODE honoured;
   GUIDED flies to SET_POSITION_TARGET_LOCAL_NED targets; VISION_POSITION_ESTIMATE switches the
   reported position source to "vision".
+- MAVLink 2 signing with `signing_key` (as ArduPilot with a key set up): everything it sends is
+  signed, and unsigned (or wrongly signed) incoming messages are dropped and counted in
+  `link.stats` (`unsigned_dropped`, `bad_signature`).
 
 The world calls `tick(now)` after each batch of physics steps; without one (a test, a script),
 the endpoint ticks itself at 100 Hz, and with `step_model=True` it also steps the model.
@@ -110,11 +113,14 @@ class AircraftEndpoint:
         sysid, compid: our MAVLink ids (ArduPilot: 1, 1).
         step_model: when nobody calls `tick`, also step the model in the endpoint's own timer.
         home: (lat deg, lon deg, alt m AMSL) of the local frame's origin.
+        signing_key: a 32-byte MAVLink 2 signing key (`devices.mavlink.link.load_signing_key`),
+            or None for an unsigned link.
     """
 
     def __init__(self, model: Any, url: str = "udpout:127.0.0.1:14550", sysid: int = 1,
                  compid: int = 1, step_model: bool = False,
-                 home: tuple[float, float, float] = (HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M)) -> None:
+                 home: tuple[float, float, float] = (HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M),
+                 signing_key: bytes | None = None) -> None:
         self.model = model
         self.url = url
         self.sysid, self.compid = sysid, compid
@@ -122,6 +128,8 @@ class AircraftEndpoint:
         self.home = home
         self.link = MavlinkLink(url, on_message=self._on_message, source_system=sysid,
                                 source_component=compid, reply="all")
+        if signing_key is not None:
+            self.link.setup_signing(signing_key)
         self.intervals: dict[str, float | None] = {k: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()}
         self._next_due: dict[str, float] = {}
         self._t0 = time.time()

@@ -13,8 +13,11 @@ forwarder does its work (fast, no decode); a stream link hands it each whole fra
 
 from __future__ import annotations
 
+import hashlib
 import logging
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -22,20 +25,46 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from devices.mavlink.transport import DataCallback, Transport, open_transport, parse_url
 
 __all__ = ["MavlinkLink", "LinkStats", "mavlink", "parse_url", "mode_number", "mode_name",
-           "COPTER_MODES"]
+           "COPTER_MODES", "load_signing_key", "passphrase_to_key", "signing_timestamp",
+           "ALLOW_UNSIGNED", "GCS_SYSID", "GCS_COMPID"]
 
 log = logging.getLogger(__name__)
 
 MessageCallback = Callable[[Any], None]
 
-# ArduPilot Copter custom_mode numbers (ArduCopter/mode.h), as pymavlink's mode_mapping_acm has them.
-COPTER_MODES: dict[int, str] = {
-    0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
-    7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP", 15: "AUTOTUNE", 16: "POSHOLD",
-    17: "BRAKE", 18: "THROW", 19: "AVOID_ADSB", 20: "GUIDED_NOGPS", 21: "SMART_RTL",
-    22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG", 25: "SYSTEMID", 26: "AUTOROTATE", 27: "AUTO_RTL",
-    28: "TURTLE",
-}
+# Our default GCS system id. Not 255 (QGroundControl, MAVProxy, Mission Planner, pymavlink's
+# mavutil), not 245 (MAVSDK's ground-station default): run beside any of them without sharing an id.
+GCS_SYSID = 254
+GCS_COMPID = 190  # MAV_COMP_ID_MISSIONPLANNER, what GCSs use
+
+
+def _copter_modes_from_pymavlink() -> dict[int, str]:
+    """pymavlink's own Copter table (`mavutil.mode_mapping_bynumber(MAV_TYPE_QUADROTOR)`).
+
+    mavutil picks its dialect from the environment when first imported (the huge "all" dialect by
+    default); point it at the ardupilotmega v2 dialect we use anyway for that import, and put
+    the environment back as it was.
+    """
+    import os
+
+    saved = {k: os.environ.get(k) for k in ("MAVLINK_DIALECT", "MAVLINK20")}
+    os.environ.setdefault("MAVLINK_DIALECT", "ardupilotmega")
+    os.environ.setdefault("MAVLINK20", "1")
+    try:
+        from pymavlink import mavutil
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    table = mavutil.mode_mapping_bynumber(mavlink.MAV_TYPE_QUADROTOR) or mavutil.mode_mapping_acm
+    return {int(k): str(v) for k, v in table.items()}
+
+
+# ArduPilot Copter custom_mode numbers -> names, as pymavlink's mavutil maps them (not a copy:
+# a new ArduCopter mode arrives with a pymavlink upgrade).
+COPTER_MODES: dict[int, str] = _copter_modes_from_pymavlink()
 _MODE_NUMBERS = {v: k for k, v in COPTER_MODES.items()}
 
 
@@ -49,6 +78,51 @@ def mode_number(name: str) -> int | None:
     return _MODE_NUMBERS.get(str(name).strip().upper())
 
 
+# ------------------------------------------------------------------ MAVLink 2 signing
+
+SIGNING_EPOCH = 1420070400  # 2015-01-01 00:00 UTC: signing timestamps count 10 us units from it
+# Unsigned messages accepted on a signed link: what a SiK radio injects itself (as MAVProxy does).
+ALLOW_UNSIGNED = frozenset({mavlink.MAVLINK_MSG_ID_RADIO, mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
+
+
+def signing_timestamp(now: float | None = None) -> int:
+    """The signing timestamp of wall time `now`: 10 us units since 2015-01-01 (MAVProxy's rule)."""
+    t = time.time() if now is None else now
+    return int((max(t, SIGNING_EPOCH) - SIGNING_EPOCH) * 1e5)
+
+
+def passphrase_to_key(passphrase: str) -> bytes:
+    """A 32-byte key from a passphrase: SHA-256 of its bytes, as MAVProxy's `signing setup` does."""
+    return hashlib.sha256(passphrase.encode("utf-8")).digest()
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """Read a signing key file.
+
+    The file holds exactly 32 raw bytes, or 64 hex digits, or else a passphrase (one line,
+    hashed with SHA-256 like MAVProxy's `signing setup PASSPHRASE`, so both ends agree).
+
+    Raises:
+        ValueError: the file is missing or empty, naming the path.
+    """
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise ValueError(f"signing key {str(p)!r}: {exc.strerror or exc}") from None
+    if len(data) == 32:
+        return data
+    text = data.decode("utf-8", "replace").strip()
+    if not text:
+        raise ValueError(f"signing key {str(p)!r} is empty; put 32 bytes, 64 hex digits or a passphrase in it")
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text)
+        except ValueError:
+            pass
+    return passphrase_to_key(text)
+
+
 class LinkStats:
     """Counters of one link: messages, bytes, bad data, per-type counts."""
 
@@ -58,12 +132,15 @@ class LinkStats:
         self.bad_data = 0
         self.tx_messages = 0
         self.handler_errors = 0
+        self.unsigned_dropped = 0  # signing on: unsigned messages dropped
+        self.bad_signature = 0  # signing on: wrong key, replayed or stale timestamp, dropped
         self.by_type: dict[str, int] = {}
 
     def as_dict(self) -> dict[str, Any]:
         return {"rx_messages": self.rx_messages, "rx_bytes": self.rx_bytes,
                 "bad_data": self.bad_data, "tx_messages": self.tx_messages,
                 "handler_errors": self.handler_errors,
+                "unsigned_dropped": self.unsigned_dropped, "bad_signature": self.bad_signature,
                 "by_type": dict(self.by_type)}
 
 
@@ -79,6 +156,7 @@ class MavlinkLink:
         transport: an already started transport to use instead of opening `url` (tests, bridges).
         reply: udpin only: "last" sender (like pymavlink) or "all" peers heard (several GCS).
         decode: False to only count/forward bytes (a pure relay).
+        output: this link is an output to another GCS (`udp:` then sends, like MAVProxy's `--out`).
     """
 
     def __init__(
@@ -86,14 +164,16 @@ class MavlinkLink:
         url: str,
         on_message: MessageCallback | None = None,
         on_bytes: DataCallback | None = None,
-        source_system: int = 255,
-        source_component: int = 190,
+        source_system: int = GCS_SYSID,
+        source_component: int = GCS_COMPID,
         transport: Transport | None = None,
         reply: str = "last",
         decode: bool = True,
+        output: bool = False,
     ) -> None:
-        parse_url(url)  # fail early with a clear message
+        ep = parse_url(url, output=output)  # fail early with a clear message
         self.url = url
+        self.output = output
         self.on_message = on_message
         self.on_bytes = on_bytes
         self.reply = reply
@@ -105,12 +185,60 @@ class MavlinkLink:
         if transport is not None:
             transport.on_data = self._on_data  # an injected transport now feeds this link
         # UDP carries whole frames per datagram; streams (TCP, serial) may split them anywhere.
-        self._datagrams = parse_url(url).kind in ("udpin", "udpout")
+        self._datagrams = ep.kind in ("udpin", "udpout")
+        # Datagrams are forwarded before decoding, unless signing needs them checked first.
+        self._fwd_early = self._datagrams
+        self.signing = False
+        self._sig_rejected = False
+        self._badsig_seen = 0
+        self._allowed_unsigned: frozenset[int] = ALLOW_UNSIGNED
+
+    def setup_signing(self, key: bytes, link_id: int = 0, sign_outgoing: bool = True,
+                      allow_unsigned: Iterable[int] = ALLOW_UNSIGNED) -> None:
+        """Turn on MAVLink 2 signing: sign what we send, drop (and count) unsigned messages.
+
+        Args:
+            key: the 32-byte secret key (`load_signing_key`, `passphrase_to_key`).
+            link_id: this link's id in our signatures (one per link, 0..255).
+            sign_outgoing: sign what `send` encodes.
+            allow_unsigned: message ids accepted unsigned (a SiK radio's RADIO_STATUS).
+
+        With signing on, datagrams are forwarded to `on_bytes` after their signature is checked
+        (a message that would be dropped here is not forwarded either).
+        """
+        if len(key) != 32:
+            raise ValueError(f"a MAVLink signing key is 32 bytes, not {len(key)}")
+        sg = self.mav.signing
+        sg.secret_key = bytes(key)
+        sg.link_id = int(link_id) & 0xFF
+        sg.timestamp = signing_timestamp()
+        sg.sign_outgoing = sign_outgoing
+        sg.allow_unsigned_callback = self._allow_unsigned
+        self._allowed_unsigned = frozenset(int(i) for i in allow_unsigned)
+        self._badsig_seen = sg.badsig_count
+        self.signing = True
+        self._fwd_early = self._datagrams and not self.decode
+
+    def _allow_unsigned(self, mav: Any, msg_id: int) -> bool:
+        # pymavlink calls this for every message that fails the signature check: unsigned, or
+        # signed with a bad signature (it has just counted that in badsig_count).
+        sg = mav.signing
+        bad_sig = sg.badsig_count != self._badsig_seen
+        self._badsig_seen = sg.badsig_count
+        if msg_id in self._allowed_unsigned:
+            return True
+        if bad_sig:
+            self.stats.bad_signature += 1
+        else:
+            self.stats.unsigned_dropped += 1
+        self._sig_rejected = True
+        return False
 
     async def start(self) -> None:
         """Open the transport (unless one was injected)."""
         if self.transport is None:
-            self.transport = await open_transport(self.url, self._on_data, reply=self.reply)
+            self.transport = await open_transport(self.url, self._on_data, reply=self.reply,
+                                                  output=self.output)
 
     async def stop(self) -> None:
         if self.transport is not None:
@@ -136,7 +264,7 @@ class MavlinkLink:
     # ------------------------------------------------------------ receive
 
     def _on_data(self, data: bytes) -> None:
-        if self._datagrams and self.on_bytes is not None:
+        if self._fwd_early and self.on_bytes is not None:
             self.on_bytes(data)  # forwarding first: before any decoding work
         self.stats.rx_bytes += len(data)
         if not self.decode:
@@ -159,7 +287,10 @@ class MavlinkLink:
                 try:
                     m = mav.decode(bytearray(data))
                 except Exception:  # bad CRC, unknown id, bad signature: counted, never fatal
-                    self.stats.bad_data += 1
+                    if self._sig_rejected:
+                        self._sig_rejected = False  # counted by the signing check
+                    else:
+                        self.stats.bad_data += 1
                     return
                 mav.total_packets_received += 1
                 self._deliver((m,))
@@ -191,11 +322,14 @@ class MavlinkLink:
         cb = self.on_message
         # A stream (serial, TCP) arrives in arbitrary chunks: forward whole frames, as received,
         # so a UDP output never gets half a message.
-        fwd = None if self._datagrams else self.on_bytes
+        fwd = None if self._fwd_early else self.on_bytes
         for m in msgs:
             name = m._type
             if name == "BAD_DATA":
-                stats.bad_data += 1
+                if self._sig_rejected:
+                    self._sig_rejected = False  # counted by the signing check
+                else:
+                    stats.bad_data += 1
                 continue
             if fwd is not None:
                 fwd(bytes(m._msgbuf))

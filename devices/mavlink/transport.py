@@ -1,10 +1,11 @@
 """Byte transports for MAVLink, from pymavlink-style connection strings.
 
 `open_transport(url, on_data)` returns a started `Transport`: `udpin:HOST:PORT` (listen, reply to
-the last sender, or to every peer heard with `reply="all"`), `udp:` (= udpin), `udpout:HOST:PORT`
+the last sender, or to every peer heard with `reply="all"`), `udp:` (= udpin on an input, = udpout
+on an output, as MAVProxy's `--master udp:` listens and its `--out udp:` sends), `udpout:HOST:PORT`
 (send there, take its replies), `tcp:HOST:PORT` (client, reconnects with backoff), `tcpin:HOST:PORT`
 (server, any number of clients) and serial `/dev/ttyX[,BAUD]` (pyserial, read in a thread and
-handed to the loop). Every transport calls `on_data(bytes)` from the event loop as data arrives,
+handed to the loop; an unplugged device is reopened with backoff). Every transport calls `on_data(bytes)` from the event loop as data arrives,
 so a caller can act on the raw bytes before any decoding.
 """
 
@@ -39,19 +40,22 @@ class Endpoint:
     broadcast: bool = False  # udpbcast: udpout to a broadcast address
 
 
-def parse_url(url: str) -> Endpoint:
+def parse_url(url: str, output: bool = False) -> Endpoint:
     """Parse a pymavlink connection string.
 
     Args:
         url: `udpin:0.0.0.0:14550`, `udpout:127.0.0.1:14550`, `udp:...`, `tcp:HOST:PORT`,
             `tcpin:HOST:PORT`, `/dev/ttyUSB0,57600`, `COM3,57600` or a pyserial URL
             (`socket://HOST:PORT,BAUD`, `loop://`).
+        output: the string names an output (`--mavlink-out`, MAVProxy's `--out`): there `udp:`
+            sends (udpout); on an input (`--mavlink`, `--master`) it listens (udpin).
 
     Raises:
         ValueError: naming what is wrong and how a correct one looks.
     """
     u = str(url).strip()
-    for prefix, kind in (("udpin:", "udpin"), ("udpout:", "udpout"), ("udp:", "udpin"), ("udpbcast:", "udpout"),
+    udp_kind = "udpout" if output else "udpin"
+    for prefix, kind in (("udpin:", "udpin"), ("udpout:", "udpout"), ("udp:", udp_kind), ("udpbcast:", "udpout"),
                          ("tcpin:", "tcpin"), ("tcp:", "tcp")):
         if u.startswith(prefix):
             host, sep, port = u[len(prefix):].rpartition(":")
@@ -321,66 +325,112 @@ class TcpServerTransport(Transport):
 class SerialTransport(Transport):
     """pyserial in a reader thread (pyserial has no asyncio API); data is handed to the loop.
 
+    A device that goes away (a USB autopilot or a SiK radio unplugged) is closed and reopened
+    with exponential backoff (0.2 s .. `max_backoff_s`) until it is back: `connected` is False
+    and `last_error` says why in the meantime, and `connects` counts the openings.
     Writes go straight to the port: pyserial's write on a USB/UART at telemetry rates returns
     quickly (the kernel buffers); a write timeout bounds the worst case.
     """
 
-    def __init__(self, on_data: DataCallback, device: str, baud: int) -> None:
+    def __init__(self, on_data: DataCallback, device: str, baud: int, max_backoff_s: float = 2.0) -> None:
         super().__init__()
         self.on_data = on_data
         self.device, self.baud = device, baud
+        self.max_backoff_s = max_backoff_s
         self._port: Any = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self.connects = 0
+        self.disconnects = 0
+        self.last_error: str | None = None
 
-    async def start(self) -> None:
+    def _open(self) -> Any:
         import serial  # type: ignore[import-untyped]
 
+        return serial.serial_for_url(self.device, baudrate=self.baud, timeout=0.1, write_timeout=0.2)
+
+    async def start(self) -> None:
         loop = asyncio.get_running_loop()
-        self._port = await loop.run_in_executor(
-            None, lambda: serial.serial_for_url(self.device, baudrate=self.baud, timeout=0.1,
-                                                write_timeout=0.2))
+        # The first opening fails loudly (a wrong device name is a configuration error);
+        # only a device that was there and went away is waited for.
+        self._port = await loop.run_in_executor(None, self._open)
         self.connected = True
-
-        def reader() -> None:
-            while not self._stop.is_set():
-                try:
-                    data = self._port.read(self._port.in_waiting or 1)
-                except Exception as exc:  # device unplugged: report and stop reading
-                    log.warning("serial %s: %s", self.device, exc)
-                    self.connected = False
-                    return
-                if data:
-                    loop.call_soon_threadsafe(self.on_data, bytes(data))
-
-        self._thread = threading.Thread(target=reader, name=f"serial:{self.device}", daemon=True)
+        self.connects = 1
+        self._thread = threading.Thread(target=self._run, args=(loop,), name=f"serial:{self.device}",
+                                        daemon=True)
         self._thread.start()
 
+    def _run(self, loop: asyncio.AbstractEventLoop) -> None:
+        delay = 0.2
+        while not self._stop.is_set():
+            port = self._port
+            if port is None:
+                try:
+                    port = self._open()
+                except Exception as exc:  # still unplugged
+                    self.last_error = str(exc)
+                    self._stop.wait(delay)
+                    delay = min(delay * 2, self.max_backoff_s)
+                    continue
+                if self._stop.is_set():
+                    with contextlib.suppress(Exception):
+                        port.close()
+                    return
+                self._port = port
+                self.connected = True
+                self.connects += 1
+                self.last_error = None
+                delay = 0.2
+                log.info("serial %s: reconnected", self.device)
+            try:
+                data = port.read(port.in_waiting or 1)
+            except Exception as exc:  # device unplugged: close, then reopen with backoff
+                if self._stop.is_set():
+                    return
+                log.warning("serial %s: %s; reopening", self.device, exc)
+                self.last_error = str(exc)
+                self.connected = False
+                self.disconnects += 1
+                self._port = None
+                with contextlib.suppress(Exception):
+                    port.close()
+                continue
+            if data:
+                try:
+                    loop.call_soon_threadsafe(self.on_data, bytes(data))
+                except RuntimeError:  # the loop is closed: we are shutting down
+                    return
+
     def send(self, data: bytes) -> None:
-        if self._port is None:
+        port = self._port
+        if port is None:
             return
         try:
-            self._port.write(data)
+            port.write(data)
             self.tx_bytes += len(data)
         except Exception:
             self.tx_errors += 1
 
     def close(self) -> None:
         self._stop.set()
-        if self._port is not None:
+        port, self._port = self._port, None
+        if port is not None:
             with contextlib.suppress(Exception):
-                self._port.close()
+                port.close()
+        self.connected = False
 
 
-async def open_transport(url: str, on_data: DataCallback, reply: str = "last") -> Transport:
+async def open_transport(url: str, on_data: DataCallback, reply: str = "last",
+                         output: bool = False) -> Transport:
     """Open and start the transport a connection string names.
 
     Args:
         url: a pymavlink connection string (see `parse_url`).
         on_data: called on the event loop with every chunk of received bytes.
         reply: for udpin, "last" sender (pymavlink's behaviour) or "all" peers heard.
+        output: `url` is an output (`udp:` sends); see `parse_url`.
     """
-    ep = parse_url(url)
+    ep = parse_url(url, output=output)
     t: Transport
     if ep.kind in ("udpin", "udpout"):
         t = UdpTransport(on_data, ep.kind == "udpin", ep.host, ep.port, reply=reply, broadcast=ep.broadcast)

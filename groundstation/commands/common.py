@@ -10,8 +10,11 @@ from groundstation.core import config as cfg
 ENDPOINT_HELP = {
     "vehicle": "vehicle id, part of MQTT topics (default uav1)",
     "mavlink": "autopilot connection, pymavlink style: udpin:0.0.0.0:14550 (default), "
-               "udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyACM0,115200",
-    "mavlink_out": "extra MAVLink output for another GCS (QGroundControl, MAVProxy); repeatable",
+               "udp:HOST:PORT (listens, like MAVProxy's --master), udpout:HOST:PORT, tcp:HOST:PORT, "
+               "/dev/ttyACM0,115200",
+    "mavlink_out": "extra MAVLink output for another GCS (QGroundControl, MAVProxy): udp:HOST:PORT "
+                   "sends there (like MAVProxy's --out), udpin:HOST:PORT listens, tcpin:HOST:PORT; "
+                   "repeatable",
     "leader": "UDP HOST:PORT where the LiCAS AC1 leader stream arrives (default 0.0.0.0:25000)",
     "licas": "UDP HOST:PORT of the LiCAS control program's reference port (default 127.0.0.1:23000)",
     "licas_feedback": "UDP HOST:PORT where LiCAS feedback arrives (default 0.0.0.0:24003)",
@@ -29,17 +32,38 @@ def add_config_flag(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FILE", help="TOML config file; flags win over it")
 
 
+# MAVProxy's names for the same flags, so a MAVProxy command line carries over.
+FLAG_ALIASES = {"mavlink": "--master", "mavlink_out": "--out"}
+
+
 def add_endpoint_flags(p: argparse.ArgumentParser, names: list[str]) -> None:
-    """Add `--NAME` flags (default None, so the config file and env can fill them)."""
+    """Add `--NAME` flags (default None, so the config file and env can fill them).
+
+    `--mavlink` also answers to `--master` and `--mavlink-out` to `--out` (MAVProxy's names);
+    with `--mavlink` comes `--mavlink-signing-key FILE` (the `[mavlink].signing_key_file` key).
+    """
     for name in names:
-        flag = "--" + name.replace("_", "-")
+        flags = ["--" + name.replace("_", "-")]
+        if name in FLAG_ALIASES:
+            flags.append(FLAG_ALIASES[name])
         if name == "mavlink_out":
-            p.add_argument(flag, action="append", default=[], metavar="URL", help=ENDPOINT_HELP[name])
+            p.add_argument(*flags, dest=name, action="append", default=[], metavar="URL",
+                           help=ENDPOINT_HELP[name])
         else:
-            p.add_argument(flag, default=None, metavar=name.upper(), help=ENDPOINT_HELP[name])
+            p.add_argument(*flags, dest=name, default=None, metavar=name.upper(), help=ENDPOINT_HELP[name])
+        if name == "mavlink":
+            p.add_argument("--mavlink-signing-key", dest="mavlink_signing_key", default=None, metavar="FILE",
+                           help="MAVLink 2 signing key file (32 bytes, 64 hex digits or a passphrase "
+                                "as in MAVProxy's `signing setup`): sign what we send, drop unsigned "
+                                "messages from the autopilot link")
 
 
 def load_config(args: argparse.Namespace, names: list[str], extra: dict[str, Any] | None = None) -> cfg.Config:
-    overrides = {n: getattr(args, n, None) for n in names}
+    overrides: dict[str, Any] = {n: getattr(args, n, None) for n in names}
     overrides.update(extra or {})
+    key_file = getattr(args, "mavlink_signing_key", None)
+    if key_file:
+        sections = dict(overrides.get("sections") or {})
+        sections["mavlink"] = {**sections.get("mavlink", {}), "signing_key_file": key_file}
+        overrides["sections"] = sections
     return cfg.load(getattr(args, "config", None), overrides)

@@ -21,7 +21,7 @@ def install(gs: Station) -> None:
     for name, url in [("mavlink", gs.config.mavlink)] + [
             (f"mavlink_out[{i}]", u) for i, u in enumerate(gs.config.mavlink_out)]:
         try:
-            parse_url(url)
+            parse_url(url, output=name != "mavlink")
         except ValueError as exc:  # e.g. a .tlog: replaying a log is `groundstation replay`'s job
             raise ConfigError(f"{name}: {exc}") from None
     svc = VehicleService(gs, settings)

@@ -20,11 +20,20 @@ import logging
 import math
 import time
 import zlib
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from devices.mavlink.link import MavlinkLink, mavlink, mode_name, mode_number
+from devices.mavlink.link import (
+    GCS_COMPID,
+    GCS_SYSID,
+    MavlinkLink,
+    load_signing_key,
+    mavlink,
+    mode_name,
+    mode_number,
+)
 from groundstation.core.config import ConfigError
 from groundstation.core.links import LinkMonitor
 from groundstation.core.messages import (
@@ -89,8 +98,8 @@ GOTO_MAX_Z_M = 120.0
 class MavlinkSettings:
     """The `[mavlink]` config table."""
 
-    sysid: int = 255  # our GCS system id
-    compid: int = 190  # MAV_COMP_ID_MISSIONPLANNER, what GCSs use
+    sysid: int = GCS_SYSID  # our GCS system id: 254, not QGC's/MAVProxy's 255 nor MAVSDK's 245
+    compid: int = GCS_COMPID  # MAV_COMP_ID_MISSIONPLANNER, what GCSs use
     heartbeat_hz: float = 1.0
     link_timeout_s: float = 3.0  # lost after this long without an autopilot heartbeat
     ack_timeout_s: float = 1.0
@@ -98,6 +107,10 @@ class MavlinkSettings:
     mode_confirm_s: float = 2.0  # how long the heartbeat may take to show a new mode
     stream_rates: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_STREAM_RATES))
     reply: str = "last"  # udpin: reply to the "last" sender or "all" peers heard
+    # MAVLink 2 signing: a file with the 32-byte key (raw, 64 hex digits, or a passphrase hashed
+    # with SHA-256 like MAVProxy's `signing setup`); "" = no signing
+    signing_key_file: str = ""
+    signing_link_id: int = 0  # our link id in the signatures we send
 
 
 # ------------------------------------------------------------------ frame conversion (NED <-> ENU)
@@ -179,9 +192,17 @@ class VehicleService:
                                 on_bytes=self._forward_from_vehicle if gs.config.mavlink_out else None,
                                 source_system=settings.sysid,
                                 source_component=settings.compid, reply=settings.reply)
+        self.signing_key: bytes | None = None
+        if settings.signing_key_file:
+            try:
+                self.signing_key = load_signing_key(settings.signing_key_file)
+            except ValueError as exc:
+                raise ConfigError(f"[mavlink].signing_key_file: {exc}") from None
+            self.link.setup_signing(self.signing_key, link_id=settings.signing_link_id)
         self.outputs: list[MavlinkLink] = []
         for url in gs.config.mavlink_out:
-            out = MavlinkLink(url, source_system=settings.sysid, source_component=settings.compid)
+            # an output's `udp:` sends, like MAVProxy's --out udp:
+            out = MavlinkLink(url, source_system=settings.sysid, source_component=settings.compid, output=True)
             out.on_bytes = self._forward_to_vehicle
             out.on_message = self._make_output_handler(out)
             self.outputs.append(out)
@@ -199,6 +220,9 @@ class VehicleService:
         self._connect_event = asyncio.Event()
         self._hb_event = asyncio.Event()
         self.handler_errors = 0
+        # Another GCS using our system id: {(where, compid): last seen, monotonic}
+        self.sysid_conflicts: dict[tuple[str, int], float] = {}
+        self._sent_heartbeats: deque[bytes] = deque(maxlen=4)  # to tell our own echo from a twin
         self.ids = {cls.msgname: mid for mid, cls in mavlink.mavlink_map.items()}
         self.ready = asyncio.Event()  # set once the sockets are open
         self._handlers: dict[str, Callable[[Any, float], None]] = {
@@ -238,7 +262,9 @@ class VehicleService:
         def on_output_message(m: Any) -> None:
             # An output (QGroundControl, MAVProxy) asked for a rate: remember it, never override.
             t = m._type
-            if t in ("COMMAND_LONG", "COMMAND_INT") and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            if t == "HEARTBEAT":
+                self._check_gcs_heartbeat(m, out.url)
+            elif t in ("COMMAND_LONG", "COMMAND_INT") and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
                 cls = mavlink.mavlink_map.get(int(m.param1))
                 if cls is not None:
                     self.overridden.add(cls.msgname)
@@ -263,6 +289,7 @@ class VehicleService:
         src = (h.srcSystem, h.srcComponent)
         if t == "HEARTBEAT":
             if not self._is_autopilot(m):
+                self._check_gcs_heartbeat(m, self.link.url)
                 return
             if self.target is None or (src != self.target and not self._heartbeat_fresh()):
                 if self.target != src:
@@ -323,11 +350,30 @@ class VehicleService:
         self.gs.alarms.event(key, sev, "autopilot", text)  # type: ignore[arg-type]
 
     def _on_command_ack(self, m: Any, now: float) -> None:
-        if m.target_system not in (0, self.s.sysid):
-            return  # the answer to another GCS's command (forwarded from an output)
+        # Ours only if addressed to our system AND component (0, 0: a MAVLink 1 ack without the
+        # target fields). Anything else answers another GCS's command, e.g. forwarded from an output.
+        ts, tc = m.target_system, m.target_component
+        if (ts, tc) != (self.s.sysid, self.s.compid) and (ts, tc) != (0, 0):
+            return
         fut = self._pending.get(int(m.command))
         if fut is not None and not fut.done() and m.result != mavlink.MAV_RESULT_IN_PROGRESS:
             fut.set_result(m)
+
+    def _check_gcs_heartbeat(self, m: Any, where: str) -> None:
+        """A GCS heartbeat with our system id that is not our own: raise the conflict alarm."""
+        if m.type != mavlink.MAV_TYPE_GCS or m.get_srcSystem() != self.s.sysid:
+            return
+        if bytes(m.get_msgbuf()) in self._sent_heartbeats:
+            return  # our own heartbeat echoed back (a loopback, a broadcast)
+        key = (where, m.get_srcComponent())
+        if key not in self.sysid_conflicts:
+            log.warning("mavlink: another GCS with our system id %d (compid %d) on %s",
+                        self.s.sysid, key[1], where)
+        self.sysid_conflicts[key] = time.monotonic()
+        self.gs.alarms.raise_(
+            "mavlink.sysid_conflict", "warning", "mavlink",
+            f"another GCS uses our system id {self.s.sysid} (compid {key[1]}) on {where}: "
+            "set [mavlink].sysid or the other GCS's id to a free one")
 
     @staticmethod
     def _is_autopilot(m: Any) -> bool:
@@ -363,8 +409,8 @@ class VehicleService:
             await asyncio.sleep(period)
 
     def send_heartbeat(self) -> None:
-        self.link.send(self.link.mav.heartbeat_encode(
-            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE))
+        self._sent_heartbeats.append(self.link.send(self.link.mav.heartbeat_encode(
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)))
 
     def send(self, msg: Any) -> None:
         """Send a command-type message to the vehicle and record it on `mavlink/raw` ("out")."""
@@ -374,14 +420,40 @@ class VehicleService:
     async def run_watch(self) -> None:
         """Turns a silent autopilot into a lost link (and a reconnection later into stream requests)."""
         while True:
-            # garbage, bad CRCs and malformed fields count as the link's rejected messages
-            self.monitor.rejected = self.link.stats.bad_data + self.handler_errors
+            # garbage, bad CRCs, malformed fields and (signing) unsigned or badly signed
+            # messages count as the link's rejected messages
+            st = self.link.stats
+            self.monitor.rejected = st.bad_data + self.handler_errors + st.unsigned_dropped + st.bad_signature
+            self._watch_transport()
+            self._watch_conflicts()
             if self.connected and not self._heartbeat_fresh():
                 self.connected = False
                 age = time.monotonic() - (self.last_hb_mono or 0.0)
                 self.monitor.set_down(f"no autopilot heartbeat for {age:.1f} s")
                 log.warning("mavlink: vehicle lost (no heartbeat for %.1f s)", age)
             await asyncio.sleep(0.1)
+
+    def _watch_transport(self) -> None:
+        """A serial device that went away: an alarm for as long as it is gone (it is reopened)."""
+        tr = self.link.transport
+        if tr is None or not hasattr(tr, "last_error"):
+            return
+        if not tr.connected:
+            self.gs.alarms.raise_("mavlink.serial", "critical", "mavlink",
+                                  f"serial link {self.link.url} gone ({tr.last_error}); reopening")
+        elif self.gs.alarms.is_active("mavlink.serial"):
+            self.gs.alarms.clear("mavlink.serial")
+            log.info("mavlink: serial link %s back", self.link.url)
+
+    def _watch_conflicts(self) -> None:
+        if not self.sysid_conflicts:
+            return
+        now = time.monotonic()
+        for key, seen in list(self.sysid_conflicts.items()):
+            if now - seen > max(5.0, 3 * self.s.link_timeout_s):
+                del self.sysid_conflicts[key]
+        if not self.sysid_conflicts:
+            self.gs.alarms.clear("mavlink.sysid_conflict")
 
     async def run_streams(self) -> None:
         """On each (re)connection, ask for our stream rates, except those an output set."""
@@ -546,13 +618,31 @@ class VehicleService:
             "target": list(self.target) if self.target else None,
             "connected": self.connected,
             "connections": self.connections,
+            "sysid": self.s.sysid,
+            "compid": self.s.compid,
             "stats": self.link.stats.as_dict(),
+            "signing": {"enabled": self.link.signing,
+                        "unsigned_dropped": self.link.stats.unsigned_dropped,
+                        "bad_signature": self.link.stats.bad_signature},
+            "sysid_conflicts": [{"where": w, "compid": c} for (w, c) in self.sysid_conflicts],
+            "transport": self._transport_state(),
             "handler_errors": self.handler_errors,
             "streams": dict(self.stream_results),
             "rates_set_by_outputs": sorted(self.overridden),
             "outputs": [{"url": o.url, "rx_bytes": o.stats.rx_bytes,
                          "tx_bytes": o.transport.tx_bytes if o.transport else 0} for o in self.outputs],
         }
+
+
+    def _transport_state(self) -> dict[str, Any]:
+        tr = self.link.transport
+        if tr is None:
+            return {"connected": False}
+        out: dict[str, Any] = {"connected": bool(tr.connected)}
+        for k in ("connects", "disconnects", "last_error"):
+            if hasattr(tr, k):
+                out[k] = getattr(tr, k)
+        return out
 
 
 def check_settings(s: MavlinkSettings) -> None:
@@ -581,5 +671,7 @@ def check_settings(s: MavlinkSettings) -> None:
             raise ConfigError(f"[mavlink].{key}: {v!r} must be a positive number")
     if s.retries < 1:
         raise ConfigError(f"[mavlink].retries: {s.retries} must be at least 1")
+    if not 0 <= s.signing_link_id <= 255:
+        raise ConfigError(f"[mavlink].signing_link_id: {s.signing_link_id} out of range 0..255")
     if s.reply not in ("last", "all"):
         raise ConfigError(f"[mavlink].reply: {s.reply!r} must be 'last' or 'all'")

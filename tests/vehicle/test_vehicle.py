@@ -260,7 +260,7 @@ async def test_link_lost_after_timeout_and_recovers_with_fresh_stream_requests(s
         assert asked[mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] == pytest.approx(200000)  # 5 Hz
         assert asked[mavlink.MAVLINK_MSG_ID_SYS_STATUS] == pytest.approx(500000)  # 2 Hz
         assert any(m.get_type() == "HEARTBEAT" and m.type == mavlink.MAV_TYPE_GCS
-                   and m.get_srcSystem() == 255 and m.get_srcComponent() == 190 for m in ap.msgs)
+                   and m.get_srcSystem() == 254 and m.get_srcComponent() == 190 for m in ap.msgs)
         ap.beating = False
         t0 = time.monotonic()
         await wait_for(lambda: not gs.bus.latest("link/mavlink").up)
@@ -404,7 +404,7 @@ async def test_set_mode_falls_back_to_set_mode_message(station: Any) -> None:
 
 
 async def test_forwarding_both_ways_and_output_rates_are_not_overridden() -> None:
-    qgc = MavlinkLink("udpin:127.0.0.1:0", source_system=254, source_component=190)
+    qgc = MavlinkLink("udpin:127.0.0.1:0", source_system=255, source_component=190)
     qgc_msgs: list[Any] = []
     qgc_raw: list[bytes] = []
     qgc.on_message = qgc_msgs.append
@@ -419,7 +419,7 @@ async def test_forwarding_both_ways_and_output_rates_are_not_overridden() -> Non
         assert hb.get_srcSystem() == 1 and hb.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
         # forwarded as received: the same bytes the aircraft sent, its own sequence numbers
         assert bytes(hb.get_msgbuf()) in qgc_raw
-        assert not any(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 255 for m in qgc_msgs)
+        assert not any(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 254 for m in qgc_msgs)
         # the output's command reaches the vehicle and takes effect; its ack comes back
         qgc.send(qgc.mav.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 5, 0, 0, 0, 0, 0))
         await wait_for(lambda: ac.mode == "LOITER")
