@@ -214,10 +214,33 @@ class MavlinkLink:
         sg.timestamp = signing_timestamp()
         sg.sign_outgoing = sign_outgoing
         sg.allow_unsigned_callback = self._allow_unsigned
+        # pymavlink's check_signature moves the stream's timestamp forward before it checks the
+        # signature, so one forged packet with a future timestamp would make every genuine one
+        # after it "old". Ours checks the signature first.
+        self.mav.check_signature = self._check_signature  # type: ignore[method-assign]
         self._allowed_unsigned = frozenset(int(i) for i in allow_unsigned)
         self._badsig_seen = sg.badsig_count
         self.signing = True
         self._fwd_early = self._datagrams and not self.decode
+
+    def _check_signature(self, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        sg = self.mav.signing
+        key = sg.secret_key
+        if key is None or len(msgbuf) < 13:
+            return False
+        if hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6] != bytes(msgbuf[-6:]):
+            return False
+        timestamp = int.from_bytes(msgbuf[-12:-6], "little")
+        stream = (msgbuf[-13], src_system, src_component)
+        last = sg.stream_timestamps.get(stream)
+        if last is not None:
+            if timestamp <= last:
+                return False  # replayed or reordered
+        elif timestamp + 6000 * 1000 < sg.timestamp:
+            return False  # a new stream more than a minute behind our clock
+        sg.stream_timestamps[stream] = timestamp
+        sg.timestamp = max(sg.timestamp, timestamp)
+        return True
 
     def _allow_unsigned(self, mav: Any, msg_id: int) -> bool:
         # pymavlink calls this for every message that fails the signature check: unsigned, or

@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
 import socket
 import threading
 from collections.abc import Callable
@@ -40,13 +41,20 @@ class Endpoint:
     broadcast: bool = False  # udpbcast: udpout to a broadcast address
 
 
+def is_device_path(url: str) -> bool:
+    """An absolute path that is not a regular file is a serial device, as pymavlink has it (a
+    udev link like /run/autopilot, or one that is unplugged right now); a regular file is a log."""
+    path = url.partition(",")[0]
+    return path.startswith("/") and not os.path.isfile(path)
+
+
 def parse_url(url: str, output: bool = False) -> Endpoint:
     """Parse a pymavlink connection string.
 
     Args:
         url: `udpin:0.0.0.0:14550`, `udpout:127.0.0.1:14550`, `udp:...`, `tcp:HOST:PORT`,
-            `tcpin:HOST:PORT`, `/dev/ttyUSB0,57600`, `COM3,57600` or a pyserial URL
-            (`socket://HOST:PORT,BAUD`, `loop://`).
+            `tcpin:HOST:PORT`, `/dev/ttyUSB0,57600`, `COM3,57600`, any other absolute path that
+            is not a regular file, or a pyserial URL (`socket://HOST:PORT,BAUD`, `loop://`).
         output: the string names an output (`--mavlink-out`, MAVProxy's `--out`): there `udp:`
             sends (udpout); on an input (`--mavlink`, `--master`) it listens (udpin).
 
@@ -68,7 +76,8 @@ def parse_url(url: str, output: bool = False) -> Endpoint:
             if not 0 <= p <= 65535:
                 raise ValueError(f"{url!r}: port {p} outside 0..65535")
             return Endpoint(kind, host.strip("[]"), p, broadcast=prefix == "udpbcast:")
-    if u.startswith("/dev/") or u.upper().startswith("COM") or u.startswith(SERIAL_URL_SCHEMES):
+    if u.startswith("/dev/") or u.upper().startswith("COM") or u.startswith(SERIAL_URL_SCHEMES) \
+            or is_device_path(u):
         device, _, baud = u.partition(",")
         try:
             b = int(baud) if baud else 115200

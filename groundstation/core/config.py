@@ -107,6 +107,8 @@ def check_mavlink_url(url: str, name: str) -> None:
             return
     if u.startswith(("/dev/", "COM", "socket://", "rfc2217://", "loop://", "spy://")):
         return  # a serial device or a pyserial URL, with an optional ",BAUD"
+    if u.startswith("/") and not os.path.isfile(u.partition(",")[0]):
+        return  # another absolute path that is no regular file: a serial device (a udev link), as pymavlink has it
     raise ConfigError(
         f"{name}: {u!r} is not a MAVLink connection string; use udpin:0.0.0.0:14550, "
         "udpout:HOST:PORT, tcp:HOST:PORT or a serial device like /dev/ttyUSB0,57600 "
