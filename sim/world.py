@@ -40,6 +40,7 @@ class SimSettings:
         payload_kg: mass at the tip: 0, 2 (plate or LiCAS).
         start: "air" (armed, hovering at 2 m in POSHOLD) or "ground" (landed, disarmed).
         mocap_noise, mocap_dropouts: realism of the simulated OptiTrack.
+        mavlink_signing_key: a MAVLink 2 signing key file (as the ground station's), "" = unsigned.
     """
 
     vehicle: str = "uav1"
@@ -52,6 +53,7 @@ class SimSettings:
     leader_csv: str | None = None
     mqtt: str = "mqtt://127.0.0.1:1883"
     payload_kg: float = 2.0
+    mavlink_signing_key: str = ""
     start: str = "air"
     physics_hz: float = 400.0
     mocap: bool = True
@@ -84,7 +86,12 @@ class SimWorld:
         o = self.opts
         from sim.aircraft import AircraftEndpoint
 
-        self.parts["aircraft"] = AircraftEndpoint(self.model, url=o.mavlink)
+        key = None
+        if o.mavlink_signing_key:
+            from devices.mavlink.link import load_signing_key
+
+            key = load_signing_key(o.mavlink_signing_key)
+        self.parts["aircraft"] = AircraftEndpoint(self.model, url=o.mavlink, signing_key=key)
         if o.mqtt != "none":
             from devices.vsl.node import VslNode
             from sim.vsl_hardware import VslHardware

@@ -75,6 +75,7 @@ def sim_options(config: Config, args: argparse.Namespace) -> SimSettings:
         mqtt=parse_mqtt_url(config.mqtt).client_url,
         payload_kg=args.payload_kg,
         start=args.start,
+        mavlink_signing_key=getattr(args, "mavlink_signing_key", None) or "",
     )
 
 
@@ -96,7 +97,8 @@ class SimProcess:
         return [sys.executable, "-m", "groundstation", "sim", "--vehicle", o.vehicle, "--mavlink", o.mavlink,
                 "--licas", o.licas, "--licas-keepalive", o.licas_keepalive, "--licas-feedback",
                 o.licas_feedback, "--leader", o.leader, "--mqtt", o.mqtt, "--payload-kg", str(o.payload_kg),
-                "--start", o.start]
+                "--start", o.start] + (["--mavlink-signing-key", o.mavlink_signing_key]
+                                       if o.mavlink_signing_key else [])
 
     def start(self, timeout_s: float = 30.0) -> None:
         """Start it and wait for its ready line; SystemExit with its output if it fails."""

@@ -34,6 +34,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     live.add_argument("--vehicle", default=None, help="vehicle id (default uav1)")
     live.add_argument("--mavlink", default=None, metavar="URL",
                       help="autopilot MAVLink connection (default udpout:127.0.0.1:14550)")
+    live.add_argument("--mavlink-signing-key", default=None, metavar="FILE",
+                      help="MAVLink 2 signing key file, as the ground station's (sign, drop unsigned)")
     live.add_argument("--licas", default=None, metavar="HOST:PORT",
                       help="LiCAS control program reference port to listen on (default 127.0.0.1:23000)")
     live.add_argument("--licas-keepalive", default=None, metavar="HOST:PORT",
@@ -61,7 +63,7 @@ def options_from_args(args: argparse.Namespace) -> SimSettings:
     file_cfg = cfgmod.load(args.config, env={}) if args.config else None
     table = dict(file_cfg.sections.get("sim", {})) if file_cfg else {}
     opts = cfgmod.build_dataclass(SimSettings, table, where="[sim]")
-    for name in ("vehicle", "mavlink", "licas", "licas_keepalive", "licas_feedback", "leader",
+    for name in ("vehicle", "mavlink", "mavlink_signing_key", "licas", "licas_keepalive", "licas_feedback", "leader",
                  "leader_csv", "mqtt", "start"):
         value = getattr(args, name, None)
         if value is not None:
