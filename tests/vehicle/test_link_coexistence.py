@@ -51,8 +51,13 @@ async def test_acks_for_another_gcs_or_component_never_complete_our_command(stat
             link.send(link.mav.command_ack_encode(m.command, result, 0, 0, ts, tc))
 
     ap = Peer(port, ack=lambda m: None)
-    ap.link.on_message = lambda m: (ap.msgs.append(m), m.get_type() == "COMMAND_LONG"
-                                    and m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and answer(m))
+
+    def on_message(m: Any) -> None:
+        ap.msgs.append(m)
+        if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            answer(m)
+
+    ap.link.on_message = on_message
     await ap.start()
     try:
         await wait_for(lambda: svc.connected)
