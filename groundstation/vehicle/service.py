@@ -4,8 +4,13 @@
   GCS's heartbeat is never taken for it) and locks on its sysid/compid.
 - Publishes its telemetry on the bus, converted from NED/FRD to ENU/FLU (docs/frames.md) here
   and nowhere else; raw bytes go to `mavlink/raw` for the recorder.
-- Sends the GCS heartbeat, asks for stream rates on every (re)connection, and answers the
-  `cmd/vehicle/*` requests with COMMAND_ACK-confirmed `CommandResult`s.
+- Sends the GCS heartbeat (system id 254 by default, so QGroundControl and MAVProxy at 255 can
+  sit beside it), asks for stream rates on every (re)connection, and answers the
+  `cmd/vehicle/*` requests with `CommandResult`s confirmed by the COMMAND_ACK addressed to our
+  system and component (another GCS's acks never complete ours).
+- Raises `mavlink.sysid_conflict` when another GCS uses our system id, and `mavlink.serial`
+  while a serial autopilot link is unplugged (the transport reopens it).
+- With a signing key, signs what it sends and drops (counts) unsigned messages (docs/interfaces.md).
 - Forwards every byte from the vehicle to each `--mavlink-out` output in the datagram callback,
   before any decoding, and every byte from the outputs to the vehicle, so a QGroundControl
   beside us keeps working. A rate an output asked for is never overridden by ours.
@@ -96,7 +101,23 @@ GOTO_MAX_Z_M = 120.0
 
 @dataclass
 class MavlinkSettings:
-    """The `[mavlink]` config table."""
+    """The `[mavlink]` config table.
+
+    Args:
+        sysid: our GCS system id; 254, distinct from QGroundControl's and MAVProxy's 255 and
+            MAVSDK's 245 (docs/qgc-mavproxy.md).
+        compid: our component id (190, MAV_COMP_ID_MISSIONPLANNER, as GCSs use).
+        heartbeat_hz: rate of our GCS heartbeat.
+        link_timeout_s: the vehicle is lost after this long without an autopilot heartbeat.
+        ack_timeout_s: how long one attempt of a command waits for its COMMAND_ACK.
+        retries: attempts per command (the confirmation field counts them).
+        mode_confirm_s: how long the heartbeat may take to show a new mode or arming state.
+        stream_rates: message name -> rate we ask for, Hz (0 = the autopilot's default, -1 = off).
+        reply: udpin only: reply to the "last" sender or to "all" peers heard.
+        signing_key_file: MAVLink 2 signing key file (32 bytes, 64 hex digits, or a passphrase as
+            in MAVProxy's `signing setup`); "" = no signing.
+        signing_link_id: our link id in the signatures we send (0..255).
+    """
 
     sysid: int = GCS_SYSID  # our GCS system id: 254, not QGC's/MAVProxy's 255 nor MAVSDK's 245
     compid: int = GCS_COMPID  # MAV_COMP_ID_MISSIONPLANNER, what GCSs use

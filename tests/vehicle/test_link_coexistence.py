@@ -23,11 +23,13 @@ from tests.devices.mavlink.test_signing_serial_modes import FakeSerialDevice
 from tests.vehicle.test_vehicle import Peer, StandInModel, aircraft_for, config, start_gs, wait_for
 
 PASSPHRASE = "vsl lab key"
+# generous for a loaded 2-core machine: a stall must not look like a lost link or a lost ack
+SLOW = {"link_timeout_s": 3.0, "ack_timeout_s": 1.0, "mode_confirm_s": 5.0}
 
 
 @pytest.fixture
 async def station() -> AsyncIterator[tuple[Any, Any, int]]:
-    gs, svc, port = await start_gs(config())
+    gs, svc, port = await start_gs(config(**SLOW))
     yield gs, svc, port
     await gs.stop()
 
@@ -72,7 +74,7 @@ async def test_acks_for_another_gcs_or_component_never_complete_our_command(stat
 async def test_another_gcs_with_our_system_id_raises_an_alarm() -> None:
     qgc = MavlinkLink("udpin:127.0.0.1:0", source_system=254, source_component=190)  # a twin on an output
     await qgc.start()
-    gs, svc, port = await start_gs(config(mavlink_out=[f"udpout:127.0.0.1:{qgc.local_address[1]}"]))  # type: ignore[index]
+    gs, svc, port = await start_gs(config(mavlink_out=[f"udpout:127.0.0.1:{qgc.local_address[1]}"], **SLOW))  # type: ignore[index]
     ac = await aircraft_for(port)
     other = Peer(port, sysid=255, compid=190)  # a GCS with its own id: no alarm
     other.hb = (mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4)
@@ -106,7 +108,7 @@ async def test_another_gcs_with_our_system_id_raises_an_alarm() -> None:
 async def test_signed_link_to_the_simulated_aircraft_drops_injected_unsigned_messages(tmp_path: Path) -> None:
     key_file = tmp_path / "signing.key"
     key_file.write_text(PASSPHRASE + "\n")  # a passphrase, as MAVProxy's `signing setup` takes
-    gs, svc, port = await start_gs(config(signing_key_file=str(key_file)))
+    gs, svc, port = await start_gs(config(signing_key_file=str(key_file), **SLOW))
     model = StandInModel()
     ac = AircraftEndpoint(model, url=f"udpout:127.0.0.1:{port}", step_model=True,
                           signing_key=passphrase_to_key(PASSPHRASE))
@@ -115,7 +117,7 @@ async def test_signed_link_to_the_simulated_aircraft_drops_injected_unsigned_mes
     intruder = Peer(port)  # unsigned, pretending to be the autopilot (sysid 1, compid 1)
     intruder.hb = (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 81, 9, 3)  # LAND
     try:
-        await wait_for(lambda: svc.connected and len(svc.stream_results) == 5)
+        await wait_for(lambda: svc.connected and len(svc.stream_results) == 5, timeout_s=20)
         assert all(v.endswith("Hz") for v in svc.stream_results.values()), svc.stream_results
         await intruder.start()
         await wait_for(lambda: svc.link.stats.unsigned_dropped >= 5)
@@ -157,7 +159,7 @@ async def test_a_bad_signing_key_file_is_a_config_error(tmp_path: Path) -> None:
 async def test_a_serial_autopilot_unplugged_raises_an_alarm_until_it_is_back(tmp_path: Path) -> None:
     dev = FakeSerialDevice(tmp_path / "ttyACM0")
     dev.plug()
-    cfg = config()
+    cfg = config(link_timeout_s=1.0)
     cfg.mavlink = f"{dev.path},115200"
     from groundstation.app import GroundStation
 

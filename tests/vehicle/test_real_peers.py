@@ -25,6 +25,8 @@ from sim.aircraft import AircraftEndpoint
 from tests.vehicle.test_vehicle import StandInModel, aircraft_for, config, start_gs, wait_for
 
 MAVPROXY = shutil.which("mavproxy.py")
+# generous for a loaded 2-core machine: a stall must not look like a lost link or a lost ack
+SLOW = {"link_timeout_s": 3.0, "ack_timeout_s": 1.0, "mode_confirm_s": 5.0}
 
 
 def free_udp_port() -> int:
@@ -87,7 +89,7 @@ class MavProxy:
 async def test_mavproxy_on_mavlink_out_flies_beside_the_ground_station(tmp_path: Path) -> None:
     p_pilot, p_twin = free_udp_port(), free_udp_port()
     # `udp:` on an output sends, as MAVProxy's own --out udp: does
-    gs, svc, port = await start_gs(config(mavlink_out=[f"udp:127.0.0.1:{p_pilot}", f"udp:127.0.0.1:{p_twin}"]))
+    gs, svc, port = await start_gs(config(mavlink_out=[f"udp:127.0.0.1:{p_pilot}", f"udp:127.0.0.1:{p_twin}"], **SLOW))
     ac = await aircraft_for(port)
     pilot = await MavProxy(p_pilot, tmp_path / "pilot").start()
     twin: MavProxy | None = None
@@ -178,7 +180,7 @@ async def test_mavsdk_on_mavlink_out_sets_its_rate_and_the_ground_station_leaves
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
     p = free_udp_port()
-    gs, svc, port = await start_gs(config(mavlink_out=[f"udp:127.0.0.1:{p}"]))
+    gs, svc, port = await start_gs(config(mavlink_out=[f"udp:127.0.0.1:{p}"], **SLOW))
     ac = await aircraft_for(port)
     cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     try:

@@ -75,6 +75,15 @@ async def test_an_output_udp_url_sends_to_its_address() -> None:
         await listener.stop()
 
 
+def test_absolute_paths_that_are_not_regular_files_are_serial_devices(tmp_path: Path) -> None:
+    ep = parse_url(f"{tmp_path}/ttyACM-by-id,57600")  # a udev link, unplugged right now
+    assert ep.kind == "serial" and ep.device == f"{tmp_path}/ttyACM-by-id" and ep.baud == 57600
+    log = tmp_path / "flight.tlog"
+    log.write_bytes(b"")
+    with pytest.raises(ValueError, match="not a MAVLink connection string"):
+        parse_url(str(log))  # a regular file is a log, not a link
+
+
 # ------------------------------------------------------------------ signing
 
 
