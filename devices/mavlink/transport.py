@@ -370,6 +370,16 @@ class SerialTransport(Transport):
         self._thread.start()
 
     def _run(self, loop: asyncio.AbstractEventLoop) -> None:
+        try:
+            self._read_loop(loop)
+        finally:
+            if self._stop.is_set():  # closed while we were reopening: do not leak that port
+                port, self._port = self._port, None
+                if port is not None:
+                    with contextlib.suppress(Exception):
+                        port.close()
+
+    def _read_loop(self, loop: asyncio.AbstractEventLoop) -> None:
         delay = 0.2
         while not self._stop.is_set():
             port = self._port
