@@ -16,8 +16,11 @@ vehicle id is not part of a bus topic (it is part of the MQTT topics).
 
 from __future__ import annotations
 
+import base64
+import binascii
 import dataclasses
 import functools
+import json
 import math
 import types
 import typing
@@ -424,11 +427,14 @@ def topic_type(topic: str) -> type | None:
     return TOPICS.get(topic) or REQUESTS.get(topic)
 
 
+BYTES_ENCODING = "base64"  # how `to_dict` writes bytes (recordings before 0.2 used "hex")
+
+
 def _jsonable(value: Any) -> Any:
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, bytes):
-        return value.hex()
+        return base64.b64encode(value).decode("ascii")
     if isinstance(value, tuple | list):
         return [_jsonable(v) for v in value]
     if isinstance(value, dict):
@@ -437,55 +443,112 @@ def _jsonable(value: Any) -> Any:
 
 
 def to_dict(msg: Any) -> dict[str, Any]:
-    """A message as a JSON-ready dict (non-finite floats become null, bytes hex)."""
+    """A message as a JSON-ready dict (non-finite floats become null, bytes base64)."""
     return {f.name: _jsonable(getattr(msg, f.name)) for f in dataclasses.fields(msg)}
+
+
+def decode_bytes(text: str, encoding: str = BYTES_ENCODING) -> bytes:
+    """A bytes field back from its JSON text.
+
+    Args:
+        text: the field as `to_dict` wrote it.
+        encoding: "base64" (what `to_dict` writes) or "hex" (recordings made before the switch;
+            their `groundstation` metadata has no `bytes_encoding` key).
+
+    Raises:
+        ValueError: `text` is not valid in that encoding.
+    """
+    if encoding == "hex":
+        return bytes.fromhex(text)
+    try:
+        return base64.b64decode(text, validate=True)
+    except binascii.Error as exc:
+        raise ValueError(f"not base64: {exc}") from None
+
+
+# The JSON Schemas below stay inside the subset Foxglove's and Lichtblick's JSON-schema reader
+# (`parseJsonSchema` in their message-definition code) accepts; a channel whose schema steps
+# outside it is dropped whole with "Error in topic ...". Every field is one of:
+#   boolean | string (plain, or contentEncoding "base64") | number | integer
+#   | object with properties (checked recursively) | array whose items is one of those
+#   (not an array) | oneOf made only of numeric `const`s.
+# So `X | None` is X (the data may still hold null), a tuple is an array with `items`, a string
+# Literal a string (its values kept as `enum`, which the reader ignores), bytes base64.
+
+
+def _json_type(schema: dict[str, Any]) -> Any:
+    return schema.get("type", "oneOf" if "oneOf" in schema else None)
 
 
 def _schema_of(tp: Any) -> dict[str, Any]:
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
+    if tp is bool:
+        return {"type": "boolean"}
     if tp is float:
         return {"type": "number"}
     if tp is int:
         return {"type": "integer"}
-    if tp is bool:
-        return {"type": "boolean"}
     if tp is str:
         return {"type": "string"}
     if tp is bytes:
-        return {"type": "string", "contentEncoding": "hex"}
-    if tp is type(None):
-        return {"type": "null"}
+        return {"type": "string", "contentEncoding": "base64"}
     if origin is Literal:
-        return {"enum": list(args)}
+        if all(isinstance(a, str) for a in args):
+            return {"type": "string", "enum": list(args)}
+        if all(isinstance(a, int | float) and not isinstance(a, bool) for a in args):
+            return {"oneOf": [{"title": str(a), "const": a} for a in args]}
+        return {"type": "string"}
     if origin in (typing.Union, types.UnionType):
-        return {"anyOf": [_schema_of(a) for a in args]}
-    if origin is tuple:
-        if len(args) == 2 and args[1] is Ellipsis:
-            return {"type": "array", "items": _schema_of(args[0])}
-        return {"type": "array", "prefixItems": [_schema_of(a) for a in args],
-                "minItems": len(args), "maxItems": len(args)}
-    if origin is list:
-        return {"type": "array", "items": _schema_of(args[0]) if args else {}}
-    if origin is dict:
-        return {"type": "object"}
-    return {}
+        # `X | None`: the non-null type; the value may still be null in the data
+        kinds = [_schema_of(a) for a in args if a is not type(None)]
+        if not kinds:
+            return {"type": "string"}
+        if len({json.dumps(k, sort_keys=True) for k in kinds}) == 1:
+            return kinds[0]
+        if all(_json_type(k) in ("number", "integer") for k in kinds):
+            return {"type": "number"}
+        return {"type": "string"}  # a union of unlike types: shown as text
+    if origin in (tuple, list):
+        if origin is tuple and not (len(args) == 2 and args[1] is Ellipsis):
+            items = [_schema_of(a) for a in args]
+            same = len({json.dumps(i, sort_keys=True) for i in items}) == 1
+            item = items[0] if items and same else {"type": "number"} if all(
+                _json_type(i) in ("number", "integer") for i in items) else {"type": "string"}
+            return {"type": "array", "items": item, "minItems": len(args), "maxItems": len(args)}
+        item = _schema_of(args[0]) if args else {"type": "string"}
+        if item.get("type") == "array":
+            item = {"type": "string"}  # arrays of arrays are outside the subset
+        return {"type": "array", "items": item}
+    if origin is dict or tp is dict:
+        return {"type": "object", "properties": {}, "additionalProperties": True}
+    if dataclasses.is_dataclass(tp) and isinstance(tp, type):
+        return _object_schema(tp)
+    return {"type": "string"}  # Any and the like: free text as far as a viewer knows
+
+
+def _object_schema(cls: type) -> dict[str, Any]:
+    hints = typing.get_type_hints(cls)
+    return {"type": "object",
+            "properties": {f.name: _schema_of(hints[f.name]) for f in dataclasses.fields(cls)}}
 
 
 def json_schema(cls: type) -> dict[str, Any]:
-    """A JSON Schema (2020-12) for a message class, derived from its fields."""
-    hints = typing.get_type_hints(cls)
-    props = {f.name: _schema_of(hints[f.name]) for f in dataclasses.fields(cls)}
+    """A JSON Schema (2020-12) for a message class, derived from its fields.
+
+    It stays inside the subset Foxglove and Lichtblick read (see the comment above), so every
+    recorded channel is plottable there.
+    """
+    fields = dataclasses.fields(cls)
     required = [
-        f.name for f in dataclasses.fields(cls)
+        f.name for f in fields
         if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
     ]
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": cls.__name__,
         "description": (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else cls.__name__,
-        "type": "object",
-        "properties": props,
+        **_object_schema(cls),
         "required": required,
     }
 
@@ -496,8 +559,15 @@ def _fields_and_hints(cls: type) -> tuple[tuple[dataclasses.Field[Any], ...], di
     return dataclasses.fields(cls), typing.get_type_hints(cls)
 
 
-def from_dict(cls: type, data: dict[str, Any]) -> Any:
-    """Rebuild a message from `to_dict` output (lists back to tuples, hex back to bytes)."""
+def from_dict(cls: type, data: dict[str, Any], bytes_encoding: str = BYTES_ENCODING) -> Any:
+    """Rebuild a message from `to_dict` output (lists back to tuples, base64 back to bytes).
+
+    Args:
+        cls: the message class.
+        data: its `to_dict` form.
+        bytes_encoding: "base64", or "hex" for a recording made before the switch
+            (see `decode_bytes`).
+    """
     fields, hints = _fields_and_hints(cls)
     kwargs: dict[str, Any] = {}
     for f in fields:
@@ -506,7 +576,7 @@ def from_dict(cls: type, data: dict[str, Any]) -> Any:
         v = data[f.name]
         tp = hints[f.name]
         if tp is bytes and isinstance(v, str):
-            v = bytes.fromhex(v)
+            v = decode_bytes(v, bytes_encoding)
         elif isinstance(v, list):
             v = _tupleize(v)
         elif v is None and tp is float:

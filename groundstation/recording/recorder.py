@@ -10,15 +10,18 @@ that much; a crashed file is read back by `report.iter_log`, which stops at the 
 Channels (see docs/recording.md):
 
 - one per bus topic, `message_encoding="json"`, schema `groundstation.<Class>` (JSON Schema from
-  `messages.json_schema`); `mavlink/raw` is its own channel with the raw packet as hex;
+  `messages.json_schema`); `mavlink/raw` is its own channel with the raw packet as base64 (hex before the
+  `bytes_encoding` metadata key existed: `messages.decode_bytes` reads both);
 - derived for Foxglove Studio: `/tf` (`foxglove.FrameTransform` world->uav, world->tip),
-  `/pose/uav`, `/pose/tip` (`foxglove.PoseInFrame` in frame `world`) and `/log`
-  (`foxglove.Log` from STATUSTEXT, alarms and markers).
+  `/pose/uav`, `/pose/tip` (`foxglove.PoseInFrame` in frame `world`), `/log`
+  (`foxglove.Log` from STATUSTEXT, alarms and markers) and `/scene` (`foxglove.SceneUpdate`,
+  `foxglove_scene.py`: the UAV, the VSL bent by alpha and coloured by sigma, the arms, at
+  `scene_hz`, built here in the writer thread).
 
 The writer thread wakes on a timer (every 20 ms) rather than per message, and sleeps briefly
 every few messages, so the relay on the event loop runs uncontended between batches and waits
-little for the GIL during one (FIELD-NOTES: a busy thread otherwise holds it for the whole 5 ms
-switch interval). `bench/bench_recorder.py` measures what is left.
+little for the GIL during one (a busy thread otherwise holds it for the whole 5 ms switch
+interval: docs/benchmarks.md). `bench/bench_recorder.py` measures what is left.
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ from typing import IO, TYPE_CHECKING, Any
 from mcap.writer import CompressionType, Writer
 
 from groundstation.core import messages as m
+from groundstation.recording.foxglove_scene import SCENE_TOPIC, SCENE_UPDATE_SCHEMA, SceneBuilder
 
 if TYPE_CHECKING:
     pass
@@ -51,7 +55,7 @@ log = logging.getLogger(__name__)
 
 PROFILE = "groundstation"
 SCHEMA_PREFIX = "groundstation."
-FOXGLOVE_CHANNELS = ("/tf", "/pose/uav", "/pose/tip", "/log")
+FOXGLOVE_CHANNELS = ("/tf", "/pose/uav", "/pose/tip", "/log", SCENE_TOPIC)
 
 
 @dataclass
@@ -66,7 +70,9 @@ class RecordSettings:
         fsync: also fsync on every flush (survives a power cut, costs disk time in the thread).
         max_queue: messages waiting for the writer beyond which new ones are counted as dropped
             (a guard against a stalled disk eating the memory; never reached in normal use).
-        foxglove: also write the derived Foxglove channels (`/tf`, `/pose/*`, `/log`).
+        foxglove: also write the derived Foxglove channels (`/tf`, `/pose/*`, `/log`, `/scene`).
+        scene_hz: `/scene` (`foxglove.SceneUpdate`: UAV, bent VSL coloured by sigma, arms)
+            updates per second of recorded time; 0: none.
         directory: where `POST /api/record/start` with no path records (auto-named files).
     """
 
@@ -78,6 +84,7 @@ class RecordSettings:
     max_queue: int = 2_000_000
     foxglove: bool = True
     directory: str = "recordings"
+    scene_hz: float = 10.0
 
 
 # ------------------------------------------------------------------ Foxglove well-known schemas
@@ -113,8 +120,10 @@ FOXGLOVE_SCHEMAS: dict[str, dict[str, Any]] = {
                        "file": {"type": "string"}, "line": {"type": "integer", "minimum": 0}},
     },
 }
+FOXGLOVE_SCHEMAS["foxglove.SceneUpdate"] = SCENE_UPDATE_SCHEMA
 _FOX_TOPIC_SCHEMA = {"/tf": "foxglove.FrameTransform", "/pose/uav": "foxglove.PoseInFrame",
-                     "/pose/tip": "foxglove.PoseInFrame", "/log": "foxglove.Log"}
+                     "/pose/tip": "foxglove.PoseInFrame", "/log": "foxglove.Log",
+                     SCENE_TOPIC: "foxglove.SceneUpdate"}
 # MAV_SEVERITY 0..7 and our alarm severities -> foxglove.Log level
 _MAV_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}
 _ALARM_LEVEL = {"info": 2, "warning": 3, "critical": 4}
@@ -183,6 +192,7 @@ class LogWriter:
         metadata: key/values stored as the file's `groundstation` metadata record.
         foxglove: write the derived Foxglove channels too.
         fsync: fsync the file on every `flush`.
+        scene_hz: `/scene` updates per second of recorded time (0: none; needs `foxglove`).
     """
 
     def __init__(
@@ -192,18 +202,23 @@ class LogWriter:
         metadata: dict[str, str] | None = None,
         foxglove: bool = True,
         fsync: bool = False,
+        scene_hz: float = 10.0,
     ) -> None:
         self.path = Path(path)
         self._f: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         self._w = Writer(self._f, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
         self._w.start(profile=PROFILE, library="groundstation")
-        self._w.add_metadata("groundstation", {k: str(v) for k, v in (metadata or {}).items()})
+        meta = {k: str(v) for k, v in (metadata or {}).items()}
+        # readers decode bytes fields by this (a file without it is from before: hex)
+        meta.setdefault("bytes_encoding", m.BYTES_ENCODING)
+        self._w.add_metadata("groundstation", meta)
         self._schemas: dict[str, int] = {}
         self._channels: dict[tuple[str, str], int] = {}
         self._foxglove = foxglove
         self._fsync = fsync
         self._attitude_q: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
         self._tip_q: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+        self.scene = SceneBuilder(scene_hz if foxglove else 0.0)
         self.messages = 0
         self.skipped = 0  # values that are not message dataclasses and not JSON
         self.first_ns: int | None = None
@@ -289,6 +304,10 @@ class LogWriter:
 
     def _derive(self, topic: str, msg: Any, log_ns: int) -> None:
         """The Foxglove views of a message, so a log opens usefully in Foxglove's 3D panel."""
+        if topic in SceneBuilder.TOPICS:
+            self.scene.feed(topic, msg)
+            if self.scene.due(log_ns):
+                self._fox(SCENE_TOPIC, self.scene.build(log_ns), log_ns)
         if isinstance(msg, m.Attitude):
             if all(math.isfinite(a) for a in (msg.roll, msg.pitch, msg.yaw)):
                 self._attitude_q = euler_to_quaternion(msg.roll, msg.pitch, msg.yaw)
@@ -373,7 +392,7 @@ class _WriterThread(threading.Thread):
         rec = self.rec
         meta = dict(rec.metadata, started=datetime.now(UTC).isoformat(), part=str(len(rec.files) + 1))
         self.writer = LogWriter(path, rec.settings.chunk_bytes, meta, rec.settings.foxglove,
-                                rec.settings.fsync)
+                                rec.settings.fsync, rec.settings.scene_hz)
         self.opened_at = time.monotonic()
         rec.files.append(str(path))
         rec.file = str(path)

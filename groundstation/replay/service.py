@@ -90,6 +90,8 @@ class LoadedLog:
             raise LogError(f"{reader.truncated or path}: no replayable messages in the log")
         self.truncated = reader.truncated
         self.skipped = skipped
+        # bytes fields: base64 since the recorder wrote `bytes_encoding`, hex before
+        self.bytes_encoding = reader.metadata.get("groundstation", {}).get("bytes_encoding", "hex")
         self.by_topic: dict[str, list[int]] = {}
         for i, topic in enumerate(self.topics):
             self.by_topic.setdefault(topic, []).append(i)
@@ -106,7 +108,7 @@ class LoadedLog:
         return (self.times[-1] - self.times[0]) / 1e9
 
     def decode(self, i: int) -> Any:
-        return from_dict(self.classes[self.topics[i]], json.loads(self.data[i]))
+        return from_dict(self.classes[self.topics[i]], json.loads(self.data[i]), self.bytes_encoding)
 
     def index_at(self, t_ns: int) -> int:
         """The first message at or after `t_ns`."""

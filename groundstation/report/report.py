@@ -32,6 +32,7 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
 
+from groundstation.core.messages import decode_bytes
 from groundstation.report import analysis
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -706,7 +707,10 @@ def to_tlog(path: str | os.PathLike[str], out: str, strict: bool = False, salvag
     timestamp in microseconds, the format MAVProxy writes and QGC/MAVExplorer read."""
     n = 0
     with open(out, "wb") as fh:
-        for rec in LogReader(path, strict, salvage=salvage).messages(["mavlink/raw"]):
+        reader = LogReader(path, strict, salvage=salvage)
+        for rec in reader.messages(["mavlink/raw"]):
+            # the metadata record comes before any message: base64 since it names it, hex before
+            encoding = reader.metadata.get("groundstation", {}).get("bytes_encoding", "hex")
             try:
                 d = rec.json()
             except ValueError:
@@ -714,7 +718,7 @@ def to_tlog(path: str | os.PathLike[str], out: str, strict: bool = False, salvag
             if not isinstance(d, dict) or d.get("direction", "in") != "in" or not isinstance(d.get("data"), str):
                 continue
             try:
-                packet = bytes.fromhex(d["data"])
+                packet = decode_bytes(d["data"], encoding)
             except ValueError:
                 continue
             fh.write(struct.pack(">Q", rec.log_ns // 1000) + packet)

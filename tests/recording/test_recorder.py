@@ -4,6 +4,7 @@ reader), markers, rotation, and a `kill -9` that loses at most the last second."
 from __future__ import annotations
 
 import asyncio
+import base64
 import json
 import os
 import signal
@@ -81,7 +82,7 @@ async def test_api_records_every_topic_in_order_with_markers(gs, tmp_path):
     assert [json.loads(r.data)["t"] for r in atts] == [1000.0 + i for i in range(300)]
     assert atts[0].schema == "groundstation.Attitude"
     raws = [json.loads(r.data) for r in recs if r.topic == "mavlink/raw"]
-    assert raws[7]["data"] == "fd0700" and len(raws) == 300
+    assert raws[7]["data"] == base64.b64encode(bytes([0xFD, 7, 0])).decode() and len(raws) == 300
     times = [r.log_ns for r in recs]
     assert times == sorted(times)
     markers = [json.loads(r.data) for r in recs if r.topic == "marker"]
