@@ -28,15 +28,17 @@ import json
 import math
 import os
 import time
-from collections.abc import AsyncIterator, Callable, Sequence
+from collections.abc import AsyncGenerator, Callable, Sequence
 from contextlib import asynccontextmanager
+from dataclasses import dataclass
 from typing import Any
 
 import httpx
 
 __all__ = [
     "connect", "Client", "GroundStationError", "Refused", "Timeout", "LinkLost", "Unavailable",
-    "AuthError", "InvalidRequest",
+    "AuthError", "InvalidRequest", "AttitudeSample", "PositionSample", "TipSample", "VslSample",
+    "LinkStatus",
 ]
 
 State = dict[str, Any]
@@ -133,6 +135,70 @@ def _get(d: Any, *path: str) -> Any:
     return d
 
 
+# ---------------------------------------------------------------- typed stream items
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeSample:
+    """One attitude sample: FLU rad (docs/frames.md), `t` the ground station's Unix time."""
+
+    t: float
+    roll: float | None
+    pitch: float | None
+    yaw: float | None
+
+
+@dataclass(frozen=True, slots=True)
+class PositionSample:
+    """The UAV position the ground station believes (mocap, else the autopilot's), ENU m."""
+
+    t: float
+    x: float | None
+    y: float | None
+    z: float | None
+
+
+@dataclass(frozen=True, slots=True)
+class TipSample:
+    """The VSL tip: position ENU m and deflection alpha = [alpha_x, alpha_y] rad."""
+
+    t: float
+    position: tuple[float | None, float | None, float | None]
+    alpha: tuple[float | None, float | None]
+
+
+@dataclass(frozen=True, slots=True)
+class VslSample:
+    """The VSL as its node reports it: target and measured sigma (0 flexible, 1 rigid), load."""
+
+    t: float
+    sigma_target: float | None
+    sigma: float | None
+    load_n: float | None
+
+
+@dataclass(frozen=True, slots=True)
+class LinkStatus:
+    """One link's health (`links.<name>` of `/api/state`)."""
+
+    name: str
+    up: bool
+    age_s: float | None
+    rate_hz: float
+    rx: int
+    rejected: int
+    detail: str
+
+    @classmethod
+    def of(cls, name: str, d: dict[str, Any]) -> LinkStatus:
+        return cls(name, bool(d.get("up")), d.get("age_s"), float(d.get("rate_hz") or 0.0),
+                   int(d.get("rx") or 0), int(d.get("rejected") or 0), str(d.get("detail") or ""))
+
+
+def _f(v: Any) -> float | None:
+    return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else None
+
+
 # ---------------------------------------------------------------- the client
 
 
@@ -160,6 +226,7 @@ class Client:
         self.phases: list[tuple[float, str]] = []
         self.vsl = VslApi(self)
         self.vehicle = VehicleApi(self)
+        self.telemetry = TelemetryApi(self)
         self.teleop = TeleopApi(self)
         self.record = RecordApi(self)
         self.sim = SimApi(self)
@@ -203,53 +270,98 @@ class Client:
         return await self.request("POST", path, body if body is not None else {})
 
     async def state(self) -> State:
-        """`GET /api/state`: one snapshot (see INTERFACES.md for its fields)."""
+        """`GET /api/state`: one snapshot (docs/interfaces.md lists its fields)."""
         return await self.request("GET", "/api/state")
 
-    async def stream(self, rate_hz: float = 20.0) -> AsyncIterator[State]:
-        """Live snapshots: `WS /ws` frames, or `/api/state` polled at `rate_hz` without one.
+    def _ws_url(self) -> str:
+        return "ws" + self.url[len("http"):] + "/ws"
 
-        Args:
-            rate_hz: the polling rate when the ground station has no WebSocket.
+    async def frames(self) -> AsyncGenerator[dict[str, Any], None]:
+        """The raw `WS /ws` telemetry frames: `{"type": "frame", "seq", "t", "state": {...},
+        "series": {...}}` (the `hello` envelope is skipped). See docs/dashboard.md.
 
-        Example::
-
-            async for frame in gs.stream():
-                if frame["vsl"]["sigma"] > 0.9:
-                    break
+        Raises:
+            Unavailable: this ground station has no `/ws` (or refused the connection).
+            LinkLost: the stream was closed under us.
         """
         import websockets
         from websockets.exceptions import ConnectionClosed, InvalidHandshake
 
-        ws_url = "ws" + self.url[len("http"):] + "/ws"
         headers = {"Authorization": f"Bearer {self.token}"} if self.token else {}
         try:
-            ws = await websockets.connect(ws_url, additional_headers=headers, open_timeout=5)
-        except (InvalidHandshake, OSError, TimeoutError):
-            ws = None
-        if ws is None:
-            while True:
-                yield await self.state()
-                await asyncio.sleep(1.0 / rate_hz)
+            ws = await websockets.connect(self._ws_url(), additional_headers=headers, open_timeout=5,
+                                          max_size=2**24)
+        except (InvalidHandshake, OSError, TimeoutError) as exc:
+            raise Unavailable(f"WS /ws: no telemetry stream at {self.url} ({exc})", call="WS /ws") from None
         try:
             while True:
                 try:
                     raw = await ws.recv()
                 except ConnectionClosed as exc:
+                    if exc.rcvd is not None and exc.rcvd.code == 4401:
+                        raise AuthError("WS /ws: the ground station wants a valid bearer token",
+                                        call="WS /ws", status_code=401) from None
                     raise LinkLost(f"WS /ws: the ground station closed the stream ({exc})",
                                    call="WS /ws") from None
                 try:
                     frame = json.loads(raw)
                 except (json.JSONDecodeError, TypeError):
                     continue
-                if isinstance(frame, dict):
+                if isinstance(frame, dict) and frame.get("type") == "frame" and isinstance(frame.get("state"), dict):
                     yield frame
         finally:
             await ws.close()
 
+    async def _polled(self, rate_hz: float) -> AsyncGenerator[dict[str, Any], None]:
+        """`/api/state` polled, shaped like a WS frame (`series` None: only the latest values)."""
+        while True:
+            st = await self.state()
+            yield {"type": "frame", "t": st.get("t"), "state": st, "series": None}
+            await asyncio.sleep(1.0 / rate_hz)
+
+    async def _frames_or_polled(self, rate_hz: float) -> AsyncGenerator[dict[str, Any], None]:
+        """WS frames, or `/api/state` polled at `rate_hz` where the WebSocket is not there."""
+        try:
+            gen = self.frames()
+            first = await anext(gen)
+        except (Unavailable, LinkLost, AuthError, StopAsyncIteration):
+            # no WebSocket, or one this client may not read: `/api/state` is open to read
+            async for f in self._polled(rate_hz):
+                yield f
+            return
+        try:
+            yield first
+            async for f in gen:
+                yield f
+        finally:
+            await gen.aclose()
+
+    async def stream(self, rate_hz: float = 20.0) -> AsyncGenerator[State, None]:
+        """Live `/api/state` snapshots: from `WS /ws` frames, or `/api/state` polled at `rate_hz`
+        when the ground station has no WebSocket.
+
+        Args:
+            rate_hz: the polling rate when the ground station has no WebSocket.
+
+        Example::
+
+            async for snap in gs.stream():
+                if snap["vsl"]["sigma"] > 0.9:
+                    break
+        """
+        gen = self._frames_or_polled(rate_hz)
+        try:
+            async for f in gen:
+                yield f["state"]
+        finally:
+            await gen.aclose()
+
     async def wait_for(self, predicate: Predicate, timeout: float = 10.0, what: str = "condition",  # noqa: ASYNC109 (the documented API name)
                        links: Sequence[str] = ()) -> State:
-        """Poll `/api/state` until `predicate(state)` is true; returns that state.
+        """Wait until `predicate(state)` is true on the live stream; returns that state.
+
+        The snapshots come from `WS /ws` (every frame, 25 a second by default); without a
+        WebSocket, `/api/state` is polled every `poll_s`.
 
         Args:
             predicate: a function of the snapshot dict.
@@ -263,32 +375,53 @@ class Client:
             await gs.wait_for(lambda s: s["vehicle"]["position"][2] > 1.0, timeout=20,
                               what="climb above 1 m", links=["mavlink"])
         """
-        deadline = time.monotonic() + timeout
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout
         last: State = {}
         down_since: dict[str, float] = {}
-        while True:
-            last = await self.state()
-            now = time.monotonic()
-            for name in links:
-                link = _get(last, "links", name) or {}
-                if not link or link.get("up") or link.get("detail") == "not configured":
-                    down_since.pop(name, None)
-                    continue
-                # A link must stay down for `link_grace_s`: one late message on a busy
-                # machine is not a lost link.
-                first = down_since.setdefault(name, now)
-                if now - first >= self.link_grace_s:
-                    age = link.get("age_s")
-                    why = link.get("detail") or (f"no data for {age:.1f} s" if age else "no data")
-                    raise LinkLost(f"waiting for {what}: the {name} link is down ({why})", detail=link)
-            try:
-                if predicate(last):
-                    return last
-            except (KeyError, TypeError, IndexError):
-                pass  # a field not there yet: keep waiting
-            if time.monotonic() >= deadline:
-                raise Timeout(f"waiting for {what}: not reached within {timeout:g} s", detail=last)
-            await asyncio.sleep(self.poll_s)
+        gen = self._frames_or_polled(1.0 / max(self.poll_s, 1e-3))
+        try:
+            while True:
+                try:
+                    async with asyncio.timeout_at(deadline):
+                        last = (await anext(gen))["state"]
+                except TimeoutError:
+                    raise Timeout(f"waiting for {what}: not reached within {timeout:g} s", detail=last) from None
+                now = time.monotonic()
+                for name in links:
+                    link = _get(last, "links", name) or {}
+                    if not link or link.get("up") or link.get("detail") == "not configured":
+                        down_since.pop(name, None)
+                        continue
+                    # A link must stay down for `link_grace_s`: one late message on a busy
+                    # machine is not a lost link.
+                    first = down_since.setdefault(name, now)
+                    if now - first >= self.link_grace_s:
+                        age = link.get("age_s")
+                        why = link.get("detail") or (f"no data for {age:.1f} s" if age else "no data")
+                        raise LinkLost(f"waiting for {what}: the {name} link is down ({why})", detail=link)
+                try:
+                    if predicate(last):
+                        return last
+                except (KeyError, TypeError, IndexError):
+                    pass  # a field not there yet: keep waiting
+                if loop.time() >= deadline:
+                    raise Timeout(f"waiting for {what}: not reached within {timeout:g} s", detail=last)
+        finally:
+            await gen.aclose()
+
+    async def links(self, rate_hz: float = 20.0) -> AsyncGenerator[dict[str, LinkStatus], None]:
+        """Every link's health, once per frame: `{"mavlink": LinkStatus(...), ...}`.
+
+        Example::
+
+            async for links in gs.links():
+                if not links["vsl"].up:
+                    print("VSL node silent:", links["vsl"].detail)
+        """
+        async for st in self.stream(rate_hz):
+            yield {name: LinkStatus.of(name, v) for name, v in (st.get("links") or {}).items()
+                   if isinstance(v, dict)}
 
     async def sleep(self, seconds: float) -> None:
         """Wait, on the mission's clock (wall time against the flying simulator)."""
@@ -324,6 +457,83 @@ class Client:
 class _Api:
     def __init__(self, client: Client) -> None:
         self._c = client
+
+
+async def _samples(c: Client, key: str, from_state: Callable[[State], list[Any] | None],
+                   rate_hz: float) -> AsyncGenerator[list[Any], None]:
+    """Every sample of one fast series of the WS frames (`series[key]`, oldest first); polled,
+    the latest value of each snapshot (`from_state`) instead."""
+    gen = c._frames_or_polled(rate_hz)
+    try:
+        async for f in gen:
+            series = f.get("series")
+            if isinstance(series, dict):
+                for row in series.get(key) or ():
+                    if isinstance(row, list) and row:
+                        yield row
+            else:
+                row = from_state(f["state"])
+                if row is not None:
+                    yield row
+    finally:
+        await gen.aclose()
+
+
+class TelemetryApi(_Api):
+    """Typed live streams, in the MAVSDK style: `async for att in gs.telemetry.attitude(): ...`.
+
+    Each comes from `WS /ws` (every sample the ground station received since the previous frame,
+    in order), or, without a WebSocket, from `/api/state` polled at `rate_hz` (the latest value).
+    """
+
+    async def attitude(self, rate_hz: float = 20.0) -> AsyncGenerator[AttitudeSample, None]:
+        """Roll, pitch, yaw (FLU rad) as the autopilot sends them."""
+        def now(st: State) -> list[Any] | None:
+            a = _get(st, "vehicle", "attitude")
+            return [st.get("t"), a.get("roll"), a.get("pitch"), a.get("yaw")] if isinstance(a, dict) else None
+
+        async for r in _samples(self._c, "att", now, rate_hz):
+            yield AttitudeSample(float(r[0]), *(_f(v) for v in (r[1:4] + [None] * 3)[:3]))
+
+    async def position(self, rate_hz: float = 20.0) -> AsyncGenerator[PositionSample, None]:
+        """The UAV position, ENU m (motion capture when it is there, else the autopilot's)."""
+        def now(st: State) -> list[Any] | None:
+            p = _get(st, "vehicle", "position")
+            return [st.get("t"), *p] if isinstance(p, list) and len(p) == 3 else None
+
+        async for r in _samples(self._c, "uav", now, rate_hz):
+            yield PositionSample(float(r[0]), *(_f(v) for v in (r[1:4] + [None] * 3)[:3]))
+
+    async def tip(self, rate_hz: float = 20.0) -> AsyncGenerator[TipSample, None]:
+        """The VSL tip position (ENU m) and deflection alpha (rad)."""
+        def now(st: State) -> list[Any] | None:
+            tip = _get(st, "vsl", "tip") or {}
+            p, a = tip.get("position"), tip.get("alpha")
+            if not (isinstance(p, list) and isinstance(a, list)):
+                return None
+            return [st.get("t"), *p, *a]
+
+        async for r in _samples(self._c, "tip", now, rate_hz):
+            v = [_f(x) for x in (r[1:6] + [None] * 5)[:5]]
+            yield TipSample(float(r[0]), (v[0], v[1], v[2]), (v[3], v[4]))
+
+    async def armed(self, rate_hz: float = 20.0) -> AsyncGenerator[bool, None]:
+        """The armed flag: its value now, then each change."""
+        last: bool | None = None
+        async for st in self._c.stream(rate_hz):
+            v = bool(_get(st, "vehicle", "armed"))
+            if v != last:
+                last = v
+                yield v
+
+    async def flight_mode(self, rate_hz: float = 20.0) -> AsyncGenerator[str | None, None]:
+        """The autopilot's mode name ("LOITER", "GUIDED", ...): now, then each change."""
+        last: Any = object()
+        async for st in self._c.stream(rate_hz):
+            v = _get(st, "vehicle", "mode")
+            if v != last:
+                last = v
+                yield v
 
 
 class VslApi(_Api):
@@ -374,6 +584,21 @@ class VslApi(_Api):
         s = await self._c.wait_for(there, timeout, f"measured sigma {goal:g} +- {tolerance:g}",
                                    links=("vsl",))
         return {"id": cmd_id, "sigma": s["vsl"]["sigma"], "elapsed_s": time.monotonic() - t0}
+
+    async def states(self, rate_hz: float = 20.0) -> AsyncGenerator[VslSample, None]:
+        """Every VSL state the node sent (target and measured sigma, load cell), in order.
+
+        Example::
+
+            async for v in gs.vsl.states():
+                print(f"sigma {v.sigma:.2f} -> {v.sigma_target:.0f}, load {v.load_n:.1f} N")
+        """
+        def now(st: State) -> list[Any] | None:
+            v = st.get("vsl")
+            return [st.get("t"), v.get("sigma_target"), v.get("sigma"), v.get("load_n")] if isinstance(v, dict) else None
+
+        async for r in _samples(self._c, "vsl", now, rate_hz):
+            yield VslSample(float(r[0]), *(_f(x) for x in (r[1:4] + [None] * 3)[:3]))
 
     async def sigma(self) -> float | None:
         """The measured sigma now (None before the VSL node is heard)."""
@@ -444,6 +669,61 @@ class VehicleApi(_Api):
             await self._c.wait_for(there, timeout, f"position {target} +- {tolerance:g} m",
                                    links=("mavlink",))
         return res
+
+    async def takeoff(self, alt_m: float, wait: bool = True, tolerance: float = 0.2,
+                      timeout: float = 30.0) -> dict[str, Any]:  # noqa: ASYNC109 (the documented API name)
+        """Take off to `alt_m` above home (`POST /api/vehicle/takeoff`); with `wait`, until the
+        vehicle is within `tolerance` m of that height.
+
+        Args:
+            alt_m: metres above home, > 0.
+            wait: wait for the climb.
+            tolerance: m, on the height.
+            timeout: seconds for that wait.
+        """
+        alt = _finite("alt_m", alt_m)
+        if alt <= 0:
+            raise InvalidRequest(f"vehicle.takeoff: alt_m {alt:g} must be above 0")
+        res = await self._c.post("/api/vehicle/takeoff", {"alt_m": alt})
+        if wait:
+            def there(s: State) -> bool:
+                p = s["vehicle"]["position"]
+                return p is not None and abs(float(p[2]) - alt) <= tolerance
+
+            await self._c.wait_for(there, timeout, f"take-off to {alt:g} m +- {tolerance:g} m",
+                                   links=("mavlink",))
+        return res
+
+    async def land(self, wait: bool = False, timeout: float = 60.0) -> dict[str, Any]:  # noqa: ASYNC109 (the documented API name)
+        """Land where it is (`POST /api/vehicle/land`); with `wait`, until the autopilot
+        disarms on touchdown."""
+        res = await self._c.post("/api/vehicle/land", {})
+        if wait:
+            await self._c.wait_for(lambda s: s["vehicle"]["armed"] is False, timeout,
+                                   "landed and disarmed", links=("mavlink",))
+        return res
+
+    async def rtl(self) -> dict[str, Any]:
+        """Return to launch (`POST /api/vehicle/rtl`)."""
+        return await self._c.post("/api/vehicle/rtl", {})
+
+    async def hold(self) -> dict[str, Any]:
+        """Hold position where it is (`POST /api/vehicle/hold`)."""
+        return await self._c.post("/api/vehicle/hold", {})
+
+    async def kill(self, *, confirm: bool = False) -> dict[str, Any]:
+        """Forced disarm, IN THE AIR TOO: the motors stop and the aircraft falls.
+
+        Args:
+            confirm: must be `True`; anything else raises `ValueError` and sends nothing.
+
+        Example::
+
+            await gs.vehicle.kill(confirm=True)
+        """
+        if confirm is not True:
+            raise ValueError("vehicle.kill() stops the motors in flight: call it as kill(confirm=True)")
+        return await self._c.post("/api/vehicle/kill", {"confirm": True})
 
     async def position(self) -> list[float] | None:
         """The vehicle's position now, ENU m."""
@@ -555,7 +835,7 @@ class SchedulerApi(_Api):
 
 @asynccontextmanager
 async def connect(url: str = "http://127.0.0.1:8000", token: str | None = None,
-                  timeout_s: float = 10.0) -> AsyncIterator[Client]:
+                  timeout_s: float = 10.0) -> AsyncGenerator[Client, None]:
     """Connect to a ground station; `LinkLost` if nothing answers at `url`.
 
     Args:

@@ -1,8 +1,10 @@
 """The mission client against a live ground station on ephemeral ports.
 
-The station runs the real API layer (`/api/state`, the vehicle and teleop routes, the scheduler);
-a stand-in vehicle, VSL node and marker handler answer on its bus, and stand-in routes cover
-what is not written yet (`/api/vsl/stiffness`, `/api/record/marker`, `WS /ws`).
+The station runs the real API layer (`/api/state`, the vehicle and teleop routes, the scheduler)
+and the real dashboard service, whose `WS /ws` feeds `stream()`, `wait_for` and the typed
+streams; a stand-in vehicle, VSL node and marker handler answer on its bus (the aircraft cannot
+run here), and stand-in routes cover the recorder's start/stop answers and the vehicle actions
+that are not on this branch yet (`STANDIN_VEHICLE_ACTIONS` below).
 """
 
 from __future__ import annotations
@@ -10,7 +12,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import importlib.util
-import json
 import math
 import time
 from collections.abc import AsyncIterator
@@ -18,7 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import pytest
-from fastapi import APIRouter, Depends, Request, WebSocket
+from fastapi import APIRouter, Depends, Request
 from fastapi.responses import JSONResponse
 
 from groundstation.api.common import get_gs, require_token, result_response
@@ -38,6 +39,7 @@ from groundstation.core.config import Config
 from groundstation.core.links import LinkMonitor
 from groundstation.core.messages import (
     ArmCommand,
+    Attitude,
     CommandResult,
     GotoCommand,
     Heartbeat,
@@ -48,10 +50,10 @@ from groundstation.core.messages import (
     SetModeCommand,
     TeleopCommand,
     TeleopState,
+    TipState,
     VslCommand,
     VslState,
 )
-from groundstation.core.state import snapshot
 
 TOKEN = "s3cret-token-of-20-chars"
 
@@ -77,6 +79,8 @@ class FakeAircraft:
     markers: list[str] = field(default_factory=list)
     leader: list[tuple[float, ...]] = field(default_factory=list)
     recording: str | None = None
+    actions: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
+    action_answer: str = "accepted"
 
     def install(self) -> None:
         bus = self.gs.bus
@@ -143,6 +147,9 @@ class FakeAircraft:
                     self.pos = [a + step * x / n for a, x in zip(self.pos, d, strict=True)]
             self.gs.bus.publish("vehicle/heartbeat", Heartbeat(t, self.mode, 0, self.armed, 4, 2, 3, 1, 1))
             self.gs.bus.publish("vehicle/local_position", LocalPosition(t, *self.pos, 0.0, 0.0, 0.0))
+            self.gs.bus.publish("vehicle/attitude", Attitude(t, 0.1, -0.05, 1.5, 0.0, 0.0, 0.0))
+            self.gs.bus.publish("tip/state", TipState(t, (self.pos[0], self.pos[1], self.pos[2] - 1.0),
+                                                      (0.02, -0.01)))
             self.mav.rx()
             if not self.vsl_stuck:
                 e = self.sigma_target - self.sigma
@@ -156,7 +163,7 @@ class FakeAircraft:
 
 
 def standin_router() -> APIRouter:
-    """Routes whose owners have not written them yet, per INTERFACES.md."""
+    """Routes whose owners have not written them yet (docs/interfaces.md)."""
     r = APIRouter()
     if importlib.util.find_spec("groundstation.vsl.routes") is None:
         @r.post("/api/vsl/stiffness", dependencies=[Depends(require_token)], status_code=202)
@@ -187,14 +194,54 @@ def standin_router() -> APIRouter:
         res = await get_gs(request).bus.request("cmd/marker", MarkerCommand(str(body.get("text", ""))))
         return result_response(res)
 
-    @r.websocket("/ws")
-    async def ws(websocket: WebSocket) -> None:
-        await websocket.accept()
-        gs = websocket.app.state.gs
-        with contextlib.suppress(Exception):
-            while True:
-                await websocket.send_text(json.dumps(snapshot(gs)))
-                await asyncio.sleep(0.04)
+    return r
+
+
+STANDIN_VEHICLE_ACTIONS = True  # the real routes are being written on another branch (see below)
+
+
+def vehicle_action_standins(fake: FakeAircraft) -> APIRouter:
+    """STAND-IN for `POST /api/vehicle/{takeoff,land,rtl,hold,kill}`, the contract the vehicle
+    branch is building (2xx accepted, 409 refused, 504 timeout, 422 invalid). Only the CLIENT
+    side is under test here: the integrator switches these tests to the real routes."""
+    r = APIRouter(prefix="/api/vehicle", dependencies=[Depends(require_token)])
+
+    def answer(name: str, body: dict[str, Any]) -> JSONResponse:
+        fake.actions.append((name, body))
+        if fake.action_answer == "refused":
+            return JSONResponse({"ok": False, "status": "refused", "detail": f"{name}: not armed"}, 409)
+        if fake.action_answer == "timeout":
+            return JSONResponse({"ok": False, "status": "timeout", "detail": f"no COMMAND_ACK for {name}"}, 504)
+        return JSONResponse({"ok": True, "status": "accepted", "detail": name})
+
+    @r.post("/takeoff")
+    async def takeoff(body: dict[str, Any]) -> JSONResponse:
+        alt = body.get("alt_m")
+        if not isinstance(alt, int | float) or not 0 < alt <= 50:
+            return JSONResponse({"ok": False, "status": "invalid", "detail": "alt_m: 0 < alt_m <= 50"}, 422)
+        fake.mode, fake.armed, fake.target = "GUIDED", True, [fake.pos[0], fake.pos[1], float(alt)]
+        return answer("takeoff", body)
+
+    @r.post("/land")
+    async def land(body: dict[str, Any]) -> JSONResponse:
+        fake.mode = "LAND"
+        fake.armed = False
+        return answer("land", body)
+
+    @r.post("/rtl")
+    async def rtl(body: dict[str, Any]) -> JSONResponse:
+        return answer("rtl", body)
+
+    @r.post("/hold")
+    async def hold(body: dict[str, Any]) -> JSONResponse:
+        return answer("hold", body)
+
+    @r.post("/kill")
+    async def kill(body: dict[str, Any]) -> JSONResponse:
+        if body.get("confirm") is not True:
+            return JSONResponse({"ok": False, "status": "invalid", "detail": "confirm: must be true"}, 422)
+        fake.armed = False
+        return answer("kill", body)
 
     return r
 
@@ -204,7 +251,8 @@ async def station(token: str | None = None, ws: bool = True) -> AsyncIterator[tu
     from groundstation.teleop import routes as teleop_api
     from groundstation.vehicle import routes as vehicle_api
 
-    gs = GroundStation(Config(http="127.0.0.1:0", token=token), services=["groundstation.scheduler"])
+    services = ["groundstation.scheduler"] + (["groundstation.dashboard"] if ws else [])
+    gs = GroundStation(Config(http="127.0.0.1:0", token=token), services=services)
     fake = FakeAircraft(gs)
     gs.bus.bind_loop()
     fake.install()
@@ -214,10 +262,10 @@ async def station(token: str | None = None, ws: bool = True) -> AsyncIterator[tu
         from groundstation.vsl import routes as vsl_api
 
         gs.add_router(vsl_api.router)
-    router = standin_router()
-    if not ws:
-        router.routes[:] = [rt for rt in router.routes if getattr(rt, "path", "") != "/ws"]
-    gs.add_router(router)
+    gs.add_router(standin_router())
+    real = {getattr(rt, "path", "") for rt in vehicle_api.router.routes}
+    if "/api/vehicle/takeoff" not in real:
+        gs.add_router(vehicle_action_standins(fake))
     await gs.start()
     gs.http_server.config.app.state.fake = fake
     try:
@@ -245,11 +293,22 @@ async def test_state_and_stream(live) -> None:  # type: ignore[no-untyped-def]
             frames.append(f)
             if len(frames) == 3:
                 break
-        assert all("vehicle" in f for f in frames) and frames[-1]["t"] > frames[0]["t"]
+        # the snapshots themselves, not the WS envelopes ({"type": "hello"}, {"type": "frame"})
+        assert all("type" not in f and f["vsl"]["sigma"] is not None for f in frames)
+        assert frames[-1]["t"] > frames[0]["t"] and frames[0]["vehicle"]["mode"] == "LOITER"
+        raw = []
+        async for f in c.frames():  # the envelopes, for who wants the fast series too
+            raw.append(f)
+            if len(raw) == 2:
+                break
+        assert raw[0]["type"] == "frame" and raw[1]["seq"] > raw[0]["seq"] and "att" in raw[0]["series"]
 
 
 async def test_stream_without_websocket_polls() -> None:
     async with station(ws=False) as (_, _, url), connect(url) as c:
+        with pytest.raises(Unavailable, match="WS /ws"):
+            async for _ in c.frames():
+                pass
         n = 0
         async for f in c.stream(rate_hz=50):
             n += 1
@@ -257,6 +316,109 @@ async def test_stream_without_websocket_polls() -> None:
             if n == 2:
                 break
         assert n == 2
+        att = await anext(aiter(c.telemetry.attitude()))
+        assert att.roll == pytest.approx(0.1)
+        assert await c.wait_for(lambda s: s["vsl"]["sigma"] is not None, timeout=5)
+
+
+class _CountingClient(Client):
+    """Counts `GET /api/state` calls, to tell a WebSocket wait from a polled one."""
+
+    polls = 0
+
+    async def state(self):  # type: ignore[no-untyped-def]
+        self.polls += 1
+        return await super().state()
+
+
+async def test_wait_for_rides_the_websocket(live) -> None:  # type: ignore[no-untyped-def]
+    gs, fake, url = live
+    c = _CountingClient(url)
+    try:
+        await c.vsl.set("rigid", timeout=5)
+        await c.wait_for(lambda s: s["vsl"]["sigma"] > 0.95, timeout=5)
+        assert c.polls == 0  # every snapshot came over WS /ws
+        with pytest.raises(Timeout, match="never"):
+            await c.wait_for(lambda s: False, timeout=0.3, what="never")
+    finally:
+        await c.aclose()
+    async with station(ws=False) as (_, _, url2):
+        c2 = _CountingClient(url2, poll_s=0.02)
+        try:
+            await c2.wait_for(lambda s: s["vsl"]["sigma"] is not None, timeout=5)
+            assert c2.polls >= 1  # no WebSocket: polled
+        finally:
+            await c2.aclose()
+
+
+async def test_typed_streams(live) -> None:  # type: ignore[no-untyped-def]
+    gs, fake, url = live
+    async with connect(url) as c:
+        atts = []
+        async for att in c.telemetry.attitude():
+            atts.append(att)
+            if len(atts) == 6:
+                break
+        assert all(a.roll == pytest.approx(0.1) and a.yaw == pytest.approx(1.5) for a in atts)
+        assert [a.t for a in atts] == sorted(a.t for a in atts) and len({a.t for a in atts}) == 6
+        await c.vehicle.set_mode("GUIDED")
+        await c.vehicle.goto(0.5, 0.0, 1.0, wait=False)
+        async for p in c.telemetry.position():
+            if p.z is not None and p.z > 0.9:
+                break
+        async for tip in c.telemetry.tip():
+            assert tip.alpha == (pytest.approx(0.02), pytest.approx(-0.01))
+            assert tip.position[2] == pytest.approx(p.z - 1.0, abs=0.3)  # type: ignore[operator]
+            break
+        await c.vsl.set("rigid", wait=False)
+        sigmas = []
+        async for v in c.vsl.states():
+            sigmas.append(v.sigma)
+            assert v.sigma_target == 1.0 or len(sigmas) < 3
+            if v.sigma is not None and v.sigma > 0.95:
+                break
+        assert sigmas == sorted(sigmas) and len(sigmas) >= 3  # every sample of the ramp, in order
+        async for links in c.links():
+            assert links["mavlink"].up and links["vsl"].up and links["vsl"].rx > 0
+            assert links["leader"].detail == "not configured"
+            break
+        async for mode in c.telemetry.flight_mode():
+            assert mode == "GUIDED"
+            break
+
+
+async def test_vehicle_actions(live) -> None:  # type: ignore[no-untyped-def]
+    """Against `vehicle_action_standins` while `STANDIN_VEHICLE_ACTIONS` (client side only)."""
+    gs, fake, url = live
+    async with connect(url) as c:
+        await c.vehicle.takeoff(1.5, tolerance=0.05, timeout=5)
+        assert fake.actions[-1] == ("takeoff", {"alt_m": 1.5})
+        assert abs(fake.pos[2] - 1.5) <= 0.05  # waited for the climb
+        await c.vehicle.hold()
+        await c.vehicle.rtl()
+        await c.vehicle.land(wait=True, timeout=5)
+        assert [a for a, _ in fake.actions] == ["takeoff", "hold", "rtl", "land"]
+        fake.action_answer = "refused"
+        with pytest.raises(Refused, match="not armed") as ei:
+            await c.vehicle.hold()
+        assert ei.value.call == "POST /api/vehicle/hold"
+        fake.action_answer = "timeout"
+        with pytest.raises(Timeout, match="COMMAND_ACK"):
+            await c.vehicle.rtl()
+        fake.action_answer = "accepted"
+        for bad in (0.0, -1.0, math.nan):
+            with pytest.raises(InvalidRequest):
+                await c.vehicle.takeoff(bad)
+        with pytest.raises(InvalidRequest, match="alt_m"):  # the route's own range check
+            await c.vehicle.takeoff(500.0, wait=False)
+        n = len(fake.actions)
+        fake.armed = True
+        for confirm in (False, None, 1, "yes"):
+            with pytest.raises(ValueError, match="confirm=True"):
+                await c.vehicle.kill(confirm=confirm)  # type: ignore[arg-type]
+        assert len(fake.actions) == n and fake.armed  # nothing was sent
+        await c.vehicle.kill(confirm=True)
+        assert fake.actions[-1] == ("kill", {"confirm": True}) and not fake.armed
 
 
 async def test_vsl_set_waits_for_measured_sigma(live) -> None:  # type: ignore[no-untyped-def]
