@@ -7,6 +7,8 @@ import importlib
 import logging
 import sys
 
+from groundstation import __version__
+
 COMMANDS = [
     ("run", "groundstation.commands.run"),
     ("sim", "groundstation.commands.sim"),
@@ -26,8 +28,11 @@ quick start:
   groundstation run --mavlink /dev/ttyACM0,115200 --mqtt mqtt://192.168.1.10:1883
                                           a real aircraft (see README: 'Flying a real aircraft')
 
-every endpoint flag can also be set in a TOML file (--config FILE) or GROUNDSTATION_<NAME>;
-a flag wins over the environment, which wins over the file.
+the endpoint flags of `run` and `demo` can also be set in a TOML file (--config FILE) or as
+GROUNDSTATION_<NAME> (GROUNDSTATION_HTTP=0.0.0.0:8000); a flag wins over the environment, which
+wins over the file. `sim`, `vsl-node` and `mocap-bridge` read flags and their own --config table
+only (they are the aircraft's side: the ground station's environment does not describe them).
+docs/configuration.md has every key.
 """
 
 
@@ -39,11 +44,12 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
+    parser.add_argument("--version", action="version", version=f"groundstation {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, module_name in COMMANDS:
         module = importlib.import_module(module_name)
         p = sub.add_parser(
-            name, help=module.HELP, description=module.__doc__,
+            name, help=module.HELP, description=module.__doc__, epilog=getattr(module, "EPILOG", None),
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
         module.add_arguments(p)

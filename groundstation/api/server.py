@@ -14,12 +14,15 @@ from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 import uvicorn
-from fastapi import FastAPI, Request
+from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 
+from groundstation import __version__
 from groundstation.api.common import require_token, result_response
 from groundstation.api.state_routes import router as state_router
+from groundstation.api.webassets import web_dir
 from groundstation.core.config import ConfigError, split_hostport
 
 if TYPE_CHECKING:
@@ -30,10 +33,18 @@ __all__ = ["create_app", "serve", "result_response", "require_token"]
 log = logging.getLogger(__name__)
 
 
+# Swagger UI (npm swagger-ui-dist 5, Apache-2.0, in web/vendor/): served from here, so `/docs`
+# works in a field without internet. FastAPI's own page would load it from a CDN.
+DOCS_ASSETS = {"swagger-ui-bundle.js": "text/javascript", "swagger-ui.css": "text/css",
+               "swagger-ui-favicon.png": "image/png"}
+
+
 def create_app(gs: Station) -> FastAPI:
     app = FastAPI(
         title="groundstation",
-        version="0.1.0",
+        version=__version__,
+        docs_url=None,
+        redoc_url=None,
         description=(
             "Ground station for long-reach aerial manipulation with a Variable Stiffness Link. "
             "Commands need `Authorization: Bearer TOKEN` when the server is not on loopback."
@@ -44,7 +55,27 @@ def create_app(gs: Station) -> FastAPI:
     app.include_router(state_router)
     for r in gs.routers:
         app.include_router(r)
+    _add_docs(app)
     return app
+
+
+def _add_docs(app: FastAPI) -> None:
+    vendor = web_dir() / "vendor"
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs() -> HTMLResponse:
+        return get_swagger_ui_html(
+            openapi_url=app.openapi_url or "/openapi.json", title="groundstation API",
+            swagger_js_url="/docs/assets/swagger-ui-bundle.js",
+            swagger_css_url="/docs/assets/swagger-ui.css",
+            swagger_favicon_url="/docs/assets/swagger-ui-favicon.png")
+
+    @app.get("/docs/assets/{name}", include_in_schema=False)
+    async def docs_asset(name: str) -> FileResponse:
+        if name not in DOCS_ASSETS:
+            raise HTTPException(404, f"no docs asset {name!r}")
+        return FileResponse(vendor / name, media_type=DOCS_ASSETS[name],
+                            headers={"Cache-Control": "max-age=86400"})
 
 
 async def _invalid_body(request: Request, exc: RequestValidationError) -> JSONResponse:

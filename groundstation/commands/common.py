@@ -1,4 +1,4 @@
-"""Flags shared by the commands, with the names INTERFACES.md fixes."""
+"""Flags shared by the commands, with the names docs/interfaces.md fixes."""
 
 from __future__ import annotations
 
@@ -25,6 +25,13 @@ ENDPOINT_HELP = {
 }
 
 
+METAVARS = {
+    "vehicle": "ID", "mavlink": "URL", "mqtt": "URL", "leader": "HOST:PORT", "licas": "HOST:PORT",
+    "licas_feedback": "HOST:PORT", "licas_keepalive": "HOST:PORT", "http": "HOST:PORT",
+    "viser": "HOST:PORT", "token_file": "FILE", "record": "PATH",
+}
+
+
 def add_config_flag(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FILE", help="TOML config file; flags win over it")
 
@@ -36,7 +43,7 @@ def add_endpoint_flags(p: argparse.ArgumentParser, names: list[str]) -> None:
         if name == "mavlink_out":
             p.add_argument(flag, action="append", default=[], metavar="URL", help=ENDPOINT_HELP[name])
         else:
-            p.add_argument(flag, default=None, metavar=name.upper(), help=ENDPOINT_HELP[name])
+            p.add_argument(flag, default=None, metavar=METAVARS.get(name, name.upper()), help=ENDPOINT_HELP[name])
 
 
 def load_config(args: argparse.Namespace, names: list[str], extra: dict[str, Any] | None = None) -> cfg.Config:

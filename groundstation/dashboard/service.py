@@ -25,15 +25,14 @@ import logging
 import math
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse, JSONResponse, RedirectResponse
 from pydantic import BaseModel, Field
 
-import web
 from groundstation.api.common import get_gs, require_token, result_response, token_ok
+from groundstation.api.webassets import web_dir
 from groundstation.core.messages import AlarmAck, Attitude, LocalPosition, TipState, VehiclePose, VslState
 from groundstation.core.state import snapshot
 
@@ -42,7 +41,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-WEB_DIR = Path(web.__file__).resolve().parent  # the dashboard assets, shipped as package data
+WEB_DIR = web_dir()  # the dashboard assets, shipped as package data (`groundstation.web` in a wheel)
 SUBPROTOCOL = "groundstation.v1"
 CLOSE_UNAUTHORIZED = 4401  # the HTTP 401 of WebSockets (4000-4999 are the application's own)
 SERIES_TOPICS = ("vehicle/attitude", "vehicle/pose", "vehicle/local_position", "tip/state", "vsl/state")

@@ -205,6 +205,20 @@ def _robust_std(x: Array) -> float:
     return float(1.4826 * np.median(np.abs(x - med)))
 
 
+def fit_method() -> str:
+    """How `damped_fit` gets swing frequency and damping here, for `metrics.json` ("fit_method").
+
+    With scipy (the `report` extra) a damped sinusoid is fitted by least squares over the
+    zero-crossing / log-decrement estimate; without it the estimate stands, and the numbers
+    differ slightly, so the report says which.
+    """
+    try:
+        import scipy
+    except ImportError:
+        return "zero crossings + log decrement (scipy not installed: pip install 'groundstation[report]')"
+    return f"damped-sine least squares (scipy {scipy.__version__} curve_fit) over zero crossings + log decrement"
+
+
 def damped_fit(t: Array, x: Array) -> tuple[float | None, float | None]:
     """Frequency (Hz) and damping ratio of a free oscillation `x(t)`.
 
@@ -600,6 +614,7 @@ def analyse(f: Flight, s: Settings | None = None) -> dict[str, Any]:
     out = {
         "t0": f.t0,
         "duration_s": f.duration_s,
+        "fit_method": fit_method(),
         "transitions": trans,
         "transition_mean_s": float(np.mean(done)) if done else None,
         "segments": rows,

@@ -632,6 +632,7 @@ def write_report(log: str | os.PathLike[str], out_dir: str | os.PathLike[str], *
     except OSError as exc:
         raise LogError(f"{out}: cannot create the output directory: {exc.strerror}") from None
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2), encoding="utf-8")
+    _metrics_csv(out / "metrics.csv", metrics)
     _csv(out / "transitions.csv", TRANSITION_COLUMNS, metrics["transitions"])
     _csv(out / "segments.csv", SEGMENT_COLUMNS, metrics["segments"])
     _csv(out / "disturbances.csv", DISTURBANCE_COLUMNS, metrics["disturbances"])
@@ -640,6 +641,18 @@ def write_report(log: str | os.PathLike[str], out_dir: str | os.PathLike[str], *
     figs = figures(flight, metrics, out) if figures_too else []
     (out / "report.html").write_text(_html(path, metrics, figs, reader.truncated), encoding="utf-8")
     return metrics
+
+
+def _metrics_csv(path: Path, metrics: dict[str, Any]) -> None:
+    """`metrics.csv`: the headline numbers of `metrics.json` as `metric,value` rows (per-mode
+    means, the rigid/flexible ratios, durations, the fit method), for a spreadsheet."""
+    keys = ("duration_s", "transition_mean_s", "fit_method", "modes", "ratios")
+    flat = flatten({k: metrics.get(k) for k in keys})
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(["metric", "value"])
+        for k, v in flat.items():
+            w.writerow([k, "" if v is None else v])
 
 
 # ------------------------------------------------------------------ export (CSV, tlog)
