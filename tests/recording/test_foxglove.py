@@ -10,6 +10,7 @@ from __future__ import annotations
 import base64
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -230,3 +231,63 @@ def test_old_hex_recordings_still_replay(tmp_path: Path) -> None:
     assert log.bytes_encoding == "hex" and log.decode(0).data == packet
     assert to_tlog(path, str(tmp_path / "old.tlog")) == 1
     assert (tmp_path / "old.tlog").read_bytes()[8:] == packet
+
+
+# ---------------------------------------------------------------- the shipped layout
+
+_TOPIC = re.compile(r"^(?:(?:/[A-Za-z0-9_-]*)+|[A-Za-z0-9_-]+(?:/[A-Za-z0-9_-]*)*)")  # the grammar's topicName
+_ELEMENT = re.compile(r"\.([A-Za-z0-9_-]+)(\[\d+\])?")
+
+
+def _resolve(path: str, channels: dict[str, tuple[str, dict[str, Any]]]) -> None:
+    """A Plot path as Foxglove parses it: topic, then `.field[index]`... that the schema has."""
+    mt = _TOPIC.match(path)
+    assert mt, path
+    topic, rest = mt.group(0), path[mt.end():]
+    assert topic in channels, f"{path}: no topic {topic!r} in the recording"
+    schema = channels[topic][1]
+    while rest:
+        me = _ELEMENT.match(rest)
+        assert me, f"{path}: cannot parse {rest!r}"
+        field, index = me.group(1), me.group(2)
+        assert schema.get("type") == "object" and field in schema["properties"], f"{path}: no field {field}"
+        schema = schema["properties"][field]
+        if index:
+            assert schema["type"] == "array", f"{path}: {field} is not an array"
+            schema = schema["items"]
+        rest = rest[me.end():]
+    assert schema.get("type") in ("number", "integer", "boolean"), f"{path}: not a plottable number"
+
+
+def test_the_shipped_layout_plots_what_the_recording_has(recording: Path) -> None:
+    channels, counts, _ = _channels(recording)
+    layout = json.loads((ROOT / "docs" / "foxglove-layout.json").read_text())
+    cfg = layout["configById"]
+    plots = [v for k, v in cfg.items() if k.startswith("Plot!")]
+    assert len(plots) == 4
+    for p in plots:
+        for s in p["paths"]:
+            _resolve(s["value"], channels)
+    values = {s["value"] for p in plots for s in p["paths"]}
+    assert {"vsl/state.sigma", "vsl/state.sigma_target", "vsl/state.load_n", "tip/state.alpha[0]",
+            "vehicle/attitude.pitch", "vehicle/pose.position[2]", "tip/state.position[2]"} <= values
+    three_d = next(v for k, v in cfg.items() if k.startswith("3D!"))
+    assert three_d["topics"]["/scene"]["visible"] and channels["/scene"][0] == "foxglove.SceneUpdate"
+    log = next(v for k, v in cfg.items() if k.startswith("RosOut!"))
+    assert channels[log["topicToRender"]][0] == "foxglove.Log" and counts[log["topicToRender"]] > 0
+
+    def panels(node: Any) -> set[str]:
+        return {node} if isinstance(node, str) else panels(node["first"]) | panels(node["second"])
+
+    assert panels(layout["layout"]) == set(cfg)
+
+
+def test_the_plot_paths_in_the_docs_resolve(recording: Path) -> None:
+    channels, _, _ = _channels(recording)
+    text = (ROOT / "docs" / "recording.md").read_text()
+    section = text[text.index("Plot paths"):]
+    section = section[:section.index("\n\n")]
+    found = re.findall(r"`([a-z_]+/[a-z_/]+(?:\.[a-z_0-9]+(?:\[\d+\])?)+)`", section)
+    assert len(found) >= 5, section
+    for p in found:
+        _resolve(p, channels)
