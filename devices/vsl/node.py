@@ -77,7 +77,7 @@ class VslNodeSettings:
         max_safe_counts: the maximum safe twist; no target beyond it is ever sent.
         load_offset: HX711 raw counts at zero force.
         load_scale: HX711 counts per newton.
-        state_rate_hz: `vsl/{vehicle}/state` rate (>= 20 per INTERFACES).
+        state_rate_hz: `vsl/{vehicle}/state` rate (>= 20, docs/interfaces.md).
         baudrate: serial speed (ignored by socket:// URLs).
         stale_s: no state line from the Arduino for this long is a fault.
         reconnect_min_s: first reconnect delay (serial and broker), doubled up to
