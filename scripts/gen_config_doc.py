@@ -114,10 +114,9 @@ def mocap_bridge_rows() -> list[str]:
 
 
 def render() -> str:
+    from groundstation.commands import run
     from groundstation.commands.common import ENDPOINT_HELP
     from groundstation.core.config import Config
-
-    from groundstation.commands import run
 
     config_help = meanings(Config)
     run_parser = argparse.ArgumentParser()
