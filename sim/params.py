@@ -2,8 +2,8 @@
 
 Sources, cited per field:
 
-- [paper] "Variable Stiffness Link for long-reach aerial manipulation" (the VSL paper,
-  /work/shared/paper): UAV 5.4 kg with two 6S packs, VSL 1 m and 1.2 kg, LiCAS A1 2 kg,
+- [paper] "Variable Stiffness Link for long-reach aerial manipulation" (the VSL paper;
+  docs/model.md gives its reference): UAV 5.4 kg with two 6S packs, VSL 1 m and 1.2 kg, LiCAS A1 2 kg,
   2 kg weight plate, 600 g box, 7.8 s flexible <-> rigid transition, and its one-axis
   model (section MODELING) with K_c ~= K_p J, D_c ~= K_d J.
 - [ardupilot] ArduPilot Copter 4.x parameter defaults (ATC_*, PSC_*, ANGLE_MAX, LAND_SPEED).

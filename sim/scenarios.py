@@ -1,7 +1,7 @@
 """Headless simulations: no sockets, no asyncio, as fast as the CPU allows.
 
 `groundstation sim --headless --scenario paper --sigma S --duration T --trace FILE.csv` runs the
-paper's one-axis model (INTERFACES.md "Model trace"); `impacts`, `fans` and `pickup` run the
+paper's one-axis model (docs/interfaces.md, "Model trace"); `impacts`, `fans` and `pickup` run the
 full two-axis model (sim.dynamics.FullModel) through the paper's experiments. The CLI owner wires
 `add_headless_arguments(parser)` and `run_headless(args)` into `groundstation sim`.
 

@@ -27,7 +27,7 @@ def _hostport(value: str) -> tuple[str, int]:
 
 @dataclass
 class SimSettings:
-    """Where the simulated aircraft's devices listen and talk (INTERFACES.md defaults).
+    """Where the simulated aircraft's devices listen and talk (the defaults of docs/interfaces.md).
 
     Args:
         vehicle: vehicle id (MQTT topics).

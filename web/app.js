@@ -17,7 +17,7 @@ const GS = (() => {
   const PLOT_H = 150;
   const LINKS = [["mavlink", "MAVLink"], ["leader", "Leader"], ["licas", "LiCAS"], ["vsl", "VSL node"],
                  ["mqtt", "MQTT"], ["mocap", "Mocap"]];
-  // LiCAS A1 limits (INTERFACES), per arm; the right arm's q2 is mirrored.
+  // LiCAS A1 limits (docs/interfaces.md), per arm; the right arm's q2 is mirrored.
   const JOINT_LIMITS_DEG = { L: [[-90, 90], [-20, 90], [-90, 90], [-150, 150]],
                              R: [[-90, 90], [-90, 20], [-90, 90], [-150, 150]] };
   const DEG = 180 / Math.PI;
@@ -126,7 +126,7 @@ const GS = (() => {
     });
   }
 
-  // Observers without a token may watch GET /api/state (open by INTERFACES), polled at 2 Hz.
+  // Observers without a token may watch GET /api/state (open by docs/interfaces.md), polled at 2 Hz.
   function startReadOnly() {
     st.readOnly = true;
     clearInterval(st.pollTimer);

@@ -1,6 +1,6 @@
 """LiCAS External Control Interface (ECI) over UDP: the three packets, little-endian, packed.
 
-From the LiCAS authors' LiCAS_ECI_UDP and GCS-LiCAS (see /work/shared/INTERFACES.md):
+From the LiCAS authors' LiCAS_ECI_UDP and GCS-LiCAS (the wire formats in docs/interfaces.md):
 
 | packet | bytes | struct | fields |
 | --- | --- | --- | --- |

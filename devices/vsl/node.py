@@ -1,4 +1,4 @@
-"""The onboard VSL node: the VSL Arduino's serial line protocol <-> MQTT (INTERFACES "VSL over MQTT").
+"""The onboard VSL node: the VSL Arduino's serial line protocol <-> MQTT (docs/interfaces.md, "VSL over MQTT").
 
 `VslNode(serial_url, mqtt_url, vehicle, options)` bridges:
 

@@ -2,7 +2,7 @@
 
   groundstation vsl-node --serial /dev/ttyACM0 --mqtt mqtt://192.168.1.10:1883 --vehicle uav1
 
-Topics (INTERFACES.md): `vsl/{vehicle}/cmd` in, `vsl/{vehicle}/state` (retained, 25 Hz) and
+Topics (docs/interfaces.md): `vsl/{vehicle}/cmd` in, `vsl/{vehicle}/state` (retained, 25 Hz) and
 `vsl/{vehicle}/status` ("online"/"offline", retained, the last will) out. The calibration
 (encoder counts of flexible and rigid, maximum safe twist, load-cell offset and scale) comes
 from the `[vsl_node]` table of `--config FILE`; see docs/vsl-serial-protocol.md. The serial

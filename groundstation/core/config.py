@@ -28,7 +28,7 @@ class ConfigError(ValueError):
 
 @dataclass
 class Config:
-    """The ground station's endpoints (INTERFACES.md) and the subsystem tables."""
+    """The ground station's endpoints (docs/interfaces.md) and the subsystem tables."""
 
     vehicle: str = "uav1"
     mavlink: str = "udpin:0.0.0.0:14550"

@@ -7,7 +7,7 @@ a one-frame mailbox (latest frame wins): a slow or stalled client simply gets fe
 grows memory and never delays another client; one that cannot take a frame for `send_timeout_s`
 is closed. The WebSocket carries telemetry only: every command goes through the HTTP API.
 
-Access (INTERFACES): on loopback no token is configured and everything is open. Otherwise the
+Access (docs/interfaces.md): on loopback no token is configured and everything is open. Otherwise the
 page shell and `GET /api/state` are readable by anyone who can reach the port, while every
 command and `WS /ws` need the token: `Authorization: Bearer TOKEN`, or for browsers (which cannot
 set headers on a WebSocket) the `token` query parameter or the subprotocol `bearer.TOKEN`

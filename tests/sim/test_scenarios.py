@@ -186,7 +186,7 @@ def test_pickup_trace(tmp_path: Path) -> None:
 
 
 def test_groundstation_sim_headless_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """The wired `groundstation sim --headless` command (INTERFACES.md "Model trace")."""
+    """The wired `groundstation sim --headless` command (docs/interfaces.md, "Model trace")."""
     from groundstation.cli import main
 
     out = tmp_path / "rigid.csv"

@@ -88,7 +88,7 @@ async def test_post_stiffness_reaches_the_hardware(chain: Chain) -> None:
                    what=f"hardware target ({chain.node.__dict__})")
     await wait_for(lambda: (s := chain.gs.bus.latest("vsl/state")) and s.last_cmd_id == cmd_id,
                    what="state with the id")
-    # /api/state shows what INTERFACES wants
+    # /api/state shows what docs/interfaces.md wants
     snap = (await chain.http.get("/api/state")).json()
     assert snap["vsl"]["sigma_target"] == 1.0 and snap["vsl"]["moving"] is True
     assert 0.0 <= snap["vsl"]["sigma"] < 1.0 and "tip" in snap["vsl"]

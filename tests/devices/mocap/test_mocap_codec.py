@@ -1,4 +1,4 @@
-"""devices/mocap_codec.py: the pose JSON of INTERFACES.md, golden bytes written by hand."""
+"""devices/mocap_codec.py: the pose JSON of docs/interfaces.md, golden bytes written by hand."""
 
 from __future__ import annotations
 
