@@ -29,6 +29,7 @@ SECTIONS = [
     ("mqtt", "groundstation.mqtt.service", "MqttSettings"),
     ("mocap", "groundstation.mocap.service", "MocapSettings"),
     ("record", "groundstation.recording.recorder", "RecordSettings"),
+    ("foxglove", "groundstation.recording.foxglove_live", "FoxgloveSettings"),
     ("replay", "groundstation.replay.service", "ReplaySettings"),
     ("scheduler", "groundstation.scheduler.service", "SchedulerSettings"),
     ("web", "groundstation.dashboard.service", "WebSettings"),

@@ -29,6 +29,7 @@ examples:
                                                       a real aircraft, dashboard on the LAN
   groundstation run --mavlink-out udpout:127.0.0.1:14551
                                                       QGroundControl beside it (UDP link on 14551)
+  groundstation run --foxglove 127.0.0.1:8765         Foxglove/Lichtblick live on ws://127.0.0.1:8765
 
 every flag can also be set in --config FILE or as GROUNDSTATION_<NAME> (docs/configuration.md).
 """
@@ -39,6 +40,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_endpoint_flags(p, NAMES)
     p.add_argument("--mocap-to-autopilot", action="store_true", default=None,
                    help="forward the motion-capture UAV pose to ArduPilot as VISION_POSITION_ESTIMATE")
+    p.add_argument("--foxglove", default=None, metavar="HOST:PORT",
+                   help="also serve the recording's channels live to Foxglove/Lichtblick on ws://HOST:PORT "
+                        "(needs the foxglove extra; [foxglove] live in the config file)")
 
 
 def print_urls(gs: GroundStation, config: Config, title: str) -> None:
@@ -49,6 +53,8 @@ def print_urls(gs: GroundStation, config: Config, title: str) -> None:
     if "viser" in gs.urls:
         print(f"  3D view    {gs.urls['viser']}", flush=True)
     print(f"  API        {base}docs  (state: {gs.urls.get('api')})", flush=True)
+    if "foxglove" in gs.urls:
+        print(f"  Foxglove   {gs.urls['foxglove']}", flush=True)
     if config.record:
         print(f"  recording  {config.record}", flush=True)
     print("Ctrl-C to stop.", flush=True)
@@ -75,4 +81,6 @@ async def serve(config: Config) -> int:
 
 def main(args: argparse.Namespace) -> int:
     config = load_config(args, NAMES, {"mocap_to_autopilot": args.mocap_to_autopilot})
+    if args.foxglove:
+        config.sections.setdefault("foxglove", {})["live"] = args.foxglove
     return asyncio.run(serve(config))

@@ -6,6 +6,7 @@ import asyncio
 import contextlib
 from typing import TYPE_CHECKING
 
+from groundstation.recording.foxglove_live import FoxgloveLive, FoxgloveSettings
 from groundstation.recording.recorder import Recorder, RecordError, RecordSettings
 from groundstation.recording.routes import make_router
 
@@ -18,7 +19,8 @@ def install(gs: Station) -> None:
 
     Args:
         gs: the ground station; `gs.config.record` (a FILE.mcap or a directory) starts a
-            recording at start-up; `[record]` holds `RecordSettings`.
+            recording at start-up; `[record]` holds `RecordSettings`; `[foxglove] live`
+            (`run --foxglove HOST:PORT`) starts a live Foxglove server on the same channels.
     """
     settings = gs.config.section("record", RecordSettings)
     rec = Recorder(gs.bus, settings, {"vehicle": gs.config.vehicle})
@@ -48,3 +50,13 @@ def install(gs: Station) -> None:
 
     gs.supervisor.start("recorder", watch)
     gs.on_stop(stop)
+
+    fox = gs.config.section("foxglove", FoxgloveSettings)
+    if fox.live:  # `run --foxglove HOST:PORT`: the same channels, live
+        live = FoxgloveLive(gs.bus, fox, name=f"groundstation {gs.config.vehicle}")
+        gs.urls["foxglove"] = live.start()
+
+        async def stop_live() -> None:
+            live.stop()
+
+        gs.on_stop(stop_live)

@@ -193,6 +193,9 @@ class LogWriter:
         foxglove: write the derived Foxglove channels too.
         fsync: fsync the file on every `flush`.
         scene_hz: `/scene` updates per second of recorded time (0: none; needs `foxglove`).
+        sink: write through this instead of an MCAP file at `path` (an object with the `mcap`
+            Writer's `start`, `add_metadata`, `register_schema`, `register_channel`,
+            `add_message`, `flush`, `finish`: the live Foxglove server's `foxglove_live.Sink`).
     """
 
     def __init__(
@@ -203,10 +206,16 @@ class LogWriter:
         foxglove: bool = True,
         fsync: bool = False,
         scene_hz: float = 10.0,
+        sink: Any = None,
     ) -> None:
         self.path = Path(path)
-        self._f: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._w = Writer(self._f, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
+        self._f: IO[bytes] | _NullFile
+        if sink is None:
+            f = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+            self._f = f
+            self._w: Any = Writer(f, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
+        else:
+            self._f, self._w = _NullFile(), sink
         self._w.start(profile=PROFILE, library="groundstation")
         meta = {k: str(v) for k, v in (metadata or {}).items()}
         # readers decode bytes fields by this (a file without it is from before: hex)
@@ -360,6 +369,22 @@ class LogWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class _NullFile:
+    """The file of a LogWriter that writes to a sink, not to disk."""
+
+    def flush(self) -> None:
+        pass
+
+    def tell(self) -> int:
+        return 0
+
+    def close(self) -> None:
+        pass
+
+    def fileno(self) -> int:
+        raise OSError("no file")
 
 
 # ------------------------------------------------------------------ the writer thread
