@@ -1,4 +1,4 @@
-"""Flags shared by the commands, with the names INTERFACES.md fixes."""
+"""Flags shared by the commands, with the names docs/interfaces.md fixes."""
 
 from __future__ import annotations
 
@@ -28,6 +28,13 @@ ENDPOINT_HELP = {
 }
 
 
+METAVARS = {
+    "vehicle": "ID", "mavlink": "URL", "mqtt": "URL", "leader": "HOST:PORT", "licas": "HOST:PORT",
+    "licas_feedback": "HOST:PORT", "licas_keepalive": "HOST:PORT", "http": "HOST:PORT",
+    "viser": "HOST:PORT", "token_file": "FILE", "record": "PATH",
+}
+
+
 def add_config_flag(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FILE", help="TOML config file; flags win over it")
 
@@ -50,7 +57,7 @@ def add_endpoint_flags(p: argparse.ArgumentParser, names: list[str]) -> None:
             p.add_argument(*flags, dest=name, action="append", default=[], metavar="URL",
                            help=ENDPOINT_HELP[name])
         else:
-            p.add_argument(*flags, dest=name, default=None, metavar=name.upper(), help=ENDPOINT_HELP[name])
+            p.add_argument(*flags, dest=name, default=None, metavar=METAVARS.get(name, name.upper()), help=ENDPOINT_HELP[name])
         if name == "mavlink":
             p.add_argument("--mavlink-signing-key", dest="mavlink_signing_key", default=None, metavar="FILE",
                            help="MAVLink 2 signing key file (32 bytes, 64 hex digits or a passphrase "
