@@ -29,7 +29,7 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from bench.harness import Flight, check, fmt, latency_table, log, ratio, restarts, summary, teleop_stats  # noqa: E402
+from bench.harness import Flight, add_flight_args, check, fmt, latency_table, log, ratio, restarts, summary, teleop_stats  # noqa: E402
 
 
 def main() -> int:
@@ -40,12 +40,13 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="5 s per rate, 1 s warm-up: checks the bench works")
     ap.add_argument("--no-record", action="store_true", help="recorder off (to see its share)")
     ap.add_argument("--progress", type=float, default=5.0, help="seconds between progress lines")
+    add_flight_args(ap)
     a = ap.parse_args()
     duration = a.duration if a.duration is not None else (5.0 if a.quick else 60.0)
     warmup = a.warmup if a.warmup is not None else (1.0 if a.quick else 3.0)
     rates = [float(r) for r in a.rates.split(",")]
 
-    flight = Flight(record=not a.no_record)
+    flight = Flight(record=not a.no_record, mavlink_rates=a.mavlink_rates)
     try:
         p = flight.product
         flight.start_teleop(rates[0])
@@ -106,7 +107,7 @@ def main() -> int:
         log("interrupted: cleaning up")
         return 130
     finally:
-        flight.close()
+        flight.close(a.keep)
 
 
 if __name__ == "__main__":

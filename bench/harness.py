@@ -30,6 +30,7 @@ import multiprocessing as mp
 import os
 import random
 import select
+import shutil
 import signal
 import socket
 import struct
@@ -55,6 +56,14 @@ A1_MIN = [math.radians(d) for d in (-90, -20, -90, -150, -90, -90, -90, -150)]
 A1_MAX = [math.radians(d) for d in (90, 90, 90, 150, 90, 20, 90, 150)]
 LIMIT_EPS = 1e-4  # float32 rounding of a clamped value
 PLAY_TIME_MAX = 0.2  # [teleop] play_time_max_s
+
+# `[mavlink.stream_rates]` the ground station asks the aircraft for: "full" is ArduPilot's fast
+# rates on a companion/telemetry link (~310 msg/s); "default" the product's own defaults (~80 msg/s)
+MAVLINK_RATES = {
+    "full": "[mavlink.stream_rates]\nATTITUDE = 200.0\nLOCAL_POSITION_NED = 50.0\n"
+            "GLOBAL_POSITION_INT = 50.0\nSYS_STATUS = 10.0\nBATTERY_STATUS = 2.0\n",
+    "default": "",
+}
 
 clock = time.monotonic  # CLOCK_MONOTONIC: the same clock in every process on Linux
 
@@ -652,6 +661,8 @@ class _LoadGenLoop:
         if op == "window":  # start a measurement window; trace: keep every (seq, t) too
             trace = bool(cmd[1]) if len(cmd) > 1 else False
             for t in self.targets.values():
+                if t.to is None:
+                    continue
                 t.win = {"first": self.seq, "last": None, "lat": [], "got": set(), "sent_t": {},
                          "trace": trace, "invalid0": sum(t.invalid.values()), "refs0": t.refs}
                 t.arrivals = [] if trace else None
@@ -831,8 +842,9 @@ class _Tap:
         self.out = {"product": sock(), "baseline": sock()}
         self.aircraft: tuple[str, int] | None = None
         self.dest: dict[str, tuple[str, int]] = {}
-        self.sent: dict[str, dict[bytes, float]] = {"product": {}, "baseline": {}}
+        self.sent: dict[str, dict[bytes, tuple[float, int]]] = {"product": {}, "baseline": {}}
         self.win: dict[str, dict[str, Any]] | None = None
+        self.win_id = 0
         self.n = 0
         self.replies = 0
 
@@ -845,6 +857,7 @@ class _Tap:
         return [self.from_aircraft, self.to_product, self.to_baseline, *self.out.values()]
 
     def start_window(self) -> None:
+        self.win_id += 1
         self.win = {n: {"lat": [], "sent": 0, "got": 0} for n in self.out}
 
     def end_window(self) -> dict[str, Any]:
@@ -878,7 +891,7 @@ class _Tap:
                     to = self.dest.get(name)
                     if to is None:
                         continue
-                    self.sent[name][data] = clock()
+                    self.sent[name][data] = (clock(), self.win_id if self.win is not None else 0)
                     if self.win is not None:
                         self.win[name]["sent"] += 1
                     try:
@@ -888,7 +901,7 @@ class _Tap:
                 if self.n % 5000 == 0:
                     for d in self.sent.values():
                         cut = t_rx - 2.0
-                        for k in [k for k, v in d.items() if v < cut]:
+                        for k in [k for k, v in d.items() if v[0] < cut]:
                             del d[k]
             elif s is self.to_product:  # the ground station's commands, stream requests, heartbeats
                 self.replies += 1
@@ -901,9 +914,9 @@ class _Tap:
                 pass
             else:
                 name = "product" if s is self.out["product"] else "baseline"
-                t_tx = self.sent[name].pop(data, None)
-                if t_tx is not None and self.win is not None:
-                    self.win[name]["lat"].append(t_rx - t_tx)
+                entry = self.sent[name].pop(data, None)
+                if entry is not None and self.win is not None and entry[1] == self.win_id:
+                    self.win[name]["lat"].append(t_rx - entry[0])
                     self.win[name]["got"] += 1
 
 
@@ -991,7 +1004,7 @@ class Flight:
     """
 
     def __init__(self, record: bool = True, baseline: str | None = "relay", dashboards: int = 2,
-                 viser: int = 1, extra_config: str = "", sim: bool = True) -> None:
+                 viser: int = 1, extra_config: str = "", sim: bool = True, mavlink_rates: str = "full") -> None:
         self.procs = Procs()
         tap = baseline == "mavfwd"
         self.gen = LoadGen(self.procs, tap=tap)
@@ -1006,7 +1019,7 @@ class Flight:
                                licas_keepalive=self.gen.addr("keepalive"), record=record,
                                mavlink_out=mavlink_out,
                                sim_mavlink_port=int(self.gen.info["tap_in"]) if tap else None,
-                               extra_config=extra_config, sim=sim)
+                               extra_config=MAVLINK_RATES[mavlink_rates] + extra_config, sim=sim)
         if tap:
             self.gen.call("tap_dest", {"product": self.product.mavlink_port, "baseline": self.baseline_port})
         self.product.start()
@@ -1053,8 +1066,21 @@ class Flight:
             time.sleep(min(0.2, max(0.0, t0 + seconds - clock())))
         return self.gen.call("end", 0.3)  # type: ignore[no-any-return]
 
-    def close(self) -> None:
+    def close(self, keep: bool = False) -> None:
+        """Stop every process; remove the work directory (recording, logs) unless keep."""
         self.procs.cleanup()
+        if keep:
+            log(f"kept {self.product.workdir} (logs, recording)")
+        else:
+            shutil.rmtree(self.product.workdir, ignore_errors=True)
+
+
+def add_flight_args(ap: argparse.ArgumentParser) -> None:
+    """The flags every product bench shares."""
+    ap.add_argument("--mavlink-rates", choices=sorted(MAVLINK_RATES), default="full",
+                    help="stream rates the ground station asks the simulated aircraft for: full "
+                         "(ArduPilot's fast rates, ~310 msg/s; default) or default (the product's, ~80 msg/s)")
+    ap.add_argument("--keep", action="store_true", help="keep the work directory (logs, recording)")
 
 
 def teleop_stats(state: dict[str, Any]) -> dict[str, Any]:

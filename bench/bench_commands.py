@@ -1,0 +1,126 @@
+"""E-stop, disable and enable: from the HTTP API call to the relay acting, seen at the follower.
+
+The product and its load as in bench_teleop_latency.py (run + sim, recorder, two dashboard and
+one viser client), the leader at `--rate` (1 kHz) with teleop tracking. Each try:
+
+- `POST /api/estop` (then `/api/teleop/disable`): the time from the request being sent to the
+  first leader sample that the relay no longer forwards (an upper bound: the relay acted between
+  the last forwarded sample and that one, i.e. within one leader period); every reference after it
+  counts as a leak (there must be none);
+- `POST /api/teleop/enable` after each: the time to the first reference (aligning) at the follower;
+  then the bench waits for tracking again.
+
+Also the HTTP answer time of each call. Goal (issue 11): each command reaches the relay in < 10 ms at p99.
+
+    python bench/bench_commands.py --quick     # 5 tries of each
+    python bench/bench_commands.py --tries 50
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from typing import Any
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+from bench.harness import Flight, add_flight_args, check, clock, fmt, log, pct, wait_for  # noqa: E402
+
+
+def stop_latency(res: dict[str, Any], t_req: float) -> tuple[float, int]:
+    """(first not-forwarded sample's send time - t_req, references received after it)."""
+    sent_t: dict[int, float] = res["sent_t"]
+    got = set(res["got"])
+    after = sorted(s for s, t in sent_t.items() if t >= t_req)
+    first = next((s for s in after if s not in got), None)
+    if first is None:
+        return float("nan"), 0
+    t_act = sent_t[first]
+    leaks = sum(1 for t, _ in res["arrivals"] if t > t_act + 0.002)
+    return t_act - t_req, leaks
+
+
+def first_arrival(res: dict[str, Any], t_req: float) -> float:
+    return next((t - t_req for t, _ in res["arrivals"] if t >= t_req), float("nan"))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--tries", type=int, default=None, help="tries of each command (default 30; --quick 5)")
+    ap.add_argument("--rate", type=float, default=1000.0, help="leader rate, Hz")
+    ap.add_argument("--quick", action="store_true")
+    add_flight_args(ap)
+    a = ap.parse_args()
+    tries = a.tries if a.tries is not None else (5 if a.quick else 30)
+
+    flight = Flight(mavlink_rates=a.mavlink_rates)
+    gen, p = flight.gen, flight.product
+    act: dict[str, list[float]] = {"estop": [], "disable": [], "enable": []}
+    answer: dict[str, list[float]] = {"estop": [], "disable": [], "enable": []}
+    leaks = 0
+    try:
+        flight.start_teleop(a.rate)
+        for i in range(tries):
+            for stop, path in (("estop", "/api/estop"), ("disable", "/api/teleop/disable")):
+                wait_for("tracking", lambda: p.state()["teleop"]["state"] == "tracking", 30, 0.05)
+                time.sleep(0.2)
+                gen.call("window", True)
+                time.sleep(0.1)
+                t_req = clock()
+                code, body = p.post(path)
+                answer[stop].append(clock() - t_req)
+                if code != 200:
+                    raise SystemExit(f"bench: {path}: {code} {body}")
+                time.sleep(0.3)
+                res = gen.call("end", 0.05)["product"]
+                lat, leak = stop_latency(res, t_req)
+                act[stop].append(lat)
+                leaks += leak
+                # enable again: the first (aligning) reference at the follower
+                gen.call("window", True)
+                time.sleep(0.05)
+                t_req = clock()
+                code, body = p.post("/api/teleop/enable")
+                answer["enable"].append(clock() - t_req)
+                if code != 200:
+                    raise SystemExit(f"bench: enable: {code} {body}")
+                time.sleep(0.2)
+                res = gen.call("end", 0.05)["product"]
+                act["enable"].append(first_arrival(res, t_req))
+            log(f"try {i + 1}/{tries}: estop {act['estop'][-1] * 1e3:.1f} ms, disable "
+                f"{act['disable'][-1] * 1e3:.1f} ms, enable {act['enable'][-1] * 1e3:.1f} ms")
+        print()
+        print(f"API call -> relay acting at the follower (leader {a.rate:g} Hz: stop times are upper bounds "
+              f"within {1e3 / a.rate:g} ms), product under flight load, {tries} tries")
+        print("(a shared 2-core machine: figures are noisy)")
+        print(f"{'command':>8} {'n':>4} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>7} {'HTTP answer p50 / p99 ms':>26}")
+        ok = True
+        for name in ("estop", "disable", "enable"):
+            xs = [x for x in act[name] if x == x]
+            missing = len(act[name]) - len(xs)
+            hs = answer[name]
+            print(f"{name:>8} {len(xs):>4} {fmt(pct(xs, 50) * 1e3, 1):>7} {fmt(pct(xs, 99) * 1e3, 1):>7} "
+                  f"{fmt(max(xs, default=float('nan')) * 1e3, 1):>7} "
+                  f"{fmt(pct(hs, 50) * 1e3, 1):>12} / {fmt(pct(hs, 99) * 1e3, 1):<8}"
+                  + (f" ({missing} never acted)" if missing else ""))
+            ok &= missing == 0 and pct(xs, 99) < 0.010
+        print()
+        print("goal (issue 11):")
+        for name in ("estop", "disable", "enable"):
+            xs = [x for x in act[name] if x == x]
+            v = pct(xs, 99)
+            print(check(f"{name} p99 < 10 ms", v < 0.010 and len(xs) == len(act[name]), f"{fmt(v * 1e3, 1)} ms"))
+        print(check("no reference after a stop", leaks == 0, f"{leaks} leaked"))
+        print(f"overall: {'PASS' if ok and leaks == 0 else 'FAIL'}")
+        return 0
+    except KeyboardInterrupt:
+        log("interrupted: cleaning up")
+        return 130
+    finally:
+        flight.close(a.keep)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
