@@ -457,6 +457,7 @@ class Clients:
 
 def ws_client_main(a: argparse.Namespace) -> None:
     """A websocket client reading every message; writes its counts to --stats every second."""
+    import websockets.exceptions
     import websockets.sync.client as wsc
 
     kw: dict[str, Any] = {"max_size": None, "open_timeout": 30}
@@ -490,6 +491,9 @@ def ws_client_main(a: argparse.Namespace) -> None:
                     err = ""
                     write()
                     last = now
+    except websockets.exceptions.ConnectionClosed as exc:  # the product stopping
+        err = f"closed: {exc}"
+        write()
     except Exception as exc:  # noqa: BLE001 - reported through the stats file
         err = f"{type(exc).__name__}: {exc}"
         write()
@@ -575,6 +579,35 @@ class _Target:
         self.last_q: list[float] | None = None
         self.arrivals: list[tuple[float, int]] | None = None  # (t, seq) of every reference (trace)
         self.win: dict[str, Any] | None = None
+        # totals since `count_from` (the soak): matched, expired (never forwarded), latency histogram
+        self.count_from = 1 << 62
+        self.matched = 0
+        self.expired = 0
+        self.hist: dict[int, int] = {}  # latency in us -> count
+
+    def counters(self, seq: int) -> dict[str, Any]:
+        sent = max(0, seq - self.count_from)
+        pending = sum(1 for s in self.sent_at if s >= self.count_from)
+        return {"sent": sent, "matched": self.matched, "expired": self.expired, "pending": pending,
+                "hist": dict(self.hist)}
+
+
+def hist_summary(hist: dict[int, int]) -> dict[str, float]:
+    """p50/p99/p99.9/max (us) of a {latency us: count} histogram."""
+    n = sum(hist.values())
+    if not n:
+        return {"n": 0, "p50": math.nan, "p99": math.nan, "p99.9": math.nan, "max": math.nan}
+    keys = sorted(hist)
+    out: dict[str, float] = {"n": n, "max": float(keys[-1])}
+    for name, q in (("p50", 50.0), ("p99", 99.0), ("p99.9", 99.9)):
+        rank = max(1, math.ceil(q / 100.0 * n))
+        c = 0
+        for k in keys:
+            c += hist[k]
+            if c >= rank:
+                out[name] = float(k)
+                break
+    return out
 
 
 class LoadGen:
@@ -688,6 +721,12 @@ class _LoadGenLoop:
             if self.tap:
                 out["tap"] = self.tap.peek()
             return out
+        if op == "count_from":  # totals from the next sample on
+            for t in self.targets.values():
+                t.count_from, t.matched, t.expired, t.hist = self.seq, 0, 0, {}
+            return True
+        if op == "counters":
+            return {n: t.counters(self.seq) for n, t in self.targets.items() if t.to is not None}
         if op == "invalid_examples":
             return {n: t.invalid_examples for n, t in self.targets.items()}
         return {"error": f"unknown command {op!r}"}
@@ -750,6 +789,8 @@ class _LoadGenLoop:
                     for t in self.order:
                         for s in [s for s in t.sent_at if s < seq - 5000]:
                             del t.sent_at[s]
+                            if s >= t.count_from:
+                                t.expired += 1
             if now >= self.next_fb and self.feedback_to is not None:
                 fq = self.targets["product"].last_q if "product" in self.targets else None
                 q = fq if fq is not None else list(POSE)
@@ -812,6 +853,10 @@ class _LoadGenLoop:
             t_tx = t.sent_at.pop(seq, None)  # pop: an aligning duplicate counts once
             if t_tx is None:
                 continue
+            if seq >= t.count_from:
+                t.matched += 1
+                us = int((t_rx - t_tx) * 1e6)
+                t.hist[us] = t.hist.get(us, 0) + 1
             w = t.win
             if w is not None and seq >= w["first"] and (w["last"] is None or seq <= w["last"]):
                 w["lat"].append(t_rx - t_tx)
