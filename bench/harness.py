@@ -245,6 +245,22 @@ def rss_mb(pid: int) -> float | None:
     return None
 
 
+def udp_drops(port: int) -> int:
+    """The kernel's receive-buffer drops of the UDP sockets bound to `port` (/proc/net/udp)."""
+    total = 0
+    for path in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            with open(path) as f:
+                next(f)
+                for line in f:
+                    parts = line.split()
+                    if len(parts) >= 13 and int(parts[1].rsplit(":", 1)[1], 16) == port:
+                        total += int(parts[12])
+        except (OSError, ValueError, StopIteration):
+            continue
+    return total
+
+
 def cmdline(pid: int) -> str:
     try:
         with open(f"/proc/{pid}/cmdline", "rb") as f:
