@@ -29,7 +29,18 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from bench.harness import Flight, add_flight_args, check, fmt, latency_table, log, ratio, restarts, summary, teleop_stats  # noqa: E402
+from bench.harness import (  # noqa: E402
+    Flight,
+    add_flight_args,
+    check,
+    fmt,
+    latency_table,
+    log,
+    ratio,
+    restarts,
+    summary,
+    teleop_stats,
+)
 
 
 def main() -> int:

@@ -924,7 +924,7 @@ class _Tap:
     def end_window(self) -> dict[str, Any]:
         w = self.win or {}
         self.win = None
-        for n, d in w.items():
+        for d in w.values():
             # sent in the window and not forwarded within the drain
             d["dropped"] = d["sent"] - d["got"]
         return w
@@ -1171,7 +1171,7 @@ def latency_table(rows: list[tuple[str, str, dict[str, float], int, int]], base_
             f"{'drops':>6} {'p50 x':>6} {'p99 x':>6} {'p99.9 x':>7} {'max x':>6}")
     lines = [head]
     bases = {g: s for g, n, s, _, _ in rows if n == base_name}
-    for g, n, s, sent, dropped in rows:
+    for g, n, s, _sent, dropped in rows:
         b = bases.get(g)
         rs = ["" if n == base_name or b is None else fmt(ratio(s[k], b[k]), 2) for k in ("p50", "p99", "p99.9", "max")]
         lines.append(f"{g:>8} {n:>9} {s['n']:>7} {fmt(s['p50']):>8} {fmt(s['p99']):>8} {fmt(s['p99.9']):>9} "
