@@ -1167,14 +1167,14 @@ def fmt(v: float, digits: int = 0) -> str:
 
 def latency_table(rows: list[tuple[str, str, dict[str, float], int, int]], base_name: str = "baseline") -> str:
     """rows: (group, system, summary, sent, dropped); ratios to the group's `base_name` row."""
-    head = (f"{'':>8} {'system':>9} {'n':>7} {'p50 us':>8} {'p99 us':>8} {'p99.9 us':>9} {'max us':>8} "
+    head = (f"{'':>8} {'system':>9} {'sent':>7} {'n':>7} {'p50 us':>8} {'p99 us':>8} {'p99.9 us':>9} {'max us':>8} "
             f"{'drops':>6} {'p50 x':>6} {'p99 x':>6} {'p99.9 x':>7} {'max x':>6}")
     lines = [head]
     bases = {g: s for g, n, s, _, _ in rows if n == base_name}
-    for g, n, s, _sent, dropped in rows:
+    for g, n, s, sent, dropped in rows:
         b = bases.get(g)
         rs = ["" if n == base_name or b is None else fmt(ratio(s[k], b[k]), 2) for k in ("p50", "p99", "p99.9", "max")]
-        lines.append(f"{g:>8} {n:>9} {s['n']:>7} {fmt(s['p50']):>8} {fmt(s['p99']):>8} {fmt(s['p99.9']):>9} "
+        lines.append(f"{g:>8} {n:>9} {sent:>7} {s['n']:>7} {fmt(s['p50']):>8} {fmt(s['p99']):>8} {fmt(s['p99.9']):>9} "
                      f"{fmt(s['max']):>8} {dropped:>6} {rs[0]:>6} {rs[1]:>6} {rs[2]:>7} {rs[3]:>6}")
     return "\n".join(lines)
 
