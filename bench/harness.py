@@ -95,7 +95,7 @@ def pct(xs: list[float], q: float) -> float:
     if not xs:
         return math.nan
     s = sorted(xs)
-    return s[min(len(s) - 1, max(0, math.ceil(q / 100.0 * len(s)) - 1))]
+    return s[min(len(s) - 1, max(0, math.ceil(q / 100.0 * len(s) - 1e-9) - 1))]
 
 
 def summary(lat: list[float]) -> dict[str, float]:
@@ -106,7 +106,7 @@ def summary(lat: list[float]) -> dict[str, float]:
         return {"n": 0, "p50": math.nan, "p99": math.nan, "p99.9": math.nan, "max": math.nan}
 
     def q(p: float) -> float:
-        return s[min(n - 1, max(0, math.ceil(p / 100.0 * n) - 1))] * 1e6
+        return s[min(n - 1, max(0, math.ceil(p / 100.0 * n - 1e-9) - 1))] * 1e6
 
     return {"n": n, "p50": q(50), "p99": q(99), "p99.9": q(99.9), "max": s[-1] * 1e6}
 
@@ -616,7 +616,7 @@ def hist_summary(hist: dict[int, int]) -> dict[str, float]:
     keys = sorted(hist)
     out: dict[str, float] = {"n": n, "max": float(keys[-1])}
     for name, q in (("p50", 50.0), ("p99", 99.0), ("p99.9", 99.9)):
-        rank = max(1, math.ceil(q / 100.0 * n))
+        rank = max(1, math.ceil(q / 100.0 * n - 1e-9))
         c = 0
         for k in keys:
             c += hist[k]
