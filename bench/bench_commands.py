@@ -4,9 +4,9 @@ The product and its load as in bench_teleop_latency.py (run + sim, recorder, two
 one viser client), the leader at `--rate` (1 kHz) with teleop tracking. Each try:
 
 - `POST /api/estop` (then `/api/teleop/disable`): the time from the request being sent to the
-  first leader sample that the relay no longer forwards (an upper bound: the relay acted between
-  the last forwarded sample and that one, i.e. within one leader period); every reference after it
-  counts as a leak (there must be none);
+  last new leader sample arriving at the follower (the stream stopping, or holding: a repeated
+  reference is not new); a sample sent more than 10 ms after the API answered that still reaches
+  the follower is a leak (there must be none);
 - `POST /api/teleop/enable` after each: the time to the first reference (aligning) at the follower;
   then the bench waits for tracking again.
 
@@ -29,17 +29,28 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from bench.harness import Flight, add_flight_args, check, clock, fmt, log, pct, wait_for  # noqa: E402
 
 
-def stop_latency(res: dict[str, Any], t_req: float) -> tuple[float, int]:
-    """(first not-forwarded sample's send time - t_req, references received after it)."""
+def stop_latency(res: dict[str, Any], t_req: float, t_resp: float, t_end: float) -> tuple[float, int]:
+    """(last new leader sample arriving at the follower - t_req, leaks) for a stop command.
+
+    A new sample is a reference carrying a leader sequence number not seen before (a relay that
+    holds by repeating its last reference sends none). NaN when new samples still arrive in the
+    window's last 100 ms (the stream never stopped). Leaks: samples sent more than 10 ms after
+    the API answered that still reached the follower."""
     sent_t: dict[int, float] = res["sent_t"]
-    got = set(res["got"])
-    after = sorted(s for s, t in sent_t.items() if t >= t_req)
-    first = next((s for s in after if s not in got), None)
-    if first is None:
-        return float("nan"), 0
-    t_act = sent_t[first]
-    leaks = sum(1 for t, _ in res["arrivals"] if t > t_act + 0.002)
-    return t_act - t_req, leaks
+    seen: set[int] = set()
+    last = t_req
+    leaks = 0
+    for t, seq in res["arrivals"]:
+        if seq < 1 or seq in seen:
+            continue
+        seen.add(seq)
+        if t >= t_req:
+            last = max(last, t)
+        if sent_t.get(seq, 0.0) > t_resp + 0.010:
+            leaks += 1
+    if last > t_end - 0.1:
+        return float("nan"), leaks
+    return last - t_req, leaks
 
 
 def first_arrival(res: dict[str, Any], t_req: float) -> float:
@@ -70,12 +81,14 @@ def main() -> int:
                 time.sleep(0.1)
                 t_req = clock()
                 code, body = p.post(path)
-                answer[stop].append(clock() - t_req)
+                t_resp = clock()
+                answer[stop].append(t_resp - t_req)
                 if code != 200:
                     raise SystemExit(f"bench: {path}: {code} {body}")
-                time.sleep(0.3)
-                res = gen.call("end", 0.05)["product"]
-                lat, leak = stop_latency(res, t_req)
+                time.sleep(0.5)
+                t_end = clock()
+                res = gen.call("end", 0.0)["product"]
+                lat, leak = stop_latency(res, t_req, t_resp, t_end)
                 act[stop].append(lat)
                 leaks += leak
                 # enable again: the first (aligning) reference at the follower
@@ -92,8 +105,8 @@ def main() -> int:
             log(f"try {i + 1}/{tries}: estop {act['estop'][-1] * 1e3:.1f} ms, disable "
                 f"{act['disable'][-1] * 1e3:.1f} ms, enable {act['enable'][-1] * 1e3:.1f} ms")
         print()
-        print(f"API call -> relay acting at the follower (leader {a.rate:g} Hz: stop times are upper bounds "
-              f"within {1e3 / a.rate:g} ms), product under flight load, {tries} tries")
+        print(f"API call -> relay acting, seen at the follower (leader {a.rate:g} Hz: to within "
+              f"{1e3 / a.rate:g} ms), product under flight load, {tries} tries")
         print("(a shared 2-core machine: figures are noisy)")
         print(f"{'command':>8} {'n':>4} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>7} {'HTTP answer p50 / p99 ms':>26}")
         ok = True
@@ -104,7 +117,8 @@ def main() -> int:
             print(f"{name:>8} {len(xs):>4} {fmt(pct(xs, 50) * 1e3, 1):>7} {fmt(pct(xs, 99) * 1e3, 1):>7} "
                   f"{fmt(max(xs, default=float('nan')) * 1e3, 1):>7} "
                   f"{fmt(pct(hs, 50) * 1e3, 1):>12} / {fmt(pct(hs, 99) * 1e3, 1):<8}"
-                  + (f" ({missing} never acted)" if missing else ""))
+                  + (f" ({missing} never acted)" if missing else "")
+            + (" (after an estop and after a disable)" if name == "enable" else ""))
             ok &= missing == 0 and pct(xs, 99) < 0.010
         print()
         print("goal (issue 11):")
@@ -112,7 +126,7 @@ def main() -> int:
             xs = [x for x in act[name] if x == x]
             v = pct(xs, 99)
             print(check(f"{name} p99 < 10 ms", v < 0.010 and len(xs) == len(act[name]), f"{fmt(v * 1e3, 1)} ms"))
-        print(check("no reference after a stop", leaks == 0, f"{leaks} leaked"))
+        print(check("no sample sent > 10 ms after a stop's answer forwarded", leaks == 0, f"{leaks} leaked"))
         print(f"overall: {'PASS' if ok and leaks == 0 else 'FAIL'}")
         return 0
     except KeyboardInterrupt:
