@@ -406,12 +406,13 @@ class Product:
         files = [os.path.join(self.record_dir, f) for f in os.listdir(self.record_dir) if f.endswith(".mcap")]
         return max(files, key=os.path.getmtime) if files else None
 
-    def stop(self) -> dict[str, int | None]:
-        """SIGINT (a clean stop: the recording gets its footer), sim first."""
+    def stop(self, timeout: float = 30.0) -> dict[str, int | None]:
+        """SIGINT (a clean stop: the recording gets its footer), sim first; SIGKILL after timeout
+        (exit code -9: the recording then has no footer)."""
         codes: dict[str, int | None] = {}
         for name, p in (("sim", self.sim_proc), ("run", self.run_proc)):
             if p is not None:
-                codes[name] = self.procs.stop(p, signal.SIGINT, timeout=10.0)
+                codes[name] = self.procs.stop(p, signal.SIGINT, timeout=timeout)
         return codes
 
 

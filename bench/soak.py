@@ -138,7 +138,8 @@ def main() -> int:
         new = {k: v - r0.get(k, 0) for k, v in r1.items() if v - r0.get(k, 0)}
         print(f"task restarts during the soak: {new or 'none'}")
         print(f"recording {rec}: {rec_size / 1e6:.1f} MB; readable by `groundstation export --list`: "
-              f"{'yes' if readable else 'NO'} ({detail}); exit codes {codes}")
+              f"{'yes' if readable else 'NO'} ({detail}); exit codes {codes}"
+              + (" (-9: did not stop within 30 s of SIGINT, killed)" if -9 in codes.values() else ""))
         print()
         print("goal (issue 14):")
         checks = [("0 drops", drops == 0, f"{drops}"),
