@@ -1126,7 +1126,7 @@ class Flight:
                 log(", ".join(parts))
                 next_p += progress_s
             time.sleep(min(0.2, max(0.0, t0 + seconds - clock())))
-        return self.gen.call("end", 0.3)  # type: ignore[no-any-return]
+        return self.gen.call("end", 1.0)  # type: ignore[no-any-return]  # a late sample is not a drop
 
     def close(self, keep: bool = False) -> None:
         """Stop every process; remove the work directory (recording, logs) unless keep."""
