@@ -63,6 +63,7 @@ def main() -> int:
         flight.start_teleop(rates[0])
         s0 = p.state()
         st0 = teleop_stats(s0)
+        log("product processes: " + ", ".join(f"{name} ({pid})" for pid, name in p.pids().items()))
         rows = []
         results = {}
         for rate in rates:
