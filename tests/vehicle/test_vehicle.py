@@ -500,7 +500,12 @@ async def test_api_status_codes() -> None:
                 assert r.status_code == 409 and r.json()["result"] == "MAV_RESULT_FAILED"
                 r = await c.post("/api/vehicle/arm")
                 assert r.status_code == 200
-                state = (await c.get("/api/state")).json()
+                # the links' health is published by the link watch on its own tick: wait for it
+                for _ in range(100):
+                    state = (await c.get("/api/state")).json()
+                    if state["links"]["mavlink"]["up"]:
+                        break
+                    await asyncio.sleep(0.05)
                 assert state["vehicle"]["connected"] and state["vehicle"]["mode"] == "GUIDED", (state["links"]["mavlink"], state["vehicle"]["mode"])
                 assert state["links"]["mavlink"]["up"] and state["mavlink"]["target"] == [1, 1], (state["links"]["mavlink"], state.get("mavlink"))
             finally:
