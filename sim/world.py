@@ -41,6 +41,7 @@ class SimSettings:
         start: "air" (armed, hovering at 2 m in POSHOLD) or "ground" (landed, disarmed).
         mocap_noise, mocap_dropouts: realism of the simulated OptiTrack.
         mavlink_signing_key: a MAVLink 2 signing key file (as the ground station's), "" = unsigned.
+        sysid: the autopilot's MAVLink system id (one per aircraft when several fly).
     """
 
     vehicle: str = "uav1"
@@ -54,6 +55,7 @@ class SimSettings:
     mqtt: str = "mqtt://127.0.0.1:1883"
     payload_kg: float = 2.0
     mavlink_signing_key: str = ""
+    sysid: int = 1
     start: str = "air"
     physics_hz: float = 400.0
     mocap: bool = True
@@ -91,7 +93,8 @@ class SimWorld:
             from devices.mavlink.link import load_signing_key
 
             key = load_signing_key(o.mavlink_signing_key)
-        self.parts["aircraft"] = AircraftEndpoint(self.model, url=o.mavlink, signing_key=key)
+        self.parts["aircraft"] = AircraftEndpoint(self.model, url=o.mavlink, sysid=o.sysid,
+                                                   signing_key=key)
         if o.mqtt != "none":
             from devices.vsl.node import VslNode
             from sim.vsl_hardware import VslHardware

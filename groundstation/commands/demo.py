@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import logging
 import signal
 import subprocess
@@ -18,10 +19,10 @@ import time
 from typing import TYPE_CHECKING
 
 from groundstation.commands.common import add_config_flag, add_endpoint_flags, load_config
+from groundstation.core.config import Config, ConfigError
 
 if TYPE_CHECKING:
     from groundstation.app import GroundStation
-    from groundstation.core.config import Config
     from sim.world import SimSettings
 
 HELP = "simulated aircraft + ground station + embedded broker, one command"
@@ -44,6 +45,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "the simulated leader; off: start disabled as `run` always does)")
     p.add_argument("--mocap-to-autopilot", action="store_true", default=None,
                    help="forward the simulated OptiTrack's UAV pose to the autopilot")
+    p.add_argument("--vehicles", type=int, default=1, metavar="N",
+                   help="fly N simulated aircraft (uav1..uavN), each with its own ground station, VSL "
+                        "node, LiCAS and leader, on one broker, plus a read-only fleet view. Aircraft k "
+                        "gets MAVLink system id k and the flags' ports shifted: HTTP and viser by k-1, "
+                        "MAVLink by 10(k-1), leader and LiCAS by 100(k-1) (default 1)")
+    p.add_argument("--fleet-http", default="127.0.0.1:8100", metavar="HOST:PORT",
+                   help="with --vehicles N > 1: where the fleet view listens (default 127.0.0.1:8100)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop by itself after S seconds (for scripts and tests)")
 
@@ -97,8 +105,8 @@ class SimProcess:
         return [sys.executable, "-m", "groundstation", "sim", "--vehicle", o.vehicle, "--mavlink", o.mavlink,
                 "--licas", o.licas, "--licas-keepalive", o.licas_keepalive, "--licas-feedback",
                 o.licas_feedback, "--leader", o.leader, "--mqtt", o.mqtt, "--payload-kg", str(o.payload_kg),
-                "--start", o.start] + (["--mavlink-signing-key", o.mavlink_signing_key]
-                                       if o.mavlink_signing_key else [])
+                "--start", o.start, "--sysid", str(o.sysid)] + (
+                    ["--mavlink-signing-key", o.mavlink_signing_key] if o.mavlink_signing_key else [])
 
     def start(self, timeout_s: float = 30.0) -> None:
         """Start it and wait for its ready line; SystemExit with its output if it fails."""
@@ -190,6 +198,105 @@ async def run_demo(config: Config, args: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------------ several aircraft
+
+PORT_STRIDE = {"http": 1, "viser": 1, "mavlink": 10, "leader": 100, "licas": 100, "licas_feedback": 100,
+               "licas_keepalive": 100}
+
+
+def _shift(addr: str, by: int) -> str:
+    """`HOST:PORT` with the port moved by `by` (port 0, "any free", stays 0)."""
+    host, _, port = addr.rpartition(":")
+    p = int(port)
+    return f"{host}:{p + by if p else 0}"
+
+
+def vehicle_id(base: str, k: int) -> str:
+    """Aircraft k's id from the first one's: uav1 -> uav2, ..., lab -> lab2."""
+    stem = base.rstrip("0123456789")
+    return f"{stem}{k}" if stem != base or k > 1 else base
+
+
+def vehicle_config(base: Config, k: int, broker: str) -> Config:
+    """The ground-station config of aircraft k (1-based): its id, its ports, the shared broker."""
+    if k == 1:
+        return dataclasses.replace(base, vehicle=vehicle_id(base.vehicle, 1))
+    d = k - 1
+    kind, _, addr = base.mavlink.partition(":")
+    record = base.record
+    if record and record.endswith(".mcap"):
+        record = f"{record[:-5]}-{vehicle_id(base.vehicle, k)}.mcap"
+    return dataclasses.replace(
+        base, vehicle=vehicle_id(base.vehicle, k), mqtt=broker, record=record,
+        mavlink=f"{kind}:{_shift(addr, PORT_STRIDE['mavlink'] * d)}",
+        mavlink_out=[],  # another GCS (QGC) follows the first aircraft only
+        http=_shift(base.http, PORT_STRIDE["http"] * d), viser=_shift(base.viser, PORT_STRIDE["viser"] * d),
+        leader=_shift(base.leader, PORT_STRIDE["leader"] * d), licas=_shift(base.licas, PORT_STRIDE["licas"] * d),
+        licas_feedback=_shift(base.licas_feedback, PORT_STRIDE["licas_feedback"] * d),
+        licas_keepalive=_shift(base.licas_keepalive, PORT_STRIDE["licas_keepalive"] * d))
+
+
+async def run_fleet_demo(config: Config, args: argparse.Namespace) -> int:
+    """N aircraft, N ground stations (one per operator, own ports), one broker, a fleet view."""
+    from devices.urls import parse_mqtt_url
+
+    from groundstation.app import GroundStation
+
+    n = args.vehicles
+    loop = asyncio.get_running_loop()
+    stations: list[GroundStation] = []
+    sims: list[SimProcess] = []
+    stopping = asyncio.Event()
+    try:
+        first = GroundStation(vehicle_config(config, 1, config.mqtt))
+        await first.start()  # the embedded broker, if it is ours, starts with it
+        stations.append(first)
+        broker = first.urls.get("mqtt") or config.mqtt
+        broker = parse_mqtt_url(broker).client_url if "," not in broker else broker
+        for k in range(2, n + 1):
+            gs = GroundStation(vehicle_config(config, k, broker))
+            await gs.start()
+            stations.append(gs)
+        for k, gs in enumerate(stations, start=1):
+            opts = sim_options(gs.config, args)
+            opts.sysid = k
+            opts.mqtt = broker
+            sim = SimProcess(opts)
+            await loop.run_in_executor(None, sim.start)
+            sims.append(sim)
+            if args.teleop == "on" and args.leader_sim == "on":
+                gs.supervisor.start("demo.teleop", lambda gs=gs: _enable_teleop(gs), restart=False)
+        fleet = GroundStation(Config(mqtt=broker.split(",")[0], http=args.fleet_http,
+                                        sections={"fleet": {"brokers": broker}}),
+                              services=["groundstation.fleet"], commands=False)
+        await fleet.start()
+        stations.append(fleet)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stopping.set)
+        print(f"groundstation demo: {n} simulated aircraft, {n} ground stations and one MQTT broker "
+              f"({broker}) running", flush=True)
+        for k, gs in enumerate(stations[:n], start=1):
+            print(f"  {gs.config.vehicle:<6} sysid {k}  dashboard {gs.urls.get('dashboard')}  "
+                  f"3D view {gs.urls.get('viser', '-')}  leader {gs.config.leader}", flush=True)
+        print(f"  fleet view (read-only)  {fleet.urls.get('dashboard')}fleet", flush=True)
+        print("Ctrl-C to stop.", flush=True)
+        try:
+            await asyncio.wait_for(stopping.wait(), args.duration)
+        except TimeoutError:
+            pass
+    finally:
+        for sim in sims:
+            await loop.run_in_executor(None, sim.stop)
+        for gs in reversed(stations):
+            await gs.stop()
+    print("groundstation demo: stopped", flush=True)
+    return 0
+
+
 def main(args: argparse.Namespace) -> int:
     config = load_config(args, NAMES, {"mocap_to_autopilot": args.mocap_to_autopilot})
+    if not 1 <= args.vehicles <= 9:
+        raise ConfigError(f"--vehicles {args.vehicles}: fly 1 to 9 simulated aircraft")
+    if args.vehicles > 1:
+        return asyncio.run(run_fleet_demo(config, args))
     return asyncio.run(run_demo(config, args))

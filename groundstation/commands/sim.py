@@ -34,6 +34,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     live.add_argument("--vehicle", default=None, help="vehicle id (default uav1)")
     live.add_argument("--mavlink", default=None, metavar="URL",
                       help="autopilot MAVLink connection (default udpout:127.0.0.1:14550)")
+    live.add_argument("--sysid", type=int, default=None, metavar="N",
+                      help="the autopilot's MAVLink system id (default 1; one per aircraft)")
     live.add_argument("--mavlink-signing-key", default=None, metavar="FILE",
                       help="MAVLink 2 signing key file, as the ground station's (sign, drop unsigned)")
     live.add_argument("--licas", default=None, metavar="HOST:PORT",
@@ -64,10 +66,12 @@ def options_from_args(args: argparse.Namespace) -> SimSettings:
     table = dict(file_cfg.sections.get("sim", {})) if file_cfg else {}
     opts = cfgmod.build_dataclass(SimSettings, table, where="[sim]")
     for name in ("vehicle", "mavlink", "mavlink_signing_key", "licas", "licas_keepalive", "licas_feedback", "leader",
-                 "leader_csv", "mqtt", "start"):
+                 "leader_csv", "mqtt", "start", "sysid"):
         value = getattr(args, name, None)
         if value is not None:
             setattr(opts, name, value)
+    if not 1 <= int(opts.sysid) <= 255:
+        raise cfgmod.ConfigError(f"sysid: {opts.sysid} is not a MAVLink system id (1 to 255)")
     if getattr(args, "payload_kg", None) is not None:
         opts.payload_kg = float(args.payload_kg)
     if args.no_mocap_noise:
