@@ -53,6 +53,8 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "VFR_HUD": 2.0,
     "SYS_STATUS": 1.0,
     "BATTERY_STATUS": 1.0,
+    "EKF_STATUS_REPORT": 1.0,
+    "RADIO_STATUS": 1.0,  # in the field the SiK radio sends it itself (sysid 51, compid 68)
 }
 
 # REQUEST_DATA_STREAM groups (ArduPilot's assignment of these messages to streams).
@@ -61,7 +63,7 @@ STREAM_GROUPS: dict[int, tuple[str, ...]] = {
     mavlink.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
     mavlink.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
     mavlink.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
-    mavlink.MAV_DATA_STREAM_EXTRA3: ("BATTERY_STATUS",),
+    mavlink.MAV_DATA_STREAM_EXTRA3: ("BATTERY_STATUS", "EKF_STATUS_REPORT"),
 }
 
 SIM_MODES = ("STABILIZE", "ALT_HOLD", "LOITER", "POSHOLD", "GUIDED", "LAND", "RTL", "BRAKE")
@@ -75,6 +77,12 @@ SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR
            | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY)
 
 VISION_TIMEOUT_S = 0.5
+
+# EKF_STATUS_REPORT flags of a healthy, GPS-aided EKF3 (attitude, velocities, positions, predictions)
+EKF_HEALTHY_FLAGS = (mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_HORIZ | mavlink.EKF_VELOCITY_VERT
+                     | mavlink.EKF_POS_HORIZ_REL | mavlink.EKF_POS_HORIZ_ABS | mavlink.EKF_POS_VERT_ABS
+                     | mavlink.EKF_PRED_POS_HORIZ_REL | mavlink.EKF_PRED_POS_HORIZ_ABS)
+RADIO_SYSID, RADIO_COMPID = 51, 68  # a SiK radio's own ids: '3', 'D'
 
 # A few of ArduCopter's parameters, so GCSs that download the table (QGroundControl, MAVProxy)
 # finish; PARAM_SET changes them (the simulation does not act on them).
@@ -110,16 +118,20 @@ class AircraftEndpoint:
         sysid, compid: our MAVLink ids (ArduPilot: 1, 1).
         step_model: when nobody calls `tick`, also step the model in the endpoint's own timer.
         home: (lat deg, lon deg, alt m AMSL) of the local frame's origin.
+        battery_start: the pack's charge at start, 0..1 (a low value to try the battery alarms);
+            it drains from there as the model's battery does.
     """
 
     def __init__(self, model: Any, url: str = "udpout:127.0.0.1:14550", sysid: int = 1,
                  compid: int = 1, step_model: bool = False,
-                 home: tuple[float, float, float] = (HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M)) -> None:
+                 home: tuple[float, float, float] = (HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M),
+                 battery_start: float = 1.0) -> None:
         self.model = model
         self.url = url
         self.sysid, self.compid = sysid, compid
         self.step_model = step_model
         self.home = home
+        self.battery_start = min(1.0, max(0.0, float(battery_start)))
         self.link = MavlinkLink(url, on_message=self._on_message, source_system=sysid,
                                 source_component=compid, reply="all")
         self.intervals: dict[str, float | None] = {k: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()}
@@ -274,6 +286,22 @@ class AircraftEndpoint:
                     0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 2500, cells,
                     int(amps * 100), int(CAPACITY_MAH * (1 - frac)), -1, int(round(frac * 100))))
 
+        elif name == "EKF_STATUS_REPORT":
+            flags = EKF_HEALTHY_FLAGS
+            if self.position_source == "vision":
+                flags &= ~mavlink.EKF_POS_VERT_ABS  # external nav: the height from the baro only
+            self._send(mav.ekf_status_report_encode(flags, 0.03, 0.02, 0.04, 0.05, 0.0))
+        elif name == "RADIO_STATUS":
+            # a SiK radio's report, weaker with the distance from home
+            dist = math.hypot(x, y)
+            rssi = max(20, min(254, int(round(190 - 1.5 * dist))))
+            saved = mav.srcSystem, mav.srcComponent
+            mav.srcSystem, mav.srcComponent = RADIO_SYSID, RADIO_COMPID
+            try:
+                self._send(mav.radio_status_encode(rssi, max(20, rssi - 6), 100, 45, 48, 0, 0))
+            finally:
+                mav.srcSystem, mav.srcComponent = saved
+
     def _global(self, x: float, y: float, z: float) -> tuple[int, int, int]:
         lat0, lon0, alt0 = self.home
         lat = lat0 + math.degrees(y / EARTH_RADIUS_M)
@@ -283,6 +311,7 @@ class AircraftEndpoint:
     def _battery(self) -> tuple[float, float, float]:
         fn = getattr(self.model, "battery_fraction", None)
         frac = float(fn()) if callable(fn) else 1.0
+        frac -= 1.0 - self.battery_start  # a pack that started low drains on from there
         frac = min(1.0, max(0.0, frac))
         amps = 22.0 if self.model.armed and not getattr(self.model, "on_ground", False) else 0.6
         volts = CELLS * (3.5 + 0.7 * frac) - 0.01 * amps  # sag under load

@@ -40,6 +40,7 @@ class SimSettings:
         payload_kg: mass at the tip: 0, 2 (plate or LiCAS).
         start: "air" (armed, hovering at 2 m in POSHOLD) or "ground" (landed, disarmed).
         mocap_noise, mocap_dropouts: realism of the simulated OptiTrack.
+        battery_start_pct: the battery's charge at start, % (a low one tries the battery alarms).
     """
 
     vehicle: str = "uav1"
@@ -61,6 +62,7 @@ class SimSettings:
     licas_sim: bool = True
     seed: int = 0
     vsl_calibration: dict[str, Any] = field(default_factory=dict)
+    battery_start_pct: float = 100.0
 
 
 class SimWorld:
@@ -84,7 +86,8 @@ class SimWorld:
         o = self.opts
         from sim.aircraft import AircraftEndpoint
 
-        self.parts["aircraft"] = AircraftEndpoint(self.model, url=o.mavlink)
+        self.parts["aircraft"] = AircraftEndpoint(self.model, url=o.mavlink,
+                                                  battery_start=o.battery_start_pct / 100.0)
         if o.mqtt != "none":
             from devices.vsl.node import VslNode
             from sim.vsl_hardware import VslHardware

@@ -44,6 +44,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "the simulated leader; off: start disabled as `run` always does)")
     p.add_argument("--mocap-to-autopilot", action="store_true", default=None,
                    help="forward the simulated OptiTrack's UAV pose to the autopilot")
+    p.add_argument("--battery-start", type=float, default=100.0, metavar="PCT",
+                   help="the simulated battery's charge at start, %% (e.g. 25 to try the battery alarms)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop by itself after S seconds (for scripts and tests)")
 
@@ -75,6 +77,7 @@ def sim_options(config: Config, args: argparse.Namespace) -> SimSettings:
         mqtt=parse_mqtt_url(config.mqtt).client_url,
         payload_kg=args.payload_kg,
         start=args.start,
+        battery_start_pct=float(getattr(args, "battery_start", 100.0)),
     )
 
 
@@ -96,7 +99,7 @@ class SimProcess:
         return [sys.executable, "-m", "groundstation", "sim", "--vehicle", o.vehicle, "--mavlink", o.mavlink,
                 "--licas", o.licas, "--licas-keepalive", o.licas_keepalive, "--licas-feedback",
                 o.licas_feedback, "--leader", o.leader, "--mqtt", o.mqtt, "--payload-kg", str(o.payload_kg),
-                "--start", o.start]
+                "--start", o.start, "--battery-start", f"{o.battery_start_pct:g}"]
 
     def start(self, timeout_s: float = 30.0) -> None:
         """Start it and wait for its ready line; SystemExit with its output if it fails."""

@@ -51,6 +51,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                       help="air: armed, hovering at 2 m in POSHOLD (default); ground: landed, disarmed")
     live.add_argument("--no-mocap-noise", action="store_true", help="exact OptiTrack poses")
     live.add_argument("--no-mocap-dropouts", action="store_true", help="no OptiTrack dropouts")
+    live.add_argument("--battery-start", type=float, default=None, metavar="PCT",
+                      help="battery charge at start, %% (default 100; e.g. 25 to try the battery alarms)")
     add_headless_arguments(p)
 
 
@@ -68,6 +70,10 @@ def options_from_args(args: argparse.Namespace) -> SimSettings:
             setattr(opts, name, value)
     if getattr(args, "payload_kg", None) is not None:
         opts.payload_kg = float(args.payload_kg)
+    if getattr(args, "battery_start", None) is not None:
+        if not 0.0 <= args.battery_start <= 100.0:
+            raise SystemExit(f"sim: --battery-start {args.battery_start:g} must be 0..100 (%)")
+        opts.battery_start_pct = float(args.battery_start)
     if args.no_mocap_noise:
         opts.mocap_noise = False
     if args.no_mocap_dropouts:

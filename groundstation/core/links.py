@@ -4,17 +4,48 @@ A link's owner calls `monitor.rx()` on every valid message and `monitor.reject()
 rejected one; `LinkWatch` checks all monitors at 10 Hz, publishes `link/<name>` on the bus,
 and raises the `<name>.lost` alarm the moment a link that was up goes silent for its timeout
 (and clears it when data comes back).
+
+Quiet start: each link has a start-up grace period, from the station's start until `grace_s`
+has passed or, sooner, until the link has been up for `settle_s` without a break. While in it,
+a link that is not up is published as `connecting` (LinkHealth.connecting) and raises no
+alarm: devices and processes that are still starting are not failures. After it, a link that
+was up and goes silent alarms at once, and an expected link that was never heard alarms as
+before. `in_grace()` tells other services (motion capture's per-body alarms) the same.
+Settings: the `[links]` table (`LinkSettings`).
 """
 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
+import math
 import time
 from collections import deque
+from dataclasses import dataclass
 
 from groundstation.core.alarms import Alarms, Severity
 from groundstation.core.bus import Bus
+from groundstation.core.config import ConfigError
 from groundstation.core.messages import LinkHealth
+
+
+@dataclass
+class LinkSettings:
+    """The `[links]` table.
+
+    Args:
+        grace_s: the start-up grace period: no link alarm for this long after the start ...
+        settle_s: ... unless the link has been up this long without a break (its grace then ends).
+    """
+
+    grace_s: float = 10.0
+    settle_s: float = 3.0
+
+    def check(self) -> None:
+        for key in ("grace_s", "settle_s"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not math.isfinite(v) or v < 0:
+                raise ConfigError(f"[links].{key}: {v!r} must be a number of seconds >= 0")
 
 
 class LinkMonitor:
@@ -42,6 +73,8 @@ class LinkMonitor:
         self.forced_down: str | None = None  # an owner's explicit "down, because ..."
         self._stamps: deque[float] = deque(maxlen=2000)
         self.was_up = False
+        self.up_since: float | None = None  # monotonic, while up
+        self.settled = False  # its start-up grace period is over (see LinkWatch)
 
     def rx(self, now: float | None = None) -> None:
         now = time.monotonic() if now is None else now
@@ -88,10 +121,15 @@ class LinkMonitor:
 class LinkWatch:
     """Publishes every monitor's health and turns silence into alarms."""
 
-    def __init__(self, bus: Bus, alarms: Alarms, period_s: float = 0.1) -> None:
+    def __init__(self, bus: Bus, alarms: Alarms, period_s: float = 0.1,
+                 settings: LinkSettings | None = None) -> None:
         self._bus = bus
         self._alarms = alarms
         self._period_s = period_s
+        s = settings or LinkSettings()
+        s.check()
+        self.grace_s = s.grace_s
+        self.settle_s = s.settle_s
         self.monitors: dict[str, LinkMonitor] = {}
         self._started: float | None = None
 
@@ -101,17 +139,43 @@ class LinkWatch:
         self.monitors[monitor.name] = monitor
         return monitor
 
+    def in_grace(self, now: float | None = None) -> bool:
+        """Whether the station is still in its start-up grace period (False before the watch runs)."""
+        if self._started is None:
+            return False
+        return (time.monotonic() if now is None else now) - self._started < self.grace_s
+
+    def link_in_grace(self, name: str, now: float | None = None) -> bool:
+        """Whether the link `name` is still in its own start-up grace period."""
+        m = self.monitors.get(name)
+        return m is not None and not m.settled and self.in_grace(now)
+
     def check(self) -> None:
         now = time.monotonic()
         if self._started is None:
             self._started = now
+        starting = self.in_grace(now)
         for m in self.monitors.values():
             h = m.health(now)
+            if h.up:
+                if m.up_since is None:
+                    m.up_since = now
+                if now - m.up_since >= self.settle_s:
+                    m.settled = True
+            else:
+                m.up_since = None
+            if not starting:
+                m.settled = True
+            connecting = not h.up and not m.settled
+            if connecting:
+                h = dataclasses.replace(h, connecting=True)
             self._bus.publish(f"link/{m.name}", h)
             alarm_id = f"{m.name}.lost"
             if h.up:
                 m.was_up = True
                 self._alarms.clear(alarm_id)
+            elif connecting:
+                continue  # still starting: shown as connecting, not an alarm
             elif m.was_up or (m.expected and (m.forced_down or now - self._started > m.timeout_s)):
                 # an expected link gets its timeout to show up before "never heard" is an alarm:
                 # otherwise every start-up leaves a cleared alarm for the operator to acknowledge

@@ -88,6 +88,61 @@ class Battery:
 
 
 @dataclass(frozen=True, slots=True)
+class EkfStatus:
+    """EKF_STATUS_REPORT (ArduPilot): the estimator's flags and its normalised variances.
+
+    `healthy` is ArduPilot's own test for position control (attitude, horizontal velocity and
+    an absolute or relative horizontal position, no constant-position mode); a variance of 1.0
+    is the failsafe level (`FS_EKF_THRESH` 0.8 by default).
+    """
+
+    t: float
+    flags: int  # EKF_STATUS_FLAGS bits
+    velocity_variance: float
+    pos_horiz_variance: float
+    pos_vert_variance: float
+    compass_variance: float
+    healthy: bool
+
+
+@dataclass(frozen=True, slots=True)
+class GpsRaw:
+    """GPS_RAW_INT: the receiver's fix (0-1 none, 2 2D, 3 3D, 4 DGPS, 5 RTK float, 6 RTK fixed)."""
+
+    t: float
+    fix_type: int
+    satellites: int  # 255: unknown
+    hdop: float  # NaN: unknown (eph 65535)
+    lat_deg: float
+    lon_deg: float
+
+
+@dataclass(frozen=True, slots=True)
+class SensorHealth:
+    """SYS_STATUS's sensor bits: the MAV_SYS_STATUS_SENSOR names present, enabled and unhealthy."""
+
+    t: float
+    present: int
+    enabled: int
+    health: int
+    unhealthy: tuple[str, ...]  # enabled sensors whose health bit is clear, e.g. ("GPS",)
+
+
+@dataclass(frozen=True, slots=True)
+class RadioStatus:
+    """RADIO_STATUS from a SiK-style telemetry radio: RSSI (0-254, 255 unknown) both ends."""
+
+    t: float
+    rssi: int
+    remrssi: int
+    noise: int
+    remnoise: int
+    rxerrors: int
+    fixed: int
+    txbuf: int  # % free in the radio's buffer
+
+
+@dataclass(frozen=True, slots=True)
 class StatusText:
     t: float
     severity: int  # MAV_SEVERITY: 0 emergency .. 7 debug
@@ -346,6 +401,7 @@ class LinkHealth:
     rx: int = 0
     rejected: int = 0
     detail: str = ""
+    connecting: bool = False  # down, but still in the start-up grace period: no alarm yet
 
 
 @dataclass(frozen=True, slots=True)
@@ -382,6 +438,10 @@ TOPICS: dict[str, type] = {
     "vehicle/global_position": GlobalPosition,
     "vehicle/battery": Battery,
     "vehicle/statustext": StatusText,
+    "vehicle/ekf": EkfStatus,
+    "vehicle/gps": GpsRaw,
+    "vehicle/sensors": SensorHealth,
+    "vehicle/radio": RadioStatus,
     "vehicle/pose": VehiclePose,
     "mavlink/raw": MavlinkRaw,
     "vsl/state": VslState,

@@ -13,12 +13,16 @@ from typing import TYPE_CHECKING, Any
 from groundstation.core.messages import (
     Attitude,
     Battery,
+    EkfStatus,
     FollowerReference,
+    GpsRaw,
     Heartbeat,
     LeaderSample,
     LicasFeedback,
     LinkHealth,
     LocalPosition,
+    RadioStatus,
+    SensorHealth,
     TeleopState,
     TipState,
     VehiclePose,
@@ -38,6 +42,28 @@ def _finite(x: float | None) -> float | None:
     return x if x is not None and math.isfinite(x) else None
 
 
+def _vehicle_health(gs: Station) -> dict[str, Any]:
+    """The top bar's flight-critical health: EKF, GPS, sensors, radio (None: never received)."""
+    bus = gs.bus
+    ekf: EkfStatus | None = bus.latest("vehicle/ekf")
+    gps: GpsRaw | None = bus.latest("vehicle/gps")
+    sensors: SensorHealth | None = bus.latest("vehicle/sensors")
+    radio: RadioStatus | None = bus.latest("vehicle/radio")
+    return {
+        "ekf": ({"healthy": ekf.healthy, "flags": ekf.flags, "velocity_variance": ekf.velocity_variance,
+                 "pos_horiz_variance": ekf.pos_horiz_variance, "pos_vert_variance": ekf.pos_vert_variance,
+                 "compass_variance": ekf.compass_variance, "age_s": bus.age_s("vehicle/ekf")}
+                if ekf else None),
+        "gps": ({"fix_type": gps.fix_type, "satellites": gps.satellites, "hdop": _finite(gps.hdop),
+                 "age_s": bus.age_s("vehicle/gps")} if gps else None),
+        "sensors": ({"present": sensors.present, "enabled": sensors.enabled, "health": sensors.health,
+                     "unhealthy": list(sensors.unhealthy)} if sensors else None),
+        "radio": ({"rssi": radio.rssi, "remrssi": radio.remrssi, "noise": radio.noise,
+                   "remnoise": radio.remnoise, "rxerrors": radio.rxerrors, "fixed": radio.fixed,
+                   "txbuf": radio.txbuf, "age_s": bus.age_s("vehicle/radio")} if radio else None),
+    }
+
+
 def snapshot(gs: Station) -> dict[str, Any]:
     bus = gs.bus
     now = time.time()
@@ -51,9 +77,9 @@ def snapshot(gs: Station) -> dict[str, Any]:
         h: LinkHealth | None = bus.latest(f"link/{name}")
         links[name] = (
             {"up": h.up, "age_s": _finite(h.age_s), "rate_hz": h.rate_hz, "rx": h.rx,
-             "rejected": h.rejected, "detail": h.detail}
+             "rejected": h.rejected, "detail": h.detail, "connecting": h.connecting}
             if h else {"up": False, "age_s": None, "rate_hz": 0.0, "rx": 0, "rejected": 0,
-                       "detail": "not configured"}
+                       "detail": "not configured", "connecting": False}
         )
     if pose is not None and pose.source == "mocap" and lpos is not None and (
         (bus.age_s("vehicle/pose") or 0.0) > MOCAP_POSE_STALE_S
@@ -84,6 +110,7 @@ def snapshot(gs: Station) -> dict[str, Any]:
              "remaining_pct": bat.remaining_pct} if bat else None
         ),
     }
+    vehicle.update(_vehicle_health(gs))
     vs: VslState | None = bus.latest("vsl/state")
     prog: VslProgress | None = bus.latest("vsl/progress")
     tip: TipState | None = bus.latest("tip/state")

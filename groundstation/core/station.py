@@ -20,7 +20,7 @@ from fastapi import APIRouter
 from groundstation.core.alarms import Alarms
 from groundstation.core.bus import Bus
 from groundstation.core.config import Config, ConfigError
-from groundstation.core.links import LinkWatch
+from groundstation.core.links import LinkSettings, LinkWatch
 from groundstation.core.supervisor import Supervisor
 
 log = logging.getLogger(__name__)
@@ -75,7 +75,7 @@ class Station:
         self.bus = Bus()
         self.supervisor = Supervisor(self.bus)
         self.alarms = Alarms(self.bus)
-        self.links = LinkWatch(self.bus, self.alarms)
+        self.links = LinkWatch(self.bus, self.alarms, settings=config.section("links", LinkSettings))
         self.services = Services()
         self.routers: list[APIRouter] = []
         self.started_at = time.time()

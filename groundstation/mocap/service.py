@@ -177,6 +177,8 @@ class MocapService:
             stale = now - b.seen > self.s.body_timeout_s
             alarm_id = f"mocap.{b.name}.lost"
             if stale and not b.lost:
+                if self.gs.links.link_in_grace("mocap", now):
+                    continue  # still starting (docs/dashboard.md, quiet start): no alarm yet
                 b.lost = True
                 b.dropouts += 1
                 critical = b.name == "uav" and self.vision_enabled

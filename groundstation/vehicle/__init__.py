@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 
 from devices.mavlink.link import parse_url
 from groundstation.core.config import ConfigError
+from groundstation.vehicle.battery import BatterySettings, BatteryWatch
 from groundstation.vehicle.routes import router
 from groundstation.vehicle.service import MavlinkSettings, VehicleService, check_settings
 
@@ -32,6 +33,11 @@ def install(gs: Station) -> None:
     gs.bus.handle("cmd/vehicle/goto", svc.goto)
     gs.bus.handle("cmd/vehicle/vision", svc.vision)
     gs.add_state("mavlink", svc.state)
+    battery_settings = gs.config.section("battery", BatterySettings)
+    battery_settings.check()
+    battery = BatteryWatch(gs, battery_settings)
+    battery.install()
+    gs.add_state("battery", battery.state)
     gs.add_router(router)
 
     async def run_link() -> None:

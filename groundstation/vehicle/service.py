@@ -32,11 +32,15 @@ from groundstation.core.messages import (
     Attitude,
     Battery,
     CommandResult,
+    EkfStatus,
     GlobalPosition,
     GotoCommand,
+    GpsRaw,
     Heartbeat,
     LocalPosition,
     MavlinkRaw,
+    RadioStatus,
+    SensorHealth,
     SetModeCommand,
     StatusText,
     VisionPoseCommand,
@@ -53,6 +57,8 @@ DEFAULT_STREAM_RATES: dict[str, float] = {
     "GLOBAL_POSITION_INT": 5.0,
     "SYS_STATUS": 2.0,
     "BATTERY_STATUS": 2.0,
+    "EKF_STATUS_REPORT": 2.0,  # the estimator's health (top bar)
+    "GPS_RAW_INT": 2.0,  # fix and satellites (top bar)
 }
 
 # Heartbeat types that are never the vehicle, even with an autopilot field set.
@@ -68,10 +74,10 @@ NOT_A_VEHICLE = {
 # REQUEST_DATA_STREAM stream ids -> the messages ArduPilot puts in them (of those we ask for).
 DATA_STREAM_MESSAGES: dict[int, tuple[str, ...]] = {
     mavlink.MAV_DATA_STREAM_ALL: tuple(DEFAULT_STREAM_RATES),
-    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS",),
+    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "GPS_RAW_INT"),
     mavlink.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
     mavlink.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
-    mavlink.MAV_DATA_STREAM_EXTRA3: ("BATTERY_STATUS",),
+    mavlink.MAV_DATA_STREAM_EXTRA3: ("BATTERY_STATUS", "EKF_STATUS_REPORT"),
 }
 
 MODE_NAMES_ALLOWED = ("STABILIZE", "ALT_HOLD", "LOITER", "POSHOLD", "GUIDED", "LAND", "RTL", "BRAKE",
@@ -151,6 +157,30 @@ def statustext_severity(sev: int) -> str:
     return "info"
 
 
+# The SYS_STATUS sensor bits (MAV_SYS_STATUS_SENSOR) and their short names ("GPS", "3D_MAG").
+SENSOR_BITS: tuple[int, ...] = tuple(sorted(
+    b for b in mavlink.enums["MAV_SYS_STATUS_SENSOR"]
+    if b and b & (b - 1) == 0 and b < mavlink.MAV_SYS_STATUS_EXTENSION_USED))
+
+
+def sensor_name(bit: int) -> str:
+    e = mavlink.enums["MAV_SYS_STATUS_SENSOR"].get(bit)
+    if e is None:
+        return f"SENSOR_{bit:#x}"
+    return e.name.removeprefix("MAV_SYS_STATUS_SENSOR_").removeprefix("MAV_SYS_STATUS_")
+
+
+EKF_NEEDED = mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_HORIZ
+EKF_POSITION = mavlink.EKF_POS_HORIZ_ABS | mavlink.EKF_POS_HORIZ_REL
+EKF_BAD = mavlink.EKF_CONST_POS_MODE | mavlink.EKF_UNINITIALIZED | mavlink.EKF_GPS_GLITCHING
+
+
+def ekf_flags_healthy(flags: int) -> bool:
+    """ArduPilot's test for position control: attitude, horizontal velocity and a horizontal
+    position (absolute or relative), not in constant-position mode, not glitching."""
+    return flags & EKF_NEEDED == EKF_NEEDED and bool(flags & EKF_POSITION) and not flags & EKF_BAD
+
+
 def result_name(result: int) -> str:
     e = mavlink.enums["MAV_RESULT"].get(result)
     return e.name if e is not None else f"MAV_RESULT({result})"
@@ -199,6 +229,7 @@ class VehicleService:
         self._connect_event = asyncio.Event()
         self._hb_event = asyncio.Event()
         self.handler_errors = 0
+        self._last_sensors: tuple[int, int, int] | None = None
         self.ids = {cls.msgname: mid for mid, cls in mavlink.mavlink_map.items()}
         self.ready = asyncio.Event()  # set once the sockets are open
         self._handlers: dict[str, Callable[[Any, float], None]] = {
@@ -208,6 +239,8 @@ class VehicleService:
             "SYS_STATUS": self._on_sys_status,
             "BATTERY_STATUS": self._on_battery_status,
             "STATUSTEXT": self._on_statustext,
+            "EKF_STATUS_REPORT": self._on_ekf_status,
+            "GPS_RAW_INT": self._on_gps_raw,
             "COMMAND_ACK": self._on_command_ack,
         }
 
@@ -273,6 +306,11 @@ class VehicleService:
             self.monitor.rx()
             self._on_heartbeat(m, now)
             return
+        if t == "RADIO_STATUS":
+            # from the telemetry radio itself (a SiK radio has its own sysid, 51 '3'), or the
+            # autopilot: either way it describes our link to the aircraft
+            self._on_radio_status(m, now)
+            return
         if src != self.target:
             return  # a companion's, a gimbal's, another GCS's: forwarded and recorded, not ours
         self.monitor.rx()
@@ -299,10 +337,37 @@ class VehicleService:
             now, m.lat / 1e7, m.lon / 1e7, m.alt / 1000.0, m.relative_alt / 1000.0))
 
     def _on_sys_status(self, m: Any, now: float) -> None:
+        self._on_sensor_health(m, now)
         self.bus.publish("vehicle/battery", Battery(
             now, m.voltage_battery / 1000.0,
             m.current_battery / 100.0 if m.current_battery >= 0 else math.nan,
             float(m.battery_remaining) if m.battery_remaining >= 0 else math.nan))
+
+    def _on_sensor_health(self, m: Any, now: float) -> None:
+        present, enabled, health = (int(m.onboard_control_sensors_present),
+                                    int(m.onboard_control_sensors_enabled),
+                                    int(m.onboard_control_sensors_health))
+        if (present, enabled, health) == self._last_sensors:
+            return  # SYS_STATUS comes at 2 Hz; its sensor bits rarely change
+        self._last_sensors = (present, enabled, health)
+        bad = tuple(sensor_name(bit) for bit in SENSOR_BITS if enabled & bit and present & bit and not health & bit)
+        self.bus.publish("vehicle/sensors", SensorHealth(now, present, enabled, health, bad))
+
+    def _on_ekf_status(self, m: Any, now: float) -> None:
+        flags = int(m.flags)
+        self.bus.publish("vehicle/ekf", EkfStatus(
+            now, flags, float(m.velocity_variance), float(m.pos_horiz_variance),
+            float(m.pos_vert_variance), float(m.compass_variance), ekf_flags_healthy(flags)))
+
+    def _on_gps_raw(self, m: Any, now: float) -> None:
+        hdop = m.eph / 100.0 if m.eph != 65535 else math.nan
+        self.bus.publish("vehicle/gps", GpsRaw(now, int(m.fix_type), int(m.satellites_visible), hdop,
+                                               m.lat / 1e7, m.lon / 1e7))
+
+    def _on_radio_status(self, m: Any, now: float) -> None:
+        self.bus.publish("vehicle/radio", RadioStatus(
+            now, int(m.rssi), int(m.remrssi), int(m.noise), int(m.remnoise), int(m.rxerrors),
+            int(m.fixed), int(m.txbuf)))
 
     def _on_battery_status(self, m: Any, now: float) -> None:
         if m.id != 0:

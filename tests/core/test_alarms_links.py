@@ -2,7 +2,7 @@ import asyncio
 
 from groundstation.core.alarms import Alarms
 from groundstation.core.bus import Bus
-from groundstation.core.links import LinkMonitor, LinkWatch
+from groundstation.core.links import LinkMonitor, LinkSettings, LinkWatch
 from groundstation.core.messages import AlarmAck
 
 
@@ -27,7 +27,7 @@ async def test_alarm_lifecycle_and_ack_via_bus():
 async def test_link_goes_down_on_silence_and_recovers():
     bus = Bus()
     al = Alarms(bus)
-    watch = LinkWatch(bus, al)
+    watch = LinkWatch(bus, al, settings=LinkSettings(grace_s=0))
     m = watch.add(LinkMonitor("leader", timeout_s=0.05))
     watch.check()
     assert not bus.latest("link/leader").up
@@ -49,7 +49,7 @@ async def test_link_goes_down_on_silence_and_recovers():
 def test_expected_link_alarms_from_the_start_and_rate():
     bus = Bus()
     al = Alarms(bus)
-    watch = LinkWatch(bus, al)
+    watch = LinkWatch(bus, al, settings=LinkSettings(grace_s=0))
     m = watch.add(LinkMonitor("mavlink", timeout_s=0.05, severity="critical", expected=True))
     watch.check()
     assert not al.is_active("mavlink.lost")  # it gets its timeout to show up first
@@ -61,3 +61,60 @@ def test_expected_link_alarms_from_the_start_and_rate():
     for i in range(100):
         m.rx(now=100.0 + i * 0.01)
     assert abs(m.rate_hz(now=101.0) - 50.0) < 1.0  # 100 stamps over 1 s in a 2 s window
+
+
+async def test_start_up_grace_shows_connecting_then_a_real_loss_alarms_at_once():
+    """Quiet start: during the grace a down link is `connecting` with no alarm (even an expected
+    one, even one that came up and dropped); once the link has settled a loss alarms at once."""
+    bus = Bus()
+    al = Alarms(bus)
+    watch = LinkWatch(bus, al, settings=LinkSettings(grace_s=30.0, settle_s=0.1))
+    watch.add(LinkMonitor("mavlink", timeout_s=0.01, severity="critical", expected=True))
+    leader = watch.add(LinkMonitor("leader", timeout_s=0.05))
+    mqtt = watch.add(LinkMonitor("mqtt", timeout_s=0.05))
+    mqtt.set_down("not connected yet")
+    watch.check()
+    await asyncio.sleep(0.03)
+    watch.check()
+    assert watch.in_grace() and watch.link_in_grace("mavlink")
+    assert bus.latest("link/mavlink").connecting and not bus.latest("link/mavlink").up
+    assert bus.latest("link/mqtt").connecting
+    leader.rx()
+    watch.check()
+    assert bus.latest("link/leader").up and not bus.latest("link/leader").connecting
+    await asyncio.sleep(0.07)  # up for less than settle_s, then silent: a start-up hiccup
+    watch.check()
+    assert bus.latest("link/leader").connecting
+    assert al.listed() == []  # nothing to acknowledge after a start
+    # the leader comes back and stays up past settle_s: its grace ends
+    for _ in range(8):
+        leader.rx()
+        watch.check()
+        await asyncio.sleep(0.02)
+    assert not watch.link_in_grace("leader") and watch.link_in_grace("mavlink")
+    await asyncio.sleep(0.07)
+    watch.check()  # a real loss after start-up: at once, though the station's grace runs on
+    assert al.is_active("leader.lost") and not bus.latest("link/leader").connecting
+    assert not al.is_active("mavlink.lost") and not al.is_active("mqtt.lost")
+
+
+async def test_grace_ends_after_grace_s_for_links_never_heard():
+    bus = Bus()
+    al = Alarms(bus)
+    watch = LinkWatch(bus, al, settings=LinkSettings(grace_s=0.05, settle_s=1.0))
+    watch.add(LinkMonitor("mavlink", timeout_s=0.01, severity="critical", expected=True))
+    watch.check()
+    assert bus.latest("link/mavlink").connecting and not al.is_active("mavlink.lost")
+    await asyncio.sleep(0.07)
+    watch.check()
+    assert not watch.in_grace()
+    assert not bus.latest("link/mavlink").connecting and al.is_active("mavlink.lost")
+
+
+def test_link_settings_are_checked():
+    import pytest
+
+    from groundstation.core.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"\[links\].grace_s"):
+        LinkSettings(grace_s=-1).check()

@@ -46,7 +46,7 @@ async def wait_for(pred: Callable[[], Any], timeout_s: float = 3.0) -> None:
 
 @contextlib.asynccontextmanager
 async def station(services: list[str] | None = None, **cfg: Any) -> AsyncIterator[GroundStation]:
-    sections = cfg.pop("sections", {})
+    sections = {"links": {"grace_s": 0}, **cfg.pop("sections", {})}  # alarms at once, no start-up grace
     gs = GroundStation(Config(http="127.0.0.1:0", mavlink="udpin:127.0.0.1:0", sections=sections, **cfg),
                        services=services or [MOCAP])
     await gs.start()

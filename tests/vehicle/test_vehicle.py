@@ -29,6 +29,7 @@ from groundstation.core.messages import (
     VisionPoseCommand,
 )
 from groundstation.vehicle.service import (
+    DEFAULT_STREAM_RATES,
     attitude_flu_to_frd,
     attitude_frd_to_flu,
     enu_to_ned,
@@ -73,7 +74,7 @@ async def wait_for(pred: Callable[[], Any], timeout_s: float = 3.0) -> None:
 
 def config(mavlink_out: list[str] | None = None, token: str | None = None, **mav: Any) -> Config:
     cfg = Config(mavlink="udpin:127.0.0.1:0", http="127.0.0.1:0", mavlink_out=mavlink_out or [],
-                 sections={"mavlink": {**FAST, **mav}})
+                 sections={"mavlink": {**FAST, **mav}, "links": {"grace_s": 0}})
     cfg.token = token
     return cfg
 
@@ -253,7 +254,7 @@ async def test_link_lost_after_timeout_and_recovers_with_fresh_stream_requests(s
     ap = await Peer(port, ack=lambda m: mavlink.MAV_RESULT_ACCEPTED).start()
     try:
         await wait_for(lambda: gs.bus.latest("link/mavlink") and gs.bus.latest("link/mavlink").up)
-        await wait_for(lambda: len(ap.commands(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)) == 5)
+        await wait_for(lambda: len(ap.commands(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)) == len(DEFAULT_STREAM_RATES))
         asked = {int(c.param1): c.param2 for c in ap.commands(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)}
         assert asked[mavlink.MAVLINK_MSG_ID_ATTITUDE] == pytest.approx(20000)  # 50 Hz
         assert asked[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED] == pytest.approx(50000)  # 20 Hz
@@ -273,7 +274,7 @@ async def test_link_lost_after_timeout_and_recovers_with_fresh_stream_requests(s
         await wait_for(lambda: gs.bus.latest("link/mavlink").up)
         await wait_for(lambda: not gs.alarms.is_active("mavlink.lost"))
         assert svc.connections == 2
-        await wait_for(lambda: len(ap.commands(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)) == 10)
+        await wait_for(lambda: len(ap.commands(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)) == 2 * len(DEFAULT_STREAM_RATES))
     finally:
         await ap.stop()
 
@@ -308,7 +309,7 @@ async def test_commands_acked_and_refused_through_the_simulated_aircraft(station
     ac = await aircraft_for(port, model)
     req = gs.bus.request
     try:
-        await wait_for(lambda: svc.connected and len(svc.stream_results) == 5)  # its rate requests done
+        await wait_for(lambda: svc.connected and len(svc.stream_results) == len(DEFAULT_STREAM_RATES))  # its rate requests done
         r = await req("cmd/vehicle/goto", GotoCommand(1.0, 2.0, 3.0))
         assert (r.status, r.ok) == ("refused", False) and "GUIDED" in r.detail and "POSHOLD" in r.detail
         n_cmds = ac.stats["commands"]
@@ -484,7 +485,7 @@ async def test_api_status_codes() -> None:
             model = StandInModel()
             ac = await aircraft_for(port, model)
             try:
-                await wait_for(lambda: svc.connected and len(svc.stream_results) == 5)
+                await wait_for(lambda: svc.connected and len(svc.stream_results) == len(DEFAULT_STREAM_RATES))
                 n = ac.stats["commands"]
                 r = await c.post("/api/vehicle/mode", json={"mode": "TELEPORT"})
                 assert r.status_code == 422 and ac.stats["commands"] == n
