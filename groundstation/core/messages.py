@@ -185,6 +185,20 @@ class ArmCommand:
 
 
 @dataclass(frozen=True, slots=True)
+class KillCommand:
+    """Motor kill: a forced disarm (COMPONENT_ARM_DISARM 0 with 21196), even in flight."""
+
+    source: str = "api"
+
+
+@dataclass(frozen=True, slots=True)
+class HoldCommand:
+    """Hold position: BRAKE, or LOITER when the autopilot refuses BRAKE."""
+
+    source: str = "api"
+
+
+@dataclass(frozen=True, slots=True)
 class GotoCommand:
     """GUIDED local position target, ENU metres, yaw ENU rad (None: keep)."""
 
@@ -464,6 +478,8 @@ TOPICS: dict[str, type] = {
 REQUESTS: dict[str, type] = {
     "cmd/vehicle/mode": SetModeCommand,
     "cmd/vehicle/arm": ArmCommand,
+    "cmd/vehicle/kill": KillCommand,
+    "cmd/vehicle/hold": HoldCommand,
     "cmd/vehicle/goto": GotoCommand,
     "cmd/vehicle/vision": VisionPoseCommand,
     "cmd/vsl": VslCommand,

@@ -30,6 +30,8 @@ def install(gs: Station) -> None:
     gs.links.add(svc.monitor)
     gs.bus.handle("cmd/vehicle/mode", svc.set_mode)
     gs.bus.handle("cmd/vehicle/arm", svc.arm)
+    gs.bus.handle("cmd/vehicle/kill", svc.kill)
+    gs.bus.handle("cmd/vehicle/hold", svc.hold)
     gs.bus.handle("cmd/vehicle/goto", svc.goto)
     gs.bus.handle("cmd/vehicle/vision", svc.vision)
     gs.add_state("mavlink", svc.state)

@@ -17,7 +17,7 @@ from fastapi.routing import APIRoute
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from groundstation.api.common import get_gs, require_token, result_response
-from groundstation.core.messages import ArmCommand, GotoCommand, SetModeCommand
+from groundstation.core.messages import ArmCommand, GotoCommand, HoldCommand, KillCommand, SetModeCommand
 
 
 class _InvalidBodyRoute(APIRoute):
@@ -95,6 +95,31 @@ async def disarm(request: Request, body: ArmBody | None = None) -> JSONResponse:
     gs = get_gs(request)
     force = body.force if body is not None else False
     return result_response(await gs.bus.request("cmd/vehicle/arm", ArmCommand(False, force)))
+
+
+class KillBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    confirm: bool = Field(description="must be true: a motor kill drops an aircraft in flight")
+
+
+class HoldBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+@router.post("/kill", dependencies=[Depends(require_token)], summary="Motor kill (forced disarm)")
+async def kill(body: KillBody, request: Request) -> JSONResponse:
+    if body.confirm is not True:
+        return JSONResponse({"ok": False, "status": "invalid",
+                             "detail": "confirm: must be true (a motor kill drops the aircraft)"},
+                            status_code=422)
+    gs = get_gs(request)
+    return result_response(await gs.bus.request("cmd/vehicle/kill", KillCommand("api")))
+
+
+@router.post("/hold", dependencies=[Depends(require_token)], summary="Hold position: BRAKE, else LOITER")
+async def hold(request: Request, body: HoldBody | None = None) -> JSONResponse:
+    gs = get_gs(request)
+    return result_response(await gs.bus.request("cmd/vehicle/hold", HoldCommand("api")))
 
 
 @router.post("/goto", dependencies=[Depends(require_token)], summary="Fly to an ENU position (GUIDED)")

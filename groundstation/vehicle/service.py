@@ -37,6 +37,8 @@ from groundstation.core.messages import (
     GotoCommand,
     GpsRaw,
     Heartbeat,
+    HoldCommand,
+    KillCommand,
     LocalPosition,
     MavlinkRaw,
     RadioStatus,
@@ -563,6 +565,26 @@ class VehicleService:
         confirmed = await self.wait_heartbeat(lambda hb: hb.armed == arm, self.s.mode_confirm_s)
         return CommandResult(True, "accepted", "armed" if arm else "disarmed",
                              data={**res.data, "armed": arm, "confirmed": confirmed})
+
+    async def kill(self, cmd: KillCommand) -> CommandResult:
+        """Motor kill: disarm with the force magic, so the autopilot disarms even in flight."""
+        res = await self.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, FORCE_MAGIC)
+        if not res.ok:
+            return res
+        confirmed = await self.wait_heartbeat(lambda hb: not hb.armed, self.s.mode_confirm_s)
+        return CommandResult(True, "accepted", "motors killed (forced disarm)",
+                             data={**res.data, "armed": False, "confirmed": confirmed})
+
+    async def hold(self, cmd: HoldCommand) -> CommandResult:
+        """Hold position: BRAKE; LOITER when BRAKE is refused or not confirmed."""
+        res = await self.set_mode(SetModeCommand("BRAKE"))
+        if res.ok or res.status in ("unavailable", "invalid"):
+            return res
+        loiter = await self.set_mode(SetModeCommand("LOITER"))
+        if loiter.ok:
+            return CommandResult(True, "accepted", f"mode LOITER (BRAKE: {res.detail})",
+                                 data={**loiter.data, "brake": res.detail})
+        return loiter
 
     async def goto(self, cmd: GotoCommand) -> CommandResult:
         if not _finite(cmd.x, cmd.y, cmd.z) or (cmd.yaw is not None and not _finite(cmd.yaw)):
