@@ -259,6 +259,7 @@ const GS = (() => {
       return;
     }
     if (live) {
+      st.saidNoTelemetry = false;
       banner.className = "banner hidden";
       document.body.classList.remove("stale");
       setConn("ok", `live ${st.fps.toFixed(0)} Hz`);
@@ -272,6 +273,7 @@ const GS = (() => {
       banner.className = "banner";
       document.body.classList.add("stale");
       markLinksUnknown();
+      if (!st.saidNoTelemetry) { st.saidNoTelemetry = true; speech.noTelemetry(); }
     }
     if (open && silent > STALE_MS) { metrics.reconnects++; dropSocket(); scheduleReconnect(); }
     else if (ws && ws.readyState === WebSocket.CONNECTING && now - st.connectAt > 5000) { metrics.reconnects++; dropSocket(); scheduleReconnect(); }
@@ -329,10 +331,11 @@ const GS = (() => {
       const el = linkEls[key];
       if (!h || h.detail === "not configured") { setClass(el, "link off"); setText(el.lastChild, "not used"); el.title = ""; continue; }
       const age = h.age_s === null ? "never" : `${h.age_s.toFixed(h.age_s < 10 ? 1 : 0)} s`;
-      if (h.up) { setClass(el, "link up"); setText(el.lastChild, `${age} · ${h.rate_hz.toFixed(0)} Hz`); }
+      if (h.up) { setClass(el, "link up"); setText(el.lastChild, h.age_s !== null && h.age_s >= 0.5 ? `${age} · ${h.rate_hz.toFixed(0)} Hz` : `${h.rate_hz.toFixed(0)} Hz`); }
+      else if (h.connecting) { setClass(el, "link connecting"); setText(el.lastChild, "connecting…"); }
       else if (h.rx === 0 && h.age_s === null) { setClass(el, "link never"); setText(el.lastChild, h.detail || "never heard"); }
       else { setClass(el, "link down"); setText(el.lastChild, `LOST ${age}${h.detail ? " · " + h.detail : ""}`); }
-      el.title = `${h.rx} messages, ${h.rejected} rejected${h.detail ? "; " + h.detail : ""}`;
+      el.title = `last message ${age} ago; ${h.rx} messages, ${h.rejected} rejected${h.detail ? "; " + h.detail : ""}`;
     }
   }
 
@@ -479,6 +482,290 @@ const GS = (() => {
     }
   }
 
+  // ------------------------------------------------------------------ top bar: flight-critical status
+
+  const GPS_FIX = ["no GPS", "no fix", "2D", "3D", "DGPS", "RTK float", "RTK fixed", "static", "PPP"];
+  function chip(id, text, cls, title) {
+    const el = $(id);
+    setText(el, text); setClass(el, `chip${cls ? " " + cls : ""}${id === "tb-mode" ? " mode-chip" : ""}`);
+    if (title !== undefined && el.title !== title) el.title = title;
+  }
+  function renderTopBar(s) {
+    const veh = s.vehicle || {};
+    const connected = veh.connected;
+    chip("tb-mode", veh.mode || (connected ? "?" : "NO LINK"), veh.mode ? "" : "bad");
+    if (!veh.mode) chip("tb-armed", "-", "");
+    else chip("tb-armed", veh.armed ? "ARMED" : "DISARMED", veh.armed ? "armed-on" : "armed-off");
+    // battery: the ground station's own levels ([battery] thresholds), else the percentage alone
+    const b = veh.battery, lvl = s.battery && s.battery.level;
+    if (b) {
+      const cells = s.battery && s.battery.cells;
+      const cellV = cells && Number.isFinite(b.voltage_v) ? ` (${(b.voltage_v / cells).toFixed(2)})` : "";
+      const text = `BAT ${fmt(b.remaining_pct, 0)} % ${fmt(b.voltage_v, 1)} V${cellV}`;
+      const cls = lvl === "critical" ? "bad blink" : lvl === "warning" ? "warn" : lvl === "ok" ? "ok" : "info";
+      const th = s.battery ? `warn < ${s.battery.warn_pct} % or ${s.battery.warn_cell_v} V/cell, critical < ${s.battery.critical_pct} % or ${s.battery.critical_cell_v} V/cell` : "";
+      chip("tb-battery", text, cls, `battery ${lvl || "?"}; ${fmt(b.current_a, 1)} A; ${th}`);
+    } else chip("tb-battery", "BAT -", "");
+    const g = veh.gps;
+    if (g) {
+      const fix = GPS_FIX[g.fix_type] || `fix ${g.fix_type}`;
+      const sats = g.satellites === 255 ? "?" : g.satellites;
+      const cls = g.fix_type >= 3 && (g.satellites === 255 || g.satellites >= 6) ? "ok" : g.fix_type >= 2 ? "warn" : "bad";
+      chip("tb-gps", `GPS ${fix} ${sats} sat${g.hdop !== null ? " " + g.hdop.toFixed(1) : ""}`, cls,
+           `GPS_RAW_INT: ${fix}, ${sats} satellites, HDOP ${g.hdop === null ? "?" : g.hdop.toFixed(2)}`);
+    } else chip("tb-gps", "GPS -", "", "no GPS_RAW_INT from the autopilot");
+    const e = veh.ekf, sens = veh.sensors;
+    const bad = (sens && sens.unhealthy) || [];
+    if (e || sens) {
+      const vmax = e ? Math.max(e.velocity_variance, e.pos_horiz_variance, e.pos_vert_variance, e.compass_variance) : 0;
+      let cls = "ok", text = "EKF ok";
+      if (e && (!e.healthy || vmax >= 0.8)) { cls = "bad"; text = e.healthy ? `EKF var ${vmax.toFixed(2)}` : "EKF BAD"; }
+      else if (e && vmax >= 0.5) { cls = "warn"; text = `EKF var ${vmax.toFixed(2)}`; }
+      else if (!e) { cls = "info"; text = "EKF ?"; }
+      if (bad.length) { cls = "bad"; text += ` · ${bad.join(", ")}`; }
+      chip("tb-ekf", text, cls, `EKF_STATUS_REPORT${e ? ` flags 0x${e.flags.toString(16)}, variances vel ${fmt(e.velocity_variance)} pos ${fmt(e.pos_horiz_variance)} hgt ${fmt(e.pos_vert_variance)} mag ${fmt(e.compass_variance)}` : " not received"}; unhealthy sensors: ${bad.join(", ") || "none"}`);
+    } else chip("tb-ekf", "EKF -", "", "no EKF_STATUS_REPORT / SYS_STATUS from the autopilot");
+    const r = veh.radio;
+    if (r && (r.age_s === null || r.age_s < 10)) {
+      const pct = (v) => v === 255 ? null : Math.round(v / 2.54);
+      const a = pct(r.rssi), bb = pct(r.remrssi);
+      const worst = Math.min(a === null ? 100 : a, bb === null ? 100 : bb);
+      chip("tb-radio", `radio ${a === null ? "?" : a}/${bb === null ? "?" : bb} %`, worst < 40 ? "bad" : worst < 60 ? "warn" : "ok",
+           `RADIO_STATUS: RSSI ${r.rssi} here, ${r.remrssi} at the aircraft; noise ${r.noise}/${r.remnoise}; ${r.rxerrors} rx errors, ${r.fixed} fixed; tx buffer ${r.txbuf} %`);
+    } else chip("tb-radio", "radio -", "", "no RADIO_STATUS (none from a UDP/Wi-Fi link)");
+    const t = s.teleop || {};
+    const ts = t.state || "disabled";
+    const tcls = { tracking: "ok", aligning: "warn", hold: "warn", estop: "bad", disabled: "" }[ts] ?? "info";
+    let ttext = `teleop ${ts.toUpperCase()}`;
+    if (ts === "aligning" && t.align_progress) ttext += ` ${(t.align_progress * 100).toFixed(0)} %`;
+    chip("tb-teleop", ttext, tcls, t.reason || "teleoperation");
+  }
+
+  // ------------------------------------------------------------------ spoken alerts (Web Speech API)
+
+  const SPEECH_KEY = "groundstation.speech";
+  const speech = (() => {
+    const log = [];  // what was said (tests and the operator's curiosity)
+    let on = localStorage.getItem(SPEECH_KEY) !== "off";
+    let prev = null;
+    const recent = new Map();
+    function setOn(v) {
+      on = !!v;
+      localStorage.setItem(SPEECH_KEY, on ? "on" : "off");
+      const b = $("speech-toggle");
+      b.setAttribute("aria-pressed", on ? "true" : "false");
+      setText(b, on ? "voice on" : "voice off");
+      if (!on && window.speechSynthesis) { try { window.speechSynthesis.cancel(); } catch (_) { /* no speech */ } }
+    }
+    function say(text, urgent = false) {
+      const now = performance.now();
+      if (recent.has(text) && now - recent.get(text) < 3000) return;  // the same words, just said
+      recent.set(text, now);
+      log.push(text);
+      if (log.length > 200) log.shift();
+      if (!on || !window.speechSynthesis || typeof SpeechSynthesisUtterance === "undefined") return;
+      try {
+        const u = new SpeechSynthesisUtterance(text);
+        u.rate = 1.1; u.lang = "en-US";
+        if (urgent) window.speechSynthesis.cancel();  // a stop or a critical alarm goes first
+        window.speechSynthesis.speak(u);
+      } catch (_) { /* the page keeps working without a voice */ }
+    }
+    const LABEL = Object.fromEntries(LINKS);
+    function sigmaName(v) {
+      if (!v || v.sigma === null || v.sigma === undefined) return null;
+      const moving = v.moving || (v.progress && v.progress.moving);
+      if (moving) return "moving";
+      return v.sigma >= 0.9 ? "rigid" : v.sigma <= 0.1 ? "flexible" : "between";
+    }
+    /** Compare this state with the previous one and say what changed. */
+    function update(s) {
+      const veh = s.vehicle || {}, links = s.links || {};
+      const cur = {
+        mode: veh.mode || null, armed: !!veh.armed, hasVehicle: !!veh.mode,
+        links: Object.fromEntries(LINKS.map(([k]) => {
+          const h = links[k];
+          const kind = !h || h.detail === "not configured" ? "off" : h.up ? "up" : h.connecting ? "connecting" : (h.rx === 0 && h.age_s === null ? "never" : "down");
+          return [k, kind];
+        })),
+        battery: (s.battery && s.battery.level) || "unknown",
+        pct: veh.battery ? veh.battery.remaining_pct : null,
+        vsl: sigmaName(s.vsl), teleop: (s.teleop && s.teleop.state) || "disabled",
+      };
+      const p = prev;
+      prev = cur;
+      if (!p) return;  // the first frame: the state as it is, nothing has changed yet
+      for (const [k] of LINKS) {
+        if (p.links[k] === "up" && cur.links[k] === "down") say(`${LABEL[k]} link lost`, k === "mavlink");
+        else if (p.links[k] === "down" && cur.links[k] === "up") say(`${LABEL[k]} link regained`);
+      }
+      if (cur.hasVehicle && p.hasVehicle && cur.mode !== p.mode) say(`mode ${String(cur.mode).toLowerCase().replace(/_/g, " ")}`);
+      if (cur.hasVehicle && p.hasVehicle && cur.armed !== p.armed) say(cur.armed ? "armed" : "disarmed", !cur.armed);
+      if (cur.battery !== p.battery && (cur.battery === "warning" || cur.battery === "critical")) {
+        const pct = Number.isFinite(cur.pct) ? `, ${cur.pct.toFixed(0)} percent` : "";
+        say(cur.battery === "critical" ? `battery critical${pct}, land now` : `battery low${pct}`, cur.battery === "critical");
+      }
+      if (p.vsl === "moving" && (cur.vsl === "rigid" || cur.vsl === "flexible")) say(cur.vsl);
+      if (cur.teleop !== p.teleop) {
+        if (cur.teleop === "hold") say("teleop hold");
+        else if (cur.teleop === "estop") say("arms stopped, e-stop", true);
+      }
+    }
+    function noTelemetry() { say("no telemetry from the ground station", true); }
+    function setup() {
+      setOn(on);
+      $("speech-toggle").addEventListener("click", () => { setOn(!on); if (on) say("voice on"); });
+    }
+    return { setup, update, say, noTelemetry, log, get on() { return on; }, setOn };
+  })();
+
+  // ------------------------------------------------------------------ hold-to-confirm
+
+  /** Buttons that act only after being held `data-hold-ms` (pointer or Enter): never confirm(),
+   * which browsers let users suppress (it then silently returns false). */
+  const holdActions = {};
+  function setupHoldConfirm() {
+    let hint = null, hintTimer = null;
+    function showHint(btn, text) {
+      if (!hint) { hint = document.createElement("div"); hint.className = "hold-hint"; document.body.appendChild(hint); }
+      const r = btn.getBoundingClientRect();
+      hint.textContent = text;
+      hint.style.left = `${Math.max(4, Math.min(window.innerWidth - 220, r.left))}px`;
+      hint.style.top = `${r.bottom + 4}px`;
+      hint.classList.remove("hidden");
+      clearTimeout(hintTimer);
+      hintTimer = setTimeout(() => hint.classList.add("hidden"), 1800);
+    }
+    for (const btn of document.querySelectorAll("button.hold-confirm")) {
+      const ms = Number(btn.dataset.holdMs) || 1000;
+      btn.style.setProperty("--hold-ms", `${ms}ms`);
+      const fill = document.createElement("span"); fill.className = "hold-fill"; btn.appendChild(fill);
+      let timer = null, startedAt = 0;
+      const begin = () => {
+        if (timer) return;
+        startedAt = performance.now();
+        btn.classList.remove("done");
+        void btn.offsetWidth;  // restart the fill's transition
+        btn.classList.add("holding");
+        timer = setTimeout(() => {
+          timer = null;
+          btn.classList.remove("holding"); btn.classList.add("done");
+          setTimeout(() => btn.classList.remove("done"), 600);
+          metrics.holdActs = (metrics.holdActs || 0) + 1;
+          const act = holdActions[btn.id];
+          if (act) act();
+        }, ms);
+      };
+      const cancel = (why) => {
+        if (!timer) return;
+        clearTimeout(timer); timer = null;
+        btn.classList.remove("holding");
+        metrics.holdCancels = (metrics.holdCancels || 0) + 1;
+        if (why === "short") showHint(btn, `hold ${(ms / 1000).toFixed(1)} s to confirm (${((performance.now() - startedAt) / 1000).toFixed(1)} s)`);
+      };
+      btn.addEventListener("pointerdown", (ev) => { if (ev.button === 0) { ev.preventDefault(); btn.setPointerCapture?.(ev.pointerId); begin(); } });
+      btn.addEventListener("pointerup", () => cancel("short"));
+      btn.addEventListener("pointercancel", () => cancel("gone"));
+      btn.addEventListener("lostpointercapture", () => cancel("gone"));
+      btn.addEventListener("keydown", (ev) => { if (ev.key === "Enter") { ev.preventDefault(); ev.stopPropagation(); if (!ev.repeat) begin(); } });
+      btn.addEventListener("keyup", (ev) => { if (ev.key === "Enter") cancel("short"); });
+      btn.addEventListener("blur", () => cancel("gone"));
+      btn.addEventListener("click", (ev) => ev.preventDefault());  // a click alone never acts
+      btn.addEventListener("contextmenu", (ev) => ev.preventDefault());  // a long touch is a hold
+    }
+  }
+
+  // ------------------------------------------------------------------ hands-free: pedal / gamepad
+
+  const PAD_KEY = "groundstation.gamepad";
+  const PAD_ACTIONS = ["flexible", "rigid", "estop"];
+  const PAD_DEFAULTS = { enabled: true, map: { flexible: { button: 0 }, rigid: { button: 1 }, estop: { button: 2 } } };
+  const pad = (() => {
+    let cfg = load();
+    let learning = null;  // the action whose binding the next press sets
+    const before = new Map();  // "pad index:b3" / "a1+" -> pressed in the previous poll
+    let connected = [];
+    function load() {
+      try {
+        const c = JSON.parse(localStorage.getItem(PAD_KEY) || "null");
+        if (c && typeof c === "object" && c.map) return { enabled: c.enabled !== false, map: c.map };
+      } catch (_) { /* a broken entry: the defaults */ }
+      return JSON.parse(JSON.stringify(PAD_DEFAULTS));
+    }
+    function save() { localStorage.setItem(PAD_KEY, JSON.stringify(cfg)); }
+    const bindText = (b) => !b ? "-" : b.button !== undefined ? `button ${b.button + 1}` : `axis ${b.axis + 1}${b.dir > 0 ? "+" : "-"}`;
+    const shortText = (b) => !b ? "" : b.button !== undefined ? `pad ${b.button + 1}` : `pad axis ${b.axis + 1}${b.dir > 0 ? "+" : "-"}`;
+    function show() {
+      for (const tr of document.querySelectorAll("#pad-map tr")) {
+        const a = tr.dataset.action;
+        setText(tr.querySelector(".pad-bind"), learning === a ? "press a pedal / button…" : bindText(cfg.map[a]));
+        tr.classList.toggle("learning", learning === a);
+      }
+      const on = cfg.enabled;
+      $("pad-enabled").checked = on;
+      const keys = (base, a) => base + (on && cfg.map[a] ? ` · ${shortText(cfg.map[a])}` : "");
+      setText($("keys-flexible"), keys("F", "flexible"));
+      setText($("keys-rigid"), keys("R", "rigid"));
+      setText($("estop-keys"), keys("Space / Esc", "estop"));
+      setText($("pad-learning"), learning ? `learning ${learning.toUpperCase()}: press the pedal or button (Learn again cancels)` : "");
+    }
+    function inputs(gp) {
+      // the pressed inputs of one gamepad: buttons, and axes pushed beyond 0.5 (analogue pedals)
+      const out = [];
+      (gp.buttons || []).forEach((b, i) => { if (b && (b.pressed || b.value > 0.5)) out.push({ button: i }); });
+      (gp.axes || []).forEach((v, i) => { if (v > 0.5) out.push({ axis: i, dir: 1 }); else if (v < -0.5) out.push({ axis: i, dir: -1 }); });
+      return out;
+    }
+    const keyOf = (gi, b) => b.button !== undefined ? `${gi}:b${b.button}` : `${gi}:a${b.axis}${b.dir > 0 ? "+" : "-"}`;
+    const same = (x, y) => !!x && !!y && x.button === y.button && x.axis === y.axis && (x.axis === undefined || x.dir === y.dir);
+    function poll() {
+      let pads = [];
+      try { pads = navigator.getGamepads ? Array.from(navigator.getGamepads() || []).filter(Boolean) : []; } catch (_) { pads = []; }
+      const ids = pads.map((g) => g.id);
+      if (ids.join("|") !== connected.join("|")) {
+        connected = ids;
+        const st = $("pad-status");
+        setText(st, ids.length ? `${ids.length} pad${ids.length > 1 ? "s" : ""}` : "no pad");
+        setClass(st, ids.length ? "pill ok" : "pill");
+        st.title = ids.join("\n");
+      }
+      const now = new Set();
+      pads.forEach((gp, gi) => {
+        for (const b of inputs(gp)) {
+          const k = keyOf(gp.index ?? gi, b);
+          now.add(k);
+          if (before.has(k)) continue;  // held, not a new press: no repeat
+          if (learning) {
+            cfg.map[learning] = b;
+            for (const other of PAD_ACTIONS) if (other !== learning && same(cfg.map[other], b)) delete cfg.map[other];
+            learning = null; save(); show();
+            continue;
+          }
+          if (!cfg.enabled) continue;
+          for (const a of PAD_ACTIONS) if (same(cfg.map[a], b)) { metrics.padActions = (metrics.padActions || 0) + 1; act(a); }
+        }
+      });
+      before.clear();
+      for (const k of now) before.set(k, true);
+    }
+    function act(a) {
+      if (a === "estop") estop();
+      else stiffness(a);
+    }
+    function setup() {
+      for (const tr of document.querySelectorAll("#pad-map tr")) {
+        const a = tr.dataset.action;
+        tr.querySelector(".pad-learn").addEventListener("click", () => { learning = learning === a ? null : a; show(); });
+        tr.querySelector(".pad-clear").addEventListener("click", () => { delete cfg.map[a]; if (learning === a) learning = null; save(); show(); });
+      }
+      $("pad-enabled").addEventListener("change", (ev) => { cfg.enabled = ev.target.checked; save(); show(); });
+      $("pad-defaults").addEventListener("click", () => { cfg = JSON.parse(JSON.stringify(PAD_DEFAULTS)); learning = null; save(); show(); });
+      show();
+      setInterval(poll, 30);  // the Gamepad API has no events for buttons: poll (cheap)
+    }
+    return { setup, poll, get config() { return cfg; } };
+  })();
+
   function renderRecorder(s) {
     const r = s.record;  // the recorder's section of /api/state
     const el = $("rec-state");
@@ -505,6 +792,8 @@ const GS = (() => {
       $("viser-note").classList.remove("hidden");
     }
     renderLinks(s.links || {});
+    renderTopBar(s);
+    speech.update(s);
     renderVehicle(s.vehicle || {}, s.vsl || {});
     renderVsl(s.vsl || {});
     renderTeleop(s.teleop || {});
@@ -773,7 +1062,7 @@ const GS = (() => {
     const b = $("estop");
     b.classList.add("active");
     setTimeout(() => b.classList.remove("active"), 600);
-    return command("EMERGENCY STOP", "/api/estop");
+    return command("ARMS STOP", "/api/estop");
   }
 
   function buildVirtualLeader() {
@@ -816,8 +1105,11 @@ const GS = (() => {
     $("btn-teleop-enable").addEventListener("click", () => command("teleop enable", "/api/teleop/enable"));
     $("btn-teleop-disable").addEventListener("click", () => command("teleop disable", "/api/teleop/disable"));
     $("btn-mode").addEventListener("click", () => command(`mode ${$("mode-select").value}`, "/api/vehicle/mode", { mode: $("mode-select").value }));
-    $("btn-arm").addEventListener("click", () => { if (confirm("ARM the motors?")) command("arm", "/api/vehicle/arm"); });
-    $("btn-disarm").addEventListener("click", () => { if (confirm("DISARM the motors? In flight this drops the aircraft.")) command("disarm", "/api/vehicle/disarm"); });
+    holdActions["btn-arm"] = () => command("arm", "/api/vehicle/arm");
+    holdActions["btn-disarm"] = () => command("disarm", "/api/vehicle/disarm");
+    holdActions["btn-kill"] = () => command("KILL motors", "/api/vehicle/kill", { confirm: true });
+    $("btn-hold").addEventListener("click", () => command("BRAKE", "/api/vehicle/hold", {}));
+    setupHoldConfirm();
     $("btn-ack-all").addEventListener("click", () => command("ack all", "/api/alarms/ack", { id: "*" }));
     $("btn-rec-start").addEventListener("click", () => command("record start", "/api/record/start"));
     $("btn-rec-stop").addEventListener("click", () => command("record stop", "/api/record/stop"));
@@ -897,6 +1189,8 @@ const GS = (() => {
 
   function start() {
     buildLinks();
+    speech.setup();
+    pad.setup();
     setupToken();
     setupControls();
     plots.init();
@@ -904,7 +1198,7 @@ const GS = (() => {
     connect(true);
   }
 
-  return { start, st, metrics, plots, connect, command, viserUrlFor };
+  return { start, st, metrics, plots, connect, command, viserUrlFor, speech, pad };
 })();
 
 window.GS = GS;

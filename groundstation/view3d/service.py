@@ -60,8 +60,25 @@ SHOULDER_Y_M = 0.14
 A1_SEGMENTS_M = (0.04, 0.143, 0.132)
 ARM_M = 0.25
 ROTOR_R_M = 0.12
-BLUE = np.array([40, 110, 230], dtype=float)
-RED = np.array([220, 40, 40], dtype=float)
+# The link's colour follows sigma as the dashboard plots' bands do: blue flexible, red rigid.
+BLUE = np.array([47, 111, 228], dtype=float)
+RED = np.array([217, 54, 54], dtype=float)
+# A dark scene, as the dashboard, with a ground that is not white: every part reads in software
+# WebGL (headless Chromium), where the default white background washed the scene out.
+GROUND = (88, 100, 90)  # olive-grey plane: not white, lighter than the sky
+GRID_CELL = (120, 136, 122)
+GRID_SECTION = (150, 166, 152)
+UAV_BODY = (205, 210, 220)
+UAV_ARM = (150, 156, 168)
+ARMS = (250, 250, 250)  # the follower's arms: thick, white on the dark ground
+# viser's own client shows a "Software WebGL rendering detected" notice (orange, never closes by
+# itself) over the embedded frame; the dashboard cannot style a cross-origin iframe, so the scene
+# carries a style rule for viser's page itself (an HTML element in its GUI panel): the notice
+# with viser's orange colour is hidden; the red ones (no WebGL at all, old browser) stay.
+HIDE_SOFTWARE_WEBGL_NOTICE = (
+    "<style>.mantine-Notification-root[style*='orange'],"
+    "[class*='Notification'][style*='--mantine-color-orange']{display:none !important}</style>"
+)
 
 
 @dataclass
@@ -269,19 +286,26 @@ class View3d:
         s = self.server.scene
         s.set_up_direction("+z")
         s.add_grid("/ground", width=10.0, height=10.0, cell_size=0.5, section_size=1.0,
-                   plane="xy")
+                   plane="xy", plane_color=GROUND, plane_opacity=1.0, cell_color=GRID_CELL,
+                   section_color=GRID_SECTION, cell_thickness=1.2, section_thickness=1.6,
+                   shadow_opacity=0.35)
+        s.configure_default_lights(enabled=True, cast_shadow=True)
+        # a sky/ground fill and a sun: the parts keep their colours and their shape on the dark scene
+        s.add_light_hemisphere("/light/sky", sky_color=(225, 232, 255), ground_color=(90, 96, 90), intensity=0.7)
+        s.add_light_directional("/light/sun", color=(255, 250, 240), intensity=0.7,
+                                position=(-3.0, -2.0, 6.0), cast_shadow=False)
         s.add_frame("/world", show_axes=True, axes_length=0.3, axes_radius=0.008)
         self.uav = s.add_frame("/uav", show_axes=False)
-        s.add_box("/uav/body", color=(60, 60, 70), dimensions=(0.22, 0.14, 0.08))
+        s.add_box("/uav/body", color=UAV_BODY, dimensions=(0.22, 0.14, 0.08))
         s.add_box("/uav/nose", color=(240, 200, 0), dimensions=(0.06, 0.04, 0.03), position=(0.13, 0, 0))
         for k in range(4):
             ang = math.pi / 4 + k * math.pi / 2
             c, sn = math.cos(ang), math.sin(ang)
             wxyz = (math.cos(ang / 2), 0.0, 0.0, math.sin(ang / 2))
-            s.add_box(f"/uav/arm{k}", color=(90, 90, 100), dimensions=(ARM_M, 0.02, 0.02),
+            s.add_box(f"/uav/arm{k}", color=UAV_ARM, dimensions=(ARM_M, 0.02, 0.02),
                       position=(c * ARM_M / 2, sn * ARM_M / 2, 0.0), wxyz=wxyz)
-            rotor_color = (230, 120, 30) if k in (0, 3) else (80, 80, 80)  # front rotors orange
-            s.add_icosphere(f"/uav/rotor{k}", radius=1.0, color=rotor_color, opacity=0.6,
+            rotor_color = (255, 140, 30) if k in (0, 3) else (175, 180, 190)  # front rotors orange
+            s.add_icosphere(f"/uav/rotor{k}", radius=1.0, color=rotor_color, opacity=0.75,
                             scale=(ROTOR_R_M, ROTOR_R_M, 0.006),
                             position=(c * ARM_M, sn * ARM_M, 0.03))
         n = max(1, self.cfg.segments)
@@ -290,19 +314,20 @@ class View3d:
         verts, faces = _box_mesh(0.05, 0.05, seg * 0.8)
         self.vertebrae = s.add_batched_meshes_simple(
             "/vsl", verts, faces, batched_wxyzs=np.tile([1.0, 0, 0, 0], (n, 1)),
-            batched_positions=np.zeros((n, 3)), batched_colors=(40, 110, 230), flat_shading=True)
+            batched_positions=np.zeros((n, 3)), batched_colors=(47, 111, 228), flat_shading=True)
         self.licas = s.add_frame("/licas", show_axes=False)
         s.add_box("/licas/body", color=(200, 200, 210), dimensions=(0.12, 0.32, 0.06), position=(0, 0, 0.03))
         zeros = np.zeros((8, 2, 3))
-        self.arms = s.add_line_segments("/licas/arms", zeros, colors=(30, 30, 30), thickness=0.025)
+        self.arms = s.add_line_segments("/licas/arms", zeros, colors=ARMS, thickness=0.025)
         self.ghost = s.add_line_segments("/licas/leader", zeros, colors=(255, 150, 0), thickness=0.008)
-        self.tip = s.add_icosphere("/tip", radius=0.03, color=(0, 170, 90))
-        self.trail = s.add_line_segments("/trail", np.zeros((1, 2, 3)), colors=(0, 170, 90), thickness=0.006)
+        self.tip = s.add_icosphere("/tip", radius=0.03, color=(40, 230, 130))
+        self.trail = s.add_line_segments("/trail", np.zeros((1, 2, 3)), colors=(40, 230, 130), thickness=0.006)
         # One read-only status line and no controls (the view carries no commands): a small
         # floating panel that stays out of the way in the dashboard's iframe. (With no GUI at all
         # viser opens its big settings panel instead.)
         self.server.gui.configure_theme(control_layout="floating", control_width="small",
-                                        show_logo=False, show_share_button=False)
+                                        show_logo=False, show_share_button=False, dark_mode=True)
+        self.server.gui.add_html(HIDE_SOFTWARE_WEBGL_NOTICE)
         self.status = self.server.gui.add_markdown("waiting for data")
         # A hover at ~2 m with the tip ~1 m lower: frame both from ~2 m away, behind-left and
         # a little above, so the arms are visible even in the dashboard's small frame.

@@ -12,7 +12,6 @@ import math
 import os
 import sys
 import time
-from collections.abc import AsyncIterator
 from typing import Any
 
 import httpx
@@ -29,8 +28,7 @@ pytestmark = [
 ]
 playwright_api = pytest.importorskip("playwright.async_api")
 
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
 TOKEN = "field-token-0123456789abcdef"
 
 
@@ -43,6 +41,8 @@ class Feeder:
         self.target = 0.0
         self.start_sigma = 0.0
         self.silent: set[str] = set()
+        self.battery = (24.1, 18.5, 76.0)  # V, A, %
+        self.mode, self.armed = "LOITER", True
         self.commands: list[Any] = []
         self.seen = asyncio.Event()
         self.monitors = {n: gs.links.add(LinkMonitor(n, 1.0)) for n in
@@ -101,8 +101,12 @@ class Feeder:
                 bus.publish("vehicle/attitude", m.Attitude(t, roll, pitch, 0.3, 0, 0, 0))
                 self.monitors["mavlink"].rx()
                 if k % 50 == 0:
-                    bus.publish("vehicle/heartbeat", m.Heartbeat(t, "LOITER", 5, True, 4, 2, 3, 1, 1))
-                    bus.publish("vehicle/battery", m.Battery(t, 24.1, 18.5, 76.0))
+                    bus.publish("vehicle/heartbeat", m.Heartbeat(t, self.mode, 5, self.armed, 4, 2, 3, 1, 1))
+                    bus.publish("vehicle/battery", m.Battery(t, *self.battery))
+                    bus.publish("vehicle/gps", m.GpsRaw(t, 3, 14, 0.8, 55.7855, 12.5211))
+                    bus.publish("vehicle/ekf", m.EkfStatus(t, 0x33F, 0.03, 0.02, 0.04, 0.05, True))
+                    bus.publish("vehicle/sensors", m.SensorHealth(t, 0x20FF, 0x20FF, 0x20FF, ()))
+                    bus.publish("vehicle/radio", m.RadioStatus(t, 190, 184, 45, 48, 0, 0, 100))
             if "mocap" not in self.silent:
                 bus.publish("vehicle/pose", m.VehiclePose(t, p, "mocap"))
                 bus.publish("tip/state", m.TipState(t, (p[0] - math.sin(ay), p[1] + math.sin(ax), 0.42), (ax, ay)))
@@ -136,14 +140,6 @@ async def start(port: int = 0, viser: bool = False, token: str | None = None) ->
     await gs.start()
     gs.supervisor.start("feeder", feeder.run)
     return gs, feeder
-
-
-@pytest.fixture
-async def browser() -> AsyncIterator[Any]:
-    async with playwright_api.async_playwright() as p:
-        b = await p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
-        yield b
-        await b.close()
 
 
 def url(gs: GroundStation) -> str:
