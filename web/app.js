@@ -621,7 +621,7 @@ const GS = (() => {
 
   // ------------------------------------------------------------------ hold-to-confirm
 
-  /** Buttons that act only after being held `data-hold-ms` (pointer or Enter): never confirm(),
+  /** Buttons that act only after being held `data-hold-ms` (pointer or Enter): never window.confirm,
    * which browsers let users suppress (it then silently returns false). */
   const holdActions = {};
   function setupHoldConfirm() {
@@ -661,7 +661,7 @@ const GS = (() => {
         clearTimeout(timer); timer = null;
         btn.classList.remove("holding");
         metrics.holdCancels = (metrics.holdCancels || 0) + 1;
-        if (why === "short") showHint(btn, `hold ${(ms / 1000).toFixed(1)} s to confirm (${((performance.now() - startedAt) / 1000).toFixed(1)} s)`);
+        if (why === "short") showHint(btn, `hold ${(ms / 1000).toFixed(1)} s to confirm: released after ${((performance.now() - startedAt) / 1000).toFixed(1)} s`);
       };
       btn.addEventListener("pointerdown", (ev) => { if (ev.button === 0) { ev.preventDefault(); btn.setPointerCapture?.(ev.pointerId); begin(); } });
       btn.addEventListener("pointerup", () => cancel("short"));

@@ -137,6 +137,7 @@ async def start(port: int = 0, viser: bool = False, token: str | None = None) ->
     gs = GroundStation(Config(http=f"127.0.0.1:{port}", viser="127.0.0.1:0", token=token), services=services)
     feeder = Feeder(gs)
     feeder.install()
+    gs.links.settle_s = 0.2  # the feeder's links are up at once: their start-up grace ends quickly
     await gs.start()
     gs.supervisor.start("feeder", feeder.run)
     return gs, feeder

@@ -393,7 +393,7 @@ async def test_quiet_start_no_alarm_in_the_first_5_s_of_the_demo(browser: Any, t
     # what the operator saw after the first seconds: no alarm to acknowledge, no red link
     if snapshots[-1][0] < 20:
         assert all(not s["alarms"] for _, s in snapshots), [s["alarms"] for _, s in snapshots if s["alarms"]][:1]
-    assert chip == "no alarms" or "mocap" in (chip or ""), chip  # a simulated mocap dropout is a real one
+    assert chip == "no alarms" or "motion capture" in (chip or ""), chip  # a simulated mocap dropout is a real one
     assert not any("down" in c for c in chips if "mocap" not in c), chips
     assert connecting_seen or snapshots[0][0] > 5.0  # links still starting showed "connecting"
 
@@ -413,7 +413,7 @@ async def test_layout_stops_stiffness_teleop_and_top_bar_visible_without_scrolli
         await page.wait_for_function("GS.metrics.frames > 5", timeout=10000)
         await page.wait_for_function("document.getElementById('tb-gps').textContent.includes('3D')")
         await page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=60000)
-        await page.wait_for_timeout(2500)  # the 3D view draws its first frames (software WebGL)
+        await page.wait_for_timeout(8000)  # the 3D view fades in (seconds in software WebGL)
         boxes = {}
         for sel in ("#top", "#estop", "#btn-kill", "#btn-hold", "#btn-flexible", "#btn-rigid", "#tb-teleop",
                     "#tb-battery", "#tb-mode", "#tb-armed", "#alarm-chip", "#vsl-state"):

@@ -161,7 +161,7 @@ async def test_static_files_and_no_escape_from_web_dir() -> None:
             escape2 = await c.get("/web/..%2F..%2Fetc%2Fpasswd")
     finally:
         await gs.stop()
-    assert page.status_code == 200 and "EMERGENCY STOP" in page.text
+    assert page.status_code == 200 and "ARMS STOP" in page.text
     assert "http://" not in page.text and "https://" not in page.text  # no CDN: works offline
     assert js.status_code == 200 and "WebSocket" in js.text
     assert uplot.status_code == 200 and "uPlot" in uplot.text
