@@ -18,6 +18,8 @@ SECTIONS = [
     ("scheduler", "groundstation.scheduler.service", "SchedulerSettings"),
     ("web", "groundstation.dashboard.service", "WebSettings"),
     ("view3d", "groundstation.view3d.service", "View3dSettings"),
+    ("battery", "groundstation.vehicle.battery", "BatterySettings"),
+    ("links", "groundstation.core.links", "LinkSettings"),
     ("sim", "sim.world", "SimSettings"),
 ]
 

@@ -31,7 +31,7 @@ from groundstation.core.messages import LinkHealth
 
 @dataclass
 class LinkSettings:
-    """The `[links]` table.
+    """The `[links]` table: the links' start-up grace period (shown as connecting, no alarm).
 
     Args:
         grace_s: the start-up grace period: no link alarm for this long after the start ...

@@ -31,7 +31,7 @@ ALARM_ID = "battery.low"
 
 @dataclass
 class BatterySettings:
-    """The `[battery]` table.
+    """The `[battery]` table: the battery alarm's warn and critical thresholds, by % and by V per cell.
 
     Args:
         cells: cells in series (6 for the 6S pack); the voltage per cell is the pack's / cells.
