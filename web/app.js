@@ -549,12 +549,20 @@ const GS = (() => {
     let on = localStorage.getItem(SPEECH_KEY) !== "off";
     let prev = null;
     const recent = new Map();
+    // Chrome speaks only after the page has had a click or a key press (its autoplay rule).
+    const silentUntilClick = () => on && navigator.userActivation && !navigator.userActivation.hasBeenActive;
+    function label() {
+      const b = $("speech-toggle");
+      setText(b, !on ? "voice off" : silentUntilClick() ? "voice: click once" : "voice on");
+      b.title = silentUntilClick() ? "spoken alerts are on; the browser lets the page speak after one click or key press"
+        : "spoken alerts on/off (remembered)";
+    }
     function setOn(v) {
       on = !!v;
       localStorage.setItem(SPEECH_KEY, on ? "on" : "off");
       const b = $("speech-toggle");
       b.setAttribute("aria-pressed", on ? "true" : "false");
-      setText(b, on ? "voice on" : "voice off");
+      label();
       if (!on && window.speechSynthesis) { try { window.speechSynthesis.cancel(); } catch (_) { /* no speech */ } }
     }
     function say(text, urgent = false) {
@@ -580,6 +588,7 @@ const GS = (() => {
     }
     /** Compare this state with the previous one and say what changed. */
     function update(s) {
+      if (on && $("speech-toggle").textContent !== "voice on") label();
       const veh = s.vehicle || {}, links = s.links || {};
       const cur = {
         mode: veh.mode || null, armed: !!veh.armed, hasVehicle: !!veh.mode,
