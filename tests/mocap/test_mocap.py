@@ -141,6 +141,34 @@ async def test_body_dropout_alarm_within_half_a_second_and_cleared():
         assert (await api_state(gs))["mocap"]["bodies"]["tip"]["dropouts"] == 2
 
 
+async def test_no_body_alarm_while_the_mocap_link_is_still_starting_then_at_once():
+    """Quiet start (docs/dashboard.md): a body dropout within the link's start-up grace is no
+    alarm; once the link has settled, the next dropout alarms as before."""
+    async with station(sections={"links": {"grace_s": 60.0, "settle_s": 2.0}}) as gs:
+        await asyncio.sleep(0.05)
+        t0 = time.time()
+        for i in range(10):  # 0.1 s of both bodies, then the tip is occluded for 0.4 s
+            gs.bus.publish("mocap/uav", pose("uav", t0 + i * 0.01))
+            gs.bus.publish("mocap/tip", pose("tip", t0 + i * 0.01, (0.0, 0.0, 1.0)))
+            await asyncio.sleep(0.01)
+        for i in range(10, 50):
+            gs.bus.publish("mocap/uav", pose("uav", t0 + i * 0.01))
+            await asyncio.sleep(0.01)
+        early = gs.alarms.is_active("mocap.tip.lost")  # 0.4 s without the tip, 0.5 s after the start
+        i, deadline = 50, time.monotonic() + 15.0
+        while gs.links.link_in_grace("mocap"):  # both bodies again until the link has settled
+            assert time.monotonic() < deadline, "the mocap link never settled"
+            gs.bus.publish("mocap/uav", pose("uav", t0 + i * 0.01))
+            gs.bus.publish("mocap/tip", pose("tip", t0 + i * 0.01, (0.0, 0.0, 1.0)))
+            i += 1
+            await asyncio.sleep(0.01)
+        for k in range(i, i + 50):  # the tip occluded again: a real dropout now
+            gs.bus.publish("mocap/uav", pose("uav", t0 + k * 0.01))
+            await asyncio.sleep(0.01)
+        await wait_for(lambda: gs.alarms.is_active("mocap.tip.lost"), 1.0)
+    assert early is False
+
+
 async def test_bad_poses_are_rejected_and_counted():
     async with station() as gs:
         await asyncio.sleep(0.05)

@@ -107,3 +107,26 @@ def test_ekf_flags() -> None:
     assert ekf_flags_healthy(EKF_HEALTHY_FLAGS)
     assert not ekf_flags_healthy(EKF_HEALTHY_FLAGS | mavlink.EKF_CONST_POS_MODE)
     assert not ekf_flags_healthy(mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_HORIZ)
+
+
+def test_sim_and_demo_take_a_battery_start() -> None:
+    import argparse
+
+    from groundstation.commands import demo as demo_cmd
+    from groundstation.commands import sim as sim_cmd
+    from groundstation.core.config import Config
+
+    p = argparse.ArgumentParser()
+    sim_cmd.add_arguments(p)
+    assert sim_cmd.options_from_args(p.parse_args(["--battery-start", "25"])).battery_start_pct == 25.0
+    assert sim_cmd.options_from_args(p.parse_args([])).battery_start_pct == 100.0
+    with pytest.raises(SystemExit, match="0..100"):
+        sim_cmd.options_from_args(p.parse_args(["--battery-start", "120"]))
+    d = argparse.ArgumentParser()
+    demo_cmd.add_arguments(d)
+    opts = demo_cmd.sim_options(Config(mavlink="udpin:127.0.0.1:14550"), d.parse_args(["--battery-start", "20"]))
+    argv = demo_cmd.SimProcess(opts).argv()
+    assert argv[argv.index("--battery-start") + 1] == "20"
+    # the simulated pack reports from where it started, and drains on from there
+    ac = AircraftEndpoint(DrainingModel(0.9), battery_start=0.2)
+    assert ac._battery()[0] == pytest.approx(0.1)
