@@ -42,6 +42,7 @@ class SimSettings:
         mocap_noise, mocap_dropouts: realism of the simulated OptiTrack.
         mavlink_signing_key: a MAVLink 2 signing key file (as the ground station's), "" = unsigned.
         sysid: the autopilot's MAVLink system id (one per aircraft when several fly).
+        battery_start_pct: the battery's charge at start, % (a low one tries the battery alarms).
     """
 
     vehicle: str = "uav1"
@@ -65,6 +66,7 @@ class SimSettings:
     licas_sim: bool = True
     seed: int = 0
     vsl_calibration: dict[str, Any] = field(default_factory=dict)
+    battery_start_pct: float = 100.0
 
 
 class SimWorld:
@@ -94,7 +96,8 @@ class SimWorld:
 
             key = load_signing_key(o.mavlink_signing_key)
         self.parts["aircraft"] = AircraftEndpoint(self.model, url=o.mavlink, sysid=o.sysid,
-                                                   signing_key=key)
+                                                   signing_key=key,
+                                                   battery_start=o.battery_start_pct / 100.0)
         if o.mqtt != "none":
             from devices.vsl.node import VslNode
             from sim.vsl_hardware import VslHardware

@@ -52,6 +52,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "MAVLink by 10(k-1), leader and LiCAS by 100(k-1) (default 1)")
     p.add_argument("--fleet-http", default="127.0.0.1:8100", metavar="HOST:PORT",
                    help="with --vehicles N > 1: where the fleet view listens (default 127.0.0.1:8100)")
+    p.add_argument("--battery-start", type=float, default=100.0, metavar="PCT",
+                   help="the simulated battery's charge at start, %% (e.g. 25 to try the battery alarms)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop by itself after S seconds (for scripts and tests)")
 
@@ -84,6 +86,7 @@ def sim_options(config: Config, args: argparse.Namespace) -> SimSettings:
         payload_kg=args.payload_kg,
         start=args.start,
         mavlink_signing_key=getattr(args, "mavlink_signing_key", None) or "",
+        battery_start_pct=float(getattr(args, "battery_start", 100.0)),
     )
 
 
@@ -105,7 +108,7 @@ class SimProcess:
         return [sys.executable, "-m", "groundstation", "sim", "--vehicle", o.vehicle, "--mavlink", o.mavlink,
                 "--licas", o.licas, "--licas-keepalive", o.licas_keepalive, "--licas-feedback",
                 o.licas_feedback, "--leader", o.leader, "--mqtt", o.mqtt, "--payload-kg", str(o.payload_kg),
-                "--start", o.start, "--sysid", str(o.sysid)] + (
+                "--start", o.start, "--sysid", str(o.sysid), "--battery-start", f"{o.battery_start_pct:g}"] + (
                     ["--mavlink-signing-key", o.mavlink_signing_key] if o.mavlink_signing_key else [])
 
     def start(self, timeout_s: float = 30.0) -> None:
