@@ -17,7 +17,7 @@ import pytest
 from devices.mavlink.link import MavlinkLink, mavlink, passphrase_to_key
 from groundstation.commands.common import add_config_flag, add_endpoint_flags, load_config
 from groundstation.core.messages import ArmCommand, SetModeCommand
-from groundstation.vehicle.service import MavlinkSettings
+from groundstation.vehicle.service import DEFAULT_STREAM_RATES, MavlinkSettings
 from sim.aircraft import AircraftEndpoint
 from tests.devices.mavlink.test_signing_serial_modes import FakeSerialDevice
 from tests.vehicle.test_vehicle import Peer, StandInModel, aircraft_for, config, start_gs, wait_for
@@ -117,7 +117,7 @@ async def test_signed_link_to_the_simulated_aircraft_drops_injected_unsigned_mes
     intruder = Peer(port)  # unsigned, pretending to be the autopilot (sysid 1, compid 1)
     intruder.hb = (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 81, 9, 3)  # LAND
     try:
-        await wait_for(lambda: svc.connected and len(svc.stream_results) == 5, timeout_s=20)
+        await wait_for(lambda: svc.connected and len(svc.stream_results) == len(DEFAULT_STREAM_RATES), timeout_s=20)
         assert all(v.endswith("Hz") for v in svc.stream_results.values()), svc.stream_results
         await intruder.start()
         await wait_for(lambda: svc.link.stats.unsigned_dropped >= 5)

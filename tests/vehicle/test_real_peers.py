@@ -21,6 +21,7 @@ from typing import Any
 import pytest
 
 from groundstation.core.messages import SetModeCommand
+from groundstation.vehicle.service import DEFAULT_STREAM_RATES
 from sim.aircraft import AircraftEndpoint
 from tests.vehicle.test_vehicle import StandInModel, aircraft_for, config, start_gs, wait_for
 
@@ -96,7 +97,7 @@ async def test_mavproxy_on_mavlink_out_flies_beside_the_ground_station(tmp_path:
     try:
         # MAVProxy sees the vehicle through the ground station
         await wait_for(lambda: pilot.saw("Detected vehicle 1:1"), timeout_s=60)
-        await wait_for(lambda: svc.connected and len(svc.stream_results) == 5, timeout_s=10)
+        await wait_for(lambda: svc.connected and len(svc.stream_results) == len(DEFAULT_STREAM_RATES), timeout_s=10)
         # a mode MAVProxy sets reaches the simulated aircraft, and our state follows it
         await pilot.command("mode LOITER")
         await wait_for(lambda: ac.mode == "LOITER", timeout_s=20)
