@@ -10,7 +10,9 @@ From the LiCAS authors' LiCAS_ECI_UDP and GCS-LiCAS (see /work/shared/INTERFACES
 
 Decoders raise `LicasDecodeError` whose `reason` is a short stable code (`size`, `mode`,
 `unsupported_mode`, `non_finite`, `magic`) that callers use as a counter key. The relay's hot path uses
-`unpack_reference` (a validated flat tuple, no object built); everything else uses the dataclasses.
+`unpack_reference` / `unpack_feedback` (validated flat tuples, no object built), read through the
+named slices below (`REF_Q`, `REF_TIMESTAMP`, `FB_Q`, ...), and `pack_joint_reference` (no checks:
+for values the relay has validated); everything else uses the dataclasses.
 """
 
 from __future__ import annotations
@@ -54,6 +56,17 @@ FEEDBACK_FIELDS = ["packetID"] + [
                     ("tauL", 4), ("tauR", 4), ("pwmL", 4), ("pwmR", 4))
     for i in range(n)
 ]
+
+# named positions in the flat tuples of `unpack_reference` / `unpack_feedback` (a slice of a
+# tuple costs the same whether it is written `v[8:16]` or `v[REF_Q]`)
+REF_MODE = 0
+REF_PLAY_TIME = 1
+REF_Q = slice(8, 16)  # refLJ[4] + refRJ[4]
+REF_Q_LEFT = slice(8, 12)
+REF_Q_RIGHT = slice(12, 16)
+REF_TIMESTAMP = 16
+FB_PACKET_ID = 0
+FB_Q = slice(7, 15)  # qL[4] + qR[4]
 
 _INT32 = (-(2**31), 2**31 - 1)
 
@@ -191,6 +204,24 @@ def pack_reference(
         raise ValueError(f"a reference value does not fit a float32: {exc}") from None
 
 
+_ZERO_TCP = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+_pack = REFERENCE.pack
+
+
+def pack_joint_reference(play_time: float, q: list[float] | tuple[float, ...], timestamp: float) -> bytes:
+    """The 65-byte mode-1 (joint position) datagram, TCP fields zero, WITHOUT checks.
+
+    The relay's fast path, for values it has already validated (finite, within the joint limits):
+    use `pack_reference` for anything else.
+
+    Args:
+        play_time: s to reach the reference.
+        q: 8 joint positions, rad: left q1..q4 then right q1..q4.
+        timestamp: the sender's clock, s (the leader's, passed through).
+    """
+    return _pack(MODE_JOINT_POSITION, play_time, *_ZERO_TCP, *q, timestamp)
+
+
 def encode_reference(ref: ControlReference) -> bytes:
     """The 65-byte datagram of a `ControlReference` (ValueError if it cannot be encoded)."""
     return pack_reference(ref.mode, ref.play_time, ref.q_left, ref.q_right, ref.timestamp,
@@ -198,6 +229,20 @@ def encode_reference(ref: ControlReference) -> bytes:
 
 
 # ------------------------------------------------------------------ feedback
+
+
+def unpack_feedback(data: bytes) -> tuple[float, ...]:
+    """The validated flat tuple (packetID, pL, pR, qL, qR, dqL, dqR, tauL, tauR, pwmL, pwmR).
+
+    Raises:
+        LicasDecodeError: `size` or `non_finite`.
+    """
+    if len(data) != FEEDBACK_SIZE:
+        raise LicasDecodeError("size", f"{len(data)} bytes, a feedback packet has {FEEDBACK_SIZE}")
+    v = FEEDBACK.unpack(data)
+    if not math.isfinite(sum(v[1:])):
+        raise LicasDecodeError("non_finite", _first_non_finite(v[1:], FEEDBACK_FIELDS, 1))
+    return v
 
 
 def decode_feedback(data: bytes) -> Feedback:
@@ -208,11 +253,7 @@ def decode_feedback(data: bytes) -> Feedback:
     Raises:
         LicasDecodeError: `size` or `non_finite`.
     """
-    if len(data) != FEEDBACK_SIZE:
-        raise LicasDecodeError("size", f"{len(data)} bytes, a feedback packet has {FEEDBACK_SIZE}")
-    v = FEEDBACK.unpack(data)
-    if not math.isfinite(sum(v[1:])):
-        raise LicasDecodeError("non_finite", _first_non_finite(v[1:], FEEDBACK_FIELDS, 1))
+    v = unpack_feedback(data)
     return Feedback(
         v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6]),
         (v[7], v[8], v[9], v[10]), (v[11], v[12], v[13], v[14]),

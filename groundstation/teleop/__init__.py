@@ -1,18 +1,23 @@
-"""Teleoperation: the AC1 leader -> LiCAS relay, op-codes, feedback, and their routes."""
+"""Teleoperation: the AC1 leader -> LiCAS relay (its own process), op-codes, feedback, routes.
+
+Kept import-light: the relay process (`python -m groundstation.teleop.relay`) imports this
+package, and must not pay for the HTTP stack, so `install` imports the service and its routes.
+"""
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
-
-from groundstation.teleop.routes import router
-from groundstation.teleop.service import Teleop, TeleopSettings
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
 
 
 def install(gs: Station) -> None:
-    """Bind the sockets, register the handlers, routes and state section, start the tasks."""
+    """Start the relay process, register the handlers, routes and state section, start the tasks."""
+    from groundstation.teleop.routes import router
+    from groundstation.teleop.service import Teleop
+    from groundstation.teleop.settings import TeleopSettings
+
     settings = gs.config.section("teleop", TeleopSettings)
     settings.check()
     svc = Teleop(gs, settings)
@@ -22,9 +27,6 @@ def install(gs: Station) -> None:
     gs.bus.handle("cmd/teleop/virtual_leader", svc.on_virtual_leader)
     gs.add_state("teleop_stats", svc.stats)
     gs.add_router(router)
-    svc._publish_state()
-    gs.supervisor.start("teleop.io", svc.io_task)
-    gs.supervisor.start("teleop.align", svc.align_task)
-    gs.supervisor.start("teleop.watchdog", svc.watchdog_task)
-    gs.supervisor.start("teleop.keepalive", svc.keepalive_task)
+    gs.supervisor.start("teleop.relay", svc.relay_task)
+    gs.supervisor.start("teleop.heartbeat", svc.heartbeat_task)
     gs.on_stop(svc.close)

@@ -1,6 +1,6 @@
 """Teleoperation routes: the gate, the emergency stop, LiCAS op-codes and the virtual leader.
 
-Every route only sends a bus request to the teleop service (`groundstation/teleop.py`) and
+Every route only sends a bus request to the teleop service (`groundstation/teleop/service.py`, which forwards to the relay process) and
 maps its `CommandResult` to HTTP (409 refused, 422 invalid, 503 no teleop service).
 """
 

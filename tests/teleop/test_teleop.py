@@ -95,7 +95,8 @@ async def close_rig(rig: Rig) -> None:
 
 # this machine is shared by many: stalls of 100+ ms happen, so tests that are not about the
 # watchdog itself give it more room (the watchdog test runs with the 100 ms default)
-TOLERANT = {"hold_timeout_s": 0.5, "feedback_max_age_s": 1.5}
+# (and the relay's watchdog on this test process's loop, which also runs the simulators)
+TOLERANT = {"hold_timeout_s": 0.5, "feedback_max_age_s": 1.5, "main_watchdog_s": 2.0}
 
 
 @pytest.fixture
@@ -140,7 +141,16 @@ async def test_enable_refused_without_feedback() -> None:
         await close_rig(r)
 
 
-async def test_align_then_track_forwards_one_to_one(rig: Rig) -> None:
+async def test_align_then_track_forwards_one_to_one() -> None:
+    # lock_release_s short: once the leader sim stops (hold), a new sender takes the lock
+    rig = await make_rig(teleop={**TOLERANT, "lock_release_s": 0.3})
+    try:
+        await _align_then_track(rig)
+    finally:
+        await close_rig(rig)
+
+
+async def _align_then_track(rig: Rig) -> None:
     sim = rig.sim
     assert sim is not None
     await wait_until(lambda: rig.tel.feedback_fresh(), what="feedback")
@@ -159,8 +169,9 @@ async def test_align_then_track_forwards_one_to_one(rig: Rig) -> None:
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         tx.bind(("127.0.0.1", 0))
-        rig.tel.locked = tx.getsockname()  # the next test checks the lock; here: a new sender
-        while rig.tel.state != "tracking":  # the leader sim stopped: back to tracking first
+        # the leader sim stopped: hold, the lock is released after lock_release_s, tx takes it
+        # and goes through aligning back to tracking
+        while rig.tel.state != "tracking" or rig.tel.locked != tx.getsockname():
             tx.sendto(lc.pack_reference(1, 0.01, POSE_A[0], POSE_A[1], timestamp=-1.0), rig.leader_addr)
             await asyncio.sleep(0.005)
         await asyncio.sleep(0.03)
@@ -172,6 +183,8 @@ async def test_align_then_track_forwards_one_to_one(rig: Rig) -> None:
     finally:
         tx.close()
     assert rig.states[k:] == [], "left tracking (a >100 ms stall of this shared machine?)"
+    # (the relay's counters reach this process with its next status)
+    await wait_until(lambda: rig.tel.counts["forwarded"] - n0_fwd >= 50, 2.0, "the relay's count")
     assert rig.tel.counts["forwarded"] - n0_fwd == 50
     assert sim.refs_applied - n0_sim == 50
     last = sim.history[-1]
@@ -259,7 +272,8 @@ async def test_leader_to_follower_map() -> None:
 
 
 async def test_silent_leader_holds_within_the_timeout_and_rejoins_smoothly() -> None:
-    rig = await make_rig(teleop={"feedback_max_age_s": 1.5})  # the 100 ms default hold timeout
+    # the 100 ms default hold timeout (the relay's own watchdog on this loop given room)
+    rig = await make_rig(teleop={"feedback_max_age_s": 1.5, "main_watchdog_s": 2.0})
     try:
         await _hold_and_rejoin(rig)
     finally:

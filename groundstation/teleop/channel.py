@@ -1,0 +1,94 @@
+"""The wire format between the main process and the relay process (one `SOCK_SEQPACKET` pair).
+
+A Unix `SOCK_SEQPACKET` socketpair keeps message boundaries, is reliable and ordered, and
+reports the peer's death as EOF (a `recv` of b""): the relay's proof that main is gone. The
+relay's end is passed to it with `subprocess.Popen(pass_fds=...)`. Every message starts with a
+one-byte tag:
+
+| tag | direction | body |
+| --- | --- | --- |
+| `H` | main -> relay | nothing: the heartbeat (`[teleop] heartbeat_hz`) |
+| `C` | main -> relay | JSON `{"op": ..., "id": n, ...}`: a command (`enable`, `disable`, `estop`, `opcode`, `virtual`, `stop`) |
+| `P` | relay -> main | JSON `{"leader": port, "feedback": port, "pid": n}` once bound, or `{"error": text}` |
+| `A` | relay -> main | JSON `{"id": n, "ok", "status", "detail", "data"}`: the answer to a command |
+| `S` | relay -> main | JSON status: state, counters, alarms, link counters (`status_hz`, and at once on a change) |
+| `L` | relay -> main | `LEADER` struct + the source as UTF-8: a leader sample (rate-limited, `bus_rate_hz`) |
+| `R` | relay -> main | `REF` struct: a reference sent to LiCAS (rate-limited, `bus_rate_hz`) |
+| `F` | relay -> main | `FB_T` struct (wall time) + the raw 153-byte feedback datagram (`feedback_publish_hz`) |
+
+Times: `t` is wall-clock (`time.time()`, for the bus messages), `t_mono` is `time.monotonic()`,
+which is the same clock in both processes on Linux.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import struct
+from typing import Any
+
+HEARTBEAT = b"H"
+CMD = b"C"
+PORTS = b"P"
+ANSWER = b"A"
+STATUS = b"S"
+LEADER_TAG = b"L"
+REF_TAG = b"R"
+FEEDBACK_TAG = b"F"
+
+# t, t_mono, playTime, q[8], timeStamp (the leader's)
+LEADER = struct.Struct("<ddd8dd")
+# t, t_mono (when it was sent), playTime, q[8], clamped-or-limited
+REF = struct.Struct("<ddd8d?")
+FB_T = struct.Struct("<d")
+
+MAX_MESSAGE = 65536
+
+
+def socketpair() -> tuple[socket.socket, socket.socket]:
+    """(main's end, the relay's end): non-blocking on main's side, inheritable on the relay's."""
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    a.setblocking(False)
+    b.set_inheritable(True)
+    return a, b
+
+
+def encode_json(tag: bytes, obj: dict[str, Any]) -> bytes:
+    return tag + json.dumps(obj, separators=(",", ":")).encode()
+
+
+def decode_json(msg: bytes) -> dict[str, Any]:
+    """The JSON body of a tagged message (ValueError if it is not a JSON object)."""
+    obj = json.loads(msg[1:])
+    if not isinstance(obj, dict):
+        raise ValueError("not a JSON object")
+    return obj
+
+
+def leader_message(t: float, t_mono: float, play: float, q: tuple[float, ...] | list[float],
+                   timestamp: float, source: str) -> bytes:
+    return LEADER_TAG + LEADER.pack(t, t_mono, play, *q, timestamp) + source.encode()
+
+
+def decode_leader(msg: bytes) -> tuple[tuple[float, ...], str]:
+    """(t, t_mono, play, q1..q8, timestamp), source."""
+    n = 1 + LEADER.size
+    return LEADER.unpack_from(msg, 1), msg[n:].decode(errors="replace")
+
+
+def ref_message(t: float, t_mono: float, play: float, q: list[float], clamped: bool) -> bytes:
+    return REF_TAG + REF.pack(t, t_mono, play, *q, clamped)
+
+
+def decode_ref(msg: bytes) -> tuple[Any, ...]:
+    """(t, t_mono, play, q1..q8, clamped)."""
+    return REF.unpack_from(msg, 1)
+
+
+def feedback_message(t: float, datagram: bytes) -> bytes:
+    return FEEDBACK_TAG + FB_T.pack(t) + datagram
+
+
+def decode_feedback_message(msg: bytes) -> tuple[float, bytes]:
+    """(t, the raw feedback datagram)."""
+    return FB_T.unpack_from(msg, 1)[0], msg[1 + FB_T.size:]
