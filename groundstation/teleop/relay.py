@@ -349,6 +349,7 @@ class Relay:
                 self.counts["holds"] += 1
             log.info("teleop: %s%s", state, f" ({reason})" if reason else "")
             self._dirty = True
+            self.flush_status()  # every transition reaches main, even one that lasts a tick
 
     def _hold_timeout(self) -> float:
         return self.s.virtual_hold_timeout_s if self.selected == VIRTUAL else self.s.hold_timeout_s
