@@ -21,6 +21,7 @@ from groundstation.core.alarms import Alarms
 from groundstation.core.bus import Bus
 from groundstation.core.config import Config, ConfigError
 from groundstation.core.links import LinkWatch
+from groundstation.core.looplag import LoopLag, LoopLagSettings
 from groundstation.core.supervisor import Supervisor
 
 log = logging.getLogger(__name__)
@@ -85,6 +86,7 @@ class Station:
         self.http_server: Any = None  # the HTTP server, for tests that reach into the app
         self.extras: dict[str, Callable[[], dict[str, Any]]] = {}  # /api/state sections
         self._on_stop: list[Callable[[], Awaitable[None]]] = []
+        self.loop_lag: LoopLag | None = None  # the main loop's lag probe, from `start`
         self.stopping = asyncio.Event()
 
     def add_router(self, router: APIRouter) -> None:
@@ -110,6 +112,11 @@ class Station:
         for install in self.installs:
             install(self)
         self.supervisor.start("links", self.links.run)
+        lag = self.config.section("loop_lag", LoopLagSettings)
+        lag.check()
+        self.loop_lag = LoopLag(lag, self.alarms)
+        self.add_state("loop", self.loop_lag.stats)  # /api/state `loop`: the main loop's lag
+        self.supervisor.start("loop_lag", self.loop_lag.run)
 
     async def stop(self) -> None:
         self.stopping.set()

@@ -1,0 +1,113 @@
+"""The main loop's lag probe: how late the event loop runs a timer, its worst and p99.
+
+A supervised task (`loop_lag`) sleeps `period_ms` again and again and measures how much later
+than asked it wakes up. That overshoot is the time a callback (a 3D update, a dashboard frame,
+an encoder) kept the loop from everything else. `/api/state` shows `loop`: the last value, the
+p99 and the worst over the last `window_s`; the alarm `core.loop_lag` is raised while the
+window's worst is past `alarm_ms`, and cleared when it is below again. The first `grace_s`
+after the start (imports, the HTTP server's first OpenAPI build) are measured but not alarmed.
+
+Configuration, the `[loop_lag]` table: `period_ms` (10), `window_s` (10), `alarm_ms` (100:
+the old in-loop relay's hold timeout; this shared 2-core machine shows 5-50 ms scheduling
+stalls under load, which are not the product's fault), `grace_s` (5).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+from groundstation.core.alarms import Alarms
+from groundstation.core.config import ConfigError
+
+
+@dataclass
+class LoopLagSettings:
+    """The `[loop_lag]` table."""
+
+    period_ms: float = 10.0  # the probe's sleep
+    window_s: float = 10.0  # worst and p99 over this much time
+    alarm_ms: float = 100.0  # the window's worst past this: alarm `core.loop_lag`
+    grace_s: float = 5.0  # no alarm this long after the start (measured all the same)
+
+    def check(self) -> None:
+        for name in ("period_ms", "window_s", "alarm_ms"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"[loop_lag].{name}: must be a positive number, got {v!r}")
+        if not (math.isfinite(self.grace_s) and self.grace_s >= 0):
+            raise ConfigError(f"[loop_lag].grace_s: must be >= 0, got {self.grace_s!r}")
+
+
+class LoopLag:
+    """The probe of one event loop.
+
+    Args:
+        settings: the `[loop_lag]` table.
+        alarms: where `core.loop_lag` is raised (None: no alarm).
+    """
+
+    def __init__(self, settings: LoopLagSettings, alarms: Alarms | None = None) -> None:
+        self.s = settings
+        self.alarms = alarms
+        n = max(10, int(settings.window_s * 1000.0 / settings.period_ms))
+        self._lags: deque[float] = deque(maxlen=n)  # ms
+        self.samples = 0
+        self.last_ms = 0.0
+        self.max_ever_ms = 0.0
+        self.over = 0  # samples past alarm_ms since the start
+        self._alarmed = False
+        self._p99 = 0.0
+        self._worst = 0.0
+        self._t0: float | None = None  # the first sample's loop time (the grace period)
+        self._now = 0.0
+
+    def add(self, lag_ms: float) -> None:
+        """One measured overshoot (ms)."""
+        self._lags.append(lag_ms)
+        self.samples += 1
+        self.last_ms = lag_ms
+        if lag_ms > self.max_ever_ms:
+            self.max_ever_ms = lag_ms
+        if lag_ms > self.s.alarm_ms:
+            self.over += 1
+        # the window's figures: sorting 1000 floats costs ~50 us; do it 10 times a second
+        if self.samples % 10 == 0 or lag_ms > self._worst:
+            self._refresh()
+
+    def _refresh(self) -> None:
+        lags = sorted(self._lags)
+        self._worst = lags[-1] if lags else 0.0
+        self._p99 = lags[min(len(lags) - 1, int(0.99 * len(lags)))] if lags else 0.0
+        if self.alarms is None or (self._t0 is not None and self._now - self._t0 < self.s.grace_s):
+            return
+        if self._worst > self.s.alarm_ms and not self._alarmed:
+            self._alarmed = True
+            self.alarms.raise_("core.loop_lag", "warning", "core",
+                               f"the main loop was blocked for {self._worst:.0f} ms "
+                               f"(threshold {self.s.alarm_ms:g} ms)")
+        elif self._worst <= self.s.alarm_ms and self._alarmed:
+            self._alarmed = False
+            self.alarms.clear("core.loop_lag")
+
+    def stats(self) -> dict[str, Any]:
+        """The `loop` section of `/api/state` (ms)."""
+        return {"lag_ms": round(self.last_ms, 3), "p99_ms": round(self._p99, 3),
+                "worst_ms": round(self._worst, 3), "window_s": self.s.window_s,
+                "max_ever_ms": round(self.max_ever_ms, 3), "over_threshold": self.over,
+                "alarm_ms": self.s.alarm_ms, "samples": self.samples}
+
+    async def run(self) -> None:
+        """The probe (supervised as `loop_lag`)."""
+        loop = asyncio.get_running_loop()
+        period = self.s.period_ms / 1000.0
+        while True:
+            t0 = loop.time()
+            await asyncio.sleep(period)
+            self._now = now = loop.time()
+            if self._t0 is None:
+                self._t0 = t0
+            self.add(max(0.0, (now - t0 - period) * 1000.0))

@@ -1,0 +1,61 @@
+"""The main loop's lag probe: a blocked loop shows in `/api/state` `loop` and raises the alarm."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import httpx
+
+from groundstation.app import GroundStation
+from groundstation.core import config as config
+from groundstation.core.alarms import Alarms
+from groundstation.core.bus import Bus
+from groundstation.core.looplag import LoopLag, LoopLagSettings
+
+
+async def test_a_blocked_loop_is_measured_and_alarmed() -> None:
+    bus = Bus()
+    bus.bind_loop()
+    alarms = Alarms(bus)
+    probe = LoopLag(LoopLagSettings(period_ms=5.0, window_s=0.5, alarm_ms=50.0, grace_s=0.0), alarms)
+    task = asyncio.get_running_loop().create_task(probe.run())
+    try:
+        while probe.samples < 5:
+            await asyncio.sleep(0.01)
+        time.sleep(0.12)  # a callback that blocks the loop for 120 ms
+        while probe.stats()["worst_ms"] <= 50.0:
+            await asyncio.sleep(0.01)
+        assert alarms.is_active("core.loop_lag")
+        assert probe.stats()["max_ever_ms"] >= probe.stats()["worst_ms"] > 50.0
+        assert probe.over >= 1
+        # the stall leaves the window: the alarm clears (it stays listed until acknowledged)
+        deadline = time.monotonic() + 30.0
+        while alarms.is_active("core.loop_lag") and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        assert not alarms.is_active("core.loop_lag")
+    finally:
+        task.cancel()
+
+
+async def test_loop_section_in_api_state() -> None:
+    cfg = config.load(env={}, overrides={"http": "127.0.0.1:0", "sections": {"loop_lag": {"alarm_ms": 80}}})
+    gs = GroundStation(cfg, services=[])
+    await gs.start()
+    try:
+        await asyncio.sleep(0.1)
+        async with httpx.AsyncClient() as c:
+            snap = (await c.get(f"http://127.0.0.1:{gs.http_port}/api/state")).json()
+        loop = snap["loop"]
+        assert loop["alarm_ms"] == 80 and loop["samples"] > 0
+        assert {"lag_ms", "p99_ms", "worst_ms", "window_s"} <= loop.keys()
+        assert any(t["name"] == "loop_lag" and t["state"] == "running" for t in snap["tasks"])
+    finally:
+        await gs.stop()
+
+
+def test_bad_settings_are_a_clear_error() -> None:
+    import pytest
+
+    with pytest.raises(config.ConfigError, match="alarm_ms"):
+        LoopLagSettings(alarm_ms=0).check()
