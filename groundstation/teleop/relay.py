@@ -171,6 +171,7 @@ class Relay:
         self._pending: dict[str, bytes | None] = dict.fromkeys(KINDS)
         self.dropped = dict.fromkeys(KINDS, 0)  # samples main did not get (rate limit, full channel)
         self._dirty = True
+        self._rx_delay: float | None = None
         # counters
         self.rejected: dict[str, int] = {}
         self.feedback_rejected: dict[str, int] = {}
@@ -487,6 +488,8 @@ class Relay:
             log.warning("teleop relay: undecodable message from main (%d bytes)", len(msg))
             return
         op, mid = cmd.get("op"), cmd.get("id", 0)
+        sent = cmd.get("t_mono")
+        self._rx_delay = (now - sent) * 1e3 if isinstance(sent, float) else None  # main -> here, ms
         if op == "enable":
             self._answer(mid, *self._enable(str(cmd.get("source", "api")), now))
         elif op == "disable":
@@ -661,7 +664,7 @@ class Relay:
         self._dirty = True
         self.flush_status()  # the new state reaches main before the answer does
         self._send(ch.encode_json(ch.ANSWER, {"id": mid, "ok": ok, "status": status, "detail": detail,
-                                              "data": data}))
+                                              "data": data, "rx_delay_ms": self._rx_delay}))
 
 
 # ------------------------------------------------------------------ the process

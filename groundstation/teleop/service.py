@@ -138,6 +138,7 @@ class Teleop:
         self.leader_port: int | None = None
         self.feedback_port: int | None = None
         self.cmd_latency_ms: deque[float] = deque(maxlen=1000)  # main -> relay -> main, per command
+        self.cmd_to_relay_ms: deque[float] = deque(maxlen=1000)  # main's send -> the relay applies it
         # start it now: a busy port is an error at start-up, and the real ports are known
         self._spawn_sync()
 
@@ -391,7 +392,7 @@ class Teleop:
         fut: asyncio.Future[dict[str, Any]] = asyncio.get_running_loop().create_future()
         self._waiting[mid] = fut
         t0 = time.perf_counter()
-        if not self._send(ch.encode_json(ch.CMD, {"op": op, "id": mid, **kw})):
+        if not self._send(ch.encode_json(ch.CMD, {"op": op, "id": mid, "t_mono": time.monotonic(), **kw})):
             self._waiting.pop(mid, None)
             return CommandResult(False, "unavailable", "the teleop relay process does not take commands")
         try:
@@ -400,6 +401,8 @@ class Teleop:
             self._waiting.pop(mid, None)
             return CommandResult(False, "timeout", f"the teleop relay did not answer {op!r} within {timeout_s:g} s")
         self.cmd_latency_ms.append((time.perf_counter() - t0) * 1e3)
+        if isinstance(ans.get("rx_delay_ms"), float):
+            self.cmd_to_relay_ms.append(ans["rx_delay_ms"])
         return CommandResult(bool(ans.get("ok")), str(ans.get("status")), str(ans.get("detail", "")),
                              data=ans.get("data"))
 
@@ -458,6 +461,7 @@ class Teleop:
         """The `teleop_stats` section of `/api/state`."""
         now = time.monotonic()
         lat = sorted(self.cmd_latency_ms)
+        one_way = sorted(self.cmd_to_relay_ms)
         return {
             "state": self.state,
             "selected": self.selected,
@@ -472,7 +476,9 @@ class Teleop:
             "dropped_to_consumers": dict(self.relay_dropped),
             "relay": {"pid": self.relay_pid, "alive": self.relay_alive, "starts": self.relay_starts,
                       "stream_errors": self.stream_errors,
-                      "command_ms_p99": lat[int(0.99 * (len(lat) - 1))] if lat else None},
+                      "command_ms_p99": lat[int(0.99 * (len(lat) - 1))] if lat else None,
+                      "command_to_relay_ms_p99": one_way[int(0.99 * (len(one_way) - 1))] if one_way else None,
+                      "command_to_relay_ms_max": one_way[-1] if one_way else None},
         }
 
     async def close(self) -> None:

@@ -259,11 +259,19 @@ class View3d:
         self.loopback_only = host in ("localhost", "::1") or host.startswith("127.")
         shown = "127.0.0.1" if host in ("0.0.0.0", "", "::") else host
         self.url = f"http://{shown}:{real}/"
-        self.updates = 0
-        self.update_ms = 0.0
+        self.updates = 0  # update ticks (at rate_hz)
+        self.pushes = 0  # frames sent to viser
+        self.skipped = 0  # ticks with nothing new to show
+        self.update_ms = 0.0  # the last frame's compute + push, ms (two loop slices)
+        self._last_inputs: tuple[Any, ...] | None = None
+        self._force = True  # the first frame, and one after each viewer connects
         self._trail: deque[tuple[float, np.ndarray]] = deque()
         self._last_color: tuple[int, int, int] | None = None
         self._build()
+        self.server.on_client_connect(self._on_connect)
+
+    def _on_connect(self, _client: Any) -> None:
+        self._force = True  # (viser's thread: a flag our loop reads)
 
     def _build(self) -> None:
         s = self.server.scene
@@ -333,10 +341,24 @@ class View3d:
             return p, r, math.atan2(r[1, 0], r[0, 0])
         return p, np.eye(3), 0.0
 
-    def update(self) -> None:
-        """Push one frame of the scene to viser (called from our loop)."""
-        t0 = time.perf_counter()
+    _INPUTS = ("vehicle/pose", "vehicle/local_position", "mocap/uav", "vehicle/attitude", "tip/state",
+               "vsl/state", "licas/feedback", "teleop/leader", "vehicle/heartbeat")
+
+    def _inputs(self) -> tuple[Any, ...]:
+        latest = self.gs.bus.latest
+        return tuple(latest(t) for t in self._INPUTS)
+
+    def due(self) -> bool:
+        """Whether an update would show anything new: some input changed (or a viewer just
+        connected). Cheap: identity checks of the bus's latest values."""
+        if self._force or self._last_inputs is None:
+            return True
+        return not all(a is b for a, b in zip(self._inputs(), self._last_inputs, strict=True))
+
+    def compute(self) -> dict[str, Any]:
+        """One frame of the scene from the bus's latest values (pure computation, no viser)."""
         bus = self.gs.bus
+        self._last_inputs = self._inputs()
         p, body, yaw = self._uav_pose()
         tip: TipState | None = bus.latest("tip/state")
         alpha = None
@@ -352,33 +374,50 @@ class View3d:
         leader: LeaderSample | None = bus.latest("teleop/leader")
         qf = (_finite_q(fb.q_left), _finite_q(fb.q_right)) if fb else (None, None)
         ql = (_finite_q(leader.q_left), _finite_q(leader.q_right)) if leader else (None, None)
-        base_r = rots[-1]
-        end = points[-1]
         now = time.monotonic()
         measured_tip = _finite3(tip.position) if tip is not None else None
-        self._trail.append((now, measured_tip if measured_tip is not None else end))
+        self._trail.append((now, measured_tip if measured_tip is not None else points[-1]))
         while self._trail and now - self._trail[0][0] > self.cfg.trail_s:
             self._trail.popleft()
+        ghost = ql[0] is not None or ql[1] is not None
+        return {
+            "p": p, "wxyz": matrix_quat(body), "mid": (points[:-1] + points[1:]) / 2,
+            "rots": np.array([matrix_quat(r) for r in rots]), "color": color, "end": points[-1],
+            "base_wxyz": matrix_quat(rots[-1]), "arms": self._arms(qf), "ghost": ghost,
+            "ghost_pts": self._arms(ql) if ghost else None, "tip": self._trail[-1][1],
+            "trail": (_segments(np.array([x for _, x in self._trail]))
+                      if self.updates % 3 == 0 and len(self._trail) > 1 else None),
+            "status": self._status_text(sigma, alpha) if self.updates % 10 == 0 else None,
+        }
+
+    def push(self, f: dict[str, Any]) -> None:
+        """Send one computed frame to viser, in one atomic batch (its thread sends it)."""
+        self._force = False
         with self.server.atomic():
-            self.uav.position = p
-            self.uav.wxyz = matrix_quat(body)
-            self.vertebrae.batched_positions = (points[:-1] + points[1:]) / 2
-            self.vertebrae.batched_wxyzs = np.array([matrix_quat(r) for r in rots])
-            if color != self._last_color:
-                self.vertebrae.batched_colors = np.tile(np.array(color, dtype=np.uint8), (len(rots), 1))
-                self._last_color = color
-            self.licas.position = end
-            self.licas.wxyz = matrix_quat(base_r)
-            self.arms.points = self._arms(qf)
-            self.ghost.visible = ql[0] is not None or ql[1] is not None
-            if self.ghost.visible:
-                self.ghost.points = self._arms(ql)
-            self.tip.position = self._trail[-1][1]
-            if self.updates % 3 == 0 and len(self._trail) > 1:
-                pts = np.array([x for _, x in self._trail])
-                self.trail.points = _segments(pts)
-            if self.updates % 10 == 0:
-                self.status.content = self._status_text(sigma, alpha)
+            self.uav.position = f["p"]
+            self.uav.wxyz = f["wxyz"]
+            self.vertebrae.batched_positions = f["mid"]
+            self.vertebrae.batched_wxyzs = f["rots"]
+            if f["color"] != self._last_color:
+                self.vertebrae.batched_colors = np.tile(np.array(f["color"], dtype=np.uint8), (len(f["rots"]), 1))
+                self._last_color = f["color"]
+            self.licas.position = f["end"]
+            self.licas.wxyz = f["base_wxyz"]
+            self.arms.points = f["arms"]
+            self.ghost.visible = f["ghost"]
+            if f["ghost"]:
+                self.ghost.points = f["ghost_pts"]
+            self.tip.position = f["tip"]
+            if f["trail"] is not None:
+                self.trail.points = f["trail"]
+            if f["status"] is not None:
+                self.status.content = f["status"]
+        self.pushes += 1
+
+    def update(self) -> None:
+        """Compute and push one frame of the scene (called from our loop)."""
+        t0 = time.perf_counter()
+        self.push(self.compute())
         self.updates += 1
         self.update_ms = (time.perf_counter() - t0) * 1e3
 
@@ -397,12 +436,27 @@ class View3d:
         return f"{mode} · σ {sigma:.2f} {kind} · {a}"
 
     async def run(self) -> None:
-        """The supervised update loop at `rate_hz`."""
+        """The supervised update loop at `rate_hz`.
+
+        Kept off the main loop's critical path (issue 11): a tick with nothing new to show
+        costs a few identity checks; otherwise the frame is computed in one
+        loop slice and pushed to viser in the next, so no single callback holds the loop for the
+        whole update."""
         period = 1.0 / max(1.0, min(self.cfg.rate_hz, 120.0))
         loop = asyncio.get_running_loop()
         next_t = loop.time()
         while True:
-            self.update()
+            if self.due():
+                t0 = time.perf_counter()
+                frame = self.compute()
+                t1 = time.perf_counter()
+                await asyncio.sleep(0)  # let the loop breathe between the two halves
+                t2 = time.perf_counter()
+                self.push(frame)
+                self.update_ms = (t1 - t0 + time.perf_counter() - t2) * 1e3
+            else:
+                self.skipped += 1
+            self.updates += 1
             next_t += period
             delay = next_t - loop.time()
             if delay < -period:
