@@ -363,7 +363,7 @@ class Teleop:
         self.relay_dropped = st["dropped"]
         for link, counters in ((self.leader_link, st["leader_link"]), (self.licas_link, st["licas_link"])):
             rejected = link.rejected
-            link.update(*counters, now)
+            link.update(int(counters[0]), int(counters[1]), counters[2], now)
             if link.rejected != rejected:  # a rejection shows at once, not at the next link check
                 self.bus.publish(f"link/{link.name}", link.health(now))
         alarms: dict[str, list[str]] = st["alarms"]
@@ -403,8 +403,11 @@ class Teleop:
         self.cmd_latency_ms.append((time.perf_counter() - t0) * 1e3)
         if isinstance(ans.get("rx_delay_ms"), float):
             self.cmd_to_relay_ms.append(ans["rx_delay_ms"])
-        return CommandResult(bool(ans.get("ok")), str(ans.get("status")), str(ans.get("detail", "")),
-                             data=ans.get("data"))
+        status = ans.get("status")
+        if status not in ("accepted", "refused", "timeout", "unavailable", "invalid"):
+            status = "invalid"
+        return CommandResult(bool(ans.get("ok")), status, str(ans.get("detail", "")),  # type: ignore[arg-type]
+                             data=ans.get("data") or {})
 
     async def on_teleop_command(self, cmd: TeleopCommand) -> CommandResult:
         """`cmd/teleop`: enable (source "virtual" selects the virtual leader), disable, estop."""

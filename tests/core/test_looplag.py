@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Callable
 
 import httpx
 
@@ -14,6 +15,13 @@ from groundstation.core.bus import Bus
 from groundstation.core.looplag import LoopLag, LoopLagSettings
 
 
+async def until(pred: Callable[[], bool], timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        assert time.monotonic() < deadline, "timed out"
+        await asyncio.sleep(0.01)
+
+
 async def test_a_blocked_loop_is_measured_and_alarmed() -> None:
     bus = Bus()
     bus.bind_loop()
@@ -21,19 +29,14 @@ async def test_a_blocked_loop_is_measured_and_alarmed() -> None:
     probe = LoopLag(LoopLagSettings(period_ms=5.0, window_s=0.5, alarm_ms=50.0, grace_s=0.0), alarms)
     task = asyncio.get_running_loop().create_task(probe.run())
     try:
-        while probe.samples < 5:
-            await asyncio.sleep(0.01)
-        time.sleep(0.12)  # a callback that blocks the loop for 120 ms
-        while probe.stats()["worst_ms"] <= 50.0:
-            await asyncio.sleep(0.01)
+        await until(lambda: probe.samples >= 5)
+        time.sleep(0.12)  # noqa: ASYNC251 (a callback that blocks the loop for 120 ms: the point)
+        await until(lambda: probe.stats()["worst_ms"] > 50.0)
         assert alarms.is_active("core.loop_lag")
         assert probe.stats()["max_ever_ms"] >= probe.stats()["worst_ms"] > 50.0
         assert probe.over >= 1
         # the stall leaves the window: the alarm clears (it stays listed until acknowledged)
-        deadline = time.monotonic() + 30.0
-        while alarms.is_active("core.loop_lag") and time.monotonic() < deadline:
-            await asyncio.sleep(0.05)
-        assert not alarms.is_active("core.loop_lag")
+        await until(lambda: not alarms.is_active("core.loop_lag"))
     finally:
         task.cancel()
 

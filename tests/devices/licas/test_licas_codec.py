@@ -179,3 +179,23 @@ def test_encoders_refuse_what_cannot_travel() -> None:
         lc.pack_reference(1, 0.01, (1e39, 0, 0, 0), (0, 0, 0, 0))
     with pytest.raises(ValueError):
         lc.pack_reference(1, 0.01, (0, 0, 0), (0, 0, 0, 0))
+
+
+def test_the_relays_named_fast_path_agrees_with_the_dataclasses() -> None:
+    ql, qr = (0.5, 1.0, -0.5, 0.0), (1.5, -2.0, 0.25, 3.0)
+    fast = lc.pack_joint_reference(0.01, [*ql, *qr], 100.0)
+    assert fast == lc.pack_reference(1, 0.01, ql, qr, timestamp=100.0)
+    v = lc.unpack_reference(fast)
+    ref = lc.decode_reference(fast)
+    assert v[lc.REF_Q] == ref.q_left + ref.q_right
+    assert (v[lc.REF_Q_LEFT], v[lc.REF_Q_RIGHT]) == (ref.q_left, ref.q_right)
+    assert (v[lc.REF_MODE], v[lc.REF_PLAY_TIME], v[lc.REF_TIMESTAMP]) == (1, ref.play_time, 100.0)
+    fb = lc.Feedback(7, (0.0, 0.0, -0.3), (0.0, 0.0, -0.3), ql, qr, *([(0.0,) * 4] * 6))  # type: ignore[arg-type]
+    raw = lc.encode_feedback(fb)
+    fv = lc.unpack_feedback(raw)
+    assert fv[lc.FB_PACKET_ID] == 7 and fv[lc.FB_Q] == ql + qr
+    assert lc.decode_feedback(raw) == fb
+    for bad, reason in ((raw[:-1], "size"), (raw[:9] + struct.pack("<f", math.nan) + raw[13:], "non_finite")):
+        with pytest.raises(lc.LicasDecodeError) as e:
+            lc.unpack_feedback(bad)
+        assert e.value.reason == reason
