@@ -190,7 +190,7 @@ def test_the_relays_named_fast_path_agrees_with_the_dataclasses() -> None:
     assert v[lc.REF_Q] == ref.q_left + ref.q_right
     assert (v[lc.REF_Q_LEFT], v[lc.REF_Q_RIGHT]) == (ref.q_left, ref.q_right)
     assert (v[lc.REF_MODE], v[lc.REF_PLAY_TIME], v[lc.REF_TIMESTAMP]) == (1, ref.play_time, 100.0)
-    fb = lc.Feedback(7, (0.0, 0.0, -0.3), (0.0, 0.0, -0.3), ql, qr, *([(0.0,) * 4] * 6))  # type: ignore[arg-type]
+    fb = lc.Feedback(7, (0.0, 0.0, -0.25), (0.0, 0.0, -0.25), ql, qr, *([(0.0,) * 4] * 6))  # type: ignore[arg-type]
     raw = lc.encode_feedback(fb)
     fv = lc.unpack_feedback(raw)
     assert fv[lc.FB_PACKET_ID] == 7 and fv[lc.FB_Q] == ql + qr
