@@ -156,6 +156,7 @@ class Relay:
         # the main process
         self.main_rx = time.monotonic()
         self.main_stale = False
+        self._main_armed = False  # the watchdog runs from main's first message (start-up is slow)
         self.exit = False
         # alarms this relay has active: id -> [severity, text] (main mirrors them)
         self.alarms: dict[str, list[str]] = {}
@@ -427,7 +428,8 @@ class Relay:
             self._alarm("teleop.feedback_lost", "warning",
                         "no LiCAS feedback while tracking: teleop holds until it is back")
         # main silent (hung or stalled): hold, and stay there until a new enable
-        if not self.main_stale and self.chan is not None and now - self.main_rx > self.s.main_watchdog_s:
+        if self._main_armed and not self.main_stale and self.chan is not None and \
+                now - self.main_rx > self.s.main_watchdog_s:
             self.main_stale = True
             self.counts["main_lost"] += 1
             ms = (now - self.main_rx) * 1000
@@ -466,7 +468,7 @@ class Relay:
             t = min(t, self._follower_t + self.s.feedback_max_age_s + 0.0005)
         if self.state == "aligning":
             t = min(t, self._align_next)
-        if not self.main_stale and self.chan is not None:
+        if self._main_armed and not self.main_stale and self.chan is not None:
             t = min(t, self.main_rx + self.s.main_watchdog_s + 0.0005)
         if self._opcode_queue:
             t = min(t, self._opcode_queue[0][0])
@@ -477,6 +479,7 @@ class Relay:
     def on_main_message(self, msg: bytes, now: float) -> None:
         """A message from main: any message proves main alive; commands are answered."""
         self.main_rx = now
+        self._main_armed = True
         if self.main_stale:
             self.main_stale = False
             log.info("teleop relay: the main process is back")

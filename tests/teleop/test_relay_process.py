@@ -93,7 +93,17 @@ async def test_relay_killed_raises_an_alarm_and_comes_back_disabled(rig: Rig) ->
         await rig.wait_state("tracking", 10.0)
 
 
-async def test_feedback_lost_while_tracking_holds_and_rejoins_through_aligning(rig: Rig) -> None:
+async def test_feedback_lost_while_tracking_holds_and_rejoins_through_aligning() -> None:
+    # a long leader hold timeout: on this shared machine, a stalled test process must not make
+    # the leader look silent (this test is about the feedback)
+    rig = await make_rig(teleop={**TOLERANT, "hold_timeout_s": 3.0})
+    try:
+        await _feedback_lost(rig)
+    finally:
+        await close_rig(rig)
+
+
+async def _feedback_lost(rig: Rig) -> None:
     sim = rig.sim
     assert sim is not None
     tel = rig.tel
