@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import gc
 import json
 import logging
 import math
@@ -781,6 +782,8 @@ def main(argv: list[str] | None = None) -> int:
             s.close()
         return 2
     relay = Relay(settings, ref_sock, op_sock, chan, reason=str(init.get("reason", "")))
+    gc.collect()
+    gc.freeze()  # what start-up built is never scanned again: shorter collections in the hot loop
     chan.send(ch.encode_json(ch.PORTS, {"leader": leader.getsockname()[1],
                                         "feedback": feedback.getsockname()[1], "pid": os.getpid()}))
     try:

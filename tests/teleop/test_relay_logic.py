@@ -1,0 +1,126 @@
+"""The relay's own logic in-process (no main, no child process): the stream to main counts
+every sample it does not pass on, and a lost main blocks any rejoin until a new enable."""
+
+from __future__ import annotations
+
+import socket
+import time
+from collections.abc import Iterator
+
+import pytest
+
+from devices.licas import codec as lc
+from groundstation.teleop import channel as ch
+from groundstation.teleop.relay import Relay
+from groundstation.teleop.settings import TeleopSettings
+
+POSE = (0.1, 0.2, 0.0, 0.3, 0.1, -0.2, 0.0, 0.3)
+LEADER = ("127.0.0.1", 5)
+
+
+@pytest.fixture
+def parts() -> Iterator[tuple[socket.socket, socket.socket]]:
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    sink.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    out.connect(sink.getsockname())
+    out.setblocking(False)
+    yield sink, out  # LiCAS's end (nobody reads it: the references are not the point) and ours
+    for s in (sink, out):
+        s.close()
+
+
+def tracking(relay: Relay, main: socket.socket) -> None:
+    fb = lc.FEEDBACK.pack(1, *([0.0] * 6), *POSE, *([0.0] * 24))
+    relay.on_feedback_datagram(fb, ("127.0.0.1", 1))
+    relay.on_leader_datagram(lc.pack_reference(1, 0.01, POSE[:4], POSE[4:]), LEADER)
+    relay.on_main_message(ch.encode_json(ch.CMD, {"op": "enable", "id": 1}), time.monotonic())
+    deadline = time.monotonic() + 10.0
+    while relay.state != "tracking":
+        assert time.monotonic() < deadline, relay.state
+        relay.timers(time.monotonic())
+        time.sleep(0.001)
+
+
+def drain(main: socket.socket) -> list[bytes]:
+    out = []
+    while True:
+        try:
+            out.append(main.recv(ch.MAX_MESSAGE))
+        except BlockingIOError:
+            return out
+
+
+def test_every_sample_not_passed_to_main_is_counted(parts: tuple[socket.socket, ...]) -> None:
+    _sink, out = parts
+    main2, relay_end = ch.socketpair()
+    relay_end.setblocking(False)
+    relay = Relay(TeleopSettings(feedback_max_age_s=60.0, hold_timeout_s=60.0, bus_rate_hz=100.0),
+                  out, out, relay_end)
+    try:
+        tracking(relay, main2)
+        drain(main2)
+        d0 = dict(relay.dropped)
+        n = 2000
+        pkt = lc.pack_reference(1, 0.001, POSE[:4], POSE[4:])
+        got = {"L": 0, "R": 0}
+        for i in range(n):  # far faster than 100 Hz
+            relay.on_leader_datagram(pkt, LEADER)
+            if i % 100 == 0:
+                for m in drain(main2):
+                    if m[:1] in (ch.LEADER_TAG, ch.REF_TAG):
+                        got[m[:1].decode()] += 1
+        for m in drain(main2):
+            if m[:1] in (ch.LEADER_TAG, ch.REF_TAG):
+                got[m[:1].decode()] += 1
+        pending = {k: relay._pending[k] is not None for k in ("leader", "reference")}
+        for kind, tag in (("leader", "L"), ("reference", "R")):
+            dropped = relay.dropped[kind] - d0[kind]
+            assert got[tag] + dropped + pending[kind] == n, (kind, got[tag], dropped)
+            assert dropped > 0 and got[tag] > 0
+        assert relay.counts["forwarded"] >= n  # the arms got every one
+    finally:
+        main2.close()
+        relay_end.close()
+
+
+def test_a_lost_main_holds_and_only_a_new_enable_resumes(parts: tuple[socket.socket, ...]) -> None:
+    _sink, out = parts
+    main, relay_end = ch.socketpair()
+    relay_end.setblocking(False)
+    relay = Relay(TeleopSettings(feedback_max_age_s=60.0, hold_timeout_s=60.0, main_watchdog_s=0.05),
+                  out, out, relay_end)
+    try:
+        tracking(relay, main)
+        relay.main_rx = time.monotonic() - 1.0  # main silent for a second
+        relay.timers(time.monotonic())
+        assert relay.state == "hold" and "main process" in relay.reason
+        assert "teleop.main_stalled" in relay.alarms and relay.counts["main_lost"] == 1
+        relay.on_main_message(ch.HEARTBEAT, time.monotonic())  # main is back ...
+        pkt = lc.pack_reference(1, 0.01, POSE[:4], POSE[4:])
+        n = relay.counts["forwarded"]
+        for _ in range(20):  # ... and the leader streams: it stays in hold
+            relay.on_leader_datagram(pkt, LEADER)
+            relay.timers(time.monotonic())
+        assert relay.state == "hold" and relay.counts["forwarded"] == n
+        relay.on_main_message(ch.encode_json(ch.CMD, {"op": "enable", "id": 2}), time.monotonic())
+        assert relay.state == "aligning"
+        assert "teleop.main_stalled" not in relay.alarms
+    finally:
+        main.close()
+        relay_end.close()
+
+
+def test_main_gone_holds_and_exits(parts: tuple[socket.socket, ...]) -> None:
+    _sink, out = parts
+    main, relay_end = ch.socketpair()
+    relay_end.setblocking(False)
+    relay = Relay(TeleopSettings(feedback_max_age_s=60.0, hold_timeout_s=60.0), out, out, relay_end)
+    try:
+        tracking(relay, main)
+        relay.main_gone()
+        assert relay.state == "hold" and relay.exit
+    finally:
+        main.close()
+        relay_end.close()
