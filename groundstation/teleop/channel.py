@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import socket
 import struct
+from collections.abc import Iterator
 from typing import Any
 
 HEARTBEAT = b"H"
@@ -51,6 +52,20 @@ def socketpair() -> tuple[socket.socket, socket.socket]:
     a.setblocking(False)
     b.set_inheritable(True)
     return a, b
+
+
+def receive(sock: socket.socket, limit: int) -> Iterator[bytes]:
+    """The messages queued on a non-blocking end, at most `limit`; b"" (last) means the peer is gone."""
+    for _ in range(limit):
+        try:
+            msg = sock.recv(MAX_MESSAGE)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            msg = b""
+        yield msg
+        if not msg:
+            return
 
 
 def encode_json(tag: bytes, obj: dict[str, Any]) -> bytes:

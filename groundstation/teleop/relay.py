@@ -705,7 +705,7 @@ def serve(relay: Relay, chan: socket.socket, leader: socket.socket, feedback: so
     sel.register(chan, selectors.EVENT_READ, 0)
     sel.register(leader, selectors.EVENT_READ, 1)
     sel.register(feedback, selectors.EVENT_READ, 2)
-    lrecv, frecv, crecv = leader.recvfrom, feedback.recvfrom, chan.recv
+    lrecv, frecv = leader.recvfrom, feedback.recvfrom
     on_leader, on_feedback = relay.on_leader_datagram, relay.on_feedback_datagram
     try:
         while not relay.exit:
@@ -715,13 +715,7 @@ def serve(relay: Relay, chan: socket.socket, leader: socket.socket, feedback: so
             ready = sorted(key.data for key, _ in events)
             for which in ready:  # main's commands first (an e-stop must not wait for a batch)
                 if which == 0:
-                    for _ in range(256):
-                        try:
-                            msg = crecv(ch.MAX_MESSAGE)
-                        except (BlockingIOError, InterruptedError):
-                            break
-                        except OSError:
-                            msg = b""
+                    for msg in ch.receive(chan, 256):
                         if not msg:
                             relay.main_gone()
                             return

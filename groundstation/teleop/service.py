@@ -296,13 +296,7 @@ class Teleop:
         sock = self._sock
         if sock is None:
             return
-        for _ in range(512):
-            try:
-                msg = sock.recv(ch.MAX_MESSAGE)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:
-                msg = b""
+        for msg in ch.receive(sock, 512):
             if not msg:
                 self._on_relay_eof()
                 return

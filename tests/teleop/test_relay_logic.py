@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import socket
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import pytest
 
@@ -18,16 +18,29 @@ POSE = (0.1, 0.2, 0.0, 0.3, 0.1, -0.2, 0.0, 0.3)
 LEADER = ("127.0.0.1", 5)
 
 
+MakeRelay = Callable[..., tuple[Relay, socket.socket]]
+
+
 @pytest.fixture
-def parts() -> Iterator[tuple[socket.socket, socket.socket]]:
+def make_relay() -> Iterator[MakeRelay]:
+    """make_relay(**settings) -> (a relay, main's end of its channel), its LiCAS a bound socket
+    nobody reads (the references are not the point here)."""
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))
-    sink.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
     out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     out.connect(sink.getsockname())
     out.setblocking(False)
-    yield sink, out  # LiCAS's end (nobody reads it: the references are not the point) and ours
-    for s in (sink, out):
+    opened = [sink, out]
+
+    def make(**kw: float) -> tuple[Relay, socket.socket]:
+        main, relay_end = ch.socketpair()
+        relay_end.setblocking(False)
+        opened.extend((main, relay_end))
+        s = TeleopSettings(**{"feedback_max_age_s": 60.0, "hold_timeout_s": 60.0, **kw})  # type: ignore[arg-type]
+        return Relay(s, out, out, relay_end), main
+
+    yield make
+    for s in opened:
         s.close()
 
 
@@ -52,75 +65,52 @@ def drain(main: socket.socket) -> list[bytes]:
             return out
 
 
-def test_every_sample_not_passed_to_main_is_counted(parts: tuple[socket.socket, ...]) -> None:
-    _sink, out = parts
-    main2, relay_end = ch.socketpair()
-    relay_end.setblocking(False)
-    relay = Relay(TeleopSettings(feedback_max_age_s=60.0, hold_timeout_s=60.0, bus_rate_hz=100.0),
-                  out, out, relay_end)
-    try:
-        tracking(relay, main2)
-        drain(main2)
-        d0 = dict(relay.dropped)
-        n = 2000
-        pkt = lc.pack_reference(1, 0.001, POSE[:4], POSE[4:])
-        got = {"L": 0, "R": 0}
-        for i in range(n):  # far faster than 100 Hz
-            relay.on_leader_datagram(pkt, LEADER)
-            if i % 100 == 0:
-                for m in drain(main2):
-                    if m[:1] in (ch.LEADER_TAG, ch.REF_TAG):
-                        got[m[:1].decode()] += 1
-        for m in drain(main2):
-            if m[:1] in (ch.LEADER_TAG, ch.REF_TAG):
-                got[m[:1].decode()] += 1
-        pending = {k: relay._pending[k] is not None for k in ("leader", "reference")}
-        for kind, tag in (("leader", "L"), ("reference", "R")):
-            dropped = relay.dropped[kind] - d0[kind]
-            assert got[tag] + dropped + pending[kind] == n, (kind, got[tag], dropped)
-            assert dropped > 0 and got[tag] > 0
-        assert relay.counts["forwarded"] >= n  # the arms got every one
-    finally:
-        main2.close()
-        relay_end.close()
+def test_every_sample_not_passed_to_main_is_counted(make_relay: MakeRelay) -> None:
+    relay, main2 = make_relay(bus_rate_hz=100.0)
+    tracking(relay, main2)
+    drain(main2)
+    d0 = dict(relay.dropped)
+    n = 2000
+    pkt = lc.pack_reference(1, 0.001, POSE[:4], POSE[4:])
+    got = {"L": 0, "R": 0}
+    for i in range(n):  # far faster than 100 Hz
+        relay.on_leader_datagram(pkt, LEADER)
+        if i % 100 == 0:
+            for m in drain(main2):
+                if m[:1] in (ch.LEADER_TAG, ch.REF_TAG):
+                    got[m[:1].decode()] += 1
+    for m in drain(main2):
+        if m[:1] in (ch.LEADER_TAG, ch.REF_TAG):
+            got[m[:1].decode()] += 1
+    pending = {k: relay._pending[k] is not None for k in ("leader", "reference")}
+    for kind, tag in (("leader", "L"), ("reference", "R")):
+        dropped = relay.dropped[kind] - d0[kind]
+        assert got[tag] + dropped + pending[kind] == n, (kind, got[tag], dropped)
+        assert dropped > 0 and got[tag] > 0
+    assert relay.counts["forwarded"] >= n  # the arms got every one
 
 
-def test_a_lost_main_holds_and_only_a_new_enable_resumes(parts: tuple[socket.socket, ...]) -> None:
-    _sink, out = parts
-    main, relay_end = ch.socketpair()
-    relay_end.setblocking(False)
-    relay = Relay(TeleopSettings(feedback_max_age_s=60.0, hold_timeout_s=60.0, main_watchdog_s=0.05),
-                  out, out, relay_end)
-    try:
-        tracking(relay, main)
-        relay.main_rx = time.monotonic() - 1.0  # main silent for a second
+def test_a_lost_main_holds_and_only_a_new_enable_resumes(make_relay: MakeRelay) -> None:
+    relay, main = make_relay(main_watchdog_s=0.05)
+    tracking(relay, main)
+    relay.main_rx = time.monotonic() - 1.0  # main silent for a second
+    relay.timers(time.monotonic())
+    assert relay.state == "hold" and "main process" in relay.reason
+    assert "teleop.main_stalled" in relay.alarms and relay.counts["main_lost"] == 1
+    relay.on_main_message(ch.HEARTBEAT, time.monotonic())  # main is back ...
+    pkt = lc.pack_reference(1, 0.01, POSE[:4], POSE[4:])
+    n = relay.counts["forwarded"]
+    for _ in range(20):  # ... and the leader streams: it stays in hold
+        relay.on_leader_datagram(pkt, LEADER)
         relay.timers(time.monotonic())
-        assert relay.state == "hold" and "main process" in relay.reason
-        assert "teleop.main_stalled" in relay.alarms and relay.counts["main_lost"] == 1
-        relay.on_main_message(ch.HEARTBEAT, time.monotonic())  # main is back ...
-        pkt = lc.pack_reference(1, 0.01, POSE[:4], POSE[4:])
-        n = relay.counts["forwarded"]
-        for _ in range(20):  # ... and the leader streams: it stays in hold
-            relay.on_leader_datagram(pkt, LEADER)
-            relay.timers(time.monotonic())
-        assert relay.state == "hold" and relay.counts["forwarded"] == n
-        relay.on_main_message(ch.encode_json(ch.CMD, {"op": "enable", "id": 2}), time.monotonic())
-        assert relay.state == "aligning"
-        assert "teleop.main_stalled" not in relay.alarms
-    finally:
-        main.close()
-        relay_end.close()
+    assert relay.state == "hold" and relay.counts["forwarded"] == n
+    relay.on_main_message(ch.encode_json(ch.CMD, {"op": "enable", "id": 2}), time.monotonic())
+    assert relay.state == "aligning"
+    assert "teleop.main_stalled" not in relay.alarms
 
 
-def test_main_gone_holds_and_exits(parts: tuple[socket.socket, ...]) -> None:
-    _sink, out = parts
-    main, relay_end = ch.socketpair()
-    relay_end.setblocking(False)
-    relay = Relay(TeleopSettings(feedback_max_age_s=60.0, hold_timeout_s=60.0), out, out, relay_end)
-    try:
-        tracking(relay, main)
-        relay.main_gone()
-        assert relay.state == "hold" and relay.exit
-    finally:
-        main.close()
-        relay_end.close()
+def test_main_gone_holds_and_exits(make_relay: MakeRelay) -> None:
+    relay, main = make_relay()
+    tracking(relay, main)
+    relay.main_gone()
+    assert relay.state == "hold" and relay.exit
