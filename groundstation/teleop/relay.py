@@ -720,6 +720,8 @@ def serve(relay: Relay, chan: socket.socket, leader: socket.socket, feedback: so
                             relay.main_gone()
                             return
                         relay.on_main_message(msg, time.monotonic())
+                        if relay.exit:  # main's orderly "stop"
+                            return
                 else:
                     recv, handler = (lrecv, on_leader) if which == 1 else (frecv, on_feedback)
                     for _ in range(256):  # drain the queue per wake-up (a backlog clears at once)

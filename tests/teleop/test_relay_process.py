@@ -142,7 +142,7 @@ async def _feedback_lost(rig: Rig) -> None:
 class Run:
     """A `groundstation run` process on fixed ports, with a LiCAS sim and a leader in this test."""
 
-    def __init__(self, ports: dict[str, int], licas: LicasSim) -> None:
+    def __init__(self, ports: dict[str, int], licas: LicasSim, config: Path) -> None:
         self.ports = ports
         self.licas = licas
         self.base = f"http://127.0.0.1:{ports['http']}"
@@ -155,7 +155,7 @@ class Run:
              "--licas", f"127.0.0.1:{licas.ref_port}", "--licas-feedback", f"127.0.0.1:{p['fb']}",
              "--licas-keepalive", f"127.0.0.1:{licas.opcode_port}",
              "--mqtt", f"embedded://127.0.0.1:{p['mqtt']}", "--http", f"127.0.0.1:{p['http']}",
-             "--viser", f"127.0.0.1:{p['viser']}", "--vehicle", "relay"],
+             "--viser", f"127.0.0.1:{p['viser']}", "--vehicle", "relay", "--config", str(config)],
             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
     async def state(self) -> dict[str, Any]:
@@ -183,9 +183,15 @@ class Run:
 
     async def tracking(self) -> dict[str, Any]:
         await self.wait(lambda s: s["links"]["licas"]["up"] and s["links"]["leader"]["up"], 60, "the links")
-        r = await self.post("/api/teleop/enable")
-        assert r.status_code == 200, r.text
-        return await self.wait(lambda s: s["teleop"]["state"] == "tracking", 30, "tracking")
+        deadline = time.monotonic() + 60.0
+        while True:  # as an operator would: enable again after a hold that needs it
+            r = await self.post("/api/teleop/enable")
+            assert r.status_code == 200, r.text
+            try:
+                return await self.wait(lambda s: s["teleop"]["state"] == "tracking", 10, "tracking")
+            except AssertionError:
+                if time.monotonic() > deadline:
+                    raise
 
     def stop(self) -> None:
         if self.proc.poll() is None:
@@ -198,8 +204,19 @@ class Run:
                 self.proc.wait()
 
 
+# the watchdog above this shared machine's own stalls of a few hundred ms (the stall below is 1 s)
+CONFIG = """
+[teleop]
+main_watchdog_s = 0.6
+hold_timeout_s = 0.5
+feedback_max_age_s = 1.5
+"""
+
+
 @pytest.fixture
-async def field() -> AsyncIterator[tuple[dict[str, int], LicasSim, LeaderSim]]:
+async def field(tmp_path: Path) -> AsyncIterator[tuple[dict[str, int], LicasSim, LeaderSim, Path]]:
+    config = tmp_path / "gs.toml"
+    config.write_text(CONFIG)
     ports = {k: free_udp_port() for k in ("mav", "leader", "fb")}
     ports.update(http=free_port(), viser=free_port(), mqtt=free_port())
     licas = LicasSim(ref_addr=("127.0.0.1", 0), opcode_addr=("127.0.0.1", 0),
@@ -208,15 +225,15 @@ async def field() -> AsyncIterator[tuple[dict[str, int], LicasSim, LeaderSim]]:
     leader = LeaderSim(to=("127.0.0.1", ports["leader"]), rate_hz=200.0, pattern="fixed", pose=POSE_A)
     await leader.start()
     try:
-        yield ports, licas, leader
+        yield ports, licas, leader, config
     finally:
         await leader.stop()
         await licas.stop()
 
 
 async def test_main_stalled_past_the_watchdog_holds_until_enabled(field: Any) -> None:
-    ports, licas, _leader = field
-    run = Run(ports, licas)
+    ports, licas, _leader, config = field
+    run = Run(ports, licas, config)
     try:
         s = await run.tracking()
         assert s["teleop_stats"]["relay"]["alive"]
@@ -248,8 +265,8 @@ async def test_main_stalled_past_the_watchdog_holds_until_enabled(field: Any) ->
 
 
 async def test_main_killed_the_relay_holds_and_exits_and_a_new_run_starts(field: Any) -> None:
-    ports, licas, _leader = field
-    run = Run(ports, licas)
+    ports, licas, _leader, config = field
+    run = Run(ports, licas, config)
     try:
         s = await run.tracking()
         relay_pid = s["teleop_stats"]["relay"]["pid"]
@@ -263,7 +280,7 @@ async def test_main_killed_the_relay_holds_and_exits_and_a_new_run_starts(field:
         await wait_until(lambda: licas.status == "stopped", 10.0, "LiCAS's own keep-alive stop")
         assert licas.refs_applied == n1  # nothing after the relay left
         # its ports are free: a new ground station starts on the same ones
-        again = Run(ports, licas)
+        again = Run(ports, licas, config)
         try:
             s = await again.wait(lambda s: s["teleop_stats"]["relay"]["alive"], 60, "the new run")
             assert s["teleop_stats"]["ports"]["leader"] == ports["leader"]
