@@ -7,6 +7,11 @@ p99 and the worst over the last `window_s`; the alarm `core.loop_lag` is raised 
 window's worst is past `alarm_ms`, and cleared when it is below again. The first `grace_s`
 after the start (imports, the HTTP server's first OpenAPI build) are measured but not alarmed.
 
+What it found (issue 11): a full collection of the garbage collector over what start-up built
+(~110 000 objects: FastAPI, viser, pymavlink, numpy) held the loop for 150-180 ms on this shared
+machine, so `Station.start` freezes those objects (`gc.freeze()`, a full pass then costs ~0 ms);
+the 3D view's update was next (view3d/service.py: skipped when nothing changed, split in two).
+
 Configuration, the `[loop_lag]` table: `period_ms` (10), `window_s` (10), `alarm_ms` (100:
 the old in-loop relay's hold timeout; this shared 2-core machine shows 5-50 ms scheduling
 stalls under load, which are not the product's fault), `grace_s` (5).

@@ -10,6 +10,7 @@ meet on the bus. The station knows nothing of HTTP: `groundstation.app` composes
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import time
 from collections.abc import Awaitable, Callable, Iterator, Sequence
@@ -117,6 +118,10 @@ class Station:
         self.loop_lag = LoopLag(lag, self.alarms)
         self.add_state("loop", self.loop_lag.stats)  # /api/state `loop`: the main loop's lag
         self.supervisor.start("loop_lag", self.loop_lag.run)
+        # what start-up built (modules, routes, the services) stays for the station's life: keep
+        # it out of the collector's full passes, which otherwise stall the loop for tens of ms
+        gc.collect()
+        gc.freeze()
 
     async def stop(self) -> None:
         self.stopping.set()

@@ -777,6 +777,12 @@ def main(argv: list[str] | None = None) -> int:
         for s in socks:
             s.close()
         return 2
+    if settings.relay_nice:
+        try:  # a lower niceness: when a datagram wakes the relay, it runs before the rest
+            os.setpriority(os.PRIO_PROCESS, 0, os.getpriority(os.PRIO_PROCESS, 0) + settings.relay_nice)
+        except OSError as exc:
+            log.info("teleop relay: niceness %+d not applied (%s); running at main's priority",
+                     settings.relay_nice, exc.strerror)
     relay = Relay(settings, ref_sock, op_sock, chan, reason=str(init.get("reason", "")))
     gc.collect()
     gc.freeze()  # what start-up built is never scanned again: shorter collections in the hot loop

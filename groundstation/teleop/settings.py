@@ -46,6 +46,7 @@ class TeleopSettings:
     bus_rate_hz: float = 100.0  # teleop/leader and teleop/reference to the bus at most; 0: every sample
     status_hz: float = 20.0  # relay -> main counters and state (and at once on a state change)
     relay_start_timeout_s: float = 10.0  # the relay process must report its ports within this
+    relay_nice: int = -10  # the relay process's niceness (scheduled first when a datagram wakes it); 0: as main
     left_min_deg: list[float] = field(default_factory=lambda: [-90.0, -20.0, -90.0, -150.0])
     left_max_deg: list[float] = field(default_factory=lambda: [90.0, 90.0, 90.0, 150.0])
     right_min_deg: list[float] = field(default_factory=lambda: [-90.0, -90.0, -90.0, -150.0])
@@ -82,6 +83,8 @@ class TeleopSettings:
         if 1.0 / self.heartbeat_hz >= self.main_watchdog_s:
             raise ConfigError("[teleop].heartbeat_hz: the heartbeat period must be shorter than "
                               "main_watchdog_s (default 20 Hz against 0.25 s)")
+        if isinstance(self.relay_nice, bool) or not isinstance(self.relay_nice, int) or not -20 <= self.relay_nice <= 19:
+            raise ConfigError("[teleop].relay_nice: an integer from -20 to 19 (0: the same as main)")
         if not (math.isfinite(self.bus_rate_hz) and self.bus_rate_hz >= 0):
             raise ConfigError("[teleop].bus_rate_hz: must be >= 0 (0 = every sample)")
         if self.play_time_s < 0:
