@@ -119,8 +119,8 @@ class Station:
         self.add_state("loop", self.loop_lag.stats)  # /api/state `loop`: the main loop's lag
         self.supervisor.start("loop_lag", self.loop_lag.run)
         # what start-up built (modules, routes, the services) stays for the station's life: keep
-        # it out of the collector's full passes, which otherwise stall the loop for tens of ms
-        gc.collect()
+        # it out of the collector's full passes, which otherwise stall the loop for 150+ ms (no
+        # collect first: it would cost as much at every start, tests start hundreds)
         gc.freeze()
 
     async def stop(self) -> None:

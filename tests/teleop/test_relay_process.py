@@ -86,6 +86,7 @@ async def test_relay_killed_raises_an_alarm_and_comes_back_disabled(rig: Rig) ->
             snap = (await c.get(rig.http + "/api/state")).json()
         assert snap["teleop"]["state"] == "disabled" and "restarted" in snap["teleop"]["reason"]
         assert snap["teleop_stats"]["relay"]["starts"] == 2
+        assert set(snap["teleop_stats"]["dropped_to_consumers"]) == {"leader", "reference", "feedback"}
         assert any(a["id"] == "teleop.relay_down" for a in snap["alarms"])  # until acknowledged
         # and it works: enable -> aligning -> tracking
         await wait_until(lambda: tel.feedback_fresh(), what="feedback at the new relay")
