@@ -19,6 +19,7 @@ SECTIONS = [
     ("web", "groundstation.dashboard.service", "WebSettings"),
     ("view3d", "groundstation.view3d.service", "View3dSettings"),
     ("sim", "sim.world", "SimSettings"),
+    ("loop_lag", "groundstation.core.looplag", "LoopLagSettings"),
 ]
 
 
