@@ -11,7 +11,7 @@ import pytest
 
 from devices.licas import codec as lc
 from groundstation.teleop import channel as ch
-from groundstation.teleop.relay import Relay
+from groundstation.teleop.gates import Relay
 from groundstation.teleop.settings import TeleopSettings
 
 POSE = (0.1, 0.2, 0.0, 0.3, 0.1, -0.2, 0.0, 0.3)
