@@ -38,6 +38,7 @@ SECTIONS = [
     ("links", "groundstation.core.links", "LinkSettings"),
     ("sim", "sim.world", "SimSettings"),
     ("vsl_node", "devices.vsl.node", "VslNodeSettings"),
+    ("loop_lag", "groundstation.core.looplag", "LoopLagSettings"),
 ]
 
 # The endpoint each table can also hold (TOML cannot have both `mavlink = "..."` and `[mavlink]`).

@@ -10,6 +10,7 @@ meet on the bus. The station knows nothing of HTTP: `groundstation.app` composes
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import time
 from collections.abc import Awaitable, Callable, Iterator, Sequence
@@ -21,6 +22,7 @@ from groundstation.core.alarms import Alarms
 from groundstation.core.bus import Bus
 from groundstation.core.config import Config, ConfigError
 from groundstation.core.links import LinkSettings, LinkWatch
+from groundstation.core.looplag import LoopLag, LoopLagSettings
 from groundstation.core.supervisor import Supervisor
 
 log = logging.getLogger(__name__)
@@ -85,6 +87,7 @@ class Station:
         self.http_server: Any = None  # the HTTP server, for tests that reach into the app
         self.extras: dict[str, Callable[[], dict[str, Any]]] = {}  # /api/state sections
         self._on_stop: list[Callable[[], Awaitable[None]]] = []
+        self.loop_lag: LoopLag | None = None  # the main loop's lag probe, from `start`
         self.stopping = asyncio.Event()
 
     def add_router(self, router: APIRouter) -> None:
@@ -110,6 +113,15 @@ class Station:
         for install in self.installs:
             install(self)
         self.supervisor.start("links", self.links.run)
+        lag = self.config.section("loop_lag", LoopLagSettings)
+        lag.check()
+        self.loop_lag = LoopLag(lag, self.alarms)
+        self.add_state("loop", self.loop_lag.stats)  # /api/state `loop`: the main loop's lag
+        self.supervisor.start("loop_lag", self.loop_lag.run)
+        # what start-up built (modules, routes, the services) stays for the station's life: keep
+        # it out of the collector's full passes, which otherwise stall the loop for 150+ ms (no
+        # collect first: it would cost as much at every start, tests start hundreds)
+        gc.freeze()
 
     async def stop(self) -> None:
         self.stopping.set()

@@ -1,0 +1,179 @@
+"""The relay process: the AC1 leader -> LiCAS A1 relay's loop (its gates: `gates.py`).
+
+Run by the main process as `python -m groundstation.teleop.relay --fd N --init JSON` (see
+`groundstation/teleop/service.py`), so that nothing else in the product (the 3D view, the
+dashboard, the recorder, MAVLink) can stall it. It binds the leader and feedback UDP ports
+itself (they die with it), reports the real ports to main, and then runs one blocking
+`selectors` loop: no asyncio, no bus, no threads. Data flow (docs/teleop.md):
+
+    leader UDP (ECI mode 1) -> validate -> source gate -> map -> joint limits -> speed limit
+        -> send to LiCAS (ECI mode 1) -> then, rate-limited, the samples to main (channel.py)
+    LiCAS feedback UDP -> decode -> latest pose (for aligning) -> main (feedback_publish_hz)
+    timers: keep-alive (op-code 0, 2 Hz), aligning ticks, leader silence (hold), feedback lost
+        (hold), main's heartbeat (hold), status to main
+    main -> relay: enable, disable, estop, op-codes, virtual leader samples, heartbeats
+
+States:
+
+    disabled --enable--> aligning --(within tolerance)--> tracking
+    tracking/aligning --(leader silent > hold_timeout_s)--> hold --(leader back)--> aligning
+    tracking --(no feedback for feedback_max_age_s)--> hold --(feedback back, leader)--> aligning
+    tracking/aligning/hold --(main silent > main_watchdog_s)--> hold, until a new enable
+    any --estop--> estop (nothing is sent) --enable--> aligning
+    any --disable--> disabled
+
+Main gone (EOF on the channel): hold, stop everything and exit (the ports are freed; LiCAS,
+no longer kept alive, stops itself 1.5 s later). PR_SET_PDEATHSIG is a second guard.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import gc
+import json
+import logging
+import os
+import selectors
+import signal
+import socket
+import sys
+import time
+from typing import Any
+
+from devices.udp import bind_udp, open_sender
+from groundstation.core.config import split_hostport
+from groundstation.teleop import channel as ch
+from groundstation.teleop.gates import Relay
+from groundstation.teleop.settings import settings_from_dict
+
+log = logging.getLogger("groundstation.teleop.relay")
+
+
+# ------------------------------------------------------------------ the process
+
+
+def _bind(value: str, name: str, port: int | None) -> socket.socket:
+    host, cfg_port = split_hostport(value, name)
+    p = cfg_port if port is None else port
+    try:
+        return bind_udp((host, p))
+    except OSError as exc:
+        raise RuntimeError(
+            f"{name}: cannot listen on UDP {host}:{p} ({exc.strerror}); another groundstation "
+            f"may be running: stop it or pick another address with --{name.replace('_', '-')}"
+        ) from None
+
+
+def _die_with_parent(parent: int) -> None:
+    """PR_SET_PDEATHSIG(SIGTERM): the kernel signals us when main dies (a second guard, after
+    the channel's EOF). Linux only; elsewhere the EOF alone does it."""
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # main died before the guard was set
+        raise SystemExit(0)
+
+
+def serve(relay: Relay, chan: socket.socket, leader: socket.socket, feedback: socket.socket) -> None:
+    """The relay's loop: block in `select` until a datagram, a command or a deadline."""
+    sel = selectors.DefaultSelector()
+    sel.register(chan, selectors.EVENT_READ, 0)
+    sel.register(leader, selectors.EVENT_READ, 1)
+    sel.register(feedback, selectors.EVENT_READ, 2)
+    lrecv, frecv = leader.recvfrom, feedback.recvfrom
+    on_leader, on_feedback = relay.on_leader_datagram, relay.on_feedback_datagram
+    try:
+        while not relay.exit:
+            now = time.monotonic()
+            timeout = relay.next_deadline(now) - now
+            events = sel.select(timeout if timeout > 0 else 0)
+            ready = sorted(key.data for key, _ in events)
+            for which in ready:  # main's commands first (an e-stop must not wait for a batch)
+                if which == 0:
+                    for msg in ch.receive(chan, 256):
+                        if not msg:
+                            relay.main_gone()
+                            return
+                        relay.on_main_message(msg, time.monotonic())
+                        if relay.exit:  # main's orderly "stop"
+                            return
+                else:
+                    recv, handler = (lrecv, on_leader) if which == 1 else (frecv, on_feedback)
+                    for _ in range(256):  # drain the queue per wake-up (a backlog clears at once)
+                        try:
+                            data, addr = recv(65536)
+                        except (BlockingIOError, InterruptedError):
+                            break
+                        except OSError:  # ICMP errors surface here: the peer is not there
+                            break
+                        try:
+                            handler(data, addr)
+                        except Exception:  # bad input must not take the relay down
+                            log.exception("teleop relay: handler failed on %d bytes", len(data))
+            relay.timers(time.monotonic())
+            relay.flush_status()
+    finally:
+        sel.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m groundstation.teleop.relay",
+                                description="the teleop relay process (started by the ground station)")
+    p.add_argument("--fd", type=int, required=True, help="the relay's end of the channel to main")
+    p.add_argument("--init", required=True, help="JSON: settings, endpoints, ports, parent pid")
+    args = p.parse_args(argv)
+    init = json.loads(args.init)
+    logging.basicConfig(level=init.get("log_level", logging.INFO),
+                        format="%(asctime)s relay %(levelname)s %(message)s")
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is main's: it closes the channel
+
+    def _term(_sig: int, _frame: Any) -> None:
+        raise SystemExit(0)
+
+    signal.signal(signal.SIGTERM, _term)
+    _die_with_parent(int(init["parent"]))
+    chan = socket.socket(fileno=args.fd)
+    chan.setblocking(False)
+    socks: list[socket.socket] = []
+    try:
+        settings = settings_from_dict(init["settings"])
+        ports = init.get("ports") or {}
+        leader = _bind(init["leader"], "leader", ports.get("leader"))
+        socks.append(leader)
+        feedback = _bind(init["licas_feedback"], "licas_feedback", ports.get("feedback"))
+        socks.append(feedback)
+        ref_sock = open_sender(split_hostport(init["licas"], "licas"))
+        socks.append(ref_sock)
+        op_sock = open_sender(split_hostport(init["licas_keepalive"], "licas_keepalive"))
+        socks.append(op_sock)
+    except Exception as exc:
+        chan.setblocking(True)
+        chan.send(ch.encode_json(ch.PORTS, {"error": str(exc)}))
+        for s in socks:
+            s.close()
+        return 2
+    if settings.relay_nice:
+        try:  # a lower niceness: when a datagram wakes the relay, it runs before the rest
+            os.setpriority(os.PRIO_PROCESS, 0, os.getpriority(os.PRIO_PROCESS, 0) + settings.relay_nice)
+        except OSError as exc:
+            log.info("teleop relay: niceness %+d not applied (%s); running at main's priority",
+                     settings.relay_nice, exc.strerror)
+    relay = Relay(settings, ref_sock, op_sock, chan, reason=str(init.get("reason", "")))
+    gc.collect()
+    gc.freeze()  # what start-up built is never scanned again: shorter collections in the hot loop
+    chan.send(ch.encode_json(ch.PORTS, {"leader": leader.getsockname()[1],
+                                        "feedback": feedback.getsockname()[1], "pid": os.getpid()}))
+    try:
+        serve(relay, chan, leader, feedback)
+    finally:
+        for s in (*socks, chan):
+            s.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
