@@ -40,6 +40,8 @@ STATES = ("disabled", "aligning", "tracking", "hold", "estop")
 KINDS = ("leader", "reference", "feedback")
 
 
+FEEDBACK_MARGIN = 0.5  # rad past the A1's joint limits that a measured pose may still be (overshoot)
+
 def _fmt(addr: tuple[Any, ...]) -> str:
     return f"{addr[0]}:{addr[1]}"
 
@@ -297,9 +299,16 @@ class Relay:
             self.feedback_rejected[exc.reason] = self.feedback_rejected.get(exc.reason, 0) + 1
             self.licas_rejected += 1
             return
+        q = v[FB_Q]
+        if any(x < a - FEEDBACK_MARGIN or x > b + FEEDBACK_MARGIN
+               for x, a, b in zip(q, self._lo, self._hi, strict=True)):
+            # a pose no A1 can be in (a corrupted or forged datagram): aligning would start from it
+            self.feedback_rejected["out_of_range"] = self.feedback_rejected.get("out_of_range", 0) + 1
+            self.licas_rejected += 1
+            return
         self.licas_rx += 1
         self.counts["feedback"] += 1
-        self.follower_q = v[FB_Q]
+        self.follower_q = q
         self._follower_t = now
         if "teleop.feedback_lost" in self.alarms:
             self._clear("teleop.feedback_lost")
@@ -336,7 +345,9 @@ class Relay:
         if not self.feedback_fresh(now) or self.follower_q is None:
             self._set_state("hold", "no follower feedback: cannot align safely")
             return
-        self._align_ref = list(self.follower_q)
+        # from the measured pose, inside the limits: nothing past them is ever sent to the arms
+        self._align_ref = [a if x < a else (b if x > b else x)
+                           for x, a, b in zip(self.follower_q, self._lo, self._hi, strict=True)]
         self._align_dist0 = max(abs(a - b) for a, b in zip(self._target, self._align_ref, strict=True))
         self.align_progress = 0.0
         self._set_state("aligning", "moving the follower to the leader's pose")

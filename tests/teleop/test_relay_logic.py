@@ -114,3 +114,23 @@ def test_main_gone_holds_and_exits(make_relay: MakeRelay) -> None:
     tracking(relay, main)
     relay.main_gone()
     assert relay.state == "hold" and relay.exit
+
+
+def test_feedback_no_arm_can_report_is_rejected_and_aligning_starts_inside_the_limits(
+        make_relay: MakeRelay) -> None:
+    relay, main = make_relay()
+    lo, hi = relay._lo, relay._hi
+    # a forged or corrupted pose (the flood bench found one): counted, never the follower's pose
+    wild = list(POSE)
+    wild[1] = 1.4e33
+    relay.on_feedback_datagram(lc.FEEDBACK.pack(1, *([0.0] * 6), *wild, *([0.0] * 24)), ("127.0.0.1", 1))
+    assert relay.follower_q is None and relay.feedback_rejected == {"out_of_range": 1}
+    # a real overshoot just past a limit is kept, and aligning starts from the limit, not past it
+    over = list(POSE)
+    over[0] = hi[0] + 0.2
+    relay.on_feedback_datagram(lc.FEEDBACK.pack(1, *([0.0] * 6), *over, *([0.0] * 24)), ("127.0.0.1", 1))
+    assert relay.follower_q is not None and relay.follower_q[0] == pytest.approx(hi[0] + 0.2)
+    relay.on_leader_datagram(lc.pack_reference(1, 0.01, POSE[:4], POSE[4:]), LEADER)
+    relay.on_main_message(ch.encode_json(ch.CMD, {"op": "enable", "id": 1}), time.monotonic())
+    assert relay.state == "aligning"
+    assert all(a <= x <= b for x, a, b in zip(relay._align_ref, lo, hi, strict=True))
