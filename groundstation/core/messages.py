@@ -140,6 +140,43 @@ class GotoCommand:
 
 
 @dataclass(frozen=True, slots=True)
+class TakeoffCommand:
+    """Take off from the ground: arm if needed, GUIDED, MAV_CMD_NAV_TAKEOFF, wait for `alt_m`."""
+
+    alt_m: float  # above home, m
+    timeout_s: float = 60.0  # how long the climb may take once the autopilot accepted it
+
+
+@dataclass(frozen=True, slots=True)
+class LandCommand:
+    """Land where the vehicle is (LAND mode); the autopilot disarms on touchdown."""
+
+    source: str = "api"
+
+
+@dataclass(frozen=True, slots=True)
+class RtlCommand:
+    """Return to launch and land there (RTL mode)."""
+
+    source: str = "api"
+
+
+@dataclass(frozen=True, slots=True)
+class HoldCommand:
+    """Stop and hold position: BRAKE, else LOITER, else POSHOLD (the first the autopilot takes)."""
+
+    source: str = "api"
+
+
+@dataclass(frozen=True, slots=True)
+class KillCommand:
+    """Stop the motors now, flying or not (forced disarm, magic 21196). Needs `confirm=True`."""
+
+    confirm: bool = False
+    source: str = "api"
+
+
+@dataclass(frozen=True, slots=True)
 class VisionPoseCommand:
     """A pose to forward to the autopilot as VISION_POSITION_ESTIMATE (ENU, FLU)."""
 
@@ -406,6 +443,11 @@ REQUESTS: dict[str, type] = {
     "cmd/vehicle/arm": ArmCommand,
     "cmd/vehicle/goto": GotoCommand,
     "cmd/vehicle/vision": VisionPoseCommand,
+    "cmd/vehicle/takeoff": TakeoffCommand,
+    "cmd/vehicle/land": LandCommand,
+    "cmd/vehicle/rtl": RtlCommand,
+    "cmd/vehicle/hold": HoldCommand,
+    "cmd/vehicle/kill": KillCommand,
     "cmd/vsl": VslCommand,
     "cmd/teleop": TeleopCommand,
     "cmd/licas/opcode": OpcodeCommand,

@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 
 from devices.mavlink.link import parse_url
 from groundstation.core.config import ConfigError
+from groundstation.vehicle.flight import FlightCommands
 from groundstation.vehicle.routes import router
 from groundstation.vehicle.service import MavlinkSettings, VehicleService, check_settings
 
@@ -31,6 +32,12 @@ def install(gs: Station) -> None:
     gs.bus.handle("cmd/vehicle/arm", svc.arm)
     gs.bus.handle("cmd/vehicle/goto", svc.goto)
     gs.bus.handle("cmd/vehicle/vision", svc.vision)
+    flight = FlightCommands(svc)
+    gs.bus.handle("cmd/vehicle/takeoff", flight.takeoff)
+    gs.bus.handle("cmd/vehicle/land", flight.land)
+    gs.bus.handle("cmd/vehicle/rtl", flight.rtl)
+    gs.bus.handle("cmd/vehicle/hold", flight.hold)
+    gs.bus.handle("cmd/vehicle/kill", flight.kill)
     gs.add_state("mavlink", svc.state)
     gs.add_router(router)
 

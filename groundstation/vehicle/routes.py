@@ -1,4 +1,5 @@
-"""Vehicle commands over HTTP: mode, arm, disarm, goto. Each answers with the autopilot's word.
+"""Vehicle commands over HTTP: mode, arm, disarm, goto, takeoff, land, rtl, hold, kill. Each
+answers with the autopilot's word.
 
 200 accepted; 422 a bad body (nothing sent); 409 refused, with the MAV_RESULT name or the
 reason; 504 no COMMAND_ACK; 503 no vehicle.
@@ -17,7 +18,16 @@ from fastapi.routing import APIRoute
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from groundstation.api.common import get_gs, require_token, result_response
-from groundstation.core.messages import ArmCommand, GotoCommand, SetModeCommand
+from groundstation.core.messages import (
+    ArmCommand,
+    GotoCommand,
+    HoldCommand,
+    KillCommand,
+    LandCommand,
+    RtlCommand,
+    SetModeCommand,
+    TakeoffCommand,
+)
 
 
 class _InvalidBodyRoute(APIRoute):
@@ -102,3 +112,62 @@ async def goto(body: GotoBody, request: Request) -> JSONResponse:
     gs = get_gs(request)
     return result_response(await gs.bus.request(
         "cmd/vehicle/goto", GotoCommand(body.x, body.y, body.z, body.yaw)))
+
+
+class TakeoffBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    alt_m: float = Field(ge=0.3, le=120.0, description="altitude above home to climb to, m")
+    timeout_s: float = Field(60.0, gt=0.0, le=600.0, description="how long the climb may take, s")
+
+    @field_validator("alt_m", "timeout_s")
+    @classmethod
+    def finite(cls, v: float) -> float:
+        return _finite(v)
+
+
+class EmptyBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class KillBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    confirm: bool = Field(False, description="must be true: the motors stop even in flight")
+
+
+# the request's own overhead on top of the climb: mode, arming and takeoff acks
+TAKEOFF_MARGIN_S = 30.0
+
+
+@router.post("/takeoff", dependencies=[Depends(require_token)],
+             summary="Take off from the ground (GUIDED, arm, NAV_TAKEOFF) and wait for the altitude")
+async def takeoff(body: TakeoffBody, request: Request) -> JSONResponse:
+    gs = get_gs(request)
+    return result_response(await gs.bus.request(
+        "cmd/vehicle/takeoff", TakeoffCommand(body.alt_m, body.timeout_s),
+        timeout_s=body.timeout_s + TAKEOFF_MARGIN_S))
+
+
+@router.post("/land", dependencies=[Depends(require_token)], summary="Land here (LAND mode)")
+async def land(request: Request, body: EmptyBody | None = None) -> JSONResponse:
+    gs = get_gs(request)
+    return result_response(await gs.bus.request("cmd/vehicle/land", LandCommand()))
+
+
+@router.post("/rtl", dependencies=[Depends(require_token)], summary="Return to launch (RTL mode)")
+async def rtl(request: Request, body: EmptyBody | None = None) -> JSONResponse:
+    gs = get_gs(request)
+    return result_response(await gs.bus.request("cmd/vehicle/rtl", RtlCommand()))
+
+
+@router.post("/hold", dependencies=[Depends(require_token)],
+             summary="Stop and hold position (BRAKE, else LOITER, else POSHOLD)")
+async def hold(request: Request, body: EmptyBody | None = None) -> JSONResponse:
+    gs = get_gs(request)
+    return result_response(await gs.bus.request("cmd/vehicle/hold", HoldCommand()))
+
+
+@router.post("/kill", dependencies=[Depends(require_token)],
+             summary="Stop the motors now, even in flight (forced disarm); needs confirm=true")
+async def kill(body: KillBody, request: Request) -> JSONResponse:
+    gs = get_gs(request)
+    return result_response(await gs.bus.request("cmd/vehicle/kill", KillCommand(body.confirm)))
