@@ -79,6 +79,7 @@ class RefusingAutopilot(Peer):
     def __init__(self, port: int, arm_ok: bool) -> None:
         super().__init__(port, ack=self.answer)
         self.arm_ok = arm_ok
+        self.reset_on_arm = False
         self.hb = (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 81, 0, 3)
 
     def answer(self, m: Any) -> int | None:
@@ -90,8 +91,9 @@ class RefusingAutopilot(Peer):
                 self.link.send(self.link.mav.statustext_encode(mavlink.MAV_SEVERITY_CRITICAL,
                                                                b"Arm: Need Position Estimate"))
                 return mavlink.MAV_RESULT_FAILED
+            # arming here also drops the mode to STABILIZE, as ArduPilot's boot-time reset can
             self.hb = (self.hb[0], self.hb[1], self.hb[2] | mavlink.MAV_MODE_FLAG_SAFETY_ARMED,
-                       self.hb[3], 4)
+                       0 if self.reset_on_arm else self.hb[3], 4)
             return mavlink.MAV_RESULT_ACCEPTED
         return mavlink.MAV_RESULT_ACCEPTED
 
@@ -110,10 +112,13 @@ async def test_refusals_carry_the_autopilot_reasons_and_a_climb_that_never_ends_
                 assert r.json()["reasons"] == ["Arm: Need Position Estimate"]
                 assert "Need Position Estimate" in r.json()["detail"]
                 assert not ap.commands(mavlink.MAV_CMD_NAV_TAKEOFF)
-                # the takeoff is accepted, but the altitude never comes: 504 after timeout_s
-                ap.arm_ok = True
+                # the takeoff is accepted, but the altitude never comes: 504 after timeout_s;
+                # the mode lost at arming was asserted again before NAV_TAKEOFF
+                ap.arm_ok = ap.reset_on_arm = True
                 r = await c.post("/api/vehicle/takeoff", json={"alt_m": 2.0, "timeout_s": 0.5})
                 assert r.status_code == 504, r.text
+                assert r.json()["steps"] == ["GUIDED", "armed", "GUIDED again", "NAV_TAKEOFF"]
+                assert svc.last_heartbeat.mode == "GUIDED"
                 (t,) = ap.commands(mavlink.MAV_CMD_NAV_TAKEOFF)
                 assert t.param7 == 2.0
                 r = await c.post("/api/vehicle/kill", json={"confirm": True})
