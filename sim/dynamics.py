@@ -43,7 +43,7 @@ import numpy as np
 
 from sim.params import PaperParams, SimParams
 
-CONTROL_MODES = ("position", "land", "attitude", "off")
+CONTROL_MODES = ("position", "land", "attitude", "off", "external")
 VecLike = Sequence[float] | np.ndarray  # what the vector inputs accept
 # FullModel quantises sigma to 1/200 for its matrix cache (|error| <= 0.0025, i.e. k_s within
 # 1.5 N m/rad): a 7.8 s transition then costs 200 matrix exponentials per axis, not 1000
@@ -334,7 +334,7 @@ class FullModel:
                  "_u", "_vt", "_pt", "_at", "_carrot", "_ckey", "_c", "_pk", "_gen", "_send", "_fan",
                  "_gust_n", "_fan_on", "_gust", "_gust_dir", "_ivx", "_ivy", "_ivz", "_iaz", "_thrust",
                  "_energy_j", "_alt_hold", "_axes", "_yaw_cache", "_control", "_armed", "_m_ctrl",
-                 "_mlink", "_mt", "_s", "_ip", "_axis", "_w", "__weakref__")
+                 "_mlink", "_mt", "_s", "_ip", "_axis", "_w", "_ext", "_ext_c", "_ext_key", "__weakref__")
 
     def __init__(self, params: SimParams | None = None, payload_kg: float = 2.0,
                  start: str = "air") -> None:
@@ -395,6 +395,11 @@ class FullModel:
         self._yaw_cache: dict[float, tuple[float, float, float, float]] = {}
         self.rejected = 0  # bad inputs refused (NaN sigma, ...)
         self._control = "position"
+        # control "external": thrust (N, along the body's up axis) and body torques (FLU, N m)
+        # set by `set_external` (a motor model driven by a real autopilot) replace the controller
+        self._ext = (0.0, 0.0, 0.0, 0.0)
+        self._ext_c: tuple[tuple[float, ...], tuple[float, ...]] = ((), ())
+        self._ext_key: tuple[int, float, float] | None = None
         self.payload_kg = payload_kg
         self.on_ground = start == "ground"
         self._armed = start == "air"
@@ -603,7 +608,8 @@ class FullModel:
         Args:
             dt: s, finite, 0 < dt <= 1 (stable and accurate at any size up to that).
         """
-        if 0.0 < dt <= MAX_SUBSTEP_S and not self.on_ground and not self._reference:
+        if 0.0 < dt <= MAX_SUBSTEP_S and not self.on_ground and not self._reference \
+                and self._control != "external":
             # the common case, one sub-step: straight into the fast path (`_fly`, inlined)
             try:
                 self._send((1, dt))
@@ -635,6 +641,11 @@ class FullModel:
 
     def _advance(self, n: int, h: float) -> None:
         """`n` sub-steps of `h` s (h <= MAX_SUBSTEP_S), landed or flying."""
+        if self._control == "external":
+            for _ in range(n):
+                self._external_substep(h)
+            self._pk = None
+            return
         if self._reference:
             for _ in range(n):
                 self._substep(h)
@@ -1157,6 +1168,105 @@ class FullModel:
         if self._z <= 0.0 and self._vz <= 0.0:
             self._touchdown()
 
+    # --------------------------------------------------------------- external control
+
+    def set_external(self, thrust_n: float, torque_flu: VecLike) -> None:
+        """Forces for control "external": total rotor thrust along the body's up axis, N, and
+        the body torques (roll, pitch, yaw) FLU, N m, held until the next call.
+
+        With it the autopilot's virtual spring (K_c, D_c) leaves the model: the attitude is
+        whatever these torques make of it (a real autopilot closing its loops through
+        `sim.motors`). Non-finite values are refused (counted in `rejected`).
+        """
+        tx, ty, tz = _vec(torque_flu, "torque_flu", (3,))
+        t = float(thrust_n)
+        if not all(math.isfinite(v) for v in (t, tx, ty, tz)):
+            self.rejected += 1
+            return
+        self._ext = (max(t, 0.0), tx, ty, tz)
+
+    def _external_coefficients(self, h: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """Both axes' sub-step coefficients without the autopilot's spring (K_c = D_c = 0)."""
+        key = (self._sigma_idx, h, self._payload)
+        if key != self._ext_key:
+            p, pv = self.params, self.params.vsl
+            common = (self._mt, self._s, self._ip, p.g, pv.length_m, pv.c_p, pv.k_max, pv.c_max,
+                      p.uav.drag_n_per_m_s)
+            ax0 = _shared_axis((p.uav.inertia_xx, 0.0, 0.0) + common)
+            ax1 = _shared_axis((p.uav.inertia_yy, 0.0, 0.0) + common)
+            self._ext_c = (ax0.coefficients(self._sigma_idx, h), ax1.coefficients(self._sigma_idx, h))
+            self._ext_key = key
+        return self._ext_c
+
+    def _external_substep(self, h: float) -> None:
+        """One sub-step under control "external": `_substep`'s physics with the thrust and
+        torques of `set_external` in place of the controller's (the same linear axes, without
+        K_c and D_c), yaw driven by its torque through the yaw inertia."""
+        if self.on_ground:
+            self._ground_step(h)
+            return
+        (g, _, _, _, _, _, _, _, _, _, _, _, _, _, tmax, _, l_, drag, pow_k, avionics_w) = self._k
+        thrust, u_roll, u_pitch, u_yaw = self._ext
+        thrust = min(thrust, tmax * 1.5)
+        self._thrust = thrust
+        yaw = self._yaw
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        qd0, qd1 = self._qd
+        th0, th1 = self._th
+        c0c1 = math.cos(th0) * math.cos(th1)
+        al0, al1 = self._al
+        w = self._w
+        fq0 = w * th0 - thrust * math.sin(th0)
+        fq1 = w * th1 - thrust * math.sin(th1)
+        s_g = self._s * g
+        fa0 = s_g * (al0 - math.sin(al0)) + self._com_torque[0]
+        fa1 = s_g * (al1 - math.sin(al1)) + self._com_torque[1]
+        fz = 0.0
+        if self._fan_on:
+            fx, fy, fz = self._fan_force(self.t)
+            fh_x, fh_y = cy * fx + sy * fy, -sy * fx + cy * fy
+            fq0 += fh_y
+            fq1 -= fh_x
+            fa0 += fh_y * l_
+            fa1 -= fh_x * l_
+        c, d = self._external_coefficients(h)
+        thd0, thd1 = self._thd
+        ald0, ald1 = self._ald
+        state = []
+        for k, (th, al, v, thd, ald, fq, u, fa) in zip((c, d), (
+                (th0, al0, qd0, thd0, ald0, fq0, u_roll, fa0),
+                (th1, al1, qd1, thd1, ald1, fq1, u_pitch, fa1)), strict=True):
+            xs = (th, al, v, thd, ald, fq, u, fa)
+            state.append([sum(k[8 * r + j] * xs[j] for j in range(8)) for r in range(6)])
+        (dq0, th0, al0, qd0, thd0, ald0), (dq1, th1, al1, qd1, thd1, ald1) = state
+        self._x += -cy * dq1 - sy * dq0
+        self._y += -sy * dq1 + cy * dq0
+        mt = self._mt
+        vz = self._vz
+        az = (thrust * c0c1 - mt * g + fz - drag * vz) / mt
+        self._z += vz * h + 0.5 * az * h * h
+        self._vz = vz + az * h
+        self._az = az
+        # yaw: I_zz r' = tau_z (the heading-frame quantities are re-expressed, as in `_substep`)
+        r = self._yaw_rate + u_yaw / self.params.uav.inertia_zz * h
+        dyaw = r * h
+        self._yaw_rate = r
+        if dyaw != 0.0:
+            self._yaw = _wrap(yaw + dyaw)
+            cd, sd = math.cos(dyaw), math.sin(dyaw)
+            qd0, qd1 = -sd * (-qd1) + cd * qd0, -(cd * (-qd1) + sd * qd0)
+            al0, al1 = cd * al0 + sd * al1, -sd * al0 + cd * al1
+            ald0, ald1 = cd * ald0 + sd * ald1, -sd * ald0 + cd * ald1
+        self._th = (th0, th1)
+        self._thd = (thd0, thd1)
+        self._al = (al0, al1)
+        self._ald = (ald0, ald1)
+        self._qd = (qd0, qd1)
+        self._energy_j += (thrust * math.sqrt(thrust) * pow_k + avionics_w) * h
+        self.t += h
+        if self._z <= 0.0 and self._vz <= 0.0:
+            self._touchdown()
+
     def _touchdown(self) -> None:
         self._pk = None
         self._z = 0.0
@@ -1180,7 +1290,9 @@ class FullModel:
         self._pk = None  # the thrust changes here
         p = self.params
         thrust = 0.0
-        if self._armed and self._control in ("position", "attitude"):
+        if self._control == "external":
+            thrust = self._ext[0]
+        elif self._armed and self._control in ("position", "attitude"):
             zt = self._sp[2] if self._control == "position" else self._alt_hold
             if zt > self._z + 0.05:
                 vzt = min(p.position.posz_p * (zt - self._z), p.position.speed_up_max)
