@@ -40,6 +40,13 @@ class SimSettings:
         payload_kg: mass at the tip: 0, 2 (plate or LiCAS).
         start: "air" (armed, hovering at 2 m in POSHOLD) or "ground" (landed, disarmed).
         mocap_noise, mocap_dropouts: realism of the simulated OptiTrack.
+        autopilot: "sim" (our ArduPilot emulation, sim/aircraft.py) or "sitl" (the real
+            ArduCopter SITL at `sitl` flies the model through its JSON backend,
+            sim/sitl_backend.py; the aircraft starts on the ground and the MAVLink is SITL's).
+        sitl: path of the `arducopter` SITL binary (autopilot "sitl").
+        sitl_instance, sitl_speedup, sitl_rate_hz: its instance number (ports), clock speed-up
+            and physics frame rate (>= 720 Hz: ArduCopter checks the gyro rate against its loop).
+        sitl_params: more parameter files applied after sim/sitl_copter.parm.
     """
 
     vehicle: str = "uav1"
@@ -61,6 +68,12 @@ class SimSettings:
     licas_sim: bool = True
     seed: int = 0
     vsl_calibration: dict[str, Any] = field(default_factory=dict)
+    autopilot: str = "sim"
+    sitl: str | None = None
+    sitl_instance: int = 0
+    sitl_speedup: float = 1.0
+    sitl_rate_hz: int = 800
+    sitl_params: list[str] = field(default_factory=list)
 
 
 class SimWorld:
@@ -71,7 +84,12 @@ class SimWorld:
 
     def __init__(self, opts: SimSettings | None = None) -> None:
         self.opts = opts or SimSettings()
-        self.model = FullModel(payload_kg=self.opts.payload_kg, start=self.opts.start)
+        if self.opts.autopilot not in ("sim", "sitl"):
+            raise ValueError(f"autopilot must be 'sim' or 'sitl', got {self.opts.autopilot!r}")
+        start = "ground" if self.opts.autopilot == "sitl" else self.opts.start
+        self.model = FullModel(payload_kg=self.opts.payload_kg, start=start)
+        self.sitl: Any = None  # the SITL process and its JSON backend (autopilot "sitl")
+        self.sitl_backend: Any = None
         self.parts: dict[str, Any] = {}
         self._stop = asyncio.Event()
         self._tasks: list[asyncio.Task[None]] = []
@@ -84,7 +102,8 @@ class SimWorld:
         o = self.opts
         from sim.aircraft import AircraftEndpoint
 
-        self.parts["aircraft"] = AircraftEndpoint(self.model, url=o.mavlink)
+        if o.autopilot == "sim":
+            self.parts["aircraft"] = AircraftEndpoint(self.model, url=o.mavlink)
         if o.mqtt != "none":
             from devices.vsl.node import VslNode
             from sim.vsl_hardware import VslHardware
@@ -121,13 +140,21 @@ class SimWorld:
                 continue
             await part.start()
             log.info("sim: %s started", name)
-        self._tasks.append(asyncio.get_running_loop().create_task(self._physics(), name="sim.physics"))
+        if o.autopilot == "sitl":
+            await self._start_sitl()
+        else:
+            self._tasks.append(asyncio.get_running_loop().create_task(self._physics(), name="sim.physics"))
 
     async def stop(self) -> None:
         self._stop.set()
         for t in self._tasks:
             t.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
+        if self.sitl is not None:
+            await asyncio.get_running_loop().run_in_executor(None, self.sitl.stop)
+            self.sitl = None
+        if self.sitl_backend is not None:
+            await self.sitl_backend.stop()
         for name, part in reversed(list(self.parts.items())):
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(part.stop(), 1.0)
@@ -149,6 +176,43 @@ class SimWorld:
     async def run(self) -> None:
         async with self:
             await self.wait()
+
+    # ------------------------------------------------------------------ the real autopilot
+
+    async def _start_sitl(self) -> None:
+        """ArduCopter SITL flying the model: the JSON backend first (SITL waits for it), then SITL
+        with its MAVLink sent where our own endpoint would have sent it."""
+        from pathlib import Path
+
+        from sim.sitl import SitlProcess, json_port
+        from sim.sitl_backend import SitlBackend
+
+        o = self.opts
+        if not o.sitl:
+            raise ValueError("autopilot 'sitl' needs the ArduCopter SITL binary: --sitl PATH")
+        scheme, _, rest = o.mavlink.partition(":")
+        host, _, port = rest.rpartition(":")
+        if scheme != "udpout" or host not in ("127.0.0.1", "localhost") or not port.isdigit():
+            raise ValueError(f"autopilot 'sitl': --mavlink must be udpout:127.0.0.1:PORT, got {o.mavlink!r}")
+        backend = SitlBackend(self.model, json_port(o.sitl_instance), speedup=0.0, before_step=self._devices_step)
+        await backend.start()
+        self.sitl_backend = backend
+        params = [Path(__file__).with_name("sitl_copter.parm"), *(Path(p) for p in o.sitl_params)]
+        self.sitl = SitlProcess(o.sitl, o.sitl_instance, int(port), model="JSON:127.0.0.1",
+                                speedup=o.sitl_speedup, defaults=params,
+                                extra=["--rate", str(int(o.sitl_rate_hz))]).start()
+        log.info("sim: ArduCopter SITL (instance %d, x%g) flies the model", o.sitl_instance, o.sitl_speedup)
+
+    def _devices_step(self, dt: float) -> None:
+        """The devices the model reads, stepped with it (what `_physics` does per step)."""
+        hw = self.parts.get("vsl_hardware")
+        if hw is not None:
+            hw.step(dt)
+            self.model.sigma = hw.sigma
+        licas = self.parts.get("licas")
+        if licas is not None and self.steps % 4 == 0:  # the arms move slowly: 200 Hz at 800 Hz frames
+            self.model.payload_com_offset = licas.com_offset()
+        self.steps += 1
 
     # ------------------------------------------------------------------ physics
 

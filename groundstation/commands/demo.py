@@ -2,7 +2,9 @@
 broker, on the default ports. Open the printed dashboard URL; Ctrl-C ends all of it.
 
 The simulator runs as its own process (`groundstation sim`, as the aircraft is its own
-machine), so its physics never sits in the ground station's teleop path.
+machine), so its physics never sits in the ground station's teleop path. With `--autopilot sitl
+--sitl PATH` the real ArduCopter SITL flies the simulator's physics (`groundstation sim
+--autopilot sitl`): the aircraft waits on the ground; take off with `POST /api/vehicle/takeoff`.
 """
 
 from __future__ import annotations
@@ -44,6 +46,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "the simulated leader; off: start disabled as `run` always does)")
     p.add_argument("--mocap-to-autopilot", action="store_true", default=None,
                    help="forward the simulated OptiTrack's UAV pose to the autopilot")
+    p.add_argument("--autopilot", choices=["sim", "sitl"], default="sim",
+                   help="sim: our ArduPilot emulation (default); sitl: the real ArduCopter SITL flies "
+                        "the simulator's physics (starts on the ground)")
+    p.add_argument("--sitl", default=None, metavar="PATH",
+                   help="the arducopter SITL binary (default: $GROUNDSTATION_SITL)")
+    p.add_argument("--sitl-speedup", type=float, default=1.0, metavar="X",
+                   help="SITL and the physics X times faster than real time (default 1)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop by itself after S seconds (for scripts and tests)")
 
@@ -75,6 +84,9 @@ def sim_options(config: Config, args: argparse.Namespace) -> SimSettings:
         mqtt=parse_mqtt_url(config.mqtt).client_url,
         payload_kg=args.payload_kg,
         start=args.start,
+        autopilot=getattr(args, "autopilot", "sim"),
+        sitl=getattr(args, "sitl", None),
+        sitl_speedup=getattr(args, "sitl_speedup", 1.0),
     )
 
 
@@ -96,7 +108,13 @@ class SimProcess:
         return [sys.executable, "-m", "groundstation", "sim", "--vehicle", o.vehicle, "--mavlink", o.mavlink,
                 "--licas", o.licas, "--licas-keepalive", o.licas_keepalive, "--licas-feedback",
                 o.licas_feedback, "--leader", o.leader, "--mqtt", o.mqtt, "--payload-kg", str(o.payload_kg),
-                "--start", o.start]
+                "--start", o.start] + self.sitl_argv()
+
+    def sitl_argv(self) -> list[str]:
+        o = self.opts
+        if o.autopilot != "sitl":
+            return []
+        return ["--autopilot", "sitl", "--sitl-speedup", f"{o.sitl_speedup:g}"] + (["--sitl", o.sitl] if o.sitl else [])
 
     def start(self, timeout_s: float = 30.0) -> None:
         """Start it and wait for its ready line; SystemExit with its output if it fails."""

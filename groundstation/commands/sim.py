@@ -7,6 +7,11 @@ to 25000 (`--leader none` turns it off), a simulated OptiTrack on MQTT. Start `g
 beside it, or use `groundstation demo` for both in one command. It needs an MQTT broker (the
 demo's embedded one, or mosquitto): `--mqtt mqtt://HOST:PORT`.
 
+With `--autopilot sitl --sitl PATH` the real ArduCopter (ArduPilot's SITL build, the user's own
+binary; default from the environment variable GROUNDSTATION_SITL) flies the same physics through
+its JSON backend: the aircraft starts landed and disarmed, and the MAVLink the ground station
+sees is ArduCopter's own (sim/sitl_backend.py, sim/sitl_copter.parm).
+
 Headless (`--headless`): no sockets, as fast as the machine allows, writing a CSV trace:
 
   groundstation sim --headless --scenario paper --sigma 1 --duration 10 --trace rigid.csv
@@ -50,6 +55,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     live.add_argument("--start", choices=["air", "ground"], default=None,
                       help="air: armed, hovering at 2 m in POSHOLD (default); ground: landed, disarmed")
     live.add_argument("--no-mocap-noise", action="store_true", help="exact OptiTrack poses")
+    live.add_argument("--autopilot", choices=["sim", "sitl"], default=None,
+                      help="sim: our ArduPilot emulation (default); sitl: the real ArduCopter SITL "
+                           "flies the model (starts on the ground)")
+    live.add_argument("--sitl", default=None, metavar="PATH",
+                      help="the arducopter SITL binary (default: $GROUNDSTATION_SITL)")
+    live.add_argument("--sitl-instance", type=int, default=None, metavar="N",
+                      help="SITL instance number: its ports are offset by 10 x N (default 0)")
+    live.add_argument("--sitl-speedup", type=float, default=None, metavar="X",
+                      help="run SITL and the physics X times faster than real time (default 1)")
     live.add_argument("--no-mocap-dropouts", action="store_true", help="no OptiTrack dropouts")
     add_headless_arguments(p)
 
@@ -62,10 +76,19 @@ def options_from_args(args: argparse.Namespace) -> SimSettings:
     table = dict(file_cfg.sections.get("sim", {})) if file_cfg else {}
     opts = cfgmod.build_dataclass(SimSettings, table, where="[sim]")
     for name in ("vehicle", "mavlink", "licas", "licas_keepalive", "licas_feedback", "leader",
-                 "leader_csv", "mqtt", "start"):
+                 "leader_csv", "mqtt", "start", "autopilot", "sitl", "sitl_instance", "sitl_speedup"):
         value = getattr(args, name, None)
         if value is not None:
             setattr(opts, name, value)
+    if opts.autopilot == "sitl":
+        import os
+
+        opts.sitl = opts.sitl or os.environ.get("GROUNDSTATION_SITL") or None
+        if not opts.sitl:
+            raise SystemExit("sim: --autopilot sitl needs the ArduCopter SITL binary: --sitl PATH "
+                             "(or GROUNDSTATION_SITL)")
+        if not 0 <= opts.sitl_instance <= 99 or not opts.sitl_speedup > 0:
+            raise SystemExit("sim: --sitl-instance must be 0..99 and --sitl-speedup positive")
     if getattr(args, "payload_kg", None) is not None:
         opts.payload_kg = float(args.payload_kg)
     if args.no_mocap_noise:
@@ -93,7 +116,8 @@ async def run_live(opts: SimSettings) -> None:
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, world.request_stop)
     async with world:
-        print(f"simulated aircraft {opts.vehicle}: MAVLink {opts.mavlink}, LiCAS {opts.licas}, "
+        pilot = f" (ArduCopter SITL {opts.sitl}, x{opts.sitl_speedup:g})" if opts.autopilot == "sitl" else ""
+        print(f"simulated aircraft {opts.vehicle}: MAVLink {opts.mavlink}{pilot}, LiCAS {opts.licas}, "
               f"leader -> {opts.leader}, MQTT {opts.mqtt}; Ctrl-C to stop", flush=True)
         await world.wait()
 
