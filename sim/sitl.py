@@ -7,7 +7,8 @@ station listening with `udpin:`), and stops it by its pid. Every other port it o
 the same time its own instance number.
 
 - `model="quad"`: ArduPilot's own physics; `model="JSON:127.0.0.1"`: it waits for an external
-  physics program (sim/sitl_backend.py) on `json_port(instance)`.
+  physics program (sim/sitl_backend.py) on `json_port(instance)`; its RC input comes on
+  `rc_port(instance)`.
 - `defaults`: parameter files, applied in order (ArduPilot takes a comma-separated list).
 - `speedup`: runs its clock N times faster (its own physics); with JSON the physics sets the pace.
 
@@ -26,11 +27,17 @@ from collections.abc import Sequence
 from pathlib import Path
 
 JSON_BASE_PORT = 9002
+RC_BASE_PORT = 5501
 
 
 def json_port(instance: int) -> int:
-    """The UDP port SITL's JSON backend listens on for physics answers."""
+    """The UDP port the JSON physics listens on (SITL sends its servo frames there)."""
     return JSON_BASE_PORT + 10 * instance
+
+
+def rc_port(instance: int) -> int:
+    """The UDP port SITL reads its RC input from (16 x uint16 PWM per datagram)."""
+    return RC_BASE_PORT + 10 * instance
 
 
 class SitlProcess:

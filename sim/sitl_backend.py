@@ -17,6 +17,12 @@ Each frame: the PWM go through the motor model (`sim.motors.Quad`) into `FullMod
 (control "external"), `before_step(dt)` lets the world step the rest (the VSL hardware, the
 LiCAS' centre of mass), the model advances 1 / frame_rate, and the answer is sent. A repeated
 frame (SITL resends when an answer is late) is answered again without stepping.
+
+With `rc_port`, it also plays the pilot's transmitter at ~50 Hz of simulated time: throttle low
+while the motors are stopped (ArduCopter refuses to arm otherwise: "Throttle (RC3) is not
+neutral"), sticks centred once they spin (throttle mid-stick: hold altitude), so LOITER and
+POSHOLD hold position as on the aircraft (SITL's own RC input keeps the throttle low, and those
+modes then descend).
 """
 
 from __future__ import annotations
@@ -38,6 +44,11 @@ MAGIC_16 = 18458
 MAGIC_32 = 29569
 FRAME_16 = struct.Struct("<HHI16H")
 FRAME_32 = struct.Struct("<HHI32H")
+RC_HZ = 50.0
+# sticks centred, throttle mid (or low); channels 5-8 at SITL's own defaults (no mode-switch change)
+RC_CENTRED = struct.pack("<16H", 1500, 1500, 1500, 1500, 1800, 1000, 1000, 1800, *([1500] * 8))
+RC_THROTTLE_LOW = struct.pack("<16H", 1500, 1500, 1000, 1500, 1800, 1000, 1000, 1800, *([1500] * 8))
+SPINNING_PWM = 1050  # above this on any motor output the autopilot is armed (MOT_SPIN_ARM 0.10)
 
 
 def parse_frame(data: bytes) -> tuple[int, int, tuple[int, ...]] | None:
@@ -92,16 +103,20 @@ class SitlBackend(asyncio.DatagramProtocol):
         speedup: simulated seconds per wall second (0: as fast as possible).
         before_step: called with dt before each model step (the world's other devices).
         motors: the motor model (default: the paper's quad, `Quad.for_sim`).
+        rc_port: SITL's RC input port (`sim.sitl.rc_port(instance)`): send centred sticks there.
     """
 
     def __init__(self, model: Any, port: int, speedup: float = 1.0,
-                 before_step: Callable[[float], None] | None = None, motors: Quad | None = None) -> None:
+                 before_step: Callable[[float], None] | None = None, motors: Quad | None = None,
+                 rc_port: int | None = None) -> None:
         self.model = model
         self.port = port
         self.speedup = speedup
         self.before_step = before_step
         self.motors = motors or Quad.for_sim(model.params)
         self.transport: asyncio.DatagramTransport | None = None
+        self.rc_port = rc_port
+        self._next_rc = 0.0
         self.frames = 0
         self.rejected = 0
         self.duplicates = 0
@@ -148,6 +163,10 @@ class SitlBackend(asyncio.DatagramProtocol):
             return
         self._last_answer = answer
         self.frames += 1
+        if self.rc_port is not None and self.t >= self._next_rc:
+            self._next_rc = self.t + 1.0 / RC_HZ
+            spinning = any(p > SPINNING_PWM for p in self.pwm[:4])
+            self._send(RC_CENTRED if spinning else RC_THROTTLE_LOW, ("127.0.0.1", self.rc_port))
         self._paced_send(answer, addr)
         if not self.connected.is_set():
             self.connected.set()

@@ -184,7 +184,7 @@ class SimWorld:
         with its MAVLink sent where our own endpoint would have sent it."""
         from pathlib import Path
 
-        from sim.sitl import SitlProcess, json_port
+        from sim.sitl import SitlProcess, json_port, rc_port
         from sim.sitl_backend import SitlBackend
 
         o = self.opts
@@ -194,7 +194,8 @@ class SimWorld:
         host, _, port = rest.rpartition(":")
         if scheme != "udpout" or host not in ("127.0.0.1", "localhost") or not port.isdigit():
             raise ValueError(f"autopilot 'sitl': --mavlink must be udpout:127.0.0.1:PORT, got {o.mavlink!r}")
-        backend = SitlBackend(self.model, json_port(o.sitl_instance), speedup=0.0, before_step=self._devices_step)
+        backend = SitlBackend(self.model, json_port(o.sitl_instance), speedup=0.0, before_step=self._devices_step,
+                              rc_port=rc_port(o.sitl_instance))
         await backend.start()
         self.sitl_backend = backend
         params = [Path(__file__).with_name("sitl_copter.parm"), *(Path(p) for p in o.sitl_params)]

@@ -1,7 +1,8 @@
 """The paper's physics flown by the real ArduCopter: `groundstation sim --autopilot sitl` (SITL with
 `--model JSON`, our FullModel behind sim/sitl_backend.py, the VSL node, LiCAS, mocap) and
 `groundstation run` as two processes. Through the API it takes off from the ground, holds its
-position while the VSL goes flexible -> rigid -> flexible, and lands; ArduCopter disarms.
+position in POSHOLD while the VSL goes flexible -> rigid -> flexible, and lands; ArduCopter
+disarms.
 
 Skips without the SITL binary (see tests/vehicle/test_sitl.py). SITL instance 3, sped up.
 """
@@ -116,8 +117,11 @@ def test_takeoff_hover_with_the_vsl_flexible_rigid_flexible_and_land(sitl_pair: 
     assert s["vehicle"]["armed"] and s["vehicle"]["mode"] == "GUIDED"
     print(f"airborne after {time.monotonic() - t_start:.0f} s wall; refusals seen: {sorted(set(refusals))}")
 
-    # hover: ArduCopter's GUIDED position hold; the VSL flexible -> rigid -> flexible
-    home = s["vehicle"]["position"]
+    # hover in POSHOLD, the paper's mode (the simulator's transmitter holds the sticks centred);
+    # the VSL flexible -> rigid -> flexible
+    code, body = post(base + "/api/vehicle/mode", {"mode": "POSHOLD"})
+    assert code == 200 and body["mode"] == "POSHOLD", body
+    home = state(base)["vehicle"]["position"]
     worst = [0.0, 0.0]
 
     def hovering_until(pred: Any, what: str) -> dict[str, Any]:
@@ -126,7 +130,7 @@ def test_takeoff_hover_with_the_vsl_flexible_rigid_flexible_and_land(sitl_pair: 
             x, y, z = s["vehicle"]["position"]
             worst[0] = max(worst[0], ((x - home[0]) ** 2 + (y - home[1]) ** 2) ** 0.5)
             worst[1] = max(worst[1], abs(z - 2.0))
-            assert s["vehicle"]["armed"] and s["vehicle"]["mode"] == "GUIDED", s["vehicle"]
+            assert s["vehicle"]["armed"] and s["vehicle"]["mode"] == "POSHOLD", s["vehicle"]
             return s if pred(s) else None
         return wait_until(check, 300, what)
 
