@@ -147,3 +147,29 @@ async def test_backend_answers_each_frame_with_one_compact_json_line() -> None:
 
 def test_frame_layout_is_sitls() -> None:
     assert FRAME_16.size == 40 and struct.calcsize("<HHI16H") == 40
+
+
+async def test_backend_plays_the_transmitter_throttle_low_to_arm_then_centred() -> None:
+    loop = asyncio.get_running_loop()
+    rc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rc.bind(("127.0.0.1", 0))
+    rc.setblocking(False)
+    sitl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sitl.bind(("127.0.0.1", 0))
+    sitl.setblocking(False)
+    backend = SitlBackend(FullModel(start="ground"), port=0, speedup=0.0, rc_port=rc.getsockname()[1])
+    backend.transport, _ = await loop.create_datagram_endpoint(lambda: backend, local_addr=("127.0.0.1", 0))
+    port = backend.transport.get_extra_info("sockname")[1]
+    try:
+        # stopped, then spinning: an RC packet at 50 Hz of simulated time (every 16th 800 Hz frame)
+        for count in range(1, 18):
+            pwm = 1000 if count == 1 else 1300
+            sitl.sendto(FRAME_16.pack(MAGIC_16, 800, count, *([pwm] * 4 + [0] * 12)), ("127.0.0.1", port))
+            await asyncio.wait_for(loop.sock_recv(sitl, 4096), 10)
+        throttles = [struct.unpack("<16H", await asyncio.wait_for(loop.sock_recv(rc, 64), 10))[2]
+                     for _ in range(2)]
+        assert throttles == [1000, 1500]
+    finally:
+        rc.close()
+        sitl.close()
+        await backend.stop()
