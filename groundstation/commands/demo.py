@@ -51,6 +51,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "the simulator's physics (starts on the ground)")
     p.add_argument("--sitl", default=None, metavar="PATH",
                    help="the arducopter SITL binary (default: $GROUNDSTATION_SITL)")
+    p.add_argument("--sitl-instance", type=int, default=0, metavar="N",
+                   help="SITL instance number: its ports are offset by 10 x N (default 0)")
     p.add_argument("--sitl-speedup", type=float, default=1.0, metavar="X",
                    help="SITL and the physics X times faster than real time (default 1)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -87,6 +89,7 @@ def sim_options(config: Config, args: argparse.Namespace) -> SimSettings:
         autopilot=getattr(args, "autopilot", "sim"),
         sitl=getattr(args, "sitl", None),
         sitl_speedup=getattr(args, "sitl_speedup", 1.0),
+        sitl_instance=getattr(args, "sitl_instance", 0),
     )
 
 
@@ -114,7 +117,8 @@ class SimProcess:
         o = self.opts
         if o.autopilot != "sitl":
             return []
-        return ["--autopilot", "sitl", "--sitl-speedup", f"{o.sitl_speedup:g}"] + (["--sitl", o.sitl] if o.sitl else [])
+        return ["--autopilot", "sitl", "--sitl-speedup", f"{o.sitl_speedup:g}", "--sitl-instance",
+                str(o.sitl_instance)] + (["--sitl", o.sitl] if o.sitl else [])
 
     def start(self, timeout_s: float = 30.0) -> None:
         """Start it and wait for its ready line; SystemExit with its output if it fails."""
