@@ -111,15 +111,25 @@ def options_from_args(args: argparse.Namespace) -> SimSettings:
 async def run_live(opts: SimSettings) -> None:
     from sim.world import SimWorld
 
-    world = SimWorld(opts)
+    try:
+        world = SimWorld(opts)
+    except ValueError as exc:
+        raise SystemExit(f"sim: {exc}") from None
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, world.request_stop)
-    async with world:
+    try:
+        await world.start()
+    except (ValueError, OSError) as exc:  # a SITL binary or parameter file missing, a bad --mavlink
+        await world.stop()
+        raise SystemExit(f"sim: {exc}") from None
+    try:
         pilot = f" (ArduCopter SITL {opts.sitl}, x{opts.sitl_speedup:g})" if opts.autopilot == "sitl" else ""
         print(f"simulated aircraft {opts.vehicle}: MAVLink {opts.mavlink}{pilot}, LiCAS {opts.licas}, "
               f"leader -> {opts.leader}, MQTT {opts.mqtt}; Ctrl-C to stop", flush=True)
         await world.wait()
+    finally:
+        await world.stop()
 
 
 def main(args: argparse.Namespace) -> int:

@@ -173,3 +173,20 @@ async def test_backend_plays_the_transmitter_throttle_low_to_arm_then_centred() 
         rc.close()
         sitl.close()
         await backend.stop()
+
+
+def test_sim_autopilot_sitl_without_a_binary_is_a_one_line_error(tmp_path: object) -> None:
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "GROUNDSTATION_SITL"}
+    r = subprocess.run([sys.executable, "-m", "groundstation", "sim", "--autopilot", "sitl"],
+                       capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode != 0 and "needs the ArduCopter SITL binary" in r.stderr, r.stderr
+    r = subprocess.run([sys.executable, "-m", "groundstation", "sim", "--autopilot", "sitl", "--sitl",
+                        "/nonexistent/arducopter", "--leader", "none", "--licas", "127.0.0.1:0",
+                        "--licas-keepalive", "127.0.0.1:0", "--mavlink", "udpout:127.0.0.1:9"],
+                       capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode != 0 and "no executable ArduCopter SITL at /nonexistent" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
