@@ -129,3 +129,21 @@ async def test_refusals_carry_the_autopilot_reasons_and_a_climb_that_never_ends_
                 await ap.stop()
     finally:
         await gs.stop()
+
+
+async def test_takeoff_while_already_flying_climbs_in_guided() -> None:
+    gs, svc, port = await start_gs(config())
+    model = FullModel(start="air")  # hovering at 2 m in POSHOLD, as the paper's experiments start
+    ac = AircraftEndpoint(model, url=f"udpout:127.0.0.1:{port}", step_model=True)
+    ac.intervals["HEARTBEAT"] = 0.05
+    await ac.start()
+    try:
+        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}", timeout=SLOW) as c:
+            await wait_for(lambda: svc.connected and len(svc.stream_results) == 5, SLOW)
+            r = await c.post("/api/vehicle/takeoff", json={"alt_m": 3.0})
+            assert r.status_code == 200, r.text
+            assert r.json()["steps"] == ["GUIDED", "already flying: goto"]
+            assert model.position[2] > 2.7 and svc.last_heartbeat.mode == "GUIDED"
+    finally:
+        await ac.stop()
+        await gs.stop()
