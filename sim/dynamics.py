@@ -1178,9 +1178,12 @@ class FullModel:
         whatever these torques make of it (a real autopilot closing its loops through
         `sim.motors`). Non-finite values are refused (counted in `rejected`).
         """
-        tx, ty, tz = _vec(torque_flu, "torque_flu", (3,))
-        t = float(thrust_n)
-        if not all(math.isfinite(v) for v in (t, tx, ty, tz)):
+        try:
+            tx, ty, tz = _vec(torque_flu, "torque_flu", (3,))
+            t = float(thrust_n)
+        except (TypeError, ValueError):
+            t = math.nan
+        if not math.isfinite(t):
             self.rejected += 1
             return
         self._ext = (max(t, 0.0), tx, ty, tz)

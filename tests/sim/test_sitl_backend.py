@@ -76,7 +76,8 @@ def test_external_control_hover_thrust_holds_and_torques_tilt() -> None:
         m.step(0.0025)
     assert m.attitude[2] > yaw0  # counter-clockwise
     m.set_external(float("nan"), (0.0, 0.0, 0.0))
-    assert m.rejected == 1
+    m.set_external(1.0, (0.0, float("inf"), 0.0))
+    assert m.rejected == 2 and m.thrust_n == pytest.approx(weight)  # the last good input holds
 
 
 def test_external_control_lifts_off_from_the_ground_and_lands() -> None:
