@@ -12,6 +12,7 @@ Estimate" (ArduPilot explains refusals only that way; the COMMAND_ACK says just 
 - land / rtl: the LAND / RTL mode (the autopilot disarms after touching down).
 - hold: BRAKE, else LOITER, else POSHOLD: the first mode the autopilot accepts.
 - kill: forced disarm (COMPONENT_ARM_DISARM param2 = 21196), only with confirm=True.
+- arm / mode: the service's own, their refusals with the reasons too.
 """
 
 from __future__ import annotations
@@ -78,7 +79,7 @@ class FlightCommands:
                 out.append(text)
         return out
 
-    async def _with_reasons(self, res: CommandResult, t0: float, what: str) -> CommandResult:
+    async def _with_reasons(self, res: CommandResult, t0: float, what: str | None) -> CommandResult:
         """A refusal with the autopilot's STATUSTEXT reasons in its detail and data."""
         if res.ok:
             return res
@@ -89,7 +90,7 @@ class FlightCommands:
             except TimeoutError:
                 pass
             reasons = self.reasons_since(t0)
-        detail = f"{what}: {res.detail}"
+        detail = f"{what}: {res.detail}" if what else res.detail
         if reasons:
             detail += " (" + "; ".join(reasons) + ")"
         return CommandResult(False, res.status, detail, data={**res.data, "reasons": reasons})
@@ -201,6 +202,18 @@ class FlightCommands:
                     await asyncio.wait_for(sub.get(), min(left, 0.5))
                 except TimeoutError:
                     pass
+
+    # ------------------------------------------------------------ arm and mode, with the reasons
+
+    async def arm(self, cmd: ArmCommand) -> CommandResult:
+        """`VehicleService.arm`, its refusals with the autopilot's STATUSTEXT reasons."""
+        t0 = time.monotonic()
+        return await self._with_reasons(await self.svc.arm(cmd), t0, None)
+
+    async def set_mode(self, cmd: SetModeCommand) -> CommandResult:
+        """`VehicleService.set_mode`, its refusals with the autopilot's STATUSTEXT reasons."""
+        t0 = time.monotonic()
+        return await self._with_reasons(await self.svc.set_mode(cmd), t0, None)
 
     # ------------------------------------------------------------ land, rtl, hold, kill
 

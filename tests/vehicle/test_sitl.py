@@ -145,8 +145,9 @@ async def test_arming_refused_with_the_autopilot_reasons_then_accepted(gs_on_sit
     if r.status_code == 200:
         pytest.skip("SITL was ready before the first arming attempt (machine too slow to see a refusal)")
     assert r.status_code == 409 and r.json()["result"] == "MAV_RESULT_FAILED", r.text
+    assert any(x.startswith("Arm") for x in r.json()["reasons"]), r.text  # in the answer ...
     await wait_until(lambda: any(t.startswith(("Arm:", "PreArm:")) for t in texts(gs)), 10,
-                     "an Arm: STATUSTEXT alarm")
+                     "an Arm: STATUSTEXT alarm")  # ... and as alarms
     # takeoff's refusal carries the reasons in its answer (not only in the alarms)
     r = await c.post("/api/vehicle/takeoff", json={"alt_m": 2.0})
     if r.status_code == 409:
