@@ -22,12 +22,22 @@ import os
 import shutil
 import signal
 import subprocess
+import sys
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
 JSON_BASE_PORT = 9002
 RC_BASE_PORT = 5501
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM when the process that started it dies (Linux), so a
+    crashed simulator or test run leaves no SITL behind."""
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 def json_port(instance: int) -> int:
@@ -85,7 +95,8 @@ class SitlProcess:
         self.log_path = self.workdir / "arducopter.log"
         with open(self.log_path, "wb") as log:
             self.proc = subprocess.Popen(self.argv(), cwd=self.workdir, stdin=subprocess.DEVNULL,
-                                         stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+                                         stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                                         preexec_fn=_die_with_parent if sys.platform == "linux" else None)
         return self
 
     def running(self) -> bool:
