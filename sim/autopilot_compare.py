@@ -61,6 +61,7 @@ class Timeline:
     target: float = 0.0
     done: set[str] = field(default_factory=set)
     samples: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)
+    times: dict[str, list[float]] = field(default_factory=dict)
 
     def step(self, m: Any, dt: float) -> bool:
         """Before each model step: the events due, and a sample; False once the timeline ended."""
@@ -91,6 +92,7 @@ class Timeline:
             if a <= t < b:
                 self.samples.setdefault(name, []).append(
                     (math.hypot(roll, pitch), float(tip[0] - pos[0]), float(tip[1] - pos[1])))
+                self.times.setdefault(name, []).append(t)
         return t < END_S
 
     def metrics(self) -> dict[str, dict[str, float]]:
@@ -105,7 +107,25 @@ class Timeline:
             swing = math.sqrt(sum((x[1] - mx) ** 2 + (x[2] - my) ** 2 for x in xs) / len(xs))
             out[name] = {"tilt_rms_deg": math.degrees(math.sqrt(sum(v * v for v in tilt) / len(tilt))),
                          "tilt_max_deg": math.degrees(max(tilt)), "tip_swing_rms_mm": 1000.0 * swing}
+            out[name].update(decay(self.times.get(name, []), tilt))
         return out
+
+
+def decay(ts: list[float], tilt: list[float]) -> dict[str, float]:
+    """Frequency and damping ratio of the ringing, from the successive peaks of the tilt's
+    magnitude (one peak per half period), the log decrement of the first few."""
+    peaks: list[tuple[float, float]] = []
+    top = max(tilt, default=0.0)
+    for i in range(1, len(tilt) - 1):
+        if tilt[i] >= tilt[i - 1] and tilt[i] > tilt[i + 1] and tilt[i] > 0.1 * top:
+            if not peaks or ts[i] - peaks[-1][0] > 0.2:  # sensor noise makes close double peaks
+                peaks.append((ts[i], tilt[i]))
+    if len(peaks) < 3:
+        return {}
+    peaks = peaks[:6]
+    half = (peaks[-1][0] - peaks[0][0]) / (len(peaks) - 1)
+    delta = 2.0 * math.log(peaks[0][1] / peaks[-1][1]) / (len(peaks) - 1)  # per full period
+    return {"ring_hz": 1.0 / (2.0 * half), "zeta": delta / math.sqrt(4.0 * math.pi ** 2 + delta ** 2)}
 
 
 def run_emulated(payload_kg: float = 2.0) -> dict[str, dict[str, float]]:
@@ -184,6 +204,12 @@ async def run_sitl(binary: str, instance: int = 5, speedup: float = 10.0, payloa
 def table(results: dict[str, dict[str, dict[str, float]]]) -> str:
     """A markdown table: one row per window, emulated | SITL per metric."""
     names = list(results)
+    extra = []
+    for w in ("impact_flexible", "impact_rigid"):
+        for n in names:
+            r = results[n].get(w, {})
+            if "zeta" in r:
+                extra.append(f"{w}, {n}: ringing {r['ring_hz']:.2f} Hz, damping ratio {r['zeta']:.3f}")
     lines = ["| window | " + " | ".join(f"tilt RMS / max (deg), {n}" for n in names) + " | "
              + " | ".join(f"tip swing RMS (mm), {n}" for n in names) + " |",
              "|---|" + "---|" * (2 * len(names))]
@@ -196,7 +222,7 @@ def table(results: dict[str, dict[str, dict[str, float]]]) -> str:
             r = results[n].get(w)
             cells.append(f"{r['tip_swing_rms_mm']:.0f}" if r else "-")
         lines.append(f"| {w} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    return "\n".join(lines + [""] + extra)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -13,4 +13,8 @@ def test_the_emulated_run_measures_every_window_and_shows_the_papers_impact_clai
     # and the flexible link lets the tip swing relative to the UAV where the rigid one carries it
     assert r["to_rigid_2kg"]["tip_swing_rms_mm"] < r["impact_flexible"]["tip_swing_rms_mm"]
     text = table({"emulated": r})
-    assert text.count("\n") == len(WINDOWS) + 1 and "impact_rigid" in text
+    rows = text.split("\n\n")[0].splitlines()
+    assert len(rows) == len(WINDOWS) + 2 and "impact_rigid" in text
+    # the rigid link rings lightly damped under the emulated controller (docs/comparison.md)
+    assert 0.0 < r["impact_rigid"]["zeta"] < r["impact_flexible"]["zeta"]
+    assert "damping ratio" in text
