@@ -207,9 +207,9 @@ def table(results: dict[str, dict[str, dict[str, float]]]) -> str:
     extra = []
     for w in ("impact_flexible", "impact_rigid"):
         for n in names:
-            r = results[n].get(w, {})
-            if "zeta" in r:
-                extra.append(f"{w}, {n}: ringing {r['ring_hz']:.2f} Hz, damping ratio {r['zeta']:.3f}")
+            d = results[n].get(w, {})
+            if "zeta" in d:
+                extra.append(f"{w}, {n}: ringing {d['ring_hz']:.2f} Hz, damping ratio {d['zeta']:.3f}")
     lines = ["| window | " + " | ".join(f"tilt RMS / max (deg), {n}" for n in names) + " | "
              + " | ".join(f"tip swing RMS (mm), {n}" for n in names) + " |",
              "|---|" + "---|" * (2 * len(names))]
