@@ -2,7 +2,9 @@
 broker, on the default ports. Open the printed dashboard URL; Ctrl-C ends all of it.
 
 The simulator runs as its own process (`groundstation sim`, as the aircraft is its own
-machine), so its physics never sits in the ground station's teleop path.
+machine), so its physics never sits in the ground station's teleop path. With `--autopilot sitl
+--sitl PATH` the real ArduCopter SITL flies the simulator's physics (`groundstation sim
+--autopilot sitl`): the aircraft waits on the ground; take off with `POST /api/vehicle/takeoff`.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import dataclasses
+import functools
 import logging
 import signal
 import subprocess
@@ -54,6 +57,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="with --vehicles N > 1: where the fleet view listens (default 127.0.0.1:8100)")
     p.add_argument("--battery-start", type=float, default=100.0, metavar="PCT",
                    help="the simulated battery's charge at start, %% (e.g. 25 to try the battery alarms)")
+    p.add_argument("--autopilot", choices=["sim", "sitl"], default="sim",
+                   help="sim: our ArduPilot emulation (default); sitl: the real ArduCopter SITL flies "
+                        "the simulator's physics (starts on the ground)")
+    p.add_argument("--sitl", default=None, metavar="PATH",
+                   help="the arducopter SITL binary (default: $GROUNDSTATION_SITL)")
+    p.add_argument("--sitl-instance", type=int, default=0, metavar="N",
+                   help="SITL instance number: its ports are offset by 10 x N (default 0)")
+    p.add_argument("--sitl-speedup", type=float, default=1.0, metavar="X",
+                   help="SITL and the physics X times faster than real time (default 1)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop by itself after S seconds (for scripts and tests)")
 
@@ -87,6 +99,10 @@ def sim_options(config: Config, args: argparse.Namespace) -> SimSettings:
         start=args.start,
         mavlink_signing_key=getattr(args, "mavlink_signing_key", None) or "",
         battery_start_pct=float(getattr(args, "battery_start", 100.0)),
+        autopilot=getattr(args, "autopilot", "sim"),
+        sitl=getattr(args, "sitl", None),
+        sitl_speedup=getattr(args, "sitl_speedup", 1.0),
+        sitl_instance=getattr(args, "sitl_instance", 0),
     )
 
 
@@ -109,7 +125,14 @@ class SimProcess:
                 "--licas", o.licas, "--licas-keepalive", o.licas_keepalive, "--licas-feedback",
                 o.licas_feedback, "--leader", o.leader, "--mqtt", o.mqtt, "--payload-kg", str(o.payload_kg),
                 "--start", o.start, "--sysid", str(o.sysid), "--battery-start", f"{o.battery_start_pct:g}"] + (
-                    ["--mavlink-signing-key", o.mavlink_signing_key] if o.mavlink_signing_key else [])
+                    ["--mavlink-signing-key", o.mavlink_signing_key] if o.mavlink_signing_key else []) + self.sitl_argv()
+
+    def sitl_argv(self) -> list[str]:
+        o = self.opts
+        if o.autopilot != "sitl":
+            return []
+        return ["--autopilot", "sitl", "--sitl-speedup", f"{o.sitl_speedup:g}", "--sitl-instance",
+                str(o.sitl_instance)] + (["--sitl", o.sitl] if o.sitl else [])
 
     def start(self, timeout_s: float = 30.0) -> None:
         """Start it and wait for its ready line; SystemExit with its output if it fails."""
@@ -264,11 +287,12 @@ async def run_fleet_demo(config: Config, args: argparse.Namespace) -> int:
             opts = sim_options(gs.config, args)
             opts.sysid = k
             opts.mqtt = broker
+            opts.sitl_instance += k - 1  # SITL's own ports, one instance per aircraft
             sim = SimProcess(opts)
             await loop.run_in_executor(None, sim.start)
             sims.append(sim)
             if args.teleop == "on" and args.leader_sim == "on":
-                gs.supervisor.start("demo.teleop", lambda gs=gs: _enable_teleop(gs), restart=False)
+                gs.supervisor.start("demo.teleop", functools.partial(_enable_teleop, gs), restart=False)
         fleet = GroundStation(Config(mqtt=broker.split(",")[0], http=args.fleet_http,
                                         sections={"fleet": {"brokers": broker}}),
                               services=["groundstation.fleet"], commands=False)

@@ -188,20 +188,6 @@ class ArmCommand:
 
 
 @dataclass(frozen=True, slots=True)
-class KillCommand:
-    """Motor kill: a forced disarm (COMPONENT_ARM_DISARM 0 with 21196), even in flight."""
-
-    source: str = "api"
-
-
-@dataclass(frozen=True, slots=True)
-class HoldCommand:
-    """Hold position: BRAKE, or LOITER when the autopilot refuses BRAKE."""
-
-    source: str = "api"
-
-
-@dataclass(frozen=True, slots=True)
 class GotoCommand:
     """GUIDED local position target, ENU metres, yaw ENU rad (None: keep)."""
 
@@ -209,6 +195,43 @@ class GotoCommand:
     y: float
     z: float
     yaw: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class TakeoffCommand:
+    """Take off from the ground: arm if needed, GUIDED, MAV_CMD_NAV_TAKEOFF, wait for `alt_m`."""
+
+    alt_m: float  # above home, m
+    timeout_s: float = 60.0  # how long the climb may take once the autopilot accepted it
+
+
+@dataclass(frozen=True, slots=True)
+class LandCommand:
+    """Land where the vehicle is (LAND mode); the autopilot disarms on touchdown."""
+
+    source: str = "api"
+
+
+@dataclass(frozen=True, slots=True)
+class RtlCommand:
+    """Return to launch and land there (RTL mode)."""
+
+    source: str = "api"
+
+
+@dataclass(frozen=True, slots=True)
+class HoldCommand:
+    """Stop and hold position: BRAKE, else LOITER, else POSHOLD (the first the autopilot takes)."""
+
+    source: str = "api"
+
+
+@dataclass(frozen=True, slots=True)
+class KillCommand:
+    """Stop the motors now, flying or not (forced disarm, magic 21196). Needs `confirm=True`."""
+
+    confirm: bool = False
+    source: str = "api"
 
 
 @dataclass(frozen=True, slots=True)
@@ -481,10 +504,13 @@ TOPICS: dict[str, type] = {
 REQUESTS: dict[str, type] = {
     "cmd/vehicle/mode": SetModeCommand,
     "cmd/vehicle/arm": ArmCommand,
-    "cmd/vehicle/kill": KillCommand,
-    "cmd/vehicle/hold": HoldCommand,
     "cmd/vehicle/goto": GotoCommand,
     "cmd/vehicle/vision": VisionPoseCommand,
+    "cmd/vehicle/takeoff": TakeoffCommand,
+    "cmd/vehicle/land": LandCommand,
+    "cmd/vehicle/rtl": RtlCommand,
+    "cmd/vehicle/hold": HoldCommand,
+    "cmd/vehicle/kill": KillCommand,
     "cmd/vsl": VslCommand,
     "cmd/teleop": TeleopCommand,
     "cmd/licas/opcode": OpcodeCommand,

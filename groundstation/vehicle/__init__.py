@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 from devices.mavlink.link import parse_url
 from groundstation.core.config import ConfigError
 from groundstation.vehicle.battery import BatterySettings, BatteryWatch
+from groundstation.vehicle.flight import FlightCommands
 from groundstation.vehicle.routes import router
 from groundstation.vehicle.service import MavlinkSettings, VehicleService, check_settings
 
@@ -28,12 +29,16 @@ def install(gs: Station) -> None:
     svc = VehicleService(gs, settings)
     gs.services.register("vehicle", svc)
     gs.links.add(svc.monitor)
-    gs.bus.handle("cmd/vehicle/mode", svc.set_mode)
-    gs.bus.handle("cmd/vehicle/arm", svc.arm)
-    gs.bus.handle("cmd/vehicle/kill", svc.kill)
-    gs.bus.handle("cmd/vehicle/hold", svc.hold)
+    flight = FlightCommands(svc)  # arm and mode refusals carry the autopilot's STATUSTEXT reasons
+    gs.bus.handle("cmd/vehicle/mode", flight.set_mode)
+    gs.bus.handle("cmd/vehicle/arm", flight.arm)
     gs.bus.handle("cmd/vehicle/goto", svc.goto)
     gs.bus.handle("cmd/vehicle/vision", svc.vision)
+    gs.bus.handle("cmd/vehicle/takeoff", flight.takeoff)
+    gs.bus.handle("cmd/vehicle/land", flight.land)
+    gs.bus.handle("cmd/vehicle/rtl", flight.rtl)
+    gs.bus.handle("cmd/vehicle/hold", flight.hold)
+    gs.bus.handle("cmd/vehicle/kill", flight.kill)
     gs.add_state("mavlink", svc.state)
     battery_settings = gs.config.section("battery", BatterySettings)
     battery_settings.check()
