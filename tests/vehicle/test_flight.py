@@ -12,6 +12,7 @@ from typing import Any
 import httpx
 
 from devices.mavlink.link import mavlink
+from groundstation.vehicle.service import DEFAULT_STREAM_RATES
 from sim.aircraft import AircraftEndpoint
 from sim.dynamics import FullModel
 from tests.vehicle.test_vehicle import Peer, config, start_gs, wait_for
@@ -27,7 +28,7 @@ async def test_takeoff_hold_goto_rtl_land_and_kill_fly_the_simulator_from_the_gr
     await ac.start()
     try:
         async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}", timeout=SLOW) as c:
-            await wait_for(lambda: svc.connected and len(svc.stream_results) == 5, SLOW)
+            await wait_for(lambda: svc.connected and len(svc.stream_results) == len(DEFAULT_STREAM_RATES), SLOW)
             assert model.on_ground and not model.armed
             for path, body in [("/api/vehicle/takeoff", {}), ("/api/vehicle/takeoff", {"alt_m": -1}),
                                ("/api/vehicle/takeoff", {"alt_m": 1e4}), ("/api/vehicle/land", {"x": 1}),
@@ -139,7 +140,7 @@ async def test_takeoff_while_already_flying_climbs_in_guided() -> None:
     await ac.start()
     try:
         async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}", timeout=SLOW) as c:
-            await wait_for(lambda: svc.connected and len(svc.stream_results) == 5, SLOW)
+            await wait_for(lambda: svc.connected and len(svc.stream_results) == len(DEFAULT_STREAM_RATES), SLOW)
             r = await c.post("/api/vehicle/takeoff", json={"alt_m": 3.0})
             assert r.status_code == 200, r.text
             assert r.json()["steps"] == ["GUIDED", "already flying: goto"]

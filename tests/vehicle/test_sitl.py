@@ -23,6 +23,7 @@ import pytest
 
 from groundstation.app import GroundStation
 from groundstation.core.config import Config
+from groundstation.vehicle.service import DEFAULT_STREAM_RATES
 from sim.sitl import SitlProcess
 from tests import ROOT
 from tests.brokers import free_port
@@ -175,7 +176,7 @@ async def test_arming_refused_with_the_autopilot_reasons_then_accepted(gs_on_sit
 
 async def test_stream_rates_are_requested_and_arrive(gs_on_sitl: Any) -> None:
     gs, svc, c = gs_on_sitl
-    await wait_until(lambda: len(svc.stream_results) == 5, 30, "stream requests answered")
+    await wait_until(lambda: len(svc.stream_results) == len(DEFAULT_STREAM_RATES), 30, "stream requests answered")
     assert all(v.endswith("Hz") for v in svc.stream_results.values()), svc.stream_results
     # streams that SITL sends only on request: attitude, positions and battery now arrive
     topics = ("vehicle/attitude", "vehicle/local_position", "vehicle/global_position", "vehicle/battery")
