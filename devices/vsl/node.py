@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-import json
 import logging
 import math
 import os
@@ -30,9 +29,10 @@ from typing import Any
 
 import aiomqtt
 
-from devices.jsonobj import load_object
 from devices.mqtt import make_client
+from devices.vsl import payloads
 from devices.vsl import serial as vp
+from devices.vsl.payloads import VslState
 
 log = logging.getLogger(__name__)
 
@@ -61,10 +61,6 @@ async def run_together(*coros: Any) -> None:
     errors = [t.exception() for t in tasks if not t.cancelled() and t.exception() is not None]
     if errors:
         raise errors[0]  # type: ignore[misc]
-
-
-class CommandError(ValueError):
-    """A `vsl/{vehicle}/cmd` payload that is refused; the text goes to `fault`."""
 
 
 @dataclass
@@ -127,40 +123,6 @@ class VslNodeSettings:
 
     def load_n(self, raw: int) -> float:
         return (raw - self.load_offset) / self.load_scale
-
-
-def parse_command(payload: bytes | str) -> tuple[float, str | None]:
-    """(sigma, id) of a `vsl/{vehicle}/cmd` payload; CommandError saying what is wrong.
-
-    Args:
-        payload: `{"mode": "flexible"|"rigid"}` or `{"sigma": 0..1}`, optional `"id": str`.
-    """
-    try:
-        obj = load_object(payload, 4096, what="command")
-    except ValueError as exc:
-        raise CommandError(str(exc)) from None
-    cmd_id = obj.get("id")
-    if cmd_id is not None and (not isinstance(cmd_id, str) or len(cmd_id) > 128):
-        raise CommandError("'id' must be a string of at most 128 characters")
-    unknown = set(obj) - {"mode", "sigma", "id"}
-    if unknown:
-        raise CommandError(f"unknown key(s) {', '.join(sorted(unknown))}; use 'mode' or 'sigma'")
-    has_mode, has_sigma = "mode" in obj, "sigma" in obj
-    if has_mode == has_sigma:
-        raise CommandError("give exactly one of 'mode' (flexible/rigid) and 'sigma' (0..1)")
-    if has_mode:
-        mode = obj["mode"]
-        if mode == "flexible":
-            return 0.0, cmd_id
-        if mode == "rigid":
-            return 1.0, cmd_id
-        raise CommandError(f"unknown mode {mode!r}; use 'flexible' or 'rigid'")
-    s = obj["sigma"]
-    if isinstance(s, bool) or not isinstance(s, int | float):
-        raise CommandError("'sigma' must be a number in [0, 1]")
-    if not math.isfinite(s) or not 0.0 <= s <= 1.0:
-        raise CommandError(f"'sigma' {s!r} is outside [0, 1]")
-    return float(s), cmd_id
 
 
 class _SerialPort:
@@ -396,8 +358,8 @@ class VslNode:
     async def handle_command(self, payload: bytes | str) -> bool:
         """Apply one `cmd` payload; False (and `fault` set) if refused. Never raises."""
         try:
-            sigma, cmd_id = parse_command(payload)
-        except CommandError as exc:
+            sigma, cmd_id = payloads.decode_command(payload)
+        except payloads.CommandError as exc:
             self.commands_refused += 1
             self.cmd_fault = f"command refused: {exc}"
             return False
@@ -429,33 +391,35 @@ class VslNode:
     # ------------------------------------------------------------ state
 
     def state(self) -> dict[str, Any] | None:
-        """The `vsl/{vehicle}/state` payload, or None before the Arduino was ever heard."""
+        """The `vsl/{vehicle}/state` payload as an object, or None before the Arduino was heard."""
+        parts = self._state()
+        return payloads.state_object(*parts) if parts is not None else None
+
+    def _state(self) -> tuple[VslState, dict[str, Any]] | None:
         st = self.last_st
         if st is None:
             return None
         tgt = self.target_counts if self.target_counts is not None else st.tgt
-        return {
-            "t": round(time.time(), 4),
-            "sigma_target": round(self.sigma_target if self.sigma_target is not None
-                                  else self.opt.sigma_for_counts(tgt), 5),
-            "sigma": round(self.opt.sigma_for_counts(st.enc), 5),
-            "encoder": st.enc,
-            "motor_target": tgt,
-            "load_n": round(self.opt.load_n(st.load_raw), 3),
-            "moving": bool(st.flags & vp.FLAG_MOVING) or tgt != st.tgt,
-            "fault": self.device_fault() or self.cmd_fault,
-            "last_cmd_id": self.last_cmd_id,
-            "serial": self.serial_up,
-            "pwm": st.pwm,
-            "flags": st.flags,
-            "bad_lines": self.bad_lines,
-        }
+        state = VslState(
+            t=round(time.time(), 4),
+            sigma_target=round(self.sigma_target if self.sigma_target is not None
+                               else self.opt.sigma_for_counts(tgt), 5),
+            sigma=round(self.opt.sigma_for_counts(st.enc), 5),
+            encoder=st.enc,
+            motor_target=tgt,
+            load_n=round(self.opt.load_n(st.load_raw), 3),
+            moving=bool(st.flags & vp.FLAG_MOVING) or tgt != st.tgt,
+            fault=self.device_fault() or self.cmd_fault,
+            last_cmd_id=self.last_cmd_id,
+        )
+        return state, {"serial": self.serial_up, "pwm": st.pwm, "flags": st.flags,
+                       "bad_lines": self.bad_lines}
 
     # ------------------------------------------------------------ MQTT
 
     async def _mqtt_loop(self) -> None:
         delay = self.opt.reconnect_min_s
-        will = aiomqtt.Will(self.topic_status, b"offline", qos=1, retain=True)
+        will = aiomqtt.Will(self.topic_status, payloads.encode_status(False), qos=1, retain=True)
         ident = f"vsl-node-{self.vehicle}-{os.getpid()}-{id(self) & 0xFFFF:x}"
         while True:
             try:
@@ -466,7 +430,7 @@ class VslNode:
                     self.mqtt_connects += 1
                     delay = self.opt.reconnect_min_s
                     await client.subscribe(self.topic_cmd, qos=1)
-                    await client.publish(self.topic_status, b"online", qos=1, retain=True)
+                    await client.publish(self.topic_status, payloads.encode_status(True), qos=1, retain=True)
                     log.info("MQTT connected: %s", self.mqtt_url)
                     try:
                         await run_together(self._publish_states(client), self._receive(client))
@@ -474,7 +438,7 @@ class VslNode:
                         # a clean stop: say so (the will covers a crash)
                         try:
                             await asyncio.wait_for(
-                                client.publish(self.topic_status, b"offline", qos=1, retain=True), 0.5)
+                                client.publish(self.topic_status, payloads.encode_status(False), qos=1, retain=True), 0.5)
                         except Exception:
                             pass
                         raise
@@ -504,8 +468,8 @@ class VslNode:
             await asyncio.sleep(max(0.0, next_t - loop.time()))
 
     async def _publish_state(self, client: aiomqtt.Client) -> None:
-        st = self.state()
-        if st is None:
+        parts = self._state()
+        if parts is None:
             return
-        await client.publish(self.topic_state, json.dumps(st, separators=(",", ":")), qos=0, retain=True)
+        await client.publish(self.topic_state, payloads.encode_state(*parts), qos=0, retain=True)
         self.states_published += 1

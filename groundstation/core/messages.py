@@ -24,6 +24,8 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from devices.vsl.payloads import VslState
+
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]  # w, x, y, z
 Joints4 = tuple[float, float, float, float]
@@ -209,19 +211,7 @@ class MqttPublish:
 # ---------------------------------------------------------------- VSL
 
 
-@dataclass(frozen=True, slots=True)
-class VslState:
-    """`vsl/{vehicle}/state` as the onboard node publishes it."""
-
-    t: float
-    sigma_target: float
-    sigma: float
-    encoder: int
-    motor_target: int
-    load_n: float
-    moving: bool
-    fault: str | None
-    last_cmd_id: str | None
+# VslState (`vsl/{vehicle}/state`) lives with its codec: devices/vsl/payloads.py
 
 
 @dataclass(frozen=True, slots=True)

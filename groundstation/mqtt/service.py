@@ -17,7 +17,6 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import math
 import os
 import time
 from dataclasses import dataclass
@@ -25,12 +24,12 @@ from typing import TYPE_CHECKING, Any
 
 import aiomqtt
 
-from devices.jsonobj import load_object
 from devices.mocap.codec import decode_pose
 from devices.mqtt import BrokerError, EmbeddedBroker, make_client, parse_mqtt_url
+from devices.vsl import payloads
 from groundstation.core.config import ConfigError
 from groundstation.core.links import LinkMonitor
-from groundstation.core.messages import CommandResult, MocapPose, MqttPublish, VslNodeStatus, VslState
+from groundstation.core.messages import CommandResult, MocapPose, MqttPublish, VslNodeStatus
 from groundstation.core.state import snapshot
 
 if TYPE_CHECKING:
@@ -58,41 +57,6 @@ class MqttSettings:
     keepalive_s: int = 5
     reconnect_min_s: float = 0.2
     reconnect_max_s: float = 5.0
-
-
-def decode_vsl_state(payload: bytes | str) -> tuple[VslState, dict[str, Any]]:
-    """A `vsl/{vehicle}/state` payload as VslState (and the raw dict); ValueError if invalid."""
-    obj = load_object(payload)
-
-    def num(name: str, lo: float = -math.inf, hi: float = math.inf) -> float:
-        v = obj.get(name)
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise ValueError(f"'{name}' must be a finite number")
-        if not lo <= v <= hi:
-            raise ValueError(f"'{name}' {v} is outside [{lo}, {hi}]")
-        return float(v)
-
-    def integer(name: str) -> int:
-        v = obj.get(name)
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise ValueError(f"'{name}' must be an integer")
-        return v
-
-    def text(name: str) -> str | None:
-        v = obj.get(name)
-        if v is not None and not isinstance(v, str):
-            raise ValueError(f"'{name}' must be text or null")
-        return v
-
-    moving = obj.get("moving")
-    if not isinstance(moving, bool):
-        raise ValueError("'moving' must be true or false")
-    st = VslState(
-        t=num("t"), sigma_target=num("sigma_target", 0.0, 1.0), sigma=num("sigma", 0.0, 1.0),
-        encoder=integer("encoder"), motor_target=integer("motor_target"), load_n=num("load_n"),
-        moving=moving, fault=text("fault"), last_cmd_id=text("last_cmd_id"),
-    )
-    return st, obj
 
 
 class MqttLink:
@@ -200,7 +164,7 @@ class MqttLink:
         payload = msg.payload if isinstance(msg.payload, bytes | str) else b""
         if topic == self.t_state:
             try:
-                st, raw = decode_vsl_state(payload)
+                st, raw = payloads.decode_state(payload)
             except ValueError as exc:
                 self._reject("vsl/state", self.mon_vsl, str(exc))
                 return
@@ -213,12 +177,12 @@ class MqttLink:
             elif raw.get("serial", True) is False:
                 self.mon_vsl.detail = st.fault or "VSL node: serial link to the Arduino down"
         elif topic == self.t_status:
-            text = payload.decode("utf-8", "replace") if isinstance(payload, bytes) else payload
-            text = text.strip().strip('"')
-            if text not in ("online", "offline"):
-                self._reject("vsl/status", self.mon_vsl, f"unknown status {text!r}")
+            try:
+                online, text = payloads.decode_status(payload)
+            except ValueError as exc:
+                self._reject("vsl/status", self.mon_vsl, str(exc))
                 return
-            self.node_online = text == "online"
+            self.node_online = online
             self.mon_vsl.set_down(None if self.node_online else "VSL node offline")
             self.gs.bus.publish("vsl/status", VslNodeStatus(time.time(), self.node_online, text))
         elif topic.startswith(f"mocap/{self.vehicle}/") and topic.endswith("/pose"):
@@ -290,4 +254,4 @@ class MqttLink:
                 continue  # the client task sees the same loss and reconnects
 
 
-__all__ = ["MqttLink", "MqttSettings", "decode_vsl_state"]
+__all__ = ["MqttLink", "MqttSettings"]

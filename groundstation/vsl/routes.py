@@ -15,6 +15,7 @@ from fastapi import APIRouter, Depends, Request
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, ValidationError, model_validator
 
+from devices.vsl import payloads
 from groundstation.api.common import get_gs, require_token, result_response
 from groundstation.core.messages import VslCommand, VslProgress, VslState, to_dict
 
@@ -36,8 +37,7 @@ class StiffnessBody(BaseModel):
 
     @model_validator(mode="after")
     def _exactly_one(self) -> StiffnessBody:
-        if (self.mode is None) == (self.sigma is None):
-            raise ValueError("give exactly one of 'mode' (flexible/rigid) and 'sigma' (0..1)")
+        payloads.target_sigma(self.mode, self.sigma)  # CommandError is a ValueError: a 422
         return self
 
 

@@ -19,14 +19,13 @@ Tunables: the `[stiffness]` table (`StiffnessSettings`).
 from __future__ import annotations
 
 import asyncio
-import json
-import math
 import time
 import uuid
 from collections import deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from devices.vsl import payloads
 from devices.vsl.serial import twist_from_sigma
 from groundstation.core.messages import (
     CommandResult,
@@ -75,20 +74,6 @@ class _Step:
     confirmed: bool = False  # the node's state shows this target
 
 
-def check_command(cmd: VslCommand) -> tuple[float, str] | str:
-    """(target sigma, the wire key) of a valid command, or the reason it is invalid."""
-    if (cmd.mode is None) == (cmd.sigma is None):
-        return "give exactly one of 'mode' (flexible/rigid) and 'sigma' (0..1)"
-    if cmd.mode is not None:
-        if cmd.mode not in ("flexible", "rigid"):
-            return f"unknown mode {cmd.mode!r}; use 'flexible' or 'rigid'"
-        return (0.0 if cmd.mode == "flexible" else 1.0), "mode"
-    s = cmd.sigma
-    if isinstance(s, bool) or not isinstance(s, int | float) or not math.isfinite(s) or not 0 <= s <= 1:
-        return f"sigma {s!r} must be a finite number in [0, 1]"
-    return float(s), "sigma"
-
-
 class Stiffness:
     """The stiffness service of one ground station.
 
@@ -132,20 +117,20 @@ class Stiffness:
 
     async def on_command(self, cmd: VslCommand) -> CommandResult:
         """Handle `cmd/vsl`: publish the command to the node, or say why not."""
-        checked = check_command(cmd)
-        if isinstance(checked, str):
+        cmd_id = cmd.id or uuid.uuid4().hex[:12]
+        try:
+            target = payloads.target_sigma(cmd.mode, cmd.sigma)
+            payload = payloads.encode_command(mode=cmd.mode, sigma=cmd.sigma, cmd_id=cmd_id)
+        except payloads.CommandError as exc:
             self.refused += 1
-            return CommandResult(False, "invalid", checked)
-        target, key = checked
+            return CommandResult(False, "invalid", str(exc))
         why = self._unavailable()
         if why is not None:
             self.refused += 1
             return CommandResult(False, "unavailable", why)
-        cmd_id = cmd.id or uuid.uuid4().hex[:12]
-        body: dict[str, object] = {key: cmd.mode if key == "mode" else target, "id": cmd_id}
         res = await self.gs.bus.request(
             "cmd/mqtt/publish",
-            MqttPublish(self.topic_cmd, json.dumps(body).encode(), qos=1,
+            MqttPublish(self.topic_cmd, payload, qos=1,
                         timeout_s=self.settings.publish_timeout_s),
             timeout_s=self.settings.publish_timeout_s + 0.5,
         )
@@ -154,7 +139,8 @@ class Stiffness:
             return CommandResult(False, "unavailable", res.detail, id=cmd_id)
         self.sent += 1
         self._begin(target, cmd_id)
-        return CommandResult(True, "accepted", f"stiffness command sent ({key}={body[key]})", id=cmd_id,
+        sent = f"mode={cmd.mode}" if cmd.mode is not None else f"sigma={target}"
+        return CommandResult(True, "accepted", f"stiffness command sent ({sent})", id=cmd_id,
                              data={"sigma_target": target,
                                    "expected_s": round(self._expected_s(self._measured(), target), 2)})
 

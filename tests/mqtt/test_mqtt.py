@@ -15,8 +15,7 @@ import pytest
 from devices.mqtt import BrokerError, EmbeddedBroker, make_client, parse_mqtt_url
 from groundstation.app import GroundStation
 from groundstation.core.config import Config, ConfigError
-from groundstation.core.messages import MocapPose, MqttPublish, VslNodeStatus, VslState
-from groundstation.mqtt.service import decode_vsl_state
+from groundstation.core.messages import MocapPose, MqttPublish, VslNodeStatus
 from tests.brokers import BrokerHandle, free_port
 from tests.devices.vsl.test_vsl_node import wait_for
 
@@ -105,18 +104,6 @@ def test_url_parsing() -> None:
 
 
 # ------------------------------------------------------------------ the link: decoding
-
-
-def test_decode_vsl_state_accepts_the_contract_and_refuses_the_rest() -> None:
-    st, _ = decode_vsl_state(json.dumps(STATE))
-    assert st == VslState(1.0, 1.0, 0.25, 1000, 58000, 12.5, True, None, "a")
-    for change in ({"sigma": 1.2}, {"sigma": "x"}, {"encoder": 1.5}, {"moving": 1}, {"fault": 3},
-                   {"t": None}, {"load_n": True}):
-        with pytest.raises(ValueError):
-            decode_vsl_state(json.dumps({**STATE, **change}))
-    for raw in (b"{", b"[]", b'{"sigma": NaN}'):
-        with pytest.raises(ValueError):
-            decode_vsl_state(raw)
 
 
 async def test_link_decodes_state_status_mocap_and_counts_rejections(mqtt_broker: BrokerHandle) -> None:

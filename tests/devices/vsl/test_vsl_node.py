@@ -16,7 +16,7 @@ import pytest
 
 from devices.mqtt import make_client
 from devices.vsl import serial as vp
-from devices.vsl.node import CommandError, VslNode, VslNodeSettings, parse_command
+from devices.vsl.node import VslNode, VslNodeSettings
 from sim.vsl_hardware import VslHardware
 from tests import ROOT
 from tests.brokers import BrokerHandle
@@ -183,20 +183,6 @@ async def test_every_bad_command_is_refused_with_a_fault_and_changes_nothing(rig
     await publish(rig.broker.url, f"vsl/{V1}/cmd", json.dumps({"mode": "rigid", "id": "ok"}))
     st = await wait_for(lambda: (s := rig.obs.last_state()) and s["last_cmd_id"] == "ok" and s, what="ok")
     assert st["fault"] is None and st["sigma_target"] == 1.0
-
-
-@pytest.mark.parametrize("payload,ok", [
-    ('{"mode": "rigid"}', (1.0, None)), ('{"sigma": 0}', (0.0, None)),
-    ('{"sigma": 1, "id": "x"}', (1.0, "x")), ('{"mode": "flexible", "id": null}', (0.0, None)),
-])
-def test_parse_command_accepts(payload: str, ok: tuple[float, str | None]) -> None:
-    assert parse_command(payload) == ok
-
-
-def test_parse_command_refuses_all_bad() -> None:
-    for bad in BAD:
-        with pytest.raises(CommandError):
-            parse_command(bad)
 
 
 def test_calibration_never_beyond_the_safe_twist() -> None:
