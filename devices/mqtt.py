@@ -1,4 +1,10 @@
-"""MQTT URLs and clients (aiomqtt), shared by every MQTT user in devices/, sim/ and the core.
+"""MQTT URLs, clients and the reconnecting session (aiomqtt), shared by every MQTT user in
+devices/, sim/ and the core.
+
+`run_session` is aiomqtt's documented reconnect idiom written once (`while True: try: async
+with Client(...): ... except MqttError: await asyncio.sleep(backoff)`), with a capped
+exponential backoff, the last will, an `on_connect` for subscriptions and the retained
+"online", and a bounded goodbye on a clean stop.
 
 URLs: `mqtt://HOST:PORT`, `mqtts://HOST:PORT` (TLS), optional `user:password@`; `embedded`
 or `embedded://HOST:PORT` means the in-process broker (see `EmbeddedBroker`), which clients
@@ -8,9 +14,12 @@ reach at its `HOST:PORT` (default 127.0.0.1:1883).
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import logging
 import socket
 import ssl
 import threading
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from typing import Any
 from urllib.parse import unquote
@@ -88,6 +97,85 @@ def make_client(url: str | MqttUrl, *, identifier: str | None = None,
         u.host, u.port, identifier=identifier, username=u.username, password=u.password,
         will=will, tls_context=tls_context, **kwargs,
     )
+
+
+_log = logging.getLogger(__name__)
+
+
+async def run_session(
+    url: str | MqttUrl,
+    serve: Callable[[aiomqtt.Client], Awaitable[object]],
+    *,
+    identifier: str | None = None,
+    will: aiomqtt.Will | None = None,
+    on_connect: Callable[[aiomqtt.Client], Awaitable[object]] | None = None,
+    on_disconnect: Callable[[BaseException | None], object] | None = None,
+    goodbye: Callable[[aiomqtt.Client], Awaitable[object]] | None = None,
+    goodbye_timeout_s: float = 0.5,
+    backoff_min_s: float = 0.2,
+    backoff_max_s: float = 5.0,
+    retry_on: tuple[type[Exception], ...] = (aiomqtt.MqttError,),
+    name: str = "mqtt",
+    logger: logging.Logger | None = None,
+    log_level: int = logging.INFO,
+    **client_kwargs: Any,
+) -> None:
+    """Stay connected to `url`, running `serve(client)` on every connection, until cancelled.
+
+    A lost connection (or another `retry_on` error) is logged, reported to `on_disconnect` and
+    retried after `backoff_min_s`, doubled after every failed try up to `backoff_max_s`; a
+    connection that worked starts the backoff over. Returns when `serve` returns.
+
+    Args:
+        url: the broker (`mqtt://`, `mqtts://`, with optional `user:password@`).
+        serve: the work of one connection (read `client.messages`, publish); it raises when the
+            connection is lost.
+        identifier: the MQTT client id.
+        will: the last will (a retained "offline", typically).
+        on_connect: runs first on every connection: subscribe, publish "online", reset state.
+        on_disconnect: called after every connection or failed try, with the error (None on a
+            clean end or a cancellation): link health, flags.
+        goodbye: on cancellation, while still connected: publish "offline" (bounded by
+            `goodbye_timeout_s`, errors ignored: the will covers a crash).
+        backoff_min_s: the first reconnect delay.
+        backoff_max_s: the cap of the doubling delay.
+        retry_on: the errors that mean "reconnect" (default: aiomqtt.MqttError).
+        name: how the log names this client.
+        logger: where to log (default: this module's).
+        log_level: the level of the "retrying" line.
+        client_kwargs: passed to aiomqtt.Client (keepalive, timeout, ...).
+    """
+    log = logger or _log
+    u = parse_mqtt_url(url) if isinstance(url, str) else url  # logged without its password
+    delay = backoff_min_s
+    while True:
+        error: BaseException | None = None
+        try:
+            async with make_client(u, identifier=identifier, will=will, **client_kwargs) as client:
+                delay = backoff_min_s
+                if on_connect is not None:
+                    await on_connect(client)
+                try:
+                    await serve(client)
+                except asyncio.CancelledError:
+                    if goodbye is not None:
+                        with contextlib.suppress(Exception):
+                            await asyncio.wait_for(goodbye(client), goodbye_timeout_s)
+                    raise
+                return
+        except retry_on as exc:
+            task = asyncio.current_task()
+            if task is not None and task.cancelling():
+                # aiomqtt turns a cancellation inside `async with` into MqttError: stop
+                raise asyncio.CancelledError() from exc
+            error = exc
+            log.log(log_level, "%s: MQTT %s: %s (retrying in %.1f s)", name, u, exc, delay,
+                    exc_info=not isinstance(exc, aiomqtt.MqttError))
+        finally:
+            if on_disconnect is not None:
+                on_disconnect(error)
+        await asyncio.sleep(delay)
+        delay = min(delay * 2.0, backoff_max_s)
 
 
 class BrokerError(RuntimeError):

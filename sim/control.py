@@ -34,11 +34,10 @@ from typing import Any, Protocol
 
 import aiomqtt
 
-from devices.mqtt import make_client
+from devices.mqtt import run_session
 from devices.simcontrol import MAX_FAN_N, MAX_IMPULSE_NS, MAX_PARCEL_KG, MAX_PAYLOAD_KG
 
 log = logging.getLogger(__name__)
-
 
 
 class ScenarioModel(Protocol):
@@ -184,26 +183,27 @@ class SimControl:
             await asyncio.gather(self._task, return_exceptions=True)
 
     async def _run(self) -> None:
-        will = aiomqtt.Will(self.topic_status, "offline", qos=1, retain=True)
-        delay = 0.5
-        while True:
-            try:
-                async with make_client(self.mqtt_url, will=will,
-                                       identifier=f"sim-control-{self.vehicle}") as client:
-                    self._client = client
-                    await client.subscribe(self.topic_control, qos=1)
-                    await client.publish(self.topic_status, "online", qos=1, retain=True)
-                    self.connected.set()
-                    delay = 0.5
-                    async for msg in client.messages:
-                        ack = self.handle(bytes(msg.payload) if isinstance(msg.payload, bytes | bytearray)
-                                          else str(msg.payload).encode())
-                        log.info("sim control: %s", ack["detail"])
-                        await client.publish(self.topic_ack, json.dumps(ack), qos=1)
-            except aiomqtt.MqttError as exc:
-                log.warning("sim control: MQTT %s: %s; retrying in %.0f s", self.mqtt_url, exc, delay)
-            finally:
-                self._client = None
-                self.connected.clear()
-            await asyncio.sleep(delay)
-            delay = min(delay * 2.0, 8.0)  # a broker that is not there yet: back off, quietly
+        async def on_connect(client: aiomqtt.Client) -> None:
+            self._client = client
+            await client.subscribe(self.topic_control, qos=1)
+            await client.publish(self.topic_status, "online", qos=1, retain=True)
+            self.connected.set()
+
+        async def serve(client: aiomqtt.Client) -> None:
+            async for msg in client.messages:
+                ack = self.handle(bytes(msg.payload) if isinstance(msg.payload, bytes | bytearray)
+                                  else str(msg.payload).encode())
+                log.info("sim control: %s", ack["detail"])
+                await client.publish(self.topic_ack, json.dumps(ack), qos=1)
+
+        def on_disconnect(exc: BaseException | None) -> None:
+            self._client = None
+            self.connected.clear()
+
+        # a broker that is not there yet: back off, quietly
+        await run_session(
+            self.mqtt_url, serve, identifier=f"sim-control-{self.vehicle}",
+            will=aiomqtt.Will(self.topic_status, "offline", qos=1, retain=True),
+            on_connect=on_connect, on_disconnect=on_disconnect,
+            backoff_min_s=0.5, backoff_max_s=8.0, name="sim control", logger=log,
+            log_level=logging.WARNING)

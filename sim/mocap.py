@@ -29,7 +29,7 @@ import numpy as np
 
 from devices.frames import quat_from_axis_angle, quat_multiply, quat_normalize
 from devices.mocap import codec as codec
-from devices.mqtt import make_client, parse_mqtt_url
+from devices.mqtt import parse_mqtt_url, run_session
 
 log = logging.getLogger(__name__)
 
@@ -203,38 +203,32 @@ class MocapSim:
             self._task = None
 
     async def _run(self) -> None:
-        backoff = 0.5
         loop = asyncio.get_running_loop()
-        while True:
-            client = make_client(
-                self.mqtt_url, identifier=f"sim-mocap-{self.vehicle}-{id(self):x}",
-                will=aiomqtt.Will(codec.bridge_status_topic(self.vehicle), codec.OFFLINE.encode(),
-                                  qos=1, retain=True),
-            )
+
+        async def on_connect(client: aiomqtt.Client) -> None:
+            self._client = client
+            await client.publish(codec.bridge_status_topic(self.vehicle), codec.ONLINE, 1, True)
+            self.connected.set()
+
+        async def serve(client: aiomqtt.Client) -> None:
             try:
-                async with client:
-                    self._client = client
-                    await client.publish(codec.bridge_status_topic(self.vehicle), codec.ONLINE, 1, True)
-                    self.connected.set()
-                    backoff = 0.5
-                    try:
-                        await self._stream(client, loop)
-                    finally:
-                        with contextlib.suppress(Exception):
-                            await asyncio.wait_for(self._goodbye(client), 0.5)
-            except aiomqtt.MqttError as exc:
-                task = asyncio.current_task()
-                if task is not None and task.cancelling():
-                    # aiomqtt turns a cancellation inside `async with` into MqttError: stop
-                    raise asyncio.CancelledError() from exc
-                log.warning("sim mocap: MQTT %s: %s (retrying in %.1f s)", self.mqtt_url, exc, backoff)
-            except Exception:  # a model that raises must not end the OptiTrack silently
-                log.exception("sim mocap: frame failed (retrying in %.1f s)", backoff)
+                await self._stream(client, loop)
             finally:
-                self._client = None
-                self.connected.clear()
-            await asyncio.sleep(backoff)
-            backoff = min(backoff * 2.0, 10.0)
+                with contextlib.suppress(Exception):
+                    await asyncio.wait_for(self._goodbye(client), 0.5)
+
+        def on_disconnect(exc: BaseException | None) -> None:
+            self._client = None
+            self.connected.clear()
+
+        # any Exception retries too: a model that raises must not end the OptiTrack silently
+        await run_session(
+            self.mqtt_url, serve, identifier=f"sim-mocap-{self.vehicle}-{id(self):x}",
+            will=aiomqtt.Will(codec.bridge_status_topic(self.vehicle), codec.OFFLINE.encode(),
+                              qos=1, retain=True),
+            on_connect=on_connect, on_disconnect=on_disconnect,
+            backoff_min_s=0.5, backoff_max_s=10.0, retry_on=(Exception,),
+            name="sim mocap", logger=log, log_level=logging.WARNING)
 
     async def _stream(self, client: aiomqtt.Client, loop: asyncio.AbstractEventLoop) -> None:
         period = 1.0 / self.rate_hz

@@ -34,7 +34,7 @@ import aiomqtt
 
 from devices.frames import UP_AXES, is_finite_pose, system_to_enu
 from devices.mocap import codec as codec
-from devices.mqtt import MqttUrl, make_client, parse_mqtt_url
+from devices.mqtt import MqttUrl, make_client, parse_mqtt_url, run_session
 
 log = logging.getLogger(__name__)
 
@@ -273,48 +273,42 @@ class MocapBridge:
             self._check_lost(time.monotonic())
 
     async def _mqtt(self) -> None:
-        backoff = 0.5
-        while True:
-            client = make_client(
-                self.mqtt_url,
-                identifier=f"mocap-bridge-{self.vehicle}-{os.getpid()}",
-                will=aiomqtt.Will(codec.bridge_status_topic(self.vehicle), codec.OFFLINE.encode(),
-                                  qos=1, retain=True),
-            )
-            try:
-                async with client:
-                    self.stats.mqtt_connects += 1
-                    await client.publish(codec.bridge_status_topic(self.vehicle), codec.ONLINE, 1, True)
-                    for b in self.bodies:
-                        if b.state != "unknown":
-                            await client.publish(codec.status_topic(self.vehicle, b.role), b.state, 1, True)
-                    while not self._out.empty():  # anything queued before a drop is stale
-                        self._out.get_nowait()
-                    self.stats.mqtt_connected = True
-                    self.connected.set()
-                    backoff = 0.5
-                    log.info("mocap bridge: MQTT connected to %s", self.mqtt_url)
-                    me = asyncio.current_task()
-                    while True:
-                        topic, payload, qos, retain = await self._out.get()
-                        await client.publish(topic, payload, qos, retain)
-                        self.stats.published += 1
-                        if me is not None and me.cancelling():
-                            # Python 3.11's wait_for (inside aiomqtt's publish) can swallow a
-                            # cancellation that races with the publish's completion
-                            raise asyncio.CancelledError()
-            except aiomqtt.MqttError as exc:
-                task = asyncio.current_task()
-                if task is not None and task.cancelling():
-                    # aiomqtt turns a cancellation inside `async with` into MqttError: stop
-                    raise asyncio.CancelledError() from exc
+        async def on_connect(client: aiomqtt.Client) -> None:
+            self.stats.mqtt_connects += 1
+            await client.publish(codec.bridge_status_topic(self.vehicle), codec.ONLINE, 1, True)
+            for b in self.bodies:
+                if b.state != "unknown":
+                    await client.publish(codec.status_topic(self.vehicle, b.role), b.state, 1, True)
+            while not self._out.empty():  # anything queued before a drop is stale
+                self._out.get_nowait()
+            self.stats.mqtt_connected = True
+            self.connected.set()
+            log.info("mocap bridge: MQTT connected to %s", self.mqtt_url)
+
+        async def serve(client: aiomqtt.Client) -> None:
+            me = asyncio.current_task()
+            while True:
+                topic, payload, qos, retain = await self._out.get()
+                await client.publish(topic, payload, qos, retain)
+                self.stats.published += 1
+                if me is not None and me.cancelling():
+                    # Python 3.11's wait_for (inside aiomqtt's publish) can swallow a
+                    # cancellation that races with the publish's completion
+                    raise asyncio.CancelledError()
+
+        def on_disconnect(exc: BaseException | None) -> None:
+            if exc is not None:
                 self.stats.last_error = f"MQTT: {exc}"
-                log.warning("mocap bridge: MQTT %s: %s (retrying in %.1f s)", self.mqtt_url, exc, backoff)
-            finally:
-                self.stats.mqtt_connected = False
-                self.connected.clear()
-            await asyncio.sleep(backoff)
-            backoff = min(backoff * 2.0, 10.0)
+            self.stats.mqtt_connected = False
+            self.connected.clear()
+
+        await run_session(
+            self.mqtt_url, serve, identifier=f"mocap-bridge-{self.vehicle}-{os.getpid()}",
+            will=aiomqtt.Will(codec.bridge_status_topic(self.vehicle), codec.OFFLINE.encode(),
+                              qos=1, retain=True),
+            on_connect=on_connect, on_disconnect=on_disconnect,
+            backoff_min_s=0.5, backoff_max_s=10.0, name="mocap bridge", logger=log,
+            log_level=logging.WARNING)
 
     async def _goodbye(self) -> None:
         """On a clean stop: every body lost, the bridge offline (retained), best effort."""

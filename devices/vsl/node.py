@@ -29,7 +29,7 @@ from typing import Any
 
 import aiomqtt
 
-from devices.mqtt import make_client
+from devices.mqtt import run_session
 from devices.vsl import payloads
 from devices.vsl import serial as vp
 from devices.vsl.payloads import VslState
@@ -418,41 +418,38 @@ class VslNode:
     # ------------------------------------------------------------ MQTT
 
     async def _mqtt_loop(self) -> None:
-        delay = self.opt.reconnect_min_s
-        will = aiomqtt.Will(self.topic_status, payloads.encode_status(False), qos=1, retain=True)
-        ident = f"vsl-node-{self.vehicle}-{os.getpid()}-{id(self) & 0xFFFF:x}"
-        while True:
-            try:
-                async with make_client(self.mqtt_url, identifier=ident, will=will,
-                                       keepalive=5, timeout=3.0) as client:
-                    self._client = client
-                    self.mqtt_up = True
-                    self.mqtt_connects += 1
-                    delay = self.opt.reconnect_min_s
-                    await client.subscribe(self.topic_cmd, qos=1)
-                    await client.publish(self.topic_status, payloads.encode_status(True), qos=1, retain=True)
-                    log.info("MQTT connected: %s", self.mqtt_url)
-                    try:
-                        await run_together(self._publish_states(client), self._receive(client))
-                    except asyncio.CancelledError:
-                        # a clean stop: say so (the will covers a crash)
-                        try:
-                            await asyncio.wait_for(
-                                client.publish(self.topic_status, payloads.encode_status(False), qos=1, retain=True), 0.5)
-                        except Exception:
-                            pass
-                        raise
-            except aiomqtt.MqttError as exc:
-                log.info("MQTT %s: %s", self.mqtt_url, exc)
-            finally:
-                self._client = None
-                self.mqtt_up = False
-            await asyncio.sleep(delay)
-            delay = min(delay * 2.0, self.opt.reconnect_max_s)
+        offline = payloads.encode_status(False)
+
+        async def on_connect(client: aiomqtt.Client) -> None:
+            self._client = client
+            self.mqtt_up = True
+            self.mqtt_connects += 1
+            await client.subscribe(self.topic_cmd, qos=1)
+            await client.publish(self.topic_status, payloads.encode_status(True), qos=1, retain=True)
+            log.info("MQTT connected: %s", self.mqtt_url)
+
+        async def serve(client: aiomqtt.Client) -> None:
+            await run_together(self._publish_states(client), self._receive(client))
+
+        async def goodbye(client: aiomqtt.Client) -> None:
+            # a clean stop: say so (the will covers a crash)
+            await client.publish(self.topic_status, offline, qos=1, retain=True)
+
+        def on_disconnect(exc: BaseException | None) -> None:
+            self._client = None
+            self.mqtt_up = False
+
+        await run_session(
+            self.mqtt_url, serve,
+            identifier=f"vsl-node-{self.vehicle}-{os.getpid()}-{id(self) & 0xFFFF:x}",
+            will=aiomqtt.Will(self.topic_status, offline, qos=1, retain=True),
+            on_connect=on_connect, on_disconnect=on_disconnect, goodbye=goodbye,
+            backoff_min_s=self.opt.reconnect_min_s, backoff_max_s=self.opt.reconnect_max_s,
+            name="vsl-node", logger=log, keepalive=5, timeout=3.0)
 
     async def _receive(self, client: aiomqtt.Client) -> None:
         async for msg in client.messages:
-            if str(msg.topic) != self.topic_cmd:
+            if not msg.topic.matches(self.topic_cmd):
                 continue  # a broker that shares sessions (amqtt, empty client ids) may send more
             payload = msg.payload if isinstance(msg.payload, bytes | str) else b""
             await self.handle_command(payload)

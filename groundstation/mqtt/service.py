@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 import aiomqtt
 
 from devices.mocap.codec import decode_pose
-from devices.mqtt import BrokerError, EmbeddedBroker, make_client, parse_mqtt_url
+from devices.mqtt import BrokerError, EmbeddedBroker, parse_mqtt_url, run_session
 from devices.vsl import payloads
 from groundstation.core.config import ConfigError
 from groundstation.core.links import LinkMonitor
@@ -111,44 +111,42 @@ class MqttLink:
 
     async def run(self) -> None:
         """Connect, subscribe, dispatch; reconnect with backoff while the broker is gone."""
-        delay = self.settings.reconnect_min_s
-        will = aiomqtt.Will(f"{self.t_gs}/status", b"offline", qos=1, retain=True)
+        status = f"{self.t_gs}/status"
         ident = f"groundstation-{self.vehicle}-{os.getpid()}-{id(self) & 0xFFFF:x}"
-        while True:
-            try:
-                async with make_client(self.url, identifier=ident, will=will,
-                                       keepalive=self.settings.keepalive_s, timeout=3.0) as c:
-                    self.client = c
-                    self.connects += 1
-                    delay = self.settings.reconnect_min_s
-                    await c.subscribe([(self.t_state, 0), (self.t_status, 1), (self.t_mocap, 0)])
-                    self.mon_mqtt.set_down(None)
-                    self.mon_mqtt.rx()
-                    # the node's retained status arrives again; until then its freshness decides
-                    self.node_online = None
-                    self.mon_vsl.set_down(None)
-                    log.info("MQTT connected to %s", self.url)
-                    try:
-                        await c.publish(f"{self.t_gs}/status", b"online", qos=1, retain=True)
-                        async for msg in c.messages:
-                            self.on_message(msg)
-                    except asyncio.CancelledError:
-                        try:
-                            await asyncio.wait_for(
-                                c.publish(f"{self.t_gs}/status", b"offline", qos=1, retain=True), 0.3)
-                        except Exception:
-                            pass
-                        raise
-            except aiomqtt.MqttError as exc:
+
+        async def on_connect(c: aiomqtt.Client) -> None:
+            self.client = c
+            self.connects += 1
+            await c.subscribe([(self.t_state, 0), (self.t_status, 1), (self.t_mocap, 0)])
+            self.mon_mqtt.set_down(None)
+            self.mon_mqtt.rx()
+            # the node's retained status arrives again; until then its freshness decides
+            self.node_online = None
+            self.mon_vsl.set_down(None)
+            log.info("MQTT connected to %s", self.url)
+            await c.publish(status, b"online", qos=1, retain=True)
+
+        async def serve(c: aiomqtt.Client) -> None:
+            async for msg in c.messages:
+                self.on_message(msg)
+
+        async def goodbye(c: aiomqtt.Client) -> None:
+            await c.publish(status, b"offline", qos=1, retain=True)
+
+        def on_disconnect(exc: BaseException | None) -> None:
+            self.client = None
+            if exc is not None:
                 self.mon_mqtt.set_down(f"broker {self.url}: {exc}")
-                log.info("MQTT %s: %s (retrying in %.1f s)", self.url, exc, delay)
-            finally:
-                self.client = None
-                if self.mon_mqtt.forced_down is None:
-                    self.mon_mqtt.set_down(f"broker {self.url}: disconnected")
-                self.mon_vsl.set_down("MQTT broker not connected")
-            await asyncio.sleep(delay)
-            delay = min(delay * 2.0, self.settings.reconnect_max_s)
+            elif self.mon_mqtt.forced_down is None:
+                self.mon_mqtt.set_down(f"broker {self.url}: disconnected")
+            self.mon_vsl.set_down("MQTT broker not connected")
+
+        await run_session(
+            self.url, serve, identifier=ident,
+            will=aiomqtt.Will(status, b"offline", qos=1, retain=True),
+            on_connect=on_connect, on_disconnect=on_disconnect, goodbye=goodbye, goodbye_timeout_s=0.3,
+            backoff_min_s=self.settings.reconnect_min_s, backoff_max_s=self.settings.reconnect_max_s,
+            name="groundstation", logger=log, keepalive=self.settings.keepalive_s, timeout=3.0)
 
     # ------------------------------------------------------------ incoming
 
@@ -160,9 +158,9 @@ class MqttLink:
     def on_message(self, msg: aiomqtt.Message) -> None:
         """Dispatch one MQTT message to the bus (bad payloads are counted, never published)."""
         self.mon_mqtt.rx()
-        topic = str(msg.topic)
+        topic = msg.topic
         payload = msg.payload if isinstance(msg.payload, bytes | str) else b""
-        if topic == self.t_state:
+        if topic.matches(self.t_state):
             try:
                 st, raw = payloads.decode_state(payload)
             except ValueError as exc:
@@ -176,7 +174,7 @@ class MqttLink:
                 self.mon_vsl.detail = st.fault or ""
             elif raw.get("serial", True) is False:
                 self.mon_vsl.detail = st.fault or "VSL node: serial link to the Arduino down"
-        elif topic == self.t_status:
+        elif topic.matches(self.t_status):
             try:
                 online, text = payloads.decode_status(payload)
             except ValueError as exc:
@@ -185,8 +183,8 @@ class MqttLink:
             self.node_online = online
             self.mon_vsl.set_down(None if self.node_online else "VSL node offline")
             self.gs.bus.publish("vsl/status", VslNodeStatus(time.time(), self.node_online, text))
-        elif topic.startswith(f"mocap/{self.vehicle}/") and topic.endswith("/pose"):
-            body = topic.split("/")[2]
+        elif topic.matches(self.t_mocap):
+            body = topic.value.split("/")[2]  # the `+` of mocap/{vehicle}/+/pose
             mon_mocap = self.gs.links.monitors.get("mocap")
             if body not in ("uav", "tip"):
                 self._reject("mocap", mon_mocap or self.mon_mqtt, f"unknown body {body!r}")

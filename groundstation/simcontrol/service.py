@@ -19,15 +19,12 @@ import logging
 import os
 import time
 import uuid
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import aiomqtt
 
-from devices.mqtt import make_client, parse_mqtt_url
+from devices.mqtt import parse_mqtt_url, run_session
 from groundstation.core.messages import CommandResult, SimCommand
-
-if TYPE_CHECKING:
-    pass
 
 log = logging.getLogger(__name__)
 
@@ -65,26 +62,31 @@ class SimControlLink:
 
     async def run(self) -> None:
         """Connect, follow the simulator's status and acks; reconnect while the broker is gone."""
-        ident = f"gs-simcontrol-{self.vehicle}-{os.getpid()}-{uuid.uuid4().hex[:4]}"
-        while True:
-            try:
-                async with make_client(self.url.client_url, identifier=ident) as client:
-                    self._client = client
-                    await client.subscribe([(self.t_status, 1), (self.t_ack, 1)])
-                    self.connected.set()
-                    async for msg in client.messages:
-                        self._on_message(str(msg.topic), msg.payload)
-            except aiomqtt.MqttError as exc:
-                log.debug("sim control: MQTT %s: %s", self.url, exc)
-            finally:
-                self._client = None
-                self.connected.clear()
-                self.status = None  # unknown until heard again
-            await asyncio.sleep(1.0)
 
-    def _on_message(self, topic: str, payload: Any) -> None:
+        async def on_connect(client: aiomqtt.Client) -> None:
+            self._client = client
+            await client.subscribe([(self.t_status, 1), (self.t_ack, 1)])
+            self.connected.set()
+
+        async def serve(client: aiomqtt.Client) -> None:
+            async for msg in client.messages:
+                self._on_message(msg.topic, msg.payload)
+
+        def on_disconnect(exc: BaseException | None) -> None:
+            self._client = None
+            self.connected.clear()
+            self.status = None  # unknown until heard again
+
+        await run_session(
+            self.url.client_url, serve,
+            identifier=f"gs-simcontrol-{self.vehicle}-{os.getpid()}-{uuid.uuid4().hex[:4]}",
+            on_connect=on_connect, on_disconnect=on_disconnect,
+            backoff_min_s=1.0, backoff_max_s=1.0,  # a quiet retry: most vehicles have no simulator
+            name="sim control", logger=log, log_level=logging.DEBUG)
+
+    def _on_message(self, topic: aiomqtt.Topic, payload: Any) -> None:
         raw = payload if isinstance(payload, bytes | bytearray) else str(payload).encode()
-        if topic == self.t_status:
+        if topic.matches(self.t_status):
             self.status = raw.decode("utf-8", "replace").strip()[:32]
             self.status_t = time.time()
             self.status_changed.set()
