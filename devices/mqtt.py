@@ -6,9 +6,9 @@ with Client(...): ... except MqttError: await asyncio.sleep(backoff)`), with a c
 exponential backoff, the last will, an `on_connect` for subscriptions and the retained
 "online", and a bounded goodbye on a clean stop.
 
-URLs: `mqtt://HOST:PORT`, `mqtts://HOST:PORT` (TLS), optional `user:password@`; `embedded`
-or `embedded://HOST:PORT` means the in-process broker (see `EmbeddedBroker`), which clients
-reach at its `HOST:PORT` (default 127.0.0.1:1883).
+URLs (their grammar: `devices.urls.parse_mqtt_url`): `mqtt://HOST:PORT`, `mqtts://HOST:PORT`
+(TLS), optional `user:password@`; `embedded` or `embedded://HOST:PORT` means the in-process
+broker (see `EmbeddedBroker`), which clients reach at its `HOST:PORT` (default 127.0.0.1:1883).
 """
 
 from __future__ import annotations
@@ -20,72 +20,11 @@ import socket
 import ssl
 import threading
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass
 from typing import Any
-from urllib.parse import unquote
 
 import aiomqtt
 
-DEFAULT_EMBEDDED = ("127.0.0.1", 1883)
-
-
-@dataclass(frozen=True)
-class MqttUrl:
-    host: str
-    port: int
-    tls: bool = False
-    username: str | None = None
-    password: str | None = None
-    embedded: bool = False
-
-    def __str__(self) -> str:
-        if self.embedded:
-            return f"embedded://{self.host}:{self.port}"
-        auth = f"{self.username}:***@" if self.username else ""
-        return f"{'mqtts' if self.tls else 'mqtt'}://{auth}{self.host}:{self.port}"
-
-    @property
-    def client_url(self) -> str:
-        """The URL a client uses to reach this broker (embedded -> mqtt://)."""
-        auth = ""
-        if self.username:
-            auth = self.username + (f":{self.password}" if self.password else "") + "@"
-        return f"{'mqtts' if self.tls else 'mqtt'}://{auth}{self.host}:{self.port}"
-
-
-def parse_mqtt_url(url: str) -> MqttUrl:
-    """Parse an MQTT URL; ValueError with the accepted forms if it is not one."""
-    u = url.strip()
-    if u == "embedded":
-        return MqttUrl(*DEFAULT_EMBEDDED, embedded=True)
-    embedded = u.startswith("embedded://")
-    if embedded:
-        rest, tls = u[len("embedded://"):], False
-    elif u.startswith("mqtts://"):
-        rest, tls = u[len("mqtts://"):], True
-    elif u.startswith("mqtt://"):
-        rest, tls = u[len("mqtt://"):], False
-    else:
-        raise ValueError(
-            f"{url!r} is not an MQTT URL: use embedded, mqtt://HOST:PORT, mqtts://HOST:PORT "
-            "or mqtt://user:password@HOST:PORT"
-        )
-    rest = rest.split("/", 1)[0]
-    user = password = None
-    if "@" in rest:
-        auth, rest = rest.rsplit("@", 1)
-        user, _, pw = auth.partition(":")
-        user, password = unquote(user), (unquote(pw) if pw else None)
-    host, sep, port_s = rest.rpartition(":")
-    if not sep:
-        host, port_s = rest, ("8883" if tls else "1883")
-    try:
-        port = int(port_s)
-    except ValueError:
-        raise ValueError(f"{url!r}: port {port_s!r} is not a number") from None
-    if not host:
-        raise ValueError(f"{url!r}: no host")
-    return MqttUrl(host.strip("[]"), port, tls, user, password, embedded)
+from devices.urls import DEFAULT_EMBEDDED, MqttUrl, parse_mqtt_url
 
 
 def make_client(url: str | MqttUrl, *, identifier: str | None = None,

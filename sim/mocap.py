@@ -29,7 +29,8 @@ import numpy as np
 
 from devices.frames import quat_from_axis_angle, quat_multiply, quat_normalize
 from devices.mocap import codec as codec
-from devices.mqtt import parse_mqtt_url, run_session
+from devices.mqtt import run_session
+from devices.urls import parse_mqtt_url
 
 log = logging.getLogger(__name__)
 

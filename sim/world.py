@@ -15,14 +15,10 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from devices.urls import split_hostport
 from sim.dynamics import FullModel
 
 log = logging.getLogger(__name__)
-
-
-def _hostport(value: str) -> tuple[str, int]:
-    host, _, port = value.rpartition(":")
-    return host or "127.0.0.1", int(port)
 
 
 @dataclass
@@ -108,13 +104,13 @@ class SimWorld:
             from sim.licas import LicasSim
 
             self.parts["licas"] = LicasSim(
-                ref_addr=_hostport(o.licas), opcode_addr=_hostport(o.licas_keepalive),
-                feedback_to=_hostport(o.licas_feedback),
+                ref_addr=split_hostport(o.licas), opcode_addr=split_hostport(o.licas_keepalive),
+                feedback_to=split_hostport(o.licas_feedback),
             )
         if o.leader != "none":
             from sim.leader import LeaderSim
 
-            self.parts["leader"] = LeaderSim(to=_hostport(o.leader), rate_hz=o.leader_rate_hz,
+            self.parts["leader"] = LeaderSim(to=split_hostport(o.leader), rate_hz=o.leader_rate_hz,
                                              csv_path=o.leader_csv)
         for name, part in self.parts.items():
             if name == "vsl_hardware":

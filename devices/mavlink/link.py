@@ -19,9 +19,10 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from devices.mavlink.transport import DataCallback, Transport, open_transport, parse_url
+from devices.mavlink.transport import DataCallback, Transport, open_transport
+from devices.urls import parse_mavlink_url
 
-__all__ = ["MavlinkLink", "LinkStats", "mavlink", "parse_url", "mode_number", "mode_name",
+__all__ = ["MavlinkLink", "LinkStats", "mavlink", "mode_number", "mode_name",
            "COPTER_MODES"]
 
 log = logging.getLogger(__name__)
@@ -92,7 +93,7 @@ class MavlinkLink:
         reply: str = "last",
         decode: bool = True,
     ) -> None:
-        parse_url(url)  # fail early with a clear message
+        parse_mavlink_url(url)  # fail early with a clear message
         self.url = url
         self.on_message = on_message
         self.on_bytes = on_bytes
@@ -105,7 +106,7 @@ class MavlinkLink:
         if transport is not None:
             transport.on_data = self._on_data  # an injected transport now feeds this link
         # UDP carries whole frames per datagram; streams (TCP, serial) may split them anywhere.
-        self._datagrams = parse_url(url).kind in ("udpin", "udpout")
+        self._datagrams = parse_mavlink_url(url).kind in ("udpin", "udpout")
 
     async def start(self) -> None:
         """Open the transport (unless one was injected)."""

@@ -16,66 +16,13 @@ import logging
 import socket
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
+
+from devices.urls import parse_mavlink_url
 
 log = logging.getLogger(__name__)
 
 DataCallback = Callable[[bytes], None]
-
-# pyserial's URL handlers (serial_for_url): a TCP-to-serial bridge, a loopback for tests, ...
-SERIAL_URL_SCHEMES = ("socket://", "loop://", "rfc2217://", "spy://", "hwgrep://", "alt://")
-
-
-@dataclass(frozen=True)
-class Endpoint:
-    """A parsed connection string."""
-
-    kind: str  # "udpin", "udpout", "tcp", "tcpin", "serial"
-    host: str = ""
-    port: int = 0
-    device: str = ""
-    baud: int = 115200
-    broadcast: bool = False  # udpbcast: udpout to a broadcast address
-
-
-def parse_url(url: str) -> Endpoint:
-    """Parse a pymavlink connection string.
-
-    Args:
-        url: `udpin:0.0.0.0:14550`, `udpout:127.0.0.1:14550`, `udp:...`, `tcp:HOST:PORT`,
-            `tcpin:HOST:PORT`, `/dev/ttyUSB0,57600`, `COM3,57600` or a pyserial URL
-            (`socket://HOST:PORT,BAUD`, `loop://`).
-
-    Raises:
-        ValueError: naming what is wrong and how a correct one looks.
-    """
-    u = str(url).strip()
-    for prefix, kind in (("udpin:", "udpin"), ("udpout:", "udpout"), ("udp:", "udpin"), ("udpbcast:", "udpout"),
-                         ("tcpin:", "tcpin"), ("tcp:", "tcp")):
-        if u.startswith(prefix):
-            host, sep, port = u[len(prefix):].rpartition(":")
-            if not sep or not host:
-                raise ValueError(f"{url!r}: expected {prefix}HOST:PORT, e.g. {prefix}127.0.0.1:14550")
-            try:
-                p = int(port)
-            except ValueError:
-                raise ValueError(f"{url!r}: port {port!r} is not a number") from None
-            if not 0 <= p <= 65535:
-                raise ValueError(f"{url!r}: port {p} outside 0..65535")
-            return Endpoint(kind, host.strip("[]"), p, broadcast=prefix == "udpbcast:")
-    if u.startswith("/dev/") or u.upper().startswith("COM") or u.startswith(SERIAL_URL_SCHEMES):
-        device, _, baud = u.partition(",")
-        try:
-            b = int(baud) if baud else 115200
-        except ValueError:
-            raise ValueError(f"{url!r}: baud {baud!r} is not a number") from None
-        return Endpoint("serial", device=device, baud=b)
-    raise ValueError(
-        f"{url!r} is not a MAVLink connection string; use udpin:0.0.0.0:14550, udpout:HOST:PORT, "
-        "tcp:HOST:PORT, tcpin:HOST:PORT or /dev/ttyUSB0,57600"
-    )
-
 
 class Transport:
     """The common face of every transport: `send`, `close`, counters and the bound address."""
@@ -376,11 +323,11 @@ async def open_transport(url: str, on_data: DataCallback, reply: str = "last") -
     """Open and start the transport a connection string names.
 
     Args:
-        url: a pymavlink connection string (see `parse_url`).
+        url: a pymavlink connection string (see `devices.urls.parse_mavlink_url`).
         on_data: called on the event loop with every chunk of received bytes.
         reply: for udpin, "last" sender (pymavlink's behaviour) or "all" peers heard.
     """
-    ep = parse_url(url)
+    ep = parse_mavlink_url(url)
     t: Transport
     if ep.kind in ("udpin", "udpout"):
         t = UdpTransport(on_data, ep.kind == "udpin", ep.host, ep.port, reply=reply, broadcast=ep.broadcast)

@@ -34,7 +34,8 @@ import aiomqtt
 
 from devices.frames import UP_AXES, is_finite_pose, system_to_enu
 from devices.mocap import codec as codec
-from devices.mqtt import MqttUrl, make_client, parse_mqtt_url, run_session
+from devices.mqtt import make_client, run_session
+from devices.urls import MqttUrl, parse_mqtt_url
 
 log = logging.getLogger(__name__)
 

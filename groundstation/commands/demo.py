@@ -50,21 +50,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _peer(addr: str) -> str:
     """The address a local peer sends to for a socket bound to `addr`."""
-    host, _, port = addr.rpartition(":")
-    return f"{'127.0.0.1' if host in ('0.0.0.0', '', '::') else host}:{port}"
+    from devices.urls import peer_address
+
+    host, port = peer_address(addr)
+    return f"{host}:{port}"
 
 
 def sim_options(config: Config, args: argparse.Namespace) -> SimSettings:
-    from devices.mqtt import parse_mqtt_url
+    from devices.urls import parse_mavlink_url, parse_mqtt_url
     from sim.world import SimSettings
 
-    m = config.mavlink
-    if m.startswith(("udpin:", "udp:")):
-        sim_mavlink = "udpout:" + _peer(m.split(":", 1)[1])
-    elif m.startswith("tcpin:"):
-        sim_mavlink = "tcp:" + _peer(m.split(":", 1)[1])
+    ep = parse_mavlink_url(config.mavlink)
+    if ep.kind == "udpin":
+        sim_mavlink = "udpout:" + _peer(f"{ep.host}:{ep.port}")
+    elif ep.kind == "tcpin":
+        sim_mavlink = "tcp:" + _peer(f"{ep.host}:{ep.port}")
     else:
-        raise SystemExit(f"demo: --mavlink {m} is not a listening address (udpin:HOST:PORT)")
+        raise SystemExit(f"demo: --mavlink {config.mavlink} is not a listening address (udpin:HOST:PORT)")
     return SimSettings(
         vehicle=config.vehicle,
         mavlink=sim_mavlink,

@@ -73,7 +73,7 @@ def options_from_args(args: argparse.Namespace) -> SimSettings:
     if args.no_mocap_dropouts:
         opts.mocap_dropouts = False
     if opts.mqtt.startswith("embedded"):
-        from devices.mqtt import parse_mqtt_url
+        from devices.urls import parse_mqtt_url
 
         opts.mqtt = parse_mqtt_url(opts.mqtt).client_url
     cfgmod.check_mavlink_url(opts.mavlink, "mavlink")

@@ -58,7 +58,7 @@ def main(args: argparse.Namespace) -> int:
         options.validate()
     except ValueError as exc:
         raise cfg.ConfigError(str(exc)) from None
-    from devices.mqtt import parse_mqtt_url
+    from devices.urls import parse_mqtt_url
 
     # "embedded" (the default) means the ground station's in-process broker: connect to it
     mqtt_url = parse_mqtt_url(config.mqtt).client_url

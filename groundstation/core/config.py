@@ -11,13 +11,14 @@ service's settings live next to the service. Every error names the field and the
 from __future__ import annotations
 
 import dataclasses
-import ipaddress
 import os
 import tomllib
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
+
+from devices import urls
 
 T = TypeVar("T")
 
@@ -55,7 +56,7 @@ class Config:
     @property
     def http_is_loopback(self) -> bool:
         host, _ = split_hostport(self.http, "http")
-        return is_loopback(host)
+        return urls.is_loopback(host)
 
     def validate(self) -> None:
         if not self.vehicle or not all(c.isalnum() or c in "-_" for c in self.vehicle):
@@ -75,60 +76,27 @@ class Config:
 
 
 def split_hostport(value: str, name: str) -> tuple[str, int]:
-    """`HOST:PORT` -> (host, port), or a ConfigError naming `name`."""
-    host, sep, port = str(value).rpartition(":")
-    if not sep or not host:
-        raise ConfigError(f"{name}: {value!r} is not HOST:PORT; write it like 127.0.0.1:8000")
-    host = host.strip("[]")
+    """`HOST:PORT` -> (host, port) (`devices.urls`' grammar), or a ConfigError naming `name`."""
     try:
-        p = int(port)
-    except ValueError:
-        raise ConfigError(f"{name}: port {port!r} in {value!r} is not a number") from None
-    if not 0 <= p <= 65535:
-        raise ConfigError(f"{name}: port {p} in {value!r} is outside 0..65535")
-    return host, p
-
-
-def is_loopback(host: str) -> bool:
-    if host in ("localhost",):
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
+        return urls.split_hostport(value, name)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def check_mavlink_url(url: str, name: str) -> None:
-    """Accept pymavlink connection strings: udpin:, udpout:, udp:, udpbcast:, tcp:, tcpin:, serial/pyserial URLs."""
-    u = str(url)
-    for prefix in ("udpin:", "udpout:", "udp:", "udpbcast:", "tcp:", "tcpin:"):
-        if u.startswith(prefix):
-            split_hostport(u[len(prefix):], name)
-            return
-    if u.startswith(("/dev/", "COM", "socket://", "rfc2217://", "loop://", "spy://")):
-        return  # a serial device or a pyserial URL, with an optional ",BAUD"
-    raise ConfigError(
-        f"{name}: {u!r} is not a MAVLink connection string; use udpin:0.0.0.0:14550, "
-        "udpout:HOST:PORT, tcp:HOST:PORT or a serial device like /dev/ttyUSB0,57600 "
-        "(a .tlog file is a log, not a link)"
-    )
+    """A pymavlink connection string (`devices.urls.parse_mavlink_url`), or a ConfigError."""
+    try:
+        urls.parse_mavlink_url(url, name)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def check_mqtt_url(url: str, name: str) -> None:
-    u = str(url)
-    if u == "embedded" or u.startswith("embedded://"):
-        if u.startswith("embedded://"):
-            split_hostport(u[len("embedded://"):], name)
-        return
-    for prefix in ("mqtt://", "mqtts://"):
-        if u.startswith(prefix):
-            rest = u[len(prefix):].rsplit("@", 1)[-1].split("/", 1)[0]
-            split_hostport(rest, name)
-            return
-    raise ConfigError(
-        f"{name}: {u!r} is not an MQTT URL; use embedded, mqtt://HOST:PORT, "
-        "mqtts://HOST:PORT or mqtt://user:password@HOST:PORT"
-    )
+    """An MQTT URL (`devices.urls.parse_mqtt_url`), or a ConfigError."""
+    try:
+        urls.parse_mqtt_url(url, name)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 # ------------------------------------------------------------------ building

@@ -25,7 +25,8 @@ from typing import TYPE_CHECKING, Any
 import aiomqtt
 
 from devices.mocap.codec import decode_pose
-from devices.mqtt import BrokerError, EmbeddedBroker, parse_mqtt_url, run_session
+from devices.mqtt import BrokerError, EmbeddedBroker, run_session
+from devices.urls import parse_mqtt_url
 from devices.vsl import payloads
 from groundstation.core.config import ConfigError
 from groundstation.core.links import LinkMonitor

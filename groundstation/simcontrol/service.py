@@ -23,7 +23,8 @@ from typing import Any
 
 import aiomqtt
 
-from devices.mqtt import parse_mqtt_url, run_session
+from devices.mqtt import run_session
+from devices.urls import parse_mqtt_url
 from groundstation.core.messages import CommandResult, SimCommand
 
 log = logging.getLogger(__name__)

@@ -5,8 +5,7 @@ from __future__ import annotations
 import asyncio
 from typing import TYPE_CHECKING
 
-from devices.mavlink.link import parse_url
-from groundstation.core.config import ConfigError
+from groundstation.core.config import check_mavlink_url
 from groundstation.vehicle.routes import router
 from groundstation.vehicle.service import MavlinkSettings, VehicleService, check_settings
 
@@ -18,12 +17,10 @@ def install(gs: Station) -> None:
     """Install the vehicle service: MAVLink link, forwarding, heartbeat, commands, API routes."""
     settings = gs.config.section("mavlink", MavlinkSettings)
     check_settings(settings)
-    for name, url in [("mavlink", gs.config.mavlink)] + [
-            (f"mavlink_out[{i}]", u) for i, u in enumerate(gs.config.mavlink_out)]:
-        try:
-            parse_url(url)
-        except ValueError as exc:  # e.g. a .tlog: replaying a log is `groundstation replay`'s job
-            raise ConfigError(f"{name}: {exc}") from None
+    # e.g. a .tlog is refused: replaying a log is `groundstation replay`'s job
+    check_mavlink_url(gs.config.mavlink, "mavlink")
+    for i, url in enumerate(gs.config.mavlink_out):
+        check_mavlink_url(url, f"mavlink_out[{i}]")
     svc = VehicleService(gs, settings)
     gs.services.register("vehicle", svc)
     gs.links.add(svc.monitor)

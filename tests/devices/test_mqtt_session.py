@@ -34,7 +34,7 @@ async def test_session_reconnects_resubscribes_and_says_goodbye(mqtt_broker: Bro
     task = asyncio.create_task(run_session(
         mqtt_broker.url, serve, identifier=f"{base}-s",
         will=aiomqtt.Will(f"{base}/status", b"offline", qos=1, retain=True),
-        on_connect=on_connect, on_disconnect=errors.append, goodbye=goodbye,
+        on_connect=on_connect, on_disconnect=errors.append, goodbye=goodbye, goodbye_timeout_s=30,
         backoff_min_s=0.05, backoff_max_s=0.2, keepalive=5, timeout=3.0))
     try:
         await wait_for(lambda: connects, timeout_s=15, what="first connection")

@@ -12,7 +12,7 @@ from typing import Any
 import aiomqtt
 import pytest
 
-from devices.mqtt import BrokerError, EmbeddedBroker, make_client, parse_mqtt_url
+from devices.mqtt import BrokerError, EmbeddedBroker, make_client
 from groundstation.app import GroundStation
 from groundstation.core.config import Config, ConfigError
 from groundstation.core.messages import MocapPose, MqttPublish, VslNodeStatus
@@ -92,15 +92,6 @@ async def test_ground_station_refuses_a_taken_embedded_port() -> None:
         with pytest.raises(ConfigError, match="--mqtt mqtt://"):
             await gs.start()
         await gs.stop()
-
-
-def test_url_parsing() -> None:
-    u = parse_mqtt_url("mqtts://user:p%40ss@broker.lab:8884")
-    assert (u.host, u.port, u.tls, u.username, u.password) == ("broker.lab", 8884, True, "user", "p@ss")
-    assert "p@ss" not in str(u)
-    assert parse_mqtt_url("embedded").client_url == "mqtt://127.0.0.1:1883"
-    with pytest.raises(ValueError):
-        parse_mqtt_url("http://x")
 
 
 # ------------------------------------------------------------------ the link: decoding

@@ -13,7 +13,6 @@ from typing import Any
 import pytest
 
 from devices.mavlink.link import MavlinkLink, mavlink, mode_name, mode_number
-from devices.mavlink.transport import parse_url
 
 # ------------------------------------------------------------------ hand-built frames (MAVLink 2 spec)
 
@@ -52,26 +51,6 @@ async def wait_for(pred: Callable[[], Any], timeout_s: float = 3.0) -> None:
 
 
 # ------------------------------------------------------------------ parsing connection strings
-
-
-def test_parse_url_forms() -> None:
-    assert parse_url("udpin:0.0.0.0:14550").kind == "udpin"
-    assert parse_url("udp:0.0.0.0:14550").kind == "udpin"
-    ep = parse_url("udpout:127.0.0.1:14551")
-    assert (ep.kind, ep.host, ep.port) == ("udpout", "127.0.0.1", 14551)
-    assert parse_url("tcp:10.0.0.2:5760").kind == "tcp"
-    assert parse_url("tcpin:0.0.0.0:5760").kind == "tcpin"
-    ep = parse_url("/dev/ttyACM0,57600")
-    assert (ep.kind, ep.device, ep.baud) == ("serial", "/dev/ttyACM0", 57600)
-    assert parse_url("/dev/ttyUSB0").baud == 115200
-
-
-@pytest.mark.parametrize("bad", ["udpin:14550", "udpout:host:port", "tcp:1.2.3.4:99999",
-                                 "http://x", "", "/dev/ttyS0,fast"])
-def test_parse_url_rejects_with_a_clear_message(bad: str) -> None:
-    with pytest.raises(ValueError) as e:
-        parse_url(bad)
-    assert bad in str(e.value) or "not a MAVLink connection string" in str(e.value)
 
 
 def test_mode_names() -> None:

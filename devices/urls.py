@@ -1,0 +1,201 @@
+"""The address grammars of every endpoint: `HOST:PORT`, MAVLink connection strings, MQTT URLs.
+
+One home, so the configuration, the transports and the MQTT clients accept (and refuse, with the
+same words) the same strings:
+
+- `split_hostport("127.0.0.1:8000")` -> `("127.0.0.1", 8000)`; `[::1]:8000` for IPv6.
+- `parse_mavlink_url`: pymavlink connection strings (`udpin:HOST:PORT`, `udpout:`, `udp:`,
+  `udpbcast:`, `tcp:`, `tcpin:`, a serial device `/dev/ttyX[,BAUD]` or a pyserial URL).
+- `parse_mqtt_url`: `mqtt://HOST:PORT`, `mqtts://HOST:PORT` (TLS), optional `user:password@`;
+  `embedded` or `embedded://HOST:PORT` for the in-process broker (default 127.0.0.1:1883).
+
+Every parser raises `ValueError` naming the value (prefixed with `name` when given) and the fix.
+Standard library only: the configuration imports this at start-up.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+from dataclasses import dataclass
+from urllib.parse import unquote
+
+DEFAULT_EMBEDDED = ("127.0.0.1", 1883)
+
+# pyserial's URL handlers (serial_for_url): a TCP-to-serial bridge, a loopback for tests, ...
+SERIAL_URL_SCHEMES = ("socket://", "loop://", "rfc2217://", "spy://", "hwgrep://", "alt://")
+
+
+def _named(name: str, text: str) -> str:
+    return f"{name}: {text}" if name else text
+
+
+# ---------------------------------------------------------------- HOST:PORT
+
+
+def split_hostport(value: str, name: str = "", default_port: int | None = None) -> tuple[str, int]:
+    """`HOST:PORT` -> (host, port); ValueError naming `name` and the fix.
+
+    Args:
+        value: `127.0.0.1:8000`, `[::1]:8000`, `host.lab:1883`.
+        name: the setting's name, put in front of the message.
+        default_port: the port when `value` has none (otherwise a port is required).
+    """
+    text = str(value)
+    bad = ValueError(_named(name, f"{text!r} is not HOST:PORT; write it like 127.0.0.1:8000"))
+    if text.startswith("[") and "]" in text:  # [IPv6] or [IPv6]:PORT
+        host, _, rest = text[1:].partition("]")
+        if rest.startswith(":"):
+            port = rest[1:]
+        elif not rest and default_port is not None:
+            port = str(default_port)
+        else:
+            raise bad
+    else:
+        host, sep, port = text.rpartition(":")
+        if not sep:
+            if default_port is None:
+                raise bad
+            host, port = text, str(default_port)
+        host = host.strip("[]")
+    if not host:
+        raise bad
+    try:
+        p = int(port)
+    except ValueError:
+        raise ValueError(_named(name, f"port {port!r} in {text!r} is not a number")) from None
+    if not 0 <= p <= 65535:
+        raise ValueError(_named(name, f"port {p} in {text!r} is outside 0..65535"))
+    return host, p
+
+
+def is_loopback(host: str) -> bool:
+    """True for `localhost` and loopback addresses (127.0.0.0/8, ::1)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def peer_address(value: str, name: str = "") -> tuple[str, int]:
+    """Where a local peer sends to reach a socket bound to `value` (0.0.0.0 -> 127.0.0.1)."""
+    host, port = split_hostport(value, name)
+    return ("127.0.0.1" if host in ("0.0.0.0", "::") else host), port
+
+
+# ---------------------------------------------------------------- MAVLink
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """A parsed MAVLink connection string."""
+
+    kind: str  # "udpin", "udpout", "tcp", "tcpin", "serial"
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 115200
+    broadcast: bool = False  # udpbcast: udpout to a broadcast address
+
+
+_MAVLINK_PREFIXES = (("udpin:", "udpin"), ("udpout:", "udpout"), ("udp:", "udpin"), ("udpbcast:", "udpout"),
+                     ("tcpin:", "tcpin"), ("tcp:", "tcp"))
+
+
+def parse_mavlink_url(url: str, name: str = "") -> Endpoint:
+    """Parse a pymavlink connection string.
+
+    Args:
+        url: `udpin:0.0.0.0:14550`, `udpout:127.0.0.1:14550`, `udp:...`, `tcp:HOST:PORT`,
+            `tcpin:HOST:PORT`, `/dev/ttyUSB0,57600`, `COM3,57600` or a pyserial URL
+            (`socket://HOST:PORT,BAUD`, `loop://`).
+        name: the setting's name, put in front of the message.
+
+    Raises:
+        ValueError: naming what is wrong and how a correct one looks.
+    """
+    u = str(url).strip()
+    for prefix, kind in _MAVLINK_PREFIXES:
+        if u.startswith(prefix):
+            rest = u[len(prefix):]
+            if ":" not in rest or not rest.rpartition(":")[0]:
+                raise ValueError(_named(name, f"{url!r}: expected {prefix}HOST:PORT, "
+                                              f"e.g. {prefix}127.0.0.1:14550"))
+            try:
+                host, port = split_hostport(rest)
+            except ValueError as exc:
+                raise ValueError(_named(name, f"{url!r}: {exc}")) from None
+            return Endpoint(kind, host, port, broadcast=prefix == "udpbcast:")
+    if u.startswith("/dev/") or u.upper().startswith("COM") or u.startswith(SERIAL_URL_SCHEMES):
+        device, _, baud = u.partition(",")
+        try:
+            b = int(baud) if baud else 115200
+        except ValueError:
+            raise ValueError(_named(name, f"{url!r}: baud {baud!r} is not a number")) from None
+        return Endpoint("serial", device=device, baud=b)
+    raise ValueError(_named(name,
+        f"{url!r} is not a MAVLink connection string; use udpin:0.0.0.0:14550, udpout:HOST:PORT, "
+        "tcp:HOST:PORT, tcpin:HOST:PORT or a serial device like /dev/ttyUSB0,57600 "
+        "(a .tlog file is a log, not a link)"))
+
+
+# ---------------------------------------------------------------- MQTT
+
+
+@dataclass(frozen=True)
+class MqttUrl:
+    """A parsed MQTT URL; `str()` hides the password."""
+
+    host: str
+    port: int
+    tls: bool = False
+    username: str | None = None
+    password: str | None = None
+    embedded: bool = False
+
+    def __str__(self) -> str:
+        if self.embedded:
+            return f"embedded://{self.host}:{self.port}"
+        auth = f"{self.username}:***@" if self.username else ""
+        return f"{'mqtts' if self.tls else 'mqtt'}://{auth}{self.host}:{self.port}"
+
+    @property
+    def client_url(self) -> str:
+        """The URL a client uses to reach this broker (embedded -> mqtt://)."""
+        auth = ""
+        if self.username:
+            auth = self.username + (f":{self.password}" if self.password else "") + "@"
+        return f"{'mqtts' if self.tls else 'mqtt'}://{auth}{self.host}:{self.port}"
+
+
+def parse_mqtt_url(url: str, name: str = "") -> MqttUrl:
+    """Parse an MQTT URL; ValueError with the accepted forms if it is not one."""
+    u = str(url).strip()
+    if u == "embedded":
+        return MqttUrl(*DEFAULT_EMBEDDED, embedded=True)
+    embedded = u.startswith("embedded://")
+    if embedded:
+        rest, tls = u[len("embedded://"):], False
+    elif u.startswith("mqtts://"):
+        rest, tls = u[len("mqtts://"):], True
+    elif u.startswith("mqtt://"):
+        rest, tls = u[len("mqtt://"):], False
+    else:
+        raise ValueError(_named(name,
+            f"{url!r} is not an MQTT URL: use embedded, mqtt://HOST:PORT, mqtts://HOST:PORT "
+            "or mqtt://user:password@HOST:PORT"))
+    rest = rest.split("/", 1)[0]
+    user = password = None
+    if "@" in rest:
+        auth, rest = rest.rsplit("@", 1)
+        user, _, pw = auth.partition(":")
+        user, password = unquote(user), (unquote(pw) if pw else None)
+    if not rest:
+        raise ValueError(_named(name, f"{url!r}: no host"))
+    host, port = split_hostport(rest, name, default_port=8883 if tls else 1883)
+    return MqttUrl(host, port, tls, user, password, embedded)
+
+
+__all__ = ["DEFAULT_EMBEDDED", "SERIAL_URL_SCHEMES", "Endpoint", "MqttUrl", "is_loopback",
+           "parse_mavlink_url", "parse_mqtt_url", "peer_address", "split_hostport"]
