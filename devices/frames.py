@@ -7,19 +7,68 @@ yaw counter-clockwise from east.
 
 Motion-capture systems stream in their own world frame (`UP_AXES`): OptiTrack Motive is
 Y-up by default, Vicon and Qualisys are Z-up. `system_to_enu` converts a pose once, at the
-bridge. Plain tuples in and out (no numpy), so the hot path stays cheap and the module has no
-dependency beyond the standard library.
+bridge. MAVLink speaks NED/FRD; `attitude_frd_to_flu`, `rates_frd_to_flu` and `ned_to_enu`
+convert at the MAVLink link (the ground station's vehicle service and the simulated autopilot)
+and nowhere else. Plain tuples in and out (no numpy), so the hot path stays cheap and the module
+has no dependency beyond the standard library; `alpha_from_vector` also takes numpy arrays
+(with numpy's functions passed in), so the logs' vectorised alpha is the same formula.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]  # w, x, y, z
 
 IDENTITY: Quat = (1.0, 0.0, 0.0, 0.0)
+_PI = math.pi
+_TAU = 2.0 * math.pi
+_HALF_PI = 0.5 * math.pi
+
+# ----------------------------------------------------------------- angles and MAVLink's NED/FRD
+
+
+def wrap_pi(a: float) -> float:
+    """`a` wrapped into (-pi, pi], rad."""
+    if -_PI < a <= _PI:
+        return a
+    a = math.remainder(a, _TAU)
+    return _PI if a <= -_PI else a
+
+
+def ned_to_enu(x: float, y: float, z: float) -> Vec3:
+    """NED (north, east, down) -> ENU (east, north, up); velocities the same."""
+    return (y, x, -z)
+
+
+def enu_to_ned(x: float, y: float, z: float) -> Vec3:
+    """ENU -> NED: the same swap, its own inverse."""
+    return (y, x, -z)
+
+
+def attitude_frd_to_flu(roll: float, pitch: float, yaw: float) -> Vec3:
+    """MAVLink ATTITUDE Euler (FRD body in NED) -> FLU body in ENU, as MAVROS does (docs/frames.md).
+
+    The 50 Hz hot path of the vehicle service: kept to one subtraction and a range check.
+    """
+    y = _HALF_PI - yaw
+    if not -_PI < y <= _PI:
+        y = wrap_pi(y)
+    return (roll, -pitch, y)
+
+
+def attitude_flu_to_frd(roll: float, pitch: float, yaw: float) -> Vec3:
+    """FLU/ENU Euler -> FRD/NED Euler: the same map, its own inverse."""
+    return attitude_frd_to_flu(roll, pitch, yaw)
+
+
+def rates_frd_to_flu(p: float, q: float, r: float) -> Vec3:
+    """Body rates FRD -> FLU (and back: its own inverse)."""
+    return (p, -q, -r)
+
 
 # ----------------------------------------------------------------- quaternions
 
@@ -246,22 +295,37 @@ def system_to_enu(p: Sequence[float], q: Sequence[float], up_axis: str = "y") ->
 # ----------------------------------------------------------------- the VSL's deflection alpha
 
 
-def alpha_from_vector(d_world: Sequence[float], yaw: float) -> tuple[float, float]:
+def alpha_from_vector(d_world: Sequence[Any], yaw: Any, atan2: Callable[[Any, Any], Any] = math.atan2,
+                      cos: Callable[[Any], Any] = math.cos,
+                      sin: Callable[[Any], Any] = math.sin) -> tuple[Any, Any]:
     """alpha = [alpha_x, alpha_y] of the attachment->tip vector (docs/frames.md).
 
-    The vector is rotated by -yaw into the UAV's heading frame (FLU), then
-    `alpha_x = atan2(d_y, -d_z)`, `alpha_y = atan2(-d_x, -d_z)`. A link hanging straight down
-    gives (0, 0); a rigid link along the body's -z axis gives (roll, pitch).
+    The vector is rotated by -yaw into the UAV's heading frame (FLU), then `tilt_of` it. A link
+    hanging straight down gives (0, 0); a rigid link along the body's -z axis gives
+    (roll, pitch).
 
     Args:
-        d_world: attachment -> tip, ENU m.
-        yaw: the UAV's heading, rad (counter-clockwise from east).
+        d_world: attachment -> tip, ENU m: (x, y, z) floats, or three numpy arrays.
+        yaw: the UAV's heading, rad (counter-clockwise from east); an array with arrays.
+        atan2, cos, sin: `numpy.arctan2`, `numpy.cos`, `numpy.sin` for arrays.
     """
-    c, s = math.cos(yaw), math.sin(yaw)
+    c, s = cos(yaw), sin(yaw)
     dx = c * d_world[0] + s * d_world[1]
     dy = -s * d_world[0] + c * d_world[1]
-    dz = d_world[2]
-    return (math.atan2(dy, -dz), math.atan2(-dx, -dz))
+    return tilt_of(dx, dy, d_world[2], atan2)
+
+
+def tilt_of(dx: Any, dy: Any, dz: Any, atan2: Callable[[Any, Any], Any] = math.atan2) -> tuple[Any, Any]:
+    """(alpha_x, alpha_y) of a heading-frame direction that points down: `alpha_x = atan2(d_y,
+    -d_z)`, `alpha_y = atan2(-d_x, -d_z)` (docs/frames.md)."""
+    return (atan2(dy, -dz), atan2(-dx, -dz))
+
+
+def direction_of(alpha_x: float, alpha_y: float) -> Vec3:
+    """The unit heading-frame direction with tilt (alpha_x, alpha_y): the inverse of `tilt_of`."""
+    dx, dy = -math.tan(alpha_y), math.tan(alpha_x)
+    n = math.sqrt(dx * dx + dy * dy + 1.0)
+    return (dx / n, dy / n, -1.0 / n)
 
 
 def alpha_from_poses(

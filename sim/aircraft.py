@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from devices.frames import attitude_flu_to_frd, attitude_frd_to_flu, enu_to_ned, ned_to_enu, rates_frd_to_flu
 from devices.mavlink.link import COPTER_MODES, MavlinkLink, mavlink, mode_number
 
 log = logging.getLogger(__name__)
@@ -94,10 +95,6 @@ DEFAULT_PARAMS: dict[str, float] = {
     "SR0_POSITION": 2.0,
     "SR0_EXT_STAT": 1.0,
 }
-
-
-def _wrap(a: float) -> float:
-    return math.atan2(math.sin(a), math.cos(a))
 
 
 class AircraftEndpoint:
@@ -240,13 +237,14 @@ class AircraftEndpoint:
             roll, pitch, yaw = (float(v) for v in m.attitude)
             p, q, r = (float(v) for v in m.rates)
             # FLU/ENU -> FRD/NED: roll same, pitch and yaw rate flip, yaw_ned = pi/2 - yaw_enu
-            self._send(mav.attitude_encode(self._boot_ms(now), roll, -pitch, _wrap(math.pi / 2 - yaw),
-                                           p, -q, -r))
+            self._send(mav.attitude_encode(self._boot_ms(now), *attitude_flu_to_frd(roll, pitch, yaw),
+                                           *rates_frd_to_flu(p, q, r)))
         elif name == "LOCAL_POSITION_NED":
-            self._send(mav.local_position_ned_encode(self._boot_ms(now), y, x, -z, vy, vx, -vz))
+            self._send(mav.local_position_ned_encode(self._boot_ms(now), *enu_to_ned(x, y, z),
+                                                     *enu_to_ned(vx, vy, vz)))
         elif name in ("GLOBAL_POSITION_INT", "GPS_RAW_INT"):
             lat, lon, alt = self._global(x, y, z)
-            yaw_ned = _wrap(math.pi / 2 - float(m.attitude[2]))
+            yaw_ned = attitude_flu_to_frd(0.0, 0.0, float(m.attitude[2]))[2]
             hdg = int(round(math.degrees(yaw_ned) % 360.0 * 100)) % 36000
             if name == "GLOBAL_POSITION_INT":
                 self._send(mav.global_position_int_encode(
@@ -258,7 +256,7 @@ class AircraftEndpoint:
                 self._send(mav.gps_raw_int_encode(int(now * 1e6), 3, lat, lon, alt, 80, 120,
                                                   int(gs * 100), cog, 14))
         elif name == "VFR_HUD":
-            yaw_ned = _wrap(math.pi / 2 - float(m.attitude[2]))
+            yaw_ned = attitude_flu_to_frd(0.0, 0.0, float(m.attitude[2]))[2]
             self._send(mav.vfr_hud_encode(math.hypot(vx, vy), math.hypot(vx, vy),
                                           int(math.degrees(yaw_ned) % 360), 45 if m.armed else 0,
                                           self.home[2] + z, vz))
@@ -524,8 +522,7 @@ class AircraftEndpoint:
         if not all(math.isfinite(v) for v in vals):
             return
         self.stats["set_position_target"] += 1
-        sp = [float(msg.y), float(msg.x), -float(msg.z)]  # NED -> ENU
-        m.position_setpoint = np.array(sp, dtype=float)
+        m.position_setpoint = np.array(ned_to_enu(float(msg.x), float(msg.y), float(msg.z)), dtype=float)
         if not mask & 1024:
-            m.yaw_setpoint = _wrap(math.pi / 2 - float(msg.yaw))
+            m.yaw_setpoint = attitude_frd_to_flu(0.0, 0.0, float(msg.yaw))[2]
         m.control = "position"

@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from devices.frames import quat_from_euler, wrap_pi
 from sim.params import PaperParams, SimParams
 
 CONTROL_MODES = ("position", "land", "attitude", "off")
@@ -213,23 +214,6 @@ class PaperModel:
 
 
 # ------------------------------------------------------------------------ full model
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def _quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """(w, x, y, z) of R = Rz(yaw) Ry(pitch) Rx(roll) (FLU body in ENU world)."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return np.array([
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ])
 
 
 def _vec(value: Any, name: str, sizes: tuple[int, ...] = (2, 3)) -> tuple[float, float, float]:
@@ -496,7 +480,7 @@ class FullModel:
         v = float(value)
         if not math.isfinite(v):
             raise ValueError(f"yaw_setpoint must be finite, got {value!r}")
-        self._yaw_sp = _wrap(v)
+        self._yaw_sp = wrap_pi(v)
         self._pk = None
 
     @property
@@ -1129,11 +1113,11 @@ class FullModel:
             e0 = self._yaw_sp - yaw
             if e0 != 0.0 or self._yaw_rate != 0.0:
                 cyw = self._yaw_cache.get(h) or self._yaw_coefficients(h)
-                e0 = _wrap(e0)
+                e0 = wrap_pi(e0)
                 ed0 = -self._yaw_rate
                 e1 = cyw[0] * e0 + cyw[1] * ed0
                 dyaw = e0 - e1
-                self._yaw = _wrap(yaw + dyaw)
+                self._yaw = wrap_pi(yaw + dyaw)
                 self._yaw_rate = -(cyw[2] * e0 + cyw[3] * ed0)
                 if abs(self._yaw_rate) < 1e-12 and abs(e1) < 1e-12:
                     self._yaw, self._yaw_rate = self._yaw_sp, 0.0  # settled: skip next time
@@ -1288,12 +1272,12 @@ class FullModel:
 
     def uav_quaternion(self) -> np.ndarray:
         """(w, x, y, z) of the UAV body (FLU) in the world (ENU)."""
-        return _quat_from_euler(self._th[0], self._th[1], self._yaw)
+        return np.array(quat_from_euler(self._th[0], self._th[1], self._yaw))
 
     def tip_quaternion(self) -> np.ndarray:
         """(w, x, y, z) of the link frame: its -z axis along the link (attachment -> tip)."""
         dx, dy, dz = self._link_dir_heading()
-        return _quat_from_euler(math.asin(max(-1.0, min(1.0, dy))), math.atan2(-dx, -dz), self._yaw)
+        return np.array(quat_from_euler(math.asin(max(-1.0, min(1.0, dy))), math.atan2(-dx, -dz), self._yaw))
 
     def link_tension_n(self) -> float:
         """Axial force the link pulls the frame with (what the load cell reads), N.

@@ -42,6 +42,7 @@ from typing import IO, TYPE_CHECKING, Any
 
 from mcap.writer import CompressionType, Writer
 
+from devices.frames import quat_from_euler
 from groundstation.core import messages as m
 
 if TYPE_CHECKING:
@@ -118,21 +119,6 @@ _FOX_TOPIC_SCHEMA = {"/tf": "foxglove.FrameTransform", "/pose/uav": "foxglove.Po
 # MAV_SEVERITY 0..7 and our alarm severities -> foxglove.Log level
 _MAV_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}
 _ALARM_LEVEL = {"info": 2, "warning": 3, "critical": 4}
-
-
-def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """(w, x, y, z) of FLU Euler angles, ZYX order (docs/frames.md).
-
-    Args:
-        roll: about body x, rad.
-        pitch: about body y (left), rad; positive nose down.
-        yaw: about world z (up), rad, counter-clockwise from east.
-    """
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
 
 
 def _stamp(ns: int) -> dict[str, int]:
@@ -291,7 +277,7 @@ class LogWriter:
         """The Foxglove views of a message, so a log opens usefully in Foxglove's 3D panel."""
         if isinstance(msg, m.Attitude):
             if all(math.isfinite(a) for a in (msg.roll, msg.pitch, msg.yaw)):
-                self._attitude_q = euler_to_quaternion(msg.roll, msg.pitch, msg.yaw)
+                self._attitude_q = quat_from_euler(msg.roll, msg.pitch, msg.yaw)
         elif isinstance(msg, m.VehiclePose) and _finite3(msg.position):
             self._pose("uav", msg.position, self._attitude_q, log_ns)
         elif isinstance(msg, m.MocapPose) and topic == "mocap/tip":

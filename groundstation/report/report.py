@@ -32,6 +32,7 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
 
+from devices.frames import alpha_from_vector
 from groundstation.report import analysis
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -292,9 +293,8 @@ def alpha_from_positions(tip_t: np.ndarray, tip_p: np.ndarray, uav_t: np.ndarray
     up = np.column_stack([np.interp(tip_t, uav_t, uav_p[:, j]) for j in range(3)])
     psi = np.interp(tip_t, att_t, np.unwrap(yaw)) if len(att_t) else np.zeros(len(tip_t))
     d = tip_p - up
-    c, s = np.cos(-psi), np.sin(-psi)
-    dx, dy = c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]
-    return np.column_stack([np.arctan2(dy, -d[:, 2]), np.arctan2(-dx, -d[:, 2])])
+    ax, ay = alpha_from_vector((d[:, 0], d[:, 1], d[:, 2]), psi, atan2=np.arctan2, cos=np.cos, sin=np.sin)
+    return np.column_stack([ax, ay])
 
 
 _SERIES = {

@@ -24,6 +24,15 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from devices.frames import (
+    attitude_flu_to_frd,
+    attitude_frd_to_flu,
+    enu_to_ned,
+    ned_to_enu,
+    quat_normalize,
+    quat_to_euler,
+    rates_frd_to_flu,
+)
 from devices.mavlink.link import MavlinkLink, mavlink, mode_name, mode_number
 from groundstation.core.config import ConfigError
 from groundstation.core.links import LinkMonitor
@@ -98,48 +107,6 @@ class MavlinkSettings:
     mode_confirm_s: float = 2.0  # how long the heartbeat may take to show a new mode
     stream_rates: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_STREAM_RATES))
     reply: str = "last"  # udpin: reply to the "last" sender or "all" peers heard
-
-
-# ------------------------------------------------------------------ frame conversion (NED <-> ENU)
-
-
-def ned_to_enu(x: float, y: float, z: float) -> tuple[float, float, float]:
-    """NED (north, east, down) -> ENU (east, north, up)."""
-    return (y, x, -z)
-
-
-def enu_to_ned(x: float, y: float, z: float) -> tuple[float, float, float]:
-    """ENU -> NED; the same swap, its own inverse."""
-    return (y, x, -z)
-
-
-def wrap_pi(a: float) -> float:
-    return math.atan2(math.sin(a), math.cos(a))
-
-
-def attitude_frd_to_flu(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
-    """MAVLink ATTITUDE (FRD body in NED) -> FLU body in ENU, as MAVROS does (docs/frames.md)."""
-    return (roll, -pitch, wrap_pi(math.pi / 2 - yaw))
-
-
-def attitude_flu_to_frd(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
-    """FLU/ENU Euler -> FRD/NED Euler (the same map, its own inverse)."""
-    return (roll, -pitch, wrap_pi(math.pi / 2 - yaw))
-
-
-def rates_frd_to_flu(p: float, q: float, r: float) -> tuple[float, float, float]:
-    return (p, -q, -r)
-
-
-def quat_to_euler(q: tuple[float, float, float, float]) -> tuple[float, float, float]:
-    """(w, x, y, z) -> ZYX Euler (roll, pitch, yaw)."""
-    w, x, y, z = q
-    n = math.sqrt(w * w + x * x + y * y + z * z) or 1.0
-    w, x, y, z = w / n, x / n, y / n, z / n
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
 
 
 def statustext_severity(sev: int) -> str:
@@ -281,18 +248,16 @@ class VehicleService:
             handler(m, now)
 
     def _on_attitude(self, m: Any, now: float) -> None:
-        # FRD/NED -> FLU/ENU (docs/frames.md), inlined: this is the 50 Hz hot path
-        y = math.pi / 2 - m.yaw
-        if y > math.pi:
-            y -= 2 * math.pi
-        elif y <= -math.pi:
-            y += 2 * math.pi
-        self.bus.publish("vehicle/attitude", Attitude(
-            now, m.roll, -m.pitch, y, m.rollspeed, -m.pitchspeed, -m.yawspeed))
+        # FRD/NED -> FLU/ENU (docs/frames.md): the 50 Hz hot path, through the tested functions
+        # (unpacked, not starred into the constructor: a plain positional call is cheaper)
+        roll, pitch, yaw = attitude_frd_to_flu(m.roll, m.pitch, m.yaw)
+        p, q, r = rates_frd_to_flu(m.rollspeed, m.pitchspeed, m.yawspeed)
+        self.bus.publish("vehicle/attitude", Attitude(now, roll, pitch, yaw, p, q, r))
 
     def _on_local_position(self, m: Any, now: float) -> None:
-        # NED -> ENU: (x, y, z) = (y_ned, x_ned, -z_ned)
-        self.bus.publish("vehicle/local_position", LocalPosition(now, m.y, m.x, -m.z, m.vy, m.vx, -m.vz))
+        x, y, z = ned_to_enu(m.x, m.y, m.z)
+        vx, vy, vz = ned_to_enu(m.vx, m.vy, m.vz)
+        self.bus.publish("vehicle/local_position", LocalPosition(now, x, y, z, vx, vy, vz))
 
     def _on_global_position(self, m: Any, now: float) -> None:
         self.bus.publish("vehicle/global_position", GlobalPosition(
@@ -519,7 +484,7 @@ class VehicleService:
         yaw_ned = 0.0
         if cmd.yaw is not None:
             mask &= ~1024
-            yaw_ned = wrap_pi(math.pi / 2 - cmd.yaw)
+            yaw_ned = attitude_flu_to_frd(0.0, 0.0, cmd.yaw)[2]
         self.send(self.link.mav.set_position_target_local_ned_encode(
             0, self.target[0], self.target[1], mavlink.MAV_FRAME_LOCAL_NED, mask,
             xn, yn, zn, 0, 0, 0, 0, 0, 0, yaw_ned, 0))
@@ -532,8 +497,12 @@ class VehicleService:
         bad = self._unavailable()
         if bad is not None:
             return bad
+        try:
+            q = quat_normalize(cmd.q)
+        except ValueError:
+            return CommandResult(False, "invalid", "vision: q is not a rotation quaternion")
         xn, yn, zn = enu_to_ned(*cmd.p)
-        roll, pitch, yaw = attitude_flu_to_frd(*quat_to_euler(cmd.q))
+        roll, pitch, yaw = attitude_flu_to_frd(*quat_to_euler(q))
         self.send(self.link.mav.vision_position_estimate_encode(
             int(cmd.usec), xn, yn, zn, roll, pitch, yaw))
         return CommandResult(True, "accepted", "sent")

@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import viser
 
+from devices import frames
 from groundstation.core.config import ConfigError, split_hostport
 from groundstation.core.messages import (
     Attitude,
@@ -103,48 +104,30 @@ def rot_z(a: float) -> np.ndarray:
 
 def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """Body FLU -> world ENU for ZYX Euler angles (docs/frames.md)."""
-    return rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
+    return np.array(frames.quat_to_matrix(frames.quat_from_euler(roll, pitch, yaw)))
 
 
 def quat_matrix(q: tuple[float, float, float, float] | np.ndarray) -> np.ndarray:
-    w, x, y, z = (float(v) for v in q)
-    n = math.sqrt(w * w + x * x + y * y + z * z) or 1.0
-    w, x, y, z = w / n, x / n, y / n, z / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    try:
+        u = frames.quat_normalize([float(v) for v in q])
+    except ValueError:  # not a rotation: draw it level rather than fail the frame
+        u = frames.IDENTITY
+    return np.array(frames.quat_to_matrix(u))
 
 
 def matrix_quat(m: np.ndarray) -> np.ndarray:
-    """Rotation matrix -> (w, x, y, z), the robust branch for each case."""
-    t = m[0, 0] + m[1, 1] + m[2, 2]
-    if t > 0:
-        s = math.sqrt(t + 1.0) * 2
-        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
-    else:
-        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    qa = np.array(q)
-    return qa / np.linalg.norm(qa)
+    """Rotation matrix -> (w, x, y, z)."""
+    return np.array(frames.quat_from_matrix(m.tolist()))
 
 
 def tilt_of(d: np.ndarray) -> tuple[float, float]:
     """(alpha_x, alpha_y) of a heading-frame direction that points down (docs/frames.md)."""
-    return math.atan2(d[1], -d[2]), math.atan2(-d[0], -d[2])
+    return frames.tilt_of(float(d[0]), float(d[1]), float(d[2]))
 
 
 def direction_of(ax: float, ay: float) -> np.ndarray:
     """The unit heading-frame direction with tilt (alpha_x, alpha_y): inverse of `tilt_of`."""
-    d = np.array([-math.tan(ay), math.tan(ax), -1.0])
-    return d / np.linalg.norm(d)
+    return np.array(frames.direction_of(ax, ay))
 
 
 # ------------------------------------------------------------------ kinematics (pure, tested)

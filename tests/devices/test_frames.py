@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -15,7 +16,12 @@ from hypothesis import strategies as st
 from devices.frames import (
     alpha_from_poses,
     alpha_from_vector,
+    attitude_flu_to_frd,
+    attitude_frd_to_flu,
+    direction_of,
+    enu_to_ned,
     is_finite_pose,
+    ned_to_enu,
     quat_from_euler,
     quat_from_matrix,
     quat_multiply,
@@ -23,7 +29,10 @@ from devices.frames import (
     quat_rotate,
     quat_to_euler,
     quat_to_matrix,
+    rates_frd_to_flu,
     system_to_enu,
+    tilt_of,
+    wrap_pi,
     yaw_of,
 )
 
@@ -158,3 +167,64 @@ def test_alpha_of_a_rigid_link_on_both_axes(roll, pitch, yaw):
     ax, ay = alpha_from_vector(quat_rotate(q, (0.0, 0.0, -1.0)), yaw)
     assert ay == pytest.approx(pitch, abs=1e-9)
     assert ax == pytest.approx(math.atan2(math.sin(roll), math.cos(pitch) * math.cos(roll)), abs=1e-9)
+
+
+# ------------------------------------------------------------------ MAVLink NED/FRD <-> ENU/FLU, by hand
+
+
+def test_frame_conversions_hand_computed() -> None:
+    # LOCAL_POSITION_NED 1 m north, 2 m east, 3 m down -> ENU 2 m east, 1 m north, 3 m below
+    assert ned_to_enu(1.0, 2.0, 3.0) == (2.0, 1.0, -3.0)
+    assert enu_to_ned(2.0, 1.0, -3.0) == (1.0, 2.0, 3.0)
+    # MAVLink yaw 90 deg (facing east) is ENU yaw 0; yaw 0 (north) is ENU +90 deg
+    assert attitude_frd_to_flu(0.1, 0.2, math.pi / 2) == pytest.approx((0.1, -0.2, 0.0))
+    assert attitude_frd_to_flu(0.0, 0.0, 0.0) == pytest.approx((0.0, 0.0, math.pi / 2))
+    # yaw 180 deg (south) -> ENU -90 deg; wrapped into (-pi, pi]
+    assert attitude_frd_to_flu(0.0, 0.0, math.pi)[2] == pytest.approx(-math.pi / 2)
+    assert attitude_flu_to_frd(*attitude_frd_to_flu(0.3, -0.4, 2.0)) == pytest.approx((0.3, -0.4, 2.0))
+    assert rates_frd_to_flu(0.1, 0.2, 0.3) == (0.1, -0.2, -0.3)
+    # quaternion of a 90 deg yaw about +z
+    assert quat_to_euler((math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4))) == pytest.approx(
+        (0.0, 0.0, math.pi / 2))
+
+
+def _rzyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
+                              math.cos(yaw), math.sin(yaw))
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    return rz @ ry @ rx
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_attitude_conversion_is_the_frame_change_of_the_rotation(seed: int) -> None:
+    # R_enu_flu must equal T R_ned_frd F, with T = ENU<-NED (swap x/y, flip z) and F = FRD<-FLU.
+    rng = np.random.default_rng(seed)
+    roll, pitch, yaw = rng.uniform(-1.2, 1.2), rng.uniform(-1.2, 1.2), rng.uniform(-math.pi, math.pi)
+    t = np.array([[0, 1, 0], [1, 0, 0], [0, 0, -1]])
+    f = np.diag([1, -1, -1])
+    expected = t @ _rzyx(roll, pitch, yaw) @ f
+    assert _rzyx(*attitude_frd_to_flu(roll, pitch, yaw)) == pytest.approx(expected, abs=1e-12)
+
+
+def test_wrap_pi_range_and_identity_inside() -> None:
+    assert wrap_pi(0.5) == 0.5 and wrap_pi(math.pi) == math.pi
+    assert wrap_pi(-math.pi) == pytest.approx(math.pi)
+    assert wrap_pi(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
+    assert wrap_pi(-7 * math.pi / 2) == pytest.approx(math.pi / 2)
+    assert wrap_pi(20 * math.pi + 0.1) == pytest.approx(0.1)
+
+
+def test_tilt_and_direction_are_inverse_and_alpha_takes_arrays() -> None:
+    # a link hanging 10 deg towards +y (left) in the heading frame: alpha_x = +10 deg
+    d = direction_of(math.radians(10), 0.0)
+    assert tilt_of(*d) == pytest.approx((math.radians(10), 0.0))
+    assert tilt_of(*direction_of(0.2, -0.3)) == pytest.approx((0.2, -0.3))
+    # the same formula over arrays (the logs): heading 90 deg, tip 1 m north of straight down
+    dx, dy, dz = np.array([0.0, 0.0]), np.array([0.0, 1.0]), np.array([-1.0, -1.0])
+    ax, ay = alpha_from_vector((dx, dy, dz), np.array([math.pi / 2, math.pi / 2]),
+                               atan2=np.arctan2, cos=np.cos, sin=np.sin)
+    # north is the heading's forward (+x), so the tip is ahead: alpha_y = atan2(-1, 1) = -45 deg
+    assert ax == pytest.approx([0.0, 0.0], abs=1e-12)
+    assert ay == pytest.approx([0.0, -math.pi / 4])

@@ -28,14 +28,6 @@ from groundstation.core.messages import (
     SetModeCommand,
     VisionPoseCommand,
 )
-from groundstation.vehicle.service import (
-    attitude_flu_to_frd,
-    attitude_frd_to_flu,
-    enu_to_ned,
-    ned_to_enu,
-    quat_to_euler,
-    rates_frd_to_flu,
-)
 from sim.aircraft import AircraftEndpoint
 
 FAST = {"link_timeout_s": 0.5, "ack_timeout_s": 0.25, "mode_confirm_s": 1.0}
@@ -145,45 +137,6 @@ async def aircraft_for(port: int, model: Any | None = None) -> AircraftEndpoint:
     ac.intervals["HEARTBEAT"] = 0.05  # quick mode confirmations keep the test short
     await ac.start()
     return ac
-
-
-# ------------------------------------------------------------------ frames, by hand
-
-
-def test_frame_conversions_hand_computed() -> None:
-    # LOCAL_POSITION_NED 1 m north, 2 m east, 3 m down -> ENU 2 m east, 1 m north, 3 m below
-    assert ned_to_enu(1.0, 2.0, 3.0) == (2.0, 1.0, -3.0)
-    assert enu_to_ned(2.0, 1.0, -3.0) == (1.0, 2.0, 3.0)
-    # MAVLink yaw 90 deg (facing east) is ENU yaw 0; yaw 0 (north) is ENU +90 deg
-    assert attitude_frd_to_flu(0.1, 0.2, math.pi / 2) == pytest.approx((0.1, -0.2, 0.0))
-    assert attitude_frd_to_flu(0.0, 0.0, 0.0) == pytest.approx((0.0, 0.0, math.pi / 2))
-    # yaw 180 deg (south) -> ENU -90 deg; wrapped into (-pi, pi]
-    assert attitude_frd_to_flu(0.0, 0.0, math.pi)[2] == pytest.approx(-math.pi / 2)
-    assert attitude_flu_to_frd(*attitude_frd_to_flu(0.3, -0.4, 2.0)) == pytest.approx((0.3, -0.4, 2.0))
-    assert rates_frd_to_flu(0.1, 0.2, 0.3) == (0.1, -0.2, -0.3)
-    # quaternion of a 90 deg yaw about +z
-    assert quat_to_euler((math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4))) == pytest.approx(
-        (0.0, 0.0, math.pi / 2))
-
-
-def _rzyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
-                              math.cos(yaw), math.sin(yaw))
-    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    return rz @ ry @ rx
-
-
-@pytest.mark.parametrize("seed", range(20))
-def test_attitude_conversion_is_the_frame_change_of_the_rotation(seed: int) -> None:
-    # R_enu_flu must equal T R_ned_frd F, with T = ENU<-NED (swap x/y, flip z) and F = FRD<-FLU.
-    rng = np.random.default_rng(seed)
-    roll, pitch, yaw = rng.uniform(-1.2, 1.2), rng.uniform(-1.2, 1.2), rng.uniform(-math.pi, math.pi)
-    t = np.array([[0, 1, 0], [1, 0, 0], [0, 0, -1]])
-    f = np.diag([1, -1, -1])
-    expected = t @ _rzyx(roll, pitch, yaw) @ f
-    assert _rzyx(*attitude_frd_to_flu(roll, pitch, yaw)) == pytest.approx(expected, abs=1e-12)
 
 
 async def test_telemetry_converted_to_enu_flu_on_the_bus(station: Any) -> None:
