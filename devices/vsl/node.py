@@ -18,23 +18,25 @@ simulator and in tests: only the URLs differ.
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import logging
-import math
 import os
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
 
 import aiomqtt
+from pydantic import Field
 
+from devices import tables
 from devices.mqtt import run_session
 from devices.vsl import payloads
 from devices.vsl import serial as vp
 from devices.vsl.payloads import VslState
 
 log = logging.getLogger(__name__)
+
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
 
 async def _cancel_all(tasks: list[asyncio.Task[Any]]) -> None:
@@ -83,30 +85,28 @@ class VslNodeSettings:
     flexible_counts: int = 0
     rigid_counts: int = 58000
     max_safe_counts: int = 58000
-    load_offset: float = 8750.0
-    load_scale: float = 10690.0
-    state_rate_hz: float = 25.0
-    baudrate: int = 115200
-    stale_s: float = 0.5
-    reconnect_min_s: float = 0.2
-    reconnect_max_s: float = 5.0
+    load_offset: Annotated[float, Field(allow_inf_nan=False)] = 8750.0
+    load_scale: Annotated[float, Field(allow_inf_nan=False)] = 10690.0
+    state_rate_hz: Annotated[float, Field(ge=1.0, le=200.0)] = 25.0
+    baudrate: Annotated[int, Field(gt=0)] = 115200
+    stale_s: Positive = 0.5
+    reconnect_min_s: Positive = 0.2
+    reconnect_max_s: Positive = 5.0
 
-    def validate(self) -> None:
-        """ValueError naming the field when the calibration is unusable."""
+    def __post_init__(self) -> None:
+        """The rules across fields (pydantic runs this too, after the fields' own limits)."""
         span = self.rigid_counts - self.flexible_counts
         if span == 0:
-            raise ValueError("vsl_node.rigid_counts must differ from flexible_counts")
+            raise ValueError("rigid_counts must differ from flexible_counts")
         safe = self.max_safe_counts - self.flexible_counts
         if safe * span <= 0 or abs(safe) < abs(span):
             raise ValueError(
-                "vsl_node.max_safe_counts must lie beyond (or at) rigid_counts, on the same side "
+                "max_safe_counts must lie beyond (or at) rigid_counts, on the same side "
                 f"of flexible_counts: flexible={self.flexible_counts} rigid={self.rigid_counts} "
                 f"max_safe={self.max_safe_counts}"
             )
-        if not math.isfinite(self.load_scale) or self.load_scale == 0:
-            raise ValueError("vsl_node.load_scale must be a non-zero number of counts per newton")
-        if not 1.0 <= self.state_rate_hz <= 200.0:
-            raise ValueError("vsl_node.state_rate_hz must be within 1..200")
+        if self.load_scale == 0:
+            raise ValueError("load_scale must be a non-zero number of counts per newton")
 
     # -------------------------------------------------------------- calibration maps
 
@@ -177,8 +177,7 @@ class VslNode:
         self.serial_url = serial_url
         self.mqtt_url = mqtt_url
         self.vehicle = vehicle
-        self.opt = dataclasses.replace(options or VslNodeSettings(), **overrides)
-        self.opt.validate()
+        self.opt = tables.revalidate(options or VslNodeSettings(), "[vsl_node]", **overrides)
         self._task: asyncio.Task[None] | None = None
         self.topic_cmd = f"vsl/{vehicle}/cmd"
         self.topic_state = f"vsl/{vehicle}/state"

@@ -54,10 +54,6 @@ def main(args: argparse.Namespace) -> int:
     if args.baudrate is not None:
         table["baudrate"] = args.baudrate
     options = cfg.build_dataclass(VslNodeSettings, table, where="[vsl_node]")
-    try:
-        options.validate()
-    except ValueError as exc:
-        raise cfg.ConfigError(str(exc)) from None
     from devices.urls import parse_mqtt_url
 
     # "embedded" (the default) means the ground station's in-process broker: connect to it

@@ -5,7 +5,9 @@ where a subsystem table has the endpoint's name (`[mavlink]`, `[mqtt]`, `[record
 goes inside it as `url` (or `path` for `[record]`), since TOML cannot hold both.
 Each subsystem keeps its own tunables in a TOML table (`[teleop]`, `[vsl]`, `[mavlink]`, ...)
 described by a dataclass in its own module and read with `Config.section(name, cls)`, so a
-service's settings live next to the service. Every error names the field and the fix.
+service's settings live next to the service. Tables and endpoints are validated by pydantic
+(`devices.tables`: a TypeAdapter over the dataclass, constraints on its fields); every error
+names the field and the fix.
 """
 
 from __future__ import annotations
@@ -13,12 +15,13 @@ from __future__ import annotations
 import dataclasses
 import os
 import tomllib
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Annotated, Any, TypeVar
 
-from devices import urls
+from pydantic import AfterValidator
+
+from devices import tables, urls
 
 T = TypeVar("T")
 
@@ -27,20 +30,46 @@ class ConfigError(ValueError):
     """A configuration value is wrong; the message names the field and how to fix it."""
 
 
+def _checked(parse: Any) -> Any:
+    """An AfterValidator: `value` if `parse(value)` accepts it (its ValueError otherwise)."""
+
+    def check(value: Any) -> Any:
+        parse(value)
+        return value
+
+    return AfterValidator(check)
+
+
+def _check_vehicle(v: str) -> str:
+    if not v or not all(c.isalnum() or c in "-_" for c in v):
+        raise ValueError(
+            f"{v!r} is not a valid id; use letters, digits, '-' or '_' "
+            "(it becomes part of MQTT topics), e.g. --vehicle uav1")
+    return v
+
+
+HostPort = Annotated[str, _checked(urls.split_hostport)]
+MavlinkUrl = Annotated[str, _checked(urls.parse_mavlink_url)]
+
+
 @dataclass
 class Config:
-    """The ground station's endpoints (INTERFACES.md) and the subsystem tables."""
+    """The ground station's endpoints (INTERFACES.md) and the subsystem tables.
 
-    vehicle: str = "uav1"
-    mavlink: str = "udpin:0.0.0.0:14550"
-    mavlink_out: list[str] = field(default_factory=list)
-    leader: str = "0.0.0.0:25000"
-    licas: str = "127.0.0.1:23000"
-    licas_feedback: str = "0.0.0.0:24003"
-    licas_keepalive: str = "127.0.0.1:22000"
-    mqtt: str = "embedded"
-    http: str = "127.0.0.1:8000"
-    viser: str = "127.0.0.1:8080"
+    Built by `load` (validated: every endpoint parses); constructed directly (tests, scripts),
+    each service checks the endpoint it uses when it is installed.
+    """
+
+    vehicle: Annotated[str, AfterValidator(_check_vehicle)] = "uav1"
+    mavlink: MavlinkUrl = "udpin:0.0.0.0:14550"
+    mavlink_out: list[MavlinkUrl] = field(default_factory=list)
+    leader: HostPort = "0.0.0.0:25000"
+    licas: HostPort = "127.0.0.1:23000"
+    licas_feedback: HostPort = "0.0.0.0:24003"
+    licas_keepalive: HostPort = "127.0.0.1:22000"
+    mqtt: Annotated[str, _checked(urls.parse_mqtt_url)] = "embedded"
+    http: HostPort = "127.0.0.1:8000"
+    viser: HostPort = "127.0.0.1:8080"
     token_file: str | None = None
     record: str | None = None
     mocap_to_autopilot: bool = False
@@ -50,26 +79,13 @@ class Config:
     # -------------------------------------------------------------- access
 
     def section(self, name: str, cls: type[T]) -> T:
-        """Build the dataclass `cls` from the `[name]` table, checking names and types."""
+        """Build the dataclass `cls` from the `[name]` table, validated (names, types, limits)."""
         return build_dataclass(cls, self.sections.get(name, {}), where=f"[{name}]")
 
     @property
     def http_is_loopback(self) -> bool:
         host, _ = split_hostport(self.http, "http")
         return urls.is_loopback(host)
-
-    def validate(self) -> None:
-        if not self.vehicle or not all(c.isalnum() or c in "-_" for c in self.vehicle):
-            raise ConfigError(
-                f"vehicle: {self.vehicle!r} is not a valid id; use letters, digits, '-' or '_' "
-                "(it becomes part of MQTT topics), e.g. --vehicle uav1"
-            )
-        for name in ("leader", "licas", "licas_feedback", "licas_keepalive", "http", "viser"):
-            split_hostport(getattr(self, name), name)
-        check_mavlink_url(self.mavlink, "mavlink")
-        for i, url in enumerate(self.mavlink_out):
-            check_mavlink_url(url, f"mavlink_out[{i}]")
-        check_mqtt_url(self.mqtt, "mqtt")
 
 
 # ------------------------------------------------------------------ value checks
@@ -103,74 +119,11 @@ def check_mqtt_url(url: str, name: str) -> None:
 
 
 def build_dataclass(cls: type[T], data: dict[str, Any], where: str) -> T:
-    """Instantiate `cls` from a dict, with errors that name `where.field`."""
-    if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a table, got {type(data).__name__}")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise ConfigError(
-            f"{where}: unknown key(s) {', '.join(unknown)}; known keys: {', '.join(sorted(names))}"
-        )
-    kwargs = {}
-    for key, value in data.items():
-        kwargs[key] = _coerce(value, hints[key], f"{where}.{key}")
-    return cls(**kwargs)
-
-
-def _coerce(value: Any, tp: Any, where: str) -> Any:
-    origin = typing.get_origin(tp)
-    args = typing.get_args(tp)
-    if origin in (typing.Union, __import__("types").UnionType):
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for a in args:
-            if a is type(None):
-                continue
-            try:
-                return _coerce(value, a, where)
-            except ConfigError as e:
-                errors.append(str(e))
-        raise ConfigError(errors[0] if errors else f"{where}: bad value {value!r}")
-    if tp is bool:
-        if isinstance(value, bool):
-            return value
-        if isinstance(value, str) and value.lower() in ("1", "true", "yes", "on", "0", "false", "no", "off"):
-            return value.lower() in ("1", "true", "yes", "on")
-        raise ConfigError(f"{where}: expected true or false, got {value!r}")
-    if tp is float:
-        if isinstance(value, bool):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
-        try:
-            return float(value)
-        except (TypeError, ValueError):
-            raise ConfigError(f"{where}: expected a number, got {value!r}") from None
-    if tp is int:
-        if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
-            raise ConfigError(f"{where}: expected a whole number, got {value!r}")
-        try:
-            return int(value)
-        except (TypeError, ValueError):
-            raise ConfigError(f"{where}: expected a whole number, got {value!r}") from None
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected text, got {value!r}")
-        return value
-    if origin is list:
-        if isinstance(value, str):
-            value = [value]
-        if not isinstance(value, list):
-            raise ConfigError(f"{where}: expected a list, got {value!r}")
-        return [_coerce(v, args[0], f"{where}[{i}]") for i, v in enumerate(value)] if args else value
-    if origin is dict or tp is dict:
-        if not isinstance(value, dict):
-            raise ConfigError(f"{where}: expected a table, got {value!r}")
-        return value
-    if dataclasses.is_dataclass(tp) and isinstance(tp, type):
-        return build_dataclass(tp, value, where)
-    return value
+    """Instantiate `cls` from a dict, validated by pydantic, with errors that name `where.field`."""
+    try:
+        return tables.build(cls, data, where)
+    except tables.TableError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 ENDPOINT_KEYS = [f.name for f in dataclasses.fields(Config) if f.name not in ("sections", "token")]
@@ -222,9 +175,8 @@ def load(
             continue
         endpoints[key] = value
     endpoints["sections"] = sections
-    cfg = build_dataclass(Config, endpoints, where="config")
+    cfg = build_dataclass(Config, endpoints, where="")
     cfg.token = _read_token(cfg, env)
-    cfg.validate()
     return cfg
 
 

@@ -13,7 +13,6 @@ if TYPE_CHECKING:
 def install(gs: Station) -> None:
     """Register the `mocap` link, the `mocap` state section and the mocap tasks."""
     settings = gs.config.section("mocap", MocapSettings)
-    settings.check()
     svc = MocapService(gs, settings)
     gs.services.register("mocap", svc)
     gs.add_state("mocap", svc.state)

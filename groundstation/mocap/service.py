@@ -25,7 +25,9 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Annotated, Any
+
+from pydantic import Field
 
 from devices.frames import alpha_from_poses, quat_normalize
 from groundstation.core.config import ConfigError
@@ -38,6 +40,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 BODIES = ("uav", "tip")
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
 
 @dataclass
@@ -53,19 +56,15 @@ class MocapSettings:
             the UAV rigid body's pivot; zero when the pivot is at the attachment (the CoM).
     """
 
-    timeout_s: float = 0.3
-    body_timeout_s: float = 0.25
-    vision_rate_hz: float = 50.0
-    max_skew_s: float = 0.05
+    timeout_s: Positive = 0.3
+    body_timeout_s: Positive = 0.25
+    vision_rate_hz: Positive = 50.0
+    max_skew_s: Positive = 0.05
     attach_offset_m: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
 
-    def check(self) -> None:
-        for name in ("timeout_s", "body_timeout_s", "vision_rate_hz", "max_skew_s"):
-            v = getattr(self, name)
-            if not math.isfinite(v) or v <= 0:
-                raise ConfigError(f"[mocap].{name}: {v!r} must be a positive number")
+    def __post_init__(self) -> None:
         if len(self.attach_offset_m) != 3 or not all(math.isfinite(v) for v in self.attach_offset_m):
-            raise ConfigError("[mocap].attach_offset_m: give three numbers (FLU metres), e.g. [0, 0, -0.05]")
+            raise ConfigError("attach_offset_m: give three numbers (FLU metres), e.g. [0, 0, -0.05]")
 
 
 @dataclass

@@ -20,9 +20,10 @@ import logging
 import os
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import aiomqtt
+from pydantic import Field
 
 from devices.mocap.codec import decode_pose
 from devices.mqtt import BrokerError, EmbeddedBroker, run_session
@@ -39,6 +40,9 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
 @dataclass
 class MqttSettings:
     """The `[mqtt]` table.
@@ -53,11 +57,11 @@ class MqttSettings:
     """
 
     mirror: bool = True
-    mirror_hz: float = 5.0
-    vsl_timeout_s: float = 1.0
-    keepalive_s: int = 5
-    reconnect_min_s: float = 0.2
-    reconnect_max_s: float = 5.0
+    mirror_hz: Annotated[float, Field(gt=0, le=100)] = 5.0
+    vsl_timeout_s: Positive = 1.0
+    keepalive_s: Annotated[int, Field(ge=1)] = 5
+    reconnect_min_s: Positive = 0.2
+    reconnect_max_s: Positive = 5.0
 
 
 class MqttLink:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from groundstation.core.config import ConfigError
 from groundstation.scheduler.routes import make_router
 from groundstation.scheduler.service import SchedulerService, SchedulerSettings
 
@@ -14,11 +13,7 @@ if TYPE_CHECKING:
 
 def install(gs: Station) -> None:
     """Add the scheduler: its task, its routes, its `/api/state` section."""
-    try:
-        config = gs.config.section("scheduler", SchedulerSettings)
-        config.check()
-    except ValueError as exc:
-        raise ConfigError(f"[scheduler]: {exc}") from None
+    config = gs.config.section("scheduler", SchedulerSettings)
     svc = SchedulerService(gs, config)
     gs.services.register("scheduler", svc)
     gs.add_state("scheduler", svc.status)

@@ -37,9 +37,12 @@ import math
 import time
 import uuid
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, replace
-from typing import TYPE_CHECKING, Any, Literal
+from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
+from pydantic import Field
+
+from devices import tables
 from groundstation.core.messages import Attitude, CommandResult, TipState, VehiclePose, VslCommand, VslState
 
 if TYPE_CHECKING:
@@ -49,6 +52,7 @@ log = logging.getLogger(__name__)
 
 Mode = Literal["flexible", "rigid"]
 POLICIES = ("phase", "disturbance", "combined")
+Threshold = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 # Phases where the task needs precision at the tip (rigid); every other phase is "transit-like".
 DEFAULT_RIGID_PHASES = ("pickup", "release", "hover", "inspect")
 G = 9.81
@@ -75,38 +79,29 @@ class SchedulerSettings:
     """
 
     enabled: bool = False
-    policy: str = "combined"
+    policy: Literal["phase", "disturbance", "combined"] = "combined"
     rigid_phases: list[str] = field(default_factory=lambda: list(DEFAULT_RIGID_PHASES))
-    attitude_on_rad: float = 0.10
-    attitude_off_rad: float = 0.04
-    swing_on_j_per_kg: float = 0.25
-    swing_off_j_per_kg: float = 0.05
+    attitude_on_rad: Threshold = 0.10
+    attitude_off_rad: Threshold = 0.04
+    swing_on_j_per_kg: Threshold = 0.25
+    swing_off_j_per_kg: Threshold = 0.05
     # Well above a 2 kg parcel (19.6 N static, ~26 N measured at the lift in the simulator):
     # picking up or releasing the box is no disturbance, a snag is.
-    load_on_n: float = 40.0
-    load_off_n: float = 10.0
-    load_baseline_tau_s: float = 3.0
-    settle_s: float = 3.0
-    min_dwell_s: float = 9.0
-    override_s: float = 60.0
-    link_length_m: float = 1.0
-    rate_hz: float = 20.0
+    load_on_n: Threshold = 40.0
+    load_off_n: Threshold = 10.0
+    load_baseline_tau_s: Threshold = 3.0
+    settle_s: Threshold = 3.0
+    min_dwell_s: Threshold = 9.0
+    override_s: Threshold = 60.0
+    link_length_m: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1.0
+    rate_hz: Annotated[float, Field(gt=0, le=200)] = 20.0
 
-    def check(self) -> None:
-        """Raise ValueError naming the field when a value makes no sense."""
-        if self.policy not in POLICIES:
-            raise ValueError(f"policy: {self.policy!r} is not one of {', '.join(POLICIES)}")
+    def __post_init__(self) -> None:
         for on, off in (("attitude_on_rad", "attitude_off_rad"),
                         ("swing_on_j_per_kg", "swing_off_j_per_kg"), ("load_on_n", "load_off_n")):
             a, b = getattr(self, on), getattr(self, off)
-            if not (math.isfinite(a) and math.isfinite(b) and 0 <= b < a):
+            if not b < a:
                 raise ValueError(f"{off} must be >= 0 and below {on} (hysteresis), got {b} and {a}")
-        for name in ("settle_s", "min_dwell_s", "override_s", "load_baseline_tau_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {v}")
-        if not (self.link_length_m > 0 and 0 < self.rate_hz <= 200):
-            raise ValueError("link_length_m must be > 0 and rate_hz in (0, 200]")
 
 
 @dataclass(frozen=True)
@@ -178,8 +173,7 @@ class StiffnessPolicy:
     """
 
     def __init__(self, config: SchedulerSettings | None = None, targets: Sequence[Target] = ()) -> None:
-        self.config = config or SchedulerSettings()
-        self.config.check()
+        self.config = tables.revalidate(config or SchedulerSettings(), "[scheduler]")
         self.targets: list[Target] = list(targets)
         self.phase: str | None = None  # set explicitly (API); wins over target points
         self.commanded: Mode | None = None  # what the link was last told (by anyone)
@@ -438,9 +432,7 @@ class SchedulerService:
             changes: dict[str, Any] = dict(thresholds)
             if policy:
                 changes["policy"] = policy
-            cfg = replace(self.policy.config, **changes)
-            cfg.check()
-            self.policy.config = cfg
+            self.policy.config = tables.revalidate(self.policy.config, "[scheduler]", **changes)
         if enabled is not None:
             if enabled:
                 # Enabling (again) is the operator handing control back: the override ends and

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 from groundstation.core.config import check_mavlink_url
 from groundstation.vehicle.routes import router
-from groundstation.vehicle.service import MavlinkSettings, VehicleService, check_settings
+from groundstation.vehicle.service import MavlinkSettings, VehicleService
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
@@ -16,7 +16,6 @@ if TYPE_CHECKING:
 def install(gs: Station) -> None:
     """Install the vehicle service: MAVLink link, forwarding, heartbeat, commands, API routes."""
     settings = gs.config.section("mavlink", MavlinkSettings)
-    check_settings(settings)
     # e.g. a .tlog is refused: replaying a log is `groundstation replay`'s job
     check_mavlink_url(gs.config.mavlink, "mavlink")
     for i, url in enumerate(gs.config.mavlink_out):

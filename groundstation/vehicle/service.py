@@ -22,7 +22,9 @@ import time
 import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Annotated, Any, Literal
+
+from pydantic import BeforeValidator, Field
 
 from devices.frames import (
     attitude_flu_to_frd,
@@ -34,7 +36,6 @@ from devices.frames import (
     rates_frd_to_flu,
 )
 from devices.mavlink.link import MavlinkLink, mavlink, mode_name, mode_number
-from groundstation.core.config import ConfigError
 from groundstation.core.links import LinkMonitor
 from groundstation.core.messages import (
     ArmCommand,
@@ -94,19 +95,39 @@ GOTO_MIN_Z_M = -10.0
 GOTO_MAX_Z_M = 120.0
 
 
+def _check_rates(rates: Any) -> Any:
+    """`[mavlink].stream_rates`: MAVLink message names -> Hz, with the fix in the error."""
+    if not isinstance(rates, dict):
+        raise ValueError(f"expected a table of message names and rates, got {rates!r}")
+    known = {cls.msgname for cls in mavlink.mavlink_map.values()}
+    for name, rate in rates.items():
+        if name not in known:
+            raise ValueError(f"{name!r} is not a MAVLink message name; "
+                             "use names like ATTITUDE or LOCAL_POSITION_NED")
+        if isinstance(rate, bool) or not isinstance(rate, int | float) or not math.isfinite(rate) \
+                or rate > 1000:
+            raise ValueError(f"{name}: {rate!r} is not a rate in Hz "
+                             "(a number up to 1000; 0 = the autopilot's default, -1 = off)")
+    return rates
+
+
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+StreamRates = Annotated[dict[str, float], BeforeValidator(_check_rates)]
+
+
 @dataclass
 class MavlinkSettings:
     """The `[mavlink]` config table."""
 
-    sysid: int = 255  # our GCS system id
-    compid: int = 190  # MAV_COMP_ID_MISSIONPLANNER, what GCSs use
-    heartbeat_hz: float = 1.0
-    link_timeout_s: float = 3.0  # lost after this long without an autopilot heartbeat
-    ack_timeout_s: float = 1.0
-    retries: int = 3  # attempts per command (confirmation 0, 1, 2)
-    mode_confirm_s: float = 2.0  # how long the heartbeat may take to show a new mode
-    stream_rates: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_STREAM_RATES))
-    reply: str = "last"  # udpin: reply to the "last" sender or "all" peers heard
+    sysid: Annotated[int, Field(ge=1, le=255)] = 255  # our GCS system id
+    compid: Annotated[int, Field(ge=0, le=255)] = 190  # MAV_COMP_ID_MISSIONPLANNER, what GCSs use
+    heartbeat_hz: Positive = 1.0
+    link_timeout_s: Positive = 3.0  # lost after this long without an autopilot heartbeat
+    ack_timeout_s: Positive = 1.0
+    retries: Annotated[int, Field(ge=1)] = 3  # attempts per command (confirmation 0, 1, 2)
+    mode_confirm_s: Positive = 2.0  # how long the heartbeat may take to show a new mode
+    stream_rates: StreamRates = field(default_factory=lambda: dict(DEFAULT_STREAM_RATES))
+    reply: Literal["last", "all"] = "last"  # udpin: reply to the "last" sender or "all" peers heard
 
 
 def statustext_severity(sev: int) -> str:
@@ -522,33 +543,3 @@ class VehicleService:
             "outputs": [{"url": o.url, "rx_bytes": o.stats.rx_bytes,
                          "tx_bytes": o.transport.tx_bytes if o.transport else 0} for o in self.outputs],
         }
-
-
-def check_settings(s: MavlinkSettings) -> None:
-    """Validate the `[mavlink]` table beyond its types, with errors that name the fix.
-
-    Args:
-        s: the table as read.
-
-    Raises:
-        ConfigError: naming the key and a correct value.
-    """
-    known = {cls.msgname for cls in mavlink.mavlink_map.values()}
-    for name, rate in s.stream_rates.items():
-        if name not in known:
-            raise ConfigError(f"[mavlink].stream_rates: {name!r} is not a MAVLink message name; "
-                              "use names like ATTITUDE or LOCAL_POSITION_NED")
-        if isinstance(rate, bool) or not isinstance(rate, int | float) or not math.isfinite(rate) \
-                or rate > 1000:
-            raise ConfigError(f"[mavlink].stream_rates.{name}: {rate!r} is not a rate in Hz "
-                              "(a number up to 1000; 0 = the autopilot's default, -1 = off)")
-    if not 1 <= s.sysid <= 255 or not 0 <= s.compid <= 255:
-        raise ConfigError(f"[mavlink]: sysid {s.sysid} / compid {s.compid} out of range (1..255 / 0..255)")
-    for key in ("heartbeat_hz", "link_timeout_s", "ack_timeout_s", "mode_confirm_s"):
-        v = getattr(s, key)
-        if not math.isfinite(v) or v <= 0:
-            raise ConfigError(f"[mavlink].{key}: {v!r} must be a positive number")
-    if s.retries < 1:
-        raise ConfigError(f"[mavlink].retries: {s.retries} must be at least 1")
-    if s.reply not in ("last", "all"):
-        raise ConfigError(f"[mavlink].reply: {s.reply!r} must be 'last' or 'all'")

@@ -23,7 +23,9 @@ import time
 import uuid
 from collections import deque
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Annotated
+
+from pydantic import Field
 
 from devices.vsl import payloads
 from devices.vsl.serial import twist_from_sigma
@@ -40,6 +42,9 @@ if TYPE_CHECKING:
     from groundstation.core.station import Station
 
 
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
 @dataclass
 class StiffnessSettings:
     """The `[stiffness]` table.
@@ -53,12 +58,12 @@ class StiffnessSettings:
         progress_hz: VslProgress rate.
     """
 
-    transition_s: float = 7.8
-    timeout_factor: float = 1.5
-    min_timeout_s: float = 3.0
-    reached_tolerance: float = 0.02
-    publish_timeout_s: float = 1.0
-    progress_hz: float = 10.0
+    transition_s: Positive = 7.8
+    timeout_factor: Positive = 1.5
+    min_timeout_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 3.0
+    reached_tolerance: Annotated[float, Field(gt=0, lt=1)] = 0.02
+    publish_timeout_s: Positive = 1.0
+    progress_hz: Annotated[float, Field(gt=0, le=100)] = 10.0
 
 
 @dataclass

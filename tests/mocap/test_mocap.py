@@ -177,9 +177,11 @@ def test_bad_settings_name_the_field():
     from groundstation.mocap.service import MocapSettings
 
     with pytest.raises(ConfigError, match="attach_offset_m"):
-        MocapSettings(attach_offset_m=[0.0, 0.0]).check()
+        MocapSettings(attach_offset_m=[0.0, 0.0])
+    with pytest.raises(ConfigError, match="attach_offset_m"):
+        Config(sections={"mocap": {"attach_offset_m": [0.0, 0.0]}}).section("mocap", MocapSettings)
     with pytest.raises(ConfigError, match="vision_rate_hz"):
-        MocapSettings(vision_rate_hz=0.0).check()
+        Config(sections={"mocap": {"vision_rate_hz": 0.0}}).section("mocap", MocapSettings)
 
 
 # ------------------------------------------------------------------ mocap -> autopilot (bus side)

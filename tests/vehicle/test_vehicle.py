@@ -500,13 +500,13 @@ async def test_api_needs_the_token_when_one_is_set() -> None:
 ])
 def test_bad_mavlink_settings_are_clear_config_errors(table: dict[str, Any], words: str) -> None:
     from groundstation.core.config import ConfigError
-    from groundstation.vehicle.service import MavlinkSettings, check_settings
+    from groundstation.vehicle.service import MavlinkSettings
 
     cfg = Config(sections={"mavlink": table})
     with pytest.raises(ConfigError, match=words):
-        check_settings(cfg.section("mavlink", MavlinkSettings))
-    check_settings(Config(sections={"mavlink": {"stream_rates": {"ATTITUDE": 100, "VFR_HUD": 0}}}).section(
-        "mavlink", MavlinkSettings))  # a good table passes
+        cfg.section("mavlink", MavlinkSettings)
+    Config(sections={"mavlink": {"stream_rates": {"ATTITUDE": 100, "VFR_HUD": 0}}}).section(
+        "mavlink", MavlinkSettings)  # a good table passes
 
 
 async def test_an_unusable_connection_string_is_a_config_error() -> None:

@@ -193,7 +193,7 @@ def test_calibration_never_beyond_the_safe_twist() -> None:
     assert rev.counts_for_sigma(1.0) == -40000 and rev.sigma_for_counts(-20000) == pytest.approx(0.5)
     for bad in ({"max_safe_counts": 100}, {"rigid_counts": 0}, {"load_scale": 0.0}):
         with pytest.raises(ValueError):
-            VslNodeSettings(**bad).validate()  # type: ignore[arg-type]
+            VslNodeSettings(**bad)  # type: ignore[arg-type]
 
 
 async def test_firmware_refusal_becomes_a_fault(embedded_broker: BrokerHandle) -> None:
