@@ -1,4 +1,9 @@
-"""What every route module shares: the token check and CommandResult -> HTTP mapping."""
+"""What every route module shares: the token check, CommandResult -> HTTP, and the one 422 shape.
+
+Every 422 (a bad body caught by FastAPI's validation, or a value a route or a service refused)
+is `{"ok": false, "status": "invalid", "detail": "<text>", "errors": [{"loc", "msg", "type"}]}`
+and never echoes the input back (a NaN in it could not be encoded as JSON).
+"""
 
 from __future__ import annotations
 
@@ -41,8 +46,32 @@ def require_token(request: Request) -> None:
         )
 
 
+def invalid_response(detail: str, errors: list[dict[str, Any]] | None = None, **extra: Any) -> JSONResponse:
+    """The 422 answer (see the module docstring); `errors` defaults to one entry for `detail`."""
+    body: dict[str, Any] = {"ok": False, "status": "invalid", "detail": detail, **extra,
+                            "errors": errors if errors is not None
+                            else [{"loc": ["body"], "msg": detail, "type": "value_error"}]}
+    return JSONResponse(body, status_code=422)
+
+
+def validation_errors(errors: Any) -> tuple[str, list[dict[str, Any]]]:
+    """(detail, errors) of pydantic's `errors()`: locations and messages, never the input."""
+    out = [{"loc": [x if isinstance(x, int) else str(x) for x in e.get("loc", ())],
+            "msg": str(e.get("msg", "")), "type": str(e.get("type", ""))} for e in errors]
+    detail = "; ".join(f"{'.'.join(str(x) for x in e['loc'][1:]) or 'body'}: {e['msg']}" for e in out)
+    return detail or "invalid request", out
+
+
 def result_response(result: CommandResult, accepted_code: int = 200) -> JSONResponse:
-    """A CommandResult as an HTTP answer: 2xx accepted, 409 refused, 504 timeout, 503 unavailable."""
+    """A CommandResult as an HTTP answer: 2xx accepted, 409 refused, 504 timeout, 503 unavailable,
+    422 invalid (`invalid_response`)."""
+    extra: dict[str, Any] = {}
+    if result.id:
+        extra["id"] = result.id
+    if result.data:
+        extra.update(result.data)
+    if not result.ok and result.status == "invalid":
+        return invalid_response(result.detail, **extra)
     code = accepted_code if result.ok else STATUS_CODES.get(result.status, 500)
     body: dict[str, Any] = {"ok": result.ok, "status": result.status, "detail": result.detail}
     if result.id:

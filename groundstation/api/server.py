@@ -18,7 +18,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
-from groundstation.api.common import require_token, result_response
+from groundstation.api.common import invalid_response, require_token, result_response, validation_errors
 from groundstation.api.state_routes import router as state_router
 from groundstation.core.config import ConfigError, split_hostport
 
@@ -48,14 +48,9 @@ def create_app(gs: Station) -> FastAPI:
 
 
 async def _invalid_body(request: Request, exc: RequestValidationError) -> JSONResponse:
-    """422 for any bad body, without echoing the input back (a NaN in it cannot be JSON)."""
-    errors = [
-        {"loc": list(e.get("loc", ())), "msg": str(e.get("msg", "")), "type": str(e.get("type", ""))}
-        for e in exc.errors()
-    ]
-    where = "; ".join(f"{'.'.join(str(x) for x in e['loc'][1:]) or 'body'}: {e['msg']}" for e in errors)
-    return JSONResponse({"ok": False, "status": "invalid", "detail": where or "invalid request",
-                         "errors": errors}, status_code=422)
+    """The one way the API answers a bad body: 422 in `api.common`'s shape, the input not echoed."""
+    detail, errors = validation_errors(exc.errors())
+    return invalid_response(detail, errors)
 
 
 def _bind(host: str, port: int) -> socket.socket:

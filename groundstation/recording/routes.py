@@ -8,7 +8,7 @@ from fastapi import APIRouter, Depends, Request
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 
-from groundstation.api.common import get_gs, require_token, result_response
+from groundstation.api.common import get_gs, invalid_response, require_token, result_response
 from groundstation.core.messages import MarkerCommand
 from groundstation.recording.recorder import RecordError
 
@@ -44,9 +44,9 @@ def make_router(rec: Recorder) -> APIRouter:
         try:
             status = await rec.start(body.path if body else None)
         except RecordError as exc:
-            code = 409 if rec.recording else 422
-            return JSONResponse({"ok": False, "status": "refused" if code == 409 else "invalid",
-                                 "detail": str(exc)}, status_code=code)
+            if not rec.recording:
+                return invalid_response(str(exc))
+            return JSONResponse({"ok": False, "status": "refused", "detail": str(exc)}, status_code=409)
         return JSONResponse({"ok": True, "status": "accepted", **status})
 
     @router.post("/api/record/stop", summary="Stop recording and close the file",

@@ -26,7 +26,7 @@ from fastapi import APIRouter, Depends
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 
-from groundstation.api.common import require_token
+from groundstation.api.common import invalid_response, require_token
 from groundstation.core import messages as m
 from groundstation.recording.recorder import SCHEMA_PREFIX
 from groundstation.report.report import LogError, LogReader, ProgressFn
@@ -330,7 +330,7 @@ def make_router(rep: Replayer) -> APIRouter:
         try:
             fn()
         except ValueError as exc:
-            return JSONResponse({"ok": False, "status": "invalid", "detail": str(exc)}, status_code=422)
+            return invalid_response(str(exc))
         return JSONResponse({"ok": True, "status": "accepted", **rep.status()})
 
     @router.get("/api/replay", summary="Replay status: position, speed, state")

@@ -9,7 +9,7 @@ from fastapi import APIRouter, Depends
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field, field_validator
 
-from groundstation.api.common import require_token
+from groundstation.api.common import invalid_response, require_token
 from groundstation.scheduler.service import Target
 
 if TYPE_CHECKING:
@@ -80,7 +80,7 @@ def make_router(svc: SchedulerService) -> APIRouter:
         try:
             svc.configure(enabled=enabled, policy=policy, **fields)
         except (ValueError, TypeError) as exc:
-            return JSONResponse({"ok": False, "status": "invalid", "detail": str(exc)}, 422)
+            return invalid_response(str(exc))
         return JSONResponse({"ok": True, "status": "accepted", "detail": "", **svc.status()})
 
     @router.post("/api/scheduler/phase", dependencies=[Depends(require_token)],

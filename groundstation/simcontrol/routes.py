@@ -14,7 +14,7 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from devices.simcontrol import MAX_FAN_N, MAX_IMPULSE_NS, MAX_PARCEL_KG, MAX_PAYLOAD_KG
-from groundstation.api.common import get_gs, require_token, result_response
+from groundstation.api.common import get_gs, invalid_response, require_token, result_response
 from groundstation.core.messages import SimCommand
 
 if TYPE_CHECKING:
@@ -52,8 +52,7 @@ class PayloadBody(BaseModel):
 def _too_big(v: list[float], limit: float, name: str) -> JSONResponse | None:
     norm = sum(x * x for x in v) ** 0.5
     if norm > limit:
-        return JSONResponse({"ok": False, "status": "invalid",
-                             "detail": f"|{name}| = {norm:.1f} is above the {limit:g} limit"}, 422)
+        return invalid_response(f"|{name}| = {norm:.1f} is above the {limit:g} limit")
     return None
 
 
@@ -82,8 +81,7 @@ def make_router(link: SimControlLink) -> APIRouter:
         if body.off:
             return await send(request, "fan_off", {})
         if body.force is None:
-            return JSONResponse({"ok": False, "status": "invalid",
-                                 "detail": "give force [x, y, z] N, or off: true"}, 422)
+            return invalid_response("give force [x, y, z] N, or off: true")
         return _too_big(body.force, MAX_FAN_N, "force") or await send(
             request, "fan", {"force": body.force, "gust_n": body.gust_n, "gust_hz": body.gust_hz})
 

@@ -7,41 +7,15 @@ reason; 504 no COMMAND_ACK; 503 no vehicle.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Coroutine
-from typing import Any
 
 from fastapi import APIRouter, Depends, Request
-from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, Response
-from fastapi.routing import APIRoute
+from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from groundstation.api.common import get_gs, require_token, result_response
 from groundstation.core.messages import ArmCommand, GotoCommand, SetModeCommand
 
-
-class _InvalidBodyRoute(APIRoute):
-    """422 with a JSON-safe body: FastAPI's default echoes the input, and a NaN in it breaks the
-    response (500). Same shape as `result_response`'s answers."""
-
-    def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
-        handler = super().get_route_handler()
-
-        async def guarded(request: Request) -> Response:
-            try:
-                return await handler(request)
-            except RequestValidationError as exc:
-                errors: list[dict[str, Any]] = [
-                    {"loc": [str(x) for x in e.get("loc", ())], "msg": str(e.get("msg", "")),
-                     "type": str(e.get("type", ""))} for e in exc.errors()]
-                detail = "; ".join(f"{'.'.join(e['loc'][1:]) or 'body'}: {e['msg']}" for e in errors)
-                return JSONResponse({"ok": False, "status": "invalid", "detail": detail,
-                                     "errors": errors}, status_code=422)
-
-        return guarded
-
-
-router = APIRouter(prefix="/api/vehicle", tags=["vehicle"], route_class=_InvalidBodyRoute)
+router = APIRouter(prefix="/api/vehicle", tags=["vehicle"])
 
 
 class ModeBody(BaseModel):

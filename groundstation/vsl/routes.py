@@ -7,13 +7,12 @@ The route only checks the body and sends `cmd/vsl` to the stiffness service
 
 from __future__ import annotations
 
-import json
 import time
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Request
 from fastapi.responses import JSONResponse
-from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, model_validator
 
 from devices.vsl import payloads
 from groundstation.api.common import get_gs, require_token, result_response
@@ -41,33 +40,14 @@ class StiffnessBody(BaseModel):
         return self
 
 
-def _reject_constant(name: str) -> float:
-    raise ValueError(f"{name} is not a number")
-
-
-def _invalid(detail: Any) -> JSONResponse:
-    return JSONResponse({"ok": False, "status": "invalid", "detail": detail}, status_code=422)
-
-
 @router.post("/api/vsl/stiffness", dependencies=[Depends(require_token)], status_code=202,
              summary="Set the VSL stiffness: flexible, rigid or a sigma in [0, 1]",
-             openapi_extra={"requestBody": {"required": True, "content": {
-                 "application/json": {"schema": StiffnessBody.model_json_schema()}}}},
              responses={202: {"description": "sent to the VSL node; the body holds its `id`"},
                         422: {"description": "bad body: nothing was sent"},
                         503: {"description": "the VSL node is offline or the broker unreachable"}})
-async def set_stiffness(request: Request) -> JSONResponse:
-    # the body is parsed here, not by FastAPI: Python's json takes NaN/Infinity, and an error
-    # report quoting a NaN back could not itself be encoded as JSON (a 500 instead of a 422)
-    raw = await request.body()
-    try:
-        obj = json.loads(raw, parse_constant=_reject_constant)
-    except (ValueError, UnicodeDecodeError) as exc:
-        return _invalid(f"body is not valid JSON: {exc}")
-    try:
-        body = StiffnessBody.model_validate(obj)
-    except ValidationError as exc:
-        return _invalid([{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()])
+async def set_stiffness(body: StiffnessBody, request: Request) -> JSONResponse:
+    # a bad body (NaN, both or neither of mode and sigma, ...) never gets here: the app's
+    # RequestValidationError handler answers 422 (api/server.py)
     gs = get_gs(request)
     cmd = VslCommand(id=body.id or "", t=time.time(), mode=body.mode,
                      sigma=None if body.sigma is None else float(body.sigma), source="api")
