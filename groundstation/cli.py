@@ -38,12 +38,16 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
+    verbose = argparse.ArgumentParser(add_help=False)
+    verbose.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                         help="more log output: -v debug for the ground station, -vv for every library")
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="more log output: -v debug for the ground station, -vv for every library")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, module_name in COMMANDS:
         module = importlib.import_module(module_name)
         p = sub.add_parser(
-            name, help=module.HELP, description=module.__doc__,
+            name, help=module.HELP, description=module.__doc__, parents=[verbose],
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
         module.add_arguments(p)
@@ -51,14 +55,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+OUR_LOGGERS = ("groundstation", "devices", "sim")
+
+
+def configure_logging(verbose: int) -> None:
+    """INFO by default; `-v`: DEBUG for our packages; `-vv`: DEBUG for every library too.
+
+    Args:
+        verbose: how many `-v` were given (before or after the sub-command).
+    """
+    logging.basicConfig(level=logging.DEBUG if verbose >= 2 else logging.INFO, force=True,
+                        format="%(asctime)s %(levelname)-7s %(name)s: %(message)s", datefmt="%H:%M:%S")
+    for name in OUR_LOGGERS:
+        logging.getLogger(name).setLevel(logging.DEBUG if verbose >= 1 else logging.NOTSET)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    level = logging.WARNING - 10 * min(args.verbose, 2) + (10 if args.verbose == 0 else 0)
-    logging.basicConfig(level=min(level, logging.INFO) if args.verbose else logging.INFO,
-                        format="%(asctime)s %(levelname)-7s %(name)s: %(message)s", datefmt="%H:%M:%S")
-    if args.verbose >= 2:
-        logging.getLogger().setLevel(logging.DEBUG)
+    configure_logging(args.verbose)
     from groundstation.core.config import ConfigError
 
     try:

@@ -1,9 +1,10 @@
+import logging
 import subprocess
 import sys
 
 import pytest
 
-from groundstation.cli import COMMANDS, build_parser, main
+from groundstation.cli import COMMANDS, build_parser, configure_logging, main
 
 
 def test_every_command_has_a_help_that_teaches(capsys):
@@ -44,3 +45,20 @@ def test_non_loopback_without_token_refuses_to_start():
                        capture_output=True, text=True, timeout=60, env={"PATH": "/usr/bin:/bin"})
     assert r.returncode == 2, r.stderr
     assert "token" in r.stderr
+
+
+@pytest.mark.parametrize("argv, ours, root", [
+    (["run"], logging.NOTSET, logging.INFO),
+    (["-v", "run"], logging.DEBUG, logging.INFO),
+    (["run", "-v"], logging.DEBUG, logging.INFO),
+    (["-vv", "run"], logging.DEBUG, logging.DEBUG),
+])
+def test_verbose_sets_the_log_levels_before_or_after_the_command(argv, ours, root):
+    args = build_parser().parse_args(argv)
+    try:
+        configure_logging(args.verbose)
+        assert logging.getLogger("groundstation").level == ours
+        assert logging.getLogger("devices.mqtt").getEffectiveLevel() == (ours or root)
+        assert logging.getLogger().level == root
+    finally:
+        configure_logging(0)
