@@ -102,7 +102,6 @@ class Bus:
         self._subs: list[Subscription] = []
         self._listeners: list[tuple[tuple[str, ...], Listener]] = []
         self._handlers: dict[str, Handler] = {}
-        self._loop: asyncio.AbstractEventLoop | None = None
 
     # ------------------------------------------------------------ publish / subscribe
 
@@ -120,15 +119,6 @@ class Bus:
                     fn(topic, msg)
                 except Exception:  # a consumer's bug must not reach the producer
                     log.exception("bus listener %r failed on %s", fn, topic)
-
-    def publish_threadsafe(self, topic: str, msg: Any) -> None:
-        """Publish from another thread (viser's callbacks, a library's worker)."""
-        if self._loop is None:
-            raise RuntimeError("bus has no loop yet: call bind_loop() from the event loop")
-        self._loop.call_soon_threadsafe(self.publish, topic, msg)
-
-    def bind_loop(self, loop: asyncio.AbstractEventLoop | None = None) -> None:
-        self._loop = loop or asyncio.get_running_loop()
 
     def subscribe(self, *patterns: str, maxsize: int = 256) -> Subscription:
         """A new bounded subscription to topics (exact names or fnmatch globs like `link/*`)."""
@@ -157,9 +147,6 @@ class Bus:
         stamp = self._stamp.get(topic)
         return None if stamp is None else time.monotonic() - stamp
 
-    def latest_matching(self, pattern: str) -> dict[str, Any]:
-        return {t: m for t, m in self._latest.items() if fnmatch.fnmatchcase(t, pattern)}
-
     def count(self, topic: str) -> int:
         return self._counts.get(topic, 0)
 
@@ -176,9 +163,6 @@ class Bus:
 
     def unhandle(self, topic: str) -> None:
         self._handlers.pop(topic, None)
-
-    def has_handler(self, topic: str) -> bool:
-        return topic in self._handlers
 
     async def request(self, topic: str, msg: Any, timeout_s: float = 10.0) -> CommandResult:
         """Send a command to the service handling `topic` and await its result.

@@ -100,7 +100,6 @@ class Station:
 
     async def start(self) -> None:
         """Install every service and start the link watch."""
-        self.bus.bind_loop()
         if not self.config.http_is_loopback and not self.config.token:
             raise ConfigError(
                 f"http: {self.config.http} is not a loopback address and no token is configured; "

@@ -16,7 +16,6 @@ async def test_publish_reaches_matching_subscribers_and_cache():
     assert a.get_nowait() is None and b.get_nowait() is None
     assert bus.latest("other") == 3
     assert bus.count("vehicle/attitude") == 1
-    assert bus.latest_matching("link/*") == {"link/mavlink": 2}
     assert bus.age_s("nothing") is None and bus.age_s("other") >= 0
 
 
@@ -91,13 +90,3 @@ async def test_request_response_and_failures():
     assert (await bus.request("slow", 1, timeout_s=0.05)).status == "timeout"
     r = await bus.request("broken", 1)
     assert r.status == "unavailable" and "nope" in r.detail
-
-
-async def test_publish_threadsafe():
-    import threading
-
-    bus = Bus()
-    bus.bind_loop()
-    sub = bus.subscribe("t")
-    threading.Thread(target=bus.publish_threadsafe, args=("t", 42)).start()
-    assert await asyncio.wait_for(sub.get(), 1) == ("t", 42)

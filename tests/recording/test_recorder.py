@@ -134,7 +134,6 @@ def test_file_starts_and_ends_as_the_mcap_spec_says(tmp_path):
 
 async def test_rotation_by_size_keeps_everything_and_each_part_stands_alone(tmp_path):
     bus = Bus()
-    bus.bind_loop()
     rec = Recorder(bus, RecordSettings(max_bytes=8_000, flush_s=0.02, foxglove=False), {"vehicle": "uav9"})
     bus.publish("vsl/state", m.VslState(1.0, 1.0, 1.0, 4000, 4000, 30.0, False, None, None))
     await rec.start(str(tmp_path))  # a directory: auto-named files
@@ -200,7 +199,7 @@ CHILD = textwrap.dedent("""
     from groundstation.recording.recorder import Recorder, RecordSettings
 
     async def main():
-        bus = Bus(); bus.bind_loop()
+        bus = Bus()
         rec = Recorder(bus, RecordSettings(flush_s=0.5))
         await rec.start(sys.argv[1])
         print("ready", flush=True)
@@ -256,7 +255,6 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path):
 
 async def test_an_unencodable_message_is_skipped_and_recording_goes_on(tmp_path):
     bus = Bus()
-    bus.bind_loop()
     rec = Recorder(bus, RecordSettings(flush_s=0.05))
     await rec.start(str(tmp_path / "odd.mcap"))
     bus.publish("marker", m.Marker(1.0, object()))  # type: ignore[arg-type]
@@ -268,7 +266,6 @@ async def test_an_unencodable_message_is_skipped_and_recording_goes_on(tmp_path)
 
 async def test_rotation_by_time(tmp_path):
     bus = Bus()
-    bus.bind_loop()
     rec = Recorder(bus, RecordSettings(max_s=0.2, flush_s=0.05, foxglove=False))
     await rec.start(str(tmp_path / "t.mcap"))
     for i in range(60):
