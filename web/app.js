@@ -15,11 +15,9 @@ const GS = (() => {
   const WINDOW_S = 30;            // plot history
   const PLOT_HZ = 10;             // plots redraw at this rate (frames arrive at 20-30 Hz)
   const PLOT_H = 150;
-  const LINKS = [["mavlink", "MAVLink"], ["leader", "Leader"], ["licas", "LiCAS"], ["vsl", "VSL node"],
-                 ["mqtt", "MQTT"], ["mocap", "Mocap"]];
-  // LiCAS A1 limits (INTERFACES), per arm; the right arm's q2 is mirrored.
-  const JOINT_LIMITS_DEG = { L: [[-90, 90], [-20, 90], [-90, 90], [-150, 150]],
-                             R: [[-90, 90], [-90, 20], [-90, 90], [-150, 150]] };
+  // The link names/labels and the LiCAS joint limits per arm come from the server (GET /api/meta).
+  let LINKS = [];
+  let JOINT_LIMITS_DEG = null;
   const DEG = 180 / Math.PI;
 
   const st = {
@@ -776,6 +774,22 @@ const GS = (() => {
     return command("EMERGENCY STOP", "/api/estop");
   }
 
+  async function loadMeta() {
+    // Retried until the server answers: the page may load before the ground station is up.
+    for (let delay = 500; ; delay = Math.min(delay * 2, 5000)) {
+      try {
+        const r = await fetch("/api/meta", { headers: { "Accept": "application/json" } });
+        if (r.ok) {
+          const m = await r.json();
+          LINKS = m.links.map((l) => [l.name, l.label]);
+          JOINT_LIMITS_DEG = m.joint_limits_deg;
+          return;
+        }
+      } catch (e) { /* not reachable yet */ }
+      await new Promise((res) => setTimeout(res, delay));
+    }
+  }
+
   function buildVirtualLeader() {
     const box = $("vleader-sliders");
     for (const arm of ["L", "R"]) for (let j = 0; j < 4; j++) {
@@ -862,7 +876,6 @@ const GS = (() => {
       command(`replay speed ${ev.target.value}×`, "/api/replay/speed", { speed: Number(ev.target.value) }, { quiet: true });
       ev.target.blur();
     });
-    buildVirtualLeader();
     $("btn-vleader-enable").addEventListener("click", () => command("teleop enable (virtual leader)", "/api/teleop/enable", { source: "virtual" }));
     $("btn-vleader-send").addEventListener("click", () => sendVirtualLeader(false));
     $("btn-vleader-zero").addEventListener("click", () => {
@@ -896,7 +909,7 @@ const GS = (() => {
   }
 
   function start() {
-    buildLinks();
+    loadMeta().then(() => { buildLinks(); buildVirtualLeader(); if (st.lastState) renderLinks(st.lastState.links || {}); });
     setupToken();
     setupControls();
     plots.init();

@@ -30,7 +30,10 @@ from groundstation.core.messages import (
 if TYPE_CHECKING:
     from groundstation.core.station import Station
 
-LINK_NAMES = ("mavlink", "leader", "licas", "vsl", "mqtt", "mocap")
+# every link, in the dashboard's display order, with its label there (`GET /api/meta`)
+LINK_LABELS = {"mavlink": "MAVLink", "leader": "Leader", "licas": "LiCAS", "vsl": "VSL node",
+               "mqtt": "MQTT", "mocap": "Mocap"}
+LINK_NAMES = tuple(LINK_LABELS)
 MOCAP_POSE_STALE_S = 0.5  # a mocap `vehicle/pose` older than this yields to the autopilot's
 
 

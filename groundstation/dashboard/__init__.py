@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from groundstation.dashboard.service import Dashboard, WebSettings, make_router
+from groundstation.dashboard.routes import make_router
+from groundstation.dashboard.service import Dashboard, WebSettings
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station

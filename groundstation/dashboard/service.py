@@ -13,6 +13,8 @@ command and `WS /ws` need the token: `Authorization: Bearer TOKEN`, or for brows
 set headers on a WebSocket) the `token` query parameter or the subprotocol `bearer.TOKEN`
 offered together with `groundstation.v1`. A WebSocket without it is accepted and closed at once
 with code 4401; an HTTP command gets 401.
+
+Routes (the page, its assets, `WS /ws`, alarm ack, `GET /api/meta`): `routes.py`.
 """
 
 from __future__ import annotations
@@ -25,16 +27,12 @@ import logging
 import math
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSocketDisconnect
-from fastapi.responses import FileResponse, JSONResponse, RedirectResponse
-from pydantic import BaseModel, Field
+from fastapi import WebSocket, WebSocketDisconnect
 
-import web
-from groundstation.api.common import get_gs, require_token, result_response, token_ok
-from groundstation.core.messages import AlarmAck, Attitude, LocalPosition, TipState, VehiclePose, VslState
+from groundstation.api.common import token_ok
+from groundstation.core.messages import Attitude, LocalPosition, TipState, VehiclePose, VslState
 from groundstation.core.state import snapshot
 
 if TYPE_CHECKING:
@@ -42,7 +40,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-WEB_DIR = Path(web.__file__).resolve().parent  # the dashboard assets, shipped as package data
 SUBPROTOCOL = "groundstation.v1"
 CLOSE_UNAUTHORIZED = 4401  # the HTTP 401 of WebSockets (4000-4999 are the application's own)
 SERIES_TOPICS = ("vehicle/attitude", "vehicle/pose", "vehicle/local_position", "tip/state", "vsl/state")
@@ -252,64 +249,3 @@ class Dashboard:
 def _offered(ws: WebSocket) -> list[str]:
     raw = ws.headers.get("sec-websocket-protocol") or ""
     return [p.strip() for p in raw.split(",") if p.strip()]
-
-
-class AckBody(BaseModel):
-    """`POST /api/alarms/ack`: one alarm id, or "*" for all."""
-
-    id: str = Field(min_length=1, max_length=200)
-
-
-def _static(name: str) -> FileResponse:
-    path = (WEB_DIR / name).resolve()
-    # No path may climb out of web/ ("..", symlinks): 404, not a file of the host.
-    if not path.is_relative_to(WEB_DIR) or not path.is_file():
-        raise HTTPException(status_code=404, detail=f"no such file {name!r}")
-    # Origin-Agent-Cluster lets the browser keep the page in its own process, apart from the
-    # embedded viser view (same site, other port), whose WebGL start-up can take seconds.
-    return FileResponse(path, headers={"Cache-Control": "no-cache", "Origin-Agent-Cluster": "?1"})
-
-
-def make_router(dash: Dashboard) -> APIRouter:
-    """The dashboard's routes: the page, its assets, `WS /ws`, alarm ack, client list.
-
-    Args:
-        dash: the Dashboard the WebSocket route feeds from.
-    """
-    router = APIRouter(tags=["dashboard"])
-
-    @router.get("/", include_in_schema=False)
-    async def index() -> FileResponse:
-        return _static("index.html")
-
-    @router.get("/index.html", include_in_schema=False)
-    async def index_html() -> RedirectResponse:
-        return RedirectResponse("/")
-
-    @router.get("/web/{name:path}", include_in_schema=False)
-    async def asset(name: str) -> FileResponse:
-        return _static(name)
-
-    @router.get("/api/web/auth", summary="Whether a token is required, and whether the one sent is right")
-    async def auth(request: Request) -> dict[str, Any]:
-        gs = get_gs(request)
-        return {"required": bool(gs.config.token),
-                "ok": token_ok(gs, request.headers.get("authorization"))}
-
-    @router.get("/api/web/clients", summary="Connected dashboard clients and their frame counters",
-                dependencies=[Depends(require_token)])
-    async def clients() -> dict[str, Any]:
-        return {"rate_hz": dash.cfg.rate_hz, "build_ms": round(dash.build_ms, 3), "seq": dash.seq,
-                "clients": dash.clients_info()}
-
-    @router.post("/api/alarms/ack", summary="Acknowledge an alarm by id, or all with \"*\"",
-                 dependencies=[Depends(require_token)])
-    async def ack(body: AckBody, request: Request) -> JSONResponse:
-        result = await get_gs(request).bus.request("cmd/alarm/ack", AlarmAck(body.id), timeout_s=2.0)
-        return result_response(result)
-
-    @router.websocket("/ws")
-    async def ws(websocket: WebSocket) -> None:
-        await dash.serve_ws(websocket)
-
-    return router

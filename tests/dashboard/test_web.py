@@ -203,3 +203,21 @@ async def test_websocket_is_closed_on_shutdown() -> None:
             for _ in range(200):
                 await asyncio.wait_for(ws.recv(), 3.0)
     assert gs.services["dashboard"].clients == set()
+
+
+async def test_meta_serves_the_links_and_the_joint_limits_the_page_shows() -> None:
+    gs = await start_gs(sections={"web": {"rate_hz": 25.0},
+                                  "teleop": {"left_max_deg": [80.0, 90.0, 90.0, 150.0]}})
+    try:
+        async with httpx.AsyncClient(base_url=http_url(gs)) as c:
+            meta = (await c.get("/api/meta")).json()
+            js = (await c.get("/web/app.js")).text
+    finally:
+        await gs.stop()
+    assert [lk["name"] for lk in meta["links"]] == ["mavlink", "leader", "licas", "vsl", "mqtt", "mocap"]
+    assert {"name": "vsl", "label": "VSL node"} in meta["links"]
+    # the [teleop] table's limits, as the relay clips them (INTERFACES: LiCAS A1)
+    assert meta["joint_limits_deg"]["L"] == [[-90.0, 80.0], [-20.0, 90.0], [-90.0, 90.0], [-150.0, 150.0]]
+    assert meta["joint_limits_deg"]["R"][1] == [-90.0, 20.0]
+    # and the page no longer carries its own copy
+    assert "-150, 150" not in js and '"VSL node"' not in js and "/api/meta" in js
