@@ -28,8 +28,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from groundstation.report import report as export
-    from groundstation.report.report import LogError
+    from groundstation.recording import export
+    from groundstation.recording.reader import LogError
 
     try:
         if args.list:

@@ -38,8 +38,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from groundstation.app import GroundStation
-    from groundstation.replay.service import MAX_SPEED, LoadedLog, ReplaySettings, attach
-    from groundstation.report.report import LogError, Progress
+    from groundstation.recording.reader import LogError, Progress
+    from groundstation.replay import attach
+    from groundstation.replay.service import MAX_SPEED, LoadedLog, ReplaySettings
 
     if not 0 < args.speed <= MAX_SPEED:
         print(f"groundstation replay: --speed {args.speed:g} must be > 0 and <= {MAX_SPEED:g}",

@@ -29,7 +29,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     import os
 
-    from groundstation.report.report import LogError, Progress, write_report
+    from groundstation.recording.reader import LogError, Progress
+    from groundstation.report.report import write_report
 
     try:
         size = os.path.getsize(args.file)

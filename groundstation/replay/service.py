@@ -22,17 +22,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from fastapi import APIRouter, Depends
-from fastapi.responses import JSONResponse
-from pydantic import BaseModel, Field
-
-from groundstation.api.common import invalid_response, require_token
 from groundstation.core import messages as m
+from groundstation.recording.reader import LogError, LogReader, ProgressFn
 from groundstation.recording.recorder import SCHEMA_PREFIX
-from groundstation.report.report import LogError, LogReader, ProgressFn
 
 if TYPE_CHECKING:
-    from groundstation.core.station import Station
+    pass
 
 log = logging.getLogger(__name__)
 
@@ -305,78 +300,3 @@ def _check_speed(speed: float) -> float:
     if not isinstance(speed, int | float) or not 0.0 < float(speed) <= MAX_SPEED:
         raise ValueError(f"speed {speed!r} must be > 0 and <= {MAX_SPEED:g}")
     return float(speed)
-
-
-# ------------------------------------------------------------------ API and service
-
-
-class SeekBody(BaseModel):
-    t_s: float = Field(description="seconds from the start of the log")
-
-
-class SpeedBody(BaseModel):
-    speed: float = Field(gt=0, le=MAX_SPEED, description="1.0 is real time")
-
-
-def make_router(rep: Replayer) -> APIRouter:
-    """`/api/replay` routes of one replayer.
-
-    Args:
-        rep: the replayer they control.
-    """
-    router = APIRouter(tags=["replay"])
-
-    def answer(fn: Callable[[], None]) -> JSONResponse:
-        try:
-            fn()
-        except ValueError as exc:
-            return invalid_response(str(exc))
-        return JSONResponse({"ok": True, "status": "accepted", **rep.status()})
-
-    @router.get("/api/replay", summary="Replay status: position, speed, state")
-    async def get_replay() -> dict[str, Any]:
-        return rep.status()
-
-    @router.post("/api/replay/pause", dependencies=[Depends(require_token)])
-    async def pause() -> JSONResponse:
-        return answer(rep.pause)
-
-    @router.post("/api/replay/play", dependencies=[Depends(require_token)])
-    async def play() -> JSONResponse:
-        return answer(rep.play)
-
-    @router.post("/api/replay/seek", dependencies=[Depends(require_token)])
-    async def seek(body: SeekBody) -> JSONResponse:
-        return answer(lambda: rep.seek(body.t_s))
-
-    @router.post("/api/replay/speed", dependencies=[Depends(require_token)])
-    async def speed(body: SpeedBody) -> JSONResponse:
-        return answer(lambda: rep.set_speed(body.speed))
-
-    return router
-
-
-def attach(gs: Station, settings: ReplaySettings, loaded: LoadedLog | None = None) -> Replayer:
-    """Add a replayer to a ground station: routes, `/api/state` section, the playback task.
-
-    Call before `gs.start()` (the routes are collected then); the task starts with it.
-
-    Args:
-        gs: the ground station (typically with the web and 3D view services only).
-        settings: the file and playback settings.
-        loaded: an already loaded log (the command loads it first to fail early).
-    """
-
-    def mirror(a: m.Alarm) -> None:
-        if a.active:
-            gs.alarms.raise_(a.id, a.severity, a.source, a.text)
-        elif gs.alarms.is_active(a.id):
-            gs.alarms.clear(a.id)
-        if a.acked:
-            gs.alarms.ack(a.id)
-
-    rep = Replayer(gs.bus, settings, on_alarm=mirror)
-    rep.log = loaded
-    gs.add_router(make_router(rep))
-    gs.add_state("replay", rep.status)
-    return rep

@@ -1,198 +1,26 @@
-"""Reading recorded logs (tolerant to a crash), and the flight report: figures, HTML, metrics.
+"""The flight report: a log's time series, the paper's figures, HTML, metrics and CSV tables.
 
-`LogReader` reads an MCAP file record by record with the `mcap` package's record parsers,
-validating each chunk's CRC. A file whose recording was killed has no summary or footer: the
-reader yields everything in it and says where it stopped (`truncated`). A file cut inside a
-record (a partial copy, a full disk) raises `LogError` unless `salvage`; damage in the middle
-(bad magic, a CRC mismatch, a record that does not parse) always does, with the byte offset.
-
-`write_report(path, out_dir)` turns a log into the paper's figures (PNG, matplotlib Agg),
-`report.html`, `metrics.json` and CSV tables (`analysis.py` has the definitions).
+`write_report(path, out_dir)` turns a log (read with `recording.reader.LogReader`) into the
+paper's figures (PNG, matplotlib Agg), `report.html`, `metrics.json` and CSV tables
+(`analysis.py` has the definitions).
 """
 
 from __future__ import annotations
 
 import csv
 import html
-import io
 import json
 import math
 import os
-import struct
-import sys
 import time
-from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.data_stream import ReadDataStream
-from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, Message, Metadata, Schema
-from mcap.stream_reader import breakup_chunk
 
 from devices.frames import alpha_from_vector
+from groundstation.recording.reader import LogError, LogReader, ProgressFn
 from groundstation.report import analysis
-
-MAGIC = b"\x89MCAP0\r\n"
-_KNOWN_OPCODES = {int(o) for o in Opcode}
-
-
-class LogError(Exception):
-    """A log cannot be read; the message says what is wrong and where (byte offset)."""
-
-
-@dataclass(frozen=True, slots=True)
-class LogRecord:
-    """One message of a log, undecoded."""
-
-    topic: str
-    log_ns: int
-    publish_ns: int
-    data: bytes
-    schema: str  # "groundstation.Attitude", "foxglove.Log", or "" (schema-less)
-    encoding: str  # "json"
-
-    def json(self) -> Any:
-        return json.loads(self.data)
-
-
-ProgressFn = Callable[[int, int], None]
-
-
-class LogReader:
-    """Sequential, crash-tolerant reader of one MCAP log.
-
-    Args:
-        path: the `.mcap` file.
-        strict: make a file without a footer (a recording that was killed) an error too.
-        progress: called with (bytes read, file size) after each record.
-        salvage: a file cut inside a record (truncated by a copy, a full disk) is an error
-            unless this is set; then everything before the cut is read.
-    """
-
-    def __init__(self, path: str | os.PathLike[str], strict: bool = False,
-                 progress: ProgressFn | None = None, salvage: bool = False) -> None:
-        self.path = Path(path)
-        self.strict = strict
-        self.salvage = salvage
-        self.progress = progress
-        self.truncated: str | None = None  # set when the file ends early
-        self.complete = False  # a footer was read
-        self.metadata: dict[str, dict[str, str]] = {}
-        self.channels: dict[int, Channel] = {}
-        self.schemas: dict[int, Schema] = {}
-        try:
-            self.size = self.path.stat().st_size
-        except OSError as exc:
-            raise LogError(f"{self.path}: cannot open: {exc.strerror}") from None
-
-    def _where(self, offset: int) -> str:
-        return f"{self.path}: at byte {offset} of {self.size}"
-
-    def _register(self, rec: Any) -> None:
-        if isinstance(rec, Schema):
-            self.schemas[rec.id] = rec
-        elif isinstance(rec, Channel):
-            self.channels[rec.id] = rec
-        elif isinstance(rec, Metadata):
-            self.metadata[rec.name] = dict(rec.metadata)
-
-
-    def _stop(self, offset: int, why: str, partial: bool = False) -> None:
-        text = f"{self._where(offset)}: {why}"
-        if partial and not self.salvage:
-            raise LogError(f"{text}; --salvage reads the messages before it")
-        if self.strict:
-            raise LogError(text)
-        self.truncated = text
-
-    def messages(self, topics: Iterable[str] | None = None) -> Iterator[LogRecord]:
-        """Every message in file order (which is recording order), optionally only `topics`."""
-        for ch, sc, msg in self.raw(topics):
-            yield LogRecord(ch.topic, msg.log_time, msg.publish_time, bytes(msg.data),
-                            sc.name if sc else "", ch.message_encoding)
-
-    def raw(self, topics: Iterable[str] | None = None) -> Iterator[tuple[Channel, Schema | None, Message]]:
-        """The MCAP records of every message: (channel, schema or None, message)."""
-        wanted = set(topics) if topics is not None else None
-        try:
-            f = open(self.path, "rb")  # noqa: SIM115 - closed in finally
-        except OSError as exc:
-            raise LogError(f"{self.path}: cannot open: {exc.strerror}") from None
-        try:
-            if f.read(8) != MAGIC:
-                raise LogError(f"{self._where(0)}: not an MCAP file (bad magic)")
-            while True:
-                offset = f.tell()
-                head = f.read(9)
-                if not head:
-                    self._stop(offset, "ends without a footer (the recording was interrupted); "
-                                       "everything before this point was read")
-                    return
-                if len(head) < 9:
-                    self._stop(offset, "truncated inside a record header", partial=True)
-                    return
-                opcode, length = struct.unpack("<BQ", head)
-                if opcode not in _KNOWN_OPCODES and opcode < 0x80:
-                    raise LogError(f"{self._where(offset)}: corrupt: unknown record type 0x{opcode:02x}")
-                if length > self.size - offset - 9:
-                    name = Opcode(opcode).name if opcode in _KNOWN_OPCODES else hex(opcode)
-                    self._stop(offset, f"truncated {name} record ({length} bytes announced, "
-                                       f"{self.size - offset - 9} left)", partial=True)
-                    return
-                body = f.read(length)
-                if self.progress is not None:
-                    self.progress(f.tell(), self.size)
-                if opcode == Opcode.FOOTER:
-                    self.complete = True
-                    if self.progress is not None:
-                        self.progress(self.size, self.size)
-                    return
-                if opcode not in (Opcode.CHUNK, Opcode.MESSAGE, Opcode.SCHEMA, Opcode.CHANNEL,
-                                  Opcode.METADATA):
-                    continue  # indexes, statistics, summary repeats: nothing we need
-                try:
-                    stream = ReadDataStream(io.BytesIO(body))
-                    if opcode == Opcode.CHUNK:
-                        chunk = Chunk.read(stream)
-                        records = breakup_chunk(chunk, validate_crc=True)
-                    elif opcode == Opcode.MESSAGE:
-                        records = [Message.read(stream, length)]
-                    elif opcode == Opcode.SCHEMA:
-                        records = [Schema.read(stream)]
-                    elif opcode == Opcode.CHANNEL:
-                        records = [Channel.read(stream)]
-                    else:
-                        records = [Metadata.read(stream)]
-                except Exception as exc:
-                    name = Opcode(opcode).name
-                    why = str(exc) or type(exc).__name__
-                    raise LogError(f"{self._where(offset)}: corrupt {name} record: {why}") from None
-                for rec in records:
-                    if isinstance(rec, Message):
-                        ch = self.channels.get(rec.channel_id)
-                        if ch is not None and (wanted is None or ch.topic in wanted):
-                            yield ch, self.schemas.get(ch.schema_id), rec
-                    else:
-                        self._register(rec)
-        finally:
-            f.close()
-
-
-def iter_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None,
-             strict: bool = False, salvage: bool = False) -> Iterator[LogRecord]:
-    """The messages of a log (see `LogReader`); raises `LogError` on a corrupt file.
-
-    Args:
-        path: the `.mcap` file.
-        topics: only these topics (default all).
-        strict: a file without a footer is an error too.
-        salvage: read a file cut inside a record up to the cut.
-    """
-    yield from LogReader(path, strict, salvage=salvage).messages(topics)
-
 
 # ------------------------------------------------------------------ log -> Flight
 
@@ -577,34 +405,6 @@ disturbances: {len(metrics['disturbances'])}.</p>{warn}
 """
 
 
-class Progress:
-    """A one-line progress bar on stderr.
-
-    Args:
-        label: shown before the bar.
-        stream: default sys.stderr.
-    """
-
-    def __init__(self, label: str, stream: Any = None) -> None:
-        self.label = label
-        self.stream = stream or sys.stderr
-        self._last = 0.0
-
-    def __call__(self, done: int, total: int) -> None:
-        now = time.monotonic()
-        if now - self._last < 0.1 and done < total:
-            return
-        self._last = now
-        frac = done / total if total else 1.0
-        bar = "#" * int(frac * 30)
-        self.stream.write(f"\r{self.label} [{bar:<30}] {frac * 100:5.1f} %")
-        self.stream.flush()
-
-    def end(self) -> None:
-        self.stream.write("\n")
-        self.stream.flush()
-
-
 def write_report(log: str | os.PathLike[str], out_dir: str | os.PathLike[str], *, strict: bool = False,
                  progress: ProgressFn | None = None, figures_too: bool = True,
                  salvage: bool = False) -> dict[str, Any]:
@@ -639,123 +439,3 @@ def write_report(log: str | os.PathLike[str], out_dir: str | os.PathLike[str], *
     figs = figures(flight, metrics, out) if figures_too else []
     (out / "report.html").write_text(_html(path, metrics, figs, reader.truncated), encoding="utf-8")
     return metrics
-
-
-# ------------------------------------------------------------------ export (CSV, tlog)
-
-
-def topic_counts(path: str | os.PathLike[str], strict: bool = False, salvage: bool = False) -> dict[str, int]:
-    """Messages per topic in a log."""
-    counts: dict[str, int] = {}
-    for rec in LogReader(path, strict, salvage=salvage).messages():
-        counts[rec.topic] = counts.get(rec.topic, 0) + 1
-    return dict(sorted(counts.items()))
-
-
-def flatten(value: Any, prefix: str = "", out: dict[str, Any] | None = None) -> dict[str, Any]:
-    """`{"p": [1, 2], "a": {"b": 3}}` -> `{"p[0]": 1, "p[1]": 2, "a.b": 3}`."""
-    out = {} if out is None else out
-    if isinstance(value, dict):
-        for k, v in value.items():
-            flatten(v, f"{prefix}.{k}" if prefix else str(k), out)
-    elif isinstance(value, list):
-        for i, v in enumerate(value):
-            flatten(v, f"{prefix}[{i}]", out)
-    else:
-        out[prefix] = value
-    return out
-
-
-def to_csv(path: str | os.PathLike[str], topics: list[str], out: str, strict: bool = False,
-           salvage: bool = False) -> tuple[int, str | None]:
-    """Write the messages of `topics` (names or globs) as CSV; returns (rows, truncation warning).
-
-    Columns: `log_time` (Unix s), `topic`, then the union of the flattened fields in first-seen order.
-    """
-    import fnmatch
-
-    reader = LogReader(path, strict, salvage=salvage)
-    rows: list[tuple[float, str, dict[str, Any]]] = []
-    columns: dict[str, None] = {}
-    for rec in reader.messages():
-        if not any(rec.topic == t or fnmatch.fnmatchcase(rec.topic, t) for t in topics):
-            continue
-        try:
-            flat = flatten(rec.json())
-        except ValueError:
-            raise LogError(f"{path}: message on {rec.topic} at {rec.log_ns / 1e9:.3f} is not JSON") from None
-        for k in flat:
-            columns.setdefault(k, None)
-        rows.append((rec.log_ns / 1e9, rec.topic, flat))
-    if not rows:
-        raise LogError(f"{path}: no messages on {', '.join(topics)} (see --list)")
-    fh = sys.stdout if out == "-" else open(out, "w", newline="", encoding="utf-8")  # noqa: SIM115
-    try:
-        w = csv.writer(fh)
-        w.writerow(["log_time", "topic", *columns])
-        for t, topic, flat in rows:
-            w.writerow([f"{t:.6f}", topic, *("" if flat.get(c) is None else flat[c] for c in columns)])
-    finally:
-        if fh is not sys.stdout:
-            fh.close()
-    return len(rows), reader.truncated
-
-
-def to_tlog(path: str | os.PathLike[str], out: str, strict: bool = False, salvage: bool = False) -> int:
-    """Write `mavlink/raw` (received packets) as a .tlog: each packet after its big-endian u64
-    timestamp in microseconds, the format MAVProxy writes and QGC/MAVExplorer read."""
-    n = 0
-    with open(out, "wb") as fh:
-        for rec in LogReader(path, strict, salvage=salvage).messages(["mavlink/raw"]):
-            try:
-                d = rec.json()
-            except ValueError:
-                continue
-            if not isinstance(d, dict) or d.get("direction", "in") != "in" or not isinstance(d.get("data"), str):
-                continue
-            try:
-                packet = bytes.fromhex(d["data"])
-            except ValueError:
-                continue
-            fh.write(struct.pack(">Q", rec.log_ns // 1000) + packet)
-            n += 1
-    return n
-
-
-
-def repair(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> tuple[int, str | None]:
-    """Rewrite a log (typically an interrupted recording) as a complete MCAP file with a summary,
-    so the `mcap` package's readers, Foxglove and PlotJuggler open it.
-
-    Args:
-        path: the damaged or unfinished log.
-        out: the new file (not `path`).
-
-    Returns:
-        (messages written, where the original stopped or None).
-    """
-    from mcap.writer import CompressionType, Writer
-
-    if Path(out).resolve() == Path(path).resolve():
-        raise LogError(f"{out}: the repaired file must be a new file")
-    reader = LogReader(path, salvage=True)
-    n = 0
-    with open(out, "wb") as fh:
-        w = Writer(fh, compression=CompressionType.ZSTD)
-        w.start(profile="groundstation", library="groundstation")
-        schema_ids: dict[int, int] = {}
-        channel_ids: dict[int, int] = {}
-        for channel, schema, message in reader.raw():
-            if schema is not None and schema.id not in schema_ids:
-                schema_ids[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
-            if channel.id not in channel_ids:
-                channel_ids[channel.id] = w.register_channel(
-                    channel.topic, channel.message_encoding,
-                    schema_ids.get(channel.schema_id, 0), dict(channel.metadata))
-            w.add_message(channel_ids[channel.id], message.log_time, message.data,
-                          message.publish_time, message.sequence)
-            n += 1
-        for name, meta in reader.metadata.items():
-            w.add_metadata(name, dict(meta, repaired_from=str(path)))
-        w.finish()
-    return n, reader.truncated

@@ -420,7 +420,8 @@ def _write_flight(path: Any, t0: float, seconds: float = 20.0) -> None:
 async def test_replay_controls_and_plots_from_the_log(browser: Any, tmp_path: Any) -> None:
     """A replay shows its bar (play/pause, seek, speed) and plots the log's own times; a live
     station shows no replay bar."""
-    from groundstation.replay.service import LoadedLog, ReplaySettings, attach
+    from groundstation.replay import attach
+    from groundstation.replay.service import LoadedLog, ReplaySettings
     path = tmp_path / "flight.mcap"
     t0 = time.time() - 3600.0  # an hour ago: the plots must follow the log's clock, not ours
     _write_flight(path, t0)

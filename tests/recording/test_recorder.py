@@ -22,8 +22,9 @@ from groundstation.app import GroundStation
 from groundstation.core import messages as m
 from groundstation.core.bus import Bus
 from groundstation.core.config import Config
+from groundstation.recording.export import repair
+from groundstation.recording.reader import LogError, LogReader
 from groundstation.recording.recorder import Recorder, RecordSettings
-from groundstation.report.report import LogError, LogReader, repair
 from tests import ROOT
 
 

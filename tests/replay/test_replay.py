@@ -14,7 +14,8 @@ from groundstation.app import GroundStation
 from groundstation.core import messages as m
 from groundstation.core.config import Config
 from groundstation.recording.recorder import LogWriter
-from groundstation.replay.service import LoadedLog, Replayer, ReplaySettings, attach, from_dict
+from groundstation.replay import attach
+from groundstation.replay.service import LoadedLog, Replayer, ReplaySettings, from_dict
 from tests import ROOT
 
 T0 = 1_765_000_000.0
@@ -182,3 +183,14 @@ def test_the_replay_command_serves_the_dashboard_api(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_replay_reads_logs_without_the_report() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys, groundstation.replay, groundstation.commands.replay; "
+            "bad = [m for m in ('groundstation.report', 'groundstation.report.report', 'matplotlib') "
+            "if m in sys.modules]; print(bad)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

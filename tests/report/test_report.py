@@ -14,8 +14,10 @@ import pytest
 
 from groundstation import cli
 from groundstation.core import messages as m
+from groundstation.recording.export import to_csv, to_tlog
+from groundstation.recording.reader import LogError, LogReader
 from groundstation.recording.recorder import LogWriter
-from groundstation.report.report import LogError, LogReader, to_csv, to_tlog, write_report
+from groundstation.report.report import write_report
 from tests import ROOT
 
 T0 = 1_765_000_000.0

@@ -1,0 +1,133 @@
+"""Logs out: CSV of chosen topics, MAVLink `.tlog`, and repair of an interrupted recording.
+
+`groundstation export` is the command line's front door; every function reads through
+`recording.reader.LogReader`, so a truncated log is read as far as it goes and said so.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import struct
+import sys
+from pathlib import Path
+from typing import Any
+
+from groundstation.recording.reader import LogError, LogReader
+
+
+def topic_counts(path: str | os.PathLike[str], strict: bool = False, salvage: bool = False) -> dict[str, int]:
+    """Messages per topic in a log."""
+    counts: dict[str, int] = {}
+    for rec in LogReader(path, strict, salvage=salvage).messages():
+        counts[rec.topic] = counts.get(rec.topic, 0) + 1
+    return dict(sorted(counts.items()))
+
+
+def flatten(value: Any, prefix: str = "", out: dict[str, Any] | None = None) -> dict[str, Any]:
+    """`{"p": [1, 2], "a": {"b": 3}}` -> `{"p[0]": 1, "p[1]": 2, "a.b": 3}`."""
+    out = {} if out is None else out
+    if isinstance(value, dict):
+        for k, v in value.items():
+            flatten(v, f"{prefix}.{k}" if prefix else str(k), out)
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            flatten(v, f"{prefix}[{i}]", out)
+    else:
+        out[prefix] = value
+    return out
+
+
+def to_csv(path: str | os.PathLike[str], topics: list[str], out: str, strict: bool = False,
+           salvage: bool = False) -> tuple[int, str | None]:
+    """Write the messages of `topics` (names or globs) as CSV; returns (rows, truncation warning).
+
+    Columns: `log_time` (Unix s), `topic`, then the union of the flattened fields in first-seen order.
+    """
+    import fnmatch
+
+    reader = LogReader(path, strict, salvage=salvage)
+    rows: list[tuple[float, str, dict[str, Any]]] = []
+    columns: dict[str, None] = {}
+    for rec in reader.messages():
+        if not any(rec.topic == t or fnmatch.fnmatchcase(rec.topic, t) for t in topics):
+            continue
+        try:
+            flat = flatten(rec.json())
+        except ValueError:
+            raise LogError(f"{path}: message on {rec.topic} at {rec.log_ns / 1e9:.3f} is not JSON") from None
+        for k in flat:
+            columns.setdefault(k, None)
+        rows.append((rec.log_ns / 1e9, rec.topic, flat))
+    if not rows:
+        raise LogError(f"{path}: no messages on {', '.join(topics)} (see --list)")
+    fh = sys.stdout if out == "-" else open(out, "w", newline="", encoding="utf-8")  # noqa: SIM115
+    try:
+        w = csv.writer(fh)
+        w.writerow(["log_time", "topic", *columns])
+        for t, topic, flat in rows:
+            w.writerow([f"{t:.6f}", topic, *("" if flat.get(c) is None else flat[c] for c in columns)])
+    finally:
+        if fh is not sys.stdout:
+            fh.close()
+    return len(rows), reader.truncated
+
+
+def to_tlog(path: str | os.PathLike[str], out: str, strict: bool = False, salvage: bool = False) -> int:
+    """Write `mavlink/raw` (received packets) as a .tlog: each packet after its big-endian u64
+    timestamp in microseconds, the format MAVProxy writes and QGC/MAVExplorer read."""
+    n = 0
+    with open(out, "wb") as fh:
+        for rec in LogReader(path, strict, salvage=salvage).messages(["mavlink/raw"]):
+            try:
+                d = rec.json()
+            except ValueError:
+                continue
+            if not isinstance(d, dict) or d.get("direction", "in") != "in" or not isinstance(d.get("data"), str):
+                continue
+            try:
+                packet = bytes.fromhex(d["data"])
+            except ValueError:
+                continue
+            fh.write(struct.pack(">Q", rec.log_ns // 1000) + packet)
+            n += 1
+    return n
+
+
+
+def repair(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> tuple[int, str | None]:
+    """Rewrite a log (typically an interrupted recording) as a complete MCAP file with a summary,
+    so the `mcap` package's readers, Foxglove and PlotJuggler open it.
+
+    Args:
+        path: the damaged or unfinished log.
+        out: the new file (not `path`).
+
+    Returns:
+        (messages written, where the original stopped or None).
+    """
+    from mcap.writer import CompressionType, Writer
+
+    if Path(out).resolve() == Path(path).resolve():
+        raise LogError(f"{out}: the repaired file must be a new file")
+    reader = LogReader(path, salvage=True)
+    n = 0
+    with open(out, "wb") as fh:
+        w = Writer(fh, compression=CompressionType.ZSTD)
+        w.start(profile="groundstation", library="groundstation")
+        schema_ids: dict[int, int] = {}
+        channel_ids: dict[int, int] = {}
+        for channel, schema, message in reader.raw():
+            if schema is not None and schema.id not in schema_ids:
+                schema_ids[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channel_ids:
+                channel_ids[channel.id] = w.register_channel(
+                    channel.topic, channel.message_encoding,
+                    schema_ids.get(channel.schema_id, 0), dict(channel.metadata))
+            w.add_message(channel_ids[channel.id], message.log_time, message.data,
+                          message.publish_time, message.sequence)
+            n += 1
+        for name, meta in reader.metadata.items():
+            w.add_metadata(name, dict(meta, repaired_from=str(path)))
+        w.finish()
+    return n, reader.truncated
