@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     configure_logging(args.verbose)
-    from groundstation.core.config import ConfigError
+    from groundstation.core.config import ConfigError  # lazy: start-up speed (see commands/)
 
     try:
         return int(args._main(args) or 0)

@@ -7,11 +7,14 @@
 from __future__ import annotations
 
 import csv
+import fnmatch
 import os
 import struct
 import sys
 from pathlib import Path
 from typing import Any
+
+from mcap.writer import CompressionType, Writer
 
 from groundstation.recording.reader import LogError, LogReader
 
@@ -44,8 +47,6 @@ def to_csv(path: str | os.PathLike[str], topics: list[str], out: str, strict: bo
 
     Columns: `log_time` (Unix s), `topic`, then the union of the flattened fields in first-seen order.
     """
-    import fnmatch
-
     reader = LogReader(path, strict, salvage=salvage)
     rows: list[tuple[float, str, dict[str, Any]]] = []
     columns: dict[str, None] = {}
@@ -106,8 +107,6 @@ def repair(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> tuple[i
     Returns:
         (messages written, where the original stopped or None).
     """
-    from mcap.writer import CompressionType, Writer
-
     if Path(out).resolve() == Path(path).resolve():
         raise LogError(f"{out}: the repaired file must be a new file")
     reader = LogReader(path, salvage=True)
