@@ -41,6 +41,11 @@ def make_client(url: str | MqttUrl, *, identifier: str | None = None,
 _log = logging.getLogger(__name__)
 
 
+def offline_will(topic: str, payload: bytes | str = b"offline") -> aiomqtt.Will:
+    """The last will every client here sets: its retained status topic says "offline" (QoS 1)."""
+    return aiomqtt.Will(topic, payload.encode() if isinstance(payload, str) else payload, qos=1, retain=True)
+
+
 async def run_session(
     url: str | MqttUrl,
     serve: Callable[[aiomqtt.Client], Awaitable[object]],

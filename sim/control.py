@@ -34,7 +34,7 @@ from typing import Any, Protocol
 
 import aiomqtt
 
-from devices.mqtt import run_session
+from devices.mqtt import offline_will, run_session
 from devices.simcontrol import MAX_FAN_N, MAX_IMPULSE_NS, MAX_PARCEL_KG, MAX_PAYLOAD_KG
 
 log = logging.getLogger(__name__)
@@ -203,7 +203,7 @@ class SimControl:
         # a broker that is not there yet: back off, quietly
         await run_session(
             self.mqtt_url, serve, identifier=f"sim-control-{self.vehicle}",
-            will=aiomqtt.Will(self.topic_status, "offline", qos=1, retain=True),
+            will=offline_will(self.topic_status),
             on_connect=on_connect, on_disconnect=on_disconnect,
             backoff_min_s=0.5, backoff_max_s=8.0, name="sim control", logger=log,
             log_level=logging.WARNING)

@@ -29,7 +29,7 @@ import numpy as np
 
 from devices.frames import quat_from_axis_angle, quat_multiply, quat_normalize
 from devices.mocap import codec as codec
-from devices.mqtt import run_session
+from devices.mqtt import offline_will, run_session
 from devices.urls import parse_mqtt_url
 
 log = logging.getLogger(__name__)
@@ -225,8 +225,7 @@ class MocapSim:
         # any Exception retries too: a model that raises must not end the OptiTrack silently
         await run_session(
             self.mqtt_url, serve, identifier=f"sim-mocap-{self.vehicle}-{id(self):x}",
-            will=aiomqtt.Will(codec.bridge_status_topic(self.vehicle), codec.OFFLINE.encode(),
-                              qos=1, retain=True),
+            will=offline_will(codec.bridge_status_topic(self.vehicle), codec.OFFLINE),
             on_connect=on_connect, on_disconnect=on_disconnect,
             backoff_min_s=0.5, backoff_max_s=10.0, retry_on=(Exception,),
             name="sim mocap", logger=log, log_level=logging.WARNING)

@@ -34,7 +34,7 @@ import aiomqtt
 
 from devices.frames import UP_AXES, is_finite_pose, system_to_enu
 from devices.mocap import codec as codec
-from devices.mqtt import make_client, run_session
+from devices.mqtt import make_client, offline_will, run_session
 from devices.urls import MqttUrl, parse_mqtt_url
 
 log = logging.getLogger(__name__)
@@ -305,8 +305,7 @@ class MocapBridge:
 
         await run_session(
             self.mqtt_url, serve, identifier=f"mocap-bridge-{self.vehicle}-{os.getpid()}",
-            will=aiomqtt.Will(codec.bridge_status_topic(self.vehicle), codec.OFFLINE.encode(),
-                              qos=1, retain=True),
+            will=offline_will(codec.bridge_status_topic(self.vehicle), codec.OFFLINE),
             on_connect=on_connect, on_disconnect=on_disconnect,
             backoff_min_s=0.5, backoff_max_s=10.0, name="mocap bridge", logger=log,
             log_level=logging.WARNING)

@@ -29,7 +29,7 @@ import aiomqtt
 from pydantic import Field
 
 from devices import tables
-from devices.mqtt import run_session
+from devices.mqtt import offline_will, run_session
 from devices.vsl import payloads
 from devices.vsl import serial as vp
 from devices.vsl.payloads import VslState
@@ -441,7 +441,7 @@ class VslNode:
         await run_session(
             self.mqtt_url, serve,
             identifier=f"vsl-node-{self.vehicle}-{os.getpid()}-{id(self) & 0xFFFF:x}",
-            will=aiomqtt.Will(self.topic_status, offline, qos=1, retain=True),
+            will=offline_will(self.topic_status, offline),
             on_connect=on_connect, on_disconnect=on_disconnect, goodbye=goodbye,
             backoff_min_s=self.opt.reconnect_min_s, backoff_max_s=self.opt.reconnect_max_s,
             name="vsl-node", logger=log, keepalive=5, timeout=3.0)

@@ -26,7 +26,7 @@ import aiomqtt
 from pydantic import Field
 
 from devices.mocap.codec import decode_pose
-from devices.mqtt import BrokerError, EmbeddedBroker, run_session
+from devices.mqtt import BrokerError, EmbeddedBroker, offline_will, run_session
 from devices.urls import parse_mqtt_url
 from devices.vsl import payloads
 from groundstation.core.config import ConfigError
@@ -148,7 +148,7 @@ class MqttLink:
 
         await run_session(
             self.url, serve, identifier=ident,
-            will=aiomqtt.Will(status, b"offline", qos=1, retain=True),
+            will=offline_will(status),
             on_connect=on_connect, on_disconnect=on_disconnect, goodbye=goodbye, goodbye_timeout_s=0.3,
             backoff_min_s=self.settings.reconnect_min_s, backoff_max_s=self.settings.reconnect_max_s,
             name="groundstation", logger=log, keepalive=self.settings.keepalive_s, timeout=3.0)

@@ -3,13 +3,27 @@
 from __future__ import annotations
 
 import asyncio
+import time
 import uuid
 
 import aiomqtt
 
-from devices.mqtt import make_client, run_session
+from devices.mqtt import BrokerError, make_client, run_session
 from tests.brokers import BrokerHandle
 from tests.devices.vsl.test_vsl_node import wait_for
+
+
+async def start_again(broker: BrokerHandle, timeout_s: float = 15.0) -> None:
+    """Restart a stopped broker on its port; the old listener may take a moment to close."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            broker.start()
+            return
+        except BrokerError:
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(0.1)
 
 
 async def test_session_reconnects_resubscribes_and_says_goodbye(mqtt_broker: BrokerHandle) -> None:
@@ -45,7 +59,7 @@ async def test_session_reconnects_resubscribes_and_says_goodbye(mqtt_broker: Bro
         mqtt_broker.stop()
         await wait_for(lambda: errors and isinstance(errors[-1], aiomqtt.MqttError), timeout_s=15,
                        what="the loss reported")
-        mqtt_broker.start()
+        await start_again(mqtt_broker)
         await wait_for(lambda: len(connects) >= 2, timeout_s=30, what="reconnected")
         # subscribed again by on_connect: a message after the restart arrives
         async with make_client(mqtt_broker.url, identifier=f"{base}-p2") as p:
