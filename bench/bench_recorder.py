@@ -25,7 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from groundstation import messages as m  # noqa: E402
+from groundstation.core import messages as m  # noqa: E402
 from groundstation.core.bus import Bus  # noqa: E402
 from groundstation.recording.recorder import LogWriter, Recorder, RecordSettings  # noqa: E402
 
@@ -56,7 +56,6 @@ async def publish_cost(n: int, rounds: int, tmp: Path) -> None:
     base, rec_ns = [], []
     for r in range(rounds):
         bus = Bus()
-        bus.bind_loop()
         bus.subscribe("vehicle/*", maxsize=100)  # a typical consumer (web frames) is there too
         base.append(await _bursts(bus, msg, n, 50))
         rec = Recorder(bus, RecordSettings(flush_s=0.5))
@@ -99,7 +98,6 @@ def writer_throughput(n: int, tmp: Path) -> None:
 
 async def recorder_drain(n: int, tmp: Path) -> None:
     bus = Bus()
-    bus.bind_loop()
     rec = Recorder(bus, RecordSettings(flush_s=0.5))
     await rec.start(str(tmp / "drain.mcap"))
     msg = m.Attitude(1.0, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
@@ -176,7 +174,6 @@ async def background(bus: Bus, rate_hz: float) -> None:
 
 async def relay_block(record: bool, seconds: float, tmp: Path, label: str) -> tuple[list[float], int, dict]:
     bus = Bus()
-    bus.bind_loop()
     loop = asyncio.get_running_loop()
     transport, _ = await loop.create_datagram_endpoint(lambda: Relay(bus), local_addr=("127.0.0.1", 0))
     port = transport.get_extra_info("sockname")[1]

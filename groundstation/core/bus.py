@@ -5,7 +5,8 @@ or take `latest`. A slow consumer loses its oldest frames, counted in `Subscript
 never stalls a producer, since `publish` never awaits. Commands travel the same road with
 `request`: one service `handle`s a request topic and answers with a `CommandResult`.
 
-Everything here runs on one event loop; `publish_threadsafe` is the bridge for threads (viser).
+Everything here runs on one event loop: a thread hands a message over with the loop's
+`call_soon_threadsafe(bus.publish, topic, msg)`.
 """
 
 from __future__ import annotations

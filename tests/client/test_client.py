@@ -206,7 +206,6 @@ async def station(token: str | None = None, ws: bool = True) -> AsyncIterator[tu
 
     gs = GroundStation(Config(http="127.0.0.1:0", token=token), services=["groundstation.scheduler"])
     fake = FakeAircraft(gs)
-    gs.bus.bind_loop()
     fake.install()
     gs.add_router(vehicle_api.router)
     gs.add_router(teleop_api.router)
