@@ -20,11 +20,15 @@ import functools
 import math
 import types
 import typing
-from typing import Any, TypeVar
+from typing import Annotated, Any, TypeVar
 
-from pydantic import TypeAdapter, ValidationError
+from pydantic import Field, TypeAdapter, ValidationError
 
 T = TypeVar("T")
+
+# The limits most tables need, by name (annotate a field with them: `timeout_s: Positive = 0.5`).
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 
 
 class TableError(ValueError):
@@ -134,4 +138,4 @@ def revalidate(obj: T, where: str, **changes: Any) -> T:
     return build(type(obj), data, where)
 
 
-__all__ = ["TableError", "build", "revalidate"]
+__all__ = ["NonNegative", "Positive", "TableError", "build", "revalidate"]

@@ -30,13 +30,13 @@ from pydantic import Field
 
 from devices import tables
 from devices.mqtt import offline_will, run_session
+from devices.tables import Positive
 from devices.vsl import payloads
 from devices.vsl import serial as vp
 from devices.vsl.payloads import VslState
 
 log = logging.getLogger(__name__)
 
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
 
 async def _cancel_all(tasks: list[asyncio.Task[Any]]) -> None:

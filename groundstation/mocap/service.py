@@ -25,11 +25,10 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Annotated, Any
-
-from pydantic import Field
+from typing import TYPE_CHECKING, Any
 
 from devices.frames import alpha_from_poses, quat_normalize
+from devices.tables import Positive
 from groundstation.core.config import ConfigError
 from groundstation.core.links import LinkMonitor
 from groundstation.core.messages import MocapPose, TipState, VehiclePose, VisionPoseCommand
@@ -40,7 +39,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 BODIES = ("uav", "tip")
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
 
 @dataclass

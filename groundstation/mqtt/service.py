@@ -27,6 +27,7 @@ from pydantic import Field
 
 from devices.mocap.codec import decode_pose
 from devices.mqtt import BrokerError, EmbeddedBroker, offline_will, run_session
+from devices.tables import Positive
 from devices.urls import parse_mqtt_url
 from devices.vsl import payloads
 from groundstation.core.config import ConfigError
@@ -40,7 +41,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
 
 @dataclass

@@ -43,6 +43,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 from pydantic import Field
 
 from devices import tables
+from devices.tables import NonNegative
 from groundstation.core.messages import Attitude, CommandResult, TipState, VehiclePose, VslCommand, VslState
 
 if TYPE_CHECKING:
@@ -52,7 +53,6 @@ log = logging.getLogger(__name__)
 
 Mode = Literal["flexible", "rigid"]
 POLICIES = ("phase", "disturbance", "combined")
-Threshold = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 # Phases where the task needs precision at the tip (rigid); every other phase is "transit-like".
 DEFAULT_RIGID_PHASES = ("pickup", "release", "hover", "inspect")
 G = 9.81
@@ -81,18 +81,18 @@ class SchedulerSettings:
     enabled: bool = False
     policy: Literal["phase", "disturbance", "combined"] = "combined"
     rigid_phases: list[str] = field(default_factory=lambda: list(DEFAULT_RIGID_PHASES))
-    attitude_on_rad: Threshold = 0.10
-    attitude_off_rad: Threshold = 0.04
-    swing_on_j_per_kg: Threshold = 0.25
-    swing_off_j_per_kg: Threshold = 0.05
+    attitude_on_rad: NonNegative = 0.10
+    attitude_off_rad: NonNegative = 0.04
+    swing_on_j_per_kg: NonNegative = 0.25
+    swing_off_j_per_kg: NonNegative = 0.05
     # Well above a 2 kg parcel (19.6 N static, ~26 N measured at the lift in the simulator):
     # picking up or releasing the box is no disturbance, a snag is.
-    load_on_n: Threshold = 40.0
-    load_off_n: Threshold = 10.0
-    load_baseline_tau_s: Threshold = 3.0
-    settle_s: Threshold = 3.0
-    min_dwell_s: Threshold = 9.0
-    override_s: Threshold = 60.0
+    load_on_n: NonNegative = 40.0
+    load_off_n: NonNegative = 10.0
+    load_baseline_tau_s: NonNegative = 3.0
+    settle_s: NonNegative = 3.0
+    min_dwell_s: NonNegative = 9.0
+    override_s: NonNegative = 60.0
     link_length_m: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1.0
     rate_hz: Annotated[float, Field(gt=0, le=200)] = 20.0
 

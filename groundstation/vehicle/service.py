@@ -36,6 +36,7 @@ from devices.frames import (
     rates_frd_to_flu,
 )
 from devices.mavlink.link import MavlinkLink, mavlink, mode_name, mode_number
+from devices.tables import Positive
 from groundstation.core.links import LinkMonitor
 from groundstation.core.messages import (
     ArmCommand,
@@ -111,7 +112,6 @@ def _check_rates(rates: Any) -> Any:
     return rates
 
 
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 StreamRates = Annotated[dict[str, float], BeforeValidator(_check_rates)]
 
 

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Annotated
 
 from pydantic import Field
 
+from devices.tables import NonNegative, Positive
 from devices.vsl import payloads
 from devices.vsl.serial import twist_from_sigma
 from groundstation.core.messages import (
@@ -42,7 +43,6 @@ if TYPE_CHECKING:
     from groundstation.core.station import Station
 
 
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
 
 @dataclass
@@ -60,7 +60,7 @@ class StiffnessSettings:
 
     transition_s: Positive = 7.8
     timeout_factor: Positive = 1.5
-    min_timeout_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 3.0
+    min_timeout_s: NonNegative = 3.0
     reached_tolerance: Annotated[float, Field(gt=0, lt=1)] = 0.02
     publish_timeout_s: Positive = 1.0
     progress_hz: Annotated[float, Field(gt=0, le=100)] = 10.0
