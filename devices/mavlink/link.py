@@ -22,9 +22,10 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from devices.mavlink.transport import DataCallback, Transport, open_transport, parse_url
+from devices.mavlink.transport import DataCallback, Transport, open_transport
+from devices.urls import parse_mavlink_url
 
-__all__ = ["MavlinkLink", "LinkStats", "mavlink", "parse_url", "mode_number", "mode_name",
+__all__ = ["MavlinkLink", "LinkStats", "mavlink", "mode_number", "mode_name",
            "COPTER_MODES", "load_signing_key", "passphrase_to_key", "signing_timestamp",
            "ALLOW_UNSIGNED", "GCS_SYSID", "GCS_COMPID"]
 
@@ -171,7 +172,7 @@ class MavlinkLink:
         decode: bool = True,
         output: bool = False,
     ) -> None:
-        ep = parse_url(url, output=output)  # fail early with a clear message
+        ep = parse_mavlink_url(url, output=output)  # fail early with a clear message
         self.url = url
         self.output = output
         self.on_message = on_message

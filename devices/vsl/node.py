@@ -18,23 +18,25 @@ simulator and in tests: only the URLs differ.
 from __future__ import annotations
 
 import asyncio
-import dataclasses
-import json
 import logging
-import math
 import os
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
 
 import aiomqtt
+from pydantic import Field
 
-from devices.jsonobj import load_object
-from devices.mqtt import make_client
+from devices import tables
+from devices.mqtt import offline_will, run_session
+from devices.tables import Positive
+from devices.vsl import payloads
 from devices.vsl import serial as vp
+from devices.vsl.payloads import VslState
 
 log = logging.getLogger(__name__)
+
 
 
 async def _cancel_all(tasks: list[asyncio.Task[Any]]) -> None:
@@ -63,10 +65,6 @@ async def run_together(*coros: Any) -> None:
         raise errors[0]  # type: ignore[misc]
 
 
-class CommandError(ValueError):
-    """A `vsl/{vehicle}/cmd` payload that is refused; the text goes to `fault`."""
-
-
 @dataclass
 class VslNodeSettings:
     """Calibration and tunables of the node (the `[vsl_node]` table of `--config FILE`).
@@ -87,30 +85,28 @@ class VslNodeSettings:
     flexible_counts: int = 0
     rigid_counts: int = 58000
     max_safe_counts: int = 58000
-    load_offset: float = 8750.0
-    load_scale: float = 10690.0
-    state_rate_hz: float = 25.0
-    baudrate: int = 115200
-    stale_s: float = 0.5
-    reconnect_min_s: float = 0.2
-    reconnect_max_s: float = 5.0
+    load_offset: Annotated[float, Field(allow_inf_nan=False)] = 8750.0
+    load_scale: Annotated[float, Field(allow_inf_nan=False)] = 10690.0
+    state_rate_hz: Annotated[float, Field(ge=1.0, le=200.0)] = 25.0
+    baudrate: Annotated[int, Field(gt=0)] = 115200
+    stale_s: Positive = 0.5
+    reconnect_min_s: Positive = 0.2
+    reconnect_max_s: Positive = 5.0
 
-    def validate(self) -> None:
-        """ValueError naming the field when the calibration is unusable."""
+    def __post_init__(self) -> None:
+        """The rules across fields (pydantic runs this too, after the fields' own limits)."""
         span = self.rigid_counts - self.flexible_counts
         if span == 0:
-            raise ValueError("vsl_node.rigid_counts must differ from flexible_counts")
+            raise ValueError("rigid_counts must differ from flexible_counts")
         safe = self.max_safe_counts - self.flexible_counts
         if safe * span <= 0 or abs(safe) < abs(span):
             raise ValueError(
-                "vsl_node.max_safe_counts must lie beyond (or at) rigid_counts, on the same side "
+                "max_safe_counts must lie beyond (or at) rigid_counts, on the same side "
                 f"of flexible_counts: flexible={self.flexible_counts} rigid={self.rigid_counts} "
                 f"max_safe={self.max_safe_counts}"
             )
-        if not math.isfinite(self.load_scale) or self.load_scale == 0:
-            raise ValueError("vsl_node.load_scale must be a non-zero number of counts per newton")
-        if not 1.0 <= self.state_rate_hz <= 200.0:
-            raise ValueError("vsl_node.state_rate_hz must be within 1..200")
+        if self.load_scale == 0:
+            raise ValueError("load_scale must be a non-zero number of counts per newton")
 
     # -------------------------------------------------------------- calibration maps
 
@@ -127,40 +123,6 @@ class VslNodeSettings:
 
     def load_n(self, raw: int) -> float:
         return (raw - self.load_offset) / self.load_scale
-
-
-def parse_command(payload: bytes | str) -> tuple[float, str | None]:
-    """(sigma, id) of a `vsl/{vehicle}/cmd` payload; CommandError saying what is wrong.
-
-    Args:
-        payload: `{"mode": "flexible"|"rigid"}` or `{"sigma": 0..1}`, optional `"id": str`.
-    """
-    try:
-        obj = load_object(payload, 4096, what="command")
-    except ValueError as exc:
-        raise CommandError(str(exc)) from None
-    cmd_id = obj.get("id")
-    if cmd_id is not None and (not isinstance(cmd_id, str) or len(cmd_id) > 128):
-        raise CommandError("'id' must be a string of at most 128 characters")
-    unknown = set(obj) - {"mode", "sigma", "id"}
-    if unknown:
-        raise CommandError(f"unknown key(s) {', '.join(sorted(unknown))}; use 'mode' or 'sigma'")
-    has_mode, has_sigma = "mode" in obj, "sigma" in obj
-    if has_mode == has_sigma:
-        raise CommandError("give exactly one of 'mode' (flexible/rigid) and 'sigma' (0..1)")
-    if has_mode:
-        mode = obj["mode"]
-        if mode == "flexible":
-            return 0.0, cmd_id
-        if mode == "rigid":
-            return 1.0, cmd_id
-        raise CommandError(f"unknown mode {mode!r}; use 'flexible' or 'rigid'")
-    s = obj["sigma"]
-    if isinstance(s, bool) or not isinstance(s, int | float):
-        raise CommandError("'sigma' must be a number in [0, 1]")
-    if not math.isfinite(s) or not 0.0 <= s <= 1.0:
-        raise CommandError(f"'sigma' {s!r} is outside [0, 1]")
-    return float(s), cmd_id
 
 
 class _SerialPort:
@@ -215,8 +177,7 @@ class VslNode:
         self.serial_url = serial_url
         self.mqtt_url = mqtt_url
         self.vehicle = vehicle
-        self.opt = dataclasses.replace(options or VslNodeSettings(), **overrides)
-        self.opt.validate()
+        self.opt = tables.revalidate(options or VslNodeSettings(), "[vsl_node]", **overrides)
         self._task: asyncio.Task[None] | None = None
         self.topic_cmd = f"vsl/{vehicle}/cmd"
         self.topic_state = f"vsl/{vehicle}/state"
@@ -396,8 +357,8 @@ class VslNode:
     async def handle_command(self, payload: bytes | str) -> bool:
         """Apply one `cmd` payload; False (and `fault` set) if refused. Never raises."""
         try:
-            sigma, cmd_id = parse_command(payload)
-        except CommandError as exc:
+            sigma, cmd_id = payloads.decode_command(payload)
+        except payloads.CommandError as exc:
             self.commands_refused += 1
             self.cmd_fault = f"command refused: {exc}"
             return False
@@ -429,66 +390,65 @@ class VslNode:
     # ------------------------------------------------------------ state
 
     def state(self) -> dict[str, Any] | None:
-        """The `vsl/{vehicle}/state` payload, or None before the Arduino was ever heard."""
+        """The `vsl/{vehicle}/state` payload as an object, or None before the Arduino was heard."""
+        parts = self._state()
+        return payloads.state_object(*parts) if parts is not None else None
+
+    def _state(self) -> tuple[VslState, dict[str, Any]] | None:
         st = self.last_st
         if st is None:
             return None
         tgt = self.target_counts if self.target_counts is not None else st.tgt
-        return {
-            "t": round(time.time(), 4),
-            "sigma_target": round(self.sigma_target if self.sigma_target is not None
-                                  else self.opt.sigma_for_counts(tgt), 5),
-            "sigma": round(self.opt.sigma_for_counts(st.enc), 5),
-            "encoder": st.enc,
-            "motor_target": tgt,
-            "load_n": round(self.opt.load_n(st.load_raw), 3),
-            "moving": bool(st.flags & vp.FLAG_MOVING) or tgt != st.tgt,
-            "fault": self.device_fault() or self.cmd_fault,
-            "last_cmd_id": self.last_cmd_id,
-            "serial": self.serial_up,
-            "pwm": st.pwm,
-            "flags": st.flags,
-            "bad_lines": self.bad_lines,
-        }
+        state = VslState(
+            t=round(time.time(), 4),
+            sigma_target=round(self.sigma_target if self.sigma_target is not None
+                               else self.opt.sigma_for_counts(tgt), 5),
+            sigma=round(self.opt.sigma_for_counts(st.enc), 5),
+            encoder=st.enc,
+            motor_target=tgt,
+            load_n=round(self.opt.load_n(st.load_raw), 3),
+            moving=bool(st.flags & vp.FLAG_MOVING) or tgt != st.tgt,
+            fault=self.device_fault() or self.cmd_fault,
+            last_cmd_id=self.last_cmd_id,
+        )
+        return state, {"serial": self.serial_up, "pwm": st.pwm, "flags": st.flags,
+                       "bad_lines": self.bad_lines}
 
     # ------------------------------------------------------------ MQTT
 
     async def _mqtt_loop(self) -> None:
-        delay = self.opt.reconnect_min_s
-        will = aiomqtt.Will(self.topic_status, b"offline", qos=1, retain=True)
-        ident = f"vsl-node-{self.vehicle}-{os.getpid()}-{id(self) & 0xFFFF:x}"
-        while True:
-            try:
-                async with make_client(self.mqtt_url, identifier=ident, will=will,
-                                       keepalive=5, timeout=3.0) as client:
-                    self._client = client
-                    self.mqtt_up = True
-                    self.mqtt_connects += 1
-                    delay = self.opt.reconnect_min_s
-                    await client.subscribe(self.topic_cmd, qos=1)
-                    await client.publish(self.topic_status, b"online", qos=1, retain=True)
-                    log.info("MQTT connected: %s", self.mqtt_url)
-                    try:
-                        await run_together(self._publish_states(client), self._receive(client))
-                    except asyncio.CancelledError:
-                        # a clean stop: say so (the will covers a crash)
-                        try:
-                            await asyncio.wait_for(
-                                client.publish(self.topic_status, b"offline", qos=1, retain=True), 0.5)
-                        except Exception:
-                            pass
-                        raise
-            except aiomqtt.MqttError as exc:
-                log.info("MQTT %s: %s", self.mqtt_url, exc)
-            finally:
-                self._client = None
-                self.mqtt_up = False
-            await asyncio.sleep(delay)
-            delay = min(delay * 2.0, self.opt.reconnect_max_s)
+        offline = payloads.encode_status(False)
+
+        async def on_connect(client: aiomqtt.Client) -> None:
+            self._client = client
+            self.mqtt_up = True
+            self.mqtt_connects += 1
+            await client.subscribe(self.topic_cmd, qos=1)
+            await client.publish(self.topic_status, payloads.encode_status(True), qos=1, retain=True)
+            log.info("MQTT connected: %s", self.mqtt_url)
+
+        async def serve(client: aiomqtt.Client) -> None:
+            await run_together(self._publish_states(client), self._receive(client))
+
+        async def goodbye(client: aiomqtt.Client) -> None:
+            # a clean stop: say so (the will covers a crash)
+            await client.publish(self.topic_status, offline, qos=1, retain=True)
+
+        def on_disconnect(exc: BaseException | None) -> None:
+            self._client = None
+            self.mqtt_up = False
+
+        await run_session(
+            self.mqtt_url, serve,
+            identifier=f"vsl-node-{self.vehicle}-{os.getpid()}-{id(self) & 0xFFFF:x}",
+            will=offline_will(self.topic_status, offline),
+            on_connect=on_connect, on_disconnect=on_disconnect, goodbye=goodbye,
+            backoff_min_s=self.opt.reconnect_min_s, backoff_max_s=self.opt.reconnect_max_s,
+            name="vsl-node", logger=log, keepalive=5, timeout=3.0)
 
     async def _receive(self, client: aiomqtt.Client) -> None:
         async for msg in client.messages:
-            if str(msg.topic) != self.topic_cmd:
+            if not msg.topic.matches(self.topic_cmd):
                 continue  # a broker that shares sessions (amqtt, empty client ids) may send more
             payload = msg.payload if isinstance(msg.payload, bytes | str) else b""
             await self.handle_command(payload)
@@ -504,8 +464,8 @@ class VslNode:
             await asyncio.sleep(max(0.0, next_t - loop.time()))
 
     async def _publish_state(self, client: aiomqtt.Client) -> None:
-        st = self.state()
-        if st is None:
+        parts = self._state()
+        if parts is None:
             return
-        await client.publish(self.topic_state, json.dumps(st, separators=(",", ":")), qos=0, retain=True)
+        await client.publish(self.topic_state, payloads.encode_state(*parts), qos=0, retain=True)
         self.states_published += 1

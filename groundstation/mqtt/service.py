@@ -17,26 +17,30 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import math
 import os
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import aiomqtt
+from pydantic import Field
 
-from devices.jsonobj import load_object
 from devices.mocap.codec import decode_pose
-from devices.mqtt import BrokerError, EmbeddedBroker, make_client, parse_mqtt_url
+from devices.mqtt import BrokerError, EmbeddedBroker, offline_will, run_session
+from devices.tables import Positive
+from devices.urls import parse_mqtt_url
+from devices.vsl import payloads
 from groundstation.core.config import ConfigError
 from groundstation.core.links import LinkMonitor
-from groundstation.core.messages import CommandResult, MocapPose, MqttPublish, VslNodeStatus, VslState
+from groundstation.core.messages import CommandResult, MocapPose, MqttPublish, VslNodeStatus
 from groundstation.core.state import snapshot
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
 
 log = logging.getLogger(__name__)
+
+
 
 
 @dataclass
@@ -53,46 +57,11 @@ class MqttSettings:
     """
 
     mirror: bool = True
-    mirror_hz: float = 5.0
-    vsl_timeout_s: float = 1.0
-    keepalive_s: int = 5
-    reconnect_min_s: float = 0.2
-    reconnect_max_s: float = 5.0
-
-
-def decode_vsl_state(payload: bytes | str) -> tuple[VslState, dict[str, Any]]:
-    """A `vsl/{vehicle}/state` payload as VslState (and the raw dict); ValueError if invalid."""
-    obj = load_object(payload)
-
-    def num(name: str, lo: float = -math.inf, hi: float = math.inf) -> float:
-        v = obj.get(name)
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise ValueError(f"'{name}' must be a finite number")
-        if not lo <= v <= hi:
-            raise ValueError(f"'{name}' {v} is outside [{lo}, {hi}]")
-        return float(v)
-
-    def integer(name: str) -> int:
-        v = obj.get(name)
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise ValueError(f"'{name}' must be an integer")
-        return v
-
-    def text(name: str) -> str | None:
-        v = obj.get(name)
-        if v is not None and not isinstance(v, str):
-            raise ValueError(f"'{name}' must be text or null")
-        return v
-
-    moving = obj.get("moving")
-    if not isinstance(moving, bool):
-        raise ValueError("'moving' must be true or false")
-    st = VslState(
-        t=num("t"), sigma_target=num("sigma_target", 0.0, 1.0), sigma=num("sigma", 0.0, 1.0),
-        encoder=integer("encoder"), motor_target=integer("motor_target"), load_n=num("load_n"),
-        moving=moving, fault=text("fault"), last_cmd_id=text("last_cmd_id"),
-    )
-    return st, obj
+    mirror_hz: Annotated[float, Field(gt=0, le=100)] = 5.0
+    vsl_timeout_s: Positive = 1.0
+    keepalive_s: Annotated[int, Field(ge=1)] = 5
+    reconnect_min_s: Positive = 0.2
+    reconnect_max_s: Positive = 5.0
 
 
 class MqttLink:
@@ -147,44 +116,42 @@ class MqttLink:
 
     async def run(self) -> None:
         """Connect, subscribe, dispatch; reconnect with backoff while the broker is gone."""
-        delay = self.settings.reconnect_min_s
-        will = aiomqtt.Will(f"{self.t_gs}/status", b"offline", qos=1, retain=True)
+        status = f"{self.t_gs}/status"
         ident = f"groundstation-{self.vehicle}-{os.getpid()}-{id(self) & 0xFFFF:x}"
-        while True:
-            try:
-                async with make_client(self.url, identifier=ident, will=will,
-                                       keepalive=self.settings.keepalive_s, timeout=3.0) as c:
-                    self.client = c
-                    self.connects += 1
-                    delay = self.settings.reconnect_min_s
-                    await c.subscribe([(self.t_state, 0), (self.t_status, 1), (self.t_mocap, 0)])
-                    self.mon_mqtt.set_down(None)
-                    self.mon_mqtt.rx()
-                    # the node's retained status arrives again; until then its freshness decides
-                    self.node_online = None
-                    self.mon_vsl.set_down(None)
-                    log.info("MQTT connected to %s", self.url)
-                    try:
-                        await c.publish(f"{self.t_gs}/status", b"online", qos=1, retain=True)
-                        async for msg in c.messages:
-                            self.on_message(msg)
-                    except asyncio.CancelledError:
-                        try:
-                            await asyncio.wait_for(
-                                c.publish(f"{self.t_gs}/status", b"offline", qos=1, retain=True), 0.3)
-                        except Exception:
-                            pass
-                        raise
-            except aiomqtt.MqttError as exc:
+
+        async def on_connect(c: aiomqtt.Client) -> None:
+            self.client = c
+            self.connects += 1
+            await c.subscribe([(self.t_state, 0), (self.t_status, 1), (self.t_mocap, 0)])
+            self.mon_mqtt.set_down(None)
+            self.mon_mqtt.rx()
+            # the node's retained status arrives again; until then its freshness decides
+            self.node_online = None
+            self.mon_vsl.set_down(None)
+            log.info("MQTT connected to %s", self.url)
+            await c.publish(status, b"online", qos=1, retain=True)
+
+        async def serve(c: aiomqtt.Client) -> None:
+            async for msg in c.messages:
+                self.on_message(msg)
+
+        async def goodbye(c: aiomqtt.Client) -> None:
+            await c.publish(status, b"offline", qos=1, retain=True)
+
+        def on_disconnect(exc: BaseException | None) -> None:
+            self.client = None
+            if exc is not None:
                 self.mon_mqtt.set_down(f"broker {self.url}: {exc}")
-                log.info("MQTT %s: %s (retrying in %.1f s)", self.url, exc, delay)
-            finally:
-                self.client = None
-                if self.mon_mqtt.forced_down is None:
-                    self.mon_mqtt.set_down(f"broker {self.url}: disconnected")
-                self.mon_vsl.set_down("MQTT broker not connected")
-            await asyncio.sleep(delay)
-            delay = min(delay * 2.0, self.settings.reconnect_max_s)
+            elif self.mon_mqtt.forced_down is None:
+                self.mon_mqtt.set_down(f"broker {self.url}: disconnected")
+            self.mon_vsl.set_down("MQTT broker not connected")
+
+        await run_session(
+            self.url, serve, identifier=ident,
+            will=offline_will(status),
+            on_connect=on_connect, on_disconnect=on_disconnect, goodbye=goodbye, goodbye_timeout_s=0.3,
+            backoff_min_s=self.settings.reconnect_min_s, backoff_max_s=self.settings.reconnect_max_s,
+            name="groundstation", logger=log, keepalive=self.settings.keepalive_s, timeout=3.0)
 
     # ------------------------------------------------------------ incoming
 
@@ -196,11 +163,11 @@ class MqttLink:
     def on_message(self, msg: aiomqtt.Message) -> None:
         """Dispatch one MQTT message to the bus (bad payloads are counted, never published)."""
         self.mon_mqtt.rx()
-        topic = str(msg.topic)
+        topic = msg.topic
         payload = msg.payload if isinstance(msg.payload, bytes | str) else b""
-        if topic == self.t_state:
+        if topic.matches(self.t_state):
             try:
-                st, raw = decode_vsl_state(payload)
+                st, raw = payloads.decode_state(payload)
             except ValueError as exc:
                 self._reject("vsl/state", self.mon_vsl, str(exc))
                 return
@@ -212,17 +179,17 @@ class MqttLink:
                 self.mon_vsl.detail = st.fault or ""
             elif raw.get("serial", True) is False:
                 self.mon_vsl.detail = st.fault or "VSL node: serial link to the Arduino down"
-        elif topic == self.t_status:
-            text = payload.decode("utf-8", "replace") if isinstance(payload, bytes) else payload
-            text = text.strip().strip('"')
-            if text not in ("online", "offline"):
-                self._reject("vsl/status", self.mon_vsl, f"unknown status {text!r}")
+        elif topic.matches(self.t_status):
+            try:
+                online, text = payloads.decode_status(payload)
+            except ValueError as exc:
+                self._reject("vsl/status", self.mon_vsl, str(exc))
                 return
-            self.node_online = text == "online"
+            self.node_online = online
             self.mon_vsl.set_down(None if self.node_online else "VSL node offline")
             self.gs.bus.publish("vsl/status", VslNodeStatus(time.time(), self.node_online, text))
-        elif topic.startswith(f"mocap/{self.vehicle}/") and topic.endswith("/pose"):
-            body = topic.split("/")[2]
+        elif topic.matches(self.t_mocap):
+            body = topic.value.split("/")[2]  # the `+` of mocap/{vehicle}/+/pose
             mon_mocap = self.gs.links.monitors.get("mocap")
             if body not in ("uav", "tip"):
                 self._reject("mocap", mon_mocap or self.mon_mqtt, f"unknown body {body!r}")
@@ -290,4 +257,4 @@ class MqttLink:
                 continue  # the client task sees the same loss and reconnects
 
 
-__all__ = ["MqttLink", "MqttSettings", "decode_vsl_state"]
+__all__ = ["MqttLink", "MqttSettings"]

@@ -28,8 +28,19 @@ import zlib
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
+from pydantic import BeforeValidator, Field
+
+from devices.frames import (
+    attitude_flu_to_frd,
+    attitude_frd_to_flu,
+    enu_to_ned,
+    ned_to_enu,
+    quat_normalize,
+    quat_to_euler,
+    rates_frd_to_flu,
+)
 from devices.mavlink.link import (
     GCS_COMPID,
     GCS_SYSID,
@@ -39,6 +50,7 @@ from devices.mavlink.link import (
     mode_name,
     mode_number,
 )
+from devices.tables import Positive
 from groundstation.core.config import ConfigError
 from groundstation.core.links import LinkMonitor
 from groundstation.core.messages import (
@@ -105,6 +117,25 @@ GOTO_MIN_Z_M = -10.0
 GOTO_MAX_Z_M = 120.0
 
 
+def _check_rates(rates: Any) -> Any:
+    """`[mavlink].stream_rates`: MAVLink message names -> Hz, with the fix in the error."""
+    if not isinstance(rates, dict):
+        raise ValueError(f"expected a table of message names and rates, got {rates!r}")
+    known = {cls.msgname for cls in mavlink.mavlink_map.values()}
+    for name, rate in rates.items():
+        if name not in known:
+            raise ValueError(f"{name!r} is not a MAVLink message name; "
+                             "use names like ATTITUDE or LOCAL_POSITION_NED")
+        if isinstance(rate, bool) or not isinstance(rate, int | float) or not math.isfinite(rate) \
+                or rate > 1000:
+            raise ValueError(f"{name}: {rate!r} is not a rate in Hz "
+                             "(a number up to 1000; 0 = the autopilot's default, -1 = off)")
+    return rates
+
+
+StreamRates = Annotated[dict[str, float], BeforeValidator(_check_rates)]
+
+
 @dataclass
 class MavlinkSettings:
     """The `[mavlink]` config table.
@@ -125,61 +156,19 @@ class MavlinkSettings:
         signing_link_id: our link id in the signatures we send (0..255).
     """
 
-    sysid: int = GCS_SYSID  # our GCS system id: 254, not QGC's/MAVProxy's 255 nor MAVSDK's 245
-    compid: int = GCS_COMPID  # MAV_COMP_ID_MISSIONPLANNER, what GCSs use
-    heartbeat_hz: float = 1.0
-    link_timeout_s: float = 3.0  # lost after this long without an autopilot heartbeat
-    ack_timeout_s: float = 1.0
-    retries: int = 3  # attempts per command (confirmation 0, 1, 2)
-    mode_confirm_s: float = 2.0  # how long the heartbeat may take to show a new mode
-    stream_rates: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_STREAM_RATES))
-    reply: str = "last"  # udpin: reply to the "last" sender or "all" peers heard
+    sysid: Annotated[int, Field(ge=1, le=255)] = GCS_SYSID  # 254: not QGC's/MAVProxy's 255 nor MAVSDK's 245
+    compid: Annotated[int, Field(ge=0, le=255)] = GCS_COMPID  # MAV_COMP_ID_MISSIONPLANNER, what GCSs use
+    heartbeat_hz: Positive = 1.0
+    link_timeout_s: Positive = 3.0  # lost after this long without an autopilot heartbeat
+    ack_timeout_s: Positive = 1.0
+    retries: Annotated[int, Field(ge=1)] = 3  # attempts per command (confirmation 0, 1, 2)
+    mode_confirm_s: Positive = 2.0  # how long the heartbeat may take to show a new mode
+    stream_rates: StreamRates = field(default_factory=lambda: dict(DEFAULT_STREAM_RATES))
+    reply: Literal["last", "all"] = "last"  # udpin: reply to the "last" sender or "all" peers heard
     # MAVLink 2 signing: a file with the 32-byte key (raw, 64 hex digits, or a passphrase hashed
     # with SHA-256 like MAVProxy's `signing setup`); "" = no signing
     signing_key_file: str = ""
-    signing_link_id: int = 0  # our link id in the signatures we send
-
-
-# ------------------------------------------------------------------ frame conversion (NED <-> ENU)
-
-
-def ned_to_enu(x: float, y: float, z: float) -> tuple[float, float, float]:
-    """NED (north, east, down) -> ENU (east, north, up)."""
-    return (y, x, -z)
-
-
-def enu_to_ned(x: float, y: float, z: float) -> tuple[float, float, float]:
-    """ENU -> NED; the same swap, its own inverse."""
-    return (y, x, -z)
-
-
-def wrap_pi(a: float) -> float:
-    return math.atan2(math.sin(a), math.cos(a))
-
-
-def attitude_frd_to_flu(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
-    """MAVLink ATTITUDE (FRD body in NED) -> FLU body in ENU, as MAVROS does (docs/frames.md)."""
-    return (roll, -pitch, wrap_pi(math.pi / 2 - yaw))
-
-
-def attitude_flu_to_frd(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
-    """FLU/ENU Euler -> FRD/NED Euler (the same map, its own inverse)."""
-    return (roll, -pitch, wrap_pi(math.pi / 2 - yaw))
-
-
-def rates_frd_to_flu(p: float, q: float, r: float) -> tuple[float, float, float]:
-    return (p, -q, -r)
-
-
-def quat_to_euler(q: tuple[float, float, float, float]) -> tuple[float, float, float]:
-    """(w, x, y, z) -> ZYX Euler (roll, pitch, yaw)."""
-    w, x, y, z = q
-    n = math.sqrt(w * w + x * x + y * y + z * z) or 1.0
-    w, x, y, z = w / n, x / n, y / n, z / n
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
+    signing_link_id: Annotated[int, Field(ge=0, le=255)] = 0  # our link id in the signatures we send
 
 
 def statustext_severity(sev: int) -> str:
@@ -367,18 +356,16 @@ class VehicleService:
             handler(m, now)
 
     def _on_attitude(self, m: Any, now: float) -> None:
-        # FRD/NED -> FLU/ENU (docs/frames.md), inlined: this is the 50 Hz hot path
-        y = math.pi / 2 - m.yaw
-        if y > math.pi:
-            y -= 2 * math.pi
-        elif y <= -math.pi:
-            y += 2 * math.pi
-        self.bus.publish("vehicle/attitude", Attitude(
-            now, m.roll, -m.pitch, y, m.rollspeed, -m.pitchspeed, -m.yawspeed))
+        # FRD/NED -> FLU/ENU (docs/frames.md): the 50 Hz hot path, through the tested functions
+        # (unpacked, not starred into the constructor: a plain positional call is cheaper)
+        roll, pitch, yaw = attitude_frd_to_flu(m.roll, m.pitch, m.yaw)
+        p, q, r = rates_frd_to_flu(m.rollspeed, m.pitchspeed, m.yawspeed)
+        self.bus.publish("vehicle/attitude", Attitude(now, roll, pitch, yaw, p, q, r))
 
     def _on_local_position(self, m: Any, now: float) -> None:
-        # NED -> ENU: (x, y, z) = (y_ned, x_ned, -z_ned)
-        self.bus.publish("vehicle/local_position", LocalPosition(now, m.y, m.x, -m.z, m.vy, m.vx, -m.vz))
+        x, y, z = ned_to_enu(m.x, m.y, m.z)
+        vx, vy, vz = ned_to_enu(m.vx, m.vy, m.vz)
+        self.bus.publish("vehicle/local_position", LocalPosition(now, x, y, z, vx, vy, vz))
 
     def _on_global_position(self, m: Any, now: float) -> None:
         self.bus.publish("vehicle/global_position", GlobalPosition(
@@ -677,7 +664,7 @@ class VehicleService:
         yaw_ned = 0.0
         if cmd.yaw is not None:
             mask &= ~1024
-            yaw_ned = wrap_pi(math.pi / 2 - cmd.yaw)
+            yaw_ned = attitude_flu_to_frd(0.0, 0.0, cmd.yaw)[2]
         self.send(self.link.mav.set_position_target_local_ned_encode(
             0, self.target[0], self.target[1], mavlink.MAV_FRAME_LOCAL_NED, mask,
             xn, yn, zn, 0, 0, 0, 0, 0, 0, yaw_ned, 0))
@@ -690,8 +677,12 @@ class VehicleService:
         bad = self._unavailable()
         if bad is not None:
             return bad
+        try:
+            q = quat_normalize(cmd.q)
+        except ValueError:
+            return CommandResult(False, "invalid", "vision: q is not a rotation quaternion")
         xn, yn, zn = enu_to_ned(*cmd.p)
-        roll, pitch, yaw = attitude_flu_to_frd(*quat_to_euler(cmd.q))
+        roll, pitch, yaw = attitude_flu_to_frd(*quat_to_euler(q))
         self.send(self.link.mav.vision_position_estimate_encode(
             int(cmd.usec), xn, yn, zn, roll, pitch, yaw))
         return CommandResult(True, "accepted", "sent")
@@ -729,35 +720,3 @@ class VehicleService:
             if hasattr(tr, k):
                 out[k] = getattr(tr, k)
         return out
-
-
-def check_settings(s: MavlinkSettings) -> None:
-    """Validate the `[mavlink]` table beyond its types, with errors that name the fix.
-
-    Args:
-        s: the table as read.
-
-    Raises:
-        ConfigError: naming the key and a correct value.
-    """
-    known = {cls.msgname for cls in mavlink.mavlink_map.values()}
-    for name, rate in s.stream_rates.items():
-        if name not in known:
-            raise ConfigError(f"[mavlink].stream_rates: {name!r} is not a MAVLink message name; "
-                              "use names like ATTITUDE or LOCAL_POSITION_NED")
-        if isinstance(rate, bool) or not isinstance(rate, int | float) or not math.isfinite(rate) \
-                or rate > 1000:
-            raise ConfigError(f"[mavlink].stream_rates.{name}: {rate!r} is not a rate in Hz "
-                              "(a number up to 1000; 0 = the autopilot's default, -1 = off)")
-    if not 1 <= s.sysid <= 255 or not 0 <= s.compid <= 255:
-        raise ConfigError(f"[mavlink]: sysid {s.sysid} / compid {s.compid} out of range (1..255 / 0..255)")
-    for key in ("heartbeat_hz", "link_timeout_s", "ack_timeout_s", "mode_confirm_s"):
-        v = getattr(s, key)
-        if not math.isfinite(v) or v <= 0:
-            raise ConfigError(f"[mavlink].{key}: {v!r} must be a positive number")
-    if s.retries < 1:
-        raise ConfigError(f"[mavlink].retries: {s.retries} must be at least 1")
-    if not 0 <= s.signing_link_id <= 255:
-        raise ConfigError(f"[mavlink].signing_link_id: {s.signing_link_id} out of range 0..255")
-    if s.reply not in ("last", "all"):
-        raise ConfigError(f"[mavlink].reply: {s.reply!r} must be 'last' or 'all'")

@@ -19,14 +19,16 @@ Tunables: the `[stiffness]` table (`StiffnessSettings`).
 from __future__ import annotations
 
 import asyncio
-import json
-import math
 import time
 import uuid
 from collections import deque
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Annotated
 
+from pydantic import Field
+
+from devices.tables import NonNegative, Positive
+from devices.vsl import payloads
 from devices.vsl.serial import twist_from_sigma
 from groundstation.core.messages import (
     CommandResult,
@@ -39,6 +41,8 @@ from groundstation.core.messages import (
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
+
+
 
 
 @dataclass
@@ -54,12 +58,12 @@ class StiffnessSettings:
         progress_hz: VslProgress rate.
     """
 
-    transition_s: float = 7.8
-    timeout_factor: float = 1.5
-    min_timeout_s: float = 3.0
-    reached_tolerance: float = 0.02
-    publish_timeout_s: float = 1.0
-    progress_hz: float = 10.0
+    transition_s: Positive = 7.8
+    timeout_factor: Positive = 1.5
+    min_timeout_s: NonNegative = 3.0
+    reached_tolerance: Annotated[float, Field(gt=0, lt=1)] = 0.02
+    publish_timeout_s: Positive = 1.0
+    progress_hz: Annotated[float, Field(gt=0, le=100)] = 10.0
 
 
 @dataclass
@@ -73,20 +77,6 @@ class _Step:
     cmd_id: str | None
     reached: bool = False
     confirmed: bool = False  # the node's state shows this target
-
-
-def check_command(cmd: VslCommand) -> tuple[float, str] | str:
-    """(target sigma, the wire key) of a valid command, or the reason it is invalid."""
-    if (cmd.mode is None) == (cmd.sigma is None):
-        return "give exactly one of 'mode' (flexible/rigid) and 'sigma' (0..1)"
-    if cmd.mode is not None:
-        if cmd.mode not in ("flexible", "rigid"):
-            return f"unknown mode {cmd.mode!r}; use 'flexible' or 'rigid'"
-        return (0.0 if cmd.mode == "flexible" else 1.0), "mode"
-    s = cmd.sigma
-    if isinstance(s, bool) or not isinstance(s, int | float) or not math.isfinite(s) or not 0 <= s <= 1:
-        return f"sigma {s!r} must be a finite number in [0, 1]"
-    return float(s), "sigma"
 
 
 class Stiffness:
@@ -132,20 +122,20 @@ class Stiffness:
 
     async def on_command(self, cmd: VslCommand) -> CommandResult:
         """Handle `cmd/vsl`: publish the command to the node, or say why not."""
-        checked = check_command(cmd)
-        if isinstance(checked, str):
+        cmd_id = cmd.id or uuid.uuid4().hex[:12]
+        try:
+            target = payloads.target_sigma(cmd.mode, cmd.sigma)
+            payload = payloads.encode_command(mode=cmd.mode, sigma=cmd.sigma, cmd_id=cmd_id)
+        except payloads.CommandError as exc:
             self.refused += 1
-            return CommandResult(False, "invalid", checked)
-        target, key = checked
+            return CommandResult(False, "invalid", str(exc))
         why = self._unavailable()
         if why is not None:
             self.refused += 1
             return CommandResult(False, "unavailable", why)
-        cmd_id = cmd.id or uuid.uuid4().hex[:12]
-        body: dict[str, object] = {key: cmd.mode if key == "mode" else target, "id": cmd_id}
         res = await self.gs.bus.request(
             "cmd/mqtt/publish",
-            MqttPublish(self.topic_cmd, json.dumps(body).encode(), qos=1,
+            MqttPublish(self.topic_cmd, payload, qos=1,
                         timeout_s=self.settings.publish_timeout_s),
             timeout_s=self.settings.publish_timeout_s + 0.5,
         )
@@ -154,7 +144,8 @@ class Stiffness:
             return CommandResult(False, "unavailable", res.detail, id=cmd_id)
         self.sent += 1
         self._begin(target, cmd_id)
-        return CommandResult(True, "accepted", f"stiffness command sent ({key}={body[key]})", id=cmd_id,
+        sent = f"mode={cmd.mode}" if cmd.mode is not None else f"sigma={target}"
+        return CommandResult(True, "accepted", f"stiffness command sent ({sent})", id=cmd_id,
                              data={"sigma_target": target,
                                    "expected_s": round(self._expected_s(self._measured(), target), 2)})
 

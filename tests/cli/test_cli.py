@@ -1,9 +1,10 @@
+import logging
 import subprocess
 import sys
 
 import pytest
 
-from groundstation.cli import COMMANDS, build_parser, main
+from groundstation.cli import COMMANDS, build_parser, configure_logging, main
 
 
 def test_every_command_has_a_help_that_teaches(capsys):
@@ -115,3 +116,20 @@ def test_run_prints_where_everything_is_and_docs_need_no_internet(tmp_path):
             proc.kill()
             proc.wait()
     assert proc.returncode == 0
+
+
+@pytest.mark.parametrize("argv, ours, root", [
+    (["run"], logging.NOTSET, logging.INFO),
+    (["-v", "run"], logging.DEBUG, logging.INFO),
+    (["run", "-v"], logging.DEBUG, logging.INFO),
+    (["-vv", "run"], logging.DEBUG, logging.DEBUG),
+])
+def test_verbose_sets_the_log_levels_before_or_after_the_command(argv, ours, root):
+    args = build_parser().parse_args(argv)
+    try:
+        configure_logging(args.verbose)
+        assert logging.getLogger("groundstation").level == ours
+        assert logging.getLogger("devices.mqtt").getEffectiveLevel() == (ours or root)
+        assert logging.getLogger().level == root
+    finally:
+        configure_logging(0)

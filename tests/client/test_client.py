@@ -3,8 +3,9 @@
 The station runs the real API layer (`/api/state`, the vehicle and teleop routes, the scheduler)
 and the real dashboard service, whose `WS /ws` feeds `stream()`, `wait_for` and the typed
 streams; a stand-in vehicle, VSL node and marker handler answer on its bus (the aircraft cannot
-run here), and stand-in routes cover the recorder's start/stop answers and the vehicle actions
-that are not on this branch yet (`STANDIN_VEHICLE_ACTIONS` below).
+run here), and stand-in routes cover the recorder's start/stop answers. The vehicle actions go
+through the real routes (`POST /api/vehicle/takeoff|land|rtl|hold|kill`) to the stand-in's bus
+handlers.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import contextlib
 import importlib.util
 import math
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -93,7 +94,30 @@ class FakeAircraft:
         bus.handle("cmd/teleop", self.on_teleop)
         bus.handle("cmd/marker", self.on_marker)
         bus.handle("cmd/teleop/virtual_leader", self.on_virtual)
+        for name in ("takeoff", "land", "rtl", "hold", "kill"):
+            bus.handle(f"cmd/vehicle/{name}", self._action(name))
         self.gs.supervisor.start("fake-aircraft", self.run)
+
+    def _action(self, name: str) -> Callable[[Any], Awaitable[CommandResult]]:
+        """A flight action as the real routes send it on the bus, answered as `action_answer` says."""
+
+        async def on_action(cmd: Any) -> CommandResult:
+            body = {"alt_m": cmd.alt_m} if name == "takeoff" else (
+                {"confirm": cmd.confirm} if name == "kill" else {})
+            self.actions.append((name, body))
+            if self.action_answer == "refused":
+                return CommandResult(False, "refused", f"{name}: not armed")
+            if self.action_answer == "timeout":
+                return CommandResult(False, "timeout", f"no COMMAND_ACK for {name}")
+            if name == "takeoff":
+                self.mode, self.armed, self.target = "GUIDED", True, [self.pos[0], self.pos[1], float(cmd.alt_m)]
+            elif name == "land":
+                self.mode, self.armed = "LAND", False
+            elif name == "kill":
+                self.armed = False
+            return CommandResult(True, "accepted", name)
+
+        return on_action
 
     async def on_mode(self, c: SetModeCommand) -> CommandResult:
         if self.mode_no_ack:
@@ -197,55 +221,6 @@ def standin_router() -> APIRouter:
     return r
 
 
-STANDIN_VEHICLE_ACTIONS = True  # the real routes are being written on another branch (see below)
-
-
-def vehicle_action_standins(fake: FakeAircraft) -> APIRouter:
-    """STAND-IN for `POST /api/vehicle/{takeoff,land,rtl,hold,kill}`, the contract the vehicle
-    branch is building (2xx accepted, 409 refused, 504 timeout, 422 invalid). Only the CLIENT
-    side is under test here: the integrator switches these tests to the real routes."""
-    r = APIRouter(prefix="/api/vehicle", dependencies=[Depends(require_token)])
-
-    def answer(name: str, body: dict[str, Any]) -> JSONResponse:
-        fake.actions.append((name, body))
-        if fake.action_answer == "refused":
-            return JSONResponse({"ok": False, "status": "refused", "detail": f"{name}: not armed"}, 409)
-        if fake.action_answer == "timeout":
-            return JSONResponse({"ok": False, "status": "timeout", "detail": f"no COMMAND_ACK for {name}"}, 504)
-        return JSONResponse({"ok": True, "status": "accepted", "detail": name})
-
-    @r.post("/takeoff")
-    async def takeoff(body: dict[str, Any]) -> JSONResponse:
-        alt = body.get("alt_m")
-        if not isinstance(alt, int | float) or not 0 < alt <= 50:
-            return JSONResponse({"ok": False, "status": "invalid", "detail": "alt_m: 0 < alt_m <= 50"}, 422)
-        fake.mode, fake.armed, fake.target = "GUIDED", True, [fake.pos[0], fake.pos[1], float(alt)]
-        return answer("takeoff", body)
-
-    @r.post("/land")
-    async def land(body: dict[str, Any]) -> JSONResponse:
-        fake.mode = "LAND"
-        fake.armed = False
-        return answer("land", body)
-
-    @r.post("/rtl")
-    async def rtl(body: dict[str, Any]) -> JSONResponse:
-        return answer("rtl", body)
-
-    @r.post("/hold")
-    async def hold(body: dict[str, Any]) -> JSONResponse:
-        return answer("hold", body)
-
-    @r.post("/kill")
-    async def kill(body: dict[str, Any]) -> JSONResponse:
-        if body.get("confirm") is not True:
-            return JSONResponse({"ok": False, "status": "invalid", "detail": "confirm: must be true"}, 422)
-        fake.armed = False
-        return answer("kill", body)
-
-    return r
-
-
 @contextlib.asynccontextmanager
 async def station(token: str | None = None, ws: bool = True) -> AsyncIterator[tuple[GroundStation, FakeAircraft, str]]:
     from groundstation.teleop import routes as teleop_api
@@ -254,7 +229,6 @@ async def station(token: str | None = None, ws: bool = True) -> AsyncIterator[tu
     services = ["groundstation.scheduler"] + (["groundstation.dashboard"] if ws else [])
     gs = GroundStation(Config(http="127.0.0.1:0", token=token), services=services)
     fake = FakeAircraft(gs)
-    gs.bus.bind_loop()
     fake.install()
     gs.add_router(vehicle_api.router)
     gs.add_router(teleop_api.router)
@@ -263,9 +237,6 @@ async def station(token: str | None = None, ws: bool = True) -> AsyncIterator[tu
 
         gs.add_router(vsl_api.router)
     gs.add_router(standin_router())
-    real = {getattr(rt, "path", "") for rt in vehicle_api.router.routes}
-    if "/api/vehicle/takeoff" not in real:
-        gs.add_router(vehicle_action_standins(fake))
     await gs.start()
     gs.http_server.config.app.state.fake = fake
     try:
@@ -388,7 +359,7 @@ async def test_typed_streams(live) -> None:  # type: ignore[no-untyped-def]
 
 
 async def test_vehicle_actions(live) -> None:  # type: ignore[no-untyped-def]
-    """Against `vehicle_action_standins` while `STANDIN_VEHICLE_ACTIONS` (client side only)."""
+    """The client's flight actions through the real routes to the stand-in's bus handlers."""
     gs, fake, url = live
     async with connect(url) as c:
         await c.vehicle.takeoff(1.5, tolerance=0.05, timeout=5)

@@ -24,7 +24,6 @@ async def until(pred: Callable[[], bool], timeout_s: float = 30.0) -> None:
 
 async def test_a_blocked_loop_is_measured_and_alarmed() -> None:
     bus = Bus()
-    bus.bind_loop()
     alarms = Alarms(bus)
     probe = LoopLag(LoopLagSettings(period_ms=5.0, window_s=0.5, alarm_ms=50.0, grace_s=0.0), alarms)
     task = asyncio.get_running_loop().create_task(probe.run())

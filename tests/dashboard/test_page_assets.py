@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import re
 
-from groundstation.dashboard.service import WEB_DIR
+from groundstation.dashboard.routes import WEB_DIR
 
 
 def test_no_confirm_dialogs_and_the_stops_say_what_they_stop() -> None:

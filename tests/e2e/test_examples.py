@@ -216,7 +216,7 @@ def test_phases_and_claims_from_markers() -> None:
     """`analysis.phases` on a hand-made flight: windows from the markers, numbers by hand."""
     import numpy as np
 
-    from groundstation.report.report import analysis as analysis
+    from groundstation.report import analysis
 
     t = np.arange(0.0, 20.0, 0.01)
     f = analysis.Flight(sigma_t=t, sigma=np.zeros_like(t), sigma_target=np.zeros_like(t),

@@ -23,10 +23,10 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from groundstation.core import messages as m
+from groundstation.recording.export import to_tlog
 from groundstation.recording.foxglove_scene import SCENE_UPDATE_SCHEMA, SceneBuilder, sigma_color
 from groundstation.recording.recorder import FOXGLOVE_SCHEMAS
 from groundstation.replay.service import LoadedLog
-from groundstation.report.report import to_tlog
 from tests import ROOT
 from tests.brokers import free_port
 from tests.recording.foxglove_rules import Rejected, check_schema

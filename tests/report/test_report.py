@@ -14,8 +14,10 @@ import pytest
 
 from groundstation import cli
 from groundstation.core import messages as m
+from groundstation.recording.export import to_csv, to_tlog
+from groundstation.recording.reader import LogError, LogReader
 from groundstation.recording.recorder import LogWriter
-from groundstation.report.report import LogError, LogReader, to_csv, to_tlog, write_report
+from groundstation.report.report import write_report
 from tests import ROOT
 
 T0 = 1_765_000_000.0
@@ -144,8 +146,8 @@ def test_export_flattens_fields_to_csv_and_mavlink_to_tlog(tmp_path):
     lines = out.read_text().splitlines()
     assert n == 2 and warning is None
     assert lines[0] == ("log_time,topic,t,position[0],position[1],position[2],alpha[0],alpha[1],source,"
-                        "name,up,age_s,rate_hz,rx,rejected,detail")
-    assert lines[1] == "1.000000,tip/state,1.0,1.0,2.0,3.0,0.1,0.2,mocap,,,,,,,"
+                        "name,up,age_s,rate_hz,rx,rejected,detail,connecting")
+    assert lines[1] == "1.000000,tip/state,1.0,1.0,2.0,3.0,0.1,0.2,mocap,,,,,,,,"
     tlog = tmp_path / "x.tlog"
     assert to_tlog(log, str(tlog)) == 1
     # tlog: big-endian u64 microseconds, then the packet as received

@@ -19,6 +19,7 @@ from devices.licas import codec as lc
 from groundstation.app import GroundStation
 from groundstation.core import config as config
 from groundstation.core.messages import OpcodeCommand, TeleopCommand
+from groundstation.teleop.gates import FEEDBACK_MARGIN
 from sim.leader import LeaderSim
 from sim.licas import Q_MAX, Q_MIN, LicasSim
 
@@ -403,6 +404,7 @@ def test_bad_teleop_config_is_a_clear_error() -> None:
         cfg = config.load(env={}, overrides={"sections": {"teleop": table}})
         with pytest.raises(config.ConfigError, match=word):
             from groundstation.teleop.service import TeleopSettings
+
             cfg.section("teleop", TeleopSettings).check()
 
 
@@ -482,7 +484,12 @@ def expected_feedback_reason(d: bytes) -> str | None:
     if len(d) != 153:
         return "size"
     vals = struct.unpack("<38f", d[1:])
-    return None if all(math.isfinite(v) for v in vals) else "non_finite"
+    if not all(math.isfinite(v) for v in vals):
+        return "non_finite"
+    q = struct.unpack("<B38f", d)[lc.FB_Q]  # a pose no A1 can be in is refused too
+    if any(x < lo - FEEDBACK_MARGIN or x > hi + FEEDBACK_MARGIN for x, lo, hi in zip(q, Q_MIN, Q_MAX, strict=True)):
+        return "out_of_range"
+    return None
 
 
 async def test_random_leader_datagrams(rig: Rig) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import re
 
-from groundstation.dashboard.service import WEB_DIR
+from groundstation.dashboard.routes import WEB_DIR
 from groundstation.view3d import service as v
 
 

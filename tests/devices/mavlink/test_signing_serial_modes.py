@@ -23,7 +23,8 @@ from devices.mavlink.link import (
     passphrase_to_key,
     signing_timestamp,
 )
-from devices.mavlink.transport import SerialTransport, parse_url
+from devices.mavlink.transport import SerialTransport
+from devices.urls import parse_mavlink_url
 
 KEY = passphrase_to_key("long-reach aerial manipulation")
 
@@ -52,11 +53,11 @@ def test_copter_modes_are_pymavlinks_own_table() -> None:
 
 
 def test_udp_listens_on_an_input_and_sends_on_an_output() -> None:
-    assert parse_url("udp:0.0.0.0:14550").kind == "udpin"  # MAVProxy --master udp:
-    assert parse_url("udp:127.0.0.1:14551", output=True).kind == "udpout"  # MAVProxy --out udp:
+    assert parse_mavlink_url("udp:0.0.0.0:14550").kind == "udpin"  # MAVProxy --master udp:
+    assert parse_mavlink_url("udp:127.0.0.1:14551", output=True).kind == "udpout"  # MAVProxy --out udp:
     # the explicit forms stay what they say, wherever they are used
-    assert parse_url("udpin:0.0.0.0:14551", output=True).kind == "udpin"
-    assert parse_url("udpout:127.0.0.1:14551").kind == "udpout"
+    assert parse_mavlink_url("udpin:0.0.0.0:14551", output=True).kind == "udpin"
+    assert parse_mavlink_url("udpout:127.0.0.1:14551").kind == "udpout"
 
 
 async def test_an_output_udp_url_sends_to_its_address() -> None:
@@ -76,12 +77,12 @@ async def test_an_output_udp_url_sends_to_its_address() -> None:
 
 
 def test_absolute_paths_that_are_not_regular_files_are_serial_devices(tmp_path: Path) -> None:
-    ep = parse_url(f"{tmp_path}/ttyACM-by-id,57600")  # a udev link, unplugged right now
+    ep = parse_mavlink_url(f"{tmp_path}/ttyACM-by-id,57600")  # a udev link, unplugged right now
     assert ep.kind == "serial" and ep.device == f"{tmp_path}/ttyACM-by-id" and ep.baud == 57600
     log = tmp_path / "flight.tlog"
     log.write_bytes(b"")
     with pytest.raises(ValueError, match="not a MAVLink connection string"):
-        parse_url(str(log))  # a regular file is a log, not a link
+        parse_mavlink_url(str(log))  # a regular file is a log, not a link
 
 
 # ------------------------------------------------------------------ signing

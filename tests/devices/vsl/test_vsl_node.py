@@ -16,7 +16,7 @@ import pytest
 
 from devices.mqtt import make_client
 from devices.vsl import serial as vp
-from devices.vsl.node import CommandError, VslNode, VslNodeSettings, parse_command
+from devices.vsl.node import VslNode, VslNodeSettings
 from sim.vsl_hardware import VslHardware
 from tests import ROOT
 from tests.brokers import BrokerHandle
@@ -185,20 +185,6 @@ async def test_every_bad_command_is_refused_with_a_fault_and_changes_nothing(rig
     assert st["fault"] is None and st["sigma_target"] == 1.0
 
 
-@pytest.mark.parametrize("payload,ok", [
-    ('{"mode": "rigid"}', (1.0, None)), ('{"sigma": 0}', (0.0, None)),
-    ('{"sigma": 1, "id": "x"}', (1.0, "x")), ('{"mode": "flexible", "id": null}', (0.0, None)),
-])
-def test_parse_command_accepts(payload: str, ok: tuple[float, str | None]) -> None:
-    assert parse_command(payload) == ok
-
-
-def test_parse_command_refuses_all_bad() -> None:
-    for bad in BAD:
-        with pytest.raises(CommandError):
-            parse_command(bad)
-
-
 def test_calibration_never_beyond_the_safe_twist() -> None:
     o = VslNodeSettings(flexible_counts=100, rigid_counts=50100, max_safe_counts=50100)
     assert o.counts_for_sigma(1.0) == 50100 and o.counts_for_sigma(0.0) == 100
@@ -207,7 +193,7 @@ def test_calibration_never_beyond_the_safe_twist() -> None:
     assert rev.counts_for_sigma(1.0) == -40000 and rev.sigma_for_counts(-20000) == pytest.approx(0.5)
     for bad in ({"max_safe_counts": 100}, {"rigid_counts": 0}, {"load_scale": 0.0}):
         with pytest.raises(ValueError):
-            VslNodeSettings(**bad).validate()  # type: ignore[arg-type]
+            VslNodeSettings(**bad)  # type: ignore[arg-type]
 
 
 async def test_firmware_refusal_becomes_a_fault(embedded_broker: BrokerHandle) -> None:
