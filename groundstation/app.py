@@ -44,10 +44,11 @@ class GroundStation(Station):
     Args:
         config: validated configuration.
         services: service packages to install (default `SERVICES`); tests pass a subset.
+        commands: False for a read-only station (the fleet view).
     """
 
-    def __init__(self, config: Config, services: list[str] | None = None) -> None:
-        super().__init__(config, installs(SERVICES if services is None else services))
+    def __init__(self, config: Config, services: list[str] | None = None, commands: bool = True) -> None:
+        super().__init__(config, installs(SERVICES if services is None else services), commands)
 
     async def start(self) -> None:
         """Install every service and start the HTTP server. Returns once listening."""

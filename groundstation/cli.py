@@ -17,6 +17,7 @@ COMMANDS = [
     ("report", "groundstation.commands.report"),
     ("export", "groundstation.commands.export"),
     ("mission", "groundstation.commands.mission"),
+    ("fleet", "groundstation.commands.fleet"),
 ]
 
 EPILOG = """\

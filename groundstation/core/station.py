@@ -68,9 +68,12 @@ class Station:
     Args:
         config: validated configuration.
         services: the `install` functions to run at start, in order.
+        commands: False for a station that serves only reads (the fleet view): it may then
+            listen beyond loopback without a token.
     """
 
-    def __init__(self, config: Config, services: Sequence[Install] = ()) -> None:
+    def __init__(self, config: Config, services: Sequence[Install] = (), commands: bool = True) -> None:
+        self.commands = commands
         self.config = config
         self.bus = Bus()
         self.supervisor = Supervisor(self.bus)
@@ -101,7 +104,7 @@ class Station:
     async def start(self) -> None:
         """Install every service and start the link watch."""
         self.bus.bind_loop()
-        if not self.config.http_is_loopback and not self.config.token:
+        if self.commands and not self.config.http_is_loopback and not self.config.token:
             raise ConfigError(
                 f"http: {self.config.http} is not a loopback address and no token is configured; "
                 "anyone on the network could command the aircraft. Set --token-file FILE or "

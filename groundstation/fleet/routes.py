@@ -1,0 +1,39 @@
+"""`GET /api/fleet` and the read-only fleet page `/fleet`: no command, no token to look."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from fastapi import APIRouter
+from fastapi.responses import FileResponse
+
+import web
+from groundstation.fleet.service import FleetService
+
+PAGE = "fleet.html"
+
+
+def make_router(svc: FleetService) -> APIRouter:
+    router = APIRouter(tags=["fleet"])
+
+    @router.get("/api/fleet", summary="Every vehicle on the broker, keyed by vehicle id")
+    async def get_fleet() -> dict[str, Any]:
+        snap = svc.fleet.snapshot()
+        snap["broker"] = svc.current
+        snap["failovers"] = svc.failovers
+        return snap
+
+    @router.get("/fleet", include_in_schema=False)
+    async def page() -> FileResponse:
+        return FileResponse(_asset(PAGE), headers={"Cache-Control": "no-cache"})
+
+    @router.get("/fleet.js", include_in_schema=False)
+    async def script() -> FileResponse:
+        return FileResponse(_asset("fleet.js"), headers={"Cache-Control": "no-cache"})
+
+    return router
+
+
+def _asset(name: str) -> str:
+    return str(Path(web.__file__).resolve().parent / name)

@@ -1,0 +1,124 @@
+"""The fleet as the broker shows it: every vehicle's latest `gs/{vehicle}/...` mirror.
+
+Pure state, no I/O: `Fleet.on_message(topic, payload)` takes one mirror message (as the
+ground stations publish them, docs/mqtt.md) and `Fleet.snapshot()` is `GET /api/fleet`. A
+payload that is not the JSON the mirror promises is counted in `rejected` and changes nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from devices.jsonobj import load_object
+
+TOPIC_FILTER = "gs/+/#"
+_TOPIC = re.compile(r"^gs/([A-Za-z0-9_.-]{1,64})/(status|vehicle|vsl|teleop|links|alarms)$")
+HISTORY_S = 60.0  # what the per-vehicle plot shows
+HISTORY_POINTS = 600  # at the mirror's 5 Hz: two minutes, whatever the clock does
+
+
+def _num(x: Any) -> float | None:
+    return float(x) if isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) else None
+
+
+@dataclass
+class VehicleEntry:
+    """What the fleet view keeps of one vehicle."""
+
+    status: str = "unknown"  # online / offline (the ground station's retained status and will)
+    vehicle: dict[str, Any] = field(default_factory=dict)
+    vsl: dict[str, Any] = field(default_factory=dict)
+    teleop: dict[str, Any] = field(default_factory=dict)
+    links: dict[str, Any] = field(default_factory=dict)
+    alarms: list[dict[str, Any]] = field(default_factory=list)
+    last_rx: float = 0.0  # monotonic
+    history: deque[tuple[float, float | None, float | None]] = field(
+        default_factory=lambda: deque(maxlen=HISTORY_POINTS))  # (t monotonic, sigma, altitude m)
+
+
+class Fleet:
+    """The latest mirror of every vehicle seen on the broker.
+
+    Args:
+        clock: monotonic seconds (injected so tests can step it).
+    """
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+        self.clock = clock
+        self.vehicles: dict[str, VehicleEntry] = {}
+        self.rx = 0
+        self.rejected: dict[str, int] = {}
+
+    def _reject(self, reason: str) -> bool:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+        return False
+
+    def on_message(self, topic: str, payload: bytes | bytearray | str) -> bool:
+        """Take one `gs/{vehicle}/{part}` message; False (and counted) when it is not one."""
+        m = _TOPIC.match(topic)
+        if m is None:
+            return self._reject("topic")
+        vid, part = m.group(1), m.group(2)
+        raw = payload.decode("utf-8", "replace") if isinstance(payload, bytes | bytearray) else payload
+        if part == "status":
+            text = raw.strip()
+            if text not in ("online", "offline"):
+                return self._reject("status")
+            value: Any = text
+        elif part == "alarms":
+            try:
+                value = json.loads(raw)
+            except (ValueError, RecursionError):
+                return self._reject("json")
+            if not isinstance(value, list) or not all(isinstance(a, dict) for a in value):
+                return self._reject("alarms")
+        else:
+            try:
+                value = load_object(raw)
+            except ValueError:
+                return self._reject("json")
+        entry = self.vehicles.setdefault(vid, VehicleEntry())
+        now = self.clock()
+        entry.last_rx = now
+        self.rx += 1
+        setattr(entry, part, value)
+        if part == "vsl" or part == "vehicle":
+            pos = entry.vehicle.get("position")
+            alt = _num(pos[2]) if isinstance(pos, list) and len(pos) == 3 else None
+            entry.history.append((now, _num(entry.vsl.get("sigma")), alt))
+        return True
+
+    def snapshot(self) -> dict[str, Any]:
+        """`GET /api/fleet`: one entry per vehicle seen, keyed by vehicle id."""
+        now = self.clock()
+        out: dict[str, Any] = {}
+        for vid, e in sorted(self.vehicles.items()):
+            v, s, t = e.vehicle, e.vsl, e.teleop
+            links = {name: bool(h.get("up")) for name, h in e.links.items()
+                     if isinstance(h, dict)}
+            out[vid] = {
+                "status": e.status,
+                "age_s": round(now - e.last_rx, 3),
+                "links": links,
+                "mode": v.get("mode"),
+                "armed": bool(v.get("armed", False)),
+                "connected": bool(v.get("connected", False)),
+                "battery": v.get("battery"),
+                "position": v.get("position"),
+                "sigma": _num(s.get("sigma")),
+                "sigma_target": _num(s.get("sigma_target")),
+                "moving": bool(s.get("moving", False)),
+                "progress": s.get("progress"),
+                "teleop": {"state": t.get("state"), "reason": t.get("reason", "")},
+                "alarms": [a for a in e.alarms if a.get("active", True)],
+                "history": [[round(ht - now, 2), hs, ha] for ht, hs, ha in e.history
+                            if now - ht <= HISTORY_S],
+            }
+        return {"vehicles": out, "rx": self.rx, "rejected": dict(self.rejected)}
