@@ -5,13 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, HTTPException
 from fastapi.responses import FileResponse
 
 import web
 from groundstation.fleet.service import FleetService
 
 PAGE = "fleet.html"
+ASSETS = ("fleet.js", "style.css")  # the page's script and the dashboard's look
 
 
 def make_router(svc: FleetService) -> APIRouter:
@@ -28,9 +29,11 @@ def make_router(svc: FleetService) -> APIRouter:
     async def page() -> FileResponse:
         return FileResponse(_asset(PAGE), headers={"Cache-Control": "no-cache"})
 
-    @router.get("/fleet.js", include_in_schema=False)
-    async def script() -> FileResponse:
-        return FileResponse(_asset("fleet.js"), headers={"Cache-Control": "no-cache"})
+    @router.get("/fleet/{name}", include_in_schema=False)
+    async def asset(name: str) -> FileResponse:
+        if name not in ASSETS:  # only these: the fleet process serves no other file
+            raise HTTPException(status_code=404)
+        return FileResponse(_asset(name), headers={"Cache-Control": "no-cache"})
 
     return router
 
