@@ -74,7 +74,7 @@ function render(data) {
   for (const id of ids) {
     const v = data.vehicles[id];
     const c = card(id);
-    const online = v.status === "online" && v.age_s < 3;
+    const online = v.online;
     c.root.classList.toggle("offline", !online);
     c.status.textContent = online ? "online" : (v.status === "offline" ? "offline" : "silent " + Math.round(v.age_s) + " s");
     c.status.className = "chip " + (online ? "ok" : "bad");

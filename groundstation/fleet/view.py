@@ -21,6 +21,7 @@ from devices.jsonobj import load_object
 TOPIC_FILTER = "gs/+/#"
 _TOPIC = re.compile(r"^gs/([A-Za-z0-9_.-]{1,64})/(status|vehicle|vsl|teleop|links|alarms)$")
 HISTORY_S = 60.0  # what the per-vehicle plot shows
+STALE_S = 3.0  # no mirror message for this long: shown as silent (the mirror sends 5 Hz)
 HISTORY_POINTS = 600  # at the mirror's 5 Hz: two minutes, whatever the clock does
 
 
@@ -89,6 +90,11 @@ class Fleet:
         entry.last_rx = now
         self.rx += 1
         setattr(entry, part, value)
+        if part != "status":
+            # a ground station publishes its mirror only while it runs: a fresh message means
+            # online even where the broker has not got its retained `online` (a RabbitMQ cluster
+            # keeps retained messages per node, docs/fleet.md)
+            entry.status = "online"
         if part == "vsl" or part == "vehicle":
             pos = entry.vehicle.get("position")
             alt = _num(pos[2]) if isinstance(pos, list) and len(pos) == 3 else None
@@ -105,6 +111,7 @@ class Fleet:
                      if isinstance(h, dict)}
             out[vid] = {
                 "status": e.status,
+                "online": e.status == "online" and now - e.last_rx < STALE_S,
                 "age_s": round(now - e.last_rx, 3),
                 "links": links,
                 "mode": v.get("mode"),

@@ -52,10 +52,15 @@ def test_fleet_keeps_each_vehicle_apart_and_counts_bad_payloads() -> None:
     assert set(v) == {"uav1", "uav2"}
     assert v["uav1"]["sigma"] == 0.5 and v["uav1"]["status"] == "online" and v["uav1"]["mode"] is None
     assert v["uav2"]["sigma"] is None and v["uav2"]["mode"] == "GUIDED" and v["uav2"]["armed"] is True
+    # no retained status seen (another cluster node kept it): its fresh mirror says online
+    assert v["uav2"]["status"] == "online" and v["uav2"]["online"] is True
+    assert v["uav1"]["online"] is True
     assert v["uav2"]["teleop"]["state"] == "tracking"
     assert v["uav1"]["age_s"] == 1.0 and v["uav2"]["age_s"] == 0.0
     assert v["uav2"]["history"] == [[-1.0, None, 2.5]]
     assert snap["rejected"] == {"json": 2, "status": 1, "alarms": 1, "topic": 1}
+    clock.t += 5.0  # silent past STALE_S: not online any more
+    assert f.snapshot()["vehicles"]["uav1"]["online"] is False
     # a non-finite number is never shown as one
     assert f.on_message("gs/uav1/vsl", b'{"sigma": NaN, "sigma_target": Infinity}')
     assert f.snapshot()["vehicles"]["uav1"]["sigma"] is None
