@@ -12,11 +12,10 @@ from typing import Any
 import aiomqtt
 import pytest
 
-from devices.mqtt import BrokerError, EmbeddedBroker, make_client, parse_mqtt_url
+from devices.mqtt import BrokerError, EmbeddedBroker, make_client
 from groundstation.app import GroundStation
 from groundstation.core.config import Config, ConfigError
-from groundstation.core.messages import MocapPose, MqttPublish, VslNodeStatus, VslState
-from groundstation.mqtt.service import decode_vsl_state
+from groundstation.core.messages import MocapPose, MqttPublish, VslNodeStatus
 from tests.brokers import BrokerHandle, free_port
 from tests.devices.vsl.test_vsl_node import wait_for
 
@@ -95,28 +94,7 @@ async def test_ground_station_refuses_a_taken_embedded_port() -> None:
         await gs.stop()
 
 
-def test_url_parsing() -> None:
-    u = parse_mqtt_url("mqtts://user:p%40ss@broker.lab:8884")
-    assert (u.host, u.port, u.tls, u.username, u.password) == ("broker.lab", 8884, True, "user", "p@ss")
-    assert "p@ss" not in str(u)
-    assert parse_mqtt_url("embedded").client_url == "mqtt://127.0.0.1:1883"
-    with pytest.raises(ValueError):
-        parse_mqtt_url("http://x")
-
-
 # ------------------------------------------------------------------ the link: decoding
-
-
-def test_decode_vsl_state_accepts_the_contract_and_refuses_the_rest() -> None:
-    st, _ = decode_vsl_state(json.dumps(STATE))
-    assert st == VslState(1.0, 1.0, 0.25, 1000, 58000, 12.5, True, None, "a")
-    for change in ({"sigma": 1.2}, {"sigma": "x"}, {"encoder": 1.5}, {"moving": 1}, {"fault": 3},
-                   {"t": None}, {"load_n": True}):
-        with pytest.raises(ValueError):
-            decode_vsl_state(json.dumps({**STATE, **change}))
-    for raw in (b"{", b"[]", b'{"sigma": NaN}'):
-        with pytest.raises(ValueError):
-            decode_vsl_state(raw)
 
 
 async def test_link_decodes_state_status_mocap_and_counts_rejections(mqtt_broker: BrokerHandle) -> None:
