@@ -21,6 +21,7 @@ from devices.jsonobj import load_object
 TOPIC_FILTER = "gs/+/#"
 _TOPIC = re.compile(r"^gs/([A-Za-z0-9_.-]{1,64})/(status|vehicle|vsl|teleop|links|alarms)$")
 HISTORY_S = 60.0  # what the per-vehicle plot shows
+LAG_SAMPLES = 2000  # the lag percentiles in /api/fleet are over this many mirror messages
 STALE_S = 3.0  # no mirror message for this long: shown as silent (the mirror sends 5 Hz)
 HISTORY_POINTS = 600  # at the mirror's 5 Hz: two minutes, whatever the clock does
 
@@ -49,10 +50,14 @@ class Fleet:
 
     Args:
         clock: monotonic seconds (injected so tests can step it).
+        wall: wall-clock seconds, for the lag from a mirror's own `t` (its ground station's clock).
     """
 
-    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, clock: Callable[[], float] = time.monotonic,
+                 wall: Callable[[], float] = time.time) -> None:
         self.clock = clock
+        self.wall = wall
+        self.lags_s: deque[float] = deque(maxlen=LAG_SAMPLES)  # mirror snapshot -> here
         self.vehicles: dict[str, VehicleEntry] = {}
         self.rx = 0
         self.rejected: dict[str, int] = {}
@@ -90,6 +95,9 @@ class Fleet:
         entry.last_rx = now
         self.rx += 1
         setattr(entry, part, value)
+        sent = _num(value.get("t")) if isinstance(value, dict) else None
+        if sent is not None:
+            self.lags_s.append(self.wall() - sent)
         if part != "status":
             # a ground station publishes its mirror only while it runs: a fresh message means
             # online even where the broker has not got its retained `online` (a RabbitMQ cluster
@@ -128,4 +136,15 @@ class Fleet:
                 "history": [[round(ht - now, 2), hs, ha] for ht, hs, ha in e.history
                             if now - ht <= HISTORY_S],
             }
-        return {"vehicles": out, "rx": self.rx, "rejected": dict(self.rejected)}
+        return {"vehicles": out, "rx": self.rx, "rejected": dict(self.rejected), "lag_ms": self._lag()}
+
+    def _lag(self) -> dict[str, float | int | None]:
+        """Percentiles of the last mirror messages' lag (their `t` to here), ms."""
+        xs = sorted(self.lags_s)
+        if not xs:
+            return {"n": 0, "p50": None, "p99": None, "max": None}
+
+        def q(f: float) -> float:
+            return round(1e3 * xs[min(len(xs) - 1, int(f * (len(xs) - 1) + 0.5))], 3)
+
+        return {"n": len(xs), "p50": q(0.5), "p99": q(0.99), "max": round(1e3 * xs[-1], 3)}

@@ -140,3 +140,14 @@ def test_fleet_refuses_the_embedded_broker_clearly() -> None:
     r = subprocess.run([sys.executable, "-m", "groundstation", "fleet", "--mqtt", "nonsense"],
                        capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert r.returncode == 2 and "--mqtt" in r.stderr
+
+
+def test_fleet_lag_from_the_mirror_timestamp() -> None:
+    wall = [1000.0]
+    f = Fleet(Clock(), wall=lambda: wall[0])
+    assert f.snapshot()["lag_ms"]["n"] == 0
+    for i, lag in enumerate((0.010, 0.020, 0.030)):
+        wall[0] = 1000.0 + i
+        f.on_message("gs/uav1/vsl", json.dumps({"t": wall[0] - lag, "sigma": 0.0}).encode())
+    lag_ms = f.snapshot()["lag_ms"]
+    assert lag_ms["n"] == 3 and lag_ms["p50"] == 20.0 and lag_ms["max"] == 30.0
