@@ -19,12 +19,12 @@ import logging
 import socket
 import ssl
 import threading
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Sequence
 from typing import Any
 
 import aiomqtt
 
-from devices.urls import DEFAULT_EMBEDDED, MqttUrl, parse_mqtt_url
+from devices.urls import DEFAULT_EMBEDDED, MqttUrl, parse_mqtt_url, parse_mqtt_urls
 
 
 def make_client(url: str | MqttUrl, *, identifier: str | None = None,
@@ -42,13 +42,14 @@ _log = logging.getLogger(__name__)
 
 
 async def run_session(
-    url: str | MqttUrl,
+    url: str | MqttUrl | Sequence[MqttUrl],
     serve: Callable[[aiomqtt.Client], Awaitable[object]],
     *,
     identifier: str | None = None,
     will: aiomqtt.Will | None = None,
     on_connect: Callable[[aiomqtt.Client], Awaitable[object]] | None = None,
     on_disconnect: Callable[[BaseException | None], object] | None = None,
+    on_try: Callable[[MqttUrl], object] | None = None,
     goodbye: Callable[[aiomqtt.Client], Awaitable[object]] | None = None,
     goodbye_timeout_s: float = 0.5,
     backoff_min_s: float = 0.2,
@@ -61,6 +62,10 @@ async def run_session(
 ) -> None:
     """Stay connected to `url`, running `serve(client)` on every connection, until cancelled.
 
+    `url` may name several brokers (`mqtt://a:1883,mqtt://b:1883`, or a list): the nodes of a
+    cluster. A lost connection or a failed try moves to the next one at once; the backoff
+    below applies once every node has been tried.
+
     A lost connection (or another `retry_on` error) is logged, reported to `on_disconnect` and
     retried after `backoff_min_s`, doubled after every failed try up to `backoff_max_s`; a
     connection that worked starts the backoff over. Returns when `serve` returns.
@@ -69,11 +74,12 @@ async def run_session(
         url: the broker (`mqtt://`, `mqtts://`, with optional `user:password@`).
         serve: the work of one connection (read `client.messages`, publish); it raises when the
             connection is lost.
-        identifier: the MQTT client id.
+        identifier: the MQTT client id (`-N` is added from the second connection on).
         will: the last will (a retained "offline", typically).
         on_connect: runs first on every connection: subscribe, publish "online", reset state.
         on_disconnect: called after every connection or failed try, with the error (None on a
             clean end or a cancellation): link health, flags.
+        on_try: called with the broker about to be tried (which node of a cluster).
         goodbye: on cancellation, while still connected: publish "offline" (bounded by
             `goodbye_timeout_s`, errors ignored: the will covers a crash).
         backoff_min_s: the first reconnect delay.
@@ -85,12 +91,23 @@ async def run_session(
         client_kwargs: passed to aiomqtt.Client (keepalive, timeout, ...).
     """
     log = logger or _log
-    u = parse_mqtt_url(url) if isinstance(url, str) else url  # logged without its password
+    targets = (parse_mqtt_urls(url) if isinstance(url, str)  # logged without their passwords
+               else [url] if isinstance(url, MqttUrl) else list(url))
     delay = backoff_min_s
+    index = 0
+    attempt = 0
     while True:
         error: BaseException | None = None
+        u = targets[index % len(targets)]
+        if on_try is not None:
+            on_try(u)
         try:
-            async with make_client(u, identifier=identifier, will=will, **client_kwargs) as client:
+            # a fresh client id on every new connection: a RabbitMQ cluster keeps a client's
+            # QoS 1 subscription queue on the node it was connected to, and once that node is
+            # dead the same id can connect nowhere (docs/fleet.md); sessions are clean anyway
+            ident = identifier if identifier is None or attempt == 0 else f"{identifier}-{attempt}"
+            attempt += 1
+            async with make_client(u, identifier=ident, will=will, **client_kwargs) as client:
                 delay = backoff_min_s
                 if on_connect is not None:
                     await on_connect(client)
@@ -113,6 +130,10 @@ async def run_session(
         finally:
             if on_disconnect is not None:
                 on_disconnect(error)
+        index += 1
+        if index % len(targets):
+            await asyncio.sleep(backoff_min_s)  # the next node of the cluster, at once
+            continue
         await asyncio.sleep(delay)
         delay = min(delay * 2.0, backoff_max_s)
 

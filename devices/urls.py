@@ -197,5 +197,25 @@ def parse_mqtt_url(url: str, name: str = "") -> MqttUrl:
     return MqttUrl(host, port, tls, user, password, embedded)
 
 
+def parse_mqtt_urls(spec: str, name: str = "") -> list[MqttUrl]:
+    """One MQTT URL or several, comma-separated (the nodes of a cluster, tried in order).
+
+    ValueError naming the bad one; `embedded` only stands alone (it is a broker we start).
+    """
+    parts = [s.strip() for s in str(spec).split(",") if s.strip()]
+    if not parts:
+        raise ValueError(_named(name, "no MQTT URL given"))
+    out = [parse_mqtt_url(s, name) for s in parts]
+    if len(out) > 1 and any(u.embedded for u in out):
+        raise ValueError(_named(name, f"{spec!r}: `embedded` starts a broker here and cannot be one "
+                                      "of several; list the cluster's mqtt://HOST:PORT nodes"))
+    return out
+
+
+def mqtt_client_urls(spec: str, name: str = "") -> str:
+    """`spec` as the URLs a client connects to (embedded -> mqtt://), comma-separated."""
+    return ",".join(u.client_url for u in parse_mqtt_urls(spec, name))
+
+
 __all__ = ["DEFAULT_EMBEDDED", "SERIAL_URL_SCHEMES", "Endpoint", "MqttUrl", "is_loopback",
-           "parse_mavlink_url", "parse_mqtt_url", "peer_address", "split_hostport"]
+           "mqtt_client_urls", "parse_mavlink_url", "parse_mqtt_url", "parse_mqtt_urls", "peer_address", "split_hostport"]

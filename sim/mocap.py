@@ -30,7 +30,7 @@ import numpy as np
 from devices.frames import quat_from_axis_angle, quat_multiply, quat_normalize
 from devices.mocap import codec as codec
 from devices.mqtt import run_session
-from devices.urls import parse_mqtt_url
+from devices.urls import parse_mqtt_urls
 
 log = logging.getLogger(__name__)
 
@@ -78,7 +78,7 @@ class MocapSim:
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
         self.model = model
-        self.mqtt_url = parse_mqtt_url(mqtt_url)
+        self.mqtt_urls = parse_mqtt_urls(mqtt_url)  # a cluster: its nodes, failover in order
         self.vehicle = vehicle
         self.rate_hz = rate_hz
         self.noise = noise
@@ -224,7 +224,7 @@ class MocapSim:
 
         # any Exception retries too: a model that raises must not end the OptiTrack silently
         await run_session(
-            self.mqtt_url, serve, identifier=f"sim-mocap-{self.vehicle}-{id(self):x}",
+            self.mqtt_urls, serve, identifier=f"sim-mocap-{self.vehicle}-{id(self):x}",
             will=aiomqtt.Will(codec.bridge_status_topic(self.vehicle), codec.OFFLINE.encode(),
                               qos=1, retain=True),
             on_connect=on_connect, on_disconnect=on_disconnect,

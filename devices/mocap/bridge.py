@@ -35,7 +35,7 @@ import aiomqtt
 from devices.frames import UP_AXES, is_finite_pose, system_to_enu
 from devices.mocap import codec as codec
 from devices.mqtt import make_client, run_session
-from devices.urls import MqttUrl, parse_mqtt_url
+from devices.urls import MqttUrl, parse_mqtt_urls
 
 log = logging.getLogger(__name__)
 
@@ -127,7 +127,8 @@ class MocapBridge:
         self.up_axis = up_axis
         self.interval_s = 1.0 / rate_hz if rate_hz > 0 else 0.0
         self.lost_after_s = lost_after_s
-        self.mqtt_url = parse_mqtt_url(mqtt_url) if isinstance(mqtt_url, str) else mqtt_url
+        self.mqtt_urls = parse_mqtt_urls(mqtt_url) if isinstance(mqtt_url, str) else [mqtt_url]
+        self.mqtt_url = self.mqtt_urls[0]  # the broker in use (a cluster: the node being tried)
         self.options = dict(options or {})
         if host:
             self.options.setdefault("hostname", host)
@@ -304,7 +305,8 @@ class MocapBridge:
             self.connected.clear()
 
         await run_session(
-            self.mqtt_url, serve, identifier=f"mocap-bridge-{self.vehicle}-{os.getpid()}",
+            self.mqtt_urls, serve, identifier=f"mocap-bridge-{self.vehicle}-{os.getpid()}",
+            on_try=lambda u: setattr(self, "mqtt_url", u),
             will=aiomqtt.Will(codec.bridge_status_topic(self.vehicle), codec.OFFLINE.encode(),
                               qos=1, retain=True),
             on_connect=on_connect, on_disconnect=on_disconnect,

@@ -57,7 +57,7 @@ def _peer(addr: str) -> str:
 
 
 def sim_options(config: Config, args: argparse.Namespace) -> SimSettings:
-    from devices.urls import parse_mavlink_url, parse_mqtt_url
+    from devices.urls import mqtt_client_urls, parse_mavlink_url
     from sim.world import SimSettings
 
     ep = parse_mavlink_url(config.mavlink)
@@ -74,7 +74,7 @@ def sim_options(config: Config, args: argparse.Namespace) -> SimSettings:
         licas_keepalive=config.licas_keepalive,
         licas_feedback=_peer(config.licas_feedback),
         leader=_peer(config.leader) if args.leader_sim == "on" else "none",
-        mqtt=parse_mqtt_url(config.mqtt).client_url,
+        mqtt=mqtt_client_urls(config.mqtt),
         payload_kg=args.payload_kg,
         start=args.start,
     )

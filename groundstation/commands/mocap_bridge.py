@@ -110,10 +110,10 @@ def settings(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError(f"rate_hz: {s['rate_hz']!r} is not a number") from None
     if not all(c.isalnum() or c in "-_" for c in str(s["vehicle"])) or not s["vehicle"]:
         raise ConfigError(f"--vehicle {s['vehicle']!r}: use letters, digits, '-' or '_'")
-    from devices.urls import parse_mqtt_url
+    from devices.urls import parse_mqtt_urls
 
     try:
-        parse_mqtt_url(str(s["mqtt"]))
+        parse_mqtt_urls(str(s["mqtt"]))
     except ValueError as exc:
         raise ConfigError(f"--mqtt: {exc}") from None
     return s

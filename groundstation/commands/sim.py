@@ -73,9 +73,9 @@ def options_from_args(args: argparse.Namespace) -> SimSettings:
     if args.no_mocap_dropouts:
         opts.mocap_dropouts = False
     if opts.mqtt.startswith("embedded"):
-        from devices.urls import parse_mqtt_url
+        from devices.urls import mqtt_client_urls
 
-        opts.mqtt = parse_mqtt_url(opts.mqtt).client_url
+        opts.mqtt = mqtt_client_urls(opts.mqtt)
     cfgmod.check_mavlink_url(opts.mavlink, "mavlink")
     cfgmod.check_mqtt_url(opts.mqtt, "mqtt")
     for name in ("licas", "licas_keepalive", "licas_feedback"):

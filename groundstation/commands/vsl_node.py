@@ -58,12 +58,12 @@ def main(args: argparse.Namespace) -> int:
         options.validate()
     except ValueError as exc:
         raise cfg.ConfigError(str(exc)) from None
-    from devices.urls import parse_mqtt_url
+    from devices.urls import mqtt_client_urls, parse_mqtt_urls
 
     # "embedded" (the default) means the ground station's in-process broker: connect to it
-    mqtt_url = parse_mqtt_url(config.mqtt).client_url
+    mqtt_url = mqtt_client_urls(config.mqtt)
     node = VslNode(str(serial_url), mqtt_url, config.vehicle, options)
-    log.info("VSL node for %s: serial %s <-> MQTT %s", config.vehicle, serial_url, parse_mqtt_url(mqtt_url))
+    log.info("VSL node for %s: serial %s <-> MQTT %s", config.vehicle, serial_url, ', '.join(str(u) for u in parse_mqtt_urls(mqtt_url)))
     return asyncio.run(_run(node))
 
 

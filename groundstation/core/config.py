@@ -92,9 +92,9 @@ def check_mavlink_url(url: str, name: str) -> None:
 
 
 def check_mqtt_url(url: str, name: str) -> None:
-    """An MQTT URL (`devices.urls.parse_mqtt_url`), or a ConfigError."""
+    """An MQTT URL, or several comma-separated (`devices.urls.parse_mqtt_urls`), or a ConfigError."""
     try:
-        urls.parse_mqtt_url(url, name)
+        urls.parse_mqtt_urls(url, name)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
 

@@ -7,13 +7,14 @@ the next one when the one it is on fails.
 
 from __future__ import annotations
 
-import asyncio
 import logging
+import os
 import time
 
 import aiomqtt
 
-from devices.mqtt import make_client, parse_mqtt_url
+from devices.mqtt import run_session
+from devices.urls import MqttUrl, parse_mqtt_url, parse_mqtt_urls
 from groundstation.core.links import LinkMonitor
 from groundstation.fleet.view import TOPIC_FILTER, Fleet
 
@@ -24,14 +25,10 @@ BACKOFF_S = (0.2, 5.0)  # first retry, cap
 
 def broker_urls(spec: str) -> list[str]:
     """`mqtt://a:1883,mqtt://b:1883` -> the URLs in order; ValueError naming a bad one."""
-    urls = [u.strip() for u in spec.split(",") if u.strip()]
-    if not urls:
-        raise ValueError("no broker URL given")
-    for u in urls:
-        if u == "embedded" or u.startswith("embedded://"):
-            raise ValueError("the fleet view reads a running broker: give mqtt://HOST:PORT, not embedded")
-        parse_mqtt_url(u)
-    return urls
+    parsed = parse_mqtt_urls(spec)
+    if any(u.embedded for u in parsed):
+        raise ValueError("the fleet view reads a running broker: give mqtt://HOST:PORT, not embedded")
+    return [u.strip() for u in spec.split(",") if u.strip()]
 
 
 class FleetService:
@@ -46,34 +43,35 @@ class FleetService:
         self.urls = urls
         self.fleet = fleet
         self.monitor = LinkMonitor("mqtt", timeout_s=3.0, severity="warning", expected=True)
-        self.current: str | None = None
+        self.current: str | None = None  # the broker it is subscribed on
+        self.trying: MqttUrl | None = None
         self.failovers = 0
 
     async def run(self) -> None:
-        delay = BACKOFF_S[0]
-        index = 0
-        while True:
-            url = self.urls[index % len(self.urls)]
-            try:
-                async with make_client(url, identifier=f"gs-fleet-{id(self):x}") as client:
-                    await client.subscribe(TOPIC_FILTER, qos=0)
-                    self.current = url
-                    self.monitor.detail = f"subscribed on {parse_mqtt_url(url)}"
-                    self.monitor.forced_down = None
-                    delay = BACKOFF_S[0]
-                    async for message in client.messages:
-                        self.monitor.rx(time.monotonic())
-                        payload = message.payload
-                        if isinstance(payload, bytes | bytearray | str):
-                            self.fleet.on_message(str(message.topic), payload)
-                        else:
-                            self.fleet.on_message(str(message.topic), b"")
-            except aiomqtt.MqttError as exc:
-                self.monitor.forced_down = f"broker {parse_mqtt_url(url)} lost: {exc}"
-                log.warning("fleet: %s", self.monitor.forced_down)
+        def on_try(u: MqttUrl) -> None:
             self.current = None
-            if len(self.urls) > 1:
-                index += 1
+            self.trying = u
+
+        async def on_connect(client: aiomqtt.Client) -> None:
+            await client.subscribe(TOPIC_FILTER, qos=0)
+            self.current = str(self.trying) if self.trying else None  # no password in it
+            self.monitor.detail = f"subscribed on {self.trying}"
+            self.monitor.set_down(None)
+
+        async def serve(client: aiomqtt.Client) -> None:
+            async for message in client.messages:
+                self.monitor.rx(time.monotonic())
+                payload = message.payload
+                self.fleet.on_message(str(message.topic),
+                                      payload if isinstance(payload, bytes | bytearray | str) else b"")
+
+        def on_disconnect(exc: BaseException | None) -> None:
+            if self.current is not None and len(self.urls) > 1:
                 self.failovers += 1
-            await asyncio.sleep(delay)
-            delay = min(delay * 2, BACKOFF_S[1])
+            self.current = None
+            self.monitor.set_down(f"broker {self.trying}: {exc or 'disconnected'}")
+
+        await run_session([parse_mqtt_url(u) for u in self.urls], serve,
+                          identifier=f"gs-fleet-{os.getpid()}-{id(self) & 0xFFFF:x}",
+                          on_try=on_try, on_connect=on_connect, on_disconnect=on_disconnect,
+                          backoff_min_s=BACKOFF_S[0], backoff_max_s=BACKOFF_S[1], name="fleet", logger=log)

@@ -26,7 +26,7 @@ import aiomqtt
 
 from devices.mocap.codec import decode_pose
 from devices.mqtt import BrokerError, EmbeddedBroker, run_session
-from devices.urls import parse_mqtt_url
+from devices.urls import MqttUrl, parse_mqtt_url, parse_mqtt_urls
 from devices.vsl import payloads
 from groundstation.core.config import ConfigError
 from groundstation.core.links import LinkMonitor
@@ -71,8 +71,9 @@ class MqttLink:
         self.gs = gs
         self.vehicle = gs.config.vehicle
         self.settings = gs.config.section("mqtt", MqttSettings)
-        url = parse_mqtt_url(gs.config.mqtt)
-        self.url = url
+        self.urls = parse_mqtt_urls(gs.config.mqtt)  # several: a cluster's nodes, failover in order
+        url = self.urls[0]
+        self.url = url  # the broker in use (or being tried)
         self.broker: EmbeddedBroker | None = EmbeddedBroker(url.host, url.port) if url.embedded else None
         self.client: aiomqtt.Client | None = None
         self.mon_mqtt = LinkMonitor("mqtt", timeout_s=1.0 + 1.5 * self.settings.keepalive_s,
@@ -97,6 +98,7 @@ class MqttLink:
             except BrokerError as exc:
                 raise ConfigError(f"mqtt: {exc}") from None
             self.url = parse_mqtt_url(f"mqtt://{self.broker.host}:{self.broker.port}")
+            self.urls = [self.url]
             gs.urls["mqtt"] = self.broker.url
             broker = self.broker
 
@@ -142,8 +144,11 @@ class MqttLink:
                 self.mon_mqtt.set_down(f"broker {self.url}: disconnected")
             self.mon_vsl.set_down("MQTT broker not connected")
 
+        def on_try(u: MqttUrl) -> None:
+            self.url = u
+
         await run_session(
-            self.url, serve, identifier=ident,
+            self.urls, serve, identifier=ident, on_try=on_try,
             will=aiomqtt.Will(status, b"offline", qos=1, retain=True),
             on_connect=on_connect, on_disconnect=on_disconnect, goodbye=goodbye, goodbye_timeout_s=0.3,
             backoff_min_s=self.settings.reconnect_min_s, backoff_max_s=self.settings.reconnect_max_s,

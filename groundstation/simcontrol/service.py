@@ -24,7 +24,7 @@ from typing import Any
 import aiomqtt
 
 from devices.mqtt import run_session
-from devices.urls import parse_mqtt_url
+from devices.urls import parse_mqtt_url, parse_mqtt_urls
 from groundstation.core.messages import CommandResult, SimCommand
 
 log = logging.getLogger(__name__)
@@ -42,7 +42,7 @@ class SimControlLink:
     """
 
     def __init__(self, mqtt_url: str, vehicle: str, ack_timeout_s: float = 2.0) -> None:
-        self.url = parse_mqtt_url(mqtt_url)
+        self.urls = parse_mqtt_urls(mqtt_url)
         self.vehicle = vehicle
         self.ack_timeout_s = ack_timeout_s
         self.t_control = f"sim/{vehicle}/control"
@@ -79,7 +79,7 @@ class SimControlLink:
             self.status = None  # unknown until heard again
 
         await run_session(
-            self.url.client_url, serve,
+            [parse_mqtt_url(u.client_url) for u in self.urls], serve,
             identifier=f"gs-simcontrol-{self.vehicle}-{os.getpid()}-{uuid.uuid4().hex[:4]}",
             on_connect=on_connect, on_disconnect=on_disconnect,
             backoff_min_s=1.0, backoff_max_s=1.0,  # a quiet retry: most vehicles have no simulator

@@ -1,4 +1,4 @@
-"""A two-node RabbitMQ cluster with its MQTT plugin on this machine, for the fleet tests.
+"""A RabbitMQ cluster with its MQTT plugin on this machine, for the fleet tests.
 
 Debian's `rabbitmq-server` drops to the `rabbitmq` user, so every node's directories belong to
 it; `rabbitmqctl` needs the server's Erlang cookie, which we copy into a private HOME instead
@@ -105,27 +105,32 @@ class Node:
 
 
 class Cluster:
-    """Two clustered nodes: `nodes[0]` and `nodes[1]`, each with its own MQTT port."""
+    """`size` clustered nodes, each with its own MQTT port.
 
-    def __init__(self) -> None:
+    Three by default: RabbitMQ 3.10's MQTT plugin tracks client ids in a Raft group, so a
+    cluster that loses its majority refuses new MQTT connections (they time out) while the
+    open ones go on. With three nodes one can die and clients fail over to the others.
+    """
+
+    def __init__(self, size: int = 3) -> None:
         self.base = Path(tempfile.mkdtemp(prefix="gs-rmq-"))
         os.chmod(self.base, 0o755)
         self.home = self.base / "home"
         self.home.mkdir()
         shutil.copy(COOKIE, self.home / ".erlang.cookie")
         os.chmod(self.home / ".erlang.cookie", 0o400)
-        self.nodes = [Node("gsrmq1", self.base, self.home), Node("gsrmq2", self.base, self.home)]
+        self.nodes = [Node(f"gsrmq{i + 1}", self.base, self.home) for i in range(size)]
 
     def start(self) -> None:
         for n in self.nodes:
             n.start()
         for n in self.nodes:
             n.wait_ready()
-        second = self.nodes[1]
-        second.ctl("stop_app")
-        second.ctl("join_cluster", self.nodes[0].name)
-        second.ctl("start_app")
-        second.wait_ready()
+        for other in self.nodes[1:]:
+            other.ctl("stop_app")
+            other.ctl("join_cluster", self.nodes[0].name)
+            other.ctl("start_app")
+            other.wait_ready()
 
     def stop(self) -> None:
         for n in self.nodes:
