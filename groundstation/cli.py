@@ -19,6 +19,7 @@ COMMANDS = [
     ("report", "groundstation.commands.report"),
     ("export", "groundstation.commands.export"),
     ("mission", "groundstation.commands.mission"),
+    ("fleet", "groundstation.commands.fleet"),
 ]
 
 EPILOG = """\
