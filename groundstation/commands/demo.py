@@ -266,7 +266,7 @@ def vehicle_config(base: Config, k: int, broker: str) -> Config:
 
 async def run_fleet_demo(config: Config, args: argparse.Namespace) -> int:
     """N aircraft, N ground stations (one per operator, own ports), one broker, a fleet view."""
-    from devices.urls import parse_mqtt_url
+    from devices.urls import mqtt_client_urls
     from groundstation.app import GroundStation
 
     n = args.vehicles
@@ -279,7 +279,7 @@ async def run_fleet_demo(config: Config, args: argparse.Namespace) -> int:
         await first.start()  # the embedded broker, if it is ours, starts with it
         stations.append(first)
         broker = first.urls.get("mqtt") or config.mqtt
-        broker = parse_mqtt_url(broker).client_url if "," not in broker else broker
+        broker = mqtt_client_urls(broker)
         for k in range(2, n + 1):
             gs = GroundStation(vehicle_config(config, k, broker))
             await gs.start()

@@ -67,7 +67,7 @@ class Config:
     licas: HostPort = "127.0.0.1:23000"
     licas_feedback: HostPort = "0.0.0.0:24003"
     licas_keepalive: HostPort = "127.0.0.1:22000"
-    mqtt: Annotated[str, _checked(urls.parse_mqtt_url)] = "embedded"
+    mqtt: Annotated[str, _checked(urls.parse_mqtt_urls)] = "embedded"  # one broker, or a cluster's nodes
     http: HostPort = "127.0.0.1:8000"
     viser: HostPort = "127.0.0.1:8080"
     token_file: str | None = None
