@@ -439,6 +439,9 @@ class VehicleService:
                 try:
                     ack = await asyncio.wait_for(fut, self.s.ack_timeout_s)
                 except TimeoutError:
+                    lost = self._unavailable()
+                    if lost is not None:  # the link dropped while the command was pending
+                        return CommandResult(False, "unavailable", f"{name}: {lost.detail}")
                     continue
                 finally:
                     self._pending.pop(command, None)
@@ -485,6 +488,9 @@ class VehicleService:
             return res
         if await self.wait_heartbeat(lambda hb: hb.custom_mode == number, self.s.mode_confirm_s):
             return CommandResult(True, "accepted", f"mode {name}", data={**res.data, "mode": name})
+        lost = self._unavailable()
+        if lost is not None:
+            return CommandResult(False, "unavailable", f"mode {name}: {lost.detail}")
         shown = self.last_heartbeat.mode if self.last_heartbeat else "?"
         return CommandResult(False, "timeout",
                              f"mode {name} acknowledged but the heartbeat still shows {shown}")

@@ -1,0 +1,297 @@
+"""Field faults against real processes and sockets (issue 14, docs/reliability.md).
+
+Each test breaks one thing the way the field does (kill -9, a pulled cable, a full disk, a
+clock step) and asserts what the product promises: detection, the operator's view, recovery by
+itself, and nothing accepted then silently lost. Detection and recovery times are printed
+(`-s`) for the account in docs/reliability.md; no test asserts a timing.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from groundstation.report.report import LogReader
+from tests.brokers import BrokerHandle
+from tests.e2e.harness import (
+    Follower,
+    GsProcess,
+    Leader,
+    MqttWatch,
+    Ports,
+    Process,
+    check_reference,
+    enable_and_track,
+    sim_args,
+    wait_until,
+)
+
+
+def report(what: str, **times: float) -> None:
+    """One line per measurement, for docs/reliability.md (`pytest -s` shows them)."""
+    print(f"\nRELIABILITY {what}: " + ", ".join(f"{k} {v:.2f} s" for k, v in times.items()), flush=True)
+
+
+def kill9_broker(b: BrokerHandle) -> None:
+    proc = getattr(b, "proc", None)
+    assert proc is not None
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(10)
+    b.proc = None  # type: ignore[attr-defined]
+
+
+# ------------------------------------------------------------------ 1. the broker
+
+
+@pytest.mark.mosquitto
+def test_mosquitto_killed_and_restarted_everyone_reconnects(mosquitto_broker: BrokerHandle,
+                                                            tmp_path: Path) -> None:
+    b = mosquitto_broker
+    p = Ports()
+    v = "brk"
+    gs = GsProcess(p, tmp_path, mqtt=b.url, vehicle=v).start()
+    sim = Process(sim_args(p, b.url, v, ["--leader", "none"]), tmp_path / "sim.log").start()
+    bridge = None
+    if importlib.util.find_spec("motioncapture") is not None:
+        bridge = Process([sys.executable, "-m", "groundstation", "mocap-bridge", "--system", "mock",
+                          "--body", "uav=drone", "--option", "rigid_bodies=drone(0,0,1,1,0,0,0)",
+                          "--option", "frequency=50", "--mqtt", b.url, "--vehicle", "brg"],
+                         tmp_path / "bridge.log").start()
+    watch = MqttWatch("127.0.0.1", b.port, ["vsl/brk/state", "mocap/brg/uav/pose"])
+    try:
+        def all_up() -> bool:
+            s = gs.state()
+            lk = s["links"]
+            return bool(lk["mqtt"]["up"] and lk["vsl"]["up"] and lk["mocap"]["up"])
+
+        wait_until(all_up, 90, "MQTT, VSL and mocap links up")
+        wait_until(lambda: gs.get("/api/sim")[1]["online"], 30, "scenario control online")
+        if bridge is not None:
+            wait_until(lambda: watch.since(0, "mocap/brg/uav/pose"), 30, "the bridge's poses")
+
+        code, body = gs.post("/api/vsl/stiffness", {"sigma": 0.5})
+        assert code == 202, body
+        cmd_id = body["id"]
+        kill9_broker(b)
+        t_kill = time.monotonic()
+        wait_until(lambda: not gs.state()["links"]["mqtt"]["up"], 30, "the MQTT link shown down")
+        t_detect = time.monotonic() - t_kill
+        s = gs.state()
+        assert not s["links"]["vsl"]["up"]
+        # while the broker is gone a command is refused at once, never accepted then lost
+        for body in ({"mode": "rigid"}, {"sigma": 0.1}):
+            code, res = gs.post("/api/vsl/stiffness", body)
+            assert code == 503, res
+            assert res["status"] == "unavailable" and "MQTT" in res["detail"]
+        code, res = gs.post("/api/sim/payload", {"kg": 1.0})
+        assert code == 503, res
+
+        b.start()  # same port
+        t_restart = time.monotonic()
+        wait_until(all_up, 60, "every MQTT link up again")
+        t_gs = time.monotonic() - t_restart
+        wait_until(lambda: watch.since(t_restart, "vsl/brk/state"), 30, "the VSL node publishing again")
+        t_node = time.monotonic() - t_restart
+        wait_until(lambda: gs.get("/api/sim")[1]["online"], 30, "scenario control online again")
+        t_sim = time.monotonic() - t_restart
+        times = {"detect": t_detect, "gs_back": t_gs, "node_back": t_node, "simcontrol_back": t_sim}
+        if bridge is not None:
+            wait_until(lambda: watch.since(t_restart, "mocap/brg/uav/pose"), 30, "the bridge's poses again")
+            times["bridge_back"] = time.monotonic() - t_restart
+            assert bridge.alive()
+
+        # the command accepted just before the kill: done, or a visible failure under its id
+        def outcome() -> str | None:
+            vsl = gs.get("/api/vsl")[1]
+            st = vsl["state"] or {}
+            if st.get("last_cmd_id") == cmd_id and abs(st.get("sigma", -1) - 0.5) < 0.05:
+                return "done"
+            alarms = gs.state()["alarms"]
+            if any(a["id"] == "vsl.timeout" and a["active"] for a in alarms):
+                return "failed: vsl.timeout"
+            return None
+
+        print("\nRELIABILITY broker: command before the kill ->", wait_until(outcome, 60, "an outcome"))
+        code, body = gs.post("/api/vsl/stiffness", {"mode": "flexible"})
+        assert code == 202, body
+        report("broker mosquitto kill -9", **times)
+        assert gs.alive() and sim.alive()
+    finally:
+        watch.close()
+        for proc in (bridge, sim, gs):
+            if proc is not None:
+                proc.stop()
+
+
+# ------------------------------------------------------------------ 3. the aircraft process
+
+
+def test_aircraft_process_restarted_link_lost_then_found_and_pending_command_ends(tmp_path: Path) -> None:
+    p = Ports()
+    v = "mav"
+    gs = GsProcess(p, tmp_path, vehicle=v).start()
+    mqtt = f"mqtt://127.0.0.1:{p.mqtt}"
+    sim = Process(sim_args(p, mqtt, v, ["--leader", "none"]), tmp_path / "sim.log").start()
+    try:
+        wait_until(lambda: gs.state()["vehicle"]["connected"], 90, "the vehicle")
+        sim.kill9()
+        t_kill = time.monotonic()
+        # a command sent the moment the aircraft is gone: it ends, as a lost link, never hangs
+        code, res = gs.post("/api/vehicle/mode", {"mode": "GUIDED"}, timeout=60)
+        t_cmd = time.monotonic() - t_kill
+        assert code == 503 and res["status"] == "unavailable" and "lost" in res["detail"], (code, res)
+        wait_until(lambda: not gs.state()["vehicle"]["connected"], 30, "the link shown lost")
+        t_lost = time.monotonic() - t_kill
+        s = gs.state()
+        assert s["links"]["mavlink"]["up"] is False
+        # and a command after the loss is refused at once
+        code, res = gs.post("/api/vehicle/arm", {"force": False})
+        assert code == 503, res
+
+        sim = Process(sim_args(p, mqtt, v, ["--leader", "none"]), tmp_path / "sim2.log").start()
+        t_start = time.monotonic()
+        wait_until(lambda: gs.state()["vehicle"]["connected"], 90, "the vehicle found again")
+        t_found = time.monotonic() - t_start
+        wait_until(lambda: gs.state()["links"]["mavlink"]["rate_hz"] > 10, 30, "the streams requested again")
+        code, res = gs.post("/api/vehicle/mode", {"mode": "GUIDED"}, timeout=30)
+        assert code == 200, res
+        report("aircraft process kill -9", lost_shown=t_lost, pending_command_ended=t_cmd,
+               found_after_restart=t_found)
+    finally:
+        sim.stop()
+        gs.stop()
+
+
+@pytest.mark.xfail(strict=False, reason="needs branch mavlink (issue 12: serial autopilot reconnect)")
+def test_serial_autopilot_unplugged_and_replugged(tmp_path: Path) -> None:
+    """A pty standing in for the autopilot's USB serial: it vanishes and comes back at the same
+    path (a udev by-id symlink); the link is shown lost and found again by itself."""
+    import pty
+
+    from pymavlink import mavutil
+
+    link = tmp_path / "ttyACM-autopilot"
+
+    def plug() -> tuple[int, int]:
+        master, slave = pty.openpty()
+        if link.exists() or link.is_symlink():
+            link.unlink()
+        link.symlink_to(os.ttyname(slave))
+        return master, slave
+
+    master, slave = plug()
+    p = Ports()
+    gs = GsProcess(p, tmp_path, vehicle="ser", mavlink=f"{link},115200").start()
+
+    def heartbeats(fd: int, stop_after_s: float) -> None:
+        mav = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        end = time.monotonic() + stop_after_s
+        while time.monotonic() < end:
+            msg = mav.heartbeat_encode(mavutil.mavlink.MAV_TYPE_QUADROTOR, mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                       0, 0, mavutil.mavlink.MAV_STATE_STANDBY)
+            try:
+                os.write(fd, msg.pack(mav))
+            except OSError:
+                return
+            time.sleep(0.1)
+
+    import threading
+    try:
+        th = threading.Thread(target=heartbeats, args=(master, 10.0), daemon=True)
+        th.start()
+        wait_until(lambda: gs.state()["vehicle"]["connected"], 30, "the vehicle on serial")
+        os.close(master)
+        os.close(slave)
+        link.unlink()
+        t0 = time.monotonic()
+        wait_until(lambda: not gs.state()["vehicle"]["connected"], 30, "lost")
+        t_lost = time.monotonic() - t0
+        master, slave = plug()
+        t1 = time.monotonic()
+        th = threading.Thread(target=heartbeats, args=(master, 30.0), daemon=True)
+        th.start()
+        wait_until(lambda: gs.state()["vehicle"]["connected"], 30, "found again on the same path")
+        report("serial autopilot unplug", lost_shown=t_lost, found_after_replug=time.monotonic() - t1)
+        assert gs.alive()
+    finally:
+        gs.stop()
+        for fd in (master, slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+# ------------------------------------------------------------------ 4. the ground station itself
+
+
+def test_gs_killed_while_tracking_comes_back_disabled_and_its_recording_is_readable(tmp_path: Path) -> None:
+    p = Ports()
+    fol = Follower(p)
+    lead = Leader(p, rate_hz=200)
+    rec = tmp_path / "flight.mcap"
+    gs = GsProcess(p, tmp_path, vehicle="kil", extra=["--record", str(rec)]).start()
+    gs2: GsProcess | None = None
+    try:
+        wait_until(lambda: (s := gs.state())["links"]["licas"]["up"] and s["links"]["leader"]["up"], 30,
+                   "leader and feedback links")
+        enable_and_track(gs)
+        n = len(fol.refs)
+        wait_until(lambda: len(fol.refs) > n + 200, 30, "references reaching the arms")
+        wait_until(lambda: gs.state()["record"]["bytes"] > 0, 30, "the recording flushed once")
+        gs.kill9()
+        t_kill = time.monotonic()
+        t_kill_wall = time.time()
+
+        gs2 = GsProcess(p, tmp_path, vehicle="kil", extra=["--record", str(tmp_path / "after.mcap")],
+                        log="gs2.log").start()
+        t_up = time.monotonic()
+        s = gs2.state()
+        assert s["teleop"]["state"] == "disabled"
+        # the leader and the follower never stopped: the new station hears both ...
+        wait_until(lambda: (s := gs2.state())["teleop_stats"]["leader_valid"] > 400
+                   and s["links"]["licas"]["up"], 30, "the leader and the follower heard again")
+        # ... and sends the arms nothing until the operator enables
+        assert fol.refs_since(t_up) == [], "references reached the arms before enable"
+        assert gs2.state()["teleop"]["state"] == "disabled"
+        assert [c for t, c in fol.opcodes if t > t_up and c == 0], "no keep-alive from the new station"
+        t_enable = time.monotonic()
+        enable_and_track(gs2)
+        wait_until(lambda: len(fol.refs_since(t_enable)) > 50, 30, "references after enable")
+        assert all(check_reference(d) is None for d in fol.refs_since(t_enable))
+        report("ground station kill -9", back_up=t_up - t_kill)
+
+        # the killed station's recording, up to (nearly) the kill, is readable
+        reader = LogReader(rec)
+        refs = [json.loads(r.data)["t"] for r in reader.messages() if r.topic == "teleop/reference"]
+        assert reader.truncated is not None and not reader.complete
+        assert len(refs) > 100
+        lost = t_kill_wall - refs[-1]
+        report("ground station kill -9 recording", lost_before_kill=lost)
+        assert lost < 5.0
+        out = subprocess.run([sys.executable, "-m", "groundstation", "export", str(rec), "--list"],
+                             capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0 and "teleop/reference" in out.stdout, out.stdout + out.stderr
+        fixed = tmp_path / "fixed.mcap"
+        out = subprocess.run([sys.executable, "-m", "groundstation", "export", str(rec), "--repair",
+                              str(fixed)], capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0, out.stdout + out.stderr
+        with open(fixed, "rb") as fh:  # a file the mcap tools open
+            n_fixed = sum(1 for _, c, _m in make_reader(fh).iter_messages() if c.topic == "teleop/reference")
+        assert n_fixed == len(refs)
+    finally:
+        lead.close()
+        fol.close()
+        if gs.alive():
+            gs.stop()
+        if gs2 is not None:
+            gs2.stop()
