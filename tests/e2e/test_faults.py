@@ -21,6 +21,7 @@ import pytest
 from mcap.reader import make_reader
 
 from groundstation.report.report import LogReader
+from sim.vsl_hardware import VslHardware
 from tests.brokers import BrokerHandle
 from tests.e2e.harness import (
     Follower,
@@ -179,7 +180,8 @@ def test_serial_autopilot_unplugged_and_replugged(tmp_path: Path) -> None:
 
     from pymavlink import mavutil
 
-    link = tmp_path / "ttyACM-autopilot"
+    # a path under /dev/ as the config expects of a serial device (/dev/shm is writable)
+    link = Path("/dev/shm") / f"gs-test-{os.getpid()}-ttyACM-autopilot"
 
     def plug() -> tuple[int, int]:
         master, slave = pty.openpty()
@@ -229,6 +231,8 @@ def test_serial_autopilot_unplugged_and_replugged(tmp_path: Path) -> None:
                 os.close(fd)
             except OSError:
                 pass
+        if link.is_symlink():
+            link.unlink()
 
 
 # ------------------------------------------------------------------ 4. the ground station itself
@@ -295,3 +299,87 @@ def test_gs_killed_while_tracking_comes_back_disabled_and_its_recording_is_reada
             gs.stop()
         if gs2 is not None:
             gs2.stop()
+
+
+# ------------------------------------------------------------------ 2. the VSL serial line
+
+
+class CountingHardware(VslHardware):
+    """The simulated Arduino, counting every target line it is sent."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.tgt_lines = 0
+
+    def _handle_line(self, raw: bytes) -> None:
+        if raw.lstrip(b"$").startswith(b"VSL,TGT"):
+            self.tgt_lines += 1
+        super()._handle_line(raw)
+
+
+@pytest.mark.parametrize("kind", ["socket", "pty"])
+def test_vsl_serial_unplugged_and_replugged(kind: str, tmp_path: Path) -> None:
+    hw = CountingHardware()
+    hw.start_clock()
+    link = Path("/dev/shm") / f"gs-test-{os.getpid()}-ttyACM-vsl"
+
+    def plug() -> str:
+        if kind == "socket":
+            return f"socket://127.0.0.1:{hw.serve_tcp(port=port)}"
+        path = hw.serve_pty()
+        if link.is_symlink():
+            link.unlink()
+        link.symlink_to(path)
+        return str(link)
+
+    port = 0
+    url = plug()
+    if kind == "socket":
+        port = int(url.rsplit(":", 1)[1])
+    p = Ports()
+    v = "ser"
+    gs = GsProcess(p, tmp_path, vehicle=v).start()
+    node = Process([sys.executable, "-m", "groundstation", "vsl-node", "--serial", url,
+                    "--mqtt", f"mqtt://127.0.0.1:{p.mqtt}", "--vehicle", v], tmp_path / "node.log").start()
+    watch = MqttWatch("127.0.0.1", p.mqtt, [f"vsl/{v}/state"])
+    try:
+        wait_until(lambda: gs.state()["links"]["vsl"]["up"], 60, "the VSL link up")
+        code, res = gs.post("/api/vsl/stiffness", {"sigma": 0.3})
+        assert code == 202, res
+        wait_until(lambda: (st := gs.get("/api/vsl")[1]["state"]) and st["last_cmd_id"] == res["id"]
+                   and st["motor_target"] == hw.target, 30, "the target applied")
+        target, tgts = hw.target, hw.tgt_lines
+        assert tgts == 1
+
+        hw.stop_serving()  # the cable is pulled: the port (and for a pty its path) is gone
+        if kind == "pty":
+            link.unlink()
+        t_pull = time.monotonic()
+        wait_until(lambda: any(json.loads(m).get("serial") is False for m in watch.since(t_pull, f"vsl/{v}/state")),
+                   30, "the node reporting serial: false")
+        t_node = time.monotonic() - t_pull
+        wait_until(lambda: not gs.state()["links"]["vsl"]["up"], 30, "the GS showing the VSL offline")
+        t_gs = time.monotonic() - t_pull
+        code, res2 = gs.post("/api/vsl/stiffness", {"mode": "rigid"})
+        assert code == 503 and res2["status"] == "unavailable", res2
+
+        plug()  # the same socket port / the same device path, a new pty behind it
+        t_plug = time.monotonic()
+        wait_until(lambda: gs.state()["links"]["vsl"]["up"], 60, "the VSL back by itself")
+        t_back = time.monotonic() - t_plug
+        st = wait_until(lambda: (m := watch.since(t_plug, f"vsl/{v}/state")) and json.loads(m[-1])["serial"]
+                        and json.loads(m[-1]), 30, "serial: true")
+        # the Arduino's target was read back; no stale command (the refused "rigid") re-sent
+        assert hw.target == target and hw.tgt_lines == tgts
+        assert abs(st["sigma_target"] - 0.3) < 1e-3 and st["motor_target"] == target
+        report(f"VSL serial unplug ({kind})", node_reports=t_node, gs_offline=t_gs, back_after_replug=t_back)
+        code, res3 = gs.post("/api/vsl/stiffness", {"sigma": 0.4})
+        assert code == 202, res3
+        wait_until(lambda: hw.tgt_lines == tgts + 1, 30, "a new command applied")
+    finally:
+        watch.close()
+        node.stop()
+        gs.stop()
+        hw.close()
+        if link.is_symlink():
+            link.unlink()
