@@ -124,7 +124,7 @@ class AircraftEndpoint:
                                 source_component=compid, reply="all")
         self.intervals: dict[str, float | None] = {k: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()}
         self._next_due: dict[str, float] = {}
-        self._t0 = time.time()
+        self._t0 = time.monotonic()
         self._last_tick: float | None = None
         self._task: asyncio.Task[None] | None = None
         self.position_source = "gps"
@@ -145,7 +145,7 @@ class AircraftEndpoint:
     async def start(self) -> None:
         """Open the socket and start the fallback timer (used when no one calls `tick`)."""
         await self.link.start()
-        self._t0 = time.time()
+        self._t0 = time.monotonic()
         self._task = asyncio.get_running_loop().create_task(self._own_clock(), name="aircraft.clock")
         self.statustext(mavlink.MAV_SEVERITY_INFO, "ArduCopter V4.5.7 (simulated)")
 
@@ -177,7 +177,7 @@ class AircraftEndpoint:
             await asyncio.sleep(max(0.0, next_t - loop.time()))
             if loop.time() - next_t > 0.2:
                 next_t = loop.time()  # fell behind (busy machine): no burst to catch up
-            now = time.time()
+            now = time.monotonic()
             if self._last_tick is not None and now - self._last_tick < 0.05:
                 continue  # the world is ticking us (and stepping the model): never step it twice
             if self.step_model:
@@ -190,7 +190,7 @@ class AircraftEndpoint:
         """Send what is due and follow the flight mode; the world calls this after each physics batch.
 
         Args:
-            now: wall time, s.
+            now: monotonic time, s (a wall-clock step must not stall the streams).
         """
         self._last_tick = now
         self._tick(now)
@@ -255,7 +255,7 @@ class AircraftEndpoint:
             else:
                 gs = math.hypot(vx, vy)
                 cog = int(round(math.degrees(math.atan2(vx, vy)) % 360.0 * 100)) % 36000
-                self._send(mav.gps_raw_int_encode(int(now * 1e6), 3, lat, lon, alt, 80, 120,
+                self._send(mav.gps_raw_int_encode(int((now - self._t0) * 1e6), 3, lat, lon, alt, 80, 120,
                                                   int(gs * 100), cog, 14))
         elif name == "VFR_HUD":
             yaw_ned = _wrap(math.pi / 2 - float(m.attitude[2]))
@@ -387,7 +387,7 @@ class AircraftEndpoint:
             if msg.tc1 == 0:  # a request: answer with our clock, as ArduPilot does
                 self._send(self.link.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
         elif t == "VISION_POSITION_ESTIMATE":
-            now = time.time()
+            now = time.monotonic()
             self._vision_last = now
             if self.position_source != "vision":
                 self.position_source = "vision"
@@ -479,7 +479,7 @@ class AircraftEndpoint:
                 self._send_home()
             elif cls is not None and cls.msgname in DEFAULT_RATES_HZ:
                 self._ack(msg, ok)
-                self._send_stream(cls.msgname, time.time())
+                self._send_stream(cls.msgname, time.monotonic())
             else:
                 self._ack(msg, failed)
         else:

@@ -171,7 +171,7 @@ class SimWorld:
                     self.model.payload_com_offset = licas.com_offset()
                 self.model.step(dt)
                 self.steps += 1
-            aircraft.tick(time.time())
+            aircraft.tick(time.monotonic())
             next_t += period
             delay = next_t - loop.time()
             if delay < -0.1:  # fell far behind (machine busy): do not try to catch up in a burst

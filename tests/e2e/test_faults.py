@@ -383,3 +383,61 @@ def test_vsl_serial_unplugged_and_replugged(kind: str, tmp_path: Path) -> None:
         hw.close()
         if link.is_symlink():
             link.unlink()
+
+
+# ------------------------------------------------------------------ 6. the recorder's disk fills up
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path):
+    """A 1 MiB tmpfs (needs root and mount rights; skips otherwise)."""
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1M", "tmpfs", str(mnt)], capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here: {r.stderr.strip() or r.returncode}")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
+def test_recorder_disk_full_alarm_stops_cleanly_file_readable_relay_goes_on(small_disk: Path,
+                                                                              tmp_path: Path) -> None:
+    # most of the disk is already taken, so the recording fills the rest in seconds
+    (small_disk / "ballast").write_bytes(b"\0" * (1024 * 1024 - 160 * 1024))
+    p = Ports()
+    fol = Follower(p)
+    lead = Leader(p, rate_hz=500)
+    rec = small_disk / "flight.mcap"
+    gs = GsProcess(p, tmp_path, vehicle="dsk", extra=["--record", str(rec)]).start()
+    try:
+        wait_until(lambda: gs.state()["links"]["licas"]["up"], 30, "feedback")
+        enable_and_track(gs)
+        t0 = time.monotonic()
+        err = wait_until(lambda: (r := gs.get("/api/record")[1])["error"] and r, 120, "the recorder's error")
+        t_full = time.monotonic() - t0
+        assert err["recording"] is False, err
+        assert "space" in err["error"].lower() or "ENOSPC" in err["error"] or "28" in err["error"], err
+        alarm = wait_until(lambda: [a for a in gs.state()["alarms"] if a["id"] == "record.error" and a["active"]],
+                           30, "the record.error alarm")
+        t_alarm = time.monotonic() - t0
+        # the relay goes on
+        t_err = time.monotonic()
+        wait_until(lambda: len(fol.refs_since(t_err)) > 200, 30, "references after the disk filled")
+        s = gs.state()
+        assert s["teleop"]["state"] == "tracking" and gs.alive()
+        # the file so far is readable (cut inside a record by ENOSPC: salvage reads up to the cut)
+        reader = LogReader(rec, salvage=True)
+        n = sum(1 for r in reader.messages() if r.topic == "teleop/reference")
+        assert n > 100 and reader.truncated is not None
+        report("recorder disk full", full_after=t_full, alarm_after=t_alarm)
+        print(f"RELIABILITY recorder disk full: alarm text {alarm[0]['text']!r}; {n} references readable; "
+              f"{reader.truncated}")
+        # a new recording on a disk with space works again
+        code, res = gs.post("/api/record/start", {"path": str(tmp_path / "again.mcap")})
+        assert code == 200, res
+    finally:
+        lead.close()
+        fol.close()
+        gs.stop()
