@@ -200,7 +200,10 @@ class MavlinkLink:
             if fwd is not None:
                 fwd(bytes(m._msgbuf))
             stats.rx_messages += 1
-            by_type[name] = by_type.get(name, 0) + 1
+            # an id with no definition here (often line noise that looks like a frame): one
+            # counter for all, so a flood of random ids cannot grow this dict without bound
+            key = "UNKNOWN" if name.startswith("UNKNOWN_") else name
+            by_type[key] = by_type.get(key, 0) + 1
             if cb is not None:
                 try:
                     cb(m)
