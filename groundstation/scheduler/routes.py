@@ -31,10 +31,13 @@ class SchedulerBody(BaseModel):
     min_dwell_s: float | None = None
     override_s: float | None = None
 
-    model_config = {"extra": "forbid"}
+    # strict: `"enabled": 0` or `"z": false` are not what the schema says (found by schemathesis)
+    model_config = {"extra": "forbid", "strict": True}
 
 
 class TargetBody(BaseModel):
+    model_config = {"strict": True}
+
     kind: str = Field(min_length=1, max_length=32)
     x: float
     y: float
@@ -56,7 +59,7 @@ class PhaseBody(BaseModel):
     phase: str | None = Field(default=None, max_length=32)
     targets: list[TargetBody] | None = Field(default=None, max_length=64)
 
-    model_config = {"extra": "forbid"}
+    model_config = {"extra": "forbid", "strict": True}
 
 
 def make_router(svc: SchedulerService) -> APIRouter:

@@ -103,15 +103,16 @@ class Ports:
 class Process:
     """A child process with its output in a file; stopped by its pid only."""
 
-    def __init__(self, args: list[str], log: Path) -> None:
+    def __init__(self, args: list[str], log: Path, cwd: Path | None = None) -> None:
         self.args = args
         self.log = log
+        self.cwd = cwd or ROOT
         self.proc: subprocess.Popen[bytes] | None = None
 
     def start(self) -> Process:
         fh = open(self.log, "ab")  # noqa: SIM115 - the child owns it
         self.proc = subprocess.Popen(self.args, env=env(), stdout=fh, stderr=subprocess.STDOUT,
-                                     cwd=ROOT)
+                                     cwd=self.cwd)
         fh.close()
         return self
 
@@ -153,7 +154,7 @@ class GsProcess(Process):
 
     def __init__(self, p: Ports, tmp: Path, mqtt: str | None = None, vehicle: str = "flt",
                  extra: list[str] | None = None, config: str | None = None,
-                 mavlink: str | None = None, log: str = "gs.log") -> None:
+                 mavlink: str | None = None, log: str = "gs.log", cwd: Path | None = None) -> None:
         args = [sys.executable, "-m", "groundstation", "run",
                 "--mavlink", mavlink or f"udpin:127.0.0.1:{p.mav}", "--leader", f"127.0.0.1:{p.leader}",
                 "--licas", f"127.0.0.1:{p.licas}", "--licas-feedback", f"127.0.0.1:{p.fb}",
@@ -165,7 +166,7 @@ class GsProcess(Process):
             cfg = tmp / "gs.toml"
             cfg.write_text(config)
             args += ["--config", str(cfg)]
-        super().__init__(args, tmp / log)
+        super().__init__(args, tmp / log, cwd)
         self.p = p
         self.base = f"http://127.0.0.1:{p.http}"
 
