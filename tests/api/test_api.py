@@ -63,6 +63,9 @@ async def test_every_command_needs_the_token_and_has_no_effect_without_it(statio
 
 async def test_no_bad_body_is_a_server_error(station):
     gs, base = station
+    # what a stiffness command that got through would be on the bus: the request to the VSL
+    # service and its MQTT publish (every GARBAGE body is invalid for /api/vsl/stiffness)
+    vsl_commands = gs.bus.subscribe("cmd/vsl", "cmd/mqtt/publish", maxsize=10_000)
     auth = {"Authorization": f"Bearer {TOKEN}", "content-type": "application/json"}
     async with httpx.AsyncClient(base_url=base, timeout=10) as c:
         routes = await _post_routes(c)
@@ -74,4 +77,8 @@ async def test_no_bad_body_is_a_server_error(station):
                 assert r.status_code in (200, 202, 409, 422, 503, 504), (path, body, r.status_code, r.text[:200])
         r = await c.post("/api/vsl/stiffness", content=b'{"sigma": NaN}', headers=auth)
         assert r.status_code == 422
-    assert gs.bus.latest("vsl/cmd") is None
+        assert vsl_commands.drain() == [], "a bad stiffness body reached the VSL service"
+        # and the check can fail: a good body does reach it (refused there: no VSL node)
+        r = await c.post("/api/vsl/stiffness", json={"mode": "rigid"}, headers=auth)
+        assert r.status_code == 503
+    assert [t for t, _ in vsl_commands.drain()] == ["cmd/vsl"]

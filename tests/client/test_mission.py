@@ -11,8 +11,6 @@ import sys
 import textwrap
 from pathlib import Path
 
-import pytest
-
 from tests import ROOT
 from tests.client.test_client import station  # the live stand-in ground station
 
@@ -121,12 +119,10 @@ async def test_bad_script_and_no_station(tmp_path: Path) -> None:
 
 
 async def test_through_the_cli(tmp_path: Path) -> None:
-    try:
-        from groundstation.cli import COMMANDS
-        for _, mod in COMMANDS:
-            importlib.import_module(mod)
-    except ImportError as exc:
-        pytest.skip(f"the CLI does not build yet: {exc}")
+    from groundstation.cli import COMMANDS
+
+    for _, mod in COMMANDS:  # every command module imports (an ImportError fails the test)
+        importlib.import_module(mod)
     async with station() as (gs, fake, url):
         code, out = await run("mission", "run", write(tmp_path, "ok.py", OK), "--url", url,
                               module="groundstation")

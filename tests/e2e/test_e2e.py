@@ -15,6 +15,7 @@ from collections.abc import Iterator
 
 import pytest
 
+from tests import TRANSITION_MAX_S, TRANSITION_MIN_S
 from tests.brokers import free_port
 
 
@@ -117,7 +118,8 @@ def test_run_and_sim_find_each_other_and_fly(pair):
     assert code == 422
     wait_until(lambda: (get(base + "/api/state")["vsl"]["sigma"] or 0) >= 0.95, 15, "sigma 0.95")
     elapsed = time.monotonic() - t0
-    assert 6.0 < elapsed < 10.5, elapsed  # the paper's ~7.8 s (2 kg at the tip), polled at 10 Hz
+    # the paper's ~7.8 s (2 kg at the tip), within what the product accepts without vsl.timeout
+    assert TRANSITION_MIN_S < elapsed < TRANSITION_MAX_S, elapsed
 
     code, body = post(base + "/api/vehicle/mode", {"mode": "GUIDED"})
     assert code == 200, body

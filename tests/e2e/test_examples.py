@@ -20,7 +20,7 @@ from typing import Any
 
 import pytest
 
-from tests import ROOT
+from tests import ROOT, TRANSITION_MAX_S, TRANSITION_MIN_S
 from tests.brokers import free_port
 
 pytestmark = pytest.mark.timeout(900)
@@ -120,9 +120,9 @@ def test_hover_impacts_report(tmp_path: Path) -> None:
     m = report(RESULTS["hover_impacts"]["log"], tmp_path)
     trans = m["transitions"]
     assert [t["to"] for t in trans][-1] == "rigid" and all(t["complete"] for t in trans)
-    # ~7.8 s in the paper; the simulated PID on a loaded 2-core machine comes out slower.
+    # ~7.8 s in the paper; within what the product accepts without a vsl.timeout alarm
     for t in trans:
-        assert 5.0 < t["duration_s"] < 20.0, t
+        assert TRANSITION_MIN_S < t["duration_s"] < TRANSITION_MAX_S, t
     modes = {s["mode"] for s in m["segments"]}
     assert {"flexible", "rigid"} <= modes
     rigid_impacts = [d for d in m["disturbances"] if d["mode"] == "rigid"]
@@ -132,7 +132,7 @@ def test_hover_impacts_report(tmp_path: Path) -> None:
     assert ratios["attitude_response_rigid_over_flexible"] > 1.0  # the paper's direction
     claims = {c["metric"].split(" ")[0]: c for c in m["claims"]}
     assert claims["attitude_response_rigid_over_flexible"]["holds"] is True
-    assert 5.0 < claims["transition_mean_s"]["value"] < 20.0  # slower than 7.8 s on a loaded machine
+    assert TRANSITION_MIN_S < claims["transition_mean_s"]["value"] < TRANSITION_MAX_S
     assert any("impact" in mk["text"] for mk in m["markers"])
     # the simulator's commanded impacts (cmd/sim in the log): 2 per configuration in quick mode
     by_mode = [e["mode"] for e in m["impacts"]]
@@ -181,7 +181,7 @@ def test_pick_and_place_report(tmp_path: Path) -> None:
     claims = {c["metric"]: c for c in m["claims"]}
     assert claims["phase_ratios.scheduler_over_flexible.pick-up.tip_swing_rms_m"]["holds"] is True
     assert claims["phase_ratios.scheduler_over_flexible.transit.attitude_max_rad"]["holds"] is True
-    assert 5.0 < claims["transition_mean_s (to 95 %)"]["value"] < 20.0
+    assert TRANSITION_MIN_S < claims["transition_mean_s (to 95 %)"]["value"] < TRANSITION_MAX_S
 
 
 def test_licas_pick_and_place(demo: dict[str, Any]) -> None:

@@ -16,6 +16,7 @@ from groundstation import cli
 from groundstation.core import messages as m
 from groundstation.recording.recorder import LogWriter
 from groundstation.report.report import LogError, LogReader, to_csv, to_tlog, write_report
+from sim.dynamics import FullModel
 from tests import ROOT
 
 T0 = 1_765_000_000.0
@@ -221,9 +222,8 @@ def test_truncated_and_corrupt_logs_give_one_clear_line(flight, tmp_path, capsys
     assert "not an MCAP file" in err
 
 
-def test_full_simulator_flight_when_available(tmp_path):
-    dyn = pytest.importorskip("sim.dynamics")
-    model = dyn.FullModel(payload_kg=2.0, start="air")
+def test_full_simulator_flight(tmp_path):
+    model = FullModel(payload_kg=2.0, start="air")
     path = tmp_path / "full.mcap"
     dt = 0.01
     sigma = target = s0 = 0.0

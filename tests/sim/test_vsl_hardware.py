@@ -77,13 +77,23 @@ def test_state_lines_at_50_hz_with_valid_checksums() -> None:
 
 def test_bad_lines_are_ignored_and_counted() -> None:
     hw = VslHardware()
-    for bad in (b"$VSL,TGT,5000*00\r\n", b"garbage\n", b"$VSL,TGT,abc*" + b"00\n", b"$VSL,FOO*00\n"):
+    # each with a correct checksum unless the checksum is the fault: the firmware reaches its
+    # own checks (field type, unknown line type, field count), not just the checksum
+    bad_lines = (b"$VSL,TGT,5000*00\r\n",  # wrong checksum
+                 b"garbage\n",  # no line at all
+                 vp.encode("TGT", "abc"),  # a target that is not a number
+                 vp.encode("FOO"),  # an unknown line type
+                 vp.encode("TGT", 1, 2),  # one field too many
+                 vp.encode("QRY", 7))  # a query takes no field
+    for i, bad in enumerate(bad_lines, 1):
         hw.feed(bad)
+        hw.step(0.002)  # the firmware's loop reads the UART
+        assert hw.bad_lines == i, bad  # each one refused on its own
     hw.step(0.05)
-    assert hw.target == 0 and hw.bad_lines == 4
+    assert hw.target == 0 and hw.lines_ok == 0
     st = [vp.StateLine.parse(vp.decode(x)[1]) for x in hw.take_output() if b",ST," in x]
     assert st[0].flags & vp.FLAG_BAD_LINE
-    assert hw.info_line().bad_lines == 4
+    assert hw.info_line().bad_lines == 6
 
 
 def test_target_outside_hard_limits_is_refused() -> None:

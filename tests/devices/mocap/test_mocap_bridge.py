@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import importlib.util
 import json
 import math
 import threading
@@ -26,7 +27,10 @@ from devices.mqtt import make_client
 from groundstation.commands import mocap_bridge as cmd
 from groundstation.core.config import ConfigError
 
-pytest.importorskip("motioncapture")
+# only the three tests against libmotioncapture's own "mock" system need the package; the rest
+# use a stand-in system (or none) and run without it
+needs_motioncapture = pytest.mark.skipif(importlib.util.find_spec("motioncapture") is None,
+                                         reason="needs the motioncapture package (extra 'mocap')")
 
 C45 = math.cos(math.radians(45))
 
@@ -93,6 +97,7 @@ async def running(bridge: MocapBridge) -> AsyncIterator[MocapBridge]:
 # ------------------------------------------------------------------ the real mock system
 
 
+@needs_motioncapture
 async def test_mock_system_end_to_end_y_up(embedded_broker):
     # Motive-style Y-up: the drone at x=1 forward, 3 m up (y), 2 m to the right (z), turned
     # 90 deg left about the up axis; the tip 1 m below it. Hand-written ENU: x=1, y=-2, z=3.
@@ -112,6 +117,7 @@ async def test_mock_system_end_to_end_y_up(embedded_broker):
     assert any(m.topic == "mocap/uav1/status" and m.payload == b"online" for m in lst.msgs)
 
 
+@needs_motioncapture
 async def test_mock_system_z_up_rate_limit_and_missing_body(embedded_broker):
     bridge = MocapBridge("mock", None, {"uav": "drone", "tip": "not-there"}, embedded_broker.url,
                          up_axis="z", rate_hz=20,
@@ -130,6 +136,7 @@ async def test_mock_system_z_up_rate_limit_and_missing_body(embedded_broker):
     assert lst.poses("tip") == []
 
 
+@needs_motioncapture
 async def test_clean_stop_leaves_bodies_lost_and_bridge_offline(embedded_broker):
     bridge = MocapBridge("mock", None, {"uav": "drone"}, embedded_broker.url, up_axis="z",
                          options={"rigid_bodies": "drone(0,0,1,1,0,0,0)", "frequency": "100"})

@@ -38,20 +38,39 @@ def test_state_line_fields() -> None:
     assert s.flags & vp.FLAG_MOVING and s.flags & vp.FLAG_SATURATED
 
 
-@pytest.mark.parametrize("bad", [
-    b"$VSL,TGT,1200*0E\r\n",  # wrong checksum
-    b"$VSL,TGT,1201*0D\r\n",  # a flipped digit
-    b"$VSL,TGT,1200\r\n",  # no checksum
-    b"VSL,TGT,1200*0D\r\n",  # no '$'
-    b"$VSL,TGT,1200*0\r\n",  # short checksum
-    b"$VSL,TGT,1200*ZZ\r\n",  # not hex
-    b"$GPS,TGT,1200*1A\r\n",  # another talker
-    b"\xff\xfe$VSL\x00*00\r\n",  # not ASCII
-    b"$" + b"A" * 200 + b"*00\r\n",  # too long
+def signed(body: str, star: bool = True) -> bytes:
+    """`$BODY*HH` with the right checksum, so a bad line fails for its own reason, not the checksum."""
+    return f"${body}*{vp.checksum(body):02X}\r\n".encode("latin-1") if star else f"${body}\r\n".encode()
+
+
+# each bad line carries a correct checksum unless the checksum is what is wrong, and the test
+# asserts the reason it is refused: so every path of decode() is reached
+@pytest.mark.parametrize("bad,reason", [
+    (b"$VSL,TGT,1200*0E\r\n", r"checksum 0E != computed 0D"),  # wrong checksum
+    (b"$VSL,TGT,1201*0D\r\n", r"checksum 0D != computed 0C"),  # a flipped digit
+    (signed("VSL,TGT,1200", star=False), r"no '\*HH'"),  # no checksum
+    (signed("VSL,TGT,1200")[1:], r"no '\$'"),  # no '$'
+    (b"$VSL,TGT,1200*0\r\n", r"no '\*HH'"),  # short checksum
+    (b"$VSL,TGT,1200*ZZ\r\n", r"not hex"),  # not hex
+    (signed("GPS,TGT,1200"), r"not a VSL line"),  # another talker
+    (signed("VSL"), r"not a VSL line"),  # no type
+    (signed("VSL,"), r"not a VSL line"),  # an empty type
+    (b"\xff\xfe" + signed("VSL,QRY"), r"non-ASCII"),  # not ASCII
+    (signed("VSL," + "A" * 200), r"longer than"),  # too long
 ])
-def test_bad_lines_raise(bad: bytes) -> None:
-    with pytest.raises(vp.ProtocolError):
+def test_bad_lines_raise(bad: bytes, reason: str) -> None:
+    with pytest.raises(vp.ProtocolError, match=reason):
         vp.decode(bad)
+
+
+def test_well_formed_lines_with_bad_fields_are_refused_by_their_parser() -> None:
+    kind, fields = vp.decode(signed("VSL,CUR,1"))  # syntax and checksum fine ...
+    with pytest.raises(vp.ProtocolError, match="expected 2 fields, got 1"):  # ... one field short
+        vp.ints(fields, 2, kind)
+    kind, fields = vp.decode(signed("VSL,TGT,12a"))
+    with pytest.raises(vp.ProtocolError, match="not an integer"):
+        vp.ints(fields, 1, kind)
+    assert vp.decode(signed("VSL,FOO")) == ("FOO", [])  # an unknown type is the reader's to refuse
 
 
 def test_garbage_before_a_line_resynchronises() -> None:
