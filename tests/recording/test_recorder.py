@@ -229,6 +229,7 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path):
         while time.monotonic() - start < 2.5:
             parts = proc.stdout.readline().split()
             last_t = float(parts[1])
+        t_kill = time.time()  # the loss is measured from here, not from the last line we read
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(5)
     finally:
@@ -240,7 +241,10 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path):
     assert len(ts) > 100
     yaws = [json.loads(r.data)["yaw"] for r in LogReader(path).messages() if r.topic == "vehicle/attitude"]
     assert yaws == [float(i) for i in range(len(yaws))]  # contiguous up to the loss
-    assert last_t - ts[-1] < 1.0, f"lost {last_t - ts[-1]:.2f} s"
+    assert ts[-1] >= last_t - 1.0  # the child was publishing up to the kill
+    lost = t_kill - ts[-1]
+    print(f"\nRELIABILITY recorder kill -9: lost the last {lost:.2f} s (flush_s 0.5)")
+    assert lost < 1.0, f"lost {lost:.2f} s before the kill"
     # strict mode makes the same file an error that says where
     with pytest.raises(LogError, match=r"at byte \d+"):
         list(LogReader(path, strict=True).messages())
