@@ -413,6 +413,10 @@ class SchedulerService:
         async def request() -> CommandResult:
             res = await self.gs.bus.request("cmd/vsl", cmd, timeout_s=5.0)
             entry["result"] = res.status
+            if not res.ok and self.policy.commanded == d.mode:
+                # the link was never told: forget the switch, so the policy decides again from the
+                # measured sigma (and retries after the dwell) instead of believing it switched
+                self.policy.commanded = None
             if not res.ok:
                 self.gs.alarms.event("scheduler.failed", "warning", "scheduler",
                                      f"automatic switch to {d.mode} failed: {res.status} {res.detail}")

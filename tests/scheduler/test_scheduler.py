@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 
 import httpx
 import pytest
@@ -230,3 +231,37 @@ def test_compare_policies_reproduces_the_ranking() -> None:
     flex = mod.Flight("flexible", 0).fly()
     assert sched.switches >= 3
     assert sched.tip_osc_pickup_m < 0.8 * flex.tip_osc_pickup_m
+
+
+async def test_a_refused_switch_is_reported_and_retried_not_believed() -> None:
+    """The real stiffness service behind `cmd/vsl`, with no VSL node: every switch is refused
+    (503 "unavailable"). The scheduler reports it, and does not take the link as switched."""
+    from tests.brokers import free_port
+
+    cfg = Config(http="127.0.0.1:0", mqtt=f"embedded://127.0.0.1:{free_port()}",
+                 sections={"scheduler": {"min_dwell_s": 0.5, "settle_s": 0.3, "override_s": 0.0}})
+    gs = GroundStation(cfg, services=["groundstation.mqtt", "groundstation.vsl", "groundstation.scheduler"])
+    await gs.start()
+    try:
+        gs.bus.publish("vsl/state", VslState(0, 0.0, 0.0, 0, 0, 20.0, False, None, None))
+        gs.bus.publish("vehicle/attitude", Attitude(0, 0, 0, 0, 0, 0, 0))
+        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}") as http:
+            r = await http.post("/api/scheduler", json={"enabled": True, "policy": "phase"})
+            assert r.status_code == 200
+            r = await http.post("/api/scheduler/phase", json={"phase": "pickup"})
+            assert r.status_code == 200
+
+            async def history() -> list[dict]:
+                return (await http.get("/api/scheduler")).json()["history"]
+
+            deadline = time.monotonic() + 30
+            while len([e for e in await history() if e["result"] is not None]) < 2:
+                assert time.monotonic() < deadline, await history()
+                await asyncio.sleep(0.05)
+            done = [e for e in await history() if e["result"] is not None]
+            assert all(e["mode"] == "rigid" and e["result"] == "unavailable" for e in done), done
+            failed = [a for a in gs.alarms.listed() if a.id == "scheduler.failed"]
+            assert failed and "unavailable" in failed[-1].text
+            assert (await http.get("/api/scheduler")).json()["commanded"] != "rigid"
+    finally:
+        await gs.stop()
