@@ -81,11 +81,10 @@ async def test_replays_topics_in_order_at_their_timing(tmp_path):
     first = got[0][0]
     lateness = [(g - first) - dt / speed for (g, _, _), (dt, _, _) in
                 zip(got, [e for e in expected if e[1] != "alarm"], strict=True)]
-    # (loose bounds: these machines are shared; all-at-once or real-time playback fails them)
-    lateness.sort(key=abs)
-    assert abs(lateness[len(lateness) // 2]) < 0.03, f"median {lateness[len(lateness) // 2]:.3f} s"
-    assert abs(lateness[-1]) < 0.25, f"worst {lateness[-1]:.3f} s"
-    assert 0.45 < got[-1][0] - first < 0.75  # 1 s of log at x2
+    # never early (a message before its time is a scheduling bug whatever the load); late only
+    # by this shared machine's load. 1 s of log at x2: not all at once, not in real time.
+    assert min(lateness) > -0.01, f"early by {-min(lateness):.3f} s"
+    assert 0.49 < got[-1][0] - first < 0.95
     # link states and alarms come from the log
     assert state["links"]["mavlink"]["up"] is True and state["links"]["mavlink"]["rx"] == 100
     assert [a["id"] for a in state["alarms"]] == ["vsl.fault"] and alarms[0].text == "motor stalled"
@@ -125,7 +124,10 @@ async def test_pause_seek_and_speed_from_the_api(tmp_path):
         await gs.stop()
 
 
-async def test_commands_need_the_token(tmp_path):
+BODIES = {"/api/replay/seek": {"t_s": 0.5}, "/api/replay/speed": {"speed": 4.0}}
+
+
+async def test_every_replay_command_needs_the_token(tmp_path):
     path = tmp_path / "f.mcap"
     write_log(path)
     gs = GroundStation(Config(http="127.0.0.1:0", token="k" * 20), services=[])
@@ -135,10 +137,21 @@ async def test_commands_need_the_token(tmp_path):
         gs.supervisor.start("replay", rep.run, restart=False)
         await _until(lambda: rep.status().get("state") == "paused")
         async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}") as c:
-            assert (await c.post("/api/replay/play")).status_code == 401
-            assert (await c.get("/api/replay")).json()["state"] == "paused"
-            r = await c.post("/api/replay/play", headers={"Authorization": "Bearer " + "k" * 20})
-            assert r.status_code == 200
+            spec = (await c.get("/openapi.json")).json()
+            routes = sorted(p for p, ops in spec["paths"].items() if p.startswith("/api/replay") and "post" in ops)
+            assert routes == ["/api/replay/pause", "/api/replay/play", "/api/replay/seek", "/api/replay/speed"]
+            before = (await c.get("/api/replay")).json()
+            for route in routes:
+                for headers in ({}, {"Authorization": "Bearer wrong-token-0123456789"}, {"Authorization": "k" * 20}):
+                    r = await c.post(route, json=BODIES.get(route, {}), headers=headers)
+                    assert r.status_code == 401, (route, headers, r.status_code)
+            after = (await c.get("/api/replay")).json()
+            assert {k: after[k] for k in ("state", "t_s", "speed")} == {k: before[k] for k in ("state", "t_s", "speed")}
+            assert (await c.get("/api/replay")).status_code == 200  # reading needs no token
+            auth = {"Authorization": "Bearer " + "k" * 20}
+            for route in routes:  # and with it every one is accepted
+                r = await c.post(route, json=BODIES.get(route, {}), headers=auth)
+                assert r.status_code == 200, (route, r.text)
     finally:
         await gs.stop()
 

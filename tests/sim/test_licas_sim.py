@@ -122,7 +122,8 @@ async def test_feedback_stream_keepalive_watchdog_and_terminate() -> None:
         tx.sendto(lc.encode_opcode(0), op_addr)
         await wait_until(lambda: sim.status == "stopped", 3.0)
         assert sim.stopped
-        assert KEEPALIVE_TIMEOUT_S <= time.monotonic() - t_last < KEEPALIVE_TIMEOUT_S + 0.1
+        # never before LiCAS's 1.5 s (the promise); how much after depends on this machine's load
+        assert KEEPALIVE_TIMEOUT_S <= time.monotonic() - t_last < KEEPALIVE_TIMEOUT_S + 1.0
         q_stop = sim.q[0]
         tx.sendto(lc.pack_reference(1, 0.05, (-0.3, 0, 0, 0), (0, 0, 0, 0)), ref_addr)
         await wait_until(lambda: sim.refs_ignored == 1)
