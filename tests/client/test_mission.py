@@ -1,18 +1,47 @@
-"""`groundstation mission run`: exit codes and the safe abort, as a real subprocess."""
+"""`groundstation mission run`: exit codes and the safe abort, as a real subprocess, against the
+real services: `groundstation run` and `groundstation sim` (aircraft, VSL node, LiCAS, leader)
+as two processes, so a mission sees real transitions, real refusals and real state."""
 
 from __future__ import annotations
 
 import asyncio
 import importlib
+import json
 import os
 import signal
 import socket
 import sys
 import textwrap
+from collections.abc import Iterator
 from pathlib import Path
 
+import pytest
+
+from groundstation.report.report import LogReader
 from tests import ROOT
-from tests.client.test_client import station  # the live stand-in ground station
+from tests.e2e.harness import GsProcess, Ports, Process, sim_args, wait_until
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[GsProcess, Path]]:
+    """One ground station and one simulated aircraft for the module (the tests run in order and
+    each leaves the aircraft hovering, teleop disabled)."""
+    tmp = tmp_path_factory.mktemp("mission")
+    p = Ports()
+    rec = tmp / "missions.mcap"
+    gs = GsProcess(p, tmp, vehicle="msn", extra=["--record", str(rec)]).start()
+    sim = Process(sim_args(p, f"mqtt://127.0.0.1:{p.mqtt}", "msn"), tmp / "sim.log").start()
+    try:
+        wait_until(lambda: (s := gs.state())["vehicle"]["connected"] and all(
+            s["links"][k]["up"] for k in ("vsl", "licas", "leader")), 120, "aircraft, VSL, LiCAS and leader")
+        yield gs, rec
+    finally:
+        sim.stop()
+        gs.stop()
+
+
+def markers(rec: Path) -> list[str]:
+    return [json.loads(r.data)["text"] for r in LogReader(rec).messages() if r.topic == "marker"]
 
 
 def write(tmp: Path, name: str, body: str) -> str:
@@ -37,15 +66,16 @@ async def run(*argv: str, module: str = "groundstation.commands.mission",
             out.append(text)
             if until is not None and send is not None and until in text:
                 proc.send_signal(send)
-    await asyncio.wait_for(pump(), 30)
+    await asyncio.wait_for(pump(), 90)
     return await asyncio.wait_for(proc.wait(), 10), "".join(out)
 
 
 OK = """
 async def main(gs):
     await gs.phase("stiffen")
-    await gs.vsl.set("rigid", timeout=5)
+    await gs.vsl.set("rigid", timeout=30)
     await gs.phase("done")
+    await gs.vsl.set("flexible", timeout=30)
     return {"sigma": round(await gs.vsl.sigma(), 2)}
 """
 
@@ -59,7 +89,7 @@ async def main(gs):
 
 REFUSED = """
 async def main(gs):
-    await gs.vehicle.arm()
+    await gs.vehicle.set_mode("AUTO")  # the autopilot has no mission: it refuses
 """
 
 HANGS = """
@@ -72,38 +102,41 @@ async def main(gs):
 """
 
 
-async def test_success_prints_phases_and_report(tmp_path: Path) -> None:
-    async with station() as (gs, fake, url):
-        code, out = await run("run", write(tmp_path, "ok.py", OK), "--url", url)
+async def test_success_prints_phases_and_report(tmp_path: Path, live: tuple[GsProcess, Path]) -> None:
+    gs, rec = live
+    code, out = await run("run", write(tmp_path, "ok.py", OK), "--url", gs.base)
     assert code == 0, out
     assert "phase: stiffen" in out and "phase: done" in out
-    assert '"sigma": 1.0' in out and "done in" in out
-    assert fake.markers == ["phase: stiffen", "phase: done"]
+    assert '"sigma": 1.0' in out or '"sigma": 0.9' in out, out  # measured, after the real transition
+    assert "done in" in out
+    wait_until(lambda: {"phase: stiffen", "phase: done"} <= set(markers(rec)), 30, "the markers recorded")
 
 
-async def test_exception_leaves_the_aircraft_safe(tmp_path: Path) -> None:
-    async with station() as (gs, fake, url):
-        code, out = await run("run", write(tmp_path, "fails.py", FAILS), "--url", url)
-        assert code == 1, out
-        assert "ABORTED" in out and "RuntimeError: gripper jammed" in out
-        assert "ok: teleop disabled" in out and "ok: vehicle in LOITER" in out
-        assert fake.teleop == ["enable", "disable"] and fake.mode == "LOITER"
+async def test_exception_leaves_the_aircraft_safe(tmp_path: Path, live: tuple[GsProcess, Path]) -> None:
+    gs, _ = live
+    code, out = await run("run", write(tmp_path, "fails.py", FAILS), "--url", gs.base)
+    assert code == 1, out
+    assert "ABORTED" in out and "RuntimeError: gripper jammed" in out
+    assert "ok: teleop disabled" in out and "ok: vehicle in LOITER" in out
+    s = gs.state()
+    assert s["teleop"]["state"] == "disabled"
+    wait_until(lambda: gs.state()["vehicle"]["mode"] == "LOITER", 10, "LOITER in the heartbeat")
 
 
-async def test_refusal_exit_code_and_reason(tmp_path: Path) -> None:
-    async with station() as (gs, fake, url):
-        fake.prearm_fail = "PreArm: Compass not calibrated"
-        code, out = await run("run", write(tmp_path, "refused.py", REFUSED), "--url", url)
-    assert code == 1 and "Refused" in out and "Compass not calibrated" in out
+async def test_refusal_exit_code_and_reason(tmp_path: Path, live: tuple[GsProcess, Path]) -> None:
+    gs, _ = live
+    code, out = await run("run", write(tmp_path, "refused.py", REFUSED), "--url", gs.base)
+    assert code == 1 and "Refused" in out and "DENIED" in out, out
 
 
-async def test_ctrl_c_aborts_safely(tmp_path: Path) -> None:
-    async with station() as (gs, fake, url):
-        code, out = await run("run", write(tmp_path, "hangs.py", HANGS), "--url", url,
-                              until="READY", send=signal.SIGINT)
-        assert code == 130, out
-        assert "interrupted (SIGINT)" in out and "ok: vehicle in LOITER" in out
-        assert fake.teleop[-1] == "disable" and fake.mode == "LOITER"
+async def test_ctrl_c_aborts_safely(tmp_path: Path, live: tuple[GsProcess, Path]) -> None:
+    gs, _ = live
+    code, out = await run("run", write(tmp_path, "hangs.py", HANGS), "--url", gs.base,
+                          until="READY", send=signal.SIGINT)
+    assert code == 130, out
+    assert "interrupted (SIGINT)" in out and "ok: vehicle in LOITER" in out
+    assert gs.state()["teleop"]["state"] == "disabled"
+    wait_until(lambda: gs.state()["vehicle"]["mode"] == "LOITER", 10, "LOITER in the heartbeat")
 
 
 async def test_bad_script_and_no_station(tmp_path: Path) -> None:
@@ -118,12 +151,12 @@ async def test_bad_script_and_no_station(tmp_path: Path) -> None:
     assert code == 3 and "no ground station" in out
 
 
-async def test_through_the_cli(tmp_path: Path) -> None:
+async def test_through_the_cli(tmp_path: Path, live: tuple[GsProcess, Path]) -> None:
     from groundstation.cli import COMMANDS
 
     for _, mod in COMMANDS:  # every command module imports (an ImportError fails the test)
         importlib.import_module(mod)
-    async with station() as (gs, fake, url):
-        code, out = await run("mission", "run", write(tmp_path, "ok.py", OK), "--url", url,
-                              module="groundstation")
+    gs, _ = live
+    code, out = await run("mission", "run", write(tmp_path, "ok.py", OK), "--url", gs.base,
+                          module="groundstation")
     assert code == 0, out
