@@ -401,7 +401,10 @@ class Teleop:
         if not self.feedback_fresh(now) or self.follower_q is None:
             self._set_state("hold", "no follower feedback: cannot align safely")
             return
-        self._align_ref = list(self.follower_q)
+        # from the measured pose, but never from outside the joint limits: a corrupt (finite)
+        # feedback packet would otherwise start the alignment, and its references, out there
+        self._align_ref = [a if x < a else (b if x > b else x)
+                           for x, a, b in zip(self.follower_q, self._lo, self._hi, strict=True)]
         self._align_dist0 = max(abs(a - b) for a, b in zip(self._target, self._align_ref, strict=True))
         self.align_progress = 0.0
         self._set_state("aligning", "moving the follower to the leader's pose")

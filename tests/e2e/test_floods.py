@@ -187,7 +187,12 @@ def test_udp_floods_on_every_port_while_tracking(tracking: Any) -> None:
         t_sent = time.monotonic() - t_flood
         assert gs.alive()
         # after the flood the real leader is tracked again (the flood came from its socket)
-        wait_until(lambda: gs.state()["teleop"]["state"] == "tracking", 30, "tracking after the flood")
+        wait_until(lambda: (t := gs.state()["teleop"])["state"] == "tracking" or t, 0.1, "a state")
+        try:
+            wait_until(lambda: gs.state()["teleop"]["state"] == "tracking", 30, "tracking after the flood")
+        finally:
+            bad_refs = [why for _, d in list(fol.refs) if (why := check_reference(d)) is not None]
+            print("\nteleop after the flood:", gs.state()["teleop"], "invalid refs:", len(bad_refs), bad_refs[:3])
         t_after = time.monotonic()
         wait_until(lambda: len(fol.refs_since(t_after)) > 100, 30, "the relay forwarding after the flood")
         s = gs.state()

@@ -194,3 +194,38 @@ def test_joint_limits_all_16_bounds_and_6_rad_s_per_joint(rig: Rig) -> None:
         assert any(a["id"] == "teleop.joint_limit" and a["active"] for a in s["alarms"])
         assert s["teleop_stats"]["speed_limited"] > 0
     assert math.isclose(HI[1], math.radians(90)) and math.isclose(LO[5], math.radians(-90))
+
+
+def test_alignment_never_starts_outside_the_joint_limits(rig: Rig) -> None:
+    """Feedback that is finite but beyond the A1's joints (a corrupt packet, a misconfigured
+    arm): aligning from it must not send the arms there."""
+    import socket
+    import threading
+
+    from devices.licas.codec import FEEDBACK
+
+    enable_and_track(rig.gs)
+    rig.lead.sending = False
+    rig.wait_state("hold")
+    rig.fol.feedback = False
+    stop = threading.Event()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def corrupt_feedback() -> None:
+        while not stop.is_set():
+            sock.sendto(FEEDBACK.pack(7, *([0.0] * 6 + [3.0] * 8 + [0.0] * 24)), ("127.0.0.1", rig.p.fb))
+            time.sleep(0.01)
+
+    th = threading.Thread(target=corrupt_feedback, daemon=True)
+    th.start()
+    try:
+        t0 = time.monotonic()
+        rig.lead.sending = True
+        rig.wait_state("aligning")
+        wait_until(lambda: len(rig.fol.refs_since(t0)) > 50, 30, "aligning references")
+        bad = [why for d in rig.fol.refs_since(t0) if (why := check_reference(d)) is not None]
+        assert bad == [], bad[:3]
+    finally:
+        stop.set()
+        th.join(2)
+        sock.close()
