@@ -89,8 +89,11 @@ def test_fuzzed_vsl_and_mocap_payloads_into_the_ground_station(tmp_path: Path) -
         assert pos is None or all(math.isfinite(x) and abs(x) < 1e6 for x in pos), pos
         tip = vsl["tip"]
         assert tip["alpha"] is None or all(math.isfinite(a) for a in tip["alpha"]), tip
-        rejected = s["links"]["vsl"]["rejected"] + s["links"]["mocap"]["rejected"]
-        assert rejected > N_PER_TOPIC, s["links"]
+        # the station works through its backlog at its own pace: wait for the counts, not a time
+        wait_until(lambda: (lk := gs.state()["links"])["vsl"]["rejected"] + lk["mocap"]["rejected"] > N_PER_TOPIC,
+                   120, "the rejections counted")
+        s = gs.state()
+        assert all_finite(s)
         # nothing odd in the mirror either
         for _t, _topic, raw, _r in list(watch.msgs):
             if raw:
