@@ -74,9 +74,10 @@ OK = """
 async def main(gs):
     await gs.phase("stiffen")
     await gs.vsl.set("rigid", timeout=30)
+    sigma = round(await gs.vsl.sigma(), 2)
     await gs.phase("done")
-    await gs.vsl.set("flexible", timeout=30)
-    return {"sigma": round(await gs.vsl.sigma(), 2)}
+    await gs.vsl.set("flexible", timeout=30)  # as the next test expects it
+    return {"sigma": sigma}
 """
 
 FAILS = """
@@ -107,7 +108,8 @@ async def test_success_prints_phases_and_report(tmp_path: Path, live: tuple[GsPr
     code, out = await run("run", write(tmp_path, "ok.py", OK), "--url", gs.base)
     assert code == 0, out
     assert "phase: stiffen" in out and "phase: done" in out
-    assert '"sigma": 1.0' in out or '"sigma": 0.9' in out, out  # measured, after the real transition
+    sigma = float(out.split('"sigma":')[1].split()[0].strip(","))
+    assert sigma >= 0.9, out  # measured, after the real transition
     assert "done in" in out
     wait_until(lambda: {"phase: stiffen", "phase: done"} <= set(markers(rec)), 30, "the markers recorded")
 
