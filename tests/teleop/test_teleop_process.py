@@ -229,3 +229,44 @@ def test_alignment_never_starts_outside_the_joint_limits(rig: Rig) -> None:
         stop.set()
         th.join(2)
         sock.close()
+
+
+# ------------------------------------------------------------------ the relay's promises (branch `relay`)
+
+
+@pytest.mark.xfail(strict=False, reason="needs branch relay (issue 14 item 5: feedback lost -> hold)")
+def test_feedback_lost_while_tracking_then_hold_and_rejoin_through_aligning(rig: Rig) -> None:
+    enable_and_track(rig.gs)
+    rig.fol.feedback = False
+    t = rig.wait_state("hold", timeout_s=10)
+    assert "feedback" in t["reason"], t
+    assert any(a["id"].startswith("teleop") and a["active"] for a in rig.gs.state()["alarms"])
+    n_align = rig.stats()["aligning_refs"]
+    rig.fol.feedback = True
+    rig.wait_state("tracking")
+    assert rig.stats()["aligning_refs"] > n_align  # back through aligning, never straight to tracking
+
+
+def test_ground_station_killed_9_the_arms_get_nothing_and_licas_stops_itself(rig: Rig) -> None:
+    """Kill -9 of `groundstation run` alone (not its process group): whatever runs the relay
+    must stop forwarding and stop the keep-alive, so LiCAS stops itself after its 1.5 s. (It
+    holds today, the relay dying with the station; it must hold with a relay process too.)"""
+    import psutil
+
+    enable_and_track(rig.gs)
+    children = psutil.Process(rig.gs.pid).children(recursive=True)
+    rig.gs.kill9()
+    t_kill = time.monotonic()
+    try:
+        # the leader streams on; watch the follower's ports for 3 s
+        wait_until(lambda: time.monotonic() > t_kill + 3.0, 10, "3 s after the kill", period_s=0.1)
+        late_refs = rig.fol.refs_since(t_kill + 0.5)
+        late_keepalives = [t for t, c in list(rig.fol.opcodes) if c == 0 and t > t_kill + 1.0]
+        assert late_refs == [], f"{len(late_refs)} references after the kill"
+        assert late_keepalives == [], "the keep-alive went on: LiCAS would never stop by itself"
+    finally:
+        for c in children:  # an orphaned relay process, by its pid
+            try:
+                c.kill()
+            except psutil.NoSuchProcess:
+                pass
