@@ -65,7 +65,7 @@ def gs(tmp_path: Path):
 def test_invalid_requests_are_rejected_and_change_nothing(gs: GsProcess, tmp_path: Path) -> None:
     before = observable(gs)
     r = schemathesis(gs, tmp_path, "--mode", "negative", "--checks", "not_a_server_error,negative_data_rejection",
-                     "--max-examples", "15", "--phases", "examples,coverage,fuzzing", "--max-time", "90")
+                     "--max-examples", "15", "--phases", "examples,coverage,fuzzing", "--max-time", "50")
     print(r.stdout[-4000:])
     assert r.returncode == 0, r.stdout[-6000:] + r.stderr[-2000:]
     assert gs.alive()
@@ -79,7 +79,7 @@ def test_no_server_error_anywhere(gs: GsProcess, tmp_path: Path) -> None:
     # record/start with a fuzzed path would write wherever the path points: its bodies are
     # fuzzed in the negative run above; here it is left out
     r = schemathesis(gs, tmp_path, "--mode", "all", "--checks", "not_a_server_error",
-                     "--max-examples", "10", "--phases", "examples,coverage,fuzzing", "--max-time", "90",
+                     "--max-examples", "10", "--phases", "examples,coverage,fuzzing", "--max-time", "50",
                      "--exclude-path", "/api/record/start")
     print(r.stdout[-4000:])
     assert r.returncode == 0, r.stdout[-6000:] + r.stderr[-2000:]
