@@ -117,6 +117,7 @@ class MqttLink:
         self.node_online: bool | None = None
         self.connects = 0
         self.rejected: dict[str, int] = {}
+        self._serial_down = False  # the vsl link is forced down because the node lost its Arduino
         self.t_state = f"vsl/{self.vehicle}/state"
         self.t_status = f"vsl/{self.vehicle}/status"
         self.t_mocap = f"mocap/{self.vehicle}/+/pose"
@@ -162,6 +163,7 @@ class MqttLink:
                     self.mon_mqtt.rx()
                     # the node's retained status arrives again; until then its freshness decides
                     self.node_online = None
+                    self._serial_down = False
                     self.mon_vsl.set_down(None)
                     log.info("MQTT connected to %s", self.url)
                     try:
@@ -208,10 +210,18 @@ class MqttLink:
             # a retained state is a snapshot of the past, not a sign of life; nor is a state of
             # a node that lost its Arduino
             if not msg.retain and raw.get("serial", True) is not False and self.node_online is not False:
+                if self._serial_down:  # the Arduino is back
+                    self._serial_down = False
+                    self.mon_vsl.set_down(None)
                 self.mon_vsl.rx()
                 self.mon_vsl.detail = st.fault or ""
             elif raw.get("serial", True) is False:
-                self.mon_vsl.detail = st.fault or "VSL node: serial link to the Arduino down"
+                why = st.fault or "VSL node: serial link to the Arduino down"
+                self.mon_vsl.detail = why
+                if not msg.retain and self.mon_vsl.forced_down is None:
+                    # the node says so itself: down now, not after vsl_timeout_s of silence
+                    self._serial_down = True
+                    self.mon_vsl.set_down(why)
         elif topic == self.t_status:
             text = payload.decode("utf-8", "replace") if isinstance(payload, bytes) else payload
             text = text.strip().strip('"')
