@@ -417,7 +417,9 @@ def test_recorder_disk_full_alarm_stops_cleanly_file_readable_relay_goes_on(smal
         t0 = time.monotonic()
         err = wait_until(lambda: (r := gs.get("/api/record")[1])["error"] and r, 120, "the recorder's error")
         t_full = time.monotonic() - t0
-        assert err["recording"] is False, err
+        # the writer closes what it can, then the recording is over
+        err = wait_until(lambda: (r := gs.get("/api/record")[1])["recording"] is False and r, 30,
+                         "the recording stopped")
         assert "space" in err["error"].lower() or "ENOSPC" in err["error"] or "28" in err["error"], err
         alarm = wait_until(lambda: [a for a in gs.state()["alarms"] if a["id"] == "record.error" and a["active"]],
                            30, "the record.error alarm")
