@@ -41,7 +41,8 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[GsProcess, 
 
 
 def markers(rec: Path) -> list[str]:
-    return [json.loads(r.data)["text"] for r in LogReader(rec).messages() if r.topic == "marker"]
+    # the recording is still being written: read up to where the writer is
+    return [json.loads(r.data)["text"] for r in LogReader(rec, salvage=True).messages() if r.topic == "marker"]
 
 
 def write(tmp: Path, name: str, body: str) -> str:
