@@ -27,17 +27,10 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
+from devices.process import die_with_parent
+
 JSON_BASE_PORT = 9002
 RC_BASE_PORT = 5501
-
-
-def _die_with_parent() -> None:
-    """In the child before exec: SIGTERM when the process that started it dies (Linux), so a
-    crashed simulator or test run leaves no SITL behind."""
-    with contextlib.suppress(Exception):
-        import ctypes
-
-        ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 def json_port(instance: int) -> int:
@@ -96,7 +89,7 @@ class SitlProcess:
         with open(self.log_path, "wb") as log:
             self.proc = subprocess.Popen(self.argv(), cwd=self.workdir, stdin=subprocess.DEVNULL,
                                          stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                                         preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+                                         preexec_fn=die_with_parent if sys.platform == "linux" else None)
         return self
 
     def running(self) -> bool:

@@ -33,6 +33,7 @@ OPCODE_SIZE = OPCODE.size  # 7
 OPCODE_MAGIC = b"GCS"
 
 MODE_JOINT_POSITION = 1
+JOINT_MODES = frozenset({1, 2, 3})  # the modes that use refLJ/refRJ and not refLTCP/refRTCP
 MODES: dict[int, str] = {
     1: "joint_position",
     2: "joint_speed",
@@ -133,15 +134,27 @@ def _first_non_finite(values: tuple[float, ...], names: list[str], offset: int) 
     return "?"
 
 
-def unpack_reference(data: bytes, modes: frozenset[int] | None = None) -> tuple[float, ...]:
+_TCP_ZEROS = (0.0,) * 6
+
+
+def unpack_reference(data: bytes, modes: frozenset[int] | None = None,
+                     unused_non_finite: list[int] | None = None) -> tuple[float, ...]:
     """The validated flat tuple (mode, playTime, 3+3 TCP, 4+4 joints, timeStamp) of a reference.
+
+    Only what the mode uses is validated. The authors' own client (LiCAS_ECI_UDP's
+    `sendJointPositionRef`) never sets the TCP fields of a joint-mode packet, so they carry
+    whatever was on its stack, NaN and Inf included: in a joint mode they are ignored (returned
+    as zeros) and, when not finite, counted in `unused_non_finite[0]`.
 
     Args:
         data: the datagram.
         modes: accepted modes (default: every ECI mode); a known mode outside it is
             `unsupported_mode`.
+        unused_non_finite: a one-element counter of joint-mode packets whose unused TCP fields
+            were not finite.
     Raises:
-        LicasDecodeError: `size`, `mode` (unknown), `unsupported_mode` or `non_finite`.
+        LicasDecodeError: `size`, `mode` (unknown), `unsupported_mode` or `non_finite` (in a
+            field the mode uses).
     """
     if len(data) != REFERENCE_SIZE:
         raise LicasDecodeError("size", f"{len(data)} bytes, a control reference has {REFERENCE_SIZE}")
@@ -153,6 +166,10 @@ def unpack_reference(data: bytes, modes: frozenset[int] | None = None) -> tuple[
         raise LicasDecodeError("unsupported_mode", f"mode {mode} ({MODES[mode]}) is not accepted here")
     # a sum of float32 values cannot overflow a double, so it is non-finite iff one value is
     if not math.isfinite(sum(vals[1:])):
+        if mode in JOINT_MODES and math.isfinite(vals[1] + sum(vals[8:])):
+            if unused_non_finite is not None:
+                unused_non_finite[0] += 1
+            return vals[:2] + _TCP_ZEROS + vals[8:]
         raise LicasDecodeError("non_finite", _first_non_finite(vals[1:], REFERENCE_FIELDS, 1))
     return vals
 

@@ -138,7 +138,12 @@ class SimProcess:
 
     def start(self, timeout_s: float = 30.0) -> None:
         """Start it and wait for its ready line; SystemExit with its output if it fails."""
+        from devices.process import die_with_parent
+
+        # its own session (our Ctrl-C reaches it through stop()), but it dies with us: a killed
+        # demo leaves no simulator holding the LiCAS ports
         self.proc = subprocess.Popen(self.argv(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                     preexec_fn=die_with_parent,
                                      start_new_session=True)  # our Ctrl-C stops it through stop()
         lines: list[str] = []
         deadline = time.monotonic() + timeout_s

@@ -40,6 +40,8 @@ STATES = ("disabled", "aligning", "tracking", "hold", "estop")
 KINDS = ("leader", "reference", "feedback")
 
 
+UNITS_FAR = 2 * math.pi  # rad: no A1 joint goes there; a leader there is in another unit
+UNITS_STEADY = 50  # consecutive samples (0.05 s at 1 kHz, 0.5 s at 100 Hz) before the alarm
 FEEDBACK_MARGIN = 0.5  # rad past the A1's joint limits that a measured pose may still be (overshoot)
 
 def _fmt(addr: tuple[Any, ...]) -> str:
@@ -90,8 +92,10 @@ class Relay:
         lo = [math.radians(x) for x in settings.left_min_deg + settings.right_min_deg]
         hi = [math.radians(x) for x in settings.left_max_deg + settings.right_max_deg]
         self._lo, self._hi = lo, hi
-        self._gain = [a * b for a, b in zip(settings.left_sign + settings.right_sign,
-                                            settings.left_scale + settings.right_scale, strict=True)]
+        # the leader's unit is converted once, at the input, folded into the per-joint map
+        unit = math.pi / 180.0 if settings.leader_unit == "deg" else 1.0
+        self._gain = [a * b * unit for a, b in zip(settings.left_sign + settings.right_sign,
+                                                   settings.left_scale + settings.right_scale, strict=True)]
         self._offset = list(settings.left_offset + settings.right_offset)
         self._identity = all(g == 1.0 for g in self._gain) and not any(self._offset)
         # hot-path copies of the settings (attribute reads of a dataclass cost on every packet)
@@ -159,6 +163,8 @@ class Relay:
         self.leader_last_rx: float | None = None
         self.licas_rx = 0
         self.licas_rejected = 0
+        self.tcp_non_finite = [0]  # joint-mode leader packets whose unused TCP fields were NaN/Inf
+        self._far_run = 0  # consecutive leader samples far outside every joint's range
 
     # ------------------------------------------------------------ the hot path
 
@@ -166,7 +172,7 @@ class Relay:
         """One datagram on the leader port: validate, gate, forward at once, then report."""
         now = time.monotonic()
         try:
-            v = unpack_reference(data, LEADER_MODES)
+            v = unpack_reference(data, LEADER_MODES, self.tcp_non_finite)
         except LicasDecodeError as exc:
             self._reject(exc.reason)
             return
@@ -179,6 +185,19 @@ class Relay:
         self._sample(v, now, addr)
         self._locked_rx = now  # bookkeeping after the send (inside _sample)
         self._leader_seen(now)
+
+    def _units_check(self, raw: list[float]) -> None:
+        """A leader far outside every joint's range, steadily, is in the other unit (degrees read
+        as radians): say so, rather than clamp it silently (docs/teleop.md "Units")."""
+        if max(abs(x) for x in raw) <= UNITS_FAR:
+            self._far_run = 0
+            return
+        self._far_run += 1
+        if self._far_run == UNITS_STEADY:
+            other = "degrees" if self.s.leader_unit == "rad" else "a unit larger than degrees"
+            self._alarm("teleop.leader_units", "warning",
+                        f"leader joint values look like {other} (|q| up to {max(abs(x) for x in raw):.0f} "
+                        f"after the {self.s.leader_unit} -> rad map): set [teleop] leader_unit")
 
     def _leader_seen(self, now: float) -> None:
         self.leader_rx += 1
@@ -267,6 +286,9 @@ class Relay:
         counts["leader_valid"] += 1
         if clamped:
             counts["clamped"] += 1
+            self._units_check(raw)
+        elif self._far_run:
+            self._far_run = 0
         if limited:
             counts["speed_limited"] += 1
         if clamped != self._limit_alarm:
@@ -633,7 +655,7 @@ class Relay:
             "locked": _fmt(self.locked) if self.locked else None,
             "align_progress": self.align_progress, "period_s": self.period_s, "play": self._play,
             "last_rx": self._last_rx, "last_sent_t": self._last_sent_t, "follower_t": self._follower_t,
-            "counts": self.counts, "rejected": self.rejected, "feedback_rejected": self.feedback_rejected,
+            "counts": {**self.counts, "tcp_non_finite": self.tcp_non_finite[0]}, "rejected": self.rejected, "feedback_rejected": self.feedback_rejected,
             "leader_link": [self.leader_rx, self.leader_rejected, self.leader_last_rx],
             "licas_link": [self.licas_rx, self.licas_rejected, self._follower_t],
             "alarms": self.alarms, "dropped": self.dropped, "main_stale": self.main_stale,

@@ -29,7 +29,6 @@ no longer kept alive, stops itself 1.5 s later). PR_SET_PDEATHSIG is a second gu
 from __future__ import annotations
 
 import argparse
-import ctypes
 import gc
 import json
 import logging
@@ -41,6 +40,7 @@ import sys
 import time
 from typing import Any
 
+from devices.process import die_with_parent
 from devices.udp import bind_udp, open_sender
 from groundstation.core.config import split_hostport
 from groundstation.teleop import channel as ch
@@ -68,12 +68,7 @@ def _bind(value: str, name: str, port: int | None) -> socket.socket:
 def _die_with_parent(parent: int) -> None:
     """PR_SET_PDEATHSIG(SIGTERM): the kernel signals us when main dies (a second guard, after
     the channel's EOF). Linux only; elsewhere the EOF alone does it."""
-    if sys.platform.startswith("linux"):
-        try:
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
-        except (OSError, AttributeError):
-            pass
+    die_with_parent()
     if os.getppid() != parent:  # main died before the guard was set
         raise SystemExit(0)
 

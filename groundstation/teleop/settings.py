@@ -22,6 +22,7 @@ class TeleopSettings:
     """
 
     leader_allow: list[str] = field(default_factory=list)  # "host:port" or "host"; empty: lock first
+    leader_unit: str = "rad"  # the leader's joint unit, "rad" or "deg" (converted once, at the input)
     play_time_s: float = 0.0  # 0: the measured leader period (EWMA)
     play_time_min_s: float = 0.001
     play_time_max_s: float = 0.2
@@ -65,6 +66,8 @@ class TeleopSettings:
             v = getattr(self, name)
             if len(v) != 4 or not all(math.isfinite(x) for x in v):
                 raise ConfigError(f"[teleop].{name}: expected 4 finite numbers (q1..q4), got {v!r}")
+        if self.leader_unit not in ("rad", "deg"):
+            raise ConfigError(f"[teleop].leader_unit: {self.leader_unit!r} must be \"rad\" or \"deg\"")
         for side in ("left", "right"):
             lo, hi = getattr(self, f"{side}_min_deg"), getattr(self, f"{side}_max_deg")
             if any(a >= b for a, b in zip(lo, hi, strict=True)):

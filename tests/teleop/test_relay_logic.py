@@ -3,6 +3,7 @@ every sample it does not pass on, and a lost main blocks any rejoin until a new 
 
 from __future__ import annotations
 
+import math
 import socket
 import time
 from collections.abc import Callable, Iterator
@@ -134,3 +135,39 @@ def test_feedback_no_arm_can_report_is_rejected_and_aligning_starts_inside_the_l
     relay.on_main_message(ch.encode_json(ch.CMD, {"op": "enable", "id": 1}), time.monotonic())
     assert relay.state == "aligning"
     assert all(a <= x <= b for x, a, b in zip(relay._align_ref, lo, hi, strict=True))
+
+
+def _deg_packet(q_deg: tuple[float, ...]) -> bytes:
+    return lc.pack_reference(1, 0.01, q_deg[:4], q_deg[4:])
+
+
+def test_a_leader_in_degrees_is_converted_once_at_the_input(make_relay: MakeRelay) -> None:
+    relay, _ = make_relay(leader_unit="deg")
+    deg = (45.0, 30.0, -60.0, 0.0, 10.0, -20.0, 90.0, 120.0)
+    relay.on_leader_datagram(_deg_packet(deg), LEADER)
+    assert relay._target == pytest.approx([math.radians(x) for x in deg])
+    assert relay.counts["clamped"] == 0 and "teleop.leader_units" not in relay.alarms
+
+
+def test_degrees_read_as_radians_raise_an_alarm_not_a_silent_clamp(make_relay: MakeRelay) -> None:
+    from groundstation.teleop.gates import UNITS_STEADY
+
+    relay, _ = make_relay()  # leader_unit "rad", the default
+    deg = (45.0, 30.0, -60.0, 0.0, 10.0, -20.0, 90.0, 120.0)
+    for _ in range(UNITS_STEADY - 1):
+        relay.on_leader_datagram(_deg_packet(deg), LEADER)
+    assert "teleop.leader_units" not in relay.alarms  # one burst is no proof
+    relay.on_leader_datagram(_deg_packet(deg), LEADER)
+    assert "teleop.leader_units" in relay.alarms and "degrees" in relay.alarms["teleop.leader_units"][1]
+    # and the references it would send stay inside the limits: clamped, never 45 rad
+    assert all(a <= x <= b for x, a, b in zip(relay._target, relay._lo, relay._hi, strict=True))
+
+
+def test_unset_tcp_fields_from_the_authors_client_do_not_stop_teleop(make_relay: MakeRelay) -> None:
+    relay, _ = make_relay()
+    nan_tcp = bytes.fromhex("01" "0ad7233c" + "0000c07f" * 3 + "0000807f" * 3) + lc.REFERENCE.pack(
+        1, 0.01, 0, 0, 0, 0, 0, 0, *POSE, 5.0)[29:]
+    relay.on_leader_datagram(nan_tcp, LEADER)
+    assert relay.counts["leader_valid"] == 1 and relay.rejected == {}
+    assert relay.status()["counts"]["tcp_non_finite"] == 1
+    assert relay._target == pytest.approx(list(POSE))

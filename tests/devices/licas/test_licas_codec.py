@@ -117,15 +117,74 @@ def test_reference_unsupported_mode(mode: int) -> None:
 NAN, PINF, NINF = "0000c07f", "0000807f", "000080ff"  # 0x7fc00000, 0x7f800000, 0xff800000
 
 
-@pytest.mark.parametrize("field", range(16))
+TCP_FIELDS = range(1, 7)  # refLTCP[3], refRTCP[3] in the flat order after the mode
+
+
+@pytest.mark.parametrize("field", [f for f in range(16) if f not in TCP_FIELDS])
 @pytest.mark.parametrize("bad", [NAN, PINF, NINF])
-def test_reference_non_finite_each_field(field: int, bad: str) -> None:
+def test_reference_non_finite_each_field_the_mode_uses(field: int, bad: str) -> None:
     off = 1 + 4 * field
     data = REF_GOLDEN[:off] + bytes.fromhex(bad) + REF_GOLDEN[off + 4:]
     with pytest.raises(lc.LicasDecodeError) as e:
         lc.decode_reference(data)
     assert e.value.reason == "non_finite"
     assert lc.REFERENCE_FIELDS[field + 1] in e.value.detail
+
+
+# What the LiCAS authors' client (LiCAS_ECI_UDP, sendJointPositionRef) sends: mode 1, playTime,
+# the 8 joints and the timestamp set; refLTCP/refRTCP never written, so they hold the stack's
+# leftovers. Bit patterns by hand: quiet NaN 0x7fc00000, negative quiet NaN 0xffc00000,
+# signalling NaN 0x7f800001, +Inf 0x7f800000, -Inf 0xff800000, and plain garbage 3.0e38.
+UNSET_TCP = [
+    "0000c07f" "0000c0ff" "0100807f" + "0000807f" "000080ff" "0000c07f",
+    "0000807f" * 6,
+    "0000c0ff" + Z * 5,
+    "ffff7f7f" "0000c07f" + Z * 4,
+]
+
+
+@pytest.mark.parametrize("tcp", UNSET_TCP)
+def test_unset_tcp_fields_of_a_joint_mode_packet_are_ignored_and_counted(tcp: str) -> None:
+    packet = bytes.fromhex(
+        "01" "0ad7233c" + tcp
+        + "0000003f" "0000803f" "000000bf" + Z  # refLJ 0.5, 1, -0.5, 0
+        + "0000c03f" "000000c0" "0000803e" "00004040"  # refRJ 1.5, -2, 0.25, 3
+        + "0000c842")  # timeStamp 100
+    assert len(packet) == 65
+    seen = [0]
+    v = lc.unpack_reference(packet, unused_non_finite=seen)
+    assert seen == [1]
+    assert v[lc.REF_Q] == (0.5, 1.0, -0.5, 0.0, 1.5, -2.0, 0.25, 3.0) and v[lc.REF_TIMESTAMP] == 100.0
+    assert v[2:8] == (0.0,) * 6  # never passed on
+    r = lc.decode_reference(packet)
+    assert r.tcp_left == r.tcp_right == (0.0, 0.0, 0.0)
+    # and what we send in joint mode always carries zeros there
+    assert lc.pack_joint_reference(0.01, list(v[lc.REF_Q]), 100.0)[5:29] == bytes(24)
+
+
+def test_a_finite_tcp_field_is_not_counted_and_a_tcp_mode_still_needs_them_finite() -> None:
+    seen = [0]
+    lc.unpack_reference(REF_GOLDEN, unused_non_finite=seen)
+    assert seen == [0]
+    tcp_mode = bytes([101]) + REF_GOLDEN[1:5] + bytes.fromhex("0000c07f") + REF_GOLDEN[9:]
+    with pytest.raises(lc.LicasDecodeError) as e:
+        lc.decode_reference(tcp_mode)
+    assert e.value.reason == "non_finite" and "refLTCP[0]" in e.value.detail
+
+
+# A leader in degrees (the authors' example program sends amplitudes of 30-60): 45, 30, -60, 0 /
+# 10, -20, 90, 120; 45.0 = 42340000, 30.0 = 41f00000, -60.0 = c2700000, 10.0 = 41200000,
+# -20.0 = c1a00000, 90.0 = 42b40000, 120.0 = 42f00000.
+LEADER_DEG = bytes.fromhex(
+    "01" "0ad7233c" + Z * 6
+    + "00003442" "0000f041" "000070c2" + Z
+    + "00002041" "0000a0c1" "0000b442" "0000f042"
+    + "0000c842")
+
+
+def test_leader_in_degrees_golden() -> None:
+    r = lc.decode_reference(LEADER_DEG)
+    assert r.q_left == (45.0, 30.0, -60.0, 0.0) and r.q_right == (10.0, -20.0, 90.0, 120.0)
 
 
 def test_reference_inf_plus_minus_inf_is_caught() -> None:
