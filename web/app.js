@@ -577,7 +577,8 @@ const GS = (() => {
         window.speechSynthesis.speak(u);
       } catch (_) { /* the page keeps working without a voice */ }
     }
-    const LABEL = Object.fromEntries(LINKS);
+    // the labels come with GET /api/meta, after this module starts: look them up when spoken
+    const labelOf = (k) => (LINKS.find(([n]) => n === k) || [k, k])[1];
     function sigmaName(v) {
       if (!v || v.sigma === null || v.sigma === undefined) return null;
       const moving = v.moving || (v.progress && v.progress.moving);
@@ -603,8 +604,8 @@ const GS = (() => {
       prev = cur;
       if (!p) return;  // the first frame: the state as it is, nothing has changed yet
       for (const [k] of LINKS) {
-        if (p.links[k] === "up" && cur.links[k] === "down") say(`${LABEL[k]} link lost`, k === "mavlink");
-        else if (p.links[k] === "down" && cur.links[k] === "up") say(`${LABEL[k]} link regained`);
+        if (p.links[k] === "up" && cur.links[k] === "down") say(`${labelOf(k)} link lost`, k === "mavlink");
+        else if (p.links[k] === "down" && cur.links[k] === "up") say(`${labelOf(k)} link regained`);
       }
       if (cur.hasVehicle && p.hasVehicle && cur.mode !== p.mode) say(`mode ${String(cur.mode).toLowerCase().replace(/_/g, " ")}`);
       if (cur.hasVehicle && p.hasVehicle && cur.armed !== p.armed) say(cur.armed ? "armed" : "disarmed", !cur.armed);

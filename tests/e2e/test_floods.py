@@ -43,7 +43,7 @@ from tests.e2e.harness import (
 
 N_PER_PORT = 100_000
 LEADER_REASONS = {"size", "mode", "unsupported_mode", "non_finite"}
-FEEDBACK_REASONS = {"size", "non_finite"}
+FEEDBACK_REASONS = {"size", "non_finite", "out_of_range"}  # out_of_range: a pose no A1 can be in
 
 
 def report(what: str, **vals: Any) -> None:

@@ -433,7 +433,8 @@ async def test_every_bad_leader_packet_kind_counted_never_forwarded(rig: Rig) ->
             "size": [b"", good[:64], good + b"\x00", bytes(153)],
             "mode": [bytes([7]) + good[1:], bytes([0]) + good[1:]],
             "unsupported_mode": [bytes([m]) + good[1:] for m in (2, 3, 101, 102, 103)],
-            "non_finite": [good[:9] + nan + good[13:], good[:61] + struct.pack("<f", math.inf)],
+            # refLJ[0] and timeStamp: fields mode 1 uses (its TCP fields are ignored, see below)
+            "non_finite": [good[:29] + nan + good[33:], good[:61] + struct.pack("<f", math.inf)],
         }
         for kind in bad.values():
             for d in kind:
@@ -477,7 +478,8 @@ def expected_leader_reason(d: bytes) -> str | None:
     if d[0] != 1:
         return "unsupported_mode"
     vals = struct.unpack("<16f", d[1:])
-    return None if all(math.isfinite(v) for v in vals) else "non_finite"
+    used = (vals[0], *vals[7:16])  # playTime, the 8 joints, timeStamp: mode 1 ignores its TCP fields
+    return None if all(math.isfinite(v) for v in used) else "non_finite"
 
 
 def expected_feedback_reason(d: bytes) -> str | None:
