@@ -10,6 +10,7 @@ import asyncio
 import importlib
 import logging
 import signal
+from collections.abc import Callable
 
 from groundstation.api.server import serve
 from groundstation.core.config import Config, ConfigError
@@ -55,9 +56,15 @@ class GroundStation(Station):
         await super().start()
         await serve(self)
 
-    async def run_until_signal(self) -> None:
-        """Start, run until SIGINT/SIGTERM, stop within 2 s."""
+    async def run_until_signal(self, on_started: Callable[[], object] | None = None) -> None:
+        """Start, run until SIGINT/SIGTERM, stop within 2 s.
+
+        Args:
+            on_started: called once listening (print where to look, start a replay).
+        """
         await self.start()
+        if on_started is not None:
+            on_started()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:

@@ -12,7 +12,6 @@ import argparse
 import asyncio
 import importlib.util
 import logging
-import signal
 import sys
 
 from groundstation.commands.common import add_config_flag, add_endpoint_flags, load_config
@@ -66,18 +65,13 @@ def main(args: argparse.Namespace) -> int:
     async def run() -> None:
         gs = GroundStation(config, services)
         rep = attach(gs, settings, loaded)
-        await gs.start()
-        gs.supervisor.start("replay", rep.run, restart=False)
-        print(f"replaying {args.file} ({len(loaded)} messages, {loaded.duration_s:.1f} s) at "
-              f"x{args.speed:g}: {gs.urls.get('dashboard')}", flush=True)
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                loop.add_signal_handler(sig, gs.stopping.set)
-            except (NotImplementedError, RuntimeError):
-                pass
-        await gs.stopping.wait()
-        await gs.stop()
+
+        def started() -> None:
+            gs.supervisor.start("replay", rep.run, restart=False)
+            print(f"replaying {args.file} ({len(loaded)} messages, {loaded.duration_s:.1f} s) at "
+                  f"x{args.speed:g}: {gs.urls.get('dashboard')}", flush=True)
+
+        await gs.run_until_signal(started)
 
     asyncio.run(run())
     return 0

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import signal
 from typing import TYPE_CHECKING
 
 from groundstation.commands.common import add_config_flag, add_endpoint_flags, load_config
@@ -64,18 +63,8 @@ async def serve(config: Config) -> int:
     from groundstation.app import GroundStation
 
     gs = GroundStation(config)
-    await gs.start()
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
-            loop.add_signal_handler(sig, gs.stopping.set)
-        except (NotImplementedError, RuntimeError):
-            pass
-    try:
-        print_urls(gs, config, f"groundstation run: vehicle {config.vehicle}, MAVLink {config.mavlink}")
-        await gs.stopping.wait()
-    finally:
-        await gs.stop()
+    await gs.run_until_signal(lambda: print_urls(
+        gs, config, f"groundstation run: vehicle {config.vehicle}, MAVLink {config.mavlink}"))
     return 0
 
 
