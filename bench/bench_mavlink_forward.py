@@ -26,7 +26,19 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from bench.harness import Flight, add_flight_args, check, fmt, latency_table, log, ratio, restarts, summary  # noqa: E402
+from bench.harness import (  # noqa: E402
+    Flight,
+    add_flight_args,
+    check,
+    fmt,
+    latency_table,
+    log,
+    main_loop_line,
+    ratio,
+    restarts,
+    settings_toml,
+    summary,
+)
 
 
 def main() -> int:
@@ -39,7 +51,8 @@ def main() -> int:
     a = ap.parse_args()
     duration = a.duration if a.duration is not None else (8.0 if a.quick else 60.0)
 
-    flight = Flight(baseline="mavfwd", mavlink_rates=a.mavlink_rates)
+    flight = Flight(baseline="mavfwd", mavlink_rates=a.mavlink_rates,
+                    extra_config=settings_toml(a.set))
     try:
         p = flight.product
         if a.leader_hz > 0:
@@ -73,6 +86,7 @@ def main() -> int:
         print(f"aircraft stream {msgs:.0f} datagrams/s; MAVLink link {s['links']['mavlink']['rate_hz']:.0f} msg/s, "
               f"rejected {s['links']['mavlink']['rejected']}; clients: {flight.clients.line()}; "
               f"task restarts {restarts(s) or 'none'}")
+        print(main_loop_line(s))
         print(f"overall: {'PASS' if all(c[1] for c in checks) else 'FAIL'}")
         return 0
     except KeyboardInterrupt:

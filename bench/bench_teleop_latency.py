@@ -36,8 +36,10 @@ from bench.harness import (  # noqa: E402
     fmt,
     latency_table,
     log,
+    main_loop_line,
     ratio,
     restarts,
+    settings_toml,
     summary,
     teleop_stats,
 )
@@ -57,7 +59,8 @@ def main() -> int:
     warmup = a.warmup if a.warmup is not None else (1.0 if a.quick else 3.0)
     rates = [float(r) for r in a.rates.split(",")]
 
-    flight = Flight(record=not a.no_record, mavlink_rates=a.mavlink_rates)
+    flight = Flight(record=not a.no_record, mavlink_rates=a.mavlink_rates,
+                    extra_config=settings_toml(a.set))
     try:
         p = flight.product
         flight.start_teleop(rates[0])
@@ -105,6 +108,7 @@ def main() -> int:
               f"teleop_stats forwarded {st1.get('forwarded', '?')}, holds +{st1.get('holds', 0) - st0.get('holds', 0)}, "
               f"leader_rejected {st1.get('leader_rejected')}, send_errors {st1.get('send_errors')}; "
               f"task restarts {restarts(s1) or 'none'}")
+        print(main_loop_line(s1))
         health = s1.get("health") or {}
         if health:
             print(f"product health: {health}")

@@ -1143,6 +1143,21 @@ def add_flight_args(ap: argparse.ArgumentParser) -> None:
                     help="stream rates the ground station asks the simulated aircraft for: full "
                          "(ArduPilot's fast rates, ~310 msg/s; default) or default (the product's, ~80 msg/s)")
     ap.add_argument("--keep", action="store_true", help="keep the work directory (logs, recording)")
+    ap.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                    help="a setting for the ground station's config file, TOML value syntax, e.g. "
+                         "--set mqtt.embedded_broker='\"thread\"' to compare with the default (repeatable)")
+
+
+def settings_toml(items: list[str]) -> str:
+    """`--set TABLE.KEY=VALUE` items as TOML tables (the value in TOML syntax)."""
+    tables: dict[str, list[str]] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        table, dot, name = key.strip().rpartition(".")
+        if not sep or not dot or not table or not name:
+            raise SystemExit(f"--set {item!r}: expected TABLE.KEY=VALUE, e.g. mqtt.embedded_broker=\"thread\"")
+        tables.setdefault(table, []).append(f"{name} = {value.strip()}")
+    return "".join(f"\n[{t}]\n" + "\n".join(lines) + "\n" for t, lines in tables.items())
 
 
 def teleop_stats(state: dict[str, Any]) -> dict[str, Any]:
@@ -1153,6 +1168,21 @@ def restarts(state: dict[str, Any]) -> dict[str, int]:
     """Tasks of /api/state that restarted, name -> restarts."""
     return {t.get("name", "?"): int(t.get("restarts", 0)) for t in state.get("tasks", [])
             if t.get("restarts", 0)}
+
+
+def main_loop_line(state: dict[str, Any]) -> str:
+    """The product's main loop as `/api/state` reports it: the lag probe, and the relay's
+    "main silent" holds (each one stopped the arms until the operator enabled again)."""
+    lp = state.get("loop") or {}
+    ts = state.get("teleop_stats") or {}
+
+    def f(key: str, digits: int = 1) -> str:
+        v = lp.get(key)
+        return "-" if v is None else fmt(float(v), digits)
+
+    return (f"main loop lag p99 {f('p99_ms')} ms, worst {f('worst_ms')} ms "
+            f"(last {f('window_s', 0)} s), max ever {f('max_ever_ms')} ms; "
+            f"relay holds for a silent main: {ts.get('main_lost', '?')}")
 
 
 # ------------------------------------------------------------------ tables

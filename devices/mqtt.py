@@ -143,28 +143,62 @@ async def run_session(
         delay = min(delay * 2.0, backoff_max_s)
 
 
+async def serve_broker(host: str, port: int, on_ready: Callable[[int], None], stopped: asyncio.Event) -> None:
+    """Run an amqtt broker on host:port until `stopped` is set; `on_ready(bound_port)` once it listens."""
+    from amqtt.broker import Broker
+
+    # amqtt logs every connection at INFO: far too chatty beside a ground station
+    for name in ("amqtt", "transitions"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+    config = {
+        "listeners": {"default": {"type": "tcp", "bind": f"{host}:{port}"}},
+        "plugins": {"amqtt.plugins.authentication.AnonymousAuthPlugin": {"allow_anonymous": True}},
+    }
+    broker = Broker(config)
+    await broker.start()
+    try:
+        server = broker._servers["default"].instance
+        bound = int(server.sockets[0].getsockname()[1])
+    except (AttributeError, KeyError, IndexError):
+        bound = port
+    on_ready(bound)
+    try:
+        await stopped.wait()
+    finally:
+        try:
+            await asyncio.wait_for(broker.shutdown(), 3.0)
+        except Exception:
+            pass
+
+
 class BrokerError(RuntimeError):
     """The embedded broker could not start (port taken, bad address)."""
 
 
 class EmbeddedBroker:
-    """An amqtt broker in its own thread with its own event loop.
+    """An amqtt broker of our own: in a child process (the default) or a thread of this one.
 
-    Its own loop keeps the broker's work (every client's packets, retained messages) off the
-    ground station's loop, so the teleoperation relay's latency never pays for it.
+    In its own process (`python -m devices.mqtt_broker`) the broker's work (every client's
+    packets, retained messages) costs the ground station's process nothing, not even the GIL:
+    as a thread it held the GIL for ~30 % of a core under flight load (mocap at 200 Hz, the
+    VSL, the mirror), and the main loop waited for it. The process dies with its parent. The
+    thread (`process=False`) starts faster and is what the tests' fixtures use.
 
     Args:
         host: address to listen on (127.0.0.1 keeps it on this machine).
         port: TCP port; 0 picks a free one (read `port` after `start()`).
+        process: run it in a child process (True) or a thread of this process.
     """
 
-    def __init__(self, host: str = DEFAULT_EMBEDDED[0], port: int = DEFAULT_EMBEDDED[1]) -> None:
+    def __init__(self, host: str = DEFAULT_EMBEDDED[0], port: int = DEFAULT_EMBEDDED[1],
+                 process: bool = False) -> None:
         self.host = host
         self._asked_port = port
         self.port = port
+        self.process = process
+        self._proc: Any = None
         self._thread: threading.Thread | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._broker: Any = None
         self._ready = threading.Event()
         self._error: BaseException | None = None
         self._stopped: asyncio.Event | None = None
@@ -176,7 +210,14 @@ class EmbeddedBroker:
 
     @property
     def running(self) -> bool:
+        if self.process:
+            return self._proc is not None and self._proc.poll() is None
         return self._thread is not None and self._thread.is_alive() and self._error is None
+
+    @property
+    def pid(self) -> int | None:
+        """The broker process's id (None as a thread, or not started)."""
+        return self._proc.pid if self._proc is not None else None
 
     def start(self, timeout_s: float = 10.0) -> None:
         """Start the broker; returns once it accepts connections.
@@ -188,6 +229,9 @@ class EmbeddedBroker:
         if self.running:
             return
         self._probe_port()
+        if self.process:
+            self._start_process(timeout_s)
+            return
         self._ready.clear()
         self._error = None
         self._thread = threading.Thread(target=self._main, name="mqtt-broker", daemon=True)
@@ -200,6 +244,51 @@ class EmbeddedBroker:
             self._thread = None
             raise BrokerError(f"embedded MQTT broker on {self.host}:{self._asked_port} "
                               f"failed to start: {self._error}") from self._error
+
+    def _start_process(self, timeout_s: float) -> None:
+        self._await_port(self._spawn(self._asked_port), timeout_s)
+
+    async def restart(self, timeout_s: float = 10.0) -> None:
+        """Start the broker process again on the port it had (after it died), without blocking
+        the event loop; call it from the loop's thread (it forks there).
+
+        Raises:
+            BrokerError: as `start`.
+        """
+        if not self.process or self.running:
+            return
+        old, self._proc = self._proc, None
+        if old is not None and old.stdout is not None:
+            old.stdout.close()
+        proc = self._spawn(self.port)
+        await asyncio.to_thread(self._await_port, proc, timeout_s)
+
+    def _spawn(self, port: int) -> Any:
+        import subprocess
+
+        from devices.process import spawn_module
+
+        # from the thread that starts the ground station: the child's parent-death signal
+        # follows that thread (devices.process.die_with_parent)
+        return spawn_module("devices.mqtt_broker", ["--host", self.host, "--port", str(port)],
+                            stdout=subprocess.PIPE)
+
+    def _await_port(self, proc: Any, timeout_s: float) -> None:
+        import select
+
+        ready, _, _ = select.select([proc.stdout], [], [], timeout_s)
+        line = proc.stdout.readline().decode(errors="replace").strip() if ready else ""
+        where = f"embedded MQTT broker on {self.host}:{self._asked_port}"
+        if line.startswith("PORT "):
+            self._proc = proc
+            self.port = int(line.split()[1])
+            return
+        proc.kill()
+        proc.wait()
+        proc.stdout.close()
+        if not line:
+            raise BrokerError(f"{where} did not start within {timeout_s:g} s")
+        raise BrokerError(f"{where} failed to start: {line.removeprefix('ERROR ')}")
 
     def _probe_port(self) -> None:
         """Fail early, and clearly, when something already listens on the port."""
@@ -236,37 +325,30 @@ class EmbeddedBroker:
                 self._loop = None
 
     async def _serve(self) -> None:
-        import logging
-
-        from amqtt.broker import Broker
-
-        # amqtt logs every connection at INFO: far too chatty beside a ground station
-        for name in ("amqtt", "transitions"):
-            logging.getLogger(name).setLevel(logging.WARNING)
-        config = {
-            "listeners": {"default": {"type": "tcp", "bind": f"{self.host}:{self._asked_port}"}},
-            "plugins": {"amqtt.plugins.authentication.AnonymousAuthPlugin": {"allow_anonymous": True}},
-        }
         self._stopped = asyncio.Event()
-        broker = Broker(config)
-        await broker.start()
-        self._broker = broker
-        try:
-            server = broker._servers["default"].instance
-            self.port = int(server.sockets[0].getsockname()[1])
-        except (AttributeError, KeyError, IndexError):
-            self.port = self._asked_port
-        self._ready.set()
-        try:
-            await self._stopped.wait()
-        finally:
-            try:
-                await asyncio.wait_for(broker.shutdown(), 3.0)
-            except Exception:
-                pass
+
+        def ready(port: int) -> None:
+            self.port = port
+            self._ready.set()
+
+        await serve_broker(self.host, self._asked_port, ready, self._stopped)
 
     def stop(self, timeout_s: float = 5.0) -> None:
-        """Stop the broker and its thread (clients see the connection drop)."""
+        """Stop the broker, its process or thread (clients see the connection drop)."""
+        proc, self._proc = self._proc, None
+        if proc is not None:
+            import subprocess
+
+            if proc.poll() is None:
+                proc.terminate()
+            try:
+                proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            if proc.stdout is not None:
+                proc.stdout.close()
+            return
         loop, stopped, thread = self._loop, self._stopped, self._thread
         if loop is not None and stopped is not None:
             try:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
+import subprocess
 import sys
 
 
@@ -19,3 +21,17 @@ def die_with_parent() -> None:
             import ctypes
 
             ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+
+
+def spawn_module(module: str, args: list[str], pass_fds: tuple[int, ...] = (),
+                 stdout: int | None = None) -> subprocess.Popen[bytes]:
+    """Start `python -m module args...` with this source tree first on its path.
+
+    The child imports the same code as this process (a source checkout or an installed
+    package alike). Call it from a long-lived thread (see `die_with_parent`), which the event
+    loop's thread is; it does not block (the fork and exec are quick, nothing is awaited).
+    """
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ)
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return subprocess.Popen([sys.executable, "-m", module, *args], pass_fds=pass_fds, env=env, stdout=stdout)

@@ -9,6 +9,7 @@ path: `sock.send(data)` on a connected UDP socket is the cheapest send Python of
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import socket
 from collections.abc import Callable
@@ -113,10 +114,12 @@ class DrainingReceiver:
         max_batch: datagrams per wake-up at most, so a flood cannot starve the loop.
     """
 
-    def __init__(self, sock: socket.socket, on_datagram: DatagramHandler, max_batch: int = 256) -> None:
+    def __init__(self, sock: socket.socket, on_datagram: DatagramHandler, max_batch: int = 256,
+                 on_error: Callable[[OSError], None] | None = None) -> None:
         self.sock = sock
         self.on_datagram = on_datagram
         self.max_batch = max_batch
+        self.on_error = on_error  # called for a receive error (an ICMP "port unreachable": no peer yet)
         self.errors = 0
         self.handler_errors = 0
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -133,8 +136,10 @@ class DrainingReceiver:
                 data, addr = recv(65536)
             except (BlockingIOError, InterruptedError):
                 return
-            except OSError:  # ICMP errors surface here on some systems: the peer is not there
+            except OSError as exc:  # ICMP errors surface here on some systems: the peer is not there
                 self.errors += 1
+                if self.on_error is not None:
+                    self.on_error(exc)
                 return
             try:
                 handler(data, addr)
@@ -145,7 +150,8 @@ class DrainingReceiver:
 
     def close(self) -> None:
         if self._loop is not None and self.sock.fileno() >= 0:
-            self._loop.remove_reader(self.sock.fileno())
+            with contextlib.suppress(RuntimeError, ValueError):  # the loop is closed already
+                self._loop.remove_reader(self.sock.fileno())
         self._loop = None
         self.sock.close()
 

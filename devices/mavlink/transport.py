@@ -19,6 +19,7 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
+from devices.udp import DrainingReceiver, bind_udp
 from devices.urls import parse_mavlink_url
 
 log = logging.getLogger(__name__)
@@ -53,23 +54,26 @@ class Transport:
         return None
 
 
+def transport_state(tr: Transport | None) -> dict[str, Any]:
+    """What `/api/state` shows of a transport: connected, and a reconnecting one's counters."""
+    if tr is None:
+        return {"connected": False}
+    out: dict[str, Any] = {"connected": bool(tr.connected)}
+    for k in ("connects", "disconnects", "last_error"):
+        if hasattr(tr, k):
+            out[k] = getattr(tr, k)
+    return out
+
+
 # ------------------------------------------------------------------ UDP
-
-
-class _UdpProtocol(asyncio.DatagramProtocol):
-    def __init__(self, owner: UdpTransport) -> None:
-        self.owner = owner
-
-    def datagram_received(self, data: bytes, addr: Any) -> None:
-        self.owner._on_datagram(data, addr)
-
-    def error_received(self, exc: Exception) -> None:
-        # ICMP port unreachable on udpout when nobody listens yet: not fatal, keep sending.
-        self.owner.tx_errors += 1
 
 
 class UdpTransport(Transport):
     """UDP in either role.
+
+    The socket is read with `devices.udp.DrainingReceiver`: every datagram queued is handled in
+    one wake-up (asyncio's datagram transport takes one per loop iteration, so on a busy loop
+    an autopilot's ~300 messages/s queued up behind everything else and arrived late).
 
     Args:
         on_data: called with each datagram's bytes, in the datagram callback.
@@ -87,20 +91,25 @@ class UdpTransport(Transport):
         self.broadcast = broadcast
         self.peers: dict[Any, None] = {}  # insertion-ordered set of senders (udpin)
         self.last_peer: Any = None if listen else (host, port)
-        self._tr: asyncio.DatagramTransport | None = None
+        self._sock: socket.socket | None = None
+        self._rx: DrainingReceiver | None = None
 
     async def start(self) -> None:
-        loop = asyncio.get_running_loop()
         if self.listen:
-            tr, _ = await loop.create_datagram_endpoint(
-                lambda: _UdpProtocol(self), local_addr=(self.host, self.port), reuse_port=False)
+            sock = bind_udp((self.host, self.port))
         else:
             family = socket.AF_INET6 if ":" in self.host else socket.AF_INET
-            tr, _ = await loop.create_datagram_endpoint(
-                lambda: _UdpProtocol(self), local_addr=("::" if family == socket.AF_INET6 else "0.0.0.0", 0),
-                family=family, allow_broadcast=self.broadcast or None)
+            sock = bind_udp(("::" if family == socket.AF_INET6 else "0.0.0.0", 0))
+            if self.broadcast:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
             self.connected = True
-        self._tr = tr  # type: ignore[assignment]
+        self._sock = sock
+        self._rx = DrainingReceiver(sock, self._on_datagram, on_error=self._on_error)
+        self._rx.start()
+
+    def _on_error(self, exc: OSError) -> None:
+        # ICMP port unreachable on udpout when nobody listens yet: not fatal, keep sending.
+        self.tx_errors += 1
 
     def _on_datagram(self, data: bytes, addr: Any) -> None:
         if self.listen:
@@ -113,31 +122,31 @@ class UdpTransport(Transport):
         self.on_data(data)
 
     def send(self, data: bytes) -> None:
-        tr = self._tr
-        if tr is None:
+        sock = self._sock
+        if sock is None:
             return
         try:
             if self.listen and self.reply == "all":
                 for p in self.peers:
-                    tr.sendto(data, p)
+                    sock.sendto(data, p)
             elif self.last_peer is not None:
-                tr.sendto(data, self.last_peer)
+                sock.sendto(data, self.last_peer)
             else:
                 return  # udpin that has not heard anyone yet: nowhere to send
             self.tx_bytes += len(data)
-        except OSError:
+        except OSError:  # a full send buffer (dropped, as UDP does) or no route
             self.tx_errors += 1
 
     def close(self) -> None:
-        if self._tr is not None:
-            self._tr.close()
-            self._tr = None
+        rx, self._rx, self._sock = self._rx, None, None
+        if rx is not None:
+            rx.close()
 
     @property
     def local_address(self) -> tuple[str, int] | None:
-        if self._tr is None:
+        if self._sock is None:
             return None
-        sa = self._tr.get_extra_info("sockname")
+        sa = self._sock.getsockname()
         return (sa[0], sa[1]) if sa else None
 
 

@@ -13,4 +13,5 @@ if TYPE_CHECKING:
 def install(gs: Station) -> None:
     """Install the MQTT service: embedded broker (if asked), client, monitors, mirror."""
     link = MqttLink(gs)
+    gs.services.register("mqtt", link)
     link.install()

@@ -20,7 +20,7 @@ import logging
 import os
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import aiomqtt
 from pydantic import Field
@@ -54,6 +54,8 @@ class MqttSettings:
         vsl_timeout_s: the `vsl` link is down after this long without a live state.
         keepalive_s: MQTT keep-alive; a silent broker is detected within ~1.5x this.
         reconnect_min_s: first reconnect delay, doubled up to reconnect_max_s.
+        embedded_broker: for `--mqtt embedded`, where the broker runs: "process" (a child
+            process, so its work never holds this process's GIL) or "thread" (in this process).
     """
 
     mirror: bool = True
@@ -62,6 +64,7 @@ class MqttSettings:
     keepalive_s: Annotated[int, Field(ge=1)] = 5
     reconnect_min_s: Positive = 0.2
     reconnect_max_s: Positive = 5.0
+    embedded_broker: Literal["process", "thread"] = "process"  # `--mqtt embedded`: its own process
 
 
 class MqttLink:
@@ -78,7 +81,9 @@ class MqttLink:
         self.urls = parse_mqtt_urls(gs.config.mqtt)  # several: a cluster's nodes, failover in order
         url = self.urls[0]
         self.url = url  # the broker in use (or being tried)
-        self.broker: EmbeddedBroker | None = EmbeddedBroker(url.host, url.port) if url.embedded else None
+        self.broker: EmbeddedBroker | None = (
+            EmbeddedBroker(url.host, url.port, process=self.settings.embedded_broker == "process")
+            if url.embedded else None)
         self.client: aiomqtt.Client | None = None
         self.mon_mqtt = LinkMonitor("mqtt", timeout_s=1.0 + 1.5 * self.settings.keepalive_s,
                                     expected=True)
@@ -99,7 +104,7 @@ class MqttLink:
         gs = self.gs
         if self.broker is not None:
             try:
-                self.broker.start()  # ~0.1 s once at start-up, before anything else runs
+                self.broker.start()  # 0.1-0.4 s once at start-up, before anything else runs
             except BrokerError as exc:
                 raise ConfigError(f"mqtt: {exc}") from None
             self.url = parse_mqtt_url(f"mqtt://{self.broker.host}:{self.broker.port}")
@@ -111,11 +116,29 @@ class MqttLink:
                 await asyncio.to_thread(broker.stop, 2.0)
 
             gs.on_stop(stop_broker)
+            if broker.process:
+                gs.supervisor.start("mqtt.broker", self.watch_broker)
         gs.links.add(self.mon_mqtt)
         gs.links.add(self.mon_vsl)
         gs.bus.handle("cmd/mqtt/publish", self.on_publish)
         gs.supervisor.start("mqtt", self.run)
         gs.supervisor.start("mqtt.mirror", self.mirror)
+
+    async def watch_broker(self) -> None:
+        """The embedded broker's process: if it dies, raise `mqtt.broker_down` and start it
+        again on the same port (clients, ours and the VSL node's, reconnect by themselves)."""
+        broker = self.broker
+        assert broker is not None
+        while not self.gs.stopping.is_set():
+            await asyncio.sleep(0.5)
+            if broker.running or self.gs.stopping.is_set():
+                continue
+            code = broker._proc.poll() if broker._proc is not None else None
+            self.gs.alarms.raise_("mqtt.broker_down", "critical", "mqtt",
+                                  f"the embedded MQTT broker process exited (code {code}); restarting it")
+            log.warning("embedded MQTT broker exited (code %s): restarting it on port %d", code, broker.port)
+            await broker.restart()  # a failure fails the task: the supervisor retries with backoff
+            self.gs.alarms.clear("mqtt.broker_down")
 
     async def run(self) -> None:
         """Connect, subscribe, dispatch; reconnect with backoff while the broker is gone."""

@@ -22,11 +22,11 @@ which is the same clock in both processes on Linux.
 
 from __future__ import annotations
 
-import json
-import socket
 import struct
-from collections.abc import Iterator
 from typing import Any
+
+# the channel's primitives are shared with the MAVLink forwarder's: their one home is devices/channel.py
+from devices.channel import MAX_MESSAGE, decode_json, encode_json, receive, socketpair  # noqa: F401
 
 HEARTBEAT = b"H"
 CMD = b"C"
@@ -42,43 +42,6 @@ LEADER = struct.Struct("<ddd8dd")
 # t, t_mono (when it was sent), playTime, q[8], clamped-or-limited
 REF = struct.Struct("<ddd8d?")
 FB_T = struct.Struct("<d")
-
-MAX_MESSAGE = 65536
-
-
-def socketpair() -> tuple[socket.socket, socket.socket]:
-    """(main's end, the relay's end): non-blocking on main's side, inheritable on the relay's."""
-    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-    a.setblocking(False)
-    b.set_inheritable(True)
-    return a, b
-
-
-def receive(sock: socket.socket, limit: int) -> Iterator[bytes]:
-    """The messages queued on a non-blocking end, at most `limit`; b"" (last) means the peer is gone."""
-    for _ in range(limit):
-        try:
-            msg = sock.recv(MAX_MESSAGE)
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError:
-            msg = b""
-        yield msg
-        if not msg:
-            return
-
-
-def encode_json(tag: bytes, obj: dict[str, Any]) -> bytes:
-    return tag + json.dumps(obj, separators=(",", ":")).encode()
-
-
-def decode_json(msg: bytes) -> dict[str, Any]:
-    """The JSON body of a tagged message (ValueError if it is not a JSON object)."""
-    obj = json.loads(msg[1:])
-    if not isinstance(obj, dict):
-        raise ValueError("not a JSON object")
-    return obj
-
 
 def leader_message(t: float, t_mono: float, play: float, q: tuple[float, ...] | list[float],
                    timestamp: float, source: str) -> bytes:

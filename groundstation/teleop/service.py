@@ -30,12 +30,12 @@ import os
 import select
 import socket
 import subprocess
-import sys
 import time
 from collections import deque
 from typing import TYPE_CHECKING, Any
 
 from devices.licas.codec import OPCODE_TERMINATE, LicasDecodeError, decode_feedback, encode_opcode
+from devices.process import spawn_module
 from groundstation.core.config import ConfigError
 from groundstation.core.links import LinkMonitor
 from groundstation.core.messages import (
@@ -153,14 +153,11 @@ class Teleop:
                 "ports": ({"leader": self.leader_port, "feedback": self.feedback_port}
                           if self.leader_port is not None else None),
                 "log_level": logging.getLogger("groundstation").getEffectiveLevel() or logging.INFO}
-        env = dict(os.environ)
-        root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         try:
             # from the loop's thread: PR_SET_PDEATHSIG fires when the *thread* that forked exits
-            self.proc = subprocess.Popen(
-                [sys.executable, "-m", "groundstation.teleop.relay", "--fd", str(theirs.fileno()),
-                 "--init", json.dumps(init)], pass_fds=(theirs.fileno(),), env=env)
+            self.proc = spawn_module("groundstation.teleop.relay",
+                                     ["--fd", str(theirs.fileno()), "--init", json.dumps(init)],
+                                     pass_fds=(theirs.fileno(),))
         finally:
             theirs.close()
         self.relay_starts += 1

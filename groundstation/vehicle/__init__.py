@@ -1,15 +1,13 @@
-"""The vehicle: the MAVLink link to the autopilot, forwarding, vehicle commands and their routes."""
+"""The vehicle: the MAVLink link to the autopilot, forwarding, vehicle commands and their routes.
+
+Kept import-light: the forwarder process (`python -m groundstation.vehicle.forwarder`) imports
+this package, and must not pay for the HTTP stack, so `install` imports the service and routes.
+"""
 
 from __future__ import annotations
 
 import asyncio
 from typing import TYPE_CHECKING
-
-from groundstation.core.config import check_mavlink_url
-from groundstation.vehicle.battery import BatterySettings, BatteryWatch
-from groundstation.vehicle.flight import FlightCommands
-from groundstation.vehicle.routes import router
-from groundstation.vehicle.service import MavlinkSettings, VehicleService
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
@@ -17,6 +15,12 @@ if TYPE_CHECKING:
 
 def install(gs: Station) -> None:
     """Install the vehicle service: MAVLink link, forwarding, heartbeat, commands, API routes."""
+    from groundstation.core.config import check_mavlink_url
+    from groundstation.vehicle.battery import BatterySettings, BatteryWatch
+    from groundstation.vehicle.flight import FlightCommands
+    from groundstation.vehicle.routes import router
+    from groundstation.vehicle.service import MavlinkSettings, VehicleService
+
     settings = gs.config.section("mavlink", MavlinkSettings)
     # e.g. a .tlog is refused: replaying a log is `groundstation replay`'s job
     check_mavlink_url(gs.config.mavlink, "mavlink")
@@ -48,7 +52,8 @@ def install(gs: Station) -> None:
         # (and retried), not a crash of the whole ground station.
         await svc.start()
         try:
-            await asyncio.gather(svc.run_heartbeat(), svc.run_watch(), svc.run_streams())
+            await asyncio.gather(svc.run_heartbeat(), svc.run_watch(), svc.run_streams(),
+                                 svc.run_forwarder())
         finally:
             await svc.stop()
 

@@ -50,6 +50,7 @@ from devices.mavlink.link import (
     mode_name,
     mode_number,
 )
+from devices.mavlink.transport import transport_state
 from devices.tables import Positive
 from groundstation.core.config import ConfigError
 from groundstation.core.links import LinkMonitor
@@ -71,6 +72,7 @@ from groundstation.core.messages import (
     StatusText,
     VisionPoseCommand,
 )
+from groundstation.vehicle.forwarder_link import ForwarderProcess
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
@@ -154,6 +156,9 @@ class MavlinkSettings:
         signing_key_file: MAVLink 2 signing key file (32 bytes, 64 hex digits, or a passphrase as
             in MAVProxy's `signing setup`); "" = no signing.
         signing_link_id: our link id in the signatures we send (0..255).
+        forwarder: with `--mavlink-out`, where the forwarding runs: "process" (its own process,
+            `forwarder.py`, so nothing on the main loop delays a GCS beside us) or "inline" (on
+            the main loop, one process less).
     """
 
     sysid: Annotated[int, Field(ge=1, le=255)] = GCS_SYSID  # 254: not QGC's/MAVProxy's 255 nor MAVSDK's 245
@@ -169,6 +174,14 @@ class MavlinkSettings:
     # with SHA-256 like MAVProxy's `signing setup`); "" = no signing
     signing_key_file: str = ""
     signing_link_id: Annotated[int, Field(ge=0, le=255)] = 0  # our link id in the signatures we send
+    forwarder: Literal["process", "inline"] = "process"  # with --mavlink-out: forwarding's own process
+
+
+def _same_port(url: str, bound: tuple[str, int] | None) -> str:
+    """`url` with "any free port" (":0") replaced by the port a previous start bound."""
+    if bound is not None and url.endswith(":0"):
+        return f"{url[:-1]}{bound[1]}"
+    return url
 
 
 def statustext_severity(sev: int) -> str:
@@ -228,8 +241,14 @@ class VehicleService:
         self.gs = gs
         self.s = settings
         self.bus = gs.bus
+        # with outputs, forwarding runs in the forwarder process (or inline, on this loop)
+        self.use_forwarder = bool(gs.config.mavlink_out) and settings.forwarder == "process"
+        inline = bool(gs.config.mavlink_out) and not self.use_forwarder
+        self.forwarder: ForwarderProcess | None = None
+        self.forwarder_starts = 0
+        self._forwarder_addresses: list[tuple[str, int] | None] = []
         self.link = MavlinkLink(gs.config.mavlink, on_message=self._on_message,
-                                on_bytes=self._forward_from_vehicle if gs.config.mavlink_out else None,
+                                on_bytes=self._forward_from_vehicle if inline else None,
                                 source_system=settings.sysid,
                                 source_component=settings.compid, reply=settings.reply)
         self.signing_key: bytes | None = None
@@ -243,7 +262,7 @@ class VehicleService:
         for url in gs.config.mavlink_out:
             # an output's `udp:` sends, like MAVProxy's --out udp:
             out = MavlinkLink(url, source_system=settings.sysid, source_component=settings.compid, output=True)
-            out.on_bytes = self._forward_to_vehicle
+            out.on_bytes = None if self.use_forwarder else self._forward_to_vehicle
             out.on_message = self._make_output_handler(out)
             self.outputs.append(out)
         self.monitor = LinkMonitor("mavlink", timeout_s=settings.link_timeout_s,
@@ -281,16 +300,58 @@ class VehicleService:
     # ------------------------------------------------------------ lifecycle
 
     async def start(self) -> None:
-        await self.link.start()
-        for out in self.outputs:
-            await out.start()
+        if self.use_forwarder:
+            await self._start_forwarder()
+        else:
+            await self.link.start()
+            for out in self.outputs:
+                await out.start()
         self.ready.set()
+
+    async def _start_forwarder(self) -> None:
+        # a restart binds the ports the last forwarder had, also where the URL asked for any
+        # free one (":0"), so the aircraft and the other GCS find it where they left it
+        prev = self._forwarder_addresses
+        urls = [self.gs.config.mavlink, *self.gs.config.mavlink_out]
+        urls = [_same_port(u, prev[i] if i < len(prev) else None) for i, u in enumerate(urls)]
+        fwd = ForwarderProcess(urls[0], urls[1:], self.s.reply, self.signing_key, self._on_output_bytes)
+        await fwd.start()  # a busy port: OSError, a failure of the task (retried), as in-process
+        self.forwarder = fwd
+        self.forwarder_starts += 1
+        self._forwarder_addresses = [fwd.vehicle.local_address] + [o.local_address for o in fwd.outputs]
+        self.link.transport = fwd.vehicle
+        fwd.vehicle.on_data = self.link.data_callback
+        for out, tr in zip(self.outputs, fwd.outputs, strict=True):
+            out.transport = tr
+        self.gs.alarms.clear("mavlink.forwarder_down")
+
+    def _on_output_bytes(self, index: int, data: bytes) -> None:
+        if 0 <= index < len(self.outputs):
+            self.outputs[index].feed(data)
+
+    async def run_forwarder(self) -> None:
+        """Wait while the forwarder process lives; when it dies, raise an alarm and fail the task
+        (the supervisor then starts the link, and a new forwarder, again)."""
+        fwd = self.forwarder
+        if fwd is None:
+            await asyncio.Event().wait()  # no forwarder process: nothing to watch
+            return
+        try:
+            await fwd.wait_dead()
+        except Exception as exc:
+            if not fwd.closing:
+                self.gs.alarms.raise_("mavlink.forwarder_down", "critical", "mavlink",
+                                      f"{exc}: forwarding to the other GCS stopped; restarting it")
+            raise
 
     async def stop(self) -> None:
         self.ready.clear()
         await self.link.stop()
         for out in self.outputs:
             await out.stop()
+        fwd, self.forwarder = self.forwarder, None
+        if fwd is not None:
+            await fwd.close()
 
     # ------------------------------------------------------------ forwarding (hot path)
 
@@ -714,15 +775,21 @@ class VehicleService:
             "rates_set_by_outputs": sorted(self.overridden),
             "outputs": [{"url": o.url, "rx_bytes": o.stats.rx_bytes,
                          "tx_bytes": o.transport.tx_bytes if o.transport else 0} for o in self.outputs],
+            "forwarder": self._forwarder_state(),
         }
+
+    def _forwarder_state(self) -> dict[str, Any] | None:
+        if not self.gs.config.mavlink_out:
+            return None
+        if not self.use_forwarder:
+            return {"mode": "inline"}
+        fwd = self.forwarder
+        st = fwd.status if fwd is not None else {}
+        return {"mode": "process", "alive": fwd is not None and not fwd.dead.is_set(),
+                "pid": fwd.pid if fwd is not None else None, "starts": self.forwarder_starts,
+                "to_main_dropped": st.get("to_main_dropped", 0),
+                "send_dropped": fwd.send_dropped if fwd is not None else 0}
 
 
     def _transport_state(self) -> dict[str, Any]:
-        tr = self.link.transport
-        if tr is None:
-            return {"connected": False}
-        out: dict[str, Any] = {"connected": bool(tr.connected)}
-        for k in ("connects", "disconnects", "last_error"):
-            if hasattr(tr, k):
-                out[k] = getattr(tr, k)
-        return out
+        return transport_state(self.link.transport)

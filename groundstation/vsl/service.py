@@ -215,7 +215,9 @@ class Stiffness:
         rate = self.rate_per_s()
         vsl = self.gs.links.monitors.get("vsl")
         online = bool(vsl and vsl.up())
-        target = st.sigma_target
+        # until the node's state shows our command, its sigma_target is the old one: judge the
+        # step against what we sent, or a state from before the command would mark it done
+        target = step.target if step is not None and not step.confirmed else st.sigma_target
         remaining = target - st.sigma
         done = abs(remaining) <= self.settings.reached_tolerance and not st.moving
         if step is None or abs(step.target - step.start) < 1e-6:

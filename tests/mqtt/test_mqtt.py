@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
+import signal
 import socket
 import uuid
 from typing import Any
@@ -40,8 +42,9 @@ async def start_gs(mqtt: str, services: list[str] | None = None) -> GroundStatio
 # ------------------------------------------------------------------ the embedded broker
 
 
-async def test_embedded_broker_port_zero_round_trip_and_restart() -> None:
-    b = EmbeddedBroker(port=0)
+@pytest.mark.parametrize("process", [False, True], ids=["thread", "process"])
+async def test_embedded_broker_port_zero_round_trip_and_restart(process: bool) -> None:
+    b = EmbeddedBroker(port=0, process=process)
     b.start()
     try:
         assert b.port != 0 and b.url == f"mqtt://127.0.0.1:{b.port}"
@@ -52,7 +55,7 @@ async def test_embedded_broker_port_zero_round_trip_and_restart() -> None:
             assert msg.payload == b"hello"
     finally:
         b.stop()
-    again = EmbeddedBroker(port=b.port)  # the port is free again after stop()
+    again = EmbeddedBroker(port=b.port, process=process)  # the port is free again after stop()
     again.start()
     again.stop()
 
@@ -80,6 +83,31 @@ async def test_ground_station_runs_its_embedded_broker() -> None:
         await gs.stop()
     with socket.socket() as s:  # the broker is gone with the ground station
         assert s.connect_ex(("127.0.0.1", port)) != 0
+
+
+async def test_a_killed_broker_process_raises_an_alarm_and_comes_back_on_its_port() -> None:
+    port = free_port()
+    gs = await start_gs(f"embedded://127.0.0.1:{port}")
+    try:
+        svc = gs.services["mqtt"]
+        broker = svc.broker
+        assert broker.process and broker.pid not in (None, os.getpid())
+        await wait_for(lambda: gs.links.monitors["mqtt"].up(), what="connected to its own broker")
+        first = broker.pid
+        os.kill(first, signal.SIGKILL)
+        await wait_for(lambda: gs.alarms.is_active("mqtt.broker_down"), what="mqtt.broker_down")
+        await wait_for(lambda: broker.running and broker.pid != first, timeout_s=15, what="a new broker process")
+        assert broker.port == port
+        await wait_for(lambda: not gs.alarms.is_active("mqtt.broker_down"), what="alarm cleared")
+        # our client reconnects by itself, and the broker serves again
+        await wait_for(lambda: svc.connects >= 2 and gs.links.monitors["mqtt"].up(), timeout_s=10,
+                       what="our client reconnected")
+        async with client(f"mqtt://127.0.0.1:{port}") as c:
+            await c.subscribe(f"gs/{V}/status", qos=1)
+            msg = await asyncio.wait_for(anext(aiter(c.messages)), 5)
+            assert msg.payload == b"online"
+    finally:
+        await gs.stop()
 
 
 async def test_ground_station_refuses_a_taken_embedded_port() -> None:

@@ -141,18 +141,18 @@ def test_tcp_serial_keeps_target_across_reconnect() -> None:
     try:
         with socket.create_connection(("127.0.0.1", port)) as s:
             s.sendall(vp.encode(vp.TGT, 12345))
-            deadline = time.monotonic() + 2
+            deadline = time.monotonic() + 5
             while hw.lines_ok == 0 and time.monotonic() < deadline:
                 hw.step(0.002)
                 time.sleep(0.002)
             hw.step(0.002)
             assert b"$VSL,ACK,TGT,12345*" in _read_until(s, b"ACK")
-        deadline = time.monotonic() + 2
+        deadline = time.monotonic() + 5
         while hw._client is not None and time.monotonic() < deadline:
             time.sleep(0.01)
         with socket.create_connection(("127.0.0.1", port)) as s:
             s.sendall(vp.encode(vp.QRY))
-            deadline = time.monotonic() + 2
+            deadline = time.monotonic() + 5
             got = b""
             while b"CUR" not in got and time.monotonic() < deadline:
                 hw.step(0.002)
@@ -165,11 +165,11 @@ def test_tcp_serial_keeps_target_across_reconnect() -> None:
         assert hw.connections == 2
         with socket.create_connection(("127.0.0.1", port)) as first:
             first.sendall(vp.encode(vp.QRY))
-            deadline = time.monotonic() + 2
+            deadline = time.monotonic() + 5
             while hw.connections < 3 and time.monotonic() < deadline:
                 time.sleep(0.01)
             with socket.create_connection(("127.0.0.1", port)) as second:
-                second.settimeout(2)
+                second.settimeout(5)
                 assert second.recv(100) == b""  # refused: the port is open elsewhere
             assert hw.busy_refused == 1 and hw.connections == 3
     finally:

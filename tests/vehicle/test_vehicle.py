@@ -8,7 +8,11 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
+import signal
 import socket
+import sys
+import textwrap
 import time
 from collections.abc import AsyncIterator, Callable
 from typing import Any
@@ -357,7 +361,8 @@ async def test_set_mode_falls_back_to_set_mode_message(station: Any) -> None:
 # ------------------------------------------------------------------ --mavlink-out forwarding
 
 
-async def test_forwarding_both_ways_and_output_rates_are_not_overridden() -> None:
+@pytest.mark.parametrize("mode", ["process", "inline"])
+async def test_forwarding_both_ways_and_output_rates_are_not_overridden(mode: str) -> None:
     qgc = MavlinkLink("udpin:127.0.0.1:0", source_system=255, source_component=190)
     qgc_msgs: list[Any] = []
     qgc_raw: list[bytes] = []
@@ -365,9 +370,11 @@ async def test_forwarding_both_ways_and_output_rates_are_not_overridden() -> Non
     qgc.on_bytes = qgc_raw.append
     await qgc.start()
     qport = qgc.local_address[1]  # type: ignore[index]
-    gs, svc, port = await start_gs(config(mavlink_out=[f"udpout:127.0.0.1:{qport}"]))
+    gs, svc, port = await start_gs(config(mavlink_out=[f"udpout:127.0.0.1:{qport}"], forwarder=mode))
     ac = await aircraft_for(port)
     try:
+        assert svc.state()["forwarder"]["mode"] == mode
+        assert (svc.forwarder is not None) == (mode == "process")
         await wait_for(lambda: svc.connected and any(m.get_type() == "HEARTBEAT" for m in qgc_msgs))
         hb = next(m for m in qgc_msgs if m.get_type() == "HEARTBEAT")
         assert hb.get_srcSystem() == 1 and hb.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
@@ -386,7 +393,8 @@ async def test_forwarding_both_ways_and_output_rates_are_not_overridden() -> Non
         qgc.send(qgc.mav.request_data_stream_encode(1, 1, mavlink.MAV_DATA_STREAM_POSITION, 4, 1))
         await wait_for(lambda: ac.intervals["ATTITUDE"] == pytest.approx(0.1))
         await wait_for(lambda: ac.intervals["LOCAL_POSITION_NED"] == pytest.approx(0.25))
-        assert {"ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"} <= svc.overridden
+        # (with the forwarder process the aircraft may get the request before main sees its copy)
+        await wait_for(lambda: {"ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"} <= svc.overridden)
         results = await svc.request_streams()  # what a reconnection does
         assert results["ATTITUDE"] == "left to an output"
         assert ac.intervals["ATTITUDE"] == pytest.approx(0.1)
@@ -396,6 +404,72 @@ async def test_forwarding_both_ways_and_output_rates_are_not_overridden() -> Non
         await ac.stop()
         await gs.stop()
         await qgc.stop()
+
+
+async def test_a_killed_forwarder_raises_an_alarm_and_is_started_again_on_the_same_ports() -> None:
+    qgc = MavlinkLink("udpin:127.0.0.1:0", source_system=255, source_component=190)
+    got: list[Any] = []
+    qgc.on_message = got.append
+    await qgc.start()
+    gs, svc, port = await start_gs(config(mavlink_out=[f"udpout:127.0.0.1:{qgc.local_address[1]}"]))  # type: ignore[index]
+    ac = await aircraft_for(port)
+    try:
+        await wait_for(lambda: any(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 for m in got))
+        first = svc.forwarder
+        assert first is not None and first.pid is not None and first.pid != os.getpid()
+        os.kill(first.pid, signal.SIGKILL)
+        await wait_for(lambda: gs.alarms.is_active("mavlink.forwarder_down"), timeout_s=5)
+        alarm = next(a for a in gs.alarms.listed() if a.id == "mavlink.forwarder_down")
+        assert alarm.severity == "critical" and "exited" in alarm.text
+        # the supervisor starts the link again: a new process, on the port the aircraft sends to
+        await wait_for(lambda: svc.forwarder is not None and svc.forwarder is not first
+                       and svc.forwarder_starts == 2, timeout_s=10)
+        assert svc.link.local_address[1] == port  # type: ignore[index]
+        assert not gs.alarms.is_active("mavlink.forwarder_down")
+        got.clear()
+        await wait_for(lambda: any(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 for m in got),
+                       timeout_s=5)
+        st = svc.state()["forwarder"]
+        assert st["alive"] and st["pid"] == svc.forwarder.pid and st["starts"] == 2
+        # and commands from the other GCS reach the aircraft through the new one
+        qgc.send(qgc.mav.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 17, 0, 0, 0, 0, 0))
+        await wait_for(lambda: ac.mode == "BRAKE")
+    finally:
+        await ac.stop()
+        await gs.stop()
+        await qgc.stop()
+
+
+async def test_the_forwarder_exits_when_the_ground_station_dies(tmp_path: Any) -> None:
+    # a ground station in its own process, killed -9: its forwarder must not outlive it
+    script = tmp_path / "gs.py"
+    script.write_text(textwrap.dedent("""
+        import asyncio, os, signal, sys
+        from groundstation.vehicle.forwarder_link import ForwarderProcess
+        async def main():
+            f = ForwarderProcess("udpin:127.0.0.1:0", ["udpout:127.0.0.1:9"], "last", None, lambda i, b: None)
+            await f.start()
+            print(f.pid, f.vehicle.local_address[1], flush=True)
+            await asyncio.sleep(0.2)
+            os.kill(os.getpid(), signal.SIGKILL)
+        asyncio.run(main())
+    """))
+    proc = await asyncio.create_subprocess_exec(sys.executable, str(script), stdout=asyncio.subprocess.PIPE)
+    assert proc.stdout is not None
+    line = await asyncio.wait_for(proc.stdout.readline(), 15)
+    pid, vport = (int(x) for x in line.split())
+    assert await asyncio.wait_for(proc.wait(), 10) == -signal.SIGKILL
+
+    def gone() -> bool:  # exited (a zombie no one has reaped yet counts)
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                return f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+        except FileNotFoundError:
+            return True
+
+    await wait_for(gone, timeout_s=5)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", vport))  # its port is free again
 
 
 async def test_forwarding_to_a_tcp_output() -> None:

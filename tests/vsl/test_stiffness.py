@@ -174,7 +174,8 @@ async def test_transition_timeout_alarm(embedded_broker: BrokerHandle) -> None:
         await wait_for(lambda: c.node.commands_ok + c.node.commands_refused == 1, what="node got it")
         assert c.node.commands_ok == 1, c.node.cmd_fault
         await wait_for(lambda: c.gs.alarms.is_active("vsl.timeout"),
-                       what=f"vsl.timeout ({c.gs.bus.latest('vsl/state')} node={c.node.state()} mq={c.node.mqtt_connects} ser={c.node.serial_connects})")
+                       what=lambda: (f"vsl.timeout (state {c.gs.bus.latest('vsl/state')}, progress "
+                                     f"{c.gs.bus.latest('vsl/progress')}, node {c.node.state()})"))
         # a new command starts a new step: the alarm clears
         r = await c.http.post("/api/vsl/stiffness", json={"sigma": float(c.gs.bus.latest("vsl/state").sigma)})
         assert r.status_code == 202

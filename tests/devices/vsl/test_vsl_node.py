@@ -29,14 +29,21 @@ V1, V2, V7 = f"a{_RUN}", f"b{_RUN}", f"c{_RUN}"
 FAST: dict[str, Any] = {"reconnect_min_s": 0.05, "reconnect_max_s": 0.3}
 
 
-async def wait_for(pred: Callable[[], Any], timeout_s: float = 5.0, what: str = "") -> Any:
-    """Poll a condition on the loop (cheap, no sleeps in the code under test)."""
+async def wait_for(pred: Callable[[], Any], timeout_s: float = 5.0,
+                   what: str | Callable[[], str] = "") -> Any:
+    """Poll a condition on the loop (cheap, no sleeps in the code under test).
+
+    `what` names the condition in the failure; a callable is evaluated at the timeout, so it
+    can show the state the wait ended in.
+    """
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         v = pred()
         if v:
             return v
         await asyncio.sleep(0.01)
+    if callable(what):
+        what = what()
     raise AssertionError(f"timed out waiting for {what or pred}")
 
 

@@ -1,0 +1,240 @@
+"""The MAVLink forwarder process: the aircraft link and the `--mavlink-out` outputs, alone.
+
+With `--mavlink-out`, the ground station runs this as `python -m groundstation.vehicle.forwarder
+--fd N` (see `forwarder_link.py`), so that a GCS beside us (QGroundControl, MAVProxy) gets the
+aircraft's bytes without waiting behind the dashboard, the 3D view or the recorder on main's loop.
+It opens the `--mavlink` transport and every output itself (they die with it), and runs a small
+asyncio loop with nothing else on it:
+
+    aircraft bytes -> (signing on: the signature checked first) -> every output, as they are
+                   -> then a copy to main (tag V), which decodes and acts on it
+    output bytes   -> the aircraft, as they are -> then a copy to main (tag O), which reads the
+                      rates a GCS asked for and its heartbeats (a system-id conflict)
+    main's bytes (tag T: heartbeats, commands, stream requests) -> the aircraft
+
+Bytes are never re-encoded. A datagram link forwards each datagram; a stream link (TCP,
+serial) forwards whole frames, so a UDP output never gets half a message.
+
+The channel to main is a Unix `SOCK_SEQPACKET` pair (message boundaries kept, EOF when the peer
+dies). Every message starts with a one-byte tag:
+
+| tag | direction | body |
+| --- | --- | --- |
+| `I` | main -> forwarder | JSON: the init (urls, reply mode, signing key as hex, parent pid); first, once |
+| `T` | main -> forwarder | bytes for the aircraft |
+| `P` | forwarder -> main | JSON `{"pid", "vehicle": [host, port] or null, "outputs": [...]}` once open, or `{"error": text}` |
+| `V` | forwarder -> main | bytes from the aircraft, as received |
+| `O` | forwarder -> main | one byte (the output's index) + bytes from that output |
+| `S` | forwarder -> main | JSON status, 2 Hz: counters and the aircraft transport's state |
+
+A copy for main that does not fit the channel (main stalled for seconds) is dropped and counted
+(`to_main_dropped`); forwarding never waits for main. Main gone (EOF): close everything and
+exit, freeing the ports; PR_SET_PDEATHSIG is a second guard.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import gc
+import json
+import logging
+import os
+import signal
+import socket
+import sys
+from typing import Any
+
+from devices import channel
+from devices.channel import encode_json, receive
+from devices.mavlink.link import MavlinkLink
+from devices.mavlink.transport import open_transport, transport_state
+from devices.process import die_with_parent
+from devices.urls import parse_mavlink_url
+
+log = logging.getLogger("groundstation.vehicle.forwarder")
+
+INIT, TO_VEHICLE, PORTS, FROM_VEHICLE, FROM_OUTPUT, STATUS = b"I", b"T", b"P", b"V", b"O", b"S"
+CHANNEL_BUFFER = 4 * 1024 * 1024  # bytes queued for a stalled main before copies are dropped
+STATUS_PERIOD_S = 0.5
+
+
+def socketpair() -> tuple[socket.socket, socket.socket]:
+    """(main's end, the forwarder's end), with room for a second or more of traffic each way."""
+    return channel.socketpair(CHANNEL_BUFFER)
+
+
+class Forwarder:
+    """The forwarder's state: the aircraft link, the outputs, the channel to main."""
+
+    def __init__(self, chan: socket.socket, init: dict[str, Any]) -> None:
+        self.chan = chan
+        self.init = init
+        self.vehicle: MavlinkLink | None = None
+        self.outputs: list[MavlinkLink] = []
+        self.to_main = 0
+        self.to_main_dropped = 0
+        self.from_main = 0
+        self.gone = asyncio.Event()
+
+    def send_main(self, msg: bytes) -> None:
+        try:
+            self.chan.send(msg)
+            self.to_main += 1
+        except (BlockingIOError, InterruptedError):
+            self.to_main_dropped += 1
+        except OSError:
+            self.gone.set()
+
+    async def open(self) -> None:
+        init = self.init
+        url = init["url"]
+        datagrams = parse_mavlink_url(url).kind in ("udpin", "udpout")
+        key = bytes.fromhex(init["signing_key"]) if init.get("signing_key") else None
+
+        def to_outputs(data: bytes) -> None:
+            for out in self.outputs:
+                out.send_bytes(data)
+
+        # a datagram link forwards each datagram undecoded; a stream, or signing, needs frames
+        vehicle = MavlinkLink(url, on_bytes=to_outputs, reply=init.get("reply", "last"),
+                              decode=key is not None or not datagrams)
+        if key is not None:
+            vehicle.setup_signing(key, sign_outgoing=False)
+        tr = await open_transport(url, vehicle.data_callback, reply=vehicle.reply)
+        vehicle.transport = tr
+        link_data = vehicle.data_callback
+        send_main = self.send_main
+
+        def on_vehicle(data: bytes) -> None:
+            link_data(data)  # the outputs first
+            send_main(FROM_VEHICLE + data)
+
+        tr.on_data = on_vehicle
+        self.vehicle = vehicle
+        for i, out_url in enumerate(init.get("outputs", [])):
+            out = MavlinkLink(out_url, on_bytes=vehicle.send_bytes, output=True,
+                              decode=parse_mavlink_url(out_url, output=True).kind not in ("udpin", "udpout"))
+            otr = await open_transport(out_url, out.data_callback, output=True)
+            out.transport = otr
+            otr.on_data = self._output_callback(i, out.data_callback)
+            self.outputs.append(out)
+
+    def _output_callback(self, index: int, link_data: Any) -> Any:
+        tag = FROM_OUTPUT + bytes([index])
+        send_main = self.send_main
+
+        def on_output(data: bytes) -> None:
+            link_data(data)  # the aircraft first
+            send_main(tag + data)
+        return on_output
+
+    def ports(self) -> dict[str, Any]:
+        v = self.vehicle.local_address if self.vehicle is not None else None
+        return {"pid": os.getpid(), "vehicle": list(v) if v else None,
+                "transport": transport_state(self.vehicle.transport if self.vehicle else None),
+                "outputs": [list(a) if (a := o.local_address) else None for o in self.outputs]}
+
+    def status(self) -> dict[str, Any]:
+        v = self.vehicle
+        return {"to_main": self.to_main, "to_main_dropped": self.to_main_dropped,
+                "from_main": self.from_main,
+                "transport": transport_state(v.transport if v else None),
+                "vehicle_tx_bytes": v.transport.tx_bytes if v and v.transport else 0,
+                "forwarded_unsigned_dropped": v.stats.unsigned_dropped if v else 0,
+                "forwarded_bad_signature": v.stats.bad_signature if v else 0,
+                "outputs": [{"tx_bytes": o.transport.tx_bytes if o.transport else 0,
+                             **transport_state(o.transport)} for o in self.outputs]}
+
+    def on_readable(self) -> None:
+        vehicle = self.vehicle
+        for msg in receive(self.chan, 512):
+            if not msg:
+                self.gone.set()
+                return
+            if msg[:1] == TO_VEHICLE and vehicle is not None:
+                self.from_main += 1
+                vehicle.send_bytes(msg[1:])
+
+    async def run(self) -> None:
+        loop = asyncio.get_running_loop()
+        loop.add_reader(self.chan.fileno(), self.on_readable)
+        try:
+            while not self.gone.is_set():
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self.gone.wait(), STATUS_PERIOD_S)
+                self.send_main(encode_json(STATUS, self.status()))
+        finally:
+            loop.remove_reader(self.chan.fileno())
+
+    async def close(self) -> None:
+        if self.vehicle is not None:
+            await self.vehicle.stop()
+        for out in self.outputs:
+            await out.stop()
+
+
+def _read_init(chan: socket.socket) -> dict[str, Any]:
+    chan.setblocking(True)
+    chan.settimeout(10.0)
+    msg = chan.recv(channel.MAX_MESSAGE)
+    chan.settimeout(None)
+    chan.setblocking(False)
+    if not msg:
+        raise SystemExit(0)  # main gone before it said anything
+    if msg[:1] != INIT:
+        raise SystemExit(f"forwarder: expected the init message, got tag {msg[:1]!r}")
+    obj = json.loads(msg[1:])
+    if not isinstance(obj, dict):
+        raise SystemExit("forwarder: the init is not a JSON object")
+    return obj
+
+
+async def amain(chan: socket.socket, init: dict[str, Any]) -> int:
+    fw = Forwarder(chan, init)
+    try:
+        await fw.open()
+    except Exception as exc:
+        await fw.close()
+        chan.setblocking(True)
+        chan.send(encode_json(PORTS, {"error": f"MAVLink: cannot open {init['url']!r}: {exc}"}))
+        return 2
+    gc.collect()
+    gc.freeze()
+    chan.setblocking(True)
+    chan.send(encode_json(PORTS, fw.ports()))
+    chan.setblocking(False)
+    try:
+        await fw.run()
+    finally:
+        await fw.close()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m groundstation.vehicle.forwarder",
+                                description="the MAVLink forwarder process (started by the ground station)")
+    p.add_argument("--fd", type=int, required=True, help="the forwarder's end of the channel to main")
+    args = p.parse_args(argv)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is main's: it closes the channel
+
+    def _term(_sig: int, _frame: Any) -> None:
+        raise SystemExit(0)
+
+    signal.signal(signal.SIGTERM, _term)
+    chan = socket.socket(fileno=args.fd)
+    init = _read_init(chan)
+    die_with_parent()
+    if os.getppid() != int(init.get("parent", os.getppid())):
+        return 0  # main died before the guard was set
+    logging.basicConfig(level=init.get("log_level", logging.INFO),
+                        format="%(asctime)s forwarder %(levelname)s %(message)s")
+    try:
+        return asyncio.run(amain(chan, init))
+    finally:
+        chan.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
