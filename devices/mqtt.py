@@ -7,7 +7,7 @@ exponential backoff, the last will, an `on_connect` for subscriptions and the re
 "online", and a bounded goodbye on a clean stop.
 
 URLs (their grammar: `devices.urls.parse_mqtt_url`): `mqtt://HOST:PORT`, `mqtts://HOST:PORT`
-(TLS), optional `user:password@`; `embedded` or `embedded://HOST:PORT` means the in-process
+(TLS), optional `user:password@`; `embedded` or `embedded://HOST:PORT` means the ground station's own
 broker (see `EmbeddedBroker`), which clients reach at its `HOST:PORT` (default 127.0.0.1:1883).
 """
 

@@ -7,7 +7,7 @@ same words) the same strings:
 - `parse_mavlink_url`: pymavlink connection strings (`udpin:HOST:PORT`, `udpout:`, `udp:`,
   `udpbcast:`, `tcp:`, `tcpin:`, a serial device `/dev/ttyX[,BAUD]` or a pyserial URL).
 - `parse_mqtt_url`: `mqtt://HOST:PORT`, `mqtts://HOST:PORT` (TLS), optional `user:password@`;
-  `embedded` or `embedded://HOST:PORT` for the in-process broker (default 127.0.0.1:1883).
+  `embedded` or `embedded://HOST:PORT` for the ground station's own broker (default 127.0.0.1:1883).
 
 Every parser raises `ValueError` naming the value (prefixed with `name` when given) and the fix.
 Standard library only: the configuration imports this at start-up.

@@ -56,7 +56,7 @@ def main(args: argparse.Namespace) -> int:
     options = cfg.build_dataclass(VslNodeSettings, table, where="[vsl_node]")
     from devices.urls import mqtt_client_urls, parse_mqtt_urls
 
-    # "embedded" (the default) means the ground station's in-process broker: connect to it
+    # "embedded" (the default) means the ground station's embedded broker: connect to it
     mqtt_url = mqtt_client_urls(config.mqtt)
     node = VslNode(str(serial_url), mqtt_url, config.vehicle, options)
     log.info("VSL node for %s: serial %s <-> MQTT %s", config.vehicle, serial_url, ', '.join(str(u) for u in parse_mqtt_urls(mqtt_url)))
