@@ -169,6 +169,11 @@ async def serve_broker(host: str, port: int, on_ready: Callable[[int], None], st
             await asyncio.wait_for(broker.shutdown(), 3.0)
         except Exception:
             pass
+        # a shutdown cut short (a loaded machine) leaves the listener open, and the port taken
+        # for as long as this process lives: close it ourselves
+        for server in getattr(broker, "_servers", {}).values():
+            with contextlib.suppress(Exception):
+                server.instance.close()
 
 
 class BrokerError(RuntimeError):

@@ -81,6 +81,10 @@ class UdpTransport(Transport):
         reply: for udpin, "last" (the last sender, like pymavlink) or "all" (every peer heard).
     """
 
+    # datagrams per wake-up: a 100 ms stall's backlog at ArduPilot's ~300 messages/s in one go,
+    # while a flood (every read a datagram) still lets the loop's timers run every few ms
+    MAX_BATCH = 32
+
     def __init__(self, on_data: DataCallback, listen: bool, host: str, port: int,
                  reply: str = "last", broadcast: bool = False) -> None:
         super().__init__()
@@ -104,7 +108,7 @@ class UdpTransport(Transport):
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
             self.connected = True
         self._sock = sock
-        self._rx = DrainingReceiver(sock, self._on_datagram, on_error=self._on_error)
+        self._rx = DrainingReceiver(sock, self._on_datagram, max_batch=self.MAX_BATCH, on_error=self._on_error)
         self._rx.start()
 
     def _on_error(self, exc: OSError) -> None:

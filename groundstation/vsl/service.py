@@ -91,6 +91,7 @@ class Stiffness:
         self.settings = gs.config.section("stiffness", StiffnessSettings)
         self.topic_cmd = f"vsl/{gs.config.vehicle}/cmd"
         self.step: _Step | None = None
+        self._lost: float | None = None  # the target of a command the node never took (alarmed)
         self._history: deque[tuple[float, float]] = deque(maxlen=64)  # (monotonic, sigma)
         self.sent = 0
         self.refused = 0
@@ -160,6 +161,7 @@ class Stiffness:
         return self.settings.transition_s * abs(twist_from_sigma(target) - twist_from_sigma(start))
 
     def _begin(self, target: float, cmd_id: str | None) -> None:
+        self._lost = None
         start = self._measured()
         self.step = _Step(target, start, time.monotonic(), self._expected_s(start, target), cmd_id)
         self.gs.alarms.clear("vsl.timeout")
@@ -172,6 +174,17 @@ class Stiffness:
         elif step is not None and not step.confirmed and time.monotonic() - step.t0 < 1.0:
             pass  # our command is on its way: states sent before it still show the old target
         else:
+            if step is not None and not step.confirmed:
+                # our command never showed in the node's state (lost with a broker that died
+                # after its PUBACK, or refused): say so, do not silently follow the old target
+                self._lost = step.target
+                self.gs.alarms.raise_(
+                    "vsl.timeout", "warning", "vsl",
+                    f"the VSL node did not take the command to sigma {step.target:.2f} "
+                    f"(its target is still {st.sigma_target:.2f}): send it again")
+            elif self._lost is not None and abs(self._lost - st.sigma_target) <= 1e-3:
+                self._lost = None  # it did arrive after all
+                self.gs.alarms.clear("vsl.timeout")
             # a target we did not send (a restarted node, another client): follow it
             self.step = _Step(st.sigma_target, st.sigma, time.monotonic(),
                               self._expected_s(st.sigma, st.sigma_target), st.last_cmd_id)
@@ -241,7 +254,8 @@ class Stiffness:
         if step is not None:
             if done:
                 step.reached = True
-                self.gs.alarms.clear("vsl.timeout")
+                if self._lost is None:  # a lost command stays alarmed until a new one
+                    self.gs.alarms.clear("vsl.timeout")
             elif not step.reached:
                 limit = max(self.settings.min_timeout_s, self.settings.timeout_factor * step.expected_s)
                 elapsed = time.monotonic() - step.t0

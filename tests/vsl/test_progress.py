@@ -49,3 +49,23 @@ def test_a_confirmed_step_at_its_target_is_done() -> None:
     svc.step.t0 -= 10
     svc.progress()
     assert not gs.alarms.is_active("vsl.timeout")
+
+
+def test_a_command_the_node_never_takes_is_alarmed_not_silently_dropped() -> None:
+    gs, svc = service(transition_s=0.2, min_timeout_s=0.3)
+    gs.bus.publish("vsl/state", state(0.0, 0.0))
+    svc._begin(0.5, "c1")
+    assert svc.step is not None
+    svc.step.t0 -= 1.5  # more than a second, and the node's states still show the old target
+    gs.bus.publish("vsl/state", state(0.0, 0.0))
+    assert gs.alarms.is_active("vsl.timeout")
+    svc.progress()  # the old target, at rest, is "reached": the alarm stays all the same
+    assert gs.alarms.is_active("vsl.timeout")
+    text = next(a.text for a in gs.alarms.listed() if a.id == "vsl.timeout")
+    assert "did not take the command to sigma 0.50" in text
+    # the command arrives after all (a broker that delivered it late): the alarm clears
+    gs.bus.publish("vsl/state", state(0.5, 0.1, moving=True, cmd="c1"))
+    assert not gs.alarms.is_active("vsl.timeout")
+    # and a new command clears it too
+    svc._begin(0.0, "c2")
+    assert not gs.alarms.is_active("vsl.timeout")
