@@ -35,3 +35,20 @@ def spawn_module(module: str, args: list[str], pass_fds: tuple[int, ...] = (),
     env = dict(os.environ)
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     return subprocess.Popen([sys.executable, "-m", module, *args], pass_fds=pass_fds, env=env, stdout=stdout)
+
+
+def renice(delta: int, who: str) -> None:
+    """Add `delta` to this process's niceness (negative: scheduled before the rest when woken).
+
+    Needs the permission for a negative delta (root, or CAP_SYS_NICE); without it, a log line
+    says so and the process runs at its parent's priority.
+    """
+    if not delta:
+        return
+    import logging
+
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, os.getpriority(os.PRIO_PROCESS, 0) + delta)
+    except OSError as exc:
+        logging.getLogger(__name__).info("%s: niceness %+d not applied (%s); running at the parent's priority",
+                                         who, delta, exc.strerror)

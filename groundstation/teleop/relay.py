@@ -40,7 +40,7 @@ import sys
 import time
 from typing import Any
 
-from devices.process import die_with_parent
+from devices.process import die_with_parent, renice
 from devices.udp import bind_udp, open_sender
 from groundstation.core.config import split_hostport
 from groundstation.teleop import channel as ch
@@ -151,12 +151,7 @@ def main(argv: list[str] | None = None) -> int:
         for s in socks:
             s.close()
         return 2
-    if settings.relay_nice:
-        try:  # a lower niceness: when a datagram wakes the relay, it runs before the rest
-            os.setpriority(os.PRIO_PROCESS, 0, os.getpriority(os.PRIO_PROCESS, 0) + settings.relay_nice)
-        except OSError as exc:
-            log.info("teleop relay: niceness %+d not applied (%s); running at main's priority",
-                     settings.relay_nice, exc.strerror)
+    renice(settings.relay_nice, "teleop relay")  # when a datagram wakes the relay, it runs before the rest
     relay = Relay(settings, ref_sock, op_sock, chan, reason=str(init.get("reason", "")))
     gc.collect()
     gc.freeze()  # what start-up built is never scanned again: shorter collections in the hot loop

@@ -42,7 +42,7 @@ class TeleopSettings:
     opcode_repeat_interval_s: float = 0.1  # ... this far apart
     lock_release_s: float = 5.0  # a locked leader silent this long may be replaced (not while tracking)
     # the relay process (docs/teleop.md "The relay process")
-    main_watchdog_s: float = 0.25  # main silent this long (hung): tracking/aligning -> hold
+    main_watchdog_s: float = 1.0  # main silent this long (hung): tracking/aligning -> hold
     heartbeat_hz: float = 20.0  # main -> relay heartbeats
     bus_rate_hz: float = 100.0  # teleop/leader and teleop/reference to the bus at most; 0: every sample
     status_hz: float = 20.0  # relay -> main counters and state (and at once on a state change)
@@ -85,7 +85,7 @@ class TeleopSettings:
             raise ConfigError("[teleop].period_ewma_alpha: must be in (0, 1]")
         if 1.0 / self.heartbeat_hz >= self.main_watchdog_s:
             raise ConfigError("[teleop].heartbeat_hz: the heartbeat period must be shorter than "
-                              "main_watchdog_s (default 20 Hz against 0.25 s)")
+                              "main_watchdog_s (default 20 Hz against 1.0 s)")
         if isinstance(self.relay_nice, bool) or not isinstance(self.relay_nice, int) or not -20 <= self.relay_nice <= 19:
             raise ConfigError("[teleop].relay_nice: an integer from -20 to 19 (0: the same as main)")
         if not (math.isfinite(self.bus_rate_hz) and self.bus_rate_hz >= 0):

@@ -50,7 +50,7 @@ from devices import channel
 from devices.channel import encode_json, receive
 from devices.mavlink.link import MavlinkLink
 from devices.mavlink.transport import open_transport, transport_state
-from devices.process import die_with_parent
+from devices.process import die_with_parent, renice
 from devices.urls import parse_mavlink_url
 
 log = logging.getLogger("groundstation.vehicle.forwarder")
@@ -200,6 +200,7 @@ async def amain(chan: socket.socket, init: dict[str, Any]) -> int:
         chan.setblocking(True)
         chan.send(encode_json(PORTS, {"error": f"MAVLink: cannot open {init['url']!r}: {exc}"}))
         return 2
+    renice(int(init.get("nice", 0)), "MAVLink forwarder")  # woken by a datagram, it runs first
     gc.collect()
     gc.freeze()
     chan.setblocking(True)

@@ -77,11 +77,13 @@ class ForwarderProcess:
         reply: udpin's reply mode ("last" or "all").
         signing_key: checked by the forwarder before it forwards (None: no signing).
         on_output: called with (index, bytes) for what each output sent.
+        nice: added to the forwarder's niceness (negative: it runs first when a datagram wakes it).
     """
 
     def __init__(self, url: str, outputs: list[str], reply: str, signing_key: bytes | None,
-                 on_output: Callable[[int, bytes], None]) -> None:
+                 on_output: Callable[[int, bytes], None], nice: int = 0) -> None:
         self.url = url
+        self.nice = nice
         self.output_urls = list(outputs)
         self.reply = reply
         self.signing_key = signing_key
@@ -116,6 +118,7 @@ class ForwarderProcess:
             theirs.close()
         self._sock = mine
         init = {"url": self.url, "outputs": self.output_urls, "reply": self.reply, "parent": os.getpid(),
+                "nice": self.nice,
                 "signing_key": self.signing_key.hex() if self.signing_key else None,
                 "log_level": logging.getLogger("groundstation").getEffectiveLevel() or logging.INFO}
         mine.send(fw.encode_json(fw.INIT, init))  # the key goes on the channel, never on argv

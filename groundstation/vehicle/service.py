@@ -159,6 +159,9 @@ class MavlinkSettings:
         forwarder: with `--mavlink-out`, where the forwarding runs: "process" (its own process,
             `forwarder.py`, so nothing on the main loop delays a GCS beside us) or "inline" (on
             the main loop, one process less).
+        forwarder_nice: added to the forwarder process's niceness (-20..19; negative: when a
+            datagram wakes it, it runs before the rest; needs root or CAP_SYS_NICE, else a log
+            line and no change). -5: after the teleop relay (-10), before everything else.
     """
 
     sysid: Annotated[int, Field(ge=1, le=255)] = GCS_SYSID  # 254: not QGC's/MAVProxy's 255 nor MAVSDK's 245
@@ -175,6 +178,7 @@ class MavlinkSettings:
     signing_key_file: str = ""
     signing_link_id: Annotated[int, Field(ge=0, le=255)] = 0  # our link id in the signatures we send
     forwarder: Literal["process", "inline"] = "process"  # with --mavlink-out: forwarding's own process
+    forwarder_nice: Annotated[int, Field(ge=-20, le=19)] = -5  # added to the forwarder's niceness
 
 
 def _same_port(url: str, bound: tuple[str, int] | None) -> str:
@@ -314,7 +318,8 @@ class VehicleService:
         prev = self._forwarder_addresses
         urls = [self.gs.config.mavlink, *self.gs.config.mavlink_out]
         urls = [_same_port(u, prev[i] if i < len(prev) else None) for i, u in enumerate(urls)]
-        fwd = ForwarderProcess(urls[0], urls[1:], self.s.reply, self.signing_key, self._on_output_bytes)
+        fwd = ForwarderProcess(urls[0], urls[1:], self.s.reply, self.signing_key, self._on_output_bytes,
+                               nice=self.s.forwarder_nice)
         await fwd.start()  # a busy port: OSError, a failure of the task (retried), as in-process
         self.forwarder = fwd
         self.forwarder_starts += 1
