@@ -185,8 +185,8 @@ class EmbeddedBroker:
 
     In its own process (`python -m devices.mqtt_broker`) the broker's work (every client's
     packets, retained messages) costs the ground station's process nothing, not even the GIL:
-    as a thread it held the GIL for ~30 % of a core under flight load (mocap at 200 Hz, the
-    VSL, the mirror), and the main loop waited for it. The process dies with its parent. The
+    as a thread it was busy ~30 % of the time under flight load (mocap at 200 Hz, the VSL, the
+    mirror), competing for the GIL, and the main loop waited for it. The process dies with its parent. The
     thread (`process=False`) starts faster and is what the tests' fixtures use.
 
     Args:
