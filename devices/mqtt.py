@@ -224,6 +224,11 @@ class EmbeddedBroker:
         """The broker process's id (None as a thread, or not started)."""
         return self._proc.pid if self._proc is not None else None
 
+    @property
+    def exit_code(self) -> int | None:
+        """The broker process's exit code once it has exited (None while it runs, or as a thread)."""
+        return self._proc.poll() if self._proc is not None else None
+
     def start(self, timeout_s: float = 10.0) -> None:
         """Start the broker; returns once it accepts connections.
 

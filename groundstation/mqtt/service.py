@@ -133,7 +133,7 @@ class MqttLink:
             await asyncio.sleep(0.5)
             if broker.running or self.gs.stopping.is_set():
                 continue
-            code = broker._proc.poll() if broker._proc is not None else None
+            code = broker.exit_code
             self.gs.alarms.raise_("mqtt.broker_down", "critical", "mqtt",
                                   f"the embedded MQTT broker process exited (code {code}); restarting it")
             log.warning("embedded MQTT broker exited (code %s): restarting it on port %d", code, broker.port)
