@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import socket
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 MAX_MESSAGE = 65536 + 2  # a UDP datagram's largest payload, with a tag (and an index byte)
@@ -47,6 +47,23 @@ def receive(sock: socket.socket, limit: int) -> Iterator[bytes]:
         yield msg
         if not msg:
             return
+
+
+def serve(sock: socket.socket, limit: int, dispatch: Callable[[bytes], None],
+          on_eof: Callable[[], None], on_error: Callable[[bytes], None]) -> None:
+    """Hand the queued messages (at most `limit`) to `dispatch`, for a reader callback.
+
+    `on_eof()` when the peer is gone; `on_error(msg)` when `dispatch` raised (called inside the
+    `except`, so `log.exception` there shows the cause): one bad message never stops the stream.
+    """
+    for msg in receive(sock, limit):
+        if not msg:
+            on_eof()
+            return
+        try:
+            dispatch(msg)
+        except Exception:
+            on_error(msg)
 
 
 def encode_json(tag: bytes, obj: dict[str, Any]) -> bytes:

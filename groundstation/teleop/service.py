@@ -34,6 +34,7 @@ import time
 from collections import deque
 from typing import TYPE_CHECKING, Any
 
+from devices.channel import serve
 from devices.licas.codec import OPCODE_TERMINATE, LicasDecodeError, decode_feedback, encode_opcode
 from devices.process import spawn_module
 from groundstation.core.config import ConfigError
@@ -291,18 +292,13 @@ class Teleop:
 
     def _readable(self) -> None:
         sock = self._sock
-        if sock is None:
-            return
-        for msg in ch.receive(sock, 512):
-            if not msg:
-                self._on_relay_eof()
-                return
-            try:
-                self._dispatch(msg)
-            except Exception:  # one bad message must not stop the stream
-                self.stream_errors += 1
-                if self.stream_errors < 10:
-                    log.exception("teleop: bad message from the relay (%d bytes)", len(msg))
+        if sock is not None:
+            serve(sock, 512, self._dispatch, self._on_relay_eof, self._bad_message)
+
+    def _bad_message(self, msg: bytes) -> None:
+        self.stream_errors += 1
+        if self.stream_errors < 10:
+            log.exception("teleop: bad message from the relay (%d bytes)", len(msg))
 
     def _dispatch(self, msg: bytes) -> None:
         tag = msg[:1]

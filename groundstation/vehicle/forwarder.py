@@ -20,7 +20,7 @@ dies). Every message starts with a one-byte tag:
 
 | tag | direction | body |
 | --- | --- | --- |
-| `I` | main -> forwarder | JSON: the init (urls, reply mode, signing key as hex, parent pid); first, once |
+| `I` | main -> forwarder | JSON: the init (urls, reply mode, signing key as hex, parent pid, niceness, log level); first, once |
 | `T` | main -> forwarder | bytes for the aircraft |
 | `P` | forwarder -> main | JSON `{"pid", "vehicle": [host, port] or null, "outputs": [...]}` once open, or `{"error": text}` |
 | `V` | forwarder -> main | bytes from the aircraft, as received |
@@ -38,7 +38,6 @@ import argparse
 import asyncio
 import contextlib
 import gc
-import json
 import logging
 import os
 import signal
@@ -47,7 +46,7 @@ import sys
 from typing import Any
 
 from devices import channel
-from devices.channel import encode_json, receive
+from devices.channel import decode_json, encode_json, receive
 from devices.mavlink.link import MavlinkLink
 from devices.mavlink.transport import open_transport, transport_state
 from devices.process import die_with_parent, renice
@@ -185,10 +184,10 @@ def _read_init(chan: socket.socket) -> dict[str, Any]:
         raise SystemExit(0)  # main gone before it said anything
     if msg[:1] != INIT:
         raise SystemExit(f"forwarder: expected the init message, got tag {msg[:1]!r}")
-    obj = json.loads(msg[1:])
-    if not isinstance(obj, dict):
-        raise SystemExit("forwarder: the init is not a JSON object")
-    return obj
+    try:
+        return decode_json(msg)
+    except ValueError as exc:
+        raise SystemExit(f"forwarder: a bad init message ({exc})") from None
 
 
 async def amain(chan: socket.socket, init: dict[str, Any]) -> int:

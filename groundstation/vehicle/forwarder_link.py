@@ -13,14 +13,13 @@ starts a new one.
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import os
 import subprocess
 from collections.abc import Callable
 from typing import Any
 
-from devices.channel import receive
+from devices.channel import decode_json, serve
 from devices.mavlink.transport import Transport
 from devices.process import spawn_module
 from groundstation.vehicle import forwarder as fw
@@ -188,16 +187,12 @@ class ForwarderProcess:
         sock = self._sock
         if sock is None:
             return
-        for msg in receive(sock, 512):
-            if not msg:
-                self._on_eof()
-                return
-            try:
-                self._dispatch(msg)
-            except Exception:  # one bad message must not stop the stream
-                self.stream_errors += 1
-                if self.stream_errors < 10:
-                    log.exception("MAVLink forwarder: bad message (%d bytes)", len(msg))
+        serve(sock, 512, self._dispatch, self._on_eof, self._bad_message)
+
+    def _bad_message(self, msg: bytes) -> None:
+        self.stream_errors += 1
+        if self.stream_errors < 10:
+            log.exception("MAVLink forwarder: bad message (%d bytes)", len(msg))
 
     def _dispatch(self, msg: bytes) -> None:
         tag = msg[:1]
@@ -206,14 +201,14 @@ class ForwarderProcess:
         elif tag == fw.FROM_OUTPUT:
             self.on_output(msg[1], msg[2:])
         elif tag == fw.STATUS:
-            st = json.loads(msg[1:])
+            st = decode_json(msg)
             self.status = st
             self.vehicle.update(st.get("transport") or {})
             for out, ost in zip(self.outputs, st.get("outputs") or [], strict=False):
                 out.update(ost)
                 out.tx_bytes = int(ost.get("tx_bytes", 0))
         elif tag == fw.PORTS:
-            info = json.loads(msg[1:])
+            info = decode_json(msg)
             if self._ready is not None and not self._ready.done():
                 self._ready.set_result(info)
 
