@@ -47,6 +47,7 @@ from mcap.writer import CompressionType, Writer
 
 from devices.frames import quat_from_euler
 from groundstation.core import messages as m
+from groundstation.recording.chunk_index import spill
 from groundstation.recording.foxglove_scene import SCENE_TOPIC, SCENE_UPDATE_SCHEMA, SceneBuilder
 
 if TYPE_CHECKING:
@@ -200,8 +201,11 @@ class LogWriter:
             f = open(self.path, "wb")  # noqa: SIM115 - closed in close()
             self._f = f
             self._w: Any = Writer(f, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
+            # one index per chunk until finish(): on disk, or a long flight grows the process
+            self._index = spill(self._w, self.path.parent)
         else:
             self._f, self._w = _NullFile(), sink
+            self._index = None
         self._w.start(profile=PROFILE, library="groundstation")
         meta = {k: str(v) for k, v in (metadata or {}).items()}
         # readers decode bytes fields by this (a file without it is from before: hex)
@@ -349,6 +353,8 @@ class LogWriter:
                 os.fsync(self._f.fileno())
         finally:
             self._f.close()
+            if self._index is not None:
+                self._index.close()
 
     def __enter__(self) -> LogWriter:
         return self

@@ -277,9 +277,12 @@ async def test_main_killed_the_relay_holds_and_exits_and_a_new_run_starts(field:
         os.kill(run.proc.pid, signal.SIGKILL)  # main alone, not its process group
         run.proc.wait(10)
         await wait_until(lambda: not alive(relay_pid), 10.0, "the relay to exit")
-        n1 = licas.refs_applied
+        # a datagram the relay sent just before it exited may still sit in LiCAS's socket
+        # buffer: let the simulator's loop read it, then nothing more may arrive
+        await asyncio.sleep(0.2)
+        n1 = licas.refs_applied + licas.refs_ignored
         await wait_until(lambda: licas.status == "stopped", 10.0, "LiCAS's own keep-alive stop")
-        assert licas.refs_applied == n1  # nothing after the relay left
+        assert licas.refs_applied + licas.refs_ignored == n1  # nothing after the relay left
         # its ports are free: a new ground station starts on the same ones
         again = Run(ports, licas, config)
         try:

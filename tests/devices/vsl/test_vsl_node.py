@@ -237,8 +237,10 @@ async def test_garbage_serial_lines_are_counted_and_skipped(rig: Rig) -> None:
 async def test_serial_port_vanishes_and_comes_back(rig: Rig) -> None:
     await publish(rig.broker.url, f"vsl/{V1}/cmd", json.dumps({"sigma": 0.3, "id": "before"}))
     want = rig.node.opt.counts_for_sigma(0.3)
-    await wait_for(lambda: rig.hw.target == want, what="target")
+    # (the Arduino can hold the target before the node's write returns and counts it)
+    await wait_for(lambda: rig.hw.target == want and rig.node.commands_ok == 1, what="target")
     sent = rig.node.tgt_sent
+    assert sent == 1
     rig.hw.stop_serving()  # the USB cable is pulled: connection and port gone
     st = await wait_for(lambda: (s := rig.obs.last_state()) and s["fault"] and "serial" in s["fault"] and s,
                         what="serial fault")
