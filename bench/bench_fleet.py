@@ -37,7 +37,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import httpx  # noqa: E402
 import psutil  # noqa: E402
 
-from devices.mqtt import make_client  # noqa: E402
+from groundstation.devices.mqtt import make_client  # noqa: E402
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:

@@ -23,12 +23,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from devices.mocap.bridge import MocapBridge  # noqa: E402
-from devices.mocap.codec import encode_pose  # noqa: E402
-from devices.mqtt import EmbeddedBroker, make_client  # noqa: E402
 from groundstation.app import GroundStation  # noqa: E402
 from groundstation.core.config import Config  # noqa: E402
 from groundstation.core.messages import MocapPose  # noqa: E402
+from groundstation.devices.mocap.bridge import MocapBridge  # noqa: E402
+from groundstation.devices.mocap.codec import encode_pose  # noqa: E402
+from groundstation.devices.mqtt import EmbeddedBroker, make_client  # noqa: E402
 from groundstation.mocap.service import MocapService, MocapSettings  # noqa: E402
 
 

@@ -35,7 +35,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from sim.dynamics import FullModel, PaperModel  # noqa: E402
+from groundstation.sim.dynamics import FullModel, PaperModel  # noqa: E402
 
 DT = 0.0025
 

@@ -26,11 +26,11 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import httpx  # noqa: E402
 
-from devices.mqtt import EmbeddedBroker, make_client  # noqa: E402
-from devices.vsl.node import VslNode  # noqa: E402
 from groundstation.app import GroundStation  # noqa: E402
 from groundstation.core.config import Config  # noqa: E402
-from sim.vsl_hardware import VslHardware  # noqa: E402
+from groundstation.devices.mqtt import EmbeddedBroker, make_client  # noqa: E402
+from groundstation.devices.vsl.node import VslNode  # noqa: E402
+from groundstation.sim.vsl_hardware import VslHardware  # noqa: E402
 
 
 def free_port() -> int:

@@ -47,7 +47,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if REPO not in sys.path:
     sys.path.insert(0, REPO)
 
-from devices.licas.codec import FEEDBACK, FEEDBACK_SIZE, REFERENCE, REFERENCE_SIZE  # noqa: E402
+from groundstation.devices.licas.codec import FEEDBACK, FEEDBACK_SIZE, REFERENCE, REFERENCE_SIZE  # noqa: E402
 
 HERE = os.path.abspath(__file__)
 POSE = (0.3, 0.1, 0.0, 0.5, 0.3, -0.1, 0.0, 0.5)  # leader pose (rad), well inside the A1 limits
@@ -269,6 +269,15 @@ def cmdline(pid: int) -> str:
         return "?"
 
 
+def helper_name(cmd: str) -> str:
+    """A helper process's module (`python -m groundstation.teleop.relay --fd 5 ...` ->
+    `teleop.relay`), else the end of its command line."""
+    parts = cmd.split()
+    if "-m" in parts[:-1]:
+        return parts[parts.index("-m") + 1].removeprefix("groundstation.")
+    return cmd[-40:]
+
+
 # ------------------------------------------------------------------ the product
 
 
@@ -396,7 +405,7 @@ class Product:
                 continue
             out[p.pid] = name
             for d in descendants(p.pid):
-                out[d] = f"{name}/child {cmdline(d)[-60:]}"
+                out[d] = f"{name}/child {helper_name(cmdline(d))}"
         return out
 
     def recording(self) -> str | None:

@@ -24,7 +24,7 @@ from typing import Any
 
 import aiomqtt
 
-from devices.urls import DEFAULT_EMBEDDED, MqttUrl, parse_mqtt_url, parse_mqtt_urls
+from groundstation.devices.urls import DEFAULT_EMBEDDED, MqttUrl, parse_mqtt_url, parse_mqtt_urls
 
 
 def make_client(url: str | MqttUrl, *, identifier: str | None = None,
@@ -183,7 +183,7 @@ class BrokerError(RuntimeError):
 class EmbeddedBroker:
     """An amqtt broker of our own: in a child process (the default) or a thread of this one.
 
-    In its own process (`python -m devices.mqtt_broker`) the broker's work (every client's
+    In its own process (`python -m groundstation.devices.mqtt_broker`) the broker's work (every client's
     packets, retained messages) costs the ground station's process nothing, not even the GIL:
     as a thread it was busy ~30 % of the time under flight load (mocap at 200 Hz, the VSL, the
     mirror), competing for the GIL, and the main loop waited for it. The process dies with its parent. The
@@ -276,11 +276,11 @@ class EmbeddedBroker:
     def _spawn(self, port: int) -> Any:
         import subprocess
 
-        from devices.process import spawn_module
+        from groundstation.devices.process import spawn_module
 
         # from the thread that starts the ground station: the child's parent-death signal
         # follows that thread (devices.process.die_with_parent)
-        return spawn_module("devices.mqtt_broker", ["--host", self.host, "--port", str(port)],
+        return spawn_module("groundstation.devices.mqtt_broker", ["--host", self.host, "--port", str(port)],
                             stdout=subprocess.PIPE)
 
     def _await_port(self, proc: Any, timeout_s: float) -> None:

@@ -1,4 +1,4 @@
-"""The embedded MQTT broker as a process: `python -m devices.mqtt_broker --host H --port P`.
+"""The embedded MQTT broker as a process: `python -m groundstation.devices.mqtt_broker --host H --port P`.
 
 Started by `devices.mqtt.EmbeddedBroker(process=True)` (what `groundstation run` and `demo` do
 for `--mqtt embedded`). It prints one line on stdout once it listens, `PORT <bound port>`, or
@@ -13,8 +13,8 @@ import contextlib
 import signal
 import sys
 
-from devices.mqtt import serve_broker
-from devices.process import die_with_parent
+from groundstation.devices.mqtt import serve_broker
+from groundstation.devices.process import die_with_parent
 
 
 async def amain(host: str, port: int) -> int:
@@ -36,7 +36,7 @@ async def amain(host: str, port: int) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     die_with_parent()
-    p = argparse.ArgumentParser(prog="python -m devices.mqtt_broker",
+    p = argparse.ArgumentParser(prog="python -m groundstation.devices.mqtt_broker",
                                 description="the embedded MQTT broker (started by the ground station)")
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=1883, help="0: any free port (printed)")

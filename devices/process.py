@@ -31,7 +31,8 @@ def spawn_module(module: str, args: list[str], pass_fds: tuple[int, ...] = (),
     package alike). Call it from a long-lived thread (see `die_with_parent`), which the event
     loop's thread is; it does not block (the fork and exec are quick, nothing is awaited).
     """
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    # the folder holding the `groundstation` package (this file: groundstation/devices/process.py)
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     env = dict(os.environ)
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     return subprocess.Popen([sys.executable, "-m", module, *args], pass_fds=pass_fds, env=env, stdout=stdout)

@@ -15,6 +15,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from groundstation.client import Refused
+
 # `GS_MISSION_QUICK=1`: the same missions with fewer impacts and shorter holds (tests, CI).
 QUICK = os.environ.get("GS_MISSION_QUICK", "") not in ("", "0")
 
@@ -166,19 +168,33 @@ async def stop_recording(gs: Any) -> None:
         await gs.record.stop()
 
 
+ARM_WAIT_S = 120.0  # how long a take-off from the ground retries an autopilot not ready to arm
+
+
 async def hover_ready(gs: Any, z: float = 2.0) -> list[float]:
     """Make sure the vehicle hovers in position hold; its position.
 
-    The simulator starts in the air (armed, position hold); a landed vehicle is taken off in
-    GUIDED. Returns the hover position, ENU m.
+    The simulator's emulated autopilot starts in the air (armed, position hold); a landed
+    vehicle (the real ArduCopter: `groundstation demo --autopilot sitl`) takes off to `z`
+    through `POST /api/vehicle/takeoff`, which arms and switches to GUIDED first (a landed
+    ArduCopter ignores a GUIDED goto). Returns the hover position, ENU m.
     """
     s = await gs.wait_for(lambda s: s["vehicle"]["connected"] and s["vehicle"]["position"] is not None,
-                          timeout=15, what="vehicle connected with a position")
+                          timeout=60, what="vehicle connected with a position")
     pos = s["vehicle"]["position"]
     if not s["vehicle"]["armed"] or pos[2] < 0.5:
-        await gs.vehicle.set_mode("GUIDED")
-        await gs.vehicle.arm()
-        await gs.vehicle.goto(pos[0], pos[1], z, tolerance=0.15, timeout=30)
+        await gs.phase(f"take-off to {z:g} m")
+        # a freshly booted autopilot refuses to arm until its EKF is ready ("Arm: ..."): retry
+        deadline = time.monotonic() + ARM_WAIT_S
+        while True:
+            try:
+                await gs.vehicle.takeoff(z, tolerance=0.25, timeout=90)
+                break
+            except Refused as exc:
+                if time.monotonic() > deadline:
+                    raise
+                print(f"take-off refused, trying again in 3 s: {exc}")
+                await asyncio.sleep(3.0)
         pos = await gs.vehicle.position()
     await gs.vehicle.set_mode("LOITER")
     return [float(x) for x in pos]

@@ -1,6 +1,6 @@
 """Flexible only, rigid only, operator-combined and the scheduler on the pick-and-place scenario.
 
-Headless and reproducible: the simulator's `sim.dynamics.FullModel` stepped as fast as the
+Headless and reproducible: the simulator's `groundstation.sim.dynamics.FullModel` stepped as fast as the
 machine allows, the scheduler's pure `StiffnessPolicy` deciding (exactly the code the ground
 station runs), no sockets. Produces the table of docs/comparison.md:
 
@@ -33,7 +33,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from groundstation.scheduler.service import Inputs, SchedulerSettings, StiffnessPolicy, Target  # noqa: E402
-from sim.dynamics import FullModel  # noqa: E402
+from groundstation.sim.dynamics import FullModel  # noqa: E402
 
 DT = 0.01
 POLICY_HZ = 20

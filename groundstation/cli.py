@@ -63,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-OUR_LOGGERS = ("groundstation", "devices", "sim")
+OUR_LOGGERS = ("groundstation",)  # devices/ and sim/ log as groundstation.devices.*, groundstation.sim.*
 
 
 def configure_logging(verbose: int) -> None:

@@ -48,6 +48,11 @@ Predicate = Callable[[State], bool]
 # ---------------------------------------------------------------- errors
 
 
+# the take-off's answer comes after the climb, plus mode, arming and takeoff acks (the route's
+# own TAKEOFF_MARGIN_S is 30 s)
+TAKEOFF_ANSWER_MARGIN_S = 35.0
+
+
 class GroundStationError(Exception):
     """Anything that went wrong talking to the ground station.
 
@@ -237,17 +242,21 @@ class Client:
 
     # ------------------------------------------------------------ HTTP
 
-    async def request(self, method: str, path: str, body: dict[str, Any] | None = None) -> dict[str, Any]:
+    async def request(self, method: str, path: str, body: dict[str, Any] | None = None,
+                      timeout_s: float | None = None) -> dict[str, Any]:
         """One API call; returns the JSON body or raises the matching `GroundStationError`.
 
         Args:
             method: "GET" or "POST".
             path: "/api/...".
             body: the JSON body of a POST.
+            timeout_s: this call's HTTP timeout (default: the client's), for a command that
+                answers only when it is done (a take-off).
         """
         call = f"{method} {path}"
+        extra: dict[str, Any] = {} if timeout_s is None else {"timeout": timeout_s}
         try:
-            r = await self._http.request(method, path, json=body if method != "GET" else None)
+            r = await self._http.request(method, path, json=body if method != "GET" else None, **extra)
         except httpx.TimeoutException as exc:
             raise Timeout(f"{call}: the ground station did not answer in time ({exc!r})",
                           call=call) from None
@@ -266,8 +275,9 @@ class Client:
         raise cls(f"{call}: {r.status_code} {_detail_text(detail)}", call=call,
                   status_code=r.status_code, detail=detail)
 
-    async def post(self, path: str, body: dict[str, Any] | None = None) -> dict[str, Any]:
-        return await self.request("POST", path, body if body is not None else {})
+    async def post(self, path: str, body: dict[str, Any] | None = None,
+                   timeout_s: float | None = None) -> dict[str, Any]:
+        return await self.request("POST", path, body if body is not None else {}, timeout_s)
 
     async def state(self) -> State:
         """`GET /api/state`: one snapshot (docs/interfaces.md lists its fields)."""
@@ -675,16 +685,22 @@ class VehicleApi(_Api):
         """Take off to `alt_m` above home (`POST /api/vehicle/takeoff`); with `wait`, until the
         vehicle is within `tolerance` m of that height.
 
+        The ground station arms and switches to GUIDED first if needed, and answers once the
+        autopilot is near the height (or with its reasons for refusing): the call waits up to
+        `timeout` for that answer too.
+
         Args:
             alt_m: metres above home, > 0.
             wait: wait for the climb.
             tolerance: m, on the height.
-            timeout: seconds for that wait.
+            timeout: seconds for the climb (the ground station's wait and this one's).
         """
         alt = _finite("alt_m", alt_m)
         if alt <= 0:
             raise InvalidRequest(f"vehicle.takeoff: alt_m {alt:g} must be above 0")
-        res = await self._c.post("/api/vehicle/takeoff", {"alt_m": alt})
+        limit = _finite("timeout", timeout)
+        res = await self._c.post("/api/vehicle/takeoff", {"alt_m": alt, "timeout_s": limit},
+                                 timeout_s=limit + TAKEOFF_ANSWER_MARGIN_S)
         if wait:
             def there(s: State) -> bool:
                 p = s["vehicle"]["position"]

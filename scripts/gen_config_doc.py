@@ -36,8 +36,8 @@ SECTIONS = [
     ("view3d", "groundstation.view3d.service", "View3dSettings"),
     ("battery", "groundstation.vehicle.battery", "BatterySettings"),
     ("links", "groundstation.core.links", "LinkSettings"),
-    ("sim", "sim.world", "SimSettings"),
-    ("vsl_node", "devices.vsl.node", "VslNodeSettings"),
+    ("sim", "groundstation.sim.world", "SimSettings"),
+    ("vsl_node", "groundstation.devices.vsl.node", "VslNodeSettings"),
     ("loop_lag", "groundstation.core.looplag", "LoopLagSettings"),
 ]
 

@@ -34,8 +34,14 @@ from typing import Any
 
 import numpy as np
 
-from devices.frames import attitude_flu_to_frd, attitude_frd_to_flu, enu_to_ned, ned_to_enu, rates_frd_to_flu
-from devices.mavlink.link import COPTER_MODES, MavlinkLink, mavlink, mode_number
+from groundstation.devices.frames import (
+    attitude_flu_to_frd,
+    attitude_frd_to_flu,
+    enu_to_ned,
+    ned_to_enu,
+    rates_frd_to_flu,
+)
+from groundstation.devices.mavlink.link import COPTER_MODES, MavlinkLink, mavlink, mode_number
 
 log = logging.getLogger(__name__)
 

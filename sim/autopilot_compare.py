@@ -19,7 +19,7 @@ to the UAV (RMS of its horizontal offset around the mean, mm). The emulated run 
 behind `sim.sitl_backend.SitlBackend`, takes off with GUIDED + NAV_TAKEOFF over MAVLink and runs
 the same timeline from the model's own clock once it hovers.
 
-    python -m sim.autopilot_compare --sitl PATH/arducopter [--speedup 10] [--csv out.csv]
+    python -m groundstation.sim.autopilot_compare --sitl PATH/arducopter [--speedup 10] [--csv out.csv]
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sim.dynamics import FullModel
+from groundstation.sim.dynamics import FullModel
 
 DT = 1.0 / 800.0
 RAMP_PER_S = 1.0 / 7.8
@@ -142,9 +142,9 @@ def run_emulated(payload_kg: float = 2.0) -> dict[str, dict[str, float]]:
 async def run_sitl(binary: str, instance: int = 5, speedup: float = 10.0, payload_kg: float = 2.0,
                    timeout_s: float = 900.0, log: Callable[[str], None] = print) -> dict[str, dict[str, float]]:
     """The real ArduCopter: SITL with `--model JSON`, flying `FullModel` through the backend."""
-    from devices.mavlink.link import MavlinkLink, mavlink
-    from sim.sitl import SitlProcess, json_port
-    from sim.sitl_backend import SitlBackend
+    from groundstation.devices.mavlink.link import MavlinkLink, mavlink
+    from groundstation.sim.sitl import SitlProcess, json_port
+    from groundstation.sim.sitl_backend import SitlBackend
 
     m = FullModel(payload_kg=payload_kg, start="ground")
     tl = Timeline()

@@ -34,8 +34,8 @@ from typing import Any, Protocol
 
 import aiomqtt
 
-from devices.mqtt import offline_will, run_session
-from devices.simcontrol import MAX_FAN_N, MAX_IMPULSE_NS, MAX_PARCEL_KG, MAX_PAYLOAD_KG
+from groundstation.devices.mqtt import offline_will, run_session
+from groundstation.devices.simcontrol import MAX_FAN_N, MAX_IMPULSE_NS, MAX_PARCEL_KG, MAX_PAYLOAD_KG
 
 log = logging.getLogger(__name__)
 

@@ -41,8 +41,8 @@ from typing import Any
 
 import numpy as np
 
-from devices.frames import quat_from_euler, wrap_pi
-from sim.params import PaperParams, SimParams
+from groundstation.devices.frames import quat_from_euler, wrap_pi
+from groundstation.sim.params import PaperParams, SimParams
 
 CONTROL_MODES = ("position", "land", "attitude", "off", "external")
 VecLike = Sequence[float] | np.ndarray  # what the vector inputs accept

@@ -18,8 +18,8 @@ import time
 from collections.abc import Iterable
 from pathlib import Path
 
-from devices.licas.codec import MODE_JOINT_POSITION, pack_reference
-from devices.udp import open_sender, send_quietly
+from groundstation.devices.licas.codec import MODE_JOINT_POSITION, pack_reference
+from groundstation.devices.udp import open_sender, send_quietly
 
 Pose = tuple[tuple[float, float, float, float], tuple[float, float, float, float]]
 D = math.pi / 180.0

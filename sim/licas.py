@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from devices.licas.codec import (
+from groundstation.devices.licas.codec import (
     FEEDBACK,
     MODE_JOINT_POSITION,
     OPCODE_KEEPALIVE,
@@ -42,7 +42,7 @@ from devices.licas.codec import (
     decode_opcode,
     unpack_reference,
 )
-from devices.udp import bound_port, open_receiver, open_sender, send_quietly
+from groundstation.devices.udp import bound_port, open_receiver, open_sender, send_quietly
 
 log = logging.getLogger(__name__)
 

@@ -27,10 +27,10 @@ from typing import Any
 import aiomqtt
 import numpy as np
 
-from devices.frames import quat_from_axis_angle, quat_multiply, quat_normalize
-from devices.mocap import codec as codec
-from devices.mqtt import offline_will, run_session
-from devices.urls import parse_mqtt_urls
+from groundstation.devices.frames import quat_from_axis_angle, quat_multiply, quat_normalize
+from groundstation.devices.mocap import codec as codec
+from groundstation.devices.mqtt import offline_will, run_session
+from groundstation.devices.urls import parse_mqtt_urls
 
 log = logging.getLogger(__name__)
 

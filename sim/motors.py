@@ -25,7 +25,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from sim.params import SimParams
+from groundstation.sim.params import SimParams
 
 
 @dataclass(frozen=True, slots=True)

@@ -23,8 +23,8 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, TextIO
 
-from sim.dynamics import FullModel, PaperModel
-from sim.params import SimParams
+from groundstation.sim.dynamics import FullModel, PaperModel
+from groundstation.sim.params import SimParams
 
 PAPER_COLUMNS = ("t", "sigma", "theta", "theta_dot", "alpha", "alpha_dot", "tau_w", "tau_d")
 FULL_COLUMNS = ("t", "sigma", "x", "y", "z", "roll", "pitch", "yaw", "tip_x", "tip_y", "tip_z",
@@ -457,8 +457,8 @@ def run_headless(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`python -m sim.scenarios --scenario paper ...` (same flags, without `groundstation`)."""
-    parser = argparse.ArgumentParser(prog="python -m sim.scenarios", description=__doc__,
+    """`python -m groundstation.sim.scenarios --scenario paper ...` (same flags, without `groundstation`)."""
+    parser = argparse.ArgumentParser(prog="python -m groundstation.sim.scenarios", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_headless_arguments(parser)
     return run_headless(parser.parse_args(argv))

@@ -27,7 +27,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from devices.process import die_with_parent
+from groundstation.devices.process import die_with_parent
 
 JSON_BASE_PORT = 9002
 RC_BASE_PORT = 5501

@@ -36,7 +36,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from sim.motors import Quad
+from groundstation.sim.motors import Quad
 
 log = logging.getLogger(__name__)
 

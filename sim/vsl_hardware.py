@@ -53,7 +53,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from devices.vsl import serial as vp
+from groundstation.devices.vsl import serial as vp
 
 COUNTS_PER_REV = 11 * 4 * 90  # 3960: 11 PPR hall encoder, quadrature x4, 90:1 gearbox
 G = 9.81

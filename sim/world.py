@@ -15,8 +15,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from devices.urls import split_hostport
-from sim.dynamics import FullModel
+from groundstation.devices.urls import split_hostport
+from groundstation.sim.dynamics import FullModel
 
 log = logging.getLogger(__name__)
 
@@ -102,19 +102,19 @@ class SimWorld:
 
     async def start(self) -> None:
         o = self.opts
-        from sim.aircraft import AircraftEndpoint
+        from groundstation.sim.aircraft import AircraftEndpoint
 
         key = None
         if o.mavlink_signing_key:
-            from devices.mavlink.link import load_signing_key
+            from groundstation.devices.mavlink.link import load_signing_key
 
             key = load_signing_key(o.mavlink_signing_key)
         if o.autopilot == "sim":
             self.parts["aircraft"] = AircraftEndpoint(self.model, url=o.mavlink, sysid=o.sysid, signing_key=key,
                                                        battery_start=o.battery_start_pct / 100.0)
         if o.mqtt != "none":
-            from devices.vsl.node import VslNode
-            from sim.vsl_hardware import VslHardware
+            from groundstation.devices.vsl.node import VslNode
+            from groundstation.sim.vsl_hardware import VslHardware
 
             hw = VslHardware(tension_n=self.model.link_tension_n)
             self.parts["vsl_hardware"] = hw
@@ -122,24 +122,24 @@ class SimWorld:
             self.parts["vsl_node"] = VslNode(serial_url=serial_url, mqtt_url=o.mqtt, vehicle=o.vehicle,
                                              **o.vsl_calibration)
             if o.mocap:
-                from sim.mocap import MocapSim
+                from groundstation.sim.mocap import MocapSim
 
                 self.parts["mocap"] = MocapSim(
                     self.model, o.mqtt, vehicle=o.vehicle, rate_hz=o.mocap_rate_hz,
                     noise=o.mocap_noise, dropouts=o.mocap_dropouts, seed=o.seed,
                 )
-            from sim.control import SimControl
+            from groundstation.sim.control import SimControl
 
             self.parts["control"] = SimControl(self.model, o.mqtt, vehicle=o.vehicle)
         if o.licas_sim:
-            from sim.licas import LicasSim
+            from groundstation.sim.licas import LicasSim
 
             self.parts["licas"] = LicasSim(
                 ref_addr=split_hostport(o.licas), opcode_addr=split_hostport(o.licas_keepalive),
                 feedback_to=split_hostport(o.licas_feedback),
             )
         if o.leader != "none":
-            from sim.leader import LeaderSim
+            from groundstation.sim.leader import LeaderSim
 
             self.parts["leader"] = LeaderSim(to=split_hostport(o.leader), rate_hz=o.leader_rate_hz,
                                              csv_path=o.leader_csv)
@@ -192,8 +192,8 @@ class SimWorld:
         with its MAVLink sent where our own endpoint would have sent it."""
         from pathlib import Path
 
-        from sim.sitl import SitlProcess, json_port, rc_port
-        from sim.sitl_backend import SitlBackend
+        from groundstation.sim.sitl import SitlProcess, json_port, rc_port
+        from groundstation.sim.sitl_backend import SitlBackend
 
         o = self.opts
         if not o.sitl:

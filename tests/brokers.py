@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from devices.mqtt import EmbeddedBroker
+from groundstation.devices.mqtt import EmbeddedBroker
 
 MOSQUITTO = shutil.which("mosquitto") or ("/usr/sbin/mosquitto" if os.path.exists("/usr/sbin/mosquitto") else None)
 

@@ -22,8 +22,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from devices.mavlink.transport import DataCallback, Transport, open_transport
-from devices.urls import parse_mavlink_url
+from groundstation.devices.mavlink.transport import DataCallback, Transport, open_transport
+from groundstation.devices.urls import parse_mavlink_url
 
 __all__ = ["MavlinkLink", "LinkStats", "mavlink", "mode_number", "mode_name",
            "COPTER_MODES", "load_signing_key", "passphrase_to_key", "signing_timestamp",

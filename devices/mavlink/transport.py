@@ -19,8 +19,8 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-from devices.udp import DrainingReceiver, bind_udp
-from devices.urls import parse_mavlink_url
+from groundstation.devices.udp import DrainingReceiver, bind_udp
+from groundstation.devices.urls import parse_mavlink_url
 
 log = logging.getLogger(__name__)
 

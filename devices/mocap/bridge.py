@@ -32,10 +32,10 @@ from typing import Any
 
 import aiomqtt
 
-from devices.frames import UP_AXES, is_finite_pose, system_to_enu
-from devices.mocap import codec as codec
-from devices.mqtt import make_client, offline_will, run_session
-from devices.urls import MqttUrl, parse_mqtt_urls
+from groundstation.devices.frames import UP_AXES, is_finite_pose, system_to_enu
+from groundstation.devices.mocap import codec as codec
+from groundstation.devices.mqtt import make_client, offline_will, run_session
+from groundstation.devices.urls import MqttUrl, parse_mqtt_urls
 
 log = logging.getLogger(__name__)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from devices.jsonobj import load_object
+from groundstation.devices.jsonobj import load_object
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]

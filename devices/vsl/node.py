@@ -28,12 +28,12 @@ from typing import Annotated, Any
 import aiomqtt
 from pydantic import Field
 
-from devices import tables
-from devices.mqtt import offline_will, run_session
-from devices.tables import Positive
-from devices.vsl import payloads
-from devices.vsl import serial as vp
-from devices.vsl.payloads import VslState
+from groundstation.devices import tables
+from groundstation.devices.mqtt import offline_will, run_session
+from groundstation.devices.tables import Positive
+from groundstation.devices.vsl import payloads
+from groundstation.devices.vsl import serial as vp
+from groundstation.devices.vsl.payloads import VslState
 
 log = logging.getLogger(__name__)
 

@@ -21,7 +21,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-from devices.jsonobj import load_object
+from groundstation.devices.jsonobj import load_object
 
 MODES: dict[str, float] = {"flexible": 0.0, "rigid": 1.0}
 MAX_ID_CHARS = 128

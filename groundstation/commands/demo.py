@@ -26,7 +26,7 @@ from groundstation.core.config import Config, ConfigError
 
 if TYPE_CHECKING:
     from groundstation.app import GroundStation
-    from sim.world import SimSettings
+    from groundstation.sim.world import SimSettings
 
 HELP = "simulated aircraft + ground station + embedded broker, one command"
 NAMES = ["vehicle", "mavlink", "mavlink_out", "leader", "licas", "licas_feedback", "licas_keepalive",
@@ -72,15 +72,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _peer(addr: str) -> str:
     """The address a local peer sends to for a socket bound to `addr`."""
-    from devices.urls import peer_address
+    from groundstation.devices.urls import peer_address
 
     host, port = peer_address(addr)
     return f"{host}:{port}"
 
 
 def sim_options(config: Config, args: argparse.Namespace) -> SimSettings:
-    from devices.urls import mqtt_client_urls, parse_mavlink_url
-    from sim.world import SimSettings
+    from groundstation.devices.urls import mqtt_client_urls, parse_mavlink_url
+    from groundstation.sim.world import SimSettings
 
     ep = parse_mavlink_url(config.mavlink)
     if ep.kind == "udpin":
@@ -138,7 +138,7 @@ class SimProcess:
 
     def start(self, timeout_s: float = 30.0) -> None:
         """Start it and wait for its ready line; SystemExit with its output if it fails."""
-        from devices.process import die_with_parent
+        from groundstation.devices.process import die_with_parent
 
         # its own session (our Ctrl-C reaches it through stop()), but it dies with us: a killed
         # demo leaves no simulator holding the LiCAS ports
@@ -271,8 +271,8 @@ def vehicle_config(base: Config, k: int, broker: str) -> Config:
 
 async def run_fleet_demo(config: Config, args: argparse.Namespace) -> int:
     """N aircraft, N ground stations (one per operator, own ports), one broker, a fleet view."""
-    from devices.urls import mqtt_client_urls
     from groundstation.app import GroundStation
+    from groundstation.devices.urls import mqtt_client_urls
 
     n = args.vehicles
     loop = asyncio.get_running_loop()

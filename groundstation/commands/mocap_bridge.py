@@ -37,7 +37,7 @@ DEFAULTS: dict[str, Any] = {
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from devices.mocap.bridge import SYSTEMS
+    from groundstation.devices.mocap.bridge import SYSTEMS
 
     p.add_argument("--config", metavar="FILE", help="TOML file with a [mocap_bridge] table; flags win")
     p.add_argument("--system", choices=SYSTEMS, default=None,
@@ -110,7 +110,7 @@ def settings(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError(f"rate_hz: {s['rate_hz']!r} is not a number") from None
     if not all(c.isalnum() or c in "-_" for c in str(s["vehicle"])) or not s["vehicle"]:
         raise ConfigError(f"--vehicle {s['vehicle']!r}: use letters, digits, '-' or '_'")
-    from devices.urls import parse_mqtt_urls
+    from groundstation.devices.urls import parse_mqtt_urls
 
     try:
         parse_mqtt_urls(str(s["mqtt"]))
@@ -127,7 +127,7 @@ def main(args: argparse.Namespace) -> int:
         print("groundstation mocap-bridge: the motioncapture package is missing: "
               "pip install 'groundstation[mocap]'", file=sys.stderr)
         return 2
-    from devices.mocap.bridge import MocapBridge
+    from groundstation.devices.mocap.bridge import MocapBridge
 
     try:
         bridge = MocapBridge(s["system"], s["host"], s["bodies"], s["mqtt"], vehicle=s["vehicle"],

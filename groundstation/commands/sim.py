@@ -26,13 +26,13 @@ import signal
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from sim.world import SimSettings
+    from groundstation.sim.world import SimSettings
 
 HELP = "run the simulated aircraft (live, or --headless scenarios writing CSV traces)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from sim.scenarios import add_headless_arguments
+    from groundstation.sim.scenarios import add_headless_arguments
 
     p.add_argument("--config", metavar="FILE", help="TOML config file (its [sim] table); flags win")
     live = p.add_argument_group("live simulation endpoints (the other end of `groundstation run`)")
@@ -76,7 +76,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def options_from_args(args: argparse.Namespace) -> SimSettings:
     from groundstation.core import config as cfgmod
-    from sim.world import SimSettings
+    from groundstation.sim.world import SimSettings
 
     file_cfg = cfgmod.load(args.config, env={}) if args.config else None
     table = dict(file_cfg.sections.get("sim", {})) if file_cfg else {}
@@ -109,7 +109,7 @@ def options_from_args(args: argparse.Namespace) -> SimSettings:
     if args.no_mocap_dropouts:
         opts.mocap_dropouts = False
     if opts.mqtt.startswith("embedded"):
-        from devices.urls import mqtt_client_urls
+        from groundstation.devices.urls import mqtt_client_urls
 
         opts.mqtt = mqtt_client_urls(opts.mqtt)
     cfgmod.check_mavlink_url(opts.mavlink, "mavlink")
@@ -122,7 +122,7 @@ def options_from_args(args: argparse.Namespace) -> SimSettings:
 
 
 async def run_live(opts: SimSettings) -> None:
-    from sim.world import SimWorld
+    from groundstation.sim.world import SimWorld
 
     try:
         world = SimWorld(opts)
@@ -147,7 +147,7 @@ async def run_live(opts: SimSettings) -> None:
 
 def main(args: argparse.Namespace) -> int:
     if args.headless:
-        from sim.scenarios import run_headless
+        from groundstation.sim.scenarios import run_headless
 
         return int(run_headless(args) or 0)
     asyncio.run(run_live(options_from_args(args)))

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 from groundstation.commands.common import add_config_flag
 
 if TYPE_CHECKING:
-    from devices.vsl.node import VslNode
+    from groundstation.devices.vsl.node import VslNode
 
 HELP = "run the onboard VSL node (VSL Arduino serial <-> MQTT)"
 
@@ -41,8 +41,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from devices.vsl.node import VslNode, VslNodeSettings
     from groundstation.core import config as cfg
+    from groundstation.devices.vsl.node import VslNode, VslNodeSettings
 
     overrides = {"vehicle": args.vehicle, "mqtt": args.mqtt}
     config = cfg.load(getattr(args, "config", None), overrides)
@@ -54,7 +54,7 @@ def main(args: argparse.Namespace) -> int:
     if args.baudrate is not None:
         table["baudrate"] = args.baudrate
     options = cfg.build_dataclass(VslNodeSettings, table, where="[vsl_node]")
-    from devices.urls import mqtt_client_urls, parse_mqtt_urls
+    from groundstation.devices.urls import mqtt_client_urls, parse_mqtt_urls
 
     # "embedded" (the default) means the ground station's embedded broker: connect to it
     mqtt_url = mqtt_client_urls(config.mqtt)

@@ -21,7 +21,7 @@ from typing import Annotated, Any, TypeVar
 
 from pydantic import AfterValidator
 
-from devices import tables, urls
+from groundstation.devices import tables, urls
 
 T = TypeVar("T")
 

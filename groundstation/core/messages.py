@@ -27,7 +27,7 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from devices.vsl.payloads import VslState
+from groundstation.devices.vsl.payloads import VslState
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]  # w, x, y, z

@@ -13,9 +13,9 @@ import time
 
 import aiomqtt
 
-from devices.mqtt import run_session
-from devices.urls import MqttUrl, parse_mqtt_url, parse_mqtt_urls
 from groundstation.core.links import LinkMonitor
+from groundstation.devices.mqtt import run_session
+from groundstation.devices.urls import MqttUrl, parse_mqtt_url, parse_mqtt_urls
 from groundstation.fleet.view import TOPIC_FILTER, Fleet
 
 log = logging.getLogger(__name__)

@@ -16,7 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from devices.jsonobj import load_object
+from groundstation.devices.jsonobj import load_object
 
 TOPIC_FILTER = "gs/+/#"
 _TOPIC = re.compile(r"^gs/([A-Za-z0-9_.-]{1,64})/(status|vehicle|vsl|teleop|links|alarms)$")

@@ -27,11 +27,11 @@ import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from devices.frames import alpha_from_poses, quat_normalize
-from devices.tables import Positive
 from groundstation.core.config import ConfigError
 from groundstation.core.links import LinkMonitor
 from groundstation.core.messages import MocapPose, TipState, VehiclePose, VisionPoseCommand
+from groundstation.devices.frames import alpha_from_poses, quat_normalize
+from groundstation.devices.tables import Positive
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station

@@ -25,15 +25,15 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 import aiomqtt
 from pydantic import Field
 
-from devices.mocap.codec import decode_pose
-from devices.mqtt import BrokerError, EmbeddedBroker, offline_will, run_session
-from devices.tables import Positive
-from devices.urls import MqttUrl, parse_mqtt_url, parse_mqtt_urls
-from devices.vsl import payloads
 from groundstation.core.config import ConfigError
 from groundstation.core.links import LinkMonitor
 from groundstation.core.messages import CommandResult, MocapPose, MqttPublish, VslNodeStatus
 from groundstation.core.state import snapshot
+from groundstation.devices.mocap.codec import decode_pose
+from groundstation.devices.mqtt import BrokerError, EmbeddedBroker, offline_will, run_session
+from groundstation.devices.tables import Positive
+from groundstation.devices.urls import MqttUrl, parse_mqtt_url, parse_mqtt_urls
+from groundstation.devices.vsl import payloads
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station

@@ -45,8 +45,8 @@ from typing import IO, TYPE_CHECKING, Any
 
 from mcap.writer import CompressionType, Writer
 
-from devices.frames import quat_from_euler
 from groundstation.core import messages as m
+from groundstation.devices.frames import quat_from_euler
 from groundstation.recording.chunk_index import spill
 from groundstation.recording.foxglove_scene import SCENE_TOPIC, SCENE_UPDATE_SCHEMA, SceneBuilder
 

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from devices.frames import alpha_from_vector
+from groundstation.devices.frames import alpha_from_vector
 from groundstation.recording.export import flatten
 from groundstation.recording.reader import LogError, LogReader, ProgressFn
 from groundstation.report import analysis

@@ -42,9 +42,9 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import Field
 
-from devices import tables
-from devices.tables import NonNegative
 from groundstation.core.messages import Attitude, CommandResult, TipState, VehiclePose, VslCommand, VslState
+from groundstation.devices import tables
+from groundstation.devices.tables import NonNegative
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station

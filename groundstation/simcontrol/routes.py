@@ -13,9 +13,9 @@ from fastapi import APIRouter, Depends, Request
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
-from devices.simcontrol import MAX_FAN_N, MAX_IMPULSE_NS, MAX_PARCEL_KG, MAX_PAYLOAD_KG
 from groundstation.api.common import get_gs, invalid_response, require_token, result_response
 from groundstation.core.messages import SimCommand
+from groundstation.devices.simcontrol import MAX_FAN_N, MAX_IMPULSE_NS, MAX_PARCEL_KG, MAX_PAYLOAD_KG
 
 if TYPE_CHECKING:
     from groundstation.simcontrol.service import SimControlLink

@@ -23,9 +23,9 @@ from typing import Any
 
 import aiomqtt
 
-from devices.mqtt import run_session
-from devices.urls import parse_mqtt_url, parse_mqtt_urls
 from groundstation.core.messages import CommandResult, SimCommand
+from groundstation.devices.mqtt import run_session
+from groundstation.devices.urls import parse_mqtt_url, parse_mqtt_urls
 
 log = logging.getLogger(__name__)
 

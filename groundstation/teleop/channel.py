@@ -26,7 +26,7 @@ import struct
 from typing import Any
 
 # the channel's primitives are shared with the MAVLink forwarder's: their one home is devices/channel.py
-from devices.channel import MAX_MESSAGE, decode_json, encode_json, receive, socketpair  # noqa: F401
+from groundstation.devices.channel import MAX_MESSAGE, decode_json, encode_json, receive, socketpair  # noqa: F401
 
 HEARTBEAT = b"H"
 CMD = b"C"

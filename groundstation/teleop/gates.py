@@ -14,7 +14,7 @@ import socket
 import time
 from typing import Any
 
-from devices.licas.codec import (
+from groundstation.devices.licas.codec import (
     FB_Q,
     KEEPALIVE_DATAGRAM,
     MODE_JOINT_POSITION,
@@ -28,7 +28,7 @@ from devices.licas.codec import (
     unpack_feedback,
     unpack_reference,
 )
-from devices.udp import send_quietly
+from groundstation.devices.udp import send_quietly
 from groundstation.teleop import channel as ch
 from groundstation.teleop.settings import TeleopSettings, parse_allow
 

@@ -40,9 +40,9 @@ import sys
 import time
 from typing import Any
 
-from devices.process import die_with_parent, renice
-from devices.udp import bind_udp, open_sender
 from groundstation.core.config import split_hostport
+from groundstation.devices.process import die_with_parent, renice
+from groundstation.devices.udp import bind_udp, open_sender
 from groundstation.teleop import channel as ch
 from groundstation.teleop.gates import Relay
 from groundstation.teleop.settings import settings_from_dict

@@ -34,9 +34,6 @@ import time
 from collections import deque
 from typing import TYPE_CHECKING, Any
 
-from devices.channel import serve
-from devices.licas.codec import OPCODE_TERMINATE, LicasDecodeError, decode_feedback, encode_opcode
-from devices.process import spawn_module
 from groundstation.core.config import ConfigError
 from groundstation.core.links import LinkMonitor
 from groundstation.core.messages import (
@@ -48,6 +45,14 @@ from groundstation.core.messages import (
     TeleopCommand,
     TeleopState,
 )
+from groundstation.devices.channel import serve
+from groundstation.devices.licas.codec import (
+    OPCODE_TERMINATE,
+    LicasDecodeError,
+    decode_feedback,
+    encode_opcode,
+)
+from groundstation.devices.process import spawn_module
 from groundstation.teleop import channel as ch
 from groundstation.teleop.settings import TeleopSettings, settings_to_dict
 

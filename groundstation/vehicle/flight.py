@@ -23,7 +23,6 @@ import time
 from collections import deque
 from typing import TYPE_CHECKING, Any
 
-from devices.mavlink.link import mavlink
 from groundstation.core.messages import (
     ArmCommand,
     CommandResult,
@@ -36,6 +35,7 @@ from groundstation.core.messages import (
     StatusText,
     TakeoffCommand,
 )
+from groundstation.devices.mavlink.link import mavlink
 
 if TYPE_CHECKING:
     from groundstation.vehicle.service import VehicleService

@@ -45,12 +45,12 @@ import socket
 import sys
 from typing import Any
 
-from devices import channel
-from devices.channel import decode_json, encode_json, receive
-from devices.mavlink.link import MavlinkLink
-from devices.mavlink.transport import open_transport, transport_state
-from devices.process import die_with_parent, renice
-from devices.urls import parse_mavlink_url
+from groundstation.devices import channel
+from groundstation.devices.channel import decode_json, encode_json, receive
+from groundstation.devices.mavlink.link import MavlinkLink
+from groundstation.devices.mavlink.transport import open_transport, transport_state
+from groundstation.devices.process import die_with_parent, renice
+from groundstation.devices.urls import parse_mavlink_url
 
 log = logging.getLogger("groundstation.vehicle.forwarder")
 

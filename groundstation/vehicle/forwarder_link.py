@@ -19,9 +19,9 @@ import subprocess
 from collections.abc import Callable
 from typing import Any
 
-from devices.channel import decode_json, serve
-from devices.mavlink.transport import Transport
-from devices.process import spawn_module
+from groundstation.devices.channel import decode_json, serve
+from groundstation.devices.mavlink.transport import Transport
+from groundstation.devices.process import spawn_module
 from groundstation.vehicle import forwarder as fw
 
 log = logging.getLogger(__name__)

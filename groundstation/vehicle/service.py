@@ -32,26 +32,6 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import BeforeValidator, Field
 
-from devices.frames import (
-    attitude_flu_to_frd,
-    attitude_frd_to_flu,
-    enu_to_ned,
-    ned_to_enu,
-    quat_normalize,
-    quat_to_euler,
-    rates_frd_to_flu,
-)
-from devices.mavlink.link import (
-    GCS_COMPID,
-    GCS_SYSID,
-    MavlinkLink,
-    load_signing_key,
-    mavlink,
-    mode_name,
-    mode_number,
-)
-from devices.mavlink.transport import transport_state
-from devices.tables import Positive
 from groundstation.core.config import ConfigError
 from groundstation.core.links import LinkMonitor
 from groundstation.core.messages import (
@@ -72,6 +52,26 @@ from groundstation.core.messages import (
     StatusText,
     VisionPoseCommand,
 )
+from groundstation.devices.frames import (
+    attitude_flu_to_frd,
+    attitude_frd_to_flu,
+    enu_to_ned,
+    ned_to_enu,
+    quat_normalize,
+    quat_to_euler,
+    rates_frd_to_flu,
+)
+from groundstation.devices.mavlink.link import (
+    GCS_COMPID,
+    GCS_SYSID,
+    MavlinkLink,
+    load_signing_key,
+    mavlink,
+    mode_name,
+    mode_number,
+)
+from groundstation.devices.mavlink.transport import transport_state
+from groundstation.devices.tables import Positive
 from groundstation.vehicle.forwarder_link import ForwarderProcess
 
 if TYPE_CHECKING:

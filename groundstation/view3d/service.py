@@ -39,7 +39,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import viser
 
-from devices import frames
 from groundstation.core.config import ConfigError, split_hostport
 from groundstation.core.messages import (
     Attitude,
@@ -51,6 +50,7 @@ from groundstation.core.messages import (
     VehiclePose,
     VslState,
 )
+from groundstation.devices import frames
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station

@@ -14,9 +14,9 @@ from fastapi import APIRouter, Depends, Request
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, model_validator
 
-from devices.vsl import payloads
 from groundstation.api.common import get_gs, require_token, result_response
 from groundstation.core.messages import VslCommand, VslProgress, VslState, to_dict
+from groundstation.devices.vsl import payloads
 
 router = APIRouter(tags=["vsl"])
 

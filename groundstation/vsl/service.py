@@ -27,9 +27,6 @@ from typing import TYPE_CHECKING, Annotated
 
 from pydantic import Field
 
-from devices.tables import NonNegative, Positive
-from devices.vsl import payloads
-from devices.vsl.serial import twist_from_sigma
 from groundstation.core.messages import (
     CommandResult,
     MqttPublish,
@@ -38,6 +35,9 @@ from groundstation.core.messages import (
     VslProgress,
     VslState,
 )
+from groundstation.devices.tables import NonNegative, Positive
+from groundstation.devices.vsl import payloads
+from groundstation.devices.vsl.serial import twist_from_sigma
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station

@@ -18,7 +18,7 @@ from bench.harness import (
     summary,
     udp_drops,
 )
-from devices.licas.codec import FEEDBACK_SIZE, REFERENCE, REFERENCE_SIZE
+from groundstation.devices.licas.codec import FEEDBACK_SIZE, REFERENCE, REFERENCE_SIZE
 
 
 def ref(q: list[float], mode: int = 1, play: float = 0.001) -> tuple[float, ...]:

@@ -8,9 +8,9 @@ from typing import Any
 
 import pytest
 
-from devices.mqtt import make_client
 from groundstation.app import GroundStation
 from groundstation.core.config import Config
+from groundstation.devices.mqtt import make_client
 from tests.brokers import BrokerHandle, free_port
 
 pytestmark = [

@@ -107,7 +107,7 @@ async def test_top_bar_and_a_battery_alarm_from_a_simulated_low_battery(browser:
     """Real MAVLink: the simulated aircraft with a pack that started at 25 %, the vehicle service,
     the dashboard. The top bar shows mode, ARMED, battery (amber, then red), GPS, EKF, radio and
     teleop; the battery alarm reaches the alarm chip."""
-    from sim.aircraft import AircraftEndpoint
+    from groundstation.sim.aircraft import AircraftEndpoint
     from tests.vehicle.test_vehicle import StandInModel
 
     class Pack(StandInModel):

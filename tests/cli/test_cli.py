@@ -129,7 +129,7 @@ def test_verbose_sets_the_log_levels_before_or_after_the_command(argv, ours, roo
     try:
         configure_logging(args.verbose)
         assert logging.getLogger("groundstation").level == ours
-        assert logging.getLogger("devices.mqtt").getEffectiveLevel() == (ours or root)
+        assert logging.getLogger("groundstation.devices.mqtt").getEffectiveLevel() == (ours or root)
         assert logging.getLogger().level == root
     finally:
         configure_logging(0)

@@ -1,5 +1,6 @@
-"""A plain `pip install .` (not only editable) carries the three packages and the dashboard,
-and no generic top-level `web` package (the assets install as `groundstation.web`)."""
+"""A plain `pip install .` (not only editable) carries the whole code and the dashboard under the
+one top-level name `groundstation`: `web/` installs as `groundstation.web`, `devices/` and `sim/`
+as `groundstation.devices` and `groundstation.sim` (no generic `web`, `devices` or `sim`)."""
 
 import subprocess
 import sys
@@ -14,14 +15,14 @@ def test_the_wheel_ships_the_packages_the_web_assets_and_the_command(tmp_path):
     assert r.returncode == 0, r.stderr
     wheel = next(tmp_path.glob("groundstation-*.whl"))
     names = set(zipfile.ZipFile(wheel).namelist())
-    for f in ("groundstation/cli.py", "devices/mavlink/link.py", "groundstation/core/station.py", "sim/dynamics.py",
+    for f in ("groundstation/cli.py", "groundstation/devices/mavlink/link.py", "groundstation/core/station.py", "groundstation/sim/dynamics.py", "groundstation/sim/sitl_copter.parm",
               "groundstation/web/index.html", "groundstation/web/app.js", "groundstation/web/style.css",
               "groundstation/web/vendor/uPlot.iife.min.js", "groundstation/web/vendor/swagger-ui-bundle.js",
               "groundstation/web/vendor/swagger-ui.css"):
         assert f in names, f
-    assert not any(n.startswith("web/") for n in names)
+    assert not any(n.startswith(("web/", "devices/", "sim/")) for n in names)
     top = next(n for n in names if n.endswith("top_level.txt"))
-    assert set(zipfile.ZipFile(wheel).read(top).decode().split()) == {"groundstation", "devices", "sim"}
+    assert set(zipfile.ZipFile(wheel).read(top).decode().split()) == {"groundstation"}
     meta = zipfile.ZipFile(wheel).read(next(n for n in names if n.endswith("/METADATA"))).decode()
     assert "License-Expression: MIT" in meta
     assert "Requires-Dist: websockets>=14" in meta and "Requires-Dist: pydantic>=2" in meta
@@ -39,8 +40,16 @@ def test_installed_wheel_serves_the_dashboard_and_docs_from_groundstation_web(tm
     wheel = next(tmp_path.glob("groundstation-*.whl"))
     site = tmp_path / "site"
     zipfile.ZipFile(wheel).extractall(site)
-    code = ("from groundstation.api.webassets import web_dir; d = web_dir(); "
-            "print(d); assert (d / 'vendor' / 'swagger-ui-bundle.js').is_file()")
+    code = ("import subprocess\n"
+            "from groundstation.api.webassets import web_dir\n"
+            "from groundstation.devices.process import spawn_module\n"
+            "import groundstation.sim.world as world\n"
+            "assert world.__file__.startswith(%r), world.__file__\n"
+            "assert (web_dir() / 'vendor' / 'swagger-ui-bundle.js').is_file()\n"
+            "p = spawn_module('groundstation.devices.mqtt_broker', ['--help'], stdout=subprocess.PIPE)\n"
+            "out, _ = p.communicate(timeout=60)\n"
+            "assert p.returncode == 0 and b'groundstation.devices.mqtt_broker' in out, out\n"
+            "print(web_dir())\n") % str(site)
     r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,
                        env={"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin"}, timeout=120)
     assert r.returncode == 0, r.stderr

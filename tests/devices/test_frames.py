@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from devices.frames import (
+from groundstation.devices.frames import (
     alpha_from_poses,
     alpha_from_vector,
     attitude_flu_to_frd,

@@ -8,7 +8,7 @@ import uuid
 
 import aiomqtt
 
-from devices.mqtt import BrokerError, make_client, run_session
+from groundstation.devices.mqtt import BrokerError, make_client, run_session
 from tests.brokers import BrokerHandle
 from tests.devices.vsl.test_vsl_node import wait_for
 

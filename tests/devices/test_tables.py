@@ -8,7 +8,7 @@ from typing import Annotated, Literal
 import pytest
 from pydantic import Field
 
-from devices.tables import TableError, build, revalidate
+from groundstation.devices.tables import TableError, build, revalidate
 
 
 @dataclasses.dataclass

@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import pytest
 
-from devices.urls import is_loopback, parse_mavlink_url, parse_mqtt_url, peer_address, split_hostport
+from groundstation.devices.urls import (
+    is_loopback,
+    parse_mavlink_url,
+    parse_mqtt_url,
+    peer_address,
+    split_hostport,
+)
 
 
 def test_split_hostport_forms_and_errors() -> None:

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from devices.licas.codec import FEEDBACK, OPCODE, REFERENCE, pack_reference
+from groundstation.devices.licas.codec import FEEDBACK, OPCODE, REFERENCE, pack_reference
 from tests import ROOT
 from tests.brokers import free_port
 

@@ -18,7 +18,7 @@ import pytest
 
 from groundstation.app import GroundStation
 from groundstation.core import config
-from sim.world import SimSettings, SimWorld
+from groundstation.sim.world import SimSettings, SimWorld
 from tests.e2e.harness import Follower, Leader, Ports
 
 SERVICES = ["groundstation.vehicle", "groundstation.mqtt", "groundstation.vsl", "groundstation.teleop",

@@ -21,7 +21,7 @@ import pytest
 from mcap.reader import make_reader
 
 from groundstation.report.report import LogReader
-from sim.vsl_hardware import VslHardware
+from groundstation.sim.vsl_hardware import VslHardware
 from tests.brokers import BrokerHandle
 from tests.e2e.harness import (
     Follower,

@@ -26,7 +26,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from devices.licas.codec import FEEDBACK, REFERENCE
+from groundstation.devices.licas.codec import FEEDBACK, REFERENCE
 from tests import ROOT
 from tests.e2e.harness import (
     MAX_SPEED,

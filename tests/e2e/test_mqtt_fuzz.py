@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from sim.vsl_hardware import VslHardware
+from groundstation.sim.vsl_hardware import VslHardware
 from tests.e2e.harness import GsProcess, MqttWatch, Ports, Process, all_finite, wait_until
 
 N_PER_TOPIC = 500

@@ -11,9 +11,9 @@ from typing import Any
 import httpx
 import pytest
 
-from devices.mqtt import make_client
 from groundstation.app import GroundStation
 from groundstation.core.config import Config, ConfigError
+from groundstation.devices.mqtt import make_client
 from groundstation.fleet.service import broker_urls
 from groundstation.fleet.view import Fleet
 from tests import ROOT

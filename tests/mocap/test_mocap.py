@@ -20,7 +20,6 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from devices.frames import quat_from_euler, quat_rotate
 from groundstation.app import GroundStation
 from groundstation.core.config import Config, ConfigError
 from groundstation.core.messages import (
@@ -32,7 +31,8 @@ from groundstation.core.messages import (
     VehiclePose,
     VisionPoseCommand,
 )
-from sim.mocap import MocapSim
+from groundstation.devices.frames import quat_from_euler, quat_rotate
+from groundstation.sim.mocap import MocapSim
 
 MOCAP = "groundstation.mocap"
 
@@ -340,7 +340,7 @@ def test_sim_frames_carry_status_changes():
 
 async def test_sim_to_groundstation_alpha_matches_the_model(embedded_broker):
     """MocapSim -> broker -> MQTT link -> mocap service: alpha within a degree of the model's."""
-    from sim.dynamics import FullModel
+    from groundstation.sim.dynamics import FullModel
 
     model = FullModel(payload_kg=2.0, start="air")
     model.set_fan(np.array([6.0, -4.0]), gust_n=3.0, gust_hz=0.7, seed=1)
@@ -442,7 +442,7 @@ async def test_mocap_to_autopilot_end_to_end_to_a_pymavlink_peer():
 
 def test_stand_in_model_is_consistent_with_frames():
     # the stand-in's link direction gives back its alpha with the frames definition
-    from devices.frames import alpha_from_poses
+    from groundstation.devices.frames import alpha_from_poses
 
     m = StandInModel()
     m.step(0.4)
@@ -454,8 +454,8 @@ def test_stand_in_model_is_consistent_with_frames():
 
 async def test_simulated_optitrack_becomes_the_simulated_autopilots_position_source(embedded_broker):
     """The whole loop: MocapSim -> MQTT -> ground station -> MAVLink -> simulated ArduPilot."""
-    from sim.aircraft import AircraftEndpoint
-    from sim.dynamics import FullModel
+    from groundstation.sim.aircraft import AircraftEndpoint
+    from groundstation.sim.dynamics import FullModel
 
     model = FullModel(payload_kg=2.0, start="air")
     async with station(["groundstation.vehicle", "groundstation.mqtt", MOCAP],

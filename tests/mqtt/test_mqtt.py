@@ -14,10 +14,10 @@ from typing import Any
 import aiomqtt
 import pytest
 
-from devices.mqtt import BrokerError, EmbeddedBroker, make_client
 from groundstation.app import GroundStation
 from groundstation.core.config import Config, ConfigError
 from groundstation.core.messages import MocapPose, MqttPublish, VslNodeStatus
+from groundstation.devices.mqtt import BrokerError, EmbeddedBroker, make_client
 from tests.brokers import BrokerHandle, free_port
 from tests.devices.vsl.test_vsl_node import wait_for
 

@@ -18,7 +18,7 @@ from groundstation.recording.export import to_csv, to_tlog
 from groundstation.recording.reader import LogError, LogReader
 from groundstation.recording.recorder import LogWriter
 from groundstation.report.report import write_report
-from sim.dynamics import FullModel
+from groundstation.sim.dynamics import FullModel
 from tests import ROOT
 
 T0 = 1_765_000_000.0

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from devices.mavlink.link import MavlinkLink, mavlink
-from sim.aircraft import HOME_LAT_DEG, HOME_LON_DEG, AircraftEndpoint
+from groundstation.devices.mavlink.link import MavlinkLink, mavlink
+from groundstation.sim.aircraft import HOME_LAT_DEG, HOME_LON_DEG, AircraftEndpoint
 
 
 class StandInModel:
@@ -351,7 +351,7 @@ async def test_bad_input_never_stops_the_aircraft() -> None:
 
 
 async def test_real_full_model_takes_off_flies_guided_and_lands() -> None:
-    from sim.dynamics import FullModel
+    from groundstation.sim.dynamics import FullModel
 
     model = FullModel(start="ground")
     async with Gcs() as g:
@@ -381,7 +381,7 @@ async def test_real_full_model_takes_off_flies_guided_and_lands() -> None:
 
 
 async def test_real_full_model_starts_armed_hovering_in_poshold() -> None:
-    from sim.dynamics import FullModel
+    from groundstation.sim.dynamics import FullModel
 
     async with Gcs() as g:
         ac = await _pair(FullModel(), g)

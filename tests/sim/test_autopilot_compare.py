@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sim.autopilot_compare import WINDOWS, run_emulated, table
+from groundstation.sim.autopilot_compare import WINDOWS, run_emulated, table
 
 
 def test_the_emulated_run_measures_every_window_and_shows_the_papers_impact_claim() -> None:

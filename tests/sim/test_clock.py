@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from sim.clock import Pacer, RealClock, SteppedClock, pace
+from groundstation.sim.clock import Pacer, RealClock, SteppedClock, pace
 
 
 def test_stepped_clock_moves_only_when_advanced() -> None:

@@ -11,8 +11,8 @@ import pytest
 import scipy.linalg
 from scipy.integrate import solve_ivp
 
-from sim.dynamics import FullModel, PaperModel, expm, paper_matrices
-from sim.params import PaperParams, SimParams
+from groundstation.sim.dynamics import FullModel, PaperModel, expm, paper_matrices
+from groundstation.sim.params import PaperParams, SimParams
 
 DT = 0.0025
 

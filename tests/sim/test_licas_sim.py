@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from devices.licas import codec as lc
-from devices.udp import open_receiver
-from sim.leader import LeaderSim, load_csv, poses_within
-from sim.licas import KEEPALIVE_TIMEOUT_S, Q_MAX, Q_MIN, LicasSim, forward_kinematics
+from groundstation.devices.licas import codec as lc
+from groundstation.devices.udp import open_receiver
+from groundstation.sim.leader import LeaderSim, load_csv, poses_within
+from groundstation.sim.licas import KEEPALIVE_TIMEOUT_S, Q_MAX, Q_MIN, LicasSim, forward_kinematics
 
 D = math.pi / 180
 L = 0.04 + 0.143 + 0.132

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from sim.dynamics import PaperModel
-from sim.params import PaperParams
-from sim.scenarios import (
+from groundstation.sim.dynamics import PaperModel
+from groundstation.sim.params import PaperParams
+from groundstation.sim.scenarios import (
     FULL_COLUMNS,
     PAPER_COLUMNS,
     add_headless_arguments,
@@ -157,13 +157,13 @@ def test_add_headless_arguments_keeps_existing_flags() -> None:
 
 def test_module_entry_point_runs(tmp_path: Path) -> None:
     out = tmp_path / "p.csv"
-    proc = subprocess.run([sys.executable, "-m", "sim.scenarios", "--scenario", "paper", "--sigma", "0.3",
+    proc = subprocess.run([sys.executable, "-m", "groundstation.sim.scenarios", "--scenario", "paper", "--sigma", "0.3",
                            "--duration", "1", "--trace", str(out)], capture_output=True, text=True,
                           timeout=60, check=False)
     assert proc.returncode == 0, proc.stderr
     assert "401 rows" in proc.stdout
     assert out.read_text().startswith("# params: {")
-    proc = subprocess.run([sys.executable, "-m", "sim.scenarios", "--sigma", "7"], capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "groundstation.sim.scenarios", "--sigma", "7"], capture_output=True,
                           text=True, timeout=60, check=False)
     assert proc.returncode == 2 and "--sigma must be in [0, 1]" in proc.stderr
 

@@ -12,10 +12,10 @@ import struct
 import numpy as np
 import pytest
 
-from sim.dynamics import FullModel
-from sim.motors import MotorParams, Quad, hover_throttle, thrust_fraction
-from sim.params import G
-from sim.sitl_backend import FRAME_16, MAGIC_16, SitlBackend, parse_frame, specific_force_frd
+from groundstation.sim.dynamics import FullModel
+from groundstation.sim.motors import MotorParams, Quad, hover_throttle, thrust_fraction
+from groundstation.sim.params import G
+from groundstation.sim.sitl_backend import FRAME_16, MAGIC_16, SitlBackend, parse_frame, specific_force_frd
 
 
 def pwm_for(fraction: float, p: MotorParams) -> float:

@@ -5,8 +5,8 @@ import time
 
 import pytest
 
-from devices.vsl import serial as vp
-from sim.vsl_hardware import COUNTS_PER_REV, VslHardware
+from groundstation.devices.vsl import serial as vp
+from groundstation.sim.vsl_hardware import COUNTS_PER_REV, VslHardware
 
 
 def transition_time(hw: VslHardware, counts: int, towards_rigid: bool, limit_s: float = 20.0) -> float:

@@ -15,8 +15,8 @@ import pytest
 from groundstation.app import GroundStation
 from groundstation.client import InvalidRequest, Unavailable, connect
 from groundstation.core.config import Config
+from groundstation.sim.control import SimControl
 from groundstation.simcontrol.service import REFUSED_REAL
-from sim.control import SimControl
 
 
 class StandinModel:
@@ -143,7 +143,7 @@ async def test_refused_without_simulator_applied_with_one(gs_on_broker) -> None:
 async def test_status_is_retained_with_a_will(embedded_broker) -> None:  # type: ignore[no-untyped-def]
     import aiomqtt
 
-    from devices.mqtt import make_client
+    from groundstation.devices.mqtt import make_client
 
     sim = SimControl(StandinModel(), embedded_broker.url, "uav7")
     await sim.start()

@@ -10,7 +10,7 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
-from devices.licas import codec as lc
+from groundstation.devices.licas import codec as lc
 from groundstation.teleop import channel as ch
 from groundstation.teleop.gates import Relay
 from groundstation.teleop.settings import TeleopSettings

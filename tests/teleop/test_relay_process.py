@@ -26,8 +26,8 @@ from typing import Any
 import httpx
 import pytest
 
-from sim.leader import LeaderSim
-from sim.licas import LicasSim
+from groundstation.sim.leader import LeaderSim
+from groundstation.sim.licas import LicasSim
 from tests.brokers import free_port
 from tests.teleop.test_teleop import POSE_A, TOLERANT, Rig, close_rig, make_rig, wait_until
 

@@ -15,13 +15,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from devices.licas import codec as lc
 from groundstation.app import GroundStation
 from groundstation.core import config as config
 from groundstation.core.messages import OpcodeCommand, TeleopCommand
+from groundstation.devices.licas import codec as lc
+from groundstation.sim.leader import LeaderSim
+from groundstation.sim.licas import Q_MAX, Q_MIN, LicasSim
 from groundstation.teleop.gates import FEEDBACK_MARGIN
-from sim.leader import LeaderSim
-from sim.licas import Q_MAX, Q_MIN, LicasSim
 
 D = math.pi / 180
 

@@ -19,7 +19,7 @@ from typing import Any
 
 import pytest
 
-from devices.licas.codec import REFERENCE
+from groundstation.devices.licas.codec import REFERENCE
 from tests.e2e.harness import (
     HI,
     LO,
@@ -202,8 +202,8 @@ def test_alignment_never_starts_outside_the_joint_limits(rig: Rig) -> None:
     import socket
     import threading
 
-    from devices.licas.codec import FEEDBACK
-    from sim.licas import Q_MAX
+    from groundstation.devices.licas.codec import FEEDBACK
+    from groundstation.sim.licas import Q_MAX
 
     enable_and_track(rig.gs)
     rig.lead.sending = False

@@ -11,10 +11,10 @@ from typing import Any
 
 import httpx
 
-from devices.mavlink.link import mavlink
+from groundstation.devices.mavlink.link import mavlink
+from groundstation.sim.aircraft import AircraftEndpoint
+from groundstation.sim.dynamics import FullModel
 from groundstation.vehicle.service import DEFAULT_STREAM_RATES
-from sim.aircraft import AircraftEndpoint
-from sim.dynamics import FullModel
 from tests.vehicle.test_vehicle import Peer, config, start_gs, wait_for
 
 SLOW = 60.0  # a loaded 2-core machine: generous waits

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import httpx
 
-from sim.aircraft import SIM_MODES
+from groundstation.sim.aircraft import SIM_MODES
 from tests.vehicle.test_vehicle import StandInModel, aircraft_for, config, start_gs, wait_for
 
 
@@ -24,7 +24,7 @@ async def test_kill_needs_confirm_and_disarms_in_flight_hold_brakes_or_loiters()
             still_armed = model.armed
             # an autopilot without BRAKE: LOITER instead
             saved = SIM_MODES
-            import sim.aircraft as aircraft
+            import groundstation.sim.aircraft as aircraft
             aircraft.SIM_MODES = tuple(m for m in SIM_MODES if m != "BRAKE")
             try:
                 fallback = await c.post(f"{base}/hold", json={})

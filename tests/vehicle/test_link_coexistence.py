@@ -14,11 +14,11 @@ from typing import Any
 import httpx
 import pytest
 
-from devices.mavlink.link import MavlinkLink, mavlink, passphrase_to_key
 from groundstation.commands.common import add_config_flag, add_endpoint_flags, load_config
 from groundstation.core.messages import ArmCommand, SetModeCommand
+from groundstation.devices.mavlink.link import MavlinkLink, mavlink, passphrase_to_key
+from groundstation.sim.aircraft import AircraftEndpoint
 from groundstation.vehicle.service import DEFAULT_STREAM_RATES, MavlinkSettings
-from sim.aircraft import AircraftEndpoint
 from tests.devices.mavlink.test_signing_serial_modes import FakeSerialDevice
 from tests.vehicle.test_vehicle import Peer, StandInModel, aircraft_for, config, start_gs, wait_for
 

@@ -21,8 +21,8 @@ from typing import Any
 import pytest
 
 from groundstation.core.messages import SetModeCommand
+from groundstation.sim.aircraft import AircraftEndpoint
 from groundstation.vehicle.service import DEFAULT_STREAM_RATES
-from sim.aircraft import AircraftEndpoint
 from tests.vehicle.test_vehicle import StandInModel, aircraft_for, config, start_gs, wait_for
 
 MAVPROXY = shutil.which("mavproxy.py")

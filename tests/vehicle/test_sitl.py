@@ -23,8 +23,8 @@ import pytest
 
 from groundstation.app import GroundStation
 from groundstation.core.config import Config
+from groundstation.sim.sitl import SitlProcess
 from groundstation.vehicle.service import DEFAULT_STREAM_RATES
-from sim.sitl import SitlProcess
 from tests import ROOT
 from tests.brokers import free_port
 

@@ -9,12 +9,12 @@ from typing import Any
 import httpx
 import pytest
 
-from devices.mavlink.link import mavlink
 from groundstation.core.config import ConfigError
 from groundstation.core.messages import Battery
+from groundstation.devices.mavlink.link import mavlink
+from groundstation.sim.aircraft import EKF_HEALTHY_FLAGS, AircraftEndpoint
 from groundstation.vehicle.battery import ALARM_ID, BatterySettings, BatteryWatch
 from groundstation.vehicle.service import ekf_flags_healthy
-from sim.aircraft import EKF_HEALTHY_FLAGS, AircraftEndpoint
 from tests.vehicle.test_vehicle import StandInModel, config, start_gs, wait_for
 
 

@@ -21,7 +21,6 @@ import httpx
 import numpy as np
 import pytest
 
-from devices.mavlink.link import MavlinkLink, mavlink
 from groundstation.app import GroundStation
 from groundstation.core.config import Config
 from groundstation.core.messages import (
@@ -32,8 +31,9 @@ from groundstation.core.messages import (
     SetModeCommand,
     VisionPoseCommand,
 )
+from groundstation.devices.mavlink.link import MavlinkLink, mavlink
+from groundstation.sim.aircraft import AircraftEndpoint
 from groundstation.vehicle.service import DEFAULT_STREAM_RATES
-from sim.aircraft import AircraftEndpoint
 
 FAST = {"link_timeout_s": 0.5, "ack_timeout_s": 0.25, "mode_confirm_s": 1.0}
 

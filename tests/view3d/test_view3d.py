@@ -82,7 +82,7 @@ def test_a_rigid_link_is_straight_along_the_body() -> None:
 @settings(max_examples=30, deadline=None)
 @given(st.tuples(st.floats(-1.5, 1.5), st.floats(-1.5, 1.5), st.floats(-1.5, 1.5), st.floats(-2.5, 2.5)))
 def test_arm_matches_the_simulators_kinematics(q: tuple[float, float, float, float]) -> None:
-    from sim.licas import forward_kinematics  # the project's convention (docs/teleop.md)
+    from groundstation.sim.licas import forward_kinematics  # the project's convention (docs/teleop.md)
 
     for side in (+1, -1):
         pts = arm_points(q, side)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import time
 
-from devices.vsl.payloads import VslState
 from groundstation.core.config import Config
 from groundstation.core.station import Station
+from groundstation.devices.vsl.payloads import VslState
 from groundstation.vsl.service import Stiffness
 
 

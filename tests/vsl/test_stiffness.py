@@ -12,11 +12,11 @@ from typing import Any
 import httpx
 import pytest
 
-from devices.vsl.node import VslNode
 from groundstation.app import GroundStation
 from groundstation.core.config import Config
 from groundstation.core.messages import VslCommand, VslProgress
-from sim.vsl_hardware import VslHardware
+from groundstation.devices.vsl.node import VslNode
+from groundstation.sim.vsl_hardware import VslHardware
 from tests.brokers import BrokerHandle, free_port
 from tests.devices.vsl.test_vsl_node import FAST, wait_for
 
@@ -187,7 +187,7 @@ async def test_transition_timeout_alarm(embedded_broker: BrokerHandle) -> None:
 async def test_node_fault_raises_an_alarm(embedded_broker: BrokerHandle) -> None:
     c = await make_chain(embedded_broker)
     try:
-        from devices.mqtt import make_client
+        from groundstation.devices.mqtt import make_client
 
         async with make_client(embedded_broker.url, identifier="t-fault") as m:
             await m.publish(f"vsl/{c.node.vehicle}/cmd", json.dumps({"mode": "floppy"}), qos=1)

@@ -12,8 +12,8 @@ from typing import Any
 
 import httpx
 
-from devices.mqtt import make_client
 from groundstation.app import GroundStation
+from groundstation.devices.mqtt import make_client
 from tests.brokers import BrokerHandle
 from tests.devices.vsl.test_vsl_node import wait_for
 from tests.vsl.test_stiffness import SERVICES, gs_config

@@ -7,7 +7,7 @@ import struct
 
 import pytest
 
-from devices.licas import codec as lc
+from groundstation.devices.licas import codec as lc
 
 # IEEE-754 single precision, little-endian, by hand:
 #   0.0 = 00000000, 0.25 = 0000803e, 0.5 = 0000003f, 1.0 = 0000803f, 1.5 = 0000c03f,

@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from devices.mavlink.link import MavlinkLink, mavlink, mode_name, mode_number
+from groundstation.devices.mavlink.link import MavlinkLink, mavlink, mode_name, mode_number
 
 # ------------------------------------------------------------------ hand-built frames (MAVLink 2 spec)
 
@@ -249,7 +249,7 @@ def test_mavlink1_frames_decode_too() -> None:
 
 
 async def test_an_injected_transport_feeds_the_link() -> None:
-    from devices.mavlink.transport import UdpTransport
+    from groundstation.devices.mavlink.transport import UdpTransport
 
     tr = UdpTransport(lambda d: None, listen=True, host="127.0.0.1", port=0)
     await tr.start()

@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from devices.mavlink.link import (
+from groundstation.devices.mavlink.link import (
     COPTER_MODES,
     MavlinkLink,
     load_signing_key,
@@ -23,8 +23,8 @@ from devices.mavlink.link import (
     passphrase_to_key,
     signing_timestamp,
 )
-from devices.mavlink.transport import SerialTransport
-from devices.urls import parse_mavlink_url
+from groundstation.devices.mavlink.transport import SerialTransport
+from groundstation.devices.urls import parse_mavlink_url
 
 KEY = passphrase_to_key("long-reach aerial manipulation")
 

@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from devices.mocap.bridge import MocapBridge
-from devices.mqtt import make_client
 from groundstation.commands import mocap_bridge as cmd
 from groundstation.core.config import ConfigError
+from groundstation.devices.mocap.bridge import MocapBridge
+from groundstation.devices.mqtt import make_client
 
 # only the three tests against libmotioncapture's own "mock" system need the package; the rest
 # use a stand-in system (or none) and run without it

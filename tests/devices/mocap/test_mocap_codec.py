@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from devices.mocap import codec as codec
+from groundstation.devices.mocap import codec as codec
 
 GOLDEN = b'{"t":1700000000.123456,"p":[1.0,-2.5,0.25],"q":[1.0,0.0,0.0,0.0]}'
 

@@ -11,7 +11,7 @@ import json
 
 import pytest
 
-from devices.vsl.payloads import (
+from groundstation.devices.vsl.payloads import (
     CommandError,
     VslState,
     decode_command,

@@ -14,10 +14,10 @@ from typing import Any
 
 import pytest
 
-from devices.mqtt import make_client
-from devices.vsl import serial as vp
-from devices.vsl.node import VslNode, VslNodeSettings
-from sim.vsl_hardware import VslHardware
+from groundstation.devices.mqtt import make_client
+from groundstation.devices.vsl import serial as vp
+from groundstation.devices.vsl.node import VslNode, VslNodeSettings
+from groundstation.sim.vsl_hardware import VslHardware
 from tests import ROOT
 from tests.brokers import BrokerHandle
 
@@ -327,7 +327,7 @@ async def test_two_vehicles_on_one_broker_without_crosstalk(mqtt_broker: BrokerH
 ROOT = str(ROOT)
 NODE_SCRIPT = """
 import asyncio, sys
-from devices.vsl.node import VslNode
+from groundstation.devices.vsl.node import VslNode
 asyncio.run(VslNode(sys.argv[1], sys.argv[2], sys.argv[3], reconnect_min_s=0.05).run())
 """
 

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from devices.vsl import serial as vp
+from groundstation.devices.vsl import serial as vp
 
 # Golden lines written from the spec: checksum = XOR of the bytes between '$' and '*'.
 # "VSL,QRY": 56^53^4C^2C^51^52^59 = 3F (worked through in docs/vsl-serial-protocol.md).
