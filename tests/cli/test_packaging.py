@@ -41,15 +41,14 @@ def test_installed_wheel_serves_the_dashboard_and_docs_from_groundstation_web(tm
     site = tmp_path / "site"
     zipfile.ZipFile(wheel).extractall(site)
     code = ("import subprocess\n"
+            f"assert __import__('groundstation.sim.world').sim.world.__file__.startswith({str(site)!r})\n"
             "from groundstation.api.webassets import web_dir\n"
             "from groundstation.devices.process import spawn_module\n"
-            "import groundstation.sim.world as world\n"
-            "assert world.__file__.startswith(%r), world.__file__\n"
             "assert (web_dir() / 'vendor' / 'swagger-ui-bundle.js').is_file()\n"
             "p = spawn_module('groundstation.devices.mqtt_broker', ['--help'], stdout=subprocess.PIPE)\n"
             "out, _ = p.communicate(timeout=60)\n"
             "assert p.returncode == 0 and b'groundstation.devices.mqtt_broker' in out, out\n"
-            "print(web_dir())\n") % str(site)
+            "print(web_dir())\n")
     r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,
                        env={"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin"}, timeout=120)
     assert r.returncode == 0, r.stderr
