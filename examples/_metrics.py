@@ -171,7 +171,7 @@ async def stop_recording(gs: Any) -> None:
 ARM_WAIT_S = 120.0  # how long a take-off from the ground retries an autopilot not ready to arm
 
 
-async def hover_ready(gs: Any, z: float = 2.0) -> list[float]:
+async def hover_ready(gs: Any, z: float = 2.0, arm_wait_s: float = ARM_WAIT_S) -> list[float]:
     """Make sure the vehicle hovers in position hold; its position.
 
     The simulator's emulated autopilot starts in the air (armed, position hold); a landed
@@ -185,7 +185,7 @@ async def hover_ready(gs: Any, z: float = 2.0) -> list[float]:
     if not s["vehicle"]["armed"] or pos[2] < 0.5:
         await gs.phase(f"take-off to {z:g} m")
         # a freshly booted autopilot refuses to arm until its EKF is ready ("Arm: ..."): retry
-        deadline = time.monotonic() + ARM_WAIT_S
+        deadline = time.monotonic() + arm_wait_s
         while True:
             try:
                 await gs.vehicle.takeoff(z, tolerance=0.25, timeout=90)

@@ -53,6 +53,8 @@ DEG = math.pi / 180.0
 Q_MIN = np.array([-90, -20, -90, -150, -90, -90, -90, -150], dtype=float) * DEG
 Q_MAX = np.array([90, 90, 90, 150, 90, 20, 90, 150], dtype=float) * DEG
 KEEPALIVE_TIMEOUT_S = 1.5
+# a reference integrates the arms up to its arrival first only if they are this far behind
+ADVANCE_ON_REF_S = 0.005
 
 
 def _p(a: float) -> np.ndarray:
@@ -238,7 +240,8 @@ class LicasSim:
             self.refs_ignored += 1
             return
         now = self._clock()
-        self._advance(now)
+        if now - self._t >= ADVANCE_ON_REF_S:  # (within that, the new segment starts where the old one is)
+            self._advance(now)
         target = np.clip(np.array(v[8:16]), Q_MIN, Q_MAX)
         self._seg_from = self._setpoint(now)
         self._seg_to = target
@@ -285,8 +288,15 @@ class LicasSim:
         self._seg_t0 = t
         self._seg_T = 0.0
 
-    def _advance(self, t: float, max_dt: float = 0.001) -> None:
-        """Integrate the servos up to time `t` in steps of at most `max_dt`."""
+    def _advance(self, t: float, max_dt: float = 0.005) -> None:
+        """Integrate the servos up to time `t` in steps of at most `max_dt`.
+
+        Each step solves the critically damped servo exactly for the setpoint at the step's
+        end (x = q - s: x(h) = (x0 + (v0 + wn x0) h) e^(-wn h)), then applies the speed limit
+        and the joint limits: exact at any step for a held setpoint, so 5 ms steps (two per
+        feedback period) do what 1 ms Euler steps did at a fifth of the cost (the simulator's
+        event loop also paces ArduCopter SITL's 800 Hz physics).
+        """
         total = t - self._t
         if total <= 0:
             return
@@ -296,14 +306,22 @@ class LicasSim:
         n = max(1, math.ceil(total / max_dt))
         h = total / n
         wn = self.wn
+        decay = math.exp(-wn * h)
         for k in range(1, n + 1):
             s = self._setpoint(self._t + k * h)
-            acc = wn * wn * (s - self.q) - 2.0 * wn * self.dq
-            self.dq = np.clip(self.dq + h * acc, -self.max_speed, self.max_speed)
-            q = self.q + h * self.dq
+            x0 = self.q - s
+            c = self.dq + wn * x0
+            dq = (self.dq - (wn * h) * c) * decay
+            fast = np.abs(dq) > self.max_speed
+            if fast.any():  # at the speed limit the joint moves at exactly that speed
+                dq = np.clip(dq, -self.max_speed, self.max_speed)
+                q = np.where(fast, self.q + h * dq, s + (x0 + c * h) * decay)
+            else:
+                q = s + (x0 + c * h) * decay
             at_limit = (q < Q_MIN) | (q > Q_MAX)
             self.q = np.clip(q, Q_MIN, Q_MAX)
-            self.dq[at_limit] = 0.0
+            dq[at_limit] = 0.0
+            self.dq = dq
             self.tau = np.clip(2.0 * (s - self.q), -3.0, 3.0)
         self._t = t
         self._com = None

@@ -36,6 +36,8 @@ from groundstation.devices.vsl import serial as vp
 from groundstation.devices.vsl.payloads import VslState
 
 log = logging.getLogger(__name__)
+# the serial reader thread hands the loop what it has at each newline, or at this many bytes
+HANDOFF_BYTES = 512
 
 
 
@@ -137,11 +139,21 @@ class _SerialPort:
         self._thread.start()
 
     def _read(self) -> None:
+        # Hand the loop whole lines, not each read: a `socket://` port (the simulator's
+        # Arduino) reports at most one byte waiting, and a wake-up of the loop per byte cost
+        # more than everything else the simulator's loop does (docs/model.md, "Real time under ArduCopter SITL").
+        pending = bytearray()
         try:
             while not self._stop.is_set():
                 data = self.ser.read(max(1, getattr(self.ser, "in_waiting", 0) or 1))
                 if data:
-                    self._loop.call_soon_threadsafe(self._queue.put_nowait, data)
+                    pending += data
+                    if b"\n" not in data and len(pending) < HANDOFF_BYTES:
+                        continue
+                elif not pending:
+                    continue  # the read timed out with nothing held
+                self._loop.call_soon_threadsafe(self._queue.put_nowait, bytes(pending))
+                pending.clear()
         except Exception as exc:  # the port vanished (EOF, USB unplugged): tell the loop
             log.info("serial read ended: %s", exc)
         finally:

@@ -1,6 +1,7 @@
 """The paper's physics flown by the real ArduCopter: `groundstation sim --autopilot sitl` (SITL with
 `--model JSON`, our FullModel behind sim/sitl_backend.py, the VSL node, LiCAS, mocap) and
-`groundstation run` as two processes. Through the API it takes off from the ground, holds its
+`groundstation run` as two processes. It takes off from the ground as the example missions do
+(`hover_ready` in examples/_metrics.py, run by `groundstation mission run`), holds its
 position in POSHOLD while the VSL goes flexible -> rigid -> flexible, and lands; ArduCopter
 disarms.
 
@@ -18,16 +19,19 @@ import time
 import urllib.error
 import urllib.request
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
 
+from tests import ROOT
 from tests.brokers import free_port
 from tests.e2e.test_e2e import free_udp_port, get, wait_until
 from tests.vehicle.test_sitl import BINARY
 
 pytestmark = pytest.mark.skipif(BINARY is None, reason="no ArduCopter SITL binary (set GROUNDSTATION_SITL)")
 
+EXAMPLES = ROOT / "examples"
 SPEEDUP = 3  # SITL runs lock-step with our physics: as fast as both get the CPU, up to this
 INSTANCE = 3
 
@@ -89,7 +93,8 @@ def state(base: str) -> dict[str, Any]:
 
 
 @pytest.mark.timeout(1500)
-def test_takeoff_hover_with_the_vsl_flexible_rigid_flexible_and_land(sitl_pair: dict[str, Any]) -> None:
+def test_takeoff_hover_with_the_vsl_flexible_rigid_flexible_and_land(sitl_pair: dict[str, Any],
+                                                                     tmp_path: Path) -> None:
     base = sitl_pair["base"]
     t_start = time.monotonic()
 
@@ -101,21 +106,25 @@ def test_takeoff_hover_with_the_vsl_flexible_rigid_flexible_and_land(sitl_pair: 
     s = wait_until(linked, 60, "SITL's heartbeat and the VSL node")
     assert s["vehicle"]["armed"] is False and abs(s["vehicle"]["position"][2]) < 0.3  # on the ground
 
-    # take off through the API; arming is refused (with reasons) until the EKF has GPS
-    refusals: list[str] = []
-    deadline = time.monotonic() + 400
-    while True:
-        code, body = post(base + "/api/vehicle/takeoff", {"alt_m": 2.0, "timeout_s": 300}, 400)
-        if code == 200:
-            break
-        assert code == 409 and "arming refused" in body["detail"], (code, body)
-        refusals += body.get("reasons", [])
-        assert time.monotonic() < deadline, body
-        time.sleep(1.0)
-    assert body["alt_m"] >= 1.8
+    # take off as the example missions do (examples/_metrics.py `hover_ready`, through the
+    # client's takeoff: GUIDED, arm, NAV_TAKEOFF), retrying while the EKF is not ready to arm
+    mission = tmp_path / "takeoff.py"
+    mission.write_text(
+        "import sys\n"
+        f"sys.path.insert(0, {str(EXAMPLES)!r})\n"
+        "from _metrics import hover_ready\n\n"
+        "async def main(gs):\n"
+        "    return {'hover': await hover_ready(gs, 2.0, arm_wait_s=400.0)}\n")
+    run = subprocess.run([sys.executable, "-m", "groundstation", "mission", "run", "--url", base, str(mission)],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-2000:]
+    assert "phase: take-off to 2 m" in run.stdout
+    hover = json.loads(run.stdout[run.stdout.rindex("\n{") + 1:run.stdout.rindex("}") + 1])["hover"]
+    assert hover[2] >= 1.7, hover
     s = state(base)
-    assert s["vehicle"]["armed"] and s["vehicle"]["mode"] == "GUIDED"
-    print(f"airborne after {time.monotonic() - t_start:.0f} s wall; refusals seen: {sorted(set(refusals))}")
+    assert s["vehicle"]["armed"] and s["vehicle"]["mode"] == "LOITER", s["vehicle"]
+    print(f"airborne after {time.monotonic() - t_start:.0f} s wall; the mission's refusals: "
+          f"{run.stdout.count('take-off refused')}")
 
     # hover in POSHOLD, the paper's mode (the simulator's transmitter holds the sticks centred);
     # the VSL flexible -> rigid -> flexible
