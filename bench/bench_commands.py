@@ -12,6 +12,12 @@ one viser client), the leader at `--rate` (1 kHz) with teleop tracking. Each try
 
 Also the HTTP answer time of each call. Goal (issue 11): each command reaches the relay in < 10 ms at p99.
 
+Baseline, measured in the same run, under the same load, interleaved with the product's tries:
+the minimal asyncio relay (bench/harness.py `relay`) with a minimal HTTP server of its own
+(asyncio streams, no framework): `POST /stop` (the stop commands' baseline) and `POST /start`
+(enable's), timed the same way at its own follower. It is the floor of "an HTTP call reaches a
+relay" on this machine at this moment; the product's figures are printed as a ratio to it.
+
     python bench/bench_commands.py --quick     # 5 tries of each
     python bench/bench_commands.py --tries 50
 """
@@ -26,7 +32,7 @@ from typing import Any
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from bench.harness import Flight, add_flight_args, check, clock, fmt, log, pct, wait_for  # noqa: E402
+from bench.harness import Flight, add_flight_args, check, clock, fmt, http, log, pct, wait_for  # noqa: E402
 
 
 def stop_latency(res: dict[str, Any], t_req: float, t_resp: float, t_end: float) -> tuple[float, int]:
@@ -70,6 +76,8 @@ def main() -> int:
     gen, p = flight.gen, flight.product
     act: dict[str, list[float]] = {"estop": [], "disable": [], "enable": []}
     answer: dict[str, list[float]] = {"estop": [], "disable": [], "enable": []}
+    base: dict[str, list[float]] = {"stop": [], "start": []}
+    base_answer: dict[str, list[float]] = {"stop": [], "start": []}
     leaks = 0
     try:
         flight.start_teleop(a.rate)
@@ -102,24 +110,55 @@ def main() -> int:
                 time.sleep(0.2)
                 res = gen.call("end", 0.05)["product"]
                 act["enable"].append(first_arrival(res, t_req))
+            # the baseline: the minimal relay's own HTTP stop and start, timed the same way
+            assert flight.baseline_http is not None
+            gen.call("window", True)
+            time.sleep(0.1)
+            t_req = clock()
+            code, _ = http(flight.baseline_http, "POST", "/stop", {})
+            t_resp = clock()
+            base_answer["stop"].append(t_resp - t_req)
+            time.sleep(0.5)
+            t_end = clock()
+            res = gen.call("end", 0.0)["baseline"]
+            base["stop"].append(stop_latency(res, t_req, t_resp, t_end)[0])
+            gen.call("window", True)
+            time.sleep(0.05)
+            t_req = clock()
+            code, _ = http(flight.baseline_http, "POST", "/start", {})
+            base_answer["start"].append(clock() - t_req)
+            time.sleep(0.2)
+            res = gen.call("end", 0.05)["baseline"]
+            base["start"].append(first_arrival(res, t_req))
             log(f"try {i + 1}/{tries}: estop {act['estop'][-1] * 1e3:.1f} ms, disable "
-                f"{act['disable'][-1] * 1e3:.1f} ms, enable {act['enable'][-1] * 1e3:.1f} ms")
+                f"{act['disable'][-1] * 1e3:.1f} ms, enable {act['enable'][-1] * 1e3:.1f} ms; baseline "
+                f"stop {base['stop'][-1] * 1e3:.1f} ms, start {base['start'][-1] * 1e3:.1f} ms")
         print()
         print(f"API call -> relay acting, seen at the follower (leader {a.rate:g} Hz: to within "
               f"{1e3 / a.rate:g} ms), product under flight load, {tries} tries")
         print("(a shared 2-core machine: figures are noisy)")
-        print(f"{'command':>8} {'n':>4} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>7} {'HTTP answer p50 / p99 ms':>26}")
+        print(f"{'command':>16} {'n':>4} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>7} "
+              f"{'HTTP answer p50 / p99 ms':>26}   {'p50 / p99 vs baseline':>22}")
         ok = True
-        for name in ("estop", "disable", "enable"):
-            xs = [x for x in act[name] if x == x]
-            missing = len(act[name]) - len(xs)
-            hs = answer[name]
-            print(f"{name:>8} {len(xs):>4} {fmt(pct(xs, 50) * 1e3, 1):>7} {fmt(pct(xs, 99) * 1e3, 1):>7} "
+        rows = [("estop", act["estop"], answer["estop"], "stop"),
+                ("disable", act["disable"], answer["disable"], "stop"),
+                ("enable", act["enable"], answer["enable"], "start"),
+                ("baseline stop", base["stop"], base_answer["stop"], None),
+                ("baseline start", base["start"], base_answer["start"], None)]
+        for name, vals, hs, vs in rows:
+            xs = [x for x in vals if x == x]
+            missing = len(vals) - len(xs)
+            ratio = ""
+            if vs is not None:
+                bs = [x for x in base[vs] if x == x]
+                ratio = f"{pct(xs, 50) / pct(bs, 50):.2f}x / {pct(xs, 99) / pct(bs, 99):.2f}x" if bs else "-"
+            print(f"{name:>16} {len(xs):>4} {fmt(pct(xs, 50) * 1e3, 1):>7} {fmt(pct(xs, 99) * 1e3, 1):>7} "
                   f"{fmt(max(xs, default=float('nan')) * 1e3, 1):>7} "
-                  f"{fmt(pct(hs, 50) * 1e3, 1):>12} / {fmt(pct(hs, 99) * 1e3, 1):<8}"
+                  f"{fmt(pct(hs, 50) * 1e3, 1):>12} / {fmt(pct(hs, 99) * 1e3, 1):<8}   {ratio:>22}"
                   + (f" ({missing} never acted)" if missing else "")
-            + (" (after an estop and after a disable)" if name == "enable" else ""))
-            ok &= missing == 0 and pct(xs, 99) < 0.010
+                  + (" (after an estop and after a disable)" if name == "enable" else ""))
+            if vs is not None:
+                ok &= missing == 0 and pct(xs, 99) < 0.010
         print()
         print("goal (issue 11):")
         for name in ("estop", "disable", "enable"):

@@ -530,7 +530,12 @@ def ws_client_main(a: argparse.Namespace) -> None:
 
 
 def relay_main(a: argparse.Namespace) -> None:
-    """The minimal asyncio UDP relay: `send(data)` in `datagram_received` (the baseline)."""
+    """The minimal asyncio UDP relay: `send(data)` in `datagram_received` (the baseline).
+
+    It also answers a minimal HTTP/1.1 server (asyncio streams, no framework): `POST /stop`
+    stops forwarding before it answers, `POST /start` resumes. That is the commands' baseline
+    (bench_commands.py): the floor of an HTTP call reaching a relay on this machine, under
+    the same load."""
     import asyncio
 
     async def main() -> None:
@@ -539,30 +544,56 @@ def relay_main(a: argparse.Namespace) -> None:
         host, port = a.to.rsplit(":", 1)
         out.connect((host, int(port)))
         out.setblocking(False)
+        forwarding = [True]
 
         class Relay(asyncio.DatagramProtocol):
             def datagram_received(self, data: bytes, addr: Any) -> None:
+                if not forwarding[0]:
+                    return
                 try:
                     out.send(data)
                 except OSError:
                     pass
 
+        async def serve(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+            try:
+                while True:
+                    head = await reader.readuntil(b"\r\n\r\n")
+                    line = head.split(b"\r\n", 1)[0].split()
+                    length = next((int(h.split(b":", 1)[1]) for h in head.split(b"\r\n")
+                                   if h.lower().startswith(b"content-length:")), 0)
+                    if length:
+                        await reader.readexactly(length)
+                    path = line[1] if len(line) > 1 else b""
+                    if path in (b"/stop", b"/start"):
+                        forwarding[0] = path == b"/start"
+                        body, status = b'{"ok": true}', b"200 OK"
+                    else:
+                        body, status = b'{"ok": false}', b"404 Not Found"
+                    writer.write(b"HTTP/1.1 " + status + b"\r\nContent-Type: application/json\r\n"
+                                 b"Content-Length: " + str(len(body)).encode() + b"\r\n\r\n" + body)
+                    await writer.drain()
+            except (asyncio.IncompleteReadError, asyncio.LimitOverrunError, ConnectionError):
+                writer.close()
+
         transport, _ = await loop.create_datagram_endpoint(Relay, local_addr=("127.0.0.1", 0))
-        print(json.dumps({"port": transport.get_extra_info("sockname")[1]}), flush=True)
+        server = await asyncio.start_server(serve, "127.0.0.1", 0)
+        print(json.dumps({"port": transport.get_extra_info("sockname")[1],
+                          "http": server.sockets[0].getsockname()[1]}), flush=True)
         await asyncio.Event().wait()
 
     asyncio.run(main())
 
 
-def spawn_baseline(procs: Procs, kind: str, to: tuple[str, int]) -> int:
-    """Start the `relay` or `mavfwd` baseline sending to `to`; its listening port."""
+def spawn_baseline(procs: Procs, kind: str, to: tuple[str, int]) -> dict[str, int]:
+    """Start the `relay` or `mavfwd` baseline sending to `to`; its ports (`port`, the relay's `http`)."""
     p = procs.spawn(f"baseline {kind}", [sys.executable, HERE, kind, "--to", f"{to[0]}:{to[1]}"],
                     stdout=subprocess.PIPE, text=True)
     assert p.stdout is not None
     line = p.stdout.readline()
     if not line:
         raise SystemExit(f"bench: the baseline {kind} did not start")
-    return int(json.loads(line)["port"])
+    return {k: int(v) for k, v in json.loads(line).items()}
 
 
 # ------------------------------------------------------------------ the load generator
@@ -1080,11 +1111,13 @@ class Flight:
         tap = baseline == "mavfwd"
         self.gen = LoadGen(self.procs, tap=tap)
         self.baseline_port: int | None = None
+        self.baseline_http: int | None = None  # the relay baseline's stop/start API (bench_commands.py)
         mavlink_out: list[str] = []
         if baseline == "relay":
-            self.baseline_port = spawn_baseline(self.procs, "relay", self.gen.addr("baseline_follower"))
+            ports = spawn_baseline(self.procs, "relay", self.gen.addr("baseline_follower"))
+            self.baseline_port, self.baseline_http = ports["port"], ports["http"]
         elif baseline == "mavfwd":
-            self.baseline_port = spawn_baseline(self.procs, "mavfwd", self.gen.addr("mav_out_baseline"))
+            self.baseline_port = spawn_baseline(self.procs, "mavfwd", self.gen.addr("mav_out_baseline"))["port"]
             mavlink_out = [f"udpout:127.0.0.1:{self.gen.info['mav_out_product']}"]
         self.product = Product(self.procs, licas=self.gen.addr("product_follower"),
                                licas_keepalive=self.gen.addr("keepalive"), record=record,

@@ -35,8 +35,12 @@ def token_ok(gs: Station, header: str | None) -> bool:
     return hmac.compare_digest(header[7:].strip().encode(), token.encode())
 
 
-def require_token(request: Request) -> None:
-    """FastAPI dependency for every command route: 401 without the right bearer token."""
+async def require_token(request: Request) -> None:
+    """FastAPI dependency for every command route: 401 without the right bearer token.
+
+    `async` although it never awaits: FastAPI runs a plain `def` dependency in its thread pool,
+    a hand-off to a worker thread and back on every command. On a loaded machine that was most
+    of an e-stop's way to the relay (docs/benchmarks.md, bench_commands.py)."""
     gs = get_gs(request)
     if not token_ok(gs, request.headers.get("authorization")):
         raise HTTPException(

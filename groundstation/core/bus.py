@@ -176,7 +176,10 @@ class Bus:
         if handler is None:
             return CommandResult(False, "unavailable", f"no service handles {topic}")
         try:
-            return await asyncio.wait_for(handler(msg), timeout_s)
+            # the handler runs in the caller's task (no task of its own, no loop iteration
+            # before it starts: an e-stop reaches the relay in the same step as the request)
+            async with asyncio.timeout(timeout_s):
+                return await handler(msg)
         except TimeoutError:
             return CommandResult(False, "timeout", f"{topic}: no answer within {timeout_s:g} s")
         except Exception as exc:
