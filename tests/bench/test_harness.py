@@ -13,6 +13,7 @@ from bench.harness import (
     Procs,
     flood_datagrams,
     hist_summary,
+    http,
     reference_problem,
     spawn_baseline,
     summary,
@@ -76,8 +77,8 @@ def test_load_generator_measures_the_baseline_relay() -> None:
     procs = Procs()
     try:
         gen = LoadGen(procs, targets=["baseline"])
-        port = spawn_baseline(procs, "relay", gen.addr("baseline_follower"))
-        gen.call("targets", {"baseline": port})
+        ports = spawn_baseline(procs, "relay", gen.addr("baseline_follower"))
+        gen.call("targets", {"baseline": ports["port"]})
         gen.call("rate", 200)
         gen.call("count_from")
         gen.call("window")
@@ -91,6 +92,18 @@ def test_load_generator_measures_the_baseline_relay() -> None:
         assert res["invalid"] == 0
         c = gen.call("counters")["baseline"]
         assert c["matched"] >= res["sent"] and sum(c["hist"].values()) == c["matched"]
+        # the commands' baseline: its own HTTP stop and start (bench_commands.py)
+        assert http(ports["http"], "POST", "/stop", {}) == (200, {"ok": True})
+        gen.call("window")
+        time.sleep(0.5)
+        stopped = gen.call("end", 0.2)["baseline"]
+        assert stopped["sent"] >= 50 and len(stopped["lat"]) == 0, "forwarded after /stop"
+        assert http(ports["http"], "POST", "/start", {}) == (200, {"ok": True})
+        assert http(ports["http"], "POST", "/nothing", {})[0] == 404
+        gen.call("window")
+        time.sleep(0.5)
+        again = gen.call("end", 0.5)["baseline"]
+        assert again["sent"] >= 50 and len(again["lat"]) == again["sent"]
     finally:
         procs.cleanup()
     assert all(p.poll() is not None for _, p in procs.procs)
