@@ -28,6 +28,8 @@ import argparse
 import os
 import sys
 import time
+from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
@@ -63,6 +65,40 @@ def first_arrival(res: dict[str, Any], t_req: float) -> float:
     return next((t - t_req for t, _ in res["arrivals"] if t >= t_req), float("nan"))
 
 
+def _answered(post: Callable[[], tuple[int, Any]], what: str) -> float:
+    """Send the command; when it was sent (the bench ends on an answer other than 200)."""
+    t_req = clock()
+    code, body = post()
+    if code != 200:
+        raise SystemExit(f"bench: {what}: {code} {body}")
+    return t_req
+
+
+def timed_stop(gen: Any, target: str, post: Callable[[], tuple[int, Any]],
+               what: str) -> tuple[float, int, float]:
+    """(the stop's latency at `target`'s follower, leaks, HTTP answer time) of one stop command."""
+    gen.call("window", True)
+    time.sleep(0.1)
+    t_req = _answered(post, what)
+    t_resp = clock()
+    time.sleep(0.5)
+    t_end = clock()
+    res = gen.call("end", 0.0)[target]
+    lat, leak = stop_latency(res, t_req, t_resp, t_end)
+    return lat, leak, t_resp - t_req
+
+
+def timed_start(gen: Any, target: str, post: Callable[[], tuple[int, Any]], what: str) -> tuple[float, float]:
+    """(the first reference at `target`'s follower after the command, HTTP answer time)."""
+    gen.call("window", True)
+    time.sleep(0.05)
+    t_req = _answered(post, what)
+    ans = clock() - t_req
+    time.sleep(0.2)
+    res = gen.call("end", 0.05)[target]
+    return first_arrival(res, t_req), ans
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tries", type=int, default=None, help="tries of each command (default 30; --quick 5)")
@@ -85,51 +121,23 @@ def main() -> int:
             for stop, path in (("estop", "/api/estop"), ("disable", "/api/teleop/disable")):
                 wait_for("tracking", lambda: p.state()["teleop"]["state"] == "tracking", 30, 0.05)
                 time.sleep(0.2)
-                gen.call("window", True)
-                time.sleep(0.1)
-                t_req = clock()
-                code, body = p.post(path)
-                t_resp = clock()
-                answer[stop].append(t_resp - t_req)
-                if code != 200:
-                    raise SystemExit(f"bench: {path}: {code} {body}")
-                time.sleep(0.5)
-                t_end = clock()
-                res = gen.call("end", 0.0)["product"]
-                lat, leak = stop_latency(res, t_req, t_resp, t_end)
+                lat, leak, ans = timed_stop(gen, "product", partial(p.post, path), path)
                 act[stop].append(lat)
+                answer[stop].append(ans)
                 leaks += leak
                 # enable again: the first (aligning) reference at the follower
-                gen.call("window", True)
-                time.sleep(0.05)
-                t_req = clock()
-                code, body = p.post("/api/teleop/enable")
-                answer["enable"].append(clock() - t_req)
-                if code != 200:
-                    raise SystemExit(f"bench: enable: {code} {body}")
-                time.sleep(0.2)
-                res = gen.call("end", 0.05)["product"]
-                act["enable"].append(first_arrival(res, t_req))
+                lat, ans = timed_start(gen, "product", partial(p.post, "/api/teleop/enable"), "enable")
+                act["enable"].append(lat)
+                answer["enable"].append(ans)
             # the baseline: the minimal relay's own HTTP stop and start, timed the same way
-            assert flight.baseline_http is not None
-            gen.call("window", True)
-            time.sleep(0.1)
-            t_req = clock()
-            code, _ = http(flight.baseline_http, "POST", "/stop", {})
-            t_resp = clock()
-            base_answer["stop"].append(t_resp - t_req)
-            time.sleep(0.5)
-            t_end = clock()
-            res = gen.call("end", 0.0)["baseline"]
-            base["stop"].append(stop_latency(res, t_req, t_resp, t_end)[0])
-            gen.call("window", True)
-            time.sleep(0.05)
-            t_req = clock()
-            code, _ = http(flight.baseline_http, "POST", "/start", {})
-            base_answer["start"].append(clock() - t_req)
-            time.sleep(0.2)
-            res = gen.call("end", 0.05)["baseline"]
-            base["start"].append(first_arrival(res, t_req))
+            port = flight.baseline_http
+            assert port is not None
+            lat, _, ans = timed_stop(gen, "baseline", partial(http, port, "POST", "/stop", {}), "/stop")
+            base["stop"].append(lat)
+            base_answer["stop"].append(ans)
+            lat, ans = timed_start(gen, "baseline", partial(http, port, "POST", "/start", {}), "/start")
+            base["start"].append(lat)
+            base_answer["start"].append(ans)
             log(f"try {i + 1}/{tries}: estop {act['estop'][-1] * 1e3:.1f} ms, disable "
                 f"{act['disable'][-1] * 1e3:.1f} ms, enable {act['enable'][-1] * 1e3:.1f} ms; baseline "
                 f"stop {base['stop'][-1] * 1e3:.1f} ms, start {base['start'][-1] * 1e3:.1f} ms")

@@ -53,8 +53,9 @@ DEG = math.pi / 180.0
 Q_MIN = np.array([-90, -20, -90, -150, -90, -90, -90, -150], dtype=float) * DEG
 Q_MAX = np.array([90, 90, 90, 150, 90, 20, 90, 150], dtype=float) * DEG
 KEEPALIVE_TIMEOUT_S = 1.5
-# a reference integrates the arms up to its arrival first only if they are this far behind
-ADVANCE_ON_REF_S = 0.005
+# the servos' integration step (`_advance`): exact for a held setpoint, so it can be coarse;
+# a reference integrates the arms up to its arrival first only if they are a step behind
+SERVO_STEP_S = 0.005
 
 
 def _p(a: float) -> np.ndarray:
@@ -240,7 +241,7 @@ class LicasSim:
             self.refs_ignored += 1
             return
         now = self._clock()
-        if now - self._t >= ADVANCE_ON_REF_S:  # (within that, the new segment starts where the old one is)
+        if now - self._t >= SERVO_STEP_S:  # (within that, the new segment starts where the old one is)
             self._advance(now)
         target = np.clip(np.array(v[8:16]), Q_MIN, Q_MAX)
         self._seg_from = self._setpoint(now)
@@ -288,7 +289,7 @@ class LicasSim:
         self._seg_t0 = t
         self._seg_T = 0.0
 
-    def _advance(self, t: float, max_dt: float = 0.005) -> None:
+    def _advance(self, t: float, max_dt: float = SERVO_STEP_S) -> None:
         """Integrate the servos up to time `t` in steps of at most `max_dt`.
 
         Each step solves the critically damped servo exactly for the setpoint at the step's
