@@ -1,4 +1,7 @@
-"""E-stop, disable and enable: from the HTTP API call to the relay acting, seen at the follower.
+"""E-stop, disable and enable: from the HTTP call to the relay acting, seen at the follower.
+
+Two ways in, both timed: the relay process's own command port (`urls.teleop_commands`, what
+the dashboard's buttons and `Client.teleop` use) and the main process's API (`POST /api/estop`).
 
 The product and its load as in bench_teleop_latency.py (run + sim, recorder, two dashboard and
 one viser client), the leader at `--rate` (1 kHz) with teleop tracking. Each try:
@@ -10,7 +13,8 @@ one viser client), the leader at `--rate` (1 kHz) with teleop tracking. Each try
 - `POST /api/teleop/enable` after each: the time to the first reference (aligning) at the follower;
   then the bench waits for tracking again.
 
-Also the HTTP answer time of each call. Goal (issue 11): each command reaches the relay in < 10 ms at p99.
+Also the HTTP answer time of each call. Goal (issue 11): each command reaches the relay in < 10 ms
+at p99 (checked on the command port's path; the API's is printed beside it).
 
 Baseline, measured in the same run, under the same load, interleaved with the product's tries:
 the minimal asyncio relay (bench/harness.py `relay`) with a minimal HTTP server of its own
@@ -110,25 +114,34 @@ def main() -> int:
 
     flight = Flight(mavlink_rates=a.mavlink_rates)
     gen, p = flight.gen, flight.product
-    act: dict[str, list[float]] = {"estop": [], "disable": [], "enable": []}
-    answer: dict[str, list[float]] = {"estop": [], "disable": [], "enable": []}
+    names = [f"{c} via {w}" for w in ("relay", "API") for c in ("estop", "disable", "enable")]
+    act: dict[str, list[float]] = {n: [] for n in names}
+    answer: dict[str, list[float]] = {n: [] for n in names}
     base: dict[str, list[float]] = {"stop": [], "start": []}
     base_answer: dict[str, list[float]] = {"stop": [], "start": []}
     leaks = 0
     try:
         flight.start_teleop(a.rate)
+        url = p.state()["urls"].get("teleop_commands")
+        if not url:
+            raise SystemExit("bench: the product has no relay command port (urls.teleop_commands)")
+        relay_port = int(url.split("://", 1)[1].split("/", 1)[0].rsplit(":", 1)[1])
+        via: dict[str, Callable[[str], Callable[[], tuple[int, Any]]]] = {
+            "relay": lambda path: partial(http, relay_port, "POST", path, {}),
+            "API": lambda path: partial(p.post, path)}
         for i in range(tries):
-            for stop, path in (("estop", "/api/estop"), ("disable", "/api/teleop/disable")):
-                wait_for("tracking", lambda: p.state()["teleop"]["state"] == "tracking", 30, 0.05)
-                time.sleep(0.2)
-                lat, leak, ans = timed_stop(gen, "product", partial(p.post, path), path)
-                act[stop].append(lat)
-                answer[stop].append(ans)
-                leaks += leak
-                # enable again: the first (aligning) reference at the follower
-                lat, ans = timed_start(gen, "product", partial(p.post, "/api/teleop/enable"), "enable")
-                act["enable"].append(lat)
-                answer["enable"].append(ans)
+            for w, post in via.items():
+                for stop, path in (("estop", "/api/estop"), ("disable", "/api/teleop/disable")):
+                    wait_for("tracking", lambda: p.state()["teleop"]["state"] == "tracking", 30, 0.05)
+                    time.sleep(0.2)
+                    lat, leak, ans = timed_stop(gen, "product", post(path), f"{path} via {w}")
+                    act[f"{stop} via {w}"].append(lat)
+                    answer[f"{stop} via {w}"].append(ans)
+                    leaks += leak
+                    # enable again: the first (aligning) reference at the follower
+                    lat, ans = timed_start(gen, "product", post("/api/teleop/enable"), f"enable via {w}")
+                    act[f"enable via {w}"].append(lat)
+                    answer[f"enable via {w}"].append(ans)
             # the baseline: the minimal relay's own HTTP stop and start, timed the same way
             port = flight.baseline_http
             assert port is not None
@@ -138,20 +151,19 @@ def main() -> int:
             lat, ans = timed_start(gen, "baseline", partial(http, port, "POST", "/start", {}), "/start")
             base["start"].append(lat)
             base_answer["start"].append(ans)
-            log(f"try {i + 1}/{tries}: estop {act['estop'][-1] * 1e3:.1f} ms, disable "
-                f"{act['disable'][-1] * 1e3:.1f} ms, enable {act['enable'][-1] * 1e3:.1f} ms; baseline "
-                f"stop {base['stop'][-1] * 1e3:.1f} ms, start {base['start'][-1] * 1e3:.1f} ms")
+            log(f"try {i + 1}/{tries}: " + ", ".join(f"{n} {act[n][-1] * 1e3:.1f} ms" for n in names)
+                + f"; baseline stop {base['stop'][-1] * 1e3:.1f} ms, start {base['start'][-1] * 1e3:.1f} ms")
         print()
-        print(f"API call -> relay acting, seen at the follower (leader {a.rate:g} Hz: to within "
+        print(f"HTTP call -> relay acting, seen at the follower (leader {a.rate:g} Hz: to within "
               f"{1e3 / a.rate:g} ms), product under flight load, {tries} tries")
         print("(a shared 2-core machine: figures are noisy)")
-        print(f"{'command':>16} {'n':>4} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>7} "
+        print("(via relay: the relay process's own command port, what the dashboard and the client "
+              "use; via API: POST to the main process's API)")
+        print(f"{'command':>18} {'n':>4} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>7} "
               f"{'HTTP answer p50 / p99 ms':>26}   {'p50 / p99 vs baseline':>22}")
         ok = True
-        rows = [("estop", act["estop"], answer["estop"], "stop"),
-                ("disable", act["disable"], answer["disable"], "stop"),
-                ("enable", act["enable"], answer["enable"], "start"),
-                ("baseline stop", base["stop"], base_answer["stop"], None),
+        rows = [(n, act[n], answer[n], "start" if n.startswith("enable") else "stop") for n in names]
+        rows += [("baseline stop", base["stop"], base_answer["stop"], None),
                 ("baseline start", base["start"], base_answer["start"], None)]
         for name, vals, hs, vs in rows:
             xs = [x for x in vals if x == x]
@@ -160,20 +172,25 @@ def main() -> int:
             if vs is not None:
                 bs = [x for x in base[vs] if x == x]
                 ratio = f"{pct(xs, 50) / pct(bs, 50):.2f}x / {pct(xs, 99) / pct(bs, 99):.2f}x" if bs else "-"
-            print(f"{name:>16} {len(xs):>4} {fmt(pct(xs, 50) * 1e3, 1):>7} {fmt(pct(xs, 99) * 1e3, 1):>7} "
+            print(f"{name:>18} {len(xs):>4} {fmt(pct(xs, 50) * 1e3, 1):>7} {fmt(pct(xs, 99) * 1e3, 1):>7} "
                   f"{fmt(max(xs, default=float('nan')) * 1e3, 1):>7} "
                   f"{fmt(pct(hs, 50) * 1e3, 1):>12} / {fmt(pct(hs, 99) * 1e3, 1):<8}   {ratio:>22}"
                   + (f" ({missing} never acted)" if missing else "")
-                  + (" (after an estop and after a disable)" if name == "enable" else ""))
-            if vs is not None:
+                  + (" (after an estop and after a disable)" if name.startswith("enable") else ""))
+            if vs is not None and name.endswith("relay"):
                 ok &= missing == 0 and pct(xs, 99) < 0.010
         print()
-        print("goal (issue 11):")
-        for name in ("estop", "disable", "enable"):
+        print("goal (issue 11), the dashboard's and the client's path:")
+        for name in names[:3]:
             xs = [x for x in act[name] if x == x]
             v = pct(xs, 99)
             print(check(f"{name} p99 < 10 ms", v < 0.010 and len(xs) == len(act[name]), f"{fmt(v * 1e3, 1)} ms"))
         print(check("no sample sent > 10 ms after a stop's answer forwarded", leaks == 0, f"{leaks} leaked"))
+        print("against the floor on this machine at this moment (the baseline, same load):")
+        for name, vs in zip(names[:3], ("stop", "stop", "start"), strict=True):
+            xs, bs = [x for x in act[name] if x == x], [x for x in base[vs] if x == x]
+            r = pct(xs, 99) / pct(bs, 99) if bs else float("nan")
+            print(check(f"{name} p99 <= 1.5x the baseline's", r <= 1.5, f"{r:.2f}x"))
         print(f"overall: {'PASS' if ok and leaks == 0 else 'FAIL'}")
         return 0
     except KeyboardInterrupt:

@@ -262,6 +262,10 @@ class Client:
                           call=call) from None
         except httpx.TransportError as exc:
             raise LinkLost(f"{call}: ground station unreachable at {self.url}: {exc}", call=call) from None
+        return self._answer(call, path, r)
+
+    def _answer(self, call: str, path: str, r: httpx.Response) -> dict[str, Any]:
+        """The JSON body of a 2xx/3xx answer, else the matching `GroundStationError`."""
         try:
             data = r.json()
         except (json.JSONDecodeError, ValueError):
@@ -748,7 +752,39 @@ class VehicleApi(_Api):
 
 
 class TeleopApi(_Api):
-    """The AC1 leader -> LiCAS relay gate."""
+    """The AC1 leader -> LiCAS relay gate.
+
+    `enable`, `disable` and `estop` go to the relay process's own command port when the ground
+    station has one (`urls.teleop_commands` in `/api/state`, learned by `connect()`): the
+    relay acts without waiting for the API's process. If that port does not answer, the call
+    goes through the API as before (`via` in the answer says which: "relay" or absent).
+    """
+
+    def __init__(self, client: Client) -> None:
+        super().__init__(client)
+        self.relay_url: str | None = None
+
+    def learn(self, state: State) -> None:
+        """The relay's command URL from a state snapshot, on the host this client reaches."""
+        url = _get(state, "urls", "teleop_commands")
+        if not isinstance(url, str):
+            self.relay_url = None
+            return
+        try:
+            port = httpx.URL(url).port
+            self.relay_url = str(httpx.URL(self._c.url).copy_with(port=port, path="/api/teleop/command"))
+        except (httpx.InvalidURL, TypeError, ValueError):
+            self.relay_url = None
+
+    async def _command(self, op: str, path: str, body: dict[str, Any] | None = None) -> dict[str, Any]:
+        if self.relay_url is not None:
+            try:
+                r = await self._c._http.post(self.relay_url, json={"op": op, **(body or {})}, timeout=2.0)
+            except httpx.HTTPError:
+                r = None  # the relay's port is not there (restarting, firewalled): the API
+            if r is not None and r.status_code != 503:  # 503: the relay has no token yet
+                return self._c._answer(f"POST {path} (the relay's command port)", path, r)
+        return await self._c.post(path, body)
 
     async def enable(self, source: str = "leader") -> dict[str, Any]:
         """Open the gate (the relay aligns, then tracks the leader).
@@ -757,7 +793,7 @@ class TeleopApi(_Api):
             source: "leader" (the AC1 on the leader port) or "virtual" (samples sent with
                 `leader()`, e.g. a scripted leader in a mission).
         """
-        return await self._c.post("/api/teleop/enable", {"source": source})
+        return await self._command("enable", "/api/teleop/enable", {"source": source})
 
     async def leader(self, q_left: Sequence[float], q_right: Sequence[float]) -> dict[str, Any]:
         """One virtual leader sample (rad, q1..q4 per arm); needs `enable(source="virtual")`."""
@@ -767,11 +803,11 @@ class TeleopApi(_Api):
 
     async def disable(self) -> dict[str, Any]:
         """Close the gate: the arms hold."""
-        return await self._c.post("/api/teleop/disable")
+        return await self._command("disable", "/api/teleop/disable")
 
     async def estop(self) -> dict[str, Any]:
         """Emergency stop of the arms."""
-        return await self._c.post("/api/estop")
+        return await self._command("estop", "/api/estop")
 
 
 class RecordApi(_Api):
@@ -866,7 +902,7 @@ async def connect(url: str = "http://127.0.0.1:8000", token: str | None = None,
     """
     client = Client(url, token, timeout_s)
     try:
-        await client.state()
+        client.teleop.learn(await client.state())
         yield client
     finally:
         await client.aclose()

@@ -25,8 +25,9 @@ const GS = (() => {
     ws: null, wsGen: 0, backoffMs: 500, lastMsgAt: 0, lastFrameAt: 0, connectAt: 0, reconnectTimer: null, authFailed: false,
     readOnly: false, pollTimer: null, frames: 0, lastState: null, viserUrl: null,
     lastSeq: 0, fpsCount: 0, fpsAt: performance.now(), fps: 0,
+    relayUrl: null, relayWarmTimer: null,
   };
-  const metrics = { frames: 0, reconnects: 0, opened: 0, plotRedraws: 0, maxGapMs: 0 };
+  const metrics = { frames: 0, reconnects: 0, opened: 0, plotRedraws: 0, maxGapMs: 0, viaRelay: 0, relayFallbacks: 0 };
 
   // ------------------------------------------------------------------ helpers
 
@@ -69,24 +70,55 @@ const GS = (() => {
     return `${status} ${names[status] || ""}${detail ? " — " + detail : ""}`;
   }
 
-  /** POST a command; show the answer. Returns {status, body} (status 0: no answer). */
-  async function command(label, path, body, opts = {}) {
+  /** POST JSON; {status, body}, or null when nothing answered within `timeoutMs`. */
+  async function post(url, body, timeoutMs) {
     const headers = { "Accept": "application/json" };
     if (body !== undefined) headers["Content-Type"] = "application/json";
     if (st.token) headers["Authorization"] = `Bearer ${st.token}`;
-    let status = 0, data = null;
     try {
       const ctl = new AbortController();
-      const timer = setTimeout(() => ctl.abort(), 8000);
-      const r = await fetch(path, { method: "POST", headers, body: body === undefined ? undefined : JSON.stringify(body), signal: ctl.signal });
+      const timer = setTimeout(() => ctl.abort(), timeoutMs);
+      const r = await fetch(url, { method: "POST", headers, body: body === undefined ? undefined : JSON.stringify(body), signal: ctl.signal });
       clearTimeout(timer);
-      status = r.status;
+      let data = null;
       try { data = await r.json(); } catch (_) { data = null; }
+      return { status: r.status, body: data };
     } catch (e) {
+      return null;
+    }
+  }
+
+  /** The teleop relay's own command port (docs/teleop.md "The command port"): e-stop, enable
+   * and disable go straight to the relay process, not through the API's; the API is the fallback. */
+  function setRelayCommands(url) {
+    if (!url || location.protocol === "https:") { st.relayUrl = null; return; }  // mixed content: the API only
+    let port;
+    try { port = new URL(url).port; } catch (_) { return; }
+    const host = location.hostname.includes(":") ? `[${location.hostname}]` : location.hostname;
+    const next = `http://${host}:${port}/api/teleop/command`;
+    if (next === st.relayUrl) return;
+    st.relayUrl = next;
+    clearInterval(st.relayWarmTimer);
+    const warm = () => { if (st.relayUrl) post(st.relayUrl, { op: "ping" }, 3000); };  // CORS preflight cached
+    warm();
+    st.relayWarmTimer = setInterval(warm, 60000);
+  }
+
+  /** POST a command; show the answer. Returns {status, body} (status 0: no answer).
+   * `opts.relay`: the relay command port's op, tried first (1.5 s), then `path` on the API. */
+  async function command(label, path, body, opts = {}) {
+    let r = null;
+    if (opts.relay && st.relayUrl) {
+      r = await post(st.relayUrl, { op: opts.relay, ...(body || {}) }, 1500);
+      if (r === null || r.status === 503) { metrics.relayFallbacks++; r = null; } else metrics.viaRelay++;
+    }
+    if (r === null) r = await post(path, body, 8000);
+    if (r === null) {
       logCommand(label, "error", "no answer from the ground station");
       if (!opts.quiet) toast("error", `${label}: no answer from the ground station`);
       return { status: 0, body: null };
     }
+    const status = r.status, data = r.body;
     const kind = status >= 200 && status < 300 ? "ok" : (status === 409 ? "refused" : "error");
     const text = describe(status, data);
     if (!(opts.quiet && kind === "ok")) {
@@ -199,7 +231,7 @@ const GS = (() => {
       try { msg = JSON.parse(ev.data); } catch (_) { return; }
       if (msg.type === "hello") {
         setText($("vehicle-id"), msg.vehicle_id || "");
-        if (msg.urls) setViser(msg.urls.viser);
+        if (msg.urls) { setViser(msg.urls.viser); setRelayCommands(msg.urls.teleop_commands); }
         return;
       }
       if (msg.type !== "frame") return;
@@ -792,7 +824,7 @@ const GS = (() => {
     st.lastState = s;
     st.frames++;
     setText($("vehicle-id"), s.vehicle_id || "");
-    if (s.urls) setViser(s.urls.viser, s.view3d);
+    if (s.urls) { setViser(s.urls.viser, s.view3d); setRelayCommands(s.urls.teleop_commands); }
     if (s.urls && !s.urls.viser && st.viserUrl === null) {
       st.viserUrl = "";
       $("viser").classList.add("hidden");
@@ -1070,7 +1102,7 @@ const GS = (() => {
     const b = $("estop");
     b.classList.add("active");
     setTimeout(() => b.classList.remove("active"), 600);
-    return command("ARMS STOP", "/api/estop");
+    return command("ARMS STOP", "/api/estop", undefined, { relay: "estop" });
   }
 
   async function loadMeta() {
@@ -1126,8 +1158,8 @@ const GS = (() => {
     slider.addEventListener("input", () => setText($("sigma-slider-val"), Number(slider.value).toFixed(2)));
     $("btn-sigma").addEventListener("click", () => command(`σ ${Number(slider.value).toFixed(2)}`, "/api/vsl/stiffness", { sigma: Number(slider.value) }));
     $("estop").addEventListener("click", estop);
-    $("btn-teleop-enable").addEventListener("click", () => command("teleop enable", "/api/teleop/enable"));
-    $("btn-teleop-disable").addEventListener("click", () => command("teleop disable", "/api/teleop/disable"));
+    $("btn-teleop-enable").addEventListener("click", () => command("teleop enable", "/api/teleop/enable", undefined, { relay: "enable" }));
+    $("btn-teleop-disable").addEventListener("click", () => command("teleop disable", "/api/teleop/disable", undefined, { relay: "disable" }));
     $("btn-mode").addEventListener("click", () => command(`mode ${$("mode-select").value}`, "/api/vehicle/mode", { mode: $("mode-select").value }));
     holdActions["btn-arm"] = () => command("arm", "/api/vehicle/arm");
     holdActions["btn-disarm"] = () => command("disarm", "/api/vehicle/disarm");
@@ -1178,7 +1210,7 @@ const GS = (() => {
       command(`replay speed ${ev.target.value}×`, "/api/replay/speed", { speed: Number(ev.target.value) }, { quiet: true });
       ev.target.blur();
     });
-    $("btn-vleader-enable").addEventListener("click", () => command("teleop enable (virtual leader)", "/api/teleop/enable", { source: "virtual" }));
+    $("btn-vleader-enable").addEventListener("click", () => command("teleop enable (virtual leader)", "/api/teleop/enable", { source: "virtual" }, { relay: "enable" }));
     $("btn-vleader-send").addEventListener("click", () => sendVirtualLeader(false));
     $("btn-vleader-zero").addEventListener("click", () => {
       document.querySelectorAll("#vleader-sliders input").forEach((i) => { i.value = 0; i.dispatchEvent(new Event("input")); });

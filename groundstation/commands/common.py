@@ -58,6 +58,12 @@ def add_endpoint_flags(p: argparse.ArgumentParser, names: list[str]) -> None:
                            help=ENDPOINT_HELP[name])
         else:
             p.add_argument(*flags, dest=name, default=None, metavar=METAVARS.get(name, name.upper()), help=ENDPOINT_HELP[name])
+        if name == "http":
+            p.add_argument("--teleop-http", dest="teleop_http", default=None, metavar="HOST:PORT",
+                           help="the teleop relay's own command port (e-stop, enable, disable straight "
+                                "to the relay, not through the API's process; the dashboard uses it): "
+                                "default the --http host and a free port, 'off' for none "
+                                "(the [teleop].command_http key)")
         if name == "mavlink":
             p.add_argument("--mavlink-signing-key", dest="mavlink_signing_key", default=None, metavar="FILE",
                            help="MAVLink 2 signing key file (32 bytes, 64 hex digits or a passphrase "
@@ -72,5 +78,10 @@ def load_config(args: argparse.Namespace, names: list[str], extra: dict[str, Any
     if key_file:
         sections = dict(overrides.get("sections") or {})
         sections["mavlink"] = {**sections.get("mavlink", {}), "signing_key_file": key_file}
+        overrides["sections"] = sections
+    teleop_http = getattr(args, "teleop_http", None)
+    if teleop_http is not None:
+        sections = dict(overrides.get("sections") or {})
+        sections["teleop"] = {**sections.get("teleop", {}), "command_http": teleop_http}
         overrides["sections"] = sections
     return cfg.load(getattr(args, "config", None), overrides)

@@ -213,6 +213,8 @@ async def run_demo(config: Config, args: argparse.Namespace) -> int:
     if "viser" in gs.urls:
         print(f"  3D view    {gs.urls['viser']}", flush=True)
     print(f"  API        {gs.urls.get('dashboard')}docs", flush=True)
+    if "teleop_commands" in gs.urls:
+        print(f"  arms stop  {gs.urls['teleop_commands']}  (the relay's own e-stop/enable/disable port)", flush=True)
     if config.record:
         print(f"  recording  {config.record}", flush=True)
     print("Ctrl-C to stop.", flush=True)

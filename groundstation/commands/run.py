@@ -52,6 +52,8 @@ def print_urls(gs: GroundStation, config: Config, title: str) -> None:
     if "viser" in gs.urls:
         print(f"  3D view    {gs.urls['viser']}", flush=True)
     print(f"  API        {base}docs  (state: {gs.urls.get('api')})", flush=True)
+    if "teleop_commands" in gs.urls:
+        print(f"  arms stop  {gs.urls['teleop_commands']}  (the relay's own e-stop/enable/disable port)", flush=True)
     if "foxglove" in gs.urls:
         print(f"  Foxglove   {gs.urls['foxglove']}", flush=True)
     if config.record:

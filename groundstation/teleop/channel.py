@@ -8,13 +8,14 @@ one-byte tag:
 | tag | direction | body |
 | --- | --- | --- |
 | `H` | main -> relay | nothing: the heartbeat (`[teleop] heartbeat_hz`) |
-| `C` | main -> relay | JSON `{"op": ..., "id": n, ...}`: a command (`enable`, `disable`, `estop`, `opcode`, `virtual`, `stop`) |
+| `C` | main -> relay | JSON `{"op": ..., "id": n, ...}`: a command (`enable`, `disable`, `estop`, `opcode`, `virtual`, `stop`), or `auth` (the token and the API's port, for the command port) |
 | `P` | relay -> main | JSON `{"leader": port, "feedback": port, "pid": n}` once bound, or `{"error": text}` |
 | `A` | relay -> main | JSON `{"id": n, "ok", "status", "detail", "data"}`: the answer to a command |
 | `S` | relay -> main | JSON status: state, counters, alarms, link counters (`status_hz`, and at once on a change) |
 | `L` | relay -> main | `LEADER` struct + the source as UTF-8: a leader sample (rate-limited, `bus_rate_hz`) |
 | `R` | relay -> main | `REF` struct: a reference sent to LiCAS (rate-limited, `bus_rate_hz`) |
 | `F` | relay -> main | `FB_T` struct (wall time) + the raw 153-byte feedback datagram (`feedback_publish_hz`) |
+| `X` | relay -> main | JSON `{"op", "source", "ok", "status", "detail"}`: a command the relay took on its own command port (main records it on `cmd/teleop`) |
 
 Times: `t` is wall-clock (`time.time()`, for the bus messages), `t_mono` is `time.monotonic()`,
 which is the same clock in both processes on Linux.
@@ -36,6 +37,7 @@ STATUS = b"S"
 LEADER_TAG = b"L"
 REF_TAG = b"R"
 FEEDBACK_TAG = b"F"
+PORT_COMMAND = b"X"
 
 # t, t_mono, playTime, q[8], timeStamp (the leader's)
 LEADER = struct.Struct("<ddd8dd")

@@ -12,7 +12,7 @@ import logging
 import math
 import socket
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from groundstation.devices.licas.codec import (
     FB_Q,
@@ -31,6 +31,9 @@ from groundstation.devices.licas.codec import (
 from groundstation.devices.udp import send_quietly
 from groundstation.teleop import channel as ch
 from groundstation.teleop.settings import TeleopSettings, parse_allow
+
+if TYPE_CHECKING:
+    from groundstation.teleop.command_port import CommandPort
 
 log = logging.getLogger("groundstation.teleop.relay")
 
@@ -165,6 +168,7 @@ class Relay:
         self.licas_rejected = 0
         self.tcp_non_finite = [0]  # joint-mode leader packets whose unused TCP fields were NaN/Inf
         self._far_run = 0  # consecutive leader samples far outside every joint's range
+        self.command_port: CommandPort | None = None  # the relay's own HTTP command port (relay.py sets it)
 
     # ------------------------------------------------------------ the hot path
 
@@ -498,18 +502,11 @@ class Relay:
         op, mid = cmd.get("op"), cmd.get("id", 0)
         sent = cmd.get("t_mono")
         self._rx_delay = (now - sent) * 1e3 if isinstance(sent, float) else None  # main -> here, ms
-        if op == "enable":
-            self._answer(mid, *self._enable(str(cmd.get("source", "api")), now))
-        elif op == "disable":
-            self._set_state("disabled", f"disabled ({cmd.get('source', 'api')})")
-            self.locked = None
-            self._rejoin_blocked = False
-            self._clear("teleop.leader_foreign")
-            self._answer(mid, True, "accepted", "teleoperation disabled", {"state": self.state})
-        elif op == "estop":
-            self._set_state("estop", f"emergency stop ({cmd.get('source', 'api')})")
-            self._answer(mid, True, "accepted", "teleoperation emergency stop: no references sent",
-                         {"state": self.state})
+        if op in ("enable", "disable", "estop"):
+            self._answer(mid, *self.command(op, str(cmd.get("source", "api")), now))
+        elif op == "auth":  # the API's token, for the relay's own command port (never on the command line)
+            if self.command_port is not None:
+                self.command_port.set_access(cmd.get("token"), cmd.get("http_port"), cmd.get("http_loopback"))
         elif op == "virtual":
             self._answer(mid, *self._virtual(cmd.get("q"), now))
         elif op == "opcode":
@@ -518,6 +515,37 @@ class Relay:
             self.exit = True
         else:
             self._answer(mid, False, "invalid", f"unknown relay command {op!r}")
+
+    def command(self, op: str, source: str, now: float) -> tuple[bool, str, str, dict[str, Any] | None]:
+        """enable / disable / estop, from main's channel or the relay's own command port:
+        (ok, status, detail, data). The new state reaches main with the next status."""
+        if op == "enable":
+            return self._enable(source, now)
+        if op == "disable":
+            self._set_state("disabled", f"disabled ({source})")
+            self.locked = None
+            self._rejoin_blocked = False
+            self._clear("teleop.leader_foreign")
+            return True, "accepted", "teleoperation disabled", {"state": self.state}
+        if op == "estop":
+            self._set_state("estop", f"emergency stop ({source})")
+            return True, "accepted", "teleoperation emergency stop: no references sent", {"state": self.state}
+        return False, "invalid", f"unknown relay command {op!r}", None
+
+    def port_command(self, op: str, source: str, now: float) -> tuple[bool, str, str, dict[str, Any] | None]:
+        """A command from the relay's own command port, carried out before its answer is
+        written: an enable that starts aligning sends its first reference at once."""
+        res = self.command(op, source, now)
+        if self.state == "aligning":
+            self.timers(now)
+        return res
+
+    def port_command_done(self, op: str, source: str, res: tuple[Any, ...]) -> None:
+        """After the answer: the new state to main, and the command, which main records (`cmd/teleop`)."""
+        self._dirty = True
+        self.flush_status()
+        self._send(ch.encode_json(ch.PORT_COMMAND, {"op": op, "source": source, "ok": res[0], "status": res[1],
+                                                    "detail": res[2]}))
 
     def _enable(self, src: str, now: float) -> tuple[bool, str, str, dict[str, Any] | None]:
         if not self.feedback_fresh(now):
@@ -659,6 +687,7 @@ class Relay:
             "leader_link": [self.leader_rx, self.leader_rejected, self.leader_last_rx],
             "licas_link": [self.licas_rx, self.licas_rejected, self._follower_t],
             "alarms": self.alarms, "dropped": self.dropped, "main_stale": self.main_stale,
+            "command_port": self.command_port.stats() if self.command_port is not None else None,
             "t_mono": time.monotonic(),
         }
 

@@ -11,7 +11,9 @@ itself (they die with it), reports the real ports to main, and then runs one blo
     LiCAS feedback UDP -> decode -> latest pose (for aligning) -> main (feedback_publish_hz)
     timers: keep-alive (op-code 0, 2 Hz), aligning ticks, leader silence (hold), feedback lost
         (hold), main's heartbeat (hold), status to main
-    main -> relay: enable, disable, estop, op-codes, virtual leader samples, heartbeats
+    main -> relay: enable, disable, estop, op-codes, virtual leader samples, heartbeats, the token
+    the command port (TCP, HTTP/1.1, command_port.py): estop, enable, disable, straight from
+        the dashboard or a script, not through main
 
 States:
 
@@ -44,6 +46,7 @@ from groundstation.core.config import split_hostport
 from groundstation.devices.process import die_with_parent, renice
 from groundstation.devices.udp import bind_udp, open_sender
 from groundstation.teleop import channel as ch
+from groundstation.teleop.command_port import CommandPort, listen
 from groundstation.teleop.gates import Relay
 from groundstation.teleop.settings import settings_from_dict
 
@@ -65,6 +68,19 @@ def _bind(value: str, name: str, port: int | None) -> socket.socket:
         ) from None
 
 
+def _listen(cmd: dict[str, Any] | None, port: int | None) -> socket.socket | None:
+    """The command port's listener (None: `[teleop] command_http = "off"`)."""
+    if not cmd:
+        return None
+    host, p = str(cmd["host"]), int(cmd["port"]) if port is None else port
+    try:
+        return listen(host.strip("[]"), p)
+    except OSError as exc:
+        raise RuntimeError(
+            f"teleop command port: cannot listen on TCP {host}:{p} ({exc.strerror}); pick another with "
+            "--teleop-http HOST:PORT or [teleop] command_http (\"off\": none)") from None
+
+
 def _die_with_parent(parent: int) -> None:
     """PR_SET_PDEATHSIG(SIGTERM): the kernel signals us when main dies (a second guard, after
     the channel's EOF). Linux only; elsewhere the EOF alone does it."""
@@ -73,12 +89,20 @@ def _die_with_parent(parent: int) -> None:
         raise SystemExit(0)
 
 
-def serve(relay: Relay, chan: socket.socket, leader: socket.socket, feedback: socket.socket) -> None:
+def _order(event: tuple[selectors.SelectorKey, int]) -> int:
+    data = event[0].data
+    return data if isinstance(data, int) else 0  # the command port with main's channel, first
+
+
+def serve(relay: Relay, chan: socket.socket, leader: socket.socket, feedback: socket.socket,
+          port: CommandPort | None = None) -> None:
     """The relay's loop: block in `select` until a datagram, a command or a deadline."""
     sel = selectors.DefaultSelector()
     sel.register(chan, selectors.EVENT_READ, 0)
     sel.register(leader, selectors.EVENT_READ, 1)
     sel.register(feedback, selectors.EVENT_READ, 2)
+    if port is not None:
+        port.register(sel)  # its listener and connections carry the CommandPort as their data
     lrecv, frecv = leader.recvfrom, feedback.recvfrom
     on_leader, on_feedback = relay.on_leader_datagram, relay.on_feedback_datagram
     try:
@@ -86,8 +110,16 @@ def serve(relay: Relay, chan: socket.socket, leader: socket.socket, feedback: so
             now = time.monotonic()
             timeout = relay.next_deadline(now) - now
             events = sel.select(timeout if timeout > 0 else 0)
-            ready = sorted(key.data for key, _ in events)
-            for which in ready:  # main's commands first (an e-stop must not wait for a batch)
+            if len(events) > 1:
+                events.sort(key=_order)
+            for key, mask in events:  # commands first (an e-stop must not wait for a batch)
+                which = key.data
+                if not isinstance(which, int):
+                    try:
+                        which.on_event(key, mask)
+                    except Exception:  # a client must not take the relay down
+                        log.exception("teleop relay: the command port failed on a request")
+                    continue
                 if which == 0:
                     for msg in ch.receive(chan, 256):
                         if not msg:
@@ -109,9 +141,14 @@ def serve(relay: Relay, chan: socket.socket, leader: socket.socket, feedback: so
                             handler(data, addr)
                         except Exception:  # bad input must not take the relay down
                             log.exception("teleop relay: handler failed on %d bytes", len(data))
-            relay.timers(time.monotonic())
+            now = time.monotonic()
+            relay.timers(now)
+            if port is not None:
+                port.sweep(now)
             relay.flush_status()
     finally:
+        if port is not None:
+            port.close()
         sel.close()
 
 
@@ -145,6 +182,9 @@ def main(argv: list[str] | None = None) -> int:
         socks.append(ref_sock)
         op_sock = open_sender(split_hostport(init["licas_keepalive"], "licas_keepalive"))
         socks.append(op_sock)
+        listener = _listen(init.get("command"), ports.get("command"))
+        if listener is not None:
+            socks.append(listener)
     except Exception as exc:
         chan.setblocking(True)
         chan.send(ch.encode_json(ch.PORTS, {"error": str(exc)}))
@@ -153,12 +193,18 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     renice(settings.relay_nice, "teleop relay")  # when a datagram wakes the relay, it runs before the rest
     relay = Relay(settings, ref_sock, op_sock, chan, reason=str(init.get("reason", "")))
+    port = None
+    if listener is not None:
+        port = CommandPort(listener, relay.port_command, relay.port_command_done, lambda: (relay.state, relay.reason),
+                           bool(init["command"]["token_required"]))
+        relay.command_port = port
     gc.collect()
     gc.freeze()  # what start-up built is never scanned again: shorter collections in the hot loop
     chan.send(ch.encode_json(ch.PORTS, {"leader": leader.getsockname()[1],
-                                        "feedback": feedback.getsockname()[1], "pid": os.getpid()}))
+                                        "feedback": feedback.getsockname()[1], "pid": os.getpid(),
+                                        "command": port.port if port is not None else None}))
     try:
-        serve(relay, chan, leader, feedback)
+        serve(relay, chan, leader, feedback, port)
     finally:
         for s in (*socks, chan):
             s.close()

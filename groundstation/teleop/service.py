@@ -34,7 +34,7 @@ import time
 from collections import deque
 from typing import TYPE_CHECKING, Any
 
-from groundstation.core.config import ConfigError
+from groundstation.core.config import ConfigError, split_hostport
 from groundstation.core.links import LinkMonitor
 from groundstation.core.messages import (
     CommandResult,
@@ -143,6 +143,9 @@ class Teleop:
         self._ready: asyncio.Future[dict[str, Any]] | None = None
         self.leader_port: int | None = None
         self.feedback_port: int | None = None
+        self.command_port: int | None = None  # the relay's own HTTP command port (command_port.py)
+        self._access_sent: tuple[Any, ...] | None = None
+        self.command_port_stats: dict[str, Any] | None = None
         self.cmd_latency_ms: deque[float] = deque(maxlen=1000)  # main -> relay -> main, per command
         self.cmd_to_relay_ms: deque[float] = deque(maxlen=1000)  # main's send -> the relay applies it
         # start it now: a busy port is an error at start-up, and the real ports are known
@@ -156,8 +159,10 @@ class Teleop:
         init = {"settings": settings_to_dict(self.s), "leader": cfg.leader,
                 "licas_feedback": cfg.licas_feedback, "licas": cfg.licas,
                 "licas_keepalive": cfg.licas_keepalive, "parent": os.getpid(), "reason": reason,
-                "ports": ({"leader": self.leader_port, "feedback": self.feedback_port}
+                "ports": ({"leader": self.leader_port, "feedback": self.feedback_port,
+                           "command": self.command_port}
                           if self.leader_port is not None else None),
+                "command": self._command_endpoint(),
                 "log_level": logging.getLogger("groundstation").getEffectiveLevel() or logging.INFO}
         try:
             # from the loop's thread: PR_SET_PDEATHSIG fires when the *thread* that forked exits
@@ -168,7 +173,28 @@ class Teleop:
             theirs.close()
         self.relay_starts += 1
         self._sock = mine
+        self._access_sent = None  # a new relay gets the token and the API's port again
         return mine
+
+    def _command_endpoint(self) -> dict[str, Any] | None:
+        """Where the relay's command port listens (`[teleop] command_http`), or None ("off")."""
+        value = self.s.command_http
+        if value == "off":
+            return None
+        if value:
+            host, port = split_hostport(value, "command_http")
+        else:  # the API's host, a free port
+            host, port = split_hostport(self.gs.config.http, "http")[0], 0
+        return {"host": host, "port": port, "token_required": bool(self.gs.config.token)}
+
+    def _send_access(self) -> None:
+        """The token and the API's real port to the relay's command port (once the API listens)."""
+        access = (self.gs.config.token, self.gs.http_port, self.gs.config.http_is_loopback)
+        if self.command_port is None or access == self._access_sent or self.gs.http_port is None:
+            return
+        if self._send(ch.encode_json(ch.CMD, {"op": "auth", "id": 0, "token": access[0],
+                                              "http_port": access[1], "http_loopback": access[2]})):
+            self._access_sent = access
 
     def _spawn_sync(self) -> None:
         """Start the first relay and wait (blocking, at start-up only) for its ports."""
@@ -222,8 +248,16 @@ class Teleop:
         self.relay_pid = int(info["pid"])
         self.relay_alive = True
         self._dead.clear()
-        log.info("teleop: relay process %d on leader port %d, feedback port %d", self.relay_pid,
-                 self.leader_port, self.feedback_port)
+        cmd = info.get("command")
+        self.command_port = int(cmd) if cmd is not None else None
+        if self.command_port is not None:
+            host = str(self._command_endpoint()["host"])  # type: ignore[index]
+            shown = "127.0.0.1" if host in ("0.0.0.0", "") else (f"[{host}]" if ":" in host else host)
+            self.gs.urls["teleop_commands"] = f"http://{shown}:{self.command_port}/api/teleop/command"
+        log.info("teleop: relay process %d on leader port %d, feedback port %d%s", self.relay_pid,
+                 self.leader_port, self.feedback_port,
+                 f", commands on TCP port {self.command_port}" if self.command_port is not None else "")
+        self._send_access()
 
     def _detach(self) -> None:
         if self._sock is not None:
@@ -281,6 +315,7 @@ class Teleop:
         period = 1.0 / self.s.heartbeat_hz
         while True:
             self._send(ch.HEARTBEAT)
+            self._send_access()  # at the first beat after the API listens (its port may be 0 until then)
             await asyncio.sleep(period)
 
     def _send(self, msg: bytes) -> bool:
@@ -332,6 +367,12 @@ class Teleop:
             fut = self._waiting.pop(int(ans.get("id", 0)), None)
             if fut is not None and not fut.done():
                 fut.set_result(ans)
+        elif tag == ch.PORT_COMMAND:  # taken on the relay's own port: recorded like an API command
+            cmd = ch.decode_json(msg)
+            op = cmd.get("op")
+            if op in ("enable", "disable", "estop"):
+                self.bus.publish("cmd/teleop", TeleopCommand(op, source=str(cmd.get("source", "relay-http"))))
+                log.info("teleop: %s on the relay's command port: %s %s", op, cmd.get("status"), cmd.get("detail"))
         elif tag == ch.PORTS:
             if self._ready is not None and not self._ready.done():
                 self._ready.set_result(ch.decode_json(msg))
@@ -353,6 +394,7 @@ class Teleop:
         self.counts.update(st["counts"])
         self.rejected, self.feedback_rejected = st["rejected"], st["feedback_rejected"]
         self.relay_dropped = st["dropped"]
+        self.command_port_stats = st.get("command_port")
         for link, counters in ((self.leader_link, st["leader_link"]), (self.licas_link, st["licas_link"])):
             rejected = link.rejected
             link.update(int(counters[0]), int(counters[1]), counters[2], now)
@@ -466,7 +508,8 @@ class Teleop:
             "leader_rejected": dict(self.rejected),
             "feedback_rejected": dict(self.feedback_rejected),
             "feedback_age_s": None if self._follower_t is None else now - self._follower_t,
-            "ports": {"leader": self.leader_port, "feedback": self.feedback_port},
+            "ports": {"leader": self.leader_port, "feedback": self.feedback_port, "command": self.command_port},
+            "command_port": self.command_port_stats,
             **self.counts,
             "dropped_to_consumers": dict(self.relay_dropped),
             "relay": {"pid": self.relay_pid, "alive": self.relay_alive, "starts": self.relay_starts,

@@ -10,6 +10,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from groundstation.core.config import ConfigError
+from groundstation.devices import urls
 
 
 @dataclass
@@ -48,6 +49,9 @@ class TeleopSettings:
     status_hz: float = 20.0  # relay -> main counters and state (and at once on a state change)
     relay_start_timeout_s: float = 10.0  # the relay process must report its ports within this
     relay_nice: int = -10  # the relay process's niceness (scheduled first when a datagram wakes it); 0: as main
+    # the relay's own HTTP command port (e-stop, enable, disable without main): "" the API's host
+    # and a free port, "HOST:PORT", or "off"
+    command_http: str = ""
     left_min_deg: list[float] = field(default_factory=lambda: [-90.0, -20.0, -90.0, -150.0])
     left_max_deg: list[float] = field(default_factory=lambda: [90.0, 90.0, 90.0, 150.0])
     right_min_deg: list[float] = field(default_factory=lambda: [-90.0, -90.0, -90.0, -150.0])
@@ -92,6 +96,12 @@ class TeleopSettings:
             raise ConfigError("[teleop].bus_rate_hz: must be >= 0 (0 = every sample)")
         if self.play_time_s < 0:
             raise ConfigError("[teleop].play_time_s: must be >= 0 (0 = measured leader period)")
+        if self.command_http not in ("", "off"):
+            try:
+                urls.split_hostport(self.command_http, "command_http")
+            except ValueError as exc:
+                raise ConfigError(f"[teleop].command_http: {exc} (\"\": the API's host and a free port; "
+                                  "\"off\": no command port)") from None
         for entry in self.leader_allow:
             _parse_allow(entry)
 

@@ -204,7 +204,9 @@ def test_udp_floods_on_every_port_while_tracking(tracking: Any) -> None:
         assert set(fr) <= FEEDBACK_REASONS and sum(fr.values()) > 1000, fr
         mstats = s["mavlink"]["stats"]
         assert s["links"]["mavlink"]["rejected"] > s0["links"]["mavlink"]["rejected"], s["links"]["mavlink"]
-        assert s["vehicle"]["connected"]
+        # the autopilot's 1 Hz heartbeats shared the MAVLink port's buffer with the flood: the kernel
+        # may have dropped them and the link was rightly shown lost; the next heartbeat brings it back
+        wait_until(lambda: gs.state()["vehicle"]["connected"], 5, "the autopilot's link back after the flood")
         assert len(mstats["by_type"]) < 20, mstats["by_type"]  # bounded, whatever ids the noise carries
         att = s["vehicle"]["attitude"]
         assert att is not None and all(math.isfinite(att[k]) and abs(att[k]) < 10 for k in ("roll", "pitch", "yaw"))

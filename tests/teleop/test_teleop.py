@@ -67,7 +67,7 @@ async def wait_until(pred: Callable[[], bool], timeout_s: float = 5.0, what: str
 
 
 async def make_rig(with_sim: bool = True, teleop: dict[str, Any] | None = None,
-                   token: str | None = None) -> Rig:
+                   token: str | None = None, services: list[str] | None = None) -> Rig:
     sim = None
     if with_sim:
         sim = LicasSim(ref_addr=("127.0.0.1", 0), opcode_addr=("127.0.0.1", 0), feedback_to=None,
@@ -80,7 +80,7 @@ async def make_rig(with_sim: bool = True, teleop: dict[str, Any] | None = None,
         "leader": "127.0.0.1:0", "licas_feedback": "127.0.0.1:0", "licas": licas,
         "licas_keepalive": keep, "http": "127.0.0.1:0", "sections": {"teleop": teleop or {}}})
     cfg.token = token
-    gs = GroundStation(cfg, services=["groundstation.teleop"])
+    gs = GroundStation(cfg, services=["groundstation.teleop", *(services or [])])
     await gs.start()
     rig = Rig(gs, sim)
     if sim is not None:

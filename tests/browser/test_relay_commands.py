@@ -1,0 +1,52 @@
+"""The dashboard's ARMS STOP, enable and disable go to the teleop relay's own command port
+(a real relay process, the LiCAS simulator, the AC1 leader simulator, Debian chromium), with
+the API's token (a CORS preflight the relay answers), and fall back to the API when that port
+does not answer.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from tests.teleop.test_teleop import POSE_A, TOLERANT, close_rig, make_rig, wait_until
+
+TOKEN = "relay-button-token"
+
+
+async def test_dashboard_stop_and_gate_buttons_reach_the_relay_directly(browser: Any) -> None:
+    rig = await make_rig(teleop=TOLERANT, token=TOKEN, services=["groundstation.dashboard"])
+    tel = rig.tel
+    try:
+        await wait_until(lambda: tel.feedback_fresh(), what="feedback")
+        page = await browser.new_page(viewport={"width": 1600, "height": 1000})
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        await page.add_init_script(f"sessionStorage.setItem('groundstation.token', {TOKEN!r})")
+        await page.goto(rig.gs.urls["dashboard"])
+        await page.wait_for_function("GS.metrics.frames > 3", timeout=15000)
+        await page.wait_for_function("GS.st.relayUrl !== null", timeout=10000)
+        assert await page.evaluate("GS.st.relayUrl") == rig.gs.urls["teleop_commands"]
+        async with rig.leader(POSE_A):
+            await page.click("#btn-teleop-enable")
+            await rig.wait_state("tracking", 15.0)
+            await page.click("#estop")
+            await rig.wait_state("estop", 5.0)
+            assert tel.reason == "emergency stop (relay-http)"
+            await page.wait_for_function("document.getElementById('teleop-state').textContent === 'estop'")
+            await page.click("#btn-teleop-disable")
+            await rig.wait_state("disabled", 5.0)
+            assert tel.reason == "disabled (relay-http)"
+            via, fallbacks = await page.evaluate("[GS.metrics.viaRelay, GS.metrics.relayFallbacks]")
+            assert via >= 3 and fallbacks == 0, (via, fallbacks)
+            # the relay's port not answering (the browser's requests to it fail): the same
+            # buttons through the API
+            await page.route(rig.gs.urls["teleop_commands"], lambda route: route.abort("connectionrefused"))
+            await page.click("#btn-teleop-enable")
+            await rig.wait_state("tracking", 15.0)
+            await page.click("#estop")
+            await rig.wait_state("estop", 5.0)
+            assert tel.reason == "emergency stop (api)"
+            assert await page.evaluate("GS.metrics.relayFallbacks") >= 2
+        assert errors == []
+    finally:
+        await close_rig(rig)
