@@ -19,7 +19,8 @@ to the UAV (RMS of its horizontal offset around the mean, mm). The emulated run 
 behind `sim.sitl_backend.SitlBackend`, takes off with GUIDED + NAV_TAKEOFF over MAVLink and runs
 the same timeline from the model's own clock once it hovers.
 
-    python -m groundstation.sim.autopilot_compare --sitl PATH/arducopter [--speedup 10] [--csv out.csv]
+    python -m groundstation.sim.autopilot_compare --sitl PATH/arducopter [--speedup 10]
+    python -m groundstation.sim.autopilot_compare --goto [--sitl PATH/arducopter]   # a 3 m move
 """
 
 from __future__ import annotations
@@ -111,6 +112,40 @@ class Timeline:
         return out
 
 
+@dataclass
+class GotoTimeline:
+    """A 3 m GUIDED move, the link set to `sigma` 5 s before: the peak tilt over the 12 s after.
+
+    `goto` is set by the runner: how to send the setpoint (ENU m) to whoever flies the model."""
+
+    sigma: float
+    distance_m: float = 3.0
+    t0: float | None = None
+    goto: Callable[[float, float, float], None] | None = None
+    sent: bool = False
+    tilt_max: float = 0.0
+    arrived_s: float | None = None
+
+    def step(self, m: Any, dt: float) -> bool:
+        if self.t0 is None:
+            return True
+        t = m.t - self.t0
+        m.sigma = self.sigma
+        if t >= 5.0 and not self.sent and self.goto is not None:
+            self.goto(self.distance_m, 0.0, HOVER_Z_M)
+            self.sent = True
+        if self.sent:
+            roll, pitch, _ = (float(v) for v in m.attitude)
+            self.tilt_max = max(self.tilt_max, math.hypot(roll, pitch))
+            if self.arrived_s is None and abs(float(m.position[0]) - self.distance_m) < 0.05:
+                self.arrived_s = t - 5.0
+        return t < 17.0
+
+    def metrics(self) -> dict[str, dict[str, float]]:
+        return {f"goto_sigma{self.sigma:g}": {"tilt_max_deg": math.degrees(self.tilt_max),
+                                               "arrived_s": -1.0 if self.arrived_s is None else self.arrived_s}}
+
+
 def decay(ts: list[float], tilt: list[float]) -> dict[str, float]:
     """Frequency and damping ratio of the ringing, from the successive peaks of the tilt's
     magnitude (one peak per half period), the log decrement of the first few."""
@@ -128,10 +163,12 @@ def decay(ts: list[float], tilt: list[float]) -> dict[str, float]:
     return {"ring_hz": 1.0 / (2.0 * half), "zeta": delta / math.sqrt(4.0 * math.pi ** 2 + delta ** 2)}
 
 
-def run_emulated(payload_kg: float = 2.0) -> dict[str, dict[str, float]]:
+def run_emulated(payload_kg: float = 2.0, tl: Timeline | GotoTimeline | None = None) -> dict[str, dict[str, float]]:
     """Our ArduPilot emulation: `FullModel` hovering in position control, stepped headless."""
     m = FullModel(payload_kg=payload_kg, start="air")
-    tl = Timeline()
+    tl = Timeline() if tl is None else tl
+    if isinstance(tl, GotoTimeline):
+        tl.goto = lambda x, y, z: setattr(m, "position_setpoint", [x, y, z])
     m.step_many(int(SETTLE_S / DT), DT)
     tl.t0 = m.t
     while tl.step(m, DT):
@@ -140,14 +177,15 @@ def run_emulated(payload_kg: float = 2.0) -> dict[str, dict[str, float]]:
 
 
 async def run_sitl(binary: str, instance: int = 5, speedup: float = 10.0, payload_kg: float = 2.0,
-                   timeout_s: float = 900.0, log: Callable[[str], None] = print) -> dict[str, dict[str, float]]:
+                   timeout_s: float = 900.0, log: Callable[[str], None] = print,
+                   tl: Timeline | GotoTimeline | None = None) -> dict[str, dict[str, float]]:
     """The real ArduCopter: SITL with `--model JSON`, flying `FullModel` through the backend."""
     from groundstation.devices.mavlink.link import MavlinkLink, mavlink
     from groundstation.sim.sitl import SitlProcess, json_port
     from groundstation.sim.sitl_backend import SitlBackend
 
     m = FullModel(payload_kg=payload_kg, start="ground")
-    tl = Timeline()
+    tl = Timeline() if tl is None else tl
     finished = asyncio.Event()
 
     def before(dt: float) -> None:
@@ -171,6 +209,10 @@ async def run_sitl(binary: str, instance: int = 5, speedup: float = 10.0, payloa
         def cmd(c: int, *p: float) -> None:
             q = list(p) + [0.0] * (7 - len(p))
             link.send(link.mav.command_long_encode(1, 1, c, 0, *q))
+
+        if isinstance(tl, GotoTimeline):  # a GUIDED position target, NED: north = ENU y, east = ENU x
+            tl.goto = lambda x, y, z: link.send(link.mav.set_position_target_local_ned_encode(
+                0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000, y, x, -z, 0, 0, 0, 0, 0, 0, 0, 0))
 
         hover_since: float | None = None
         while not finished.is_set():
@@ -230,7 +272,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sitl", help="the arducopter SITL binary (without: the emulated run only)")
     ap.add_argument("--instance", type=int, default=5)
     ap.add_argument("--speedup", type=float, default=10.0)
+    ap.add_argument("--goto", action="store_true",
+                    help="instead: a 3 m GUIDED move with the 2 kg, flexible then rigid (the peak tilt)")
     args = ap.parse_args(argv)
+    if args.goto:
+        for sigma in (0.0, 1.0):
+            rows = {"emulated": run_emulated(tl=GotoTimeline(sigma))}
+            if args.sitl:
+                rows["ArduCopter SITL"] = asyncio.run(run_sitl(
+                    args.sitl, args.instance, args.speedup, log=lambda s: print(s, file=sys.stderr),
+                    tl=GotoTimeline(sigma)))
+            for name, r in rows.items():
+                for w, v in r.items():
+                    arrived = f"arrived within 5 cm after {v['arrived_s']:.1f} s" if v["arrived_s"] >= 0 \
+                        else "did not arrive within 12 s"
+                    print(f"{w}, {name}: peak tilt {v['tilt_max_deg']:.1f} deg, {arrived}")
+        return 0
     results = {"emulated": run_emulated()}
     if args.sitl:
         results["ArduCopter SITL"] = asyncio.run(run_sitl(args.sitl, args.instance, args.speedup,

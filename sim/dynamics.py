@@ -56,10 +56,56 @@ CONTROL_PERIOD_S = 1.0 / CONTROL_HZ
 # FullModel sub-steps to at most the controller period: between controller updates the linear
 # part is integrated exactly: 10 ms steps stay within 2e-4 of a 0.3 ms reference (tested).
 MAX_SUBSTEP_S = CONTROL_PERIOD_S
-# The position target's shaping filter (triple pole, rad/s): with a 5 m/s carrot its acceleration
-# peaks near WPNAV_ACCEL (2.5 m/s^2) and it does not ring the rigid link's ~0.4 Hz rocking mode.
-SHAPE_OMEGA = 1.2
 _CACHE_LIMIT = 8192
+INF = math.inf
+D_RESET = (0.0, 0.0, INF, INF)  # the PSC's D term after a reset: no previous error
+
+
+def _sqrt_controller(err: float, p: float, limit: float, dt: float) -> float:
+    """ArduPilot's square-root controller (AP_Math's control helpers) on a magnitude `err` >= 0:
+    linear with gain `p` near zero, sqrt(2 limit (err - limit / 2p^2)) beyond limit / p^2 (so
+    that decelerating at `limit` just reaches zero), and never more than closes `err` in `dt`."""
+    linear = limit / (p * p)
+    out = math.sqrt(2.0 * limit * (err - 0.5 * linear)) if err > linear else err * p
+    return min(out, err / dt)
+
+
+def shape_target(spx: float, spy: float, ptx: float, pty: float, vtx: float, vty: float, atx: float,
+                 aty: float, speed_max: float, accel_max: float, jerk_max: float,
+                 dt: float) -> tuple[float, float, float, float, float, float]:
+    """One step of ArduPilot's horizontal kinematic target (AC_PosControl's input_pos_xyz with
+    shape_pos_vel_accel_xy) towards the setpoint (spx, spy): the target's position, velocity and
+    acceleration (ENU m, m/s, m/s^2) move on a jerk-limited path with its speed, acceleration
+    and jerk at most `speed_max`, `accel_max` (WPNAV_ACCEL) and `jerk_max` (PSC_JERK_XY); the
+    position controller tracks it with the acceleration fed forward. A 3 m goto then peaks
+    near `accel_max` (atan(2.5 / 9.81) = 14 deg of lean), as ArduCopter flies it.
+
+    Returns (ptx, pty, vtx, vty, atx, aty) after `dt`."""
+    ptx += vtx * dt + 0.5 * atx * dt * dt  # the target moves on with its acceleration
+    pty += vty * dt + 0.5 * aty * dt * dt
+    vtx += atx * dt
+    vty += aty * dt
+    # the velocity that closes the position error, decelerating at half the limit
+    ex, ey = spx - ptx, spy - pty
+    e = math.hypot(ex, ey)
+    vdx = vdy = 0.0
+    if e > 0.0:
+        sp_ = min(_sqrt_controller(e, 0.5 * jerk_max / accel_max, 0.5 * accel_max, dt), speed_max)
+        vdx, vdy = ex * sp_ / e, ey * sp_ / e
+    # the acceleration that closes the velocity error, within accel_max
+    dvx, dvy = vdx - vtx, vdy - vty
+    dv = math.hypot(dvx, dvy)
+    adx = ady = 0.0
+    if dv > 0.0:
+        a_ = min(_sqrt_controller(dv, jerk_max / accel_max, jerk_max, dt), accel_max)
+        adx, ady = dvx * a_ / dv, dvy * a_ / dv
+    # reached with the jerk limit
+    dax, day = adx - atx, ady - aty
+    da = math.hypot(dax, day)
+    step = jerk_max * dt
+    if da > step:
+        dax, day = dax * step / da, day * step / da
+    return ptx, pty, vtx, vty, atx + dax, aty + day
 
 
 def expm(a: np.ndarray) -> np.ndarray:
@@ -315,7 +361,7 @@ class FullModel:
     __slots__ = ("t", "params", "rejected", "on_ground", "_reference", "_th", "_thd", "_al", "_ald",
                  "_qd", "_x", "_y", "_z", "_vz", "_az", "_yaw", "_yaw_rate", "_sigma", "_sigma_idx",
                  "_payload", "_com", "_com_torque", "_k", "_sp", "_yaw_sp", "_next_ctrl", "_last_ctrl",
-                 "_u", "_vt", "_pt", "_at", "_carrot", "_ckey", "_c", "_pk", "_gen", "_send", "_fan",
+                 "_u", "_vt", "_pt", "_at", "_dv", "_ckey", "_c", "_pk", "_gen", "_send", "_fan",
                  "_gust_n", "_fan_on", "_gust", "_gust_dir", "_ivx", "_ivy", "_ivz", "_iaz", "_thrust",
                  "_energy_j", "_alt_hold", "_axes", "_yaw_cache", "_control", "_armed", "_m_ctrl",
                  "_mlink", "_mt", "_s", "_ip", "_axis", "_w", "_ext", "_ext_c", "_ext_key", "__weakref__")
@@ -360,7 +406,7 @@ class FullModel:
         self._vt = (0.0, 0.0)  # the shaped target's velocity, ENU m/s
         self._pt = (0.0, 0.0)  # and its position, ENU m
         self._at = (0.0, 0.0)  # and its acceleration, ENU m/s^2
-        self._carrot = (0.0, 0.0)  # the point running to the setpoint that the target follows
+        self._dv = D_RESET  # PSC_VELXY_D: the error's filtered derivative, the last error
         self._ckey: tuple[int, float, float] | None = None
         self._c: tuple[tuple[float, ...], tuple[float, ...]] = ((), ())
         # the fast path's constants (None: reload them and the state; every setter clears it)
@@ -513,7 +559,8 @@ class FullModel:
             self._m_ctrl = self._mt  # hover throttle as learnt for the current mass
             self._ivx = self._ivy = self._ivz = self._iaz = 0.0
             self._vt = (0.0, 0.0)
-            self._pt = self._carrot = (self._x, self._y)
+            self._pt = (self._x, self._y)
+            self._dv = D_RESET
             self._at = (0.0, 0.0)
         self._armed = value
         self._pk = None
@@ -691,7 +738,8 @@ class FullModel:
             self._sp[0], self._sp[1], spz if mode == "position" else self._alt_hold, self._yaw_sp,
             self._m_ctrl, self._mt, self._w, self._s * g, self._axis[0].kc, self._axis[1].kc,
             self._com_torque[0], self._com_torque[1],
-            SHAPE_OMEGA * 3.0, SHAPE_OMEGA ** 2 * 3.0, SHAPE_OMEGA ** 3)
+            self.params.position.accel_xy_max, self.params.position.jerk_xy_max,
+            self.params.position.velxy_d, 2.0 * math.pi * self.params.position.velxy_d_filt_hz)
             + (self._yaw_cache.get(h) or self._yaw_coefficients(h))
             + (self._fan_on, self._fan[0], self._fan[1], self._fan[2], self._gust_n,
                om0, ph0, gw0, om1, ph1, gw1, om2, ph2, gw2, self._gust_dir[0], self._gust_dir[1]))
@@ -723,7 +771,7 @@ class FullModel:
              b3, b4, b5, b6, b7, b8, b9, b10, b11, b12, b13, b14, b15, b16, b17, b18, b19, b20, b21, b22, b23,
              b24, b25, b26, b27, b28, b29, b30, b31, b32, b33, b34, b35, b36, b37, b38, b39, b40, b41, b42, b43,
              b44, b45, b46, b47, steer, vert, land, spx, spy, zt, yaw_sp, m_ctrl, mt, w, s_g, kc0, kc1, com0,
-             com1, w1, w2, w3, ye0, ye1, ye2, ye3, fan_on, fanx, fany, fanz, gust_n, om0, ph0, gw0, om1, ph1, gw1,
+             com1, accel_xy, jerk_xy, velxy_d, w_fltd, ye0, ye1, ye2, ye3, fan_on, fanx, fany, fanz, gust_n, om0, ph0, gw0, om1, ph1, gw1,
              om2, ph2, gw2, gdx, gdy) = pk
             # the state
             t = self.t
@@ -736,10 +784,10 @@ class FullModel:
             qd0, qd1 = self._qd
             energy = self._energy_j
             next_ctrl, last_ctrl = self._next_ctrl, self._last_ctrl
-            ccx, ccy = self._carrot
             ptx, pty = self._pt
             vtx, vty = self._vt
             atx, aty = self._at
+            dvx, dvy, ex0, ey0 = self._dv
             ivx, ivy, ivz, iaz = self._ivx, self._ivy, self._ivz, self._iaz
             thrust = self._thrust
             u_roll, u_pitch = self._u
@@ -768,23 +816,22 @@ class FullModel:
                         last_ctrl = t
                         next_ctrl = t + CONTROL_PERIOD_S - 1e-9
                         if steer:
-                            dx, dy = spx - ccx, spy - ccy
-                            dist = hypot(dx, dy)
-                            step_ = speed_max * hc
-                            if dist > step_:
-                                ccx, ccy = ccx + dx * step_ / dist, ccy + dy * step_ / dist
-                            else:
-                                ccx, ccy = spx, spy
-                            atx += (w3 * (ccx - ptx) - w2 * vtx - w1 * atx) * hc
-                            aty += (w3 * (ccy - pty) - w2 * vty - w1 * aty) * hc
-                            vtx += atx * hc
-                            vty += aty * hc
-                            ptx += vtx * hc
-                            pty += vty * hc
+                            ptx, pty, vtx, vty, atx, aty = shape_target(
+                                spx, spy, ptx, pty, vtx, vty, atx, aty, speed_max, accel_xy, jerk_xy, hc)
                             evx = vtx + posxy_p * (ptx - x) + cy * qd1 + sy * qd0
                             evy = vty + posxy_p * (pty - y) + sy * qd1 - cy * qd0
                             ax = velxy_p * evx + ivx + atx
                             ay = velxy_p * evy + ivy + aty
+                            if velxy_d > 0.0:
+                                if ex0 == INF:  # the first error after a reset: no derivative yet
+                                    ex0, ey0 = evx, evy
+                                kd = w_fltd * hc
+                                kd = 1.0 if kd > 1.0 else kd
+                                dvx += ((evx - ex0) / hc - dvx) * kd
+                                dvy += ((evy - ey0) / hc - dvy) * kd
+                                ex0, ey0 = evx, evy
+                                ax += velxy_d * dvx
+                                ay += velxy_d * dvy
                             af, al_ = cy * ax + sy * ay, -sy * ax + cy * ay
                             amag = hypot(af, al_)
                             if amag > amax:
@@ -798,8 +845,10 @@ class FullModel:
                             u_pitch = kc1 * atan2(af, g)
                         else:
                             u_roll = u_pitch = 0.0
-                            ptx, pty = ccx, ccy = x, y
+                            ptx, pty = x, y
                             atx = aty = 0.0
+                            dvx = dvy = 0.0
+                            ex0 = ey0 = INF
                             vtx, vty = -cy * qd1 - sy * qd0, -sy * qd1 + cy * qd0
                         if vert:
                             if land:
@@ -917,7 +966,8 @@ class FullModel:
                 self._qd = (qd0, qd1)
                 self._energy_j = energy
                 self._next_ctrl, self._last_ctrl = next_ctrl, last_ctrl
-                self._carrot, self._pt, self._vt, self._at = (ccx, ccy), (ptx, pty), (vtx, vty), (atx, aty)
+                self._pt, self._vt, self._at = (ptx, pty), (vtx, vty), (atx, aty)
+                self._dv = (dvx, dvy, ex0, ey0)
                 self._ivx, self._ivy, self._ivz, self._iaz = ivx, ivy, ivz, iaz
                 self._thrust = thrust
                 self._u = (u_roll, u_pitch)
@@ -976,28 +1026,14 @@ class FullModel:
             # horizontal (ArduPilot PSC: pos P -> vel PI -> lean angle)
             if mode == "position" or mode == "land":
                 # world velocity from the heading frame: v_h = (-q'_pitch, q'_roll)
-                # the kinematic target (ArduPilot shapes one from the setpoint): a carrot runs to
-                # the setpoint at <= speed_max and a critically damped 3rd-order filter follows
-                # it, so the target's acceleration (fed forward) is smooth and bounded
-                ccx, ccy = self._carrot
-                dx, dy = spx - ccx, spy - ccy
-                dist = math.hypot(dx, dy)
-                step_ = speed_max * hc
-                if dist > step_:
-                    ccx, ccy = ccx + dx * step_ / dist, ccy + dy * step_ / dist
-                else:
-                    ccx, ccy = spx, spy
-                self._carrot = (ccx, ccy)
+                # the kinematic target ArduPilot shapes from the setpoint (jerk- and
+                # acceleration-limited, `shape_target`); its acceleration is fed forward
                 ptx, pty = self._pt
                 vtx, vty = self._vt
                 atx, aty = self._at
-                w1, w2, w3 = SHAPE_OMEGA * 3.0, SHAPE_OMEGA ** 2 * 3.0, SHAPE_OMEGA ** 3
-                atx += (w3 * (ccx - ptx) - w2 * vtx - w1 * atx) * hc
-                aty += (w3 * (ccy - pty) - w2 * vty - w1 * aty) * hc
-                vtx += atx * hc
-                vty += aty * hc
-                ptx += vtx * hc
-                pty += vty * hc
+                pos = self.params.position
+                ptx, pty, vtx, vty, atx, aty = shape_target(spx, spy, ptx, pty, vtx, vty, atx, aty, speed_max,
+                                                            pos.accel_xy_max, pos.jerk_xy_max, hc)
                 self._pt, self._vt, self._at = (ptx, pty), (vtx, vty), (atx, aty)
                 # PSC: velocity = target velocity + P x position error; accel = target accel +
                 # P x velocity error + I (the target's acceleration is a feedforward)
@@ -1006,6 +1042,16 @@ class FullModel:
                 ivx, ivy = self._ivx, self._ivy
                 ax = velxy_p * evx + ivx + atx
                 ay = velxy_p * evy + ivy + aty
+                if pos.velxy_d > 0.0:  # PSC_VELXY_D on the error's derivative, low-passed (FLTD)
+                    dvx, dvy, ex0, ey0 = self._dv
+                    if ex0 == INF:  # the first error after a reset: no derivative yet
+                        ex0, ey0 = evx, evy
+                    k = min(1.0, 2.0 * math.pi * pos.velxy_d_filt_hz * hc)  # as _flyer's kd
+                    dvx += ((evx - ex0) / hc - dvx) * k
+                    dvy += ((evy - ey0) / hc - dvy) * k
+                    self._dv = (dvx, dvy, evx, evy)
+                    ax += pos.velxy_d * dvx
+                    ay += pos.velxy_d * dvy
                 af, al_ = cy * ax + sy * ay, -sy * ax + cy * ay  # heading frame
                 amag = math.hypot(af, al_)
                 if amag > amax:
@@ -1022,7 +1068,8 @@ class FullModel:
             else:
                 u_roll = u_pitch = 0.0
                 # bumpless switch back: the target starts where the vehicle is
-                self._pt = self._carrot = (self._x, self._y)
+                self._pt = (self._x, self._y)
+                self._dv = D_RESET
                 self._at = (0.0, 0.0)
                 self._vt = (-cy * qd1 - sy * qd0, -sy * qd1 + cy * qd0)
             # vertical: pos P -> vel PI -> accel I -> thrust
@@ -1267,7 +1314,8 @@ class FullModel:
         self._yaw_rate = 0.0
         self._ivx = self._ivy = self._ivz = self._iaz = 0.0
         self._vt = (0.0, 0.0)
-        self._pt = self._carrot = (self._x, self._y)
+        self._pt = (self._x, self._y)
+        self._dv = D_RESET
         self._at = (0.0, 0.0)
         if self._control == "land":
             self._armed = False  # ArduPilot disarms on landing detection in LAND

@@ -92,46 +92,63 @@ class AttitudeGains:
 
     ArduPilot runs an angle P loop (ATC_ANG_*_P, 1/s) around a rate PID whose output is a
     normalised actuator command; `torque_per_unit_n_m` converts that to torque. Closing the
-    cascade gives J th'' = tau_u (RAT_P (ANG_P (th_sp - th) - th')), i.e. the paper's
+    cascade's P terms gives J th'' = tau_u (RAT_P (ANG_P (th_sp - th) - th')), i.e. the paper's
     K_c = K_p J and D_c = K_d J with K_d = RAT_P tau_u / J and K_p = ANG_P K_d: J cancels,
-    K_c = ANG_P RAT_P tau_u and D_c = RAT_P tau_u. RAT_D acts on the angular acceleration
-    (an added inertia of RAT_D tau_u = 0.12 kg m^2); the paper's model has no such term, so it
-    is left out (kept here for the record).
+    K_c = ANG_P RAT_P tau_u and D_c = RAT_P tau_u.
+
+    The rate loop's integrator (RAT_I) adds tau_u RAT_I (ANG_P int(th_sp - th) - th): stiffness
+    tau_u RAT_I, and an integral of the angle error that, for an oscillation at omega, acts as
+    -ANG_P RAT_I tau_u / omega^2 of damping. The paper's model has no integrator state, so it is
+    folded into K_c and D_c at `i_fold_hz`, the band of the UAV + link modes (0.4-0.55 Hz) that
+    the comparison with the real ArduCopter measures (docs/comparison.md section 3: without it
+    the rigid link's rocking rang at 0.38 Hz against ArduCopter's 0.55 Hz). RAT_D acts on the
+    angular acceleration (an added inertia of RAT_D tau_u = 0.12 kg m^2); the paper's model has
+    no such term, so it is left out (kept here for the record).
     """
 
     ang_rll_p: float = 4.5  # [ardupilot] ATC_ANG_RLL_P
     ang_pit_p: float = 4.5  # [ardupilot] ATC_ANG_PIT_P
     rat_rll_p: float = 0.135  # [ardupilot] ATC_RAT_RLL_P
     rat_pit_p: float = 0.135  # [ardupilot] ATC_RAT_PIT_P
+    rat_rll_i: float = 0.135  # [ardupilot] ATC_RAT_RLL_I
+    rat_pit_i: float = 0.135  # [ardupilot] ATC_RAT_PIT_I
     rat_rll_d: float = 0.0036  # [ardupilot] ATC_RAT_RLL_D (not in the paper's model)
     ang_yaw_p: float = 4.5  # [ardupilot] ATC_ANG_YAW_P
+    # [estimate] where the integrator is folded in: the UAV + link modes, fitted to ArduCopter
+    # SITL's (docs/comparison.md section 3); 0 leaves RAT_I out
+    i_fold_hz: float = 0.45
     # [estimate] roll/pitch torque per unit of mixer output: 4 motors x 0.5 (X mixer factor)
-    # x 48.5 N x 0.34 m = 33 N m. The rigid-link behaviour is sensitive to it (docs/model.md):
-    # at 33 the rigid link with the 2 kg plate is lightly damped (zeta ~0.05) and with LiCAS +
-    # box barely damped (zeta ~0.01), the paper's "larger ... even increasing" rigid attitude
-    # deviations; below ~29 the rigid 2.6 kg case becomes unstable under position hold.
+    # x 48.5 N x 0.34 m = 33 N m (sim/motors.py, the motor model ArduCopter SITL flies, agrees).
+    # The rigid-link behaviour is sensitive to it (docs/model.md).
     torque_per_unit_n_m: float = 33.0
     # [estimate] yaw authority comes from rotor drag and is poorly known; the yaw rate loop is
     # taken 4x faster than the yaw angle loop (critically damped), as tuned Copters behave.
     yaw_rate_bandwidth: float = 18.0
 
+    def _fold(self, ang_p: float, rat_p: float, rat_i: float) -> tuple[float, float]:
+        tau = self.torque_per_unit_n_m
+        if self.i_fold_hz <= 0.0:
+            return ang_p * rat_p * tau, rat_p * tau
+        w2 = (2.0 * math.pi * self.i_fold_hz) ** 2
+        return (ang_p * rat_p + rat_i) * tau, (rat_p - ang_p * rat_i / w2) * tau
+
     @property
     def k_c(self) -> float:
-        """Virtual attitude stiffness K_c, N m/rad (roll; pitch uses the same defaults)."""
-        return self.ang_rll_p * self.rat_rll_p * self.torque_per_unit_n_m
+        """Virtual attitude stiffness K_c, N m/rad (roll)."""
+        return self._fold(self.ang_rll_p, self.rat_rll_p, self.rat_rll_i)[0]
 
     @property
     def d_c(self) -> float:
-        """Virtual attitude damping D_c, N m s/rad."""
-        return self.rat_rll_p * self.torque_per_unit_n_m
+        """Virtual attitude damping D_c, N m s/rad (roll)."""
+        return self._fold(self.ang_rll_p, self.rat_rll_p, self.rat_rll_i)[1]
 
     @property
     def k_c_pitch(self) -> float:
-        return self.ang_pit_p * self.rat_pit_p * self.torque_per_unit_n_m
+        return self._fold(self.ang_pit_p, self.rat_pit_p, self.rat_pit_i)[0]
 
     @property
     def d_c_pitch(self) -> float:
-        return self.rat_pit_p * self.torque_per_unit_n_m
+        return self._fold(self.ang_pit_p, self.rat_pit_p, self.rat_pit_i)[1]
 
 
 @dataclass(frozen=True, slots=True)
@@ -142,7 +159,13 @@ class PositionGains:
     velxy_p: float = 2.0  # [ardupilot] PSC_VELXY_P, (m/s^2)/(m/s)
     velxy_i: float = 1.0  # [ardupilot] PSC_VELXY_I
     velxy_imax: float = 10.0  # [ardupilot] PSC_VELXY_IMAX 1000 cm/s^2
+    velxy_d: float = 0.25  # [ardupilot] PSC_VELXY_D (ArduCopter SITL of 2025 reports 0.25)
+    velxy_d_filt_hz: float = 5.0  # [ardupilot] PSC_VELXY_FLTD
     speed_xy_max: float = 5.0  # [ardupilot] WPNAV_SPEED 500 cm/s (Copter <= 4.3)
+    # the kinematic target a position setpoint is shaped into (dynamics.shape_target), as
+    # GUIDED's AC_PosControl does: ArduCopter's defaults
+    accel_xy_max: float = 2.5  # [ardupilot] WPNAV_ACCEL 250 cm/s^2
+    jerk_xy_max: float = 5.0  # [ardupilot] PSC_JERK_XY 5 m/s^3
     angle_max: float = math.radians(30.0)  # [ardupilot] ANGLE_MAX 3000 cdeg
     posz_p: float = 1.0  # [ardupilot] PSC_POSZ_P
     velz_p: float = 5.0  # [ardupilot] PSC_VELZ_P
@@ -205,8 +228,9 @@ class PaperParams:
     """
 
     J: float = 0.17  # UavParams.inertia_xx
-    Dc: float = 0.135 * 33.0  # AttitudeGains.d_c = 4.455
-    Kc: float = 4.5 * 0.135 * 33.0  # AttitudeGains.k_c = 20.0475
+    # AttitudeGains.d_c = 1.947 and .k_c = 24.50: the P terms with the rate loop's I folded in at 0.45 Hz
+    Dc: float = (0.135 - 4.5 * 0.135 / (2.0 * math.pi * 0.45) ** 2) * 33.0
+    Kc: float = (4.5 * 0.135 + 0.135) * 33.0
     m_p: float = 2.0 + 1.2 / 3.0  # 2 kg plate + the VSL's inertia-equivalent tip mass
     l: float = 1.0  # noqa: E741  (the paper's symbol)
     c_p: float = 1.3

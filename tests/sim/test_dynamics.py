@@ -381,14 +381,17 @@ def test_full_bad_input_is_refused() -> None:
     assert np.abs(m.position - [0, 0, 2]).max() < 1e-9  # nothing reached the dynamics
 
 
-@pytest.mark.parametrize("sigma, payload", [(0.0, 2.0), (1.0, 0.0), (1.0, 2.0)])
-def test_full_guided_move_is_smooth_and_arrives(sigma: float, payload: float) -> None:
-    """A 4 m setpoint jump: the shaped target keeps the lean moderate, also with a rigid link."""
+@pytest.mark.parametrize("sigma, payload, lean_max", [(0.0, 2.0, 0.3), (1.0, 0.0, 0.4), (1.0, 2.0, 0.55)])
+def test_full_guided_move_is_smooth_and_arrives(sigma: float, payload: float, lean_max: float) -> None:
+    """A 4 m setpoint jump, shaped as ArduCopter's GUIDED does (WPNAV_ACCEL 2.5 m/s^2, PSC_JERK_XY
+    5 m/s^3): flexible, the lean peaks near atan(2.5 / g) = 14 deg (ArduCopter SITL flying this
+    physics: 15.0 deg over 3 m, docs/comparison.md); a rigid link's rocking adds to it, with 2 kg
+    up to the 30 deg lean limit (ArduCopter SITL: 30.8 deg over 3 m), and it arrives."""
     m = FullModel(payload_kg=payload)
     m.sigma = sigma
     m.position_setpoint = [4.0, 0.0, 2.0]
-    states = np.array(run(m, 25.0))  # the rigid link's rocking is lightly damped (zeta ~0.06)
-    assert np.abs(states[:, 4]).max() < 0.3  # pitch stays under ~17 deg (limit 30)
+    states = np.array(run(m, 25.0))  # the rigid link's rocking is lightly damped (zeta ~0.04)
+    assert np.abs(states[:, 4]).max() < lean_max  # measured 14.5, 20.2 and 30.2 deg
     assert np.abs(states[:, 0] - 4.0).max() > 3.9  # it did start from 0
     assert abs(states[-1, 0] - 4.0) < 0.05 and abs(states[-1, 1]) < 1e-6
     assert states[:, 0].max() < 4.25  # little overshoot (rigid: the rocking adds ~0.2 m)
@@ -423,7 +426,7 @@ def _state(m: FullModel) -> np.ndarray:
         [m.t, m.thrust_n, m.battery_fraction() * 1e3, m.link_tension_n(), float(m.on_ground),
          float(m.armed)],
         m.position, m.velocity, m.attitude, m.rates, m.alpha, m.alpha_dot, m.tip_position(),
-        m.tip_velocity(), [m._ivx, m._ivy, m._ivz, m._iaz], m._pt, m._vt, m._at, m._carrot])
+        m.tip_velocity(), [m._ivx, m._ivy, m._ivz, m._iaz], m._pt, m._vt, m._at, m._dv[:2]])
 
 
 def _busy_flight(m: FullModel, dt: float, seconds: float, many: bool = False) -> np.ndarray:
