@@ -210,9 +210,12 @@ async def run_sitl(binary: str, instance: int = 5, speedup: float = 10.0, payloa
             q = list(p) + [0.0] * (7 - len(p))
             link.send(link.mav.command_long_encode(1, 1, c, 0, *q))
 
-        if isinstance(tl, GotoTimeline):  # a GUIDED position target, NED: north = ENU y, east = ENU x
-            tl.goto = lambda x, y, z: link.send(link.mav.set_position_target_local_ned_encode(
+        def goto(x: float, y: float, z: float) -> None:  # a GUIDED position target, NED: north = ENU y
+            link.send(link.mav.set_position_target_local_ned_encode(
                 0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000, y, x, -z, 0, 0, 0, 0, 0, 0, 0, 0))
+
+        if isinstance(tl, GotoTimeline):
+            tl.goto = goto
 
         hover_since: float | None = None
         while not finished.is_set():
