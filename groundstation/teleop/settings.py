@@ -49,9 +49,7 @@ class TeleopSettings:
     status_hz: float = 20.0  # relay -> main counters and state (and at once on a state change)
     relay_start_timeout_s: float = 10.0  # the relay process must report its ports within this
     relay_nice: int = -10  # the relay process's niceness (scheduled first when a datagram wakes it); 0: as main
-    # the relay's own HTTP command port (e-stop, enable, disable without main): "" the API's host
-    # and a free port, "HOST:PORT", or "off"
-    command_http: str = ""
+    command_http: str = ""  # the relay's own HTTP command port (e-stop, enable, disable without main): "" the API's host and a free port, "HOST:PORT", or "off"; --teleop-http
     left_min_deg: list[float] = field(default_factory=lambda: [-90.0, -20.0, -90.0, -150.0])
     left_max_deg: list[float] = field(default_factory=lambda: [90.0, 90.0, 90.0, 150.0])
     right_min_deg: list[float] = field(default_factory=lambda: [-90.0, -90.0, -90.0, -150.0])
