@@ -206,7 +206,8 @@ def test_udp_floods_on_every_port_while_tracking(tracking: Any) -> None:
         assert s["links"]["mavlink"]["rejected"] > s0["links"]["mavlink"]["rejected"], s["links"]["mavlink"]
         # the autopilot's 1 Hz heartbeats shared the MAVLink port's buffer with the flood: the kernel
         # may have dropped them and the link was rightly shown lost; the next heartbeat brings it back
-        wait_until(lambda: gs.state()["vehicle"]["connected"], 5, "the autopilot's link back after the flood")
+        s = wait_until(lambda: (st := gs.state())["vehicle"]["connected"] and st, 5,
+                       "the autopilot's link back after the flood")
         assert len(mstats["by_type"]) < 20, mstats["by_type"]  # bounded, whatever ids the noise carries
         att = s["vehicle"]["attitude"]
         assert att is not None and all(math.isfinite(att[k]) and abs(att[k]) < 10 for k in ("roll", "pitch", "yaw"))
