@@ -71,17 +71,17 @@ def add_endpoint_flags(p: argparse.ArgumentParser, names: list[str]) -> None:
                                 "messages from the autopilot link")
 
 
+# flags that set a key of a section table: flag dest -> (table, key)
+SECTION_FLAGS = {"mavlink_signing_key": ("mavlink", "signing_key_file"), "teleop_http": ("teleop", "command_http")}
+
+
 def load_config(args: argparse.Namespace, names: list[str], extra: dict[str, Any] | None = None) -> cfg.Config:
     overrides: dict[str, Any] = {n: getattr(args, n, None) for n in names}
     overrides.update(extra or {})
-    key_file = getattr(args, "mavlink_signing_key", None)
-    if key_file:
-        sections = dict(overrides.get("sections") or {})
-        sections["mavlink"] = {**sections.get("mavlink", {}), "signing_key_file": key_file}
-        overrides["sections"] = sections
-    teleop_http = getattr(args, "teleop_http", None)
-    if teleop_http is not None:
-        sections = dict(overrides.get("sections") or {})
-        sections["teleop"] = {**sections.get("teleop", {}), "command_http": teleop_http}
-        overrides["sections"] = sections
+    for dest, (table, key) in SECTION_FLAGS.items():
+        value = getattr(args, dest, None)
+        if value:
+            sections = dict(overrides.get("sections") or {})
+            sections[table] = {**sections.get(table, {}), key: value}
+            overrides["sections"] = sections
     return cfg.load(getattr(args, "config", None), overrides)
