@@ -1,3 +1,4 @@
-"""Shared fixtures: the MQTT brokers (embedded amqtt and a real mosquitto) from tests/brokers.py."""
+"""Shared fixtures: the MQTT brokers (embedded amqtt and a real mosquitto) from
+tests/support/brokers.py; the other shared helpers are in tests/support/."""
 
-from tests.brokers import *  # noqa: F401,F403
+from tests.support.brokers import *  # noqa: F401,F403
