@@ -95,7 +95,8 @@ EKF_HEALTHY_FLAGS = (mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_HORIZ | mavlink
 RADIO_SYSID, RADIO_COMPID = 51, 68  # a SiK radio's own ids: '3', 'D'
 
 # A few of ArduCopter's parameters, so GCSs that download the table (QGroundControl, MAVProxy)
-# finish; PARAM_SET changes them (the simulation does not act on them).
+# finish; PARAM_SET changes them. WPNAV_ACCEL and WPNAV_SPEED act on the model's GUIDED target
+# shaping (where the model has it); the others are only stored.
 DEFAULT_PARAMS: dict[str, float] = {
     "SYSID_THISMAV": 1.0,
     "FRAME_CLASS": 1.0,  # quad
@@ -103,6 +104,13 @@ DEFAULT_PARAMS: dict[str, float] = {
     "BATT_CAPACITY": CAPACITY_MAH,
     "BATT_MONITOR": 4.0,
     "WPNAV_SPEED": 500.0,
+    "WPNAV_ACCEL": 250.0,  # cm/s/s: GUIDED's horizontal acceleration limit
+    "BATT_LOW_VOLT": 21.0,
+    "BATT_CRT_VOLT": 19.8,
+    "BATT_LOW_MAH": 0.0,
+    "BATT_CRT_MAH": 0.0,
+    "BATT_FS_LOW_ACT": 2.0,  # RTL
+    "BATT_FS_CRT_ACT": 1.0,  # land
     "PILOT_SPEED_UP": 250.0,
     "LAND_SPEED": 50.0,
     "RTL_ALT": 200.0,
@@ -111,6 +119,18 @@ DEFAULT_PARAMS: dict[str, float] = {
     "SR0_EXTRA1": 4.0,
     "SR0_POSITION": 2.0,
     "SR0_EXT_STAT": 1.0,
+}
+# their MAV_PARAM_TYPE as ArduCopter declares them (REAL32 unless listed)
+PARAM_TYPES: dict[str, int] = {
+    "SYSID_THISMAV": mavlink.MAV_PARAM_TYPE_INT16, "FRAME_CLASS": mavlink.MAV_PARAM_TYPE_INT8,
+    "FRAME_TYPE": mavlink.MAV_PARAM_TYPE_INT8, "BATT_CAPACITY": mavlink.MAV_PARAM_TYPE_INT32,
+    "BATT_MONITOR": mavlink.MAV_PARAM_TYPE_INT8, "BATT_LOW_MAH": mavlink.MAV_PARAM_TYPE_INT32,
+    "BATT_CRT_MAH": mavlink.MAV_PARAM_TYPE_INT32, "BATT_FS_LOW_ACT": mavlink.MAV_PARAM_TYPE_INT8,
+    "BATT_FS_CRT_ACT": mavlink.MAV_PARAM_TYPE_INT8, "PILOT_SPEED_UP": mavlink.MAV_PARAM_TYPE_INT16,
+    "LAND_SPEED": mavlink.MAV_PARAM_TYPE_INT16, "RTL_ALT": mavlink.MAV_PARAM_TYPE_INT32,
+    "EK3_SRC1_POSXY": mavlink.MAV_PARAM_TYPE_INT8, "VISO_TYPE": mavlink.MAV_PARAM_TYPE_INT8,
+    "SR0_EXTRA1": mavlink.MAV_PARAM_TYPE_INT16, "SR0_POSITION": mavlink.MAV_PARAM_TYPE_INT16,
+    "SR0_EXT_STAT": mavlink.MAV_PARAM_TYPE_INT16,
 }
 
 
@@ -155,6 +175,10 @@ class AircraftEndpoint:
         self.stats: dict[str, int] = {"sent": 0, "commands": 0, "refused": 0, "set_position_target": 0}
         self.params: dict[str, float] = dict(DEFAULT_PARAMS)
         self.params["SYSID_THISMAV"] = float(sysid)
+        position = getattr(getattr(model, "params", None), "position", None)
+        if position is not None and hasattr(position, "accel_xy_max"):  # what the model flies with
+            self.params["WPNAV_ACCEL"] = round(float(position.accel_xy_max) * 100.0, 3)
+            self.params["WPNAV_SPEED"] = round(float(position.speed_xy_max) * 100.0, 3)
         if self._was_armed and not getattr(model, "on_ground", False):
             self.mode = "POSHOLD"  # the paper's experiments: armed, hovering in POSHOLD
             self._hold_here()
@@ -415,10 +439,16 @@ class AircraftEndpoint:
         elif t == "PARAM_SET":
             if self._for_us(msg.target_system, msg.target_component):
                 pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
-                name = pid.rstrip("\x00")
+                name = pid.split("\x00", 1)[0]
                 if name in self.params and math.isfinite(msg.param_value):
-                    self.params[name] = float(msg.param_value)
-                    self._param_value(name, list(self.params).index(name))
+                    value = float(msg.param_value)
+                    if PARAM_TYPES.get(name, mavlink.MAV_PARAM_TYPE_REAL32) != mavlink.MAV_PARAM_TYPE_REAL32:
+                        value = float(round(value))  # ArduPilot stores an integer parameter's cast
+                    self.params[name] = value
+                    self._apply_param(name, value)
+                    self.stats["param_set"] = self.stats.get("param_set", 0) + 1
+                    # ArduPilot echoes a set with param_index -1 (65535), as here
+                    self._param_value(name, 65535)
         elif t == "MISSION_REQUEST_LIST":
             if self._for_us(msg.target_system, msg.target_component):
                 self._send(self.link.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(),
@@ -526,8 +556,19 @@ class AircraftEndpoint:
             self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED)
 
     def _param_value(self, name: str, index: int) -> None:
-        self._send(self.link.mav.param_value_encode(name.encode(), self.params[name],
-                                                    mavlink.MAV_PARAM_TYPE_REAL32, len(self.params), index))
+        self._send(self.link.mav.param_value_encode(
+            name.encode(), self.params[name], PARAM_TYPES.get(name, mavlink.MAV_PARAM_TYPE_REAL32),
+            len(self.params), index))
+
+    def _apply_param(self, name: str, value: float) -> None:
+        """A parameter the model flies with: WPNAV_ACCEL (cm/s/s), WPNAV_SPEED (cm/s)."""
+        setter = getattr(self.model, "set_position_limits", None)
+        if setter is None:
+            return
+        if name == "WPNAV_ACCEL" and value > 0:
+            setter(accel_xy_max=value / 100.0)
+        elif name == "WPNAV_SPEED" and value > 0:
+            setter(speed_xy_max=value / 100.0)
 
     def _send_home(self) -> None:
         lat, lon, alt = self._global(0.0, 0.0, 0.0)

@@ -591,6 +591,20 @@ class FullModel:
         self._vz += jz / self._mt
         self._pk = None  # the fast path holds the state: reload it
 
+    def set_position_limits(self, accel_xy_max: float | None = None,
+                            speed_xy_max: float | None = None) -> None:
+        """GUIDED's horizontal limits, as WPNAV_ACCEL (m/s^2) and WPNAV_SPEED (m/s) set them."""
+        import dataclasses
+
+        pos = self.params.position
+        if accel_xy_max is not None:
+            pos = dataclasses.replace(pos, accel_xy_max=float(accel_xy_max))
+        if speed_xy_max is not None:
+            pos = dataclasses.replace(pos, speed_xy_max=float(speed_xy_max))
+        self.params = dataclasses.replace(self.params, position=pos)
+        self._k = self._constants()
+        self._pk = None  # the fast path holds the constants: reload them
+
     def set_fan(self, force: VecLike, gust_n: float = 0.0, gust_hz: float = 0.5,
                 seed: int = 0) -> None:
         """A fan blowing on the tip: a steady force plus a gust along its direction.
