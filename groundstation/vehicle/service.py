@@ -73,6 +73,7 @@ from groundstation.devices.mavlink.link import (
 from groundstation.devices.mavlink.transport import transport_state
 from groundstation.devices.tables import Positive
 from groundstation.vehicle.forwarder_link import ForwarderProcess
+from groundstation.vehicle.params import ParamCache
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
@@ -289,6 +290,8 @@ class VehicleService:
         self._last_sensors: tuple[int, int, int] | None = None
         self.ids = {cls.msgname: mid for mid, cls in mavlink.mavlink_map.items()}
         self.ready = asyncio.Event()  # set once the sockets are open
+        # the autopilot's parameters, fed by PARAM_VALUE below, sent through `send` (params.py)
+        self.params = ParamCache(self.send, self.link.mav, self._param_target, attempts=settings.retries)
         self._handlers: dict[str, Callable[[Any, float], None]] = {
             "ATTITUDE": self._on_attitude,
             "LOCAL_POSITION_NED": self._on_local_position,
@@ -299,6 +302,7 @@ class VehicleService:
             "EKF_STATUS_REPORT": self._on_ekf_status,
             "GPS_RAW_INT": self._on_gps_raw,
             "COMMAND_ACK": self._on_command_ack,
+            "PARAM_VALUE": self._on_param_value,
         }
 
     # ------------------------------------------------------------ lifecycle
@@ -403,6 +407,8 @@ class VehicleService:
             if self.target is None or (src != self.target and not self._heartbeat_fresh()):
                 if self.target != src:
                     log.info("vehicle found: sysid %d compid %d", *src)
+                    if self.target is not None:
+                        self.params.reset()  # another vehicle: its own parameters
                 self.target = src
             if src != self.target:
                 return
@@ -487,6 +493,12 @@ class VehicleService:
         # One alarm id per distinct text, so a repeating message does not flood the list.
         key = f"autopilot.statustext.{zlib.crc32(text.encode()) & 0xffffffff:08x}"
         self.gs.alarms.event(key, sev, "autopilot", text)  # type: ignore[arg-type]
+
+    def _on_param_value(self, m: Any, now: float) -> None:
+        self.params.on_param_value(m)
+
+    def _param_target(self) -> tuple[int, int] | None:
+        return self.target if self._unavailable() is None else None
 
     def _on_command_ack(self, m: Any, now: float) -> None:
         # Ours only if addressed to our system AND component (0, 0: a MAVLink 1 ack without the
