@@ -512,6 +512,30 @@ const GS = (() => {
     }
   }
 
+  // The autopilot's STATUSTEXTs (groundstation/vehicle/statuslog.py): NOTICE and INFO only here,
+  // WARNING and worse here and in the alarm list; newest first, redrawn when a text arrives.
+  let aplogSeq = -1;
+  function renderAutopilotLog(lg) {
+    if (!lg || !Array.isArray(lg.entries) || lg.seq === aplogSeq) return;
+    aplogSeq = lg.seq;
+    setText($("aplog-count"), String(lg.seq));
+    const ul = $("aplog");
+    ul.replaceChildren();
+    if (!lg.entries.length) { const li = document.createElement("li"); li.className = "muted"; li.textContent = "none"; ul.appendChild(li); return; }
+    for (const e of lg.entries.slice().reverse()) {
+      const li = document.createElement("li");
+      li.className = `sev-${e.level}`;
+      const when = document.createElement("span");
+      when.className = "age"; when.textContent = new Date(e.t * 1000).toLocaleTimeString();
+      const lvl = document.createElement("span");
+      lvl.className = "lvl"; lvl.textContent = e.level.toUpperCase();
+      const txt = document.createElement("span");
+      txt.className = "txt"; txt.textContent = e.text;
+      li.append(when, lvl, txt);
+      ul.appendChild(li);
+    }
+  }
+
   // ------------------------------------------------------------------ top bar: flight-critical status
 
   const GPS_FIX = ["no GPS", "no fix", "2D", "3D", "DGPS", "RTK float", "RTK fixed", "static", "PPP"];
@@ -838,6 +862,7 @@ const GS = (() => {
     renderVsl(s.vsl || {});
     renderTeleop(s.teleop || {});
     renderAlarms(s.alarms || []);
+    renderAutopilotLog(s.autopilot_log);
     renderRecorder(s);
     renderScheduler(s.scheduler);
     renderReplay(s.replay);

@@ -20,6 +20,7 @@ def install(gs: Station) -> None:
     from groundstation.vehicle.flight import FlightCommands
     from groundstation.vehicle.routes import router
     from groundstation.vehicle.service import MavlinkSettings, VehicleService
+    from groundstation.vehicle.statuslog import StatusLog
 
     settings = gs.config.section("mavlink", MavlinkSettings)
     # e.g. a .tlog is refused: replaying a log is `groundstation replay`'s job
@@ -40,6 +41,7 @@ def install(gs: Station) -> None:
     gs.bus.handle("cmd/vehicle/hold", flight.hold)
     gs.bus.handle("cmd/vehicle/kill", flight.kill)
     gs.add_state("mavlink", svc.state)
+    StatusLog(gs).install()  # STATUSTEXT by severity: alarms, the log panel, the recording
     battery_settings = gs.config.section("battery", BatterySettings)
     battery_settings.check()
     battery = BatteryWatch(gs, battery_settings)

@@ -24,7 +24,6 @@ import asyncio
 import logging
 import math
 import time
-import zlib
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -70,6 +69,7 @@ from groundstation.devices.mavlink.link import (
     mode_name,
     mode_number,
 )
+from groundstation.devices.mavlink.statustext import StatusTextAssembler
 from groundstation.devices.mavlink.transport import transport_state
 from groundstation.devices.tables import Positive
 from groundstation.vehicle.forwarder_link import ForwarderProcess
@@ -189,15 +189,6 @@ def _same_port(url: str, bound: tuple[str, int] | None) -> str:
     return url
 
 
-def statustext_severity(sev: int) -> str:
-    """MAV_SEVERITY -> alarm severity: 0-2 critical, 3-4 warning, 5-7 info."""
-    if sev <= 2:
-        return "critical"
-    if sev <= 4:
-        return "warning"
-    return "info"
-
-
 # The SYS_STATUS sensor bits (MAV_SYS_STATUS_SENSOR) and their short names ("GPS", "3D_MAG").
 SENSOR_BITS: tuple[int, ...] = tuple(sorted(
     b for b in mavlink.enums["MAV_SYS_STATUS_SENSOR"]
@@ -288,6 +279,7 @@ class VehicleService:
         self.sysid_conflicts: dict[tuple[str, int], float] = {}
         self._sent_heartbeats: deque[bytes] = deque(maxlen=4)  # to tell our own echo from a twin
         self._last_sensors: tuple[int, int, int] | None = None
+        self.statustexts = StatusTextAssembler()
         self.ids = {cls.msgname: mid for mid, cls in mavlink.mavlink_map.items()}
         self.ready = asyncio.Event()  # set once the sockets are open
         # the autopilot's parameters, fed by PARAM_VALUE below, sent through `send` (params.py)
@@ -486,13 +478,11 @@ class VehicleService:
             float(m.battery_remaining) if m.battery_remaining >= 0 else math.nan))
 
     def _on_statustext(self, m: Any, now: float) -> None:
-        text = m.text if isinstance(m.text, str) else bytes(m.text).decode("utf-8", "replace")
-        text = text.rstrip("\x00").strip()
-        self.bus.publish("vehicle/statustext", StatusText(now, int(m.severity), text))
-        sev = statustext_severity(int(m.severity))
-        # One alarm id per distinct text, so a repeating message does not flood the list.
-        key = f"autopilot.statustext.{zlib.crc32(text.encode()) & 0xffffffff:08x}"
-        self.gs.alarms.event(key, sev, "autopilot", text)  # type: ignore[arg-type]
+        # chunks (MAVLink 2 `id`/`chunk_seq`) reassembled; the alarms, the log panel and the
+        # recording take whole texts from `vehicle/statustext` (vehicle/statuslog.py)
+        for whole in self.statustexts.feed(m.severity, m.text, getattr(m, "id", 0),
+                                           getattr(m, "chunk_seq", 0), time.monotonic()):
+            self.bus.publish("vehicle/statustext", StatusText(now, whole.severity, whole.text))
 
     def _on_param_value(self, m: Any, now: float) -> None:
         self.params.on_param_value(m)
@@ -577,6 +567,8 @@ class VehicleService:
             self.monitor.rejected = st.bad_data + self.handler_errors + st.unsigned_dropped + st.bad_signature
             self._watch_transport()
             self._watch_conflicts()
+            for part in self.statustexts.expire(time.monotonic()):  # a chunk lost on the way
+                self.bus.publish("vehicle/statustext", StatusText(time.time(), part.severity, part.text))
             if self.connected and not self._heartbeat_fresh():
                 self.connected = False
                 age = time.monotonic() - (self.last_hb_mono or 0.0)
