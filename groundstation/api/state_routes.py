@@ -1,18 +1,19 @@
-"""`GET /api/state` and `GET /api/health`."""
+"""`GET /api/state` (needs the token when one is configured, like `WS /ws`) and `GET /api/health`."""
 
 from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Depends, Request
 
-from groundstation.api.common import get_gs
+from groundstation.api.common import get_gs, require_token
 from groundstation.core.state import snapshot
 
 router = APIRouter(tags=["state"])
 
 
-@router.get("/api/state", summary="One snapshot of everything the ground station knows")
+@router.get("/api/state", summary="One snapshot of everything the ground station knows",
+            dependencies=[Depends(require_token)])
 async def get_state(request: Request) -> dict[str, Any]:
     return snapshot(get_gs(request))
 

@@ -64,6 +64,11 @@ def add_endpoint_flags(p: argparse.ArgumentParser, names: list[str]) -> None:
                                 "to the relay, not through the API's process; the dashboard uses it): "
                                 "default the --http host and a free port, 'off' for none "
                                 "(the [teleop].command_http key)")
+            p.add_argument("--tls-cert", dest="tls_cert", default=None, metavar="FILE",
+                           help="serve the dashboard and API over HTTPS/WSS with this PEM certificate "
+                                "(with --tls-key; the [web].tls_cert key): for use off loopback")
+            p.add_argument("--tls-key", dest="tls_key", default=None, metavar="FILE",
+                           help="the PEM private key of --tls-cert (the [web].tls_key key)")
         if name == "mavlink":
             p.add_argument("--mavlink-signing-key", dest="mavlink_signing_key", default=None, metavar="FILE",
                            help="MAVLink 2 signing key file (32 bytes, 64 hex digits or a passphrase "
@@ -72,7 +77,8 @@ def add_endpoint_flags(p: argparse.ArgumentParser, names: list[str]) -> None:
 
 
 # flags that set a key of a section table: flag dest -> (table, key)
-SECTION_FLAGS = {"mavlink_signing_key": ("mavlink", "signing_key_file"), "teleop_http": ("teleop", "command_http")}
+SECTION_FLAGS = {"mavlink_signing_key": ("mavlink", "signing_key_file"), "teleop_http": ("teleop", "command_http"),
+                 "tls_cert": ("web", "tls_cert"), "tls_key": ("web", "tls_key")}
 
 
 def load_config(args: argparse.Namespace, names: list[str], extra: dict[str, Any] | None = None) -> cfg.Config:

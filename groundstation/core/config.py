@@ -180,6 +180,9 @@ def load(
     return cfg
 
 
+TOKEN_MIN_CHARS = 16  # of --token-file and GROUNDSTATION_TOKEN alike
+
+
 def _read_token(cfg: Config, env: dict[str, str]) -> str | None:
     if cfg.token_file:
         p = Path(cfg.token_file)
@@ -187,8 +190,11 @@ def _read_token(cfg: Config, env: dict[str, str]) -> str | None:
             file_token = p.read_text(encoding="utf-8").strip()
         except OSError as exc:
             raise ConfigError(f"token_file: cannot read {str(p)!r}: {exc.strerror}") from None
-        if len(file_token) < 16:
-            raise ConfigError(f"token_file: the token in {str(p)!r} is shorter than 16 characters")
+        if len(file_token) < TOKEN_MIN_CHARS:
+            raise ConfigError(f"token_file: the token in {str(p)!r} is shorter than {TOKEN_MIN_CHARS} characters")
         return file_token
-    token = env.get("GROUNDSTATION_TOKEN")
-    return token.strip() if token else None
+    token = (env.get("GROUNDSTATION_TOKEN") or "").strip()
+    if token and len(token) < TOKEN_MIN_CHARS:
+        raise ConfigError(f"GROUNDSTATION_TOKEN is shorter than {TOKEN_MIN_CHARS} characters; use a "
+                          "long random one, e.g. `python3 -c 'import secrets; print(secrets.token_urlsafe(24))'`")
+    return token or None

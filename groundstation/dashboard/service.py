@@ -7,8 +7,9 @@ a one-frame mailbox (latest frame wins): a slow or stalled client simply gets fe
 grows memory and never delays another client; one that cannot take a frame for `send_timeout_s`
 is closed. The WebSocket carries telemetry only: every command goes through the HTTP API.
 
-Access (docs/interfaces.md): on loopback no token is configured and everything is open. Otherwise the
-page shell and `GET /api/state` are readable by anyone who can reach the port, while every
+Access (docs/interfaces.md, docs/security.md): every request first passes `api.security`'s
+Host/Origin allow-list and limits, on loopback too. Without a token that is all. With one, the
+page shell is readable by anyone who can reach the port, while `GET /api/state`, every
 command and `WS /ws` need the token: `Authorization: Bearer TOKEN`, or for browsers (which cannot
 set headers on a WebSocket) the `token` query parameter or the subprotocol `bearer.TOKEN`
 offered together with `groundstation.v1`. A WebSocket without it is accepted and closed at once
@@ -27,9 +28,11 @@ import logging
 import math
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from dataclasses import field as dataclass_field
+from typing import TYPE_CHECKING, Annotated, Any
 
 from fastapi import WebSocket, WebSocketDisconnect
+from pydantic import Field
 
 from groundstation.api.common import token_ok
 from groundstation.core.messages import Attitude, LocalPosition, TipState, VehiclePose, VslState
@@ -53,11 +56,43 @@ class WebSettings:
         rate_hz: WebSocket frames per second (20-30 is what the page is designed for).
         send_timeout_s: a client that cannot take one frame within this long is disconnected.
         max_clients: further WebSocket connections are refused (close 1013, try again later).
+        max_clients_per_origin: WebSocket clients with one `Origin` from one address (a
+            script without `Origin`: per address); further ones are refused (close 1013).
+        ws_max_message_bytes: the largest WebSocket message a client may send (the server
+            closes the connection with 1009 beyond it); `/ws` takes no commands.
+        allowed_hosts: `Host` names the station also answers to (`name` or `name:PORT`), beside
+            the address it serves on (and `localhost`/`127.0.0.1`/`[::1]` on loopback): a
+            reverse proxy's name, a DNS name of the laptop. Any other `Host` gets 421.
+        allowed_origins: origins (`https://name:PORT`) beside the station's own whose pages may
+            send commands and open `/ws`; any other `Origin` gets 403.
+        max_body_bytes: the largest request body (413 beyond it, before it is read).
+        auth_max_failures: wrong tokens from one address within `auth_window_s` after which
+            every request from it that carries a token is refused (429, `Retry-After`).
+        auth_window_s: the sliding window of `auth_max_failures`, in seconds.
+        tls_cert: PEM certificate file: serve HTTPS/WSS (with `tls_key`; `--tls-cert`).
+        tls_key: PEM private key file of `tls_cert` (`--tls-key`).
     """
 
     rate_hz: float = 25.0
     send_timeout_s: float = 5.0
     max_clients: int = 32
+    max_clients_per_origin: Annotated[int, Field(ge=1)] = 16
+    ws_max_message_bytes: Annotated[int, Field(ge=1024)] = 64 * 1024
+    allowed_hosts: list[str] = dataclass_field(default_factory=list)
+    allowed_origins: list[str] = dataclass_field(default_factory=list)
+    max_body_bytes: Annotated[int, Field(ge=1024)] = 64 * 1024
+    auth_max_failures: Annotated[int, Field(ge=1)] = 10
+    auth_window_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 60.0
+    tls_cert: str | None = None
+    tls_key: str | None = None
+
+    def __post_init__(self) -> None:
+        if (self.tls_cert is None) != (self.tls_key is None):
+            raise ValueError("tls_cert, tls_key: give both (--tls-cert FILE --tls-key FILE) or neither")
+        for origin in self.allowed_origins:
+            if "://" not in origin:
+                raise ValueError(f"allowed_origins: {origin!r} is not an origin; write it as "
+                                 "scheme://host[:port], e.g. https://gs.lab:8000")
 
 
 class _Client:
@@ -71,6 +106,7 @@ class _Client:
         self.sent = 0
         self.skipped = 0  # frames replaced before this client could take them
         self.connected_at = time.time()
+        self.source: tuple[str, str] = ("", peer)  # (Origin, address): the per-origin bound
 
     def offer(self, frame: str) -> None:
         if self.frame is not None:
@@ -196,8 +232,14 @@ class Dashboard:
         if len(self.clients) >= self.cfg.max_clients:
             await ws.close(code=1013, reason="too many dashboard clients")
             return
+        # one origin on one address (a page, or a script by its address) cannot take every slot
+        source = (ws.headers.get("origin") or "", ws.client.host if ws.client else "?")
+        if sum(1 for c in self.clients if c.source == source) >= self.cfg.max_clients_per_origin:
+            await ws.close(code=1013, reason="too many dashboard clients from this origin")
+            return
         peer = f"{ws.client.host}:{ws.client.port}" if ws.client else "?"
         client = _Client(peer, ws)
+        client.source = source
         self.clients.add(client)
         try:
             # Two halves scoped to this connection (not long-lived core tasks): the sender,

@@ -30,6 +30,8 @@ async def station() -> AsyncIterator[tuple[GroundStation, str]]:
         licas=f"127.0.0.1:{free_udp()}", licas_feedback=f"127.0.0.1:{free_udp()}",
         licas_keepalive=f"127.0.0.1:{free_udp()}", mqtt=f"embedded://127.0.0.1:{free_port()}",
         http=f"0.0.0.0:{free_port()}", viser=f"127.0.0.1:{free_port()}",
+        # the tests below send many wrong tokens on purpose: the guess limit is tests/security's
+        sections={"web": {"auth_max_failures": 100_000}},
     )
     config.token = TOKEN
     gs = GroundStation(config)
@@ -57,7 +59,9 @@ async def test_every_command_needs_the_token_and_has_no_effect_without_it(statio
                             {"Authorization": TOKEN}):
                 r = await c.post(path, json={"mode": "rigid"}, headers=headers)
                 assert r.status_code == 401, (path, headers, r.status_code)
-        assert (await c.get("/api/state")).status_code == 200  # observers may read
+        # with a token set, reading the state needs it too (like WS /ws)
+        assert (await c.get("/api/state")).status_code == 401
+        assert (await c.get("/api/state", headers={"Authorization": f"Bearer {TOKEN}"})).status_code == 200
     assert commands.drain() == [], "a refused request reached a service"
 
 
