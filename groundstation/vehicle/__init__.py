@@ -15,9 +15,11 @@ if TYPE_CHECKING:
 
 def install(gs: Station) -> None:
     """Install the vehicle service: MAVLink link, forwarding, heartbeat, commands, API routes."""
+    from groundstation.api.operations import operations_of
     from groundstation.core.config import check_mavlink_url
     from groundstation.vehicle.battery import BatterySettings, BatteryWatch
     from groundstation.vehicle.flight import FlightCommands
+    from groundstation.vehicle.param_routes import router as param_router
     from groundstation.vehicle.routes import router
     from groundstation.vehicle.service import MavlinkSettings, VehicleService
     from groundstation.vehicle.statuslog import StatusLog
@@ -48,6 +50,8 @@ def install(gs: Station) -> None:
     battery.install()
     gs.add_state("battery", battery.state)
     gs.add_router(router)
+    operations_of(gs)  # takeoff/goto/land `?operation=true`: /api/operations
+    gs.add_router(param_router)
 
     async def run_link() -> None:
         # Opening the sockets is the task's first step, so a busy port is a reported task failure

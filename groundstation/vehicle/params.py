@@ -8,7 +8,8 @@ through its send path):
     value = params.get("BATT_LOW_VOLT")        # cached float or None (never waits)
     p = params.entry("BATT_LOW_VOLT")          # cached Param (value, type, index, received) or None
     await params.fetch_all(timeout_s=60.0)     # PARAM_REQUEST_LIST, gaps re-read by index
-    params.progress()                          # {"complete", "fetching", "received", "total"}
+    params.progress()                          # {"complete", "fetching", "received", "total", ...}
+    params.available()                         # a vehicle to ask?
     confirmed = await params.set("WPNAV_ACCEL", 150.0, timeout_s=3.0)  # the echoed float
     unsubscribe = params.watch(callback)       # callback(Param) on every PARAM_VALUE, cached
 
@@ -234,12 +235,20 @@ class ParamCache:
         return {"complete": self.complete, "fetching": self.fetching, "received": len(self._indices),
                 "total": self.total, "cached": len(self.params), "error": self.fetch_error}
 
+    def received_count(self) -> int:
+        """How many of the list's indices have come (since the last list request)."""
+        return len(self._indices)
+
     def missing(self) -> list[int]:
         if self.total is None:
             return []
         return [i for i in range(self.total) if i not in self._indices]
 
     # ------------------------------------------------------------ requests
+
+    def available(self) -> bool:
+        """True while there is a vehicle to ask (a fresh autopilot heartbeat)."""
+        return self._target() is not None
 
     def _need_target(self) -> tuple[int, int]:
         t = self._target()
