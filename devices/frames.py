@@ -70,6 +70,16 @@ def rates_frd_to_flu(p: float, q: float, r: float) -> Vec3:
     return (p, -q, -r)
 
 
+def pilot_attitude_deg(roll: float, pitch: float, yaw: float) -> Vec3:
+    """FLU/ENU Euler (rad) -> the pilot's roll, pitch and heading in degrees, as QGroundControl
+    and MAVProxy show MAVLink's ATTITUDE: roll right wing down positive, pitch nose up positive,
+    heading in [0, 360) clockwise from true north. The one place the dashboard's NED/FRD values
+    are made (docs/frames.md)."""
+    r, p, y = attitude_flu_to_frd(roll, pitch, yaw)
+    heading = math.degrees(y) % 360.0
+    return (math.degrees(r), math.degrees(p), 0.0 if heading >= 360.0 else heading)
+
+
 # ----------------------------------------------------------------- quaternions
 
 

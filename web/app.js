@@ -418,8 +418,14 @@ const GS = (() => {
     else { setText(a, veh.armed ? "ARMED" : "DISARMED"); setClass(a, veh.armed ? "armed on" : "armed off"); }
     const b = veh.battery;
     setText($("battery"), b ? `${fmt(b.remaining_pct, 0)} %  ·  ${fmt(b.voltage_v, 1)} V  ·  ${fmt(b.current_a, 1)} A` : "-");
-    const att = veh.attitude || {};
-    setText($("att-roll"), fmtDeg(att.roll)); setText($("att-pitch"), fmtDeg(att.pitch)); setText($("att-yaw"), fmtDeg(att.yaw));
+    // The pilot's row (NED/FRD degrees, as QGroundControl shows them), from `vehicle.pilot`:
+    // `vehicle.attitude` is FLU/ENU (docs/frames.md), for the 3D view and the plots.
+    const pil = veh.pilot || {};
+    setText($("att-roll"), fmt(pil.roll_deg, 1)); setText($("att-pitch"), fmt(pil.pitch_deg, 1));
+    const hdg = Number.isFinite(pil.heading_deg) ? Math.round(pil.heading_deg) % 360 : null;
+    setText($("att-heading"), hdg === null ? "-" : String(hdg).padStart(3, "0"));
+    setText($("hud-alt"), fmt(pil.alt_rel_m, 1)); setText($("hud-groundspeed"), fmt(pil.groundspeed_mps, 1));
+    setText($("hud-climb"), fmt(pil.climb_mps, 1));
     const p = veh.position || [];
     setText($("pos-x"), fmt(p[0])); setText($("pos-y"), fmt(p[1])); setText($("pos-z"), fmt(p[2]));
     const tp = (vsl.tip && vsl.tip.position) || [];

@@ -400,6 +400,8 @@ def declare_bearer(app: Any, schema: dict[str, Any]) -> None:
                        "required off loopback, and whenever one is configured"}
     from fastapi import routing
 
+    gs = getattr(app.state, "gs", None)
+    required = bool(gs is not None and gs.config.token)
     paths = schema.get("paths", {})
     # included routers are `_IncludedRouter`s in app.routes: walk their routes' contexts
     for ctx in routing.iter_route_contexts(app.routes):
@@ -411,7 +413,8 @@ def declare_bearer(app: Any, schema: dict[str, Any]) -> None:
         for method in route.methods or ():
             op = paths.get(ctx.path_format or route.path_format, {}).get(method.lower())
             if op is not None:
-                op["security"] = [{"bearer": []}]
+                # with no token configured (loopback) the bearer is optional: `{}` says so
+                op["security"] = [{"bearer": []}] if required else [{"bearer": []}, {}]
 
 
 def _checks_token(route: Any, require_token: Any) -> bool:

@@ -85,6 +85,19 @@ class GlobalPosition:
 
 
 @dataclass(frozen=True, slots=True)
+class VfrHud:
+    """VFR_HUD: the autopilot's own head-up figures, as QGroundControl shows them (NED)."""
+
+    t: float
+    airspeed_mps: float
+    groundspeed_mps: float
+    heading_deg: float  # 0-360, clockwise from north
+    throttle_pct: float
+    alt_m: float  # ArduPilot: above mean sea level
+    climb_mps: float  # up positive
+
+
+@dataclass(frozen=True, slots=True)
 class Battery:
     t: float
     voltage_v: float
@@ -466,6 +479,7 @@ TOPICS: dict[str, type] = {
     "vehicle/attitude": Attitude,
     "vehicle/local_position": LocalPosition,
     "vehicle/global_position": GlobalPosition,
+    "vehicle/hud": VfrHud,
     "vehicle/battery": Battery,
     "vehicle/statustext": StatusText,
     "vehicle/ekf": EkfStatus,

@@ -15,6 +15,7 @@ from groundstation.core.messages import (
     Battery,
     EkfStatus,
     FollowerReference,
+    GlobalPosition,
     GpsRaw,
     Heartbeat,
     LeaderSample,
@@ -26,10 +27,12 @@ from groundstation.core.messages import (
     TeleopState,
     TipState,
     VehiclePose,
+    VfrHud,
     VslProgress,
     VslState,
     to_dict,
 )
+from groundstation.devices.frames import pilot_attitude_deg
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
@@ -65,6 +68,20 @@ def _vehicle_health(gs: Station) -> dict[str, Any]:
                    "remnoise": radio.remnoise, "rxerrors": radio.rxerrors, "fixed": radio.fixed,
                    "txbuf": radio.txbuf, "age_s": bus.age_s("vehicle/radio")} if radio else None),
     }
+
+
+def _pilot(att: Attitude | None, gpos: GlobalPosition | None, hud: VfrHud | None) -> dict[str, Any]:
+    """The pilot's instrument row, as QGroundControl shows it (NED/FRD, degrees): roll right wing
+    down positive, pitch nose up positive, heading 0-360 clockwise from true north (from the
+    autopilot's ATTITUDE), altitude above home (GLOBAL_POSITION_INT), ground speed and climb
+    (VFR_HUD). Only the dashboard reads this; `attitude` stays FLU/ENU (docs/frames.md)."""
+    roll = pitch = heading = None
+    if att is not None:
+        roll, pitch, heading = pilot_attitude_deg(att.roll, att.pitch, att.yaw)
+    return {"roll_deg": roll, "pitch_deg": pitch, "heading_deg": heading,
+            "alt_rel_m": gpos.relative_alt_m if gpos else None,
+            "groundspeed_mps": hud.groundspeed_mps if hud else None,
+            "climb_mps": hud.climb_mps if hud else None}
 
 
 def snapshot(gs: Station) -> dict[str, Any]:
@@ -108,6 +125,7 @@ def snapshot(gs: Station) -> dict[str, Any]:
         "position": position,
         "position_source": position_source,
         "velocity": [lpos.vx, lpos.vy, lpos.vz] if lpos else None,
+        "pilot": _pilot(att, bus.latest("vehicle/global_position"), bus.latest("vehicle/hud")),
         "battery": (
             {"voltage_v": bat.voltage_v, "current_a": bat.current_a,
              "remaining_pct": bat.remaining_pct} if bat else None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from groundstation.recording.foxglove_live import FoxgloveLive, FoxgloveSettings
@@ -12,6 +13,16 @@ from groundstation.recording.routes import make_router
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
+
+
+def recording_roots(settings: RecordSettings, record: str | None) -> list[Path]:
+    """Where `POST /api/record/start` may record: the `[record] directory`, and the folder the
+    operator gave with `--record` (that directory, or a FILE.mcap's), all resolved."""
+    roots = [Path(settings.directory).expanduser().resolve()]
+    if record:
+        p = Path(record).expanduser().resolve()
+        roots.append(p.parent if p.suffix.lower() == ".mcap" else p)
+    return list(dict.fromkeys(roots))
 
 
 def install(gs: Station) -> None:
@@ -25,7 +36,7 @@ def install(gs: Station) -> None:
     settings = gs.config.section("record", RecordSettings)
     rec = Recorder(gs.bus, settings, {"vehicle": gs.config.vehicle})
     gs.bus.handle("cmd/marker", rec.on_marker)
-    gs.add_router(make_router(rec))
+    gs.add_router(make_router(rec, recording_roots(settings, gs.config.record)))
     gs.add_state("record", rec.status)
 
     async def watch() -> None:

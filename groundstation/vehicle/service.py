@@ -49,6 +49,7 @@ from groundstation.core.messages import (
     SensorHealth,
     SetModeCommand,
     StatusText,
+    VfrHud,
     VisionPoseCommand,
 )
 from groundstation.devices.frames import (
@@ -88,6 +89,7 @@ DEFAULT_STREAM_RATES: dict[str, float] = {
     "BATTERY_STATUS": 2.0,
     "EKF_STATUS_REPORT": 2.0,  # the estimator's health (top bar)
     "GPS_RAW_INT": 2.0,  # fix and satellites (top bar)
+    "VFR_HUD": 4.0,  # ground speed and climb (the pilot's instrument row)
 }
 
 # Heartbeat types that are never the vehicle, even with an autopilot field set.
@@ -106,6 +108,7 @@ DATA_STREAM_MESSAGES: dict[int, tuple[str, ...]] = {
     mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "GPS_RAW_INT"),
     mavlink.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
     mavlink.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
+    mavlink.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
     mavlink.MAV_DATA_STREAM_EXTRA3: ("BATTERY_STATUS", "EKF_STATUS_REPORT"),
 }
 
@@ -288,6 +291,7 @@ class VehicleService:
             "ATTITUDE": self._on_attitude,
             "LOCAL_POSITION_NED": self._on_local_position,
             "GLOBAL_POSITION_INT": self._on_global_position,
+            "VFR_HUD": self._on_vfr_hud,
             "SYS_STATUS": self._on_sys_status,
             "BATTERY_STATUS": self._on_battery_status,
             "STATUSTEXT": self._on_statustext,
@@ -434,6 +438,11 @@ class VehicleService:
     def _on_global_position(self, m: Any, now: float) -> None:
         self.bus.publish("vehicle/global_position", GlobalPosition(
             now, m.lat / 1e7, m.lon / 1e7, m.alt / 1000.0, m.relative_alt / 1000.0))
+
+    def _on_vfr_hud(self, m: Any, now: float) -> None:
+        self.bus.publish("vehicle/hud", VfrHud(
+            now, float(m.airspeed), float(m.groundspeed), float(m.heading), float(m.throttle),
+            float(m.alt), float(m.climb)))
 
     def _on_sys_status(self, m: Any, now: float) -> None:
         self._on_sensor_health(m, now)

@@ -22,6 +22,7 @@ from groundstation.devices.frames import (
     enu_to_ned,
     is_finite_pose,
     ned_to_enu,
+    pilot_attitude_deg,
     quat_from_euler,
     quat_from_matrix,
     quat_multiply,
@@ -228,3 +229,32 @@ def test_tilt_and_direction_are_inverse_and_alpha_takes_arrays() -> None:
     # north is the heading's forward (+x), so the tip is ahead: alpha_y = atan2(-1, 1) = -45 deg
     assert ax == pytest.approx([0.0, 0.0], abs=1e-12)
     assert ay == pytest.approx([0.0, -math.pi / 4])
+
+
+@pytest.mark.parametrize(("flu", "pilot"), [
+    # facing north (FLU yaw +90 deg from east): heading 0, not the 90 a FLU yaw reads
+    ((0.0, 0.0, math.pi / 2), (0.0, 0.0, 0.0)),
+    # facing east: heading 90; facing west: 270 (never -90); facing south: 180
+    ((0.0, 0.0, 0.0), (0.0, 0.0, 90.0)),
+    ((0.0, 0.0, math.pi), (0.0, 0.0, 270.0)),
+    ((0.0, 0.0, -math.pi / 2), (0.0, 0.0, 180.0)),
+    # FLU pitch +10 deg is nose down: the pilot's pitch is -10; roll keeps its sign (right wing down)
+    ((math.radians(5), math.radians(10), math.pi / 2), (5.0, -10.0, 0.0)),
+    # north-north-west: 10 deg counter-clockwise of north reads 350
+    ((0.0, 0.0, math.radians(100)), (0.0, 0.0, 350.0)),
+])
+def test_pilot_attitude_is_qgc_roll_pitch_heading(flu, pilot):
+    got = pilot_attitude_deg(*flu)
+    assert close(got, pilot, 1e-9), got
+    assert 0.0 <= got[2] < 360.0
+
+
+@given(st.floats(-3.0, 3.0), st.floats(-1.5, 1.5), st.floats(-10.0, 10.0))
+def test_pilot_attitude_is_mavlink_attitude_in_degrees(roll, pitch, yaw_ned):
+    # what the autopilot sends (NED/FRD rad), through our FLU conversion and back out for the pilot
+    got = pilot_attitude_deg(*attitude_frd_to_flu(roll, pitch, yaw_ned))
+    assert got[0] == pytest.approx(math.degrees(roll), abs=1e-9)
+    assert got[1] == pytest.approx(math.degrees(pitch), abs=1e-9)
+    assert 0.0 <= got[2] < 360.0
+    d = (got[2] - math.degrees(yaw_ned)) % 360.0
+    assert min(d, 360.0 - d) < 1e-6

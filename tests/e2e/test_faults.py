@@ -409,7 +409,9 @@ def test_recorder_disk_full_alarm_stops_cleanly_file_readable_relay_goes_on(smal
     fol = Follower(p)
     lead = Leader(p, rate_hz=500)
     rec = small_disk / "flight.mcap"
-    gs = GsProcess(p, tmp_path, vehicle="dsk", extra=["--record", str(rec)]).start()
+    # the API records only inside the recordings folder: tmp_path is it ("a new recording on another disk")
+    gs = GsProcess(p, tmp_path, vehicle="dsk", extra=["--record", str(rec)],
+                   config=f'[record]\ndirectory = "{tmp_path}"\n').start()
     try:
         wait_until(lambda: gs.state()["links"]["licas"]["up"], 30, "feedback")
         enable_and_track(gs)

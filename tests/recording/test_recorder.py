@@ -43,7 +43,9 @@ async def _until(cond, timeout_s: float = 5.0) -> None:
 
 @pytest.fixture
 async def gs(tmp_path):
-    g = GroundStation(Config(http="127.0.0.1:0", record=None), services=["groundstation.recording"])
+    # the API records only inside the recordings folder: here the test's own
+    g = GroundStation(Config(http="127.0.0.1:0", record=None, sections={"record": {"directory": str(tmp_path)}}),
+                      services=["groundstation.recording"])
     await g.start()
     yield g
     await g.stop()
@@ -160,7 +162,8 @@ async def test_rotation_by_size_keeps_everything_and_each_part_stands_alone(tmp_
 
 
 async def test_commands_need_the_token_and_bad_paths_are_refused(tmp_path):
-    g = GroundStation(Config(http="127.0.0.1:0", token="t" * 20), services=["groundstation.recording"])
+    g = GroundStation(Config(http="127.0.0.1:0", token="t" * 20, sections={"record": {"directory": str(tmp_path)}}),
+                      services=["groundstation.recording"])
     await g.start()
     try:
         async with client(g) as c:
