@@ -27,7 +27,7 @@ from groundstation.devices.urls import parse_mavlink_url
 
 __all__ = ["MavlinkLink", "LinkStats", "mavlink", "mode_number", "mode_name",
            "COPTER_MODES", "load_signing_key", "passphrase_to_key", "signing_timestamp",
-           "ALLOW_UNSIGNED", "GCS_SYSID", "GCS_COMPID"]
+           "ALLOW_UNSIGNED", "GCS_SYSID", "GCS_COMPID", "NOT_A_VEHICLE", "is_autopilot_heartbeat"]
 
 log = logging.getLogger(__name__)
 
@@ -77,6 +77,22 @@ def mode_name(custom_mode: int) -> str:
 def mode_number(name: str) -> int | None:
     """custom_mode number of an ArduPilot Copter mode name, or None if unknown."""
     return _MODE_NUMBERS.get(str(name).strip().upper())
+
+
+# Heartbeat types that are never the vehicle, even with an autopilot field set.
+NOT_A_VEHICLE = frozenset({
+    mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_TYPE_GIMBAL,
+    mavlink.MAV_TYPE_ADSB, mavlink.MAV_TYPE_CAMERA, mavlink.MAV_TYPE_CHARGING_STATION,
+    mavlink.MAV_TYPE_FLARM, mavlink.MAV_TYPE_SERVO, mavlink.MAV_TYPE_ODID,
+    mavlink.MAV_TYPE_BATTERY, mavlink.MAV_TYPE_PARACHUTE, mavlink.MAV_TYPE_LOG,
+    mavlink.MAV_TYPE_OSD, mavlink.MAV_TYPE_IMU, mavlink.MAV_TYPE_GPS, mavlink.MAV_TYPE_WINCH,
+    mavlink.MAV_TYPE_ANTENNA_TRACKER, mavlink.MAV_TYPE_ILLUMINATOR, mavlink.MAV_TYPE_GRIPPER,
+})
+
+
+def is_autopilot_heartbeat(m: Any) -> bool:
+    """A HEARTBEAT from an autopilot (a companion's, a gimbal's or a GCS's never is)."""
+    return bool(m.autopilot != mavlink.MAV_AUTOPILOT_INVALID and m.type not in NOT_A_VEHICLE)
 
 
 # ------------------------------------------------------------------ MAVLink 2 signing
@@ -158,6 +174,11 @@ class MavlinkLink:
         reply: udpin only: "last" sender (like pymavlink) or "all" peers heard (several GCS).
         decode: False to only count/forward bytes (a pure relay).
         output: this link is an output to another GCS (`udp:` then sends, like MAVProxy's `--out`).
+        pin: pin a UDP transport's peer (`UdpTransport.set_pinning`): "vehicle" (a listening link
+            takes the address whose valid frames carry the vehicle's sysid, first proved by an
+            autopilot HEARTBEAT; signed ones when signing is on) or "gcs" (any valid frame, the
+            first GCS); a `udpout:` takes only the address it sends to. None: no pinning.
+        pin_silence_s: a pinned peer silent this long may be replaced (with `peer_changes` counted).
     """
 
     def __init__(
@@ -171,8 +192,16 @@ class MavlinkLink:
         reply: str = "last",
         decode: bool = True,
         output: bool = False,
+        pin: str | None = None,
+        pin_silence_s: float = 3.0,
     ) -> None:
         ep = parse_mavlink_url(url, output=output)  # fail early with a clear message
+        if pin not in (None, "vehicle", "gcs"):
+            raise ValueError(f"pin: {pin!r} is not 'vehicle', 'gcs' or None")
+        self.pin = pin
+        self.pin_silence_s = pin_silence_s
+        self.vehicle_sysid: int | None = None  # learned from the first proving heartbeat
+        self._prover: Any = None
         self.url = url
         self.output = output
         self.on_message = on_message
@@ -185,6 +214,7 @@ class MavlinkLink:
         self.transport: Transport | None = transport
         if transport is not None:
             transport.on_data = self._on_data  # an injected transport now feeds this link
+            self.apply_pin(transport)
         # UDP carries whole frames per datagram; streams (TCP, serial) may split them anywhere.
         self._datagrams = ep.kind in ("udpin", "udpout")
         # Datagrams are forwarded before decoding, unless signing needs them checked first.
@@ -223,6 +253,7 @@ class MavlinkLink:
         self._badsig_seen = sg.badsig_count
         self.signing = True
         self._fwd_early = self._datagrams and not self.decode
+        self._prover = None  # rebuilt with the key: only signed frames prove a peer now
 
     def _check_signature(self, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
         sg = self.mav.signing
@@ -263,6 +294,68 @@ class MavlinkLink:
         if self.transport is None:
             self.transport = await open_transport(self.url, self._on_data, reply=self.reply,
                                                   output=self.output)
+            self.apply_pin(self.transport)
+
+    # ------------------------------------------------------------ peer pinning
+
+    def apply_pin(self, transport: Transport) -> None:
+        """Pin `transport`'s peer as `pin` says (a UDP transport; the others have no source to pin)."""
+        set_pinning = getattr(transport, "set_pinning", None)
+        if self.pin is not None and set_pinning is not None:
+            set_pinning(self.prove, self.pin_silence_s)
+
+    def prove(self, data: bytes) -> str | None:
+        """Does this datagram prove its sender is our peer? None if so, else the reason not.
+
+        Decodes with a parser of its own (the link's framing and signing state are untouched):
+        at least one frame with a good CRC (and, signing on, a good signature newer than the
+        stream's last); for `pin="vehicle"` from the vehicle's sysid, the first time an autopilot
+        HEARTBEAT (which sets `vehicle_sysid`).
+        """
+        p = self._prover
+        if p is None:
+            p = self._prover = mavlink.MAVLink(None)
+            p.robust_parsing = True
+            if self.signing:
+                p.signing.secret_key = self.mav.signing.secret_key
+                p.check_signature = self._signature_fresh  # type: ignore[method-assign]
+        try:
+            msgs = p.parse_buffer(data) or []
+        except Exception:
+            msgs = []
+        p.buf = bytearray()
+        p.buf_index = 0
+        p.expected_length = mavlink.HEADER_LEN_V1 + 2
+        reason = "bad_frame"
+        for m in msgs:
+            if m._type == "BAD_DATA":
+                if "signature" in str(getattr(m, "reason", "")):
+                    reason = "unsigned"
+                continue
+            if self.pin != "vehicle":
+                return None
+            sysid = m.get_srcSystem()
+            if self.vehicle_sysid is None:
+                if m._type == "HEARTBEAT" and is_autopilot_heartbeat(m):
+                    self.vehicle_sysid = sysid
+                    return None
+                reason = "not_a_vehicle"
+            elif sysid == self.vehicle_sysid:
+                return None
+            else:
+                reason = "other_sysid"
+        return reason
+
+    def _signature_fresh(self, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        """The signature is good and newer than the link's last on its stream (no state moved)."""
+        key = self.mav.signing.secret_key
+        if key is None or len(msgbuf) < 13:
+            return False
+        if hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6] != bytes(msgbuf[-6:]):
+            return False
+        timestamp = int.from_bytes(msgbuf[-12:-6], "little")
+        last = self.mav.signing.stream_timestamps.get((msgbuf[-13], src_system, src_component))
+        return (timestamp > last) if last is not None else timestamp + 6000 * 1000 >= self.mav.signing.timestamp
 
     async def stop(self) -> None:
         if self.transport is not None:

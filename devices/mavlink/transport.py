@@ -7,6 +7,13 @@ on an output, as MAVProxy's `--master udp:` listens and its `--out udp:` sends),
 (server, any number of clients) and serial `/dev/ttyX[,BAUD]` (pyserial, read in a thread and
 handed to the loop; an unplugged device is reopened with backoff). Every transport calls `on_data(bytes)` from the event loop as data arrives,
 so a caller can act on the raw bytes before any decoding.
+
+A UDP transport can be pinned (`UdpTransport.set_pinning`, what the ground station does on its
+vehicle link and its outputs): a listening one then takes datagrams only from the peer that proved
+itself (the `prove` check the MAVLink link supplies: a valid frame from the vehicle, signed when
+signing is on) and replies only there; a new address is adopted only after the pinned one has been
+silent for `silence_s`; a `udpout:` takes datagrams only from the address it sends to. Everything
+else is dropped before `on_data` and counted by reason (`refused`, in `transport_state`).
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ import contextlib
 import logging
 import socket
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -25,6 +33,10 @@ from groundstation.devices.urls import parse_mavlink_url
 log = logging.getLogger(__name__)
 
 DataCallback = Callable[[bytes], None]
+# A datagram's proof that its sender is the peer: None if it is, else the reason it is not
+# ("bad_frame", "unsigned", "other_sysid", "not_a_vehicle").
+ProveCallback = Callable[[bytes], "str | None"]
+MAX_PEERS = 32  # remembered peers of a listening transport (reply="all")
 
 class Transport:
     """The common face of every transport: `send`, `close`, counters and the bound address."""
@@ -62,7 +74,15 @@ def transport_state(tr: Transport | None) -> dict[str, Any]:
     for k in ("connects", "disconnects", "last_error"):
         if hasattr(tr, k):
             out[k] = getattr(tr, k)
+    if (p := pin_state(tr)) is not None:
+        out["pin"] = p
     return out
+
+
+def pin_state(tr: Transport | None) -> dict[str, Any] | None:
+    """A pinned transport's peer and refusals (`UdpTransport.pin_state`); None if not pinned."""
+    fn = getattr(tr, "pin_state", None)
+    return fn() if callable(fn) else None
 
 
 # ------------------------------------------------------------------ UDP
@@ -97,6 +117,17 @@ class UdpTransport(Transport):
         self.last_peer: Any = None if listen else (host, port)
         self._sock: socket.socket | None = None
         self._rx: DrainingReceiver | None = None
+        # pinning (set_pinning): off unless asked for, so the simulator keeps serving any GCS
+        self.pinning = False
+        self.silence_s = 3.0
+        self._prove: ProveCallback | None = None
+        self._fixed: Any = None  # udpout: the resolved address we send to, the only one heard
+        self._pinned: Any = None  # pinning: the peer whose datagrams are taken
+        self._peer_rx = 0.0  # monotonic time of the pinned peer's last datagram
+        self.refused: dict[str, int] = {}
+        self.last_refused: dict[str, Any] | None = None
+        self.peer_changes = 0
+        self.last_peer_change: dict[str, Any] | None = None
 
     async def start(self) -> None:
         if self.listen:
@@ -106,6 +137,10 @@ class UdpTransport(Transport):
             sock = bind_udp(("::" if family == socket.AF_INET6 else "0.0.0.0", 0))
             if self.broadcast:
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
+            else:
+                self._fixed = _resolve(self.host, self.port, family)
+                if self.pinning:
+                    self._pinned = self._fixed
             self.connected = True
         self._sock = sock
         self._rx = DrainingReceiver(sock, self._on_datagram, max_batch=self.MAX_BATCH, on_error=self._on_error)
@@ -115,7 +150,77 @@ class UdpTransport(Transport):
         # ICMP port unreachable on udpout when nobody listens yet: not fatal, keep sending.
         self.tx_errors += 1
 
+    def set_pinning(self, prove: ProveCallback, silence_s: float = 3.0) -> None:
+        """Take datagrams only from the peer that proved itself (see the module docstring).
+
+        Args:
+            prove: called with a datagram from an address that is not the pinned peer, while no
+                live peer holds the pin; None admits its sender, a string is why it is refused.
+            silence_s: how long the pinned peer must be silent before another may take its place.
+        """
+        self._prove = prove
+        self.silence_s = float(silence_s)
+        self.pinning = True
+        self.peers.clear()
+        self._pinned = self._fixed
+        if self.listen:
+            self.last_peer = None
+
+    def pin_state(self) -> dict[str, Any] | None:
+        """The pin as `/api/state` shows it (None: not pinned)."""
+        if not self.pinning:
+            return None
+        return {"peer": _show(self._pinned), "peer_changes": self.peer_changes,
+                "last_peer_change": self.last_peer_change, "refused": dict(self.refused),
+                "last_refused": self.last_refused}
+
+    def _refuse(self, addr: Any, reason: str) -> None:
+        self.refused[reason] = self.refused.get(reason, 0) + 1
+        self.last_refused = {"from": _show(addr), "reason": reason, "t": time.time()}
+
+    def _admit(self, data: bytes, addr: Any) -> bool:
+        """A datagram from an address that is not the pinned peer: adopt its sender or refuse it."""
+        if not self.listen and not self.broadcast:
+            self._refuse(addr, "foreign_source")  # udpout: only the address we send to
+            return False
+        now = time.monotonic()
+        old = self._pinned
+        silent_s = now - self._peer_rx
+        if old is not None and silent_s < self.silence_s and self.reply != "all":
+            # the pinned peer is talking: no decoding work for a stranger's datagrams
+            self._refuse(addr, "foreign_source")
+            return False
+        prove = self._prove
+        reason = prove(data) if prove is not None else None
+        if reason is not None:
+            self._refuse(addr, reason)
+            return False
+        self._pinned = addr
+        self._peer_rx = now
+        if self.reply != "all":
+            self.peers.clear()
+        self.peers[addr] = None
+        if len(self.peers) > MAX_PEERS:
+            self.peers.pop(next(iter(self.peers)))
+        if self.listen:
+            self.last_peer = addr
+        if old is not None and self.reply != "all":
+            self.peer_changes += 1
+            self.last_peer_change = {"from": _show(old), "to": _show(addr), "t": time.time(),
+                                     "silent_s": round(silent_s, 3)}
+            log.warning("%s: the peer %s was silent for %.1f s; now %s", self.url or "udp",
+                        _show(old), silent_s, _show(addr))
+        return True
+
     def _on_datagram(self, data: bytes, addr: Any) -> None:
+        if self.pinning:
+            if addr == self._pinned or addr in self.peers:
+                self._peer_rx = time.monotonic()
+            elif not self._admit(data, addr):
+                return
+            self.connected = True
+            self.on_data(data)
+            return
         if self.listen:
             if addr != self.last_peer:
                 self.last_peer = addr
@@ -152,6 +257,19 @@ class UdpTransport(Transport):
             return None
         sa = self._sock.getsockname()
         return (sa[0], sa[1]) if sa else None
+
+
+def _resolve(host: str, port: int, family: int) -> Any:
+    """The numeric socket address datagrams from `host:port` arrive from (udpout's peer)."""
+    try:
+        infos = socket.getaddrinfo(host, port, family, socket.SOCK_DGRAM)
+    except OSError:
+        return None
+    return infos[0][4] if infos else None
+
+
+def _show(addr: Any) -> list[Any] | None:
+    return [addr[0], addr[1]] if addr else None
 
 
 # ------------------------------------------------------------------ TCP

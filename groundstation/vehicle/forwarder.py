@@ -20,7 +20,7 @@ dies). Every message starts with a one-byte tag:
 
 | tag | direction | body |
 | --- | --- | --- |
-| `I` | main -> forwarder | JSON: the init (urls, reply mode, signing key as hex, parent pid, niceness, log level); first, once |
+| `I` | main -> forwarder | JSON: the init (urls, reply mode, signing key as hex, require_signing, pin_silence_s, parent pid, niceness, log level); first, once |
 | `T` | main -> forwarder | bytes for the aircraft |
 | `P` | forwarder -> main | JSON `{"pid", "vehicle": [host, port] or null, "outputs": [...]}` once open, or `{"error": text}` |
 | `V` | forwarder -> main | bytes from the aircraft, as received |
@@ -97,12 +97,14 @@ class Forwarder:
                 out.send_bytes(data)
 
         # a datagram link forwards each datagram undecoded; a stream, or signing, needs frames
+        silence_s = float(init.get("pin_silence_s", 3.0))
         vehicle = MavlinkLink(url, on_bytes=to_outputs, reply=init.get("reply", "last"),
-                              decode=key is not None or not datagrams)
+                              decode=key is not None or not datagrams, pin="vehicle", pin_silence_s=silence_s)
         if key is not None:
             vehicle.setup_signing(key, sign_outgoing=False)
         tr = await open_transport(url, vehicle.data_callback, reply=vehicle.reply)
         vehicle.transport = tr
+        vehicle.apply_pin(tr)  # only the vehicle's address is heard, and answered
         link_data = vehicle.data_callback
         send_main = self.send_main
 
@@ -112,11 +114,17 @@ class Forwarder:
 
         tr.on_data = on_vehicle
         self.vehicle = vehicle
+        require_signing = bool(init.get("require_signing")) and key is not None
         for i, out_url in enumerate(init.get("outputs", [])):
+            out_datagrams = parse_mavlink_url(out_url, output=True).kind in ("udpin", "udpout")
             out = MavlinkLink(out_url, on_bytes=vehicle.send_bytes, output=True,
-                              decode=parse_mavlink_url(out_url, output=True).kind not in ("udpin", "udpout"))
+                              decode=require_signing or not out_datagrams, pin="gcs", pin_silence_s=silence_s)
+            if require_signing and key is not None:
+                # a GCS's frames reach the aircraft only signed with the key (checked, as they are)
+                out.setup_signing(key, sign_outgoing=False)
             otr = await open_transport(out_url, out.data_callback, output=True)
             out.transport = otr
+            out.apply_pin(otr)  # udpout: only the GCS we send to; udp/udpin: the first GCS
             otr.on_data = self._output_callback(i, out.data_callback)
             self.outputs.append(out)
 
@@ -144,6 +152,8 @@ class Forwarder:
                 "forwarded_unsigned_dropped": v.stats.unsigned_dropped if v else 0,
                 "forwarded_bad_signature": v.stats.bad_signature if v else 0,
                 "outputs": [{"tx_bytes": o.transport.tx_bytes if o.transport else 0,
+                             "unsigned_dropped": o.stats.unsigned_dropped,
+                             "bad_signature": o.stats.bad_signature,
                              **transport_state(o.transport)} for o in self.outputs]}
 
     def on_readable(self) -> None:

@@ -45,9 +45,13 @@ class _Remote(Transport):
         self.connects = 0
         self.disconnects = 0
         self.last_error: str | None = None
+        self.pin: dict[str, Any] | None = None  # the forwarder's pinned peer, as last reported
 
     async def start(self) -> None:
         return None
+
+    def pin_state(self) -> dict[str, Any] | None:
+        return self.pin
 
     def send(self, data: bytes) -> None:
         if self._send is not None:
@@ -62,7 +66,7 @@ class _Remote(Transport):
 
     def update(self, st: dict[str, Any]) -> None:
         self.connected = bool(st.get("connected"))
-        for k in ("connects", "disconnects", "last_error"):
+        for k in ("connects", "disconnects", "last_error", "pin"):
             if k in st:
                 setattr(self, k, st[k])
 
@@ -77,11 +81,16 @@ class ForwarderProcess:
         signing_key: checked by the forwarder before it forwards (None: no signing).
         on_output: called with (index, bytes) for what each output sent.
         nice: added to the forwarder's niceness (negative: it runs first when a datagram wakes it).
+        pin_silence_s: a pinned peer (the vehicle, an output's GCS) silent this long may be replaced.
+        require_signing: an output's frames reach the aircraft only signed with `signing_key`.
     """
 
     def __init__(self, url: str, outputs: list[str], reply: str, signing_key: bytes | None,
-                 on_output: Callable[[int, bytes], None], nice: int = 0) -> None:
+                 on_output: Callable[[int, bytes], None], nice: int = 0,
+                 pin_silence_s: float = 3.0, require_signing: bool = False) -> None:
         self.url = url
+        self.pin_silence_s = pin_silence_s
+        self.require_signing = require_signing
         self.nice = nice
         self.output_urls = list(outputs)
         self.reply = reply
@@ -117,7 +126,8 @@ class ForwarderProcess:
             theirs.close()
         self._sock = mine
         init = {"url": self.url, "outputs": self.output_urls, "reply": self.reply, "parent": os.getpid(),
-                "nice": self.nice,
+                "nice": self.nice, "pin_silence_s": self.pin_silence_s,
+                "require_signing": self.require_signing,
                 "signing_key": self.signing_key.hex() if self.signing_key else None,
                 "log_level": logging.getLogger("groundstation").getEffectiveLevel() or logging.INFO}
         mine.send(fw.encode_json(fw.INIT, init))  # the key goes on the channel, never on argv

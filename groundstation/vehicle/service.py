@@ -64,6 +64,7 @@ from groundstation.devices.frames import (
 from groundstation.devices.mavlink.link import (
     GCS_COMPID,
     GCS_SYSID,
+    NOT_A_VEHICLE,
     MavlinkLink,
     load_signing_key,
     mavlink,
@@ -71,7 +72,7 @@ from groundstation.devices.mavlink.link import (
     mode_number,
 )
 from groundstation.devices.mavlink.statustext import StatusTextAssembler
-from groundstation.devices.mavlink.transport import transport_state
+from groundstation.devices.mavlink.transport import pin_state, transport_state
 from groundstation.devices.tables import Positive
 from groundstation.vehicle.forwarder_link import ForwarderProcess
 from groundstation.vehicle.params import ParamCache
@@ -92,15 +93,6 @@ DEFAULT_STREAM_RATES: dict[str, float] = {
     "VFR_HUD": 4.0,  # ground speed and climb (the pilot's instrument row)
 }
 
-# Heartbeat types that are never the vehicle, even with an autopilot field set.
-NOT_A_VEHICLE = {
-    mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_TYPE_GIMBAL,
-    mavlink.MAV_TYPE_ADSB, mavlink.MAV_TYPE_CAMERA, mavlink.MAV_TYPE_CHARGING_STATION,
-    mavlink.MAV_TYPE_FLARM, mavlink.MAV_TYPE_SERVO, mavlink.MAV_TYPE_ODID,
-    mavlink.MAV_TYPE_BATTERY, mavlink.MAV_TYPE_PARACHUTE, mavlink.MAV_TYPE_LOG,
-    mavlink.MAV_TYPE_OSD, mavlink.MAV_TYPE_IMU, mavlink.MAV_TYPE_GPS, mavlink.MAV_TYPE_WINCH,
-    mavlink.MAV_TYPE_ANTENNA_TRACKER, mavlink.MAV_TYPE_ILLUMINATOR, mavlink.MAV_TYPE_GRIPPER,
-}
 
 # REQUEST_DATA_STREAM stream ids -> the messages ArduPilot puts in them (of those we ask for).
 DATA_STREAM_MESSAGES: dict[int, tuple[str, ...]] = {
@@ -114,6 +106,13 @@ DATA_STREAM_MESSAGES: dict[int, tuple[str, ...]] = {
 
 MODE_NAMES_ALLOWED = ("STABILIZE", "ALT_HOLD", "LOITER", "POSHOLD", "GUIDED", "LAND", "RTL", "BRAKE",
                       "AUTO", "ACRO", "SMART_RTL", "CIRCLE", "DRIFT", "SPORT", "GUIDED_NOGPS")
+
+FOREIGN_QUIET_S = 10.0  # mavlink.foreign_source clears after this long without a refused datagram
+
+
+def _addr(a: Any) -> str:
+    return f"{a[0]}:{a[1]}" if isinstance(a, list | tuple) and len(a) >= 2 else "nobody"
+
 
 FORCE_MAGIC = 21196.0  # COMPONENT_ARM_DISARM param2: arm/disarm regardless of checks
 
@@ -156,10 +155,15 @@ class MavlinkSettings:
         retries: attempts per command (the confirmation field counts them).
         mode_confirm_s: how long the heartbeat may take to show a new mode or arming state.
         stream_rates: message name -> rate we ask for, Hz (0 = the autopilot's default, -1 = off).
-        reply: udpin only: reply to the "last" sender or to "all" peers heard.
+        reply: udpin only: reply to the "last" sender or to "all" peers heard. Either way only
+            a sender that proved itself the vehicle (devices/mavlink/transport.py: a valid frame
+            with its sysid, signed when signing is on) is heard and answered.
         signing_key_file: MAVLink 2 signing key file (32 bytes, 64 hex digits, or a passphrase as
             in MAVProxy's `signing setup`); "" = no signing.
         signing_link_id: our link id in the signatures we send (0..255).
+        require_signing: also refuse (count, never forward) unsigned frames from the
+            `--mavlink-out` outputs; needs `signing_key_file`. The vehicle's unsigned frames are
+            refused as soon as a key is set.
         forwarder: with `--mavlink-out`, where the forwarding runs: "process" (its own process,
             `forwarder.py`, so nothing on the main loop delays a GCS beside us) or "inline" (on
             the main loop, one process less).
@@ -181,6 +185,8 @@ class MavlinkSettings:
     # with SHA-256 like MAVProxy's `signing setup`); "" = no signing
     signing_key_file: str = ""
     signing_link_id: Annotated[int, Field(ge=0, le=255)] = 0  # our link id in the signatures we send
+    # refuse unsigned frames from the outputs too (the vehicle's are refused once a key is set)
+    require_signing: bool = False
     forwarder: Literal["process", "inline"] = "process"  # with --mavlink-out: forwarding's own process
     forwarder_nice: Annotated[int, Field(ge=-20, le=19)] = -5  # added to the forwarder's niceness
 
@@ -249,7 +255,8 @@ class VehicleService:
         self.link = MavlinkLink(gs.config.mavlink, on_message=self._on_message,
                                 on_bytes=self._forward_from_vehicle if inline else None,
                                 source_system=settings.sysid,
-                                source_component=settings.compid, reply=settings.reply)
+                                source_component=settings.compid, reply=settings.reply,
+                                pin="vehicle", pin_silence_s=settings.link_timeout_s)
         self.signing_key: bytes | None = None
         if settings.signing_key_file:
             try:
@@ -257,12 +264,18 @@ class VehicleService:
             except ValueError as exc:
                 raise ConfigError(f"[mavlink].signing_key_file: {exc}") from None
             self.link.setup_signing(self.signing_key, link_id=settings.signing_link_id)
+        elif settings.require_signing:
+            raise ConfigError("[mavlink].require_signing needs [mavlink].signing_key_file "
+                              "(or --mavlink-signing-key): the key the aircraft and the outputs sign with")
         self.outputs: list[MavlinkLink] = []
         for url in gs.config.mavlink_out:
             # an output's `udp:` sends, like MAVProxy's --out udp:
-            out = MavlinkLink(url, source_system=settings.sysid, source_component=settings.compid, output=True)
+            out = MavlinkLink(url, source_system=settings.sysid, source_component=settings.compid, output=True,
+                              pin="gcs", pin_silence_s=settings.link_timeout_s)
             out.on_bytes = None if self.use_forwarder else self._forward_to_vehicle
             out.on_message = self._make_output_handler(out)
+            if settings.require_signing and self.signing_key is not None:
+                out.setup_signing(self.signing_key, sign_outgoing=False)  # unsigned: never forwarded
             self.outputs.append(out)
         self.monitor = LinkMonitor("mavlink", timeout_s=settings.link_timeout_s,
                                    severity="critical", expected=True)
@@ -278,6 +291,8 @@ class VehicleService:
         self._connect_event = asyncio.Event()
         self._hb_event = asyncio.Event()
         self.handler_errors = 0
+        # pinned peers: {url: (peer changes, refused datagrams, monotonic time of the last refusal)}
+        self._pin_seen: dict[str, tuple[int, int, float]] = {}
         # Another GCS using our system id: {(where, compid): last seen, monotonic}
         self.sysid_conflicts: dict[tuple[str, int], float] = {}
         self._sent_heartbeats: deque[bytes] = deque(maxlen=4)  # to tell our own echo from a twin
@@ -319,6 +334,7 @@ class VehicleService:
         urls = [self.gs.config.mavlink, *self.gs.config.mavlink_out]
         urls = [_same_port(u, prev[i] if i < len(prev) else None) for i, u in enumerate(urls)]
         fwd = ForwarderProcess(urls[0], urls[1:], self.s.reply, self.signing_key, self._on_output_bytes,
+                               pin_silence_s=self.s.link_timeout_s, require_signing=self.s.require_signing,
                                nice=self.s.forwarder_nice)
         await fwd.start()  # a busy port: OSError, a failure of the task (retried), as in-process
         self.forwarder = fwd
@@ -573,9 +589,11 @@ class VehicleService:
             # garbage, bad CRCs, malformed fields and (signing) unsigned or badly signed
             # messages count as the link's rejected messages
             st = self.link.stats
-            self.monitor.rejected = st.bad_data + self.handler_errors + st.unsigned_dropped + st.bad_signature
+            self.monitor.rejected = st.bad_data + self.handler_errors + st.unsigned_dropped + st.bad_signature \
+                + sum((pin_state(self.link.transport) or {}).get("refused", {}).values())
             self._watch_transport()
             self._watch_conflicts()
+            self._watch_pins()
             for part in self.statustexts.expire(time.monotonic()):  # a chunk lost on the way
                 self.bus.publish("vehicle/statustext", StatusText(time.time(), part.severity, part.text))
             if self.connected and not self._heartbeat_fresh():
@@ -596,6 +614,35 @@ class VehicleService:
         elif self.gs.alarms.is_active("mavlink.serial"):
             self.gs.alarms.clear("mavlink.serial")
             log.info("mavlink: serial link %s back", self.link.url)
+
+    def _watch_pins(self) -> None:
+        """The pinned peers (devices/mavlink/transport.py): an alarm naming both addresses when
+        one is replaced, and one while datagrams from others are being refused."""
+        now = time.monotonic()
+        links = [(self.link.url, self.link.transport)] + [(o.url, o.transport) for o in self.outputs]
+        for url, tr in links:
+            ps = pin_state(tr)
+            if ps is None:
+                continue
+            changes, refused = int(ps.get("peer_changes", 0)), sum(ps.get("refused", {}).values())
+            seen_changes, seen_refused, _ = self._pin_seen.get(url, (0, 0, 0.0))
+            last_refused_mono = self._pin_seen.get(url, (0, 0, 0.0))[2]
+            if changes > seen_changes and (ch := ps.get("last_peer_change")):
+                self.gs.alarms.event(
+                    "mavlink.peer_changed", "warning", "mavlink",
+                    f"{url}: the peer moved from {_addr(ch.get('from'))} to {_addr(ch.get('to'))} "
+                    f"after {float(ch.get('silent_s') or 0):.1f} s of silence")
+            if refused > seen_refused:
+                last_refused_mono = now
+                lr = ps.get("last_refused") or {}
+                self.gs.alarms.raise_(
+                    "mavlink.foreign_source", "warning", "mavlink",
+                    f"{url}: datagrams refused from {_addr(lr.get('from'))} ({lr.get('reason')}); "
+                    f"the peer is {_addr(ps.get('peer'))}")
+            self._pin_seen[url] = (changes, refused, last_refused_mono)
+        if self.gs.alarms.is_active("mavlink.foreign_source") and all(
+                now - t > FOREIGN_QUIET_S for (_, _, t) in self._pin_seen.values()):
+            self.gs.alarms.clear("mavlink.foreign_source")
 
     def _watch_conflicts(self) -> None:
         if not self.sysid_conflicts:
@@ -792,7 +839,9 @@ class VehicleService:
             "streams": dict(self.stream_results),
             "rates_set_by_outputs": sorted(self.overridden),
             "outputs": [{"url": o.url, "rx_bytes": o.stats.rx_bytes,
-                         "tx_bytes": o.transport.tx_bytes if o.transport else 0} for o in self.outputs],
+                         "tx_bytes": o.transport.tx_bytes if o.transport else 0,
+                         "local": list(a) if (a := o.local_address) else None,
+                         "pin": pin_state(o.transport)} for o in self.outputs],
             "forwarder": self._forwarder_state(),
         }
 

@@ -17,6 +17,7 @@ import pytest
 from groundstation.commands.common import add_config_flag, add_endpoint_flags, load_config
 from groundstation.core.messages import ArmCommand, SetModeCommand
 from groundstation.devices.mavlink.link import MavlinkLink, mavlink, passphrase_to_key
+from groundstation.devices.mavlink.transport import pin_state
 from groundstation.sim.aircraft import AircraftEndpoint
 from groundstation.vehicle.service import DEFAULT_STREAM_RATES, MavlinkSettings
 from tests.devices.mavlink.test_signing_serial_modes import FakeSerialDevice
@@ -82,14 +83,13 @@ async def test_another_gcs_with_our_system_id_raises_an_alarm() -> None:
     twin.hb = other.hb
     try:
         await wait_for(lambda: svc.connected)
+        # GCSs at other addresses on the vehicle link: refused at the pinned socket, counted
         await other.start()
-        await wait_for(lambda: svc.link.stats.by_type.get("HEARTBEAT", 0) > 10)
+        await wait_for(lambda: (pin_state(svc.link.transport) or {}).get("refused", {}).get("foreign_source", 0) > 3)
         assert not gs.alarms.is_active("mavlink.sysid_conflict")
         await twin.start()
-        await wait_for(lambda: gs.alarms.is_active("mavlink.sysid_conflict"))
-        alarm = next(a for a in gs.alarms.listed() if a.id == "mavlink.sysid_conflict")
-        assert "254" in alarm.text and "compid 191" in alarm.text
-        assert svc.state()["sysid_conflicts"] == [{"where": svc.link.url, "compid": 191}]
+        await wait_for(lambda: (pin_state(svc.link.transport) or {}).get("refused", {}).get("foreign_source", 0) > 8)
+        assert not gs.alarms.is_active("mavlink.sysid_conflict")  # never decoded
         await twin.stop()
         # the output side: QGC's heartbeat reaches us before it is forwarded to the vehicle
         # (MAV_STATE_STANDBY: not byte for byte one of our own heartbeats, which would be an echo)
@@ -119,7 +119,12 @@ async def test_signed_link_to_the_simulated_aircraft_drops_injected_unsigned_mes
     try:
         await wait_for(lambda: svc.connected and len(svc.stream_results) == len(DEFAULT_STREAM_RATES), timeout_s=20)
         assert all(v.endswith("Hz") for v in svc.stream_results.values()), svc.stream_results
-        await intruder.start()
+        await intruder.start()  # from another address: refused at the pinned socket
+        await wait_for(lambda: (pin_state(svc.link.transport) or {}).get("refused", {}).get("foreign_source", 0) >= 5)
+        for _ in range(5):  # unsigned from the vehicle's own address: dropped by the signing check
+            ac.link.send_bytes(ac.link.mav.heartbeat_encode(
+                mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 81, 9, 3).pack(
+                    mavlink.MAVLink(None, srcSystem=1, srcComponent=1)))
         await wait_for(lambda: svc.link.stats.unsigned_dropped >= 5)
         res = await svc.set_mode(SetModeCommand(mode="GUIDED"))  # signed commands accepted
         assert res.ok, res

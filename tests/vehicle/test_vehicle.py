@@ -183,9 +183,12 @@ async def test_only_the_autopilot_heartbeat_is_taken_for_the_vehicle(station: An
     gimbal.hb = (mavlink.MAV_TYPE_GIMBAL, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4)
     peers = [await p.start() for p in (companion, other_gcs, gimbal)]
     try:
-        await wait_for(lambda: svc.link.stats.by_type.get("HEARTBEAT", 0) >= 9)
+        # none of them proves itself the vehicle: the pinned link refuses them all at the socket
+        await wait_for(lambda: sum(svc.link.transport.refused.values()) >= 9)
         companion.link.send(companion.link.mav.attitude_encode(0, 1.0, 1.0, 1.0, 0, 0, 0))
-        await wait_for(lambda: svc.link.stats.by_type.get("ATTITUDE", 0) == 1)
+        await wait_for(lambda: sum(svc.link.transport.refused.values()) >= 10)
+        assert set(svc.link.transport.refused) == {"not_a_vehicle"}
+        assert svc.link.stats.by_type == {}
         assert svc.target is None and not svc.connected
         assert gs.bus.latest("vehicle/heartbeat") is None
         assert gs.bus.latest("vehicle/attitude") is None  # a companion's telemetry is not the vehicle's
@@ -246,9 +249,11 @@ async def test_garbage_and_bad_crc_are_counted_not_fatal(station: Any) -> None:
         bad = bytearray(good)
         bad[-2] ^= 0xFF
         for d in (b"\x00garbage" * 20, bytes(bad), b"\xfd\xff\x00\x00", good):
-            s.sendto(d, ("127.0.0.1", port))
+            ap.link.send_bytes(d)  # from the vehicle's own address: decoded, and counted
+            s.sendto(d, ("127.0.0.1", port))  # from a stranger: refused at the socket, counted
         await wait_for(lambda: gs.bus.latest("vehicle/attitude") is not None)
         assert svc.link.stats.bad_data >= 3
+        assert svc.link.transport.refused.get("foreign_source", 0) == 4
         await wait_for(lambda: gs.bus.latest("link/mavlink").rejected >= 3)
         assert gs.bus.latest("link/mavlink").up
         assert gs.bus.latest("vehicle/attitude").roll == pytest.approx(0.5)
