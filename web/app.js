@@ -1182,6 +1182,132 @@ const GS = (() => {
     } finally { vlBusy = false; }
   }
 
+  // ------------------------------------------------------------------ parameters panel
+
+  /** The autopilot's parameters (GET /api/vehicle/params, 202 with progress while downloading):
+   * a filtered list; a row selects, the value is written with a hold-to-confirm (PUT, confirmed
+   * by the autopilot's echoed PARAM_VALUE). */
+  const params = (() => {
+    const MAX_ROWS = 300;
+    let list = new Map();  // name -> {name, value, type, range}
+    let selected = null, loading = false, loaded = false;
+    async function http(method, url, body) {
+      const headers = { "Accept": "application/json" };
+      if (body !== undefined) headers["Content-Type"] = "application/json";
+      if (st.token) headers["Authorization"] = `Bearer ${st.token}`;
+      try {
+        const ctl = new AbortController();
+        const timer = setTimeout(() => ctl.abort(), 15000);
+        const r = await fetch(url, { method, headers, body: body === undefined ? undefined : JSON.stringify(body), signal: ctl.signal });
+        clearTimeout(timer);
+        let data = null;
+        try { data = await r.json(); } catch (_) { data = null; }
+        return { status: r.status, body: data };
+      } catch (_) { return { status: 0, body: null }; }
+    }
+    const status = (text, cls = "pill") => { setText($("params-status"), text); setClass($("params-status"), cls); };
+    const show = (v) => (Number.isInteger(v) ? String(v) : String(Number(v.toPrecision(7))));
+    function render() {
+      const tb = $("params-table").tBodies[0];
+      const q = $("params-filter").value.trim().toUpperCase();
+      const names = [...list.keys()].filter((n) => !q || n.includes(q)).sort();
+      tb.textContent = "";
+      for (const n of names.slice(0, MAX_ROWS)) {
+        const p = list.get(n);
+        const tr = document.createElement("tr");
+        tr.dataset.name = n;
+        if (n === selected) tr.className = "sel";
+        const th = document.createElement("th"); th.textContent = n;
+        const td = document.createElement("td"); td.className = "pv"; td.textContent = show(p.value);
+        tr.append(th, td);
+        tb.appendChild(tr);
+      }
+      if (names.length > MAX_ROWS) {
+        const tr = document.createElement("tr"); const td = document.createElement("td");
+        td.colSpan = 2; td.className = "muted"; td.textContent = `${names.length - MAX_ROWS} more: narrow the filter`;
+        tr.appendChild(td); tb.appendChild(tr);
+      } else if (!names.length) {
+        const tr = document.createElement("tr"); const td = document.createElement("td");
+        td.colSpan = 2; td.className = "muted"; td.textContent = loaded ? "no parameter matches (Enter: ask the autopilot)" : "loading...";
+        tr.appendChild(td); tb.appendChild(tr);
+      }
+    }
+    function take(items) { for (const p of items || []) list.set(p.name, p); }
+    function select(name) {
+      const p = list.get(name);
+      if (!p) return;
+      selected = name;
+      setText($("param-sel-name"), name);
+      const rng = p.range ? `, ${p.range[0]}..${p.range[1]}` : "";
+      setText($("param-sel-info"), `${p.type}${rng}`);
+      const inp = $("param-value");
+      inp.disabled = false; $("btn-param-set").disabled = false;
+      inp.value = show(p.value);
+      inp.step = p.type && p.type !== "REAL32" && p.type !== "REAL64" ? "1" : "any";
+      if (p.range) { inp.min = p.range[0]; inp.max = p.range[1]; } else { inp.removeAttribute("min"); inp.removeAttribute("max"); }
+      render();
+    }
+    async function load(refresh) {
+      if (loading) return;
+      loading = true;
+      try {
+        let first = true;
+        for (;;) {
+          const q = new URLSearchParams({ wait: "2" });
+          if (refresh && first) q.set("refresh", "true");
+          first = false;
+          const r = await http("GET", `/api/vehicle/params?${q}`);
+          if (r.status === 200 || r.status === 202) {
+            take(r.body.params);
+            status(`${r.body.received} / ${r.body.total ?? "?"}`, r.status === 200 ? "pill ok" : "pill warn");
+            render();
+            if (r.status === 200) { loaded = true; break; }
+            continue;  // still downloading: the server waited up to 2 s; ask again
+          }
+          status(r.status === 503 ? "no vehicle" : `error ${r.status}`, "pill bad");
+          loaded = true; render();
+          break;
+        }
+      } finally { loading = false; }
+    }
+    async function readOne(name) {
+      const r = await http("GET", `/api/vehicle/params/${encodeURIComponent(name)}?refresh=true`);
+      if (r.status === 200) { take([r.body]); loaded = true; select(r.body.name); return; }
+      toast("error", `${name}: ${describe(r.status, r.body)}`);
+    }
+    async function write() {
+      if (!selected) return;
+      const name = selected, value = Number($("param-value").value);
+      if ($("param-value").value.trim() === "" || !Number.isFinite(value)) { toast("error", `${name}: not a number`); return; }
+      const r = await http("PUT", `/api/vehicle/params/${encodeURIComponent(name)}`, { value });
+      const kind = r.status === 200 ? "ok" : (r.status === 409 ? "refused" : "error");
+      const text = r.status === 0 ? "no answer from the ground station" : describe(r.status, r.body);
+      logCommand(`param ${name} = ${value}`, kind, text);
+      toast(kind, `${name} = ${value}: ${text}`);
+      if (r.status === 200) { const p = list.get(name); if (p) p.value = r.body.value; select(name); }
+      if (r.status === 401) askToken("The ground station refused the command: a valid token is required.");
+    }
+    function setup() {
+      const card = $("params-card");
+      card.addEventListener("toggle", () => { if (card.open && !loaded) load(false); });
+      $("btn-params-load").addEventListener("click", () => load(true));
+      $("params-filter").addEventListener("input", render);
+      $("params-filter").addEventListener("keydown", (ev) => {
+        if (ev.key !== "Enter") return;
+        ev.preventDefault();
+        const q = $("params-filter").value.trim().toUpperCase();
+        if (list.has(q)) select(q);
+        else if (/^[A-Z0-9_]{1,16}$/.test(q)) readOne(q);
+      });
+      $("params-table").addEventListener("click", (ev) => {
+        const tr = ev.target.closest("tr");
+        if (tr && tr.dataset.name) select(tr.dataset.name);
+      });
+      holdActions["btn-param-set"] = write;
+    }
+    return { setup, load, select, get count() { return list.size; } };
+  })();
+
   function setupControls() {
     $("btn-flexible").addEventListener("click", () => stiffness("flexible"));
     $("btn-rigid").addEventListener("click", () => stiffness("rigid"));
@@ -1195,6 +1321,7 @@ const GS = (() => {
     holdActions["btn-arm"] = () => command("arm", "/api/vehicle/arm");
     holdActions["btn-disarm"] = () => command("disarm", "/api/vehicle/disarm");
     holdActions["btn-kill"] = () => command("KILL motors", "/api/vehicle/kill", { confirm: true });
+    params.setup();
     $("btn-hold").addEventListener("click", () => command("BRAKE", "/api/vehicle/hold", {}));
     setupHoldConfirm();
     $("btn-ack-all").addEventListener("click", () => command("ack all", "/api/alarms/ack", { id: "*" }));
