@@ -26,6 +26,7 @@ def install(gs: Station) -> None:
     gs.add_state("view3d", lambda: {"url": view.url, "port": view.port, "bind_host": view.bind_host,
                                      "loopback_only": view.loopback_only, "updates": view.updates,
                                      "pushes": view.pushes, "skipped": view.skipped,
-                                     "update_ms": round(view.update_ms, 3)})
+                                     "update_ms": round(view.update_ms, 3),
+                                     "refused": dict(view.guard.refused)})
     gs.supervisor.start("view3d", view.run)
     gs.on_stop(view.stop)

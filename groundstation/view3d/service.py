@@ -37,8 +37,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import viser
 
+from groundstation.api.security import policy_for
 from groundstation.core.config import ConfigError, split_hostport
 from groundstation.core.messages import (
     Attitude,
@@ -50,7 +50,9 @@ from groundstation.core.messages import (
     VehiclePose,
     VslState,
 )
+from groundstation.dashboard.service import WebSettings
 from groundstation.devices import frames
+from groundstation.view3d.guard import ViewerGuard, bound_clients, refuse_share, start_viser
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
@@ -92,6 +94,8 @@ class View3dSettings:
         link_length_m: VSL length, attachment to tip.
         attach_z: attachment below the UAV's centre along body -z, m.
         trail_s: how long the tip's trail is kept.
+        max_clients: viewers connected at once; one more is closed (1013, try again later).
+        max_message_bytes: the largest message a viewer may send (viser's own limit is 50 MB).
     """
 
     rate_hz: float = 30.0
@@ -99,6 +103,8 @@ class View3dSettings:
     link_length_m: float = 1.0
     attach_z: float = 0.08
     trail_s: float = 20.0
+    max_clients: int = 8
+    max_message_bytes: int = 1 << 20
 
 
 # ------------------------------------------------------------------ small rotation helpers
@@ -244,8 +250,15 @@ class View3d:
         self.gs = gs
         self.cfg = cfg
         host, port = split_hostport(gs.config.viser, "viser")
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        # Host/Origin like the API's, no share tunnel, a bounded number of viewers (guard.py)
+        self.guard = ViewerGuard(cfg.max_message_bytes)
+        self.server = start_viser(host, port, self.guard, verbose=False)
         real = self.server.get_port()
+        web = gs.config.section("web", WebSettings)
+        self.guard.policy = policy_for(host, real, allowed_hosts=web.allowed_hosts,
+                                       allowed_origins=web.allowed_origins)
+        refuse_share(self.server, self.guard)
+        bound_clients(self.server, self.guard, cfg.max_clients)
         if port != 0 and real != port:
             self.server.stop()
             raise ConfigError(
@@ -257,6 +270,9 @@ class View3d:
         # Whether viser is reachable only from this computer: the page then shows a note to
         # remote viewers; otherwise it embeds the view through the host the page came from.
         self.loopback_only = host in ("localhost", "::1") or host.startswith("127.")
+        if not self.loopback_only and gs.config.token:
+            log.warning("viser: %s is off loopback and the 3D view takes no token: anyone who "
+                        "can reach it sees the scene (docs/security.md)", gs.config.viser)
         shown = "127.0.0.1" if host in ("0.0.0.0", "", "::") else host
         self.url = f"http://{shown}:{real}/"
         self.updates = 0  # update ticks (at rate_hz)
