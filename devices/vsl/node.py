@@ -82,6 +82,9 @@ class VslNodeSettings:
         stale_s: no state line from the Arduino for this long is a fault.
         reconnect_min_s: first reconnect delay (serial and broker), doubled up to
             reconnect_max_s.
+        max_command_age_s: a command whose `t` is older than this, or this far in the future,
+            is ignored (counted in `commands_ignored`); the two clocks must agree to within it
+            (NTP/chrony). A command without `t` (an older ground station) is taken.
     """
 
     flexible_counts: int = 0
@@ -94,6 +97,7 @@ class VslNodeSettings:
     stale_s: Positive = 0.5
     reconnect_min_s: Positive = 0.2
     reconnect_max_s: Positive = 5.0
+    max_command_age_s: Positive = 5.0
 
     def __post_init__(self) -> None:
         """The rules across fields (pydantic runs this too, after the fields' own limits)."""
@@ -203,6 +207,7 @@ class VslNode:
         self.sigma_target: float | None = None
         self.last_cmd_id: str | None = None
         self.cmd_fault: str | None = None
+        self.commands_ignored: dict[str, int] = {}  # retained, old, future: never applied
         self.serial_fault: str | None = "serial not connected yet"
         # counters
         self.bad_lines = 0
@@ -366,14 +371,28 @@ class VslNode:
             return "motor stalled (saturated without moving)"
         return None
 
-    async def handle_command(self, payload: bytes | str) -> bool:
-        """Apply one `cmd` payload; False (and `fault` set) if refused. Never raises."""
+    async def handle_command(self, payload: bytes | str, retained: bool = False) -> bool:
+        """Apply one `cmd` payload; False (and `fault` set) if refused. Never raises.
+
+        Args:
+            payload: the `vsl/{vehicle}/cmd` payload.
+            retained: the broker delivered it as retained (left on the broker by someone, not
+                sent now by the ground station): ignored and counted, never applied.
+        """
+        if retained:
+            return self._ignore("retained", "a retained command (left on the broker) was ignored")
         try:
-            sigma, cmd_id = payloads.decode_command(payload)
+            (sigma, cmd_id), sent = payloads.decode_command_sent(payload)
         except payloads.CommandError as exc:
             self.commands_refused += 1
             self.cmd_fault = f"command refused: {exc}"
             return False
+        if sent is not None:
+            age = time.time() - sent
+            if age > self.opt.max_command_age_s:
+                return self._ignore("old", f"command {cmd_id or ''} ignored: sent {age:.1f} s ago")
+            if age < -self.opt.max_command_age_s:
+                return self._ignore("future", f"command {cmd_id or ''} ignored: dated {-age:.1f} s ahead")
         if not self.healthy() or not self.readback.is_set():
             self.commands_refused += 1
             why = self.device_fault() or "the controller's target was not read back yet"
@@ -398,6 +417,11 @@ class VslNode:
         self.cmd_fault = None
         self.commands_ok += 1
         return True
+
+    def _ignore(self, reason: str, text: str) -> bool:
+        self.commands_ignored[reason] = self.commands_ignored.get(reason, 0) + 1
+        log.warning("%s", text.replace("  ", " "))
+        return False
 
     # ------------------------------------------------------------ state
 
@@ -424,7 +448,7 @@ class VslNode:
             last_cmd_id=self.last_cmd_id,
         )
         return state, {"serial": self.serial_up, "pwm": st.pwm, "flags": st.flags,
-                       "bad_lines": self.bad_lines}
+                       "bad_lines": self.bad_lines, "commands_ignored": dict(self.commands_ignored)}
 
     # ------------------------------------------------------------ MQTT
 
@@ -463,7 +487,7 @@ class VslNode:
             if not msg.topic.matches(self.topic_cmd):
                 continue  # a broker that shares sessions (amqtt, empty client ids) may send more
             payload = msg.payload if isinstance(msg.payload, bytes | str) else b""
-            await self.handle_command(payload)
+            await self.handle_command(payload, retained=bool(msg.retain))
             await self._publish_state(client)  # answer at once, not at the next tick
 
     async def _publish_states(self, client: aiomqtt.Client) -> None:

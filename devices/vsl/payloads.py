@@ -1,7 +1,8 @@
 """VSL over MQTT (docs/interfaces.md "VSL over MQTT"): the payloads of the three topics, both ways.
 
 - `vsl/{vehicle}/cmd`: `{"mode": "flexible"|"rigid"}` or `{"sigma": 0..1}`, optional `"id"`
-  (text, <= 128 chars). `encode_command` writes it (the ground station), `decode_command`
+  (text, <= 128 chars) and optional `"t"` (when it was sent: UNIX seconds; the node ignores a
+  command too old or from the future, `decode_command_sent`). `encode_command` writes it (the ground station), `decode_command`
   reads it (the node); both apply `target_sigma`, the one home of the "exactly one of mode and
   sigma" rule, which the HTTP body check calls too.
 - `vsl/{vehicle}/state`: `t`, `sigma_target`, `sigma`, `encoder`, `motor_target`, `load_n`,
@@ -65,13 +66,14 @@ def target_sigma(mode: object = None, sigma: object = None) -> float:
 
 
 def encode_command(*, mode: str | None = None, sigma: float | None = None,
-                   cmd_id: str | None = None) -> bytes:
+                   cmd_id: str | None = None, t: float | None = None) -> bytes:
     """The `vsl/{vehicle}/cmd` payload; CommandError when it would be refused by the node.
 
     Args:
         mode: "flexible" or "rigid" (exactly one of mode and sigma).
         sigma: 0..1.
         cmd_id: echoed by the node as `last_cmd_id`.
+        t: when it is sent (UNIX seconds, `time.time()`), so the node can refuse an old one.
     """
     target = target_sigma(mode, sigma)
     if cmd_id is not None and (not isinstance(cmd_id, str) or len(cmd_id) > MAX_ID_CHARS):
@@ -79,11 +81,18 @@ def encode_command(*, mode: str | None = None, sigma: float | None = None,
     body: dict[str, object] = {"mode": mode} if mode is not None else {"sigma": target}
     if cmd_id is not None:
         body["id"] = cmd_id
+    if t is not None:
+        body["t"] = round(float(t), 3)
     return json.dumps(body).encode()
 
 
 def decode_command(payload: bytes | str) -> Command:
     """The target and id of a `vsl/{vehicle}/cmd` payload; CommandError saying what is wrong."""
+    return decode_command_sent(payload)[0]
+
+
+def decode_command_sent(payload: bytes | str) -> tuple[Command, float | None]:
+    """The command and when it was sent (`t`, UNIX seconds; None for a sender that gives none)."""
     try:
         obj = load_object(payload, MAX_COMMAND_BYTES, what="command")
     except ValueError as exc:
@@ -91,7 +100,11 @@ def decode_command(payload: bytes | str) -> Command:
     cmd_id = obj.get("id")
     if cmd_id is not None and (not isinstance(cmd_id, str) or len(cmd_id) > MAX_ID_CHARS):
         raise CommandError(f"'id' must be a string of at most {MAX_ID_CHARS} characters")
-    unknown = set(obj) - {"mode", "sigma", "id"}
+    t = obj.get("t")
+    if t is not None and (isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t)):
+        raise CommandError("'t' must be a finite number (UNIX seconds)")
+    sent = float(t) if t is not None else None
+    unknown = set(obj) - {"mode", "sigma", "id", "t"}
     if unknown:
         raise CommandError(f"unknown key(s) {', '.join(sorted(unknown))}; use 'mode' or 'sigma'")
     if ("mode" in obj) == ("sigma" in obj):  # a JSON null counts as given
@@ -99,10 +112,10 @@ def decode_command(payload: bytes | str) -> Command:
     if "mode" in obj:
         if obj["mode"] is None:
             raise CommandError("unknown mode None; use 'flexible' or 'rigid'")
-        return Command(target_sigma(mode=obj["mode"]), cmd_id)
+        return Command(target_sigma(mode=obj["mode"]), cmd_id), sent
     if obj["sigma"] is None:
         raise CommandError("'sigma' must be a number in [0, 1]")
-    return Command(target_sigma(sigma=obj["sigma"]), cmd_id)
+    return Command(target_sigma(sigma=obj["sigma"]), cmd_id), sent
 
 
 # ---------------------------------------------------------------- state
@@ -194,6 +207,6 @@ def decode_status(payload: bytes | str) -> tuple[bool, str]:
 
 __all__ = [
     "MODES", "OFFLINE", "ONLINE", "Command", "CommandError", "VslState", "decode_command",
-    "decode_state", "decode_status", "encode_command", "encode_state", "encode_status",
+    "decode_command_sent", "decode_state", "decode_status", "encode_command", "encode_state", "encode_status",
     "state_object", "target_sigma",
 ]

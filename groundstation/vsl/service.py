@@ -3,7 +3,7 @@
 - Handles `cmd/vsl` (VslCommand): checks it (exactly one of mode/sigma, finite, 0..1), refuses
   with "unavailable" at once when the VSL node is offline, its state is stale or the broker is
   not connected (never a command queued for later), and otherwise publishes
-  `{"mode"|"sigma": ..., "id": ...}` on `vsl/{vehicle}/cmd` at QoS 1 through `cmd/mqtt/publish`
+  `{"mode"|"sigma": ..., "id": ..., "t": sent}` on `vsl/{vehicle}/cmd` at QoS 1 through `cmd/mqtt/publish`
   (accepted once the broker acknowledged it).
 - Publishes VslProgress on `vsl/progress` at 10 Hz from `vsl/state`: target, measured sigma,
   progress of the current step, the measured d sigma/dt, and the ETA from the measured rate
@@ -126,7 +126,7 @@ class Stiffness:
         cmd_id = cmd.id or uuid.uuid4().hex[:12]
         try:
             target = payloads.target_sigma(cmd.mode, cmd.sigma)
-            payload = payloads.encode_command(mode=cmd.mode, sigma=cmd.sigma, cmd_id=cmd_id)
+            payload = payloads.encode_command(mode=cmd.mode, sigma=cmd.sigma, cmd_id=cmd_id, t=time.time())
         except payloads.CommandError as exc:
             self.refused += 1
             return CommandResult(False, "invalid", str(exc))

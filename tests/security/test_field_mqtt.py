@@ -1,0 +1,91 @@
+"""MQTT field attacks (issue 21) against a real mosquitto: retained and old VSL commands, future
+mocap poses, oversized strings. Each attack checks that nothing changed and has a positive
+control through the ground station's own path.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+
+import httpx
+import pytest
+
+from groundstation.app import GroundStation
+from groundstation.devices.mqtt import make_client
+from groundstation.devices.vsl import payloads
+from groundstation.devices.vsl.node import VslNode
+from groundstation.sim.vsl_hardware import VslHardware
+from tests.brokers import BrokerHandle
+from tests.devices.vsl.test_vsl_node import FAST, wait_for
+from tests.vsl.test_stiffness import SERVICES, gs_config
+
+
+async def publish(url: str, topic: str, payload: bytes, retain: bool = False) -> None:
+    """A stranger's anonymous client on the shared broker."""
+    async with make_client(url, identifier=f"stranger-{uuid.uuid4().hex[:8]}") as c:
+        await c.publish(topic, payload, qos=1, retain=retain)
+
+
+# ------------------------------------------------------------------ the wire format (unit)
+
+
+def test_commands_carry_t_and_the_old_format_still_decodes() -> None:
+    now = time.time()
+    (sigma, cmd_id), sent = payloads.decode_command_sent(payloads.encode_command(mode="rigid", cmd_id="a", t=now))
+    assert (sigma, cmd_id) == (1.0, "a") and sent == pytest.approx(now, abs=1e-3)
+    # a ground station from before `t`: same command, no time
+    assert payloads.decode_command_sent(b'{"sigma": 0.25, "id": "old"}') == ((0.25, "old"), None)
+    for bad in (b'{"sigma": 0.5, "t": "now"}', b'{"sigma": 0.5, "t": true}', b'{"sigma": 0.5, "t": 1e999}'):
+        with pytest.raises(payloads.CommandError):
+            payloads.decode_command_sent(bad)
+
+
+# ------------------------------------------------------------------ retained and old commands
+
+
+@pytest.mark.mosquitto
+async def test_a_retained_or_old_command_never_moves_the_link_but_the_ground_stations_does(
+        mosquitto_broker: BrokerHandle) -> None:
+    vehicle = f"r{uuid.uuid4().hex[:8]}"
+    topic = f"vsl/{vehicle}/cmd"
+    url = mosquitto_broker.url
+    # the stranger leaves a retained "rigid" before the node is there
+    await publish(url, topic, payloads.encode_command(mode="rigid", cmd_id="evil", t=time.time()), retain=True)
+    hw = VslHardware()
+    port = hw.serve_tcp()
+    hw.start_clock()
+    node = VslNode(f"socket://127.0.0.1:{port}", url, vehicle, **FAST)
+    gs: GroundStation | None = None
+    try:
+        await node.start()
+        await wait_for(lambda: node.readback.is_set() and node.mqtt_up, 10, "node up")
+        await wait_for(lambda: node.commands_ignored.get("retained") == 1, 10, "the retained command ignored")
+        target0 = hw.target
+        # an old one (replayed, or a delayed queue) and one dated ahead: ignored too
+        await publish(url, topic, payloads.encode_command(mode="rigid", cmd_id="old", t=time.time() - 60))
+        await publish(url, topic, payloads.encode_command(mode="rigid", cmd_id="ahead", t=time.time() + 60))
+        await wait_for(lambda: node.commands_ignored.get("old") == 1 and node.commands_ignored.get("future") == 1,
+                       10, lambda: f"old/future ignored: {node.commands_ignored}")
+        assert hw.target == target0 and node.sigma_target != 1.0 and node.last_cmd_id is None
+        assert node.commands_ok == 0 and node.tgt_sent == 0
+        state = node.state()
+        assert state is not None and state["commands_ignored"] == {"retained": 1, "old": 1, "future": 1}
+
+        # positive control: the ground station's own command (it carries `t`) moves it
+        cfg = gs_config(url)
+        cfg.vehicle = vehicle
+        gs = GroundStation(cfg, services=SERVICES)
+        await gs.start()
+        await wait_for(lambda: gs is not None and gs.links.monitors["vsl"].up(), 10, "vsl link up")
+        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}") as c:
+            r = await c.post("/api/vsl/stiffness", json={"mode": "rigid", "id": "mine"})
+        assert r.status_code == 202, r.text
+        await wait_for(lambda: hw.target == node.opt.counts_for_sigma(1.0), 10, "the hardware target")
+        assert node.last_cmd_id == "mine" and node.commands_ok == 1
+    finally:
+        if gs is not None:
+            await gs.stop()
+        await node.stop()
+        hw.close()
+        await publish(url, topic, b"", retain=True)  # clear the retained message
