@@ -39,6 +39,11 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 BODIES = ("uav", "tip")
+# A pose stamped further ahead of our clock than this is refused ("future"): one forged pose
+# from the far future would otherwise make every real one "out of order" (and, with
+# --mocap-to-autopilot, leave the attacker's pose the EKF's). `t` is Unix time; the motion-capture
+# computer's clock must agree with ours to within this (NTP/chrony).
+MAX_FUTURE_S = 0.5
 
 
 @dataclass
@@ -130,6 +135,9 @@ class MocapService:
             return
         if not (math.isfinite(t) and all(math.isfinite(v) for v in p)):
             self._reject("not finite")
+            return
+        if t > time.time() + MAX_FUTURE_S:
+            self._reject("future")
             return
         now = time.monotonic()
         fresh = body.seen is not None and now - body.seen <= self.s.body_timeout_s

@@ -89,3 +89,71 @@ async def test_a_retained_or_old_command_never_moves_the_link_but_the_ground_sta
         await node.stop()
         hw.close()
         await publish(url, topic, b"", retain=True)  # clear the retained message
+
+
+# ------------------------------------------------------------------ mocap poses from the future
+
+
+@pytest.mark.mosquitto
+async def test_one_future_pose_neither_locks_out_the_real_one_nor_feeds_the_ekf(
+        mosquitto_broker: BrokerHandle) -> None:
+    import asyncio
+
+    from groundstation.core.config import Config
+    from groundstation.core.messages import MavlinkRaw
+    from groundstation.devices.mavlink.link import mavlink
+    from groundstation.devices.mocap.codec import encode_pose
+    from groundstation.sim.aircraft import AircraftEndpoint
+    from tests.vehicle.test_vehicle import StandInModel
+
+    vehicle = f"m{uuid.uuid4().hex[:8]}"
+    url = mosquitto_broker.url
+    cfg = Config(http="127.0.0.1:0", mavlink="udpin:127.0.0.1:0", mqtt=url, vehicle=vehicle,
+                 mocap_to_autopilot=True,
+                 sections={"links": {"grace_s": 0}, "mocap": {"grace_s": 0, "dropout_debounce_s": 0}})
+    gs = GroundStation(cfg, services=["groundstation.vehicle", "groundstation.mqtt", "groundstation.mocap"])
+    await gs.start()
+    svc = gs.services["vehicle"]
+    mocap = gs.services["mocap"]
+    await asyncio.wait_for(svc.ready.wait(), 5)
+    aircraft = AircraftEndpoint(StandInModel(), url=f"udpout:127.0.0.1:{svc.link.local_address[1]}",
+                                step_model=True)
+    await aircraft.start()
+    real = (1.0, 2.0, 3.0)
+    forged = (9.0, 9.0, 9.0)
+    stop = asyncio.Event()
+
+    async def optitrack() -> None:  # the real motion capture, 50 Hz
+        async with make_client(url, identifier=f"mocap-{uuid.uuid4().hex[:8]}") as c:
+            while not stop.is_set():
+                await c.publish(f"mocap/{vehicle}/uav/pose", encode_pose(time.time(), real, (1.0, 0.0, 0.0, 0.0)))
+                await asyncio.sleep(0.02)
+
+    task = asyncio.get_running_loop().create_task(optitrack())
+    sent_vision: list[tuple[float, float, float]] = []
+    try:
+        with gs.bus.subscribe("mavlink/raw") as sub:
+            await wait_for(lambda: gs.bus.latest("vehicle/heartbeat") is not None, 10, "the aircraft")
+            await wait_for(lambda: aircraft.position_source == "vision", 10, "vision fed to the autopilot")
+            # the attack: one pose an hour ahead, at another place
+            await publish(url, f"mocap/{vehicle}/uav/pose", encode_pose(time.time() + 3600, forged, (1.0, 0.0, 0.0, 0.0)))
+            await wait_for(lambda: mocap.rejected.get("future") == 1, 10, lambda: f"refused: {mocap.rejected}")
+            # positive control: the real poses keep coming in, and keep going to the autopilot
+            rx = mocap.bodies["uav"].rx
+            queued = mocap.vision.queued
+            await wait_for(lambda: mocap.bodies["uav"].rx > rx + 25 and mocap.vision.queued > queued + 10, 10,
+                           "real poses after the forged one")
+            assert mocap.rejected.get("out of order", 0) == 0  # nobody was locked out
+            assert tuple(gs.bus.latest("vehicle/pose").position) == real
+            for _, m in sub.drain():
+                if isinstance(m, MavlinkRaw) and m.direction == "out" and m.msg_type == "VISION_POSITION_ESTIMATE":
+                    v = mavlink.MAVLink(None).decode(bytearray(m.data))
+                    sent_vision.append((v.x, v.y, v.z))
+        assert sent_vision, "no VISION_POSITION_ESTIMATE recorded"
+        # ENU (1, 2, 3) is NED (2, 1, -3): only the real pose ever reached the EKF
+        assert {tuple(round(x, 3) for x in v) for v in sent_vision} == {(2.0, 1.0, -3.0)}
+    finally:
+        stop.set()
+        await asyncio.gather(task, return_exceptions=True)
+        await aircraft.stop()
+        await gs.stop()
