@@ -2,3 +2,4 @@
 tests/support/brokers.py; the other shared helpers are in tests/support/."""
 
 from tests.support.brokers import *  # noqa: F401,F403
+from tests.support.tiers import pytest_collection_modifyitems, pytest_runtest_protocol  # noqa: F401

@@ -16,6 +16,8 @@ import pytest
 from tests.e2e.harness import GsProcess, Ports
 
 pytest.importorskip("schemathesis", reason="pip install schemathesis (the test extra)")
+pytestmark = pytest.mark.slow
+
 
 def observable(gs: GsProcess) -> dict[str, Any]:
     """What an accepted command would change. (Not the recorder: `POST /api/record/start` with

@@ -23,6 +23,7 @@ from groundstation.core.config import Config
 from groundstation.core.links import LinkMonitor
 
 pytestmark = [
+    pytest.mark.slow,
     pytest.mark.browser,
     pytest.mark.skipif(not os.path.exists("/usr/bin/chromium"), reason="needs /usr/bin/chromium"),
 ]

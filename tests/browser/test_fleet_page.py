@@ -14,6 +14,7 @@ from groundstation.devices.mqtt import make_client
 from tests.brokers import BrokerHandle, free_port
 
 pytestmark = [
+    pytest.mark.slow,
     pytest.mark.browser,
     pytest.mark.skipif(not os.path.exists("/usr/bin/chromium"), reason="needs /usr/bin/chromium"),
 ]

@@ -29,6 +29,7 @@ from tests.brokers import free_port
 from tests.browser.test_browser import Feeder, console_errors, url
 
 pytestmark = [
+    pytest.mark.slow,
     pytest.mark.browser,
     pytest.mark.skipif(not os.path.exists("/usr/bin/chromium"), reason="needs /usr/bin/chromium"),
     pytest.mark.timeout(240),
@@ -412,7 +413,16 @@ async def test_layout_stops_stiffness_teleop_and_top_bar_visible_without_scrolli
         await page.wait_for_function("GS.metrics.frames > 5", timeout=10000)
         await page.wait_for_function("document.getElementById('tb-gps').textContent.includes('3D')")
         await page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=60000)
-        await page.wait_for_timeout(8000)  # the 3D view fades in (seconds in software WebGL)
+        # viser raises its software-WebGL notice once its renderer is up (seconds in software
+        # WebGL): wait for that element (hidden by the scene's style rule, so "attached"), not a
+        # fixed time; a browser that never raises it has nothing to hide
+        from playwright.async_api import TimeoutError as PlaywrightTimeout
+
+        notice = page.frame_locator("#viser").get_by_text("Software WebGL rendering detected")
+        try:
+            await notice.first.wait_for(state="attached", timeout=30000)
+        except PlaywrightTimeout:
+            pass
         boxes = {}
         for sel in ("#top", "#estop", "#btn-kill", "#btn-hold", "#btn-flexible", "#btn-rigid", "#tb-teleop",
                     "#tb-battery", "#tb-mode", "#tb-armed", "#alarm-chip", "#vsl-state"):

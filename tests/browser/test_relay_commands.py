@@ -6,9 +6,18 @@ does not answer.
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
+import pytest
+
 from tests.teleop.test_teleop import POSE_A, TOLERANT, close_rig, make_rig, wait_until
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.slow,
+    pytest.mark.skipif(not os.path.exists("/usr/bin/chromium"), reason="needs /usr/bin/chromium"),
+]
 
 TOKEN = "relay-button-token"
 

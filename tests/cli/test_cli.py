@@ -37,6 +37,7 @@ def test_config_errors_exit_2_with_the_field(tmp_path, capsys):
     assert "no such file" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_non_loopback_without_token_refuses_to_start():
     r = subprocess.run([sys.executable, "-m", "groundstation", "run", "--http", "0.0.0.0:0",
                         "--mqtt", "embedded://127.0.0.1:0", "--viser", "127.0.0.1:0",
@@ -64,6 +65,7 @@ def test_run_help_has_an_example_and_real_metavars(capsys):
     assert "--leader HOST:PORT" in out and "--token-file FILE" in out
 
 
+@pytest.mark.slow
 def test_run_prints_where_everything_is_and_docs_need_no_internet(tmp_path):
     """`groundstation run` says where the dashboard, 3D view and API are; `/docs` and its
     Swagger UI assets come from the ground station itself, not a CDN."""

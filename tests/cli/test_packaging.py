@@ -5,15 +5,26 @@ as `groundstation.devices` and `groundstation.sim` (no generic `web`, `devices` 
 import subprocess
 import sys
 import zipfile
+from pathlib import Path
+
+import pytest
 
 from tests import ROOT
 
+pytestmark = pytest.mark.slow
 
-def test_the_wheel_ships_the_packages_the_web_assets_and_the_command(tmp_path):
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The wheel `pip wheel .` builds, once for the module (a build takes tens of seconds)."""
+    out = tmp_path_factory.mktemp("wheel")
     r = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps",
-                        "-w", str(tmp_path), str(ROOT)], capture_output=True, text=True, timeout=300)
+                        "-w", str(out), str(ROOT)], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    wheel = next(tmp_path.glob("groundstation-*.whl"))
+    return next(out.glob("groundstation-*.whl"))
+
+
+def test_the_wheel_ships_the_packages_the_web_assets_and_the_command(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
     for f in ("groundstation/cli.py", "groundstation/devices/mavlink/link.py", "groundstation/core/station.py", "groundstation/sim/dynamics.py", "groundstation/sim/sitl_copter.parm",
               "groundstation/web/index.html", "groundstation/web/app.js", "groundstation/web/style.css",
@@ -32,12 +43,8 @@ def test_the_wheel_ships_the_packages_the_web_assets_and_the_command(tmp_path):
     assert "groundstation = groundstation.cli:main" in zipfile.ZipFile(wheel).read(entry).decode()
 
 
-def test_installed_wheel_serves_the_dashboard_and_docs_from_groundstation_web(tmp_path):
+def test_installed_wheel_serves_the_dashboard_and_docs_from_groundstation_web(wheel, tmp_path):
     """The wheel's files alone (no source tree on the path) find the assets under groundstation.web."""
-    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps",
-                        "-w", str(tmp_path), str(ROOT)], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
-    wheel = next(tmp_path.glob("groundstation-*.whl"))
     site = tmp_path / "site"
     zipfile.ZipFile(wheel).extractall(site)
     code = ("import subprocess\n"

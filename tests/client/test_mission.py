@@ -104,6 +104,7 @@ async def main(gs):
 """
 
 
+@pytest.mark.slow
 async def test_success_prints_phases_and_report(tmp_path: Path, live: tuple[GsProcess, Path]) -> None:
     gs, rec = live
     code, out = await run("run", write(tmp_path, "ok.py", OK), "--url", gs.base)
@@ -115,6 +116,7 @@ async def test_success_prints_phases_and_report(tmp_path: Path, live: tuple[GsPr
     wait_until(lambda: {"phase: stiffen", "phase: done"} <= set(markers(rec)), 30, "the markers recorded")
 
 
+@pytest.mark.slow
 async def test_exception_leaves_the_aircraft_safe(tmp_path: Path, live: tuple[GsProcess, Path]) -> None:
     gs, _ = live
     code, out = await run("run", write(tmp_path, "fails.py", FAILS), "--url", gs.base)
@@ -126,12 +128,14 @@ async def test_exception_leaves_the_aircraft_safe(tmp_path: Path, live: tuple[Gs
     wait_until(lambda: gs.state()["vehicle"]["mode"] == "LOITER", 10, "LOITER in the heartbeat")
 
 
+@pytest.mark.slow
 async def test_refusal_exit_code_and_reason(tmp_path: Path, live: tuple[GsProcess, Path]) -> None:
     gs, _ = live
     code, out = await run("run", write(tmp_path, "refused.py", REFUSED), "--url", gs.base)
     assert code == 1 and "Refused" in out and "DENIED" in out, out
 
 
+@pytest.mark.slow
 async def test_ctrl_c_aborts_safely(tmp_path: Path, live: tuple[GsProcess, Path]) -> None:
     gs, _ = live
     code, out = await run("run", write(tmp_path, "hangs.py", HANGS), "--url", gs.base,
@@ -154,6 +158,7 @@ async def test_bad_script_and_no_station(tmp_path: Path) -> None:
     assert code == 3 and "no ground station" in out
 
 
+@pytest.mark.slow
 async def test_through_the_cli(tmp_path: Path, live: tuple[GsProcess, Path]) -> None:
     from groundstation.cli import COMMANDS
 

@@ -21,6 +21,8 @@ from groundstation.core import config
 from groundstation.sim.world import SimSettings, SimWorld
 from tests.e2e.harness import Follower, Leader, Ports
 
+pytestmark = pytest.mark.slow
+
 SERVICES = ["groundstation.vehicle", "groundstation.mqtt", "groundstation.vsl", "groundstation.teleop",
             "groundstation.mocap", "groundstation.recording", "groundstation.scheduler"]
 

@@ -18,6 +18,8 @@ import pytest
 from tests import TRANSITION_MAX_S, TRANSITION_MIN_S
 from tests.brokers import free_port
 
+pytestmark = pytest.mark.slow
+
 
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

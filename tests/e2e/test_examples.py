@@ -23,7 +23,7 @@ import pytest
 from tests import ROOT, TRANSITION_MAX_S, TRANSITION_MIN_S
 from tests.brokers import free_port
 
-pytestmark = pytest.mark.timeout(900)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
 EXAMPLES = ROOT / "examples"
 ENV = dict(os.environ, PYTHONUNBUFFERED="1", GS_MISSION_QUICK="1")

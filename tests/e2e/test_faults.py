@@ -36,6 +36,8 @@ from tests.e2e.harness import (
     wait_until,
 )
 
+pytestmark = pytest.mark.slow
+
 
 def report(what: str, **times: float) -> None:
     """One line per measurement, for docs/reliability.md (`pytest -s` shows them)."""

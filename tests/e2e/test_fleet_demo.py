@@ -15,6 +15,8 @@ import pytest
 
 from tests.e2e.test_e2e import get, post, wait_until
 
+pytestmark = pytest.mark.slow
+
 
 def _free_block(width: int, kind: int) -> int:
     """A base port whose `base + i * stride` neighbours are free now (best effort)."""

@@ -41,6 +41,8 @@ from tests.e2e.harness import (
     wait_until,
 )
 
+pytestmark = pytest.mark.slow
+
 N_PER_PORT = 100_000
 LEADER_REASONS = {"size", "mode", "unsupported_mode", "non_finite"}
 FEEDBACK_REASONS = {"size", "non_finite", "out_of_range"}  # out_of_range: a pose no A1 can be in

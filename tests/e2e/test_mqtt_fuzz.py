@@ -14,8 +14,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from groundstation.sim.vsl_hardware import VslHardware
 from tests.e2e.harness import GsProcess, MqttWatch, Ports, Process, all_finite, wait_until
+
+pytestmark = pytest.mark.slow
 
 N_PER_TOPIC = 500
 

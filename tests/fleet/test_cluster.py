@@ -18,7 +18,7 @@ from tests.brokers import free_port
 from tests.e2e.test_e2e import free_udp_port, get, post, wait_until
 from tests.fleet.rabbitmq import Cluster, available
 
-pytestmark = pytest.mark.skipif(available() is not None, reason=available() or "")
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(available() is not None, reason=available() or "")]
 
 
 @pytest.fixture

@@ -140,6 +140,7 @@ def test_every_foxglove_schema_is_readable(name: str) -> None:
 # ---------------------------------------------------------------- a real recording
 
 
+@pytest.mark.slow
 def test_every_channel_of_a_real_recording_passes(recording: Path) -> None:
     channels, counts, meta = _channels(recording)
     for topic, (name, schema) in channels.items():
@@ -156,6 +157,7 @@ def test_every_channel_of_a_real_recording_passes(recording: Path) -> None:
     assert meta.get("bytes_encoding") == "base64"
 
 
+@pytest.mark.slow
 def test_recorded_data_matches_its_schema(recording: Path) -> None:
     channels, _, _ = _channels(recording)
     seen: Counter[str] = Counter()
@@ -168,6 +170,7 @@ def test_recorded_data_matches_its_schema(recording: Path) -> None:
     assert seen["mavlink/raw"] == 20
 
 
+@pytest.mark.slow
 def test_raw_mavlink_is_base64_and_exports_as_before(recording: Path, tmp_path: Path) -> None:
     with open(recording, "rb") as f:
         raws = [json.loads(msg.data) for _, _, msg in make_reader(f).iter_messages(topics=["mavlink/raw"])]
@@ -182,6 +185,7 @@ def test_raw_mavlink_is_base64_and_exports_as_before(recording: Path, tmp_path: 
     assert log.decode(i).data == packets[0]
 
 
+@pytest.mark.slow
 def test_scene_follows_alpha_and_sigma(recording: Path) -> None:
     with open(recording, "rb") as f:
         scenes = [json.loads(msg.data) for _, _, msg in make_reader(f).iter_messages(topics=["/scene"])]
@@ -259,6 +263,7 @@ def _resolve(path: str, channels: dict[str, tuple[str, dict[str, Any]]]) -> None
     assert schema.get("type") in ("number", "integer", "boolean"), f"{path}: not a plottable number"
 
 
+@pytest.mark.slow
 def test_the_shipped_layout_plots_what_the_recording_has(recording: Path) -> None:
     channels, counts, _ = _channels(recording)
     layout = json.loads((ROOT / "docs" / "foxglove-layout.json").read_text())
@@ -282,6 +287,7 @@ def test_the_shipped_layout_plots_what_the_recording_has(recording: Path) -> Non
     assert panels(layout["layout"]) == set(cfg)
 
 
+@pytest.mark.slow
 def test_the_plot_paths_in_the_docs_resolve(recording: Path) -> None:
     channels, _, _ = _channels(recording)
     text = (ROOT / "docs" / "recording.md").read_text()

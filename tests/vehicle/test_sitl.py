@@ -44,7 +44,7 @@ def sitl_binary() -> Path | None:
 
 
 BINARY = sitl_binary()
-pytestmark = pytest.mark.skipif(BINARY is None, reason="no ArduCopter SITL binary (set GROUNDSTATION_SITL)")
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(BINARY is None, reason="no ArduCopter SITL binary (set GROUNDSTATION_SITL)")]
 
 
 def sitl(instance: int, port: int, speedup: float = SPEEDUP, model: str = "quad",

@@ -13,7 +13,7 @@ import pytest
 from groundstation.sim.autopilot_compare import GotoTimeline, run_emulated, run_sitl
 from tests.vehicle.test_sitl import BINARY
 
-pytestmark = pytest.mark.skipif(BINARY is None, reason="no ArduCopter SITL binary (set GROUNDSTATION_SITL)")
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(BINARY is None, reason="no ArduCopter SITL binary (set GROUNDSTATION_SITL)")]
 
 
 def test_a_flexible_transit_leans_as_much_under_arducopter_as_emulated() -> None:

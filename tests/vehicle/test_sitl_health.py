@@ -19,7 +19,7 @@ from groundstation.app import GroundStation
 from groundstation.core.config import Config
 from tests import ROOT
 
-pytestmark = pytest.mark.timeout(180)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
 
 def _sitl() -> Path | None:

@@ -29,7 +29,7 @@ from tests.brokers import free_port
 from tests.e2e.test_e2e import free_udp_port, get, wait_until
 from tests.vehicle.test_sitl import BINARY
 
-pytestmark = pytest.mark.skipif(BINARY is None, reason="no ArduCopter SITL binary (set GROUNDSTATION_SITL)")
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(BINARY is None, reason="no ArduCopter SITL binary (set GROUNDSTATION_SITL)")]
 
 EXAMPLES = ROOT / "examples"
 SPEEDUP = 3  # SITL runs lock-step with our physics: as fast as both get the CPU, up to this
