@@ -9,7 +9,6 @@ from __future__ import annotations
 import csv
 import fnmatch
 import os
-import struct
 import sys
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ from mcap.writer import CompressionType, Writer
 
 from groundstation.core.messages import decode_bytes
 from groundstation.recording.reader import LogError, LogReader
+from groundstation.recording.tlog import TlogWriter
 
 
 def topic_counts(path: str | os.PathLike[str], strict: bool = False, salvage: bool = False) -> dict[str, int]:
@@ -77,9 +77,10 @@ def to_csv(path: str | os.PathLike[str], topics: list[str], out: str, strict: bo
 
 def to_tlog(path: str | os.PathLike[str], out: str, strict: bool = False, salvage: bool = False) -> int:
     """Write `mavlink/raw` (received packets) as a .tlog: each packet after its big-endian u64
-    timestamp in microseconds, the format MAVProxy writes and QGC/MAVExplorer read."""
+    timestamp in microseconds, the format MAVProxy writes and QGC/MAVExplorer read (`tlog.py`,
+    the same writer as the recorder's live `.tlog`)."""
     n = 0
-    with open(out, "wb") as fh:
+    with TlogWriter(out) as fh:
         reader = LogReader(path, strict, salvage=salvage)
         for rec in reader.messages(["mavlink/raw"]):
             # the metadata record comes before any message: base64 since it names it, hex before
@@ -94,7 +95,7 @@ def to_tlog(path: str | os.PathLike[str], out: str, strict: bool = False, salvag
                 packet = decode_bytes(d["data"], encoding)
             except ValueError:
                 continue
-            fh.write(struct.pack(">Q", rec.log_ns // 1000) + packet)
+            fh.write(rec.log_ns // 1000, packet)
             n += 1
     return n
 

@@ -49,6 +49,7 @@ from groundstation.core import messages as m
 from groundstation.devices.frames import quat_from_euler
 from groundstation.recording.chunk_index import spill
 from groundstation.recording.foxglove_scene import SCENE_TOPIC, SCENE_UPDATE_SCHEMA, SceneBuilder
+from groundstation.recording.tlog import TlogWriter, tlog_beside
 
 if TYPE_CHECKING:
     pass
@@ -76,6 +77,9 @@ class RecordSettings:
         scene_hz: `/scene` (`foxglove.SceneUpdate`: UAV, bent VSL coloured by sigma, arms)
             updates per second of recorded time; 0: none.
         directory: where `POST /api/record/start` with no path records (auto-named files).
+        tlog: also write a `.tlog` beside each `.mcap` (the same name): every MAVLink packet
+            received from the vehicle, in MAVProxy's format (`tlog.py`), flushed, cut and closed
+            with its `.mcap`.
     """
 
     max_bytes: int = 0
@@ -87,6 +91,7 @@ class RecordSettings:
     foxglove: bool = True
     directory: str = "recordings"
     scene_hz: float = 10.0
+    tlog: bool = True
 
 
 # ------------------------------------------------------------------ Foxglove well-known schemas
@@ -183,6 +188,8 @@ class LogWriter:
         sink: write through this instead of an MCAP file at `path` (an object with the `mcap`
             Writer's `start`, `add_metadata`, `register_schema`, `register_channel`,
             `add_message`, `flush`, `finish`: the live Foxglove server's `foxglove_live.Sink`).
+        tlog: also write the received `mavlink/raw` packets to this `.tlog` file (`tlog.py`),
+            flushed and closed with the MCAP file.
     """
 
     def __init__(
@@ -194,8 +201,10 @@ class LogWriter:
         fsync: bool = False,
         scene_hz: float = 10.0,
         sink: Any = None,
+        tlog: str | os.PathLike[str] | None = None,
     ) -> None:
         self.path = Path(path)
+        self.tlog = TlogWriter(tlog, fsync) if tlog is not None else None
         self._f: IO[bytes] | _NullFile
         if sink is None:
             f = open(self.path, "wb")  # noqa: SIM115 - closed in close()
@@ -246,7 +255,7 @@ class LogWriter:
 
     # -------------------------------------------------------------- writing
 
-    def write(self, topic: str, msg: Any, log_ns: int) -> bool:
+    def write(self, topic: str, msg: Any, log_ns: int, live: bool = True) -> bool:
         """Write one bus message (a `messages` dataclass) recorded at `log_ns` (Unix ns).
 
         Returns False (and counts it in `skipped`) for a value that cannot be encoded.
@@ -255,7 +264,12 @@ class LogWriter:
             topic: the bus topic, which becomes the MCAP channel's topic.
             msg: the message; a non-dataclass is written schema-less if it is JSON, else skipped.
             log_ns: when the ground station saw it, nanoseconds since the Unix epoch.
+            live: False for a topic's last value repeated at the start of a file (the state
+                then), which the `.tlog` leaves out: it holds each received packet once.
         """
+        if self.tlog is not None and live and topic == "mavlink/raw" and isinstance(msg, m.MavlinkRaw) \
+                and msg.direction == "in":
+            self.tlog.write(log_ns // 1000, msg.data)
         if dataclasses.is_dataclass(msg) and not isinstance(msg, type):
             cls = type(msg)
             name = SCHEMA_PREFIX + cls.__name__
@@ -335,6 +349,8 @@ class LogWriter:
         self._f.flush()
         if self._fsync:
             os.fsync(self._f.fileno())
+        if self.tlog is not None:
+            self.tlog.flush()
 
     @property
     def bytes(self) -> int:
@@ -355,6 +371,8 @@ class LogWriter:
             self._f.close()
             if self._index is not None:
                 self._index.close()
+            if self.tlog is not None:
+                self.tlog.close()
 
     def __enter__(self) -> LogWriter:
         return self
@@ -408,11 +426,14 @@ class _WriterThread(threading.Thread):
     def _open(self, path: Path) -> None:
         rec = self.rec
         meta = dict(rec.metadata, started=datetime.now(UTC).isoformat(), part=str(len(rec.files) + 1))
+        tlog = tlog_beside(path) if rec.settings.tlog else None
         self.writer = LogWriter(path, rec.settings.chunk_bytes, meta, rec.settings.foxglove,
-                                rec.settings.fsync, rec.settings.scene_hz)
+                                rec.settings.fsync, rec.settings.scene_hz, tlog=tlog)
         self.opened_at = time.monotonic()
         rec.files.append(str(path))
         rec.file = str(path)
+        if tlog is not None:
+            rec.tlogs.append(str(tlog))
 
     def _rotate(self) -> None:
         assert self.writer is not None
@@ -423,7 +444,7 @@ class _WriterThread(threading.Thread):
         # each part stands alone: it starts with the last value of every topic
         now = time.time_ns()
         for topic, (_, msg) in self.latest.items():
-            self.writer.write(topic, msg, now)
+            self.writer.write(topic, msg, now, live=False)
 
     def run(self) -> None:
         rec = self.rec
@@ -455,9 +476,9 @@ class _WriterThread(threading.Thread):
                     if item is _STOP:
                         stop = True
                         break
-                    log_ns, topic, msg = item
+                    log_ns, topic, msg = item[:3]
                     try:
-                        if self.writer.write(topic, msg, log_ns):
+                        if self.writer.write(topic, msg, log_ns, len(item) == 3):
                             rec.written += 1
                             self.latest[topic] = (log_ns, msg)
                     except OSError:
@@ -524,6 +545,7 @@ class Recorder:
         self._lock = asyncio.Lock()
         self.file: str | None = None
         self.files: list[str] = []
+        self.tlogs: list[str] = []  # the `.tlog` beside each of `files` (`[record] tlog`)
         self.enqueued = 0
         self.processed = 0  # taken off the queue (written or skipped)
         self.written = 0
@@ -589,6 +611,7 @@ class Recorder:
             self.enqueued = self.processed = self.written = self.dropped = self.skipped = 0
             self.bytes_closed = self.bytes_current = 0
             self.files = []
+            self.tlogs = []
             self.error = None
             thread = _WriterThread(self, target)
             thread.start()
@@ -599,9 +622,11 @@ class Recorder:
             self._thread = thread
             self.started_t = time.time()
             self.stopped_t = None
-            # the state at the start (retained VSL state, link health, last alarm, ...) first
+            # the state at the start (retained VSL state, link health, last alarm, ...) first,
+            # marked as such (a 4-tuple): the .tlog takes only packets received from now on
             for topic in self.bus.topics():
-                self._on_publish(topic, self.bus.latest(topic))
+                self._queue.put((time.time_ns(), topic, self.bus.latest(topic), False))
+                self.enqueued += 1
             self._undo = self.bus.listen("*", self._on_publish)
             log.info("recording to %s", target)
             return self.status()
@@ -640,6 +665,7 @@ class Recorder:
             "recording": self.recording,
             "file": self.file,
             "files": list(self.files),
+            "tlogs": list(self.tlogs),
             "bytes": self.bytes_closed + self.bytes_current,
             "messages": self.written,
             "queued": max(0, self.enqueued - self.processed) if thread else 0,
@@ -672,11 +698,15 @@ def _resolve_future(fut: Future[None]) -> None:
 
 
 def _unused(path: Path) -> Path:
-    """`path`, or `path` with `-1`, `-2`, ... appended to its stem if it exists already."""
-    if not path.exists():
+    """`path`, or `path` with `-1`, `-2`, ... appended to its stem if it (or its `.tlog`)
+    exists already."""
+    def free(p: Path) -> bool:
+        return not p.exists() and not tlog_beside(p).exists()
+
+    if free(path):
         return path
     for i in range(1, 10_000):
         candidate = path.with_name(f"{path.stem}-{i}{path.suffix}")
-        if not candidate.exists():
+        if free(candidate):
             return candidate
     raise RecordError(f"record: no free file name next to {str(path)!r}")
