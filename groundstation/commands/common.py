@@ -15,7 +15,7 @@ ENDPOINT_HELP = {
     "mavlink_out": "extra MAVLink output for another GCS (QGroundControl, MAVProxy): udp:HOST:PORT "
                    "sends there (like MAVProxy's --out), udpin:HOST:PORT listens, tcpin:HOST:PORT; "
                    "repeatable",
-    "leader": "UDP HOST:PORT where the LiCAS AC1 leader stream arrives (default 0.0.0.0:25000)",
+    "leader": "UDP HOST:PORT where the LiCAS AC1 leader stream arrives (default 127.0.0.1:25000; off loopback needs [teleop] leader_allow)",
     "licas": "UDP HOST:PORT of the LiCAS control program's reference port (default 127.0.0.1:23000)",
     "licas_feedback": "UDP HOST:PORT where LiCAS feedback arrives (default 0.0.0.0:24003)",
     "licas_keepalive": "UDP HOST:PORT for LiCAS op-codes and keep-alive (default 127.0.0.1:22000)",

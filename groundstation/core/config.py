@@ -63,7 +63,7 @@ class Config:
     vehicle: Annotated[str, AfterValidator(_check_vehicle)] = "uav1"
     mavlink: MavlinkUrl = "udpin:0.0.0.0:14550"
     mavlink_out: list[MavlinkUrl] = field(default_factory=list)
-    leader: HostPort = "0.0.0.0:25000"
+    leader: HostPort = "127.0.0.1:25000"  # off loopback needs [teleop] leader_allow
     licas: HostPort = "127.0.0.1:23000"
     licas_feedback: HostPort = "0.0.0.0:24003"
     licas_keepalive: HostPort = "127.0.0.1:22000"

@@ -273,7 +273,7 @@ class VslCommand:
 
 @dataclass(frozen=True, slots=True)
 class TeleopCommand:
-    action: Literal["enable", "disable", "estop"]
+    action: Literal["enable", "disable", "estop", "release"]  # release: the leader source lock
     source: str = "api"
 
 

@@ -46,6 +46,10 @@ KINDS = ("leader", "reference", "feedback")
 UNITS_FAR = 2 * math.pi  # rad: no A1 joint goes there; a leader there is in another unit
 UNITS_STEADY = 50  # consecutive samples (0.05 s at 1 kHz, 0.5 s at 100 Hz) before the alarm
 FEEDBACK_MARGIN = 0.5  # rad past the A1's joint limits that a measured pose may still be (overshoot)
+# the leader clock's offset estimate may grow this fast (s per s: 1000 ppm, far above any clock's
+# drift), so a leader clock that runs slow is followed while a delayed sample still shows its age
+TS_CREEP = 1e-3
+JOINTS = tuple(f"{side} q{i}" for side in ("left", "right") for i in range(1, 5))
 
 def _fmt(addr: tuple[Any, ...]) -> str:
     return f"{addr[0]}:{addr[1]}"
@@ -84,10 +88,13 @@ class Relay:
         op_sock: connected UDP socket to the LiCAS op-code port.
         chan: the relay's end of the channel to main, or None (no main: in-process use).
         reason: the first state's reason (e.g. "restarted after a failure").
+        feedback_from: the LiCAS host's addresses (`--licas`): feedback from any other sender is
+            rejected (`foreign_source`); None takes any (in-process use).
     """
 
     def __init__(self, settings: TeleopSettings, ref_sock: socket.socket, op_sock: socket.socket,
-                 chan: socket.socket | None = None, reason: str = "") -> None:
+                 chan: socket.socket | None = None, reason: str = "",
+                 feedback_from: frozenset[str] | None = None) -> None:
         self.s = settings
         self.ref_sock = ref_sock
         self.op_sock = op_sock
@@ -111,12 +118,19 @@ class Relay:
         allow = [parse_allow(e) for e in settings.leader_allow]
         self._allow_hostports = {(h, p) for h, p in allow if p is not None}
         self._allow_hosts = {h for h, p in allow if p is None}
+        self._fb_from = feedback_from
+        self._fb_from_text = ", ".join(sorted(feedback_from)) if feedback_from else ""
         # state
         self.state = "disabled"
         self.reason = reason
         self.selected = "leader"  # or VIRTUAL
         self.locked: tuple[str, int] | None = None
         self._locked_rx = 0.0
+        # the locked leader's timeStamp: the newest seen, and its clock's offset to ours (min of
+        # arrival - timeStamp, allowed to creep up at TS_CREEP): docs/teleop.md "Stale and reordered"
+        self._ts_newest = -math.inf
+        self._ts_off = math.inf
+        self._ts_t = 0.0
         self._last_rx: float | None = None  # monotonic, the selected source's last valid sample
         self.period_s: float | None = None
         self._target: list[float] | None = None  # mapped + clamped leader pose, 8 joints
@@ -131,6 +145,7 @@ class Relay:
         self._align_next = 0.0
         self._align_prev = 0.0
         self._align_ticks = 0
+        self._align_deadline = math.inf
         self.align_progress = 0.0
         self._limit_alarm = False
         self._rejoin_blocked = False  # a hold that only a new enable ends (main was lost)
@@ -186,9 +201,35 @@ class Relay:
             self._leader_seen(now)
             self._reject("not_selected")  # the virtual leader is driving: ignore the real one
             return
+        ts = v[REF_TIMESTAMP]
+        if ts != self._ts_newest and not self._fresh(ts, now):
+            return
         self._sample(v, now, addr)
         self._locked_rx = now  # bookkeeping after the send (inside _sample)
         self._leader_seen(now)
+
+    def _fresh(self, ts: float, now: float) -> bool:
+        """A locked leader's sample whose timeStamp moved: False (counted) if it is older than
+        the newest (`reordered`) or arrived later than `hold_timeout_s` after its time
+        (`stale`). A leader that never changes its timeStamp skips both (not called)."""
+        if ts < self._ts_newest:
+            self._reject("reordered")
+            if self.state not in ("tracking", "aligning"):  # a restarted leader clock: follow it
+                self._ts_newest, self._ts_off, self._ts_t = ts, now - ts, now
+            return False
+        self._ts_newest = ts
+        lag = now - ts
+        off = self._ts_off + (now - self._ts_t) * TS_CREEP
+        if lag < off:
+            off = lag
+        self._ts_off, self._ts_t = off, now
+        if lag - off > self._hold_s:
+            self._reject("stale")
+            return False
+        return True
+
+    def _ts_reset(self) -> None:
+        self._ts_newest, self._ts_off = -math.inf, math.inf
 
     def _units_check(self, raw: list[float]) -> None:
         """A leader far outside every joint's range, steadily, is in the other unit (degrees read
@@ -215,19 +256,21 @@ class Relay:
         """Source control for a sender that is not the locked one.
 
         With an allow-list only listed senders qualify; either way the first qualifying sender is
-        locked in (so two allowed leaders never fight), until `disable`, or until it has been
-        silent for `lock_release_s` outside tracking/aligning. `locked` keeps the address tuple
-        exactly as the socket reports it (IPv6 gives 4-tuples), so the hot path's `!=` is exact.
+        locked in (so two allowed leaders never fight). The lock survives disable, enable, hold
+        and e-stop: only the operator's `release` frees it, or, for a sender on a non-empty
+        allow-list, the locked one's silence for `lock_release_s` outside tracking/aligning.
+        `locked` keeps the address tuple exactly as the socket reports it (IPv6 gives 4-tuples),
+        so the hot path's `!=` is exact.
         """
-        if (self._allow_hostports or self._allow_hosts) and not (
-            (addr[0], addr[1]) in self._allow_hostports or addr[0] in self._allow_hosts
-        ):
+        listed = bool(self._allow_hostports or self._allow_hosts)
+        if listed and not ((addr[0], addr[1]) in self._allow_hostports or addr[0] in self._allow_hosts):
             self._foreign(addr)
             return False
         if self.locked is None or (
-            self.state not in ("tracking", "aligning") and now - self._locked_rx > self.s.lock_release_s
+            listed and self.state not in ("tracking", "aligning") and now - self._locked_rx > self.s.lock_release_s
         ):
             self.locked = addr
+            self._ts_reset()
             self._locked_rx = now
             log.info("teleop: leader locked to %s", _fmt(addr))
             self._clear("teleop.leader_foreign")
@@ -319,6 +362,14 @@ class Relay:
     def on_feedback_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         """One datagram on the feedback port: decode, keep the latest, report (rate-limited)."""
         now = time.monotonic()
+        if self._fb_from is not None and addr[0] not in self._fb_from:
+            self.feedback_rejected["foreign_source"] = self.feedback_rejected.get("foreign_source", 0) + 1
+            self.licas_rejected += 1
+            if "teleop.feedback_foreign" not in self.alarms:
+                self._alarm("teleop.feedback_foreign", "warning",
+                            f"LiCAS feedback from {_fmt(addr)} ignored: only the LiCAS host "
+                            f"({self._fb_from_text}, --licas) is taken")
+            return
         try:
             v = unpack_feedback(data)
         except LicasDecodeError as exc:
@@ -379,6 +430,9 @@ class Relay:
         self._set_state("aligning", "moving the follower to the leader's pose")
         self._align_next = now
         self._align_ticks = 0
+        # the time the reference needs from here at align_speed, plus align_timeout_s to settle
+        speed = min(self.s.align_speed, self.s.max_speed)
+        self._align_deadline = now + self._align_dist0 / speed + self.s.align_timeout_s
 
     def _align_due(self, now: float) -> None:
         """The aligning timer at `align_rate_hz` (was the `teleop.align` task)."""
@@ -419,6 +473,22 @@ class Relay:
             self.align_progress = max(0.0, min(1.0, 1.0 - d_meas / self._align_dist0))
         if d_ref <= self.s.align_tolerance and d_meas <= self.s.align_tolerance:
             self._set_state("tracking", "")
+            self._clear("teleop.align_timeout")
+        elif now > self._align_deadline:
+            self._align_timed_out(target, now)
+
+    def _align_timed_out(self, target: list[float], now: float) -> None:
+        """Aligning that did not converge: hold, with the joint that lags, until a new enable."""
+        q = self.follower_q or ()
+        errs = [abs(a - b) for a, b in zip(target, q, strict=False)]
+        j = max(range(len(errs)), key=errs.__getitem__) if errs else 0
+        lag = (f"{JOINTS[j]} is {errs[j]:.3f} rad from the leader (measured {q[j]:.3f}, leader "
+               f"{target[j]:.3f})") if errs else "no measured pose"
+        text = (f"aligning did not converge {self.s.align_timeout_s:g} s after the reference could have "
+                f"arrived ([teleop] align_timeout_s): {lag}")
+        self._rejoin_blocked = True
+        self._set_state("hold", f"{text}: enable again to retry")
+        self._alarm("teleop.align_timeout", "warning", text)
 
     # ------------------------------------------------------------ timers
 
@@ -502,7 +572,7 @@ class Relay:
         op, mid = cmd.get("op"), cmd.get("id", 0)
         sent = cmd.get("t_mono")
         self._rx_delay = (now - sent) * 1e3 if isinstance(sent, float) else None  # main -> here, ms
-        if op in ("enable", "disable", "estop"):
+        if op in ("enable", "disable", "estop", "release"):
             self._answer(mid, *self.command(op, str(cmd.get("source", "api")), now))
         elif op == "auth":  # the API's token, for the relay's own command port (never on the command line)
             if self.command_port is not None:
@@ -521,12 +591,22 @@ class Relay:
         (ok, status, detail, data). The new state reaches main with the next status."""
         if op == "enable":
             return self._enable(source, now)
-        if op == "disable":
+        if op == "disable":  # the source lock stays: a disable hands the arms to nobody new
             self._set_state("disabled", f"disabled ({source})")
-            self.locked = None
             self._rejoin_blocked = False
-            self._clear("teleop.leader_foreign")
             return True, "accepted", "teleoperation disabled", {"state": self.state}
+        if op == "release":
+            if self.state in ("tracking", "aligning"):
+                return False, "refused", (f"the leader lock cannot be released while {self.state}: "
+                                          "disable (or e-stop) first"), None
+            old = _fmt(self.locked) if self.locked else None
+            self.locked = None
+            self._ts_reset()
+            self._clear("teleop.leader_foreign")
+            self._dirty = True
+            log.info("teleop: leader lock released (%s, was %s)", source, old)
+            return True, "accepted", (f"leader lock released (was {old}): the next valid sender is locked"
+                                      if old else "no leader was locked"), {"released": old}
         if op == "estop":
             self._set_state("estop", f"emergency stop ({source})")
             return True, "accepted", "teleoperation emergency stop: no references sent", {"state": self.state}
@@ -553,6 +633,7 @@ class Relay:
             return False, "refused", f"no feedback from the LiCAS follower (last {age}): cannot align safely", None
         self._rejoin_blocked = False
         self._clear("teleop.main_stalled")
+        self._clear("teleop.align_timeout")
         source = VIRTUAL if src == VIRTUAL else "leader"
         if source == self.selected and self.state in ("tracking", "aligning"):
             return True, "accepted", f"already {self.state}", {"state": self.state}

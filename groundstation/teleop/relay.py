@@ -81,6 +81,19 @@ def _listen(cmd: dict[str, Any] | None, port: int | None) -> socket.socket | Non
             "--teleop-http HOST:PORT or [teleop] command_http (\"off\": none)") from None
 
 
+def licas_hosts(value: str) -> frozenset[str]:
+    """The addresses LiCAS feedback may come from: the host of `--licas` (where the references
+    go), resolved once at start-up (`localhost` -> 127.0.0.1 and ::1)."""
+    host, _ = split_hostport(value, "licas")
+    host = host.strip("[]")
+    try:
+        infos = socket.getaddrinfo(host, None, type=socket.SOCK_DGRAM)
+    except OSError as exc:
+        raise RuntimeError(f"licas: cannot resolve {host!r} ({exc}): the LiCAS feedback source is unknown") from None
+    addrs = {str(info[4][0]) for info in infos} | {host}
+    return frozenset(addrs | {a.removeprefix("::ffff:") for a in addrs})
+
+
 def _die_with_parent(parent: int) -> None:
     """PR_SET_PDEATHSIG(SIGTERM): the kernel signals us when main dies (a second guard, after
     the channel's EOF). Linux only; elsewhere the EOF alone does it."""
@@ -178,6 +191,7 @@ def main(argv: list[str] | None = None) -> int:
         socks.append(leader)
         feedback = _bind(init["licas_feedback"], "licas_feedback", ports.get("feedback"))
         socks.append(feedback)
+        feedback_from = licas_hosts(init["licas"])
         ref_sock = open_sender(split_hostport(init["licas"], "licas"))
         socks.append(ref_sock)
         op_sock = open_sender(split_hostport(init["licas_keepalive"], "licas_keepalive"))
@@ -192,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
             s.close()
         return 2
     renice(settings.relay_nice, "teleop relay")  # when a datagram wakes the relay, it runs before the rest
-    relay = Relay(settings, ref_sock, op_sock, chan, reason=str(init.get("reason", "")))
+    relay = Relay(settings, ref_sock, op_sock, chan, reason=str(init.get("reason", "")), feedback_from=feedback_from)
     port = None
     if listener is not None:
         port = CommandPort(listener, relay.port_command, relay.port_command_done, lambda: (relay.state, relay.reason),

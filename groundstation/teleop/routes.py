@@ -14,7 +14,7 @@ from fastapi import APIRouter, Body, Depends, Request
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field, StrictBool, StrictInt
 
-from groundstation.api.common import get_gs, require_token, result_response
+from groundstation.api.common import get_gs, invalid_response, require_token, result_response
 from groundstation.core.messages import LeaderSample, OpcodeCommand, TeleopCommand
 
 router = APIRouter(tags=["teleop"])
@@ -54,6 +54,13 @@ async def disable(request: Request) -> JSONResponse:
     return result_response(res)
 
 
+@router.post("/api/teleop/leader/release", dependencies=[Depends(require_token)],
+             summary="Release the leader source lock: the next valid sender is locked (409 while tracking or aligning)")
+async def release_leader(request: Request) -> JSONResponse:
+    res = await get_gs(request).bus.request("cmd/teleop", TeleopCommand("release"))
+    return result_response(res)
+
+
 @router.post("/api/estop", dependencies=[Depends(require_token)],
              summary="Emergency stop of teleoperation: nothing is sent until re-enabled")
 async def estop(request: Request) -> JSONResponse:
@@ -72,8 +79,7 @@ async def opcode(request: Request, body: OpcodeBody) -> JSONResponse:
              summary="Inject a leader sample from the dashboard (needs enable with source 'virtual')")
 async def virtual_leader(request: Request, body: VirtualLeaderBody) -> JSONResponse:
     if not all(math.isfinite(x) for x in body.q_left + body.q_right):
-        return JSONResponse({"ok": False, "status": "invalid",
-                             "detail": "q_left and q_right must hold finite numbers"}, status_code=422)
+        return invalid_response("q_left and q_right must hold finite numbers")
     sample = LeaderSample(time.time(), "virtual", 0.0, tuple(body.q_left),  # type: ignore[arg-type]
                           tuple(body.q_right), 0.0)  # type: ignore[arg-type]
     res = await get_gs(request).bus.request("cmd/teleop/virtual_leader", sample)

@@ -53,6 +53,7 @@ from groundstation.devices.licas.codec import (
     encode_opcode,
 )
 from groundstation.devices.process import spawn_module
+from groundstation.devices.urls import is_loopback
 from groundstation.teleop import channel as ch
 from groundstation.teleop.settings import TeleopSettings, settings_to_dict
 
@@ -148,6 +149,9 @@ class Teleop:
         self.command_port_stats: dict[str, Any] | None = None
         self.cmd_latency_ms: deque[float] = deque(maxlen=1000)  # main -> relay -> main, per command
         self.cmd_to_relay_ms: deque[float] = deque(maxlen=1000)  # main's send -> the relay applies it
+        self._status_rx = time.monotonic()  # the relay's last status (`teleop.relay_stalled`)
+        self.stalls = 0
+        self._check_exposure()
         # start it now: a busy port is an error at start-up, and the real ports are known
         self._spawn_sync()
 
@@ -175,6 +179,25 @@ class Teleop:
         self._sock = mine
         self._access_sent = None  # a new relay gets the token and the API's port again
         return mine
+
+    def _check_exposure(self) -> None:
+        """Refuse to start with a port that lets anyone on the network drive the arms: the leader
+        port off loopback without `[teleop] leader_allow`, the command port off loopback without
+        the token (docs/security.md "Teleoperation")."""
+        cfg = self.gs.config
+        host, _ = split_hostport(cfg.leader, "leader")
+        if not is_loopback(host.strip("[]")) and not self.s.leader_allow:
+            raise ConfigError(
+                f"leader: {cfg.leader} is not a loopback address and [teleop] leader_allow is empty; "
+                "anyone on the network could drive the arms. Set [teleop] leader_allow = "
+                "[\"HOST\" or \"HOST:PORT\"] (the AC1 leader's address), or bind to 127.0.0.1")
+        cmd = self._command_endpoint()
+        if cmd is not None and not is_loopback(str(cmd["host"]).strip("[]")) and not cfg.token:
+            raise ConfigError(
+                f"teleop command port: {cmd['host']}:{cmd['port']} is not a loopback address and no token "
+                "is configured; anyone on the network could enable or stop the arms. Set --token-file FILE "
+                "or GROUNDSTATION_TOKEN, bind it to 127.0.0.1 (--teleop-http 127.0.0.1:PORT), or turn "
+                "it off ([teleop] command_http = \"off\")")
 
     def _command_endpoint(self) -> dict[str, Any] | None:
         """Where the relay's command port listens (`[teleop] command_http`), or None ("off")."""
@@ -247,6 +270,7 @@ class Teleop:
         self.feedback_port = int(info["feedback"])
         self.relay_pid = int(info["pid"])
         self.relay_alive = True
+        self._status_rx = time.monotonic()
         self._dead.clear()
         cmd = info.get("command")
         self.command_port = int(cmd) if cmd is not None else None
@@ -288,6 +312,7 @@ class Teleop:
         if self._ready is not None and not self._ready.done():
             self._ready.set_result({"error": "the relay process exited at start-up"})
         self._dead.set()
+        self.gs.alarms.clear("teleop.relay_stalled")  # dead, not stalled: teleop.relay_down says so
         if self._closing or not was_alive:
             return
         code = self.proc.poll() if self.proc is not None else None
@@ -316,7 +341,23 @@ class Teleop:
         while True:
             self._send(ch.HEARTBEAT)
             self._send_access()  # at the first beat after the API listens (its port may be 0 until then)
+            self._check_stall(time.monotonic())
             await asyncio.sleep(period)
+
+    def _check_stall(self, now: float) -> None:
+        """A relay alive (its process and channel) but silent: stalled (SIGSTOP, a livelock, a
+        machine that starves it). Its statuses come at `status_hz`: none for `relay_stall_s`
+        raises `teleop.relay_stalled`; the next status clears it."""
+        if not self.relay_alive or self.gs.alarms.is_active("teleop.relay_stalled"):
+            return
+        age = now - self._status_rx
+        if age > self.s.relay_stall_s:
+            self.stalls += 1
+            self.gs.alarms.raise_("teleop.relay_stalled", "critical", "teleop",
+                                  f"the teleop relay process (pid {self.relay_pid}) has sent nothing for "
+                                  f"{age * 1000:.0f} ms: it is stalled, its state ({self.state}) is not known; "
+                                  "stop the arms at the LiCAS if they move")
+            log.error("teleop: the relay process %s has sent no status for %.0f ms", self.relay_pid, age * 1000)
 
     def _send(self, msg: bytes) -> bool:
         sock = self._sock
@@ -381,6 +422,10 @@ class Teleop:
 
     def _on_status(self, st: dict[str, Any]) -> None:
         now = time.monotonic()
+        self._status_rx = now
+        if self.gs.alarms.is_active("teleop.relay_stalled"):
+            self.gs.alarms.clear("teleop.relay_stalled")
+            log.info("teleop: the relay process is reporting again")
         self.state, self.reason, self.selected = st["state"], st["reason"], st["selected"]
         locked = st["locked"]
         if locked != self._locked_text:
@@ -444,9 +489,10 @@ class Teleop:
                              data=ans.get("data") or {})
 
     async def on_teleop_command(self, cmd: TeleopCommand) -> CommandResult:
-        """`cmd/teleop`: enable (source "virtual" selects the virtual leader), disable, estop."""
+        """`cmd/teleop`: enable (source "virtual" selects the virtual leader), disable, estop,
+        release (the leader source lock)."""
         action = getattr(cmd, "action", None)
-        if action not in ("enable", "disable", "estop"):
+        if action not in ("enable", "disable", "estop", "release"):
             return CommandResult(False, "invalid", f"unknown teleop action {action!r}")
         return await self._request(action, source=str(cmd.source))
 
@@ -513,6 +559,8 @@ class Teleop:
             **self.counts,
             "dropped_to_consumers": dict(self.relay_dropped),
             "relay": {"pid": self.relay_pid, "alive": self.relay_alive, "starts": self.relay_starts,
+                      "status_age_s": now - self._status_rx if self.relay_alive else None,
+                      "stalls": self.stalls,
                       "stream_errors": self.stream_errors,
                       "command_ms_p99": lat[int(0.99 * (len(lat) - 1))] if lat else None,
                       "command_to_relay_ms_p99": one_way[int(0.99 * (len(one_way) - 1))] if one_way else None,

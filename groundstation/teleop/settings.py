@@ -22,7 +22,7 @@ class TeleopSettings:
     `follower = sign * scale * leader + offset`, per joint.
     """
 
-    leader_allow: list[str] = field(default_factory=list)  # "host:port" or "host"; empty: lock first
+    leader_allow: list[str] = field(default_factory=list)  # "host:port" or "host"; empty: lock the first (loopback only)
     leader_unit: str = "rad"  # the leader's joint unit, "rad" or "deg" (converted once, at the input)
     play_time_s: float = 0.0  # 0: the measured leader period (EWMA)
     play_time_min_s: float = 0.001
@@ -34,6 +34,7 @@ class TeleopSettings:
     align_speed: float = 0.5  # rad/s per joint while aligning
     align_tolerance: float = 0.05  # rad, max joint error to enter tracking
     align_rate_hz: float = 100.0
+    align_timeout_s: float = 5.0  # aligning not converged this long after its reference could arrive: hold
     feedback_max_age_s: float = 0.5  # older feedback cannot be aligned from
     feedback_publish_hz: float = 50.0  # licas/feedback bus rate; 0: every packet
     leader_timeout_s: float = 0.5  # link monitor "leader"
@@ -41,12 +42,13 @@ class TeleopSettings:
     keepalive_period_s: float = 0.5
     opcode_repeat: int = 3  # terminate (-1) is sent this many times ...
     opcode_repeat_interval_s: float = 0.1  # ... this far apart
-    lock_release_s: float = 5.0  # a locked leader silent this long may be replaced (not while tracking)
+    lock_release_s: float = 5.0  # with leader_allow: a silent locked leader may be replaced by a listed one (not while tracking)
     # the relay process (docs/teleop.md "The relay process")
     main_watchdog_s: float = 1.0  # main silent this long (hung): tracking/aligning -> hold
     heartbeat_hz: float = 20.0  # main -> relay heartbeats
     bus_rate_hz: float = 100.0  # teleop/leader and teleop/reference to the bus at most; 0: every sample
     status_hz: float = 20.0  # relay -> main counters and state (and at once on a state change)
+    relay_stall_s: float = 1.0  # no status from a living relay this long: alarm teleop.relay_stalled
     relay_start_timeout_s: float = 10.0  # the relay process must report its ports within this
     relay_nice: int = -10  # the relay process's niceness (scheduled first when a datagram wakes it); 0: as main
     command_http: str = ""  # the relay's own HTTP command port (e-stop, enable, disable without main): "" the API's host and a free port, "HOST:PORT", or "off"; --teleop-http
@@ -79,12 +81,16 @@ class TeleopSettings:
         for name in ("hold_timeout_s", "virtual_hold_timeout_s", "max_speed", "align_speed",
                      "align_tolerance", "align_rate_hz", "feedback_max_age_s", "leader_timeout_s",
                      "licas_timeout_s", "keepalive_period_s", "play_time_min_s", "play_time_max_s",
-                     "main_watchdog_s", "heartbeat_hz", "status_hz", "relay_start_timeout_s"):
+                     "main_watchdog_s", "heartbeat_hz", "status_hz", "relay_start_timeout_s",
+                     "align_timeout_s", "relay_stall_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ConfigError(f"[teleop].{name}: must be a positive number, got {v!r}")
         if not 0 < self.period_ewma_alpha <= 1:
             raise ConfigError("[teleop].period_ewma_alpha: must be in (0, 1]")
+        if 1.0 / self.status_hz >= self.relay_stall_s:
+            raise ConfigError("[teleop].relay_stall_s: must be longer than the status period "
+                              "(1 / status_hz; default 1.0 s against 20 Hz)")
         if 1.0 / self.heartbeat_hz >= self.main_watchdog_s:
             raise ConfigError("[teleop].heartbeat_hz: the heartbeat period must be shorter than "
                               "main_watchdog_s (default 20 Hz against 1.0 s)")

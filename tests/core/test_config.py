@@ -9,7 +9,7 @@ from tests import ROOT
 def test_defaults_are_the_interfaces_defaults():
     c = load(None, env={})
     assert c.mavlink == "udpin:0.0.0.0:14550"
-    assert c.leader == "0.0.0.0:25000" and c.licas == "127.0.0.1:23000"
+    assert c.leader == "127.0.0.1:25000" and c.licas == "127.0.0.1:23000"
     assert c.licas_feedback == "0.0.0.0:24003" and c.licas_keepalive == "127.0.0.1:22000"
     assert c.mqtt == "embedded" and c.http == "127.0.0.1:8000" and c.viser == "127.0.0.1:8080"
     assert c.vehicle == "uav1" and c.mavlink_out == [] and c.http_is_loopback

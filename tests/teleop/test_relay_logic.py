@@ -171,3 +171,110 @@ def test_unset_tcp_fields_from_the_authors_client_do_not_stop_teleop(make_relay:
     assert relay.counts["leader_valid"] == 1 and relay.rejected == {}
     assert relay.status()["counts"]["tcp_non_finite"] == 1
     assert relay._target == pytest.approx(list(POSE))
+
+
+# ------------------------------------------------------------------ issue 21 / 25: sources, stale, aligning
+
+
+def _leader(relay: Relay, ts: float, addr: tuple[str, int] = LEADER) -> None:
+    relay.on_leader_datagram(lc.pack_reference(1, 0.01, POSE[:4], POSE[4:], timestamp=ts), addr)
+
+
+def test_reordered_leader_samples_are_dropped_and_counted(make_relay: MakeRelay) -> None:
+    relay, _main = make_relay()
+    tracking(relay, _main)
+    _leader(relay, 100.0)
+    _leader(relay, 100.01)
+    n = relay.counts["forwarded"]
+    _leader(relay, 100.005)  # older than the newest: arrived out of order
+    assert relay.rejected.get("reordered") == 1
+    assert relay.counts["forwarded"] == n
+    _leader(relay, 100.01)  # the same timeStamp again (a leader that does not stamp): taken
+    _leader(relay, 100.02)
+    assert relay.counts["forwarded"] == n + 2
+    # a leader whose clock restarted while the arms do not follow: followed, after one drop
+    assert relay.command("disable", "test", time.monotonic())[0]
+    _leader(relay, 0.5)
+    assert relay.rejected["reordered"] == 2
+    v = relay.counts["leader_valid"]
+    _leader(relay, 0.51)
+    assert relay.counts["leader_valid"] == v + 1
+
+
+def test_stale_leader_samples_are_dropped_and_counted(make_relay: MakeRelay) -> None:
+    relay, _main = make_relay(hold_timeout_s=0.1)
+    tracking(relay, _main)
+    t0 = time.monotonic()
+    for _ in range(20):  # a leader stamping its samples with its own clock (offset 1000 s)
+        _leader(relay, 1000.0 + time.monotonic() - t0)
+        time.sleep(0.002)
+    n, last = relay.counts["forwarded"], 1000.0 + time.monotonic() - t0
+    time.sleep(0.3)
+    _leader(relay, last + 0.002)  # newer than the newest, but 0.3 s late: stale
+    assert relay.rejected.get("stale") == 1
+    assert relay.counts["forwarded"] == n
+    _leader(relay, 1000.0 + time.monotonic() - t0)  # a fresh one
+    assert relay.rejected["stale"] == 1 and relay.counts["forwarded"] == n + 1
+    # a leader clock that runs slow (200 ppm) is followed: nothing stale over 2 s of samples
+    t1, k0 = time.monotonic(), relay.rejected["stale"]
+    while time.monotonic() - t1 < 2.0:
+        _leader(relay, 2000.0 + (time.monotonic() - t1) * (1 - 2e-4))
+        time.sleep(0.002)
+    assert relay.rejected["stale"] == k0
+
+
+def test_aligning_that_does_not_converge_holds_naming_the_joint(make_relay: MakeRelay) -> None:
+    relay, _main = make_relay(align_timeout_s=0.2, align_speed=2.0)
+    stuck = lc.FEEDBACK.pack(1, *([0.0] * 6), *([0.0] * 8), *([0.0] * 24))  # a follower that never moves
+    relay.on_feedback_datagram(stuck, ("127.0.0.1", 1))
+    _leader(relay, 0.0)
+    assert relay.command("enable", "test", time.monotonic())[0]
+    assert relay.state == "aligning"
+    deadline = time.monotonic() + 10.0
+    while relay.state == "aligning":
+        assert time.monotonic() < deadline
+        relay.on_feedback_datagram(stuck, ("127.0.0.1", 1))
+        relay.timers(time.monotonic())
+        time.sleep(0.002)
+    assert relay.state == "hold", relay.reason
+    text = relay.alarms["teleop.align_timeout"][1]
+    assert "left q4" in text and "0.300" in text, text  # q4 is 0.3 rad out, the farthest
+    _leader(relay, 0.01)  # the leader goes on: no new aligning by itself
+    relay.timers(time.monotonic())
+    assert relay.state == "hold"
+    assert relay.command("enable", "test", time.monotonic())[0]  # the operator retries
+    assert relay.state == "aligning" and "teleop.align_timeout" not in relay.alarms
+
+
+def test_feedback_only_from_the_licas_host() -> None:
+    out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    out.connect(("127.0.0.1", 9))
+    try:
+        s = TeleopSettings(feedback_max_age_s=60.0)
+        relay = Relay(s, out, out, None, feedback_from=frozenset({"127.0.0.1"}))
+        fb = lc.FEEDBACK.pack(1, *([0.0] * 6), *POSE, *([0.0] * 24))
+        relay.on_feedback_datagram(fb, ("127.0.0.2", 24003))
+        assert relay.feedback_rejected == {"foreign_source": 1}
+        assert relay.follower_q is None and not relay.feedback_fresh()
+        assert "teleop.feedback_foreign" in relay.alarms
+        relay.on_feedback_datagram(fb, ("127.0.0.1", 24003))
+        assert relay.feedback_fresh() and relay.follower_q == pytest.approx(POSE, abs=1e-6)
+    finally:
+        out.close()
+
+
+def test_the_lock_survives_disable_and_only_a_release_frees_it(make_relay: MakeRelay) -> None:
+    relay, _main = make_relay()
+    tracking(relay, _main)
+    stranger = ("127.0.0.1", 6)
+    now = time.monotonic()
+    assert relay.command("release", "test", now)[:2] == (False, "refused")  # not while tracking
+    relay.command("disable", "test", now)
+    _leader(relay, 0.0, stranger)
+    relay.command("enable", "test", now)
+    assert relay.locked == LEADER and relay.rejected["foreign_source"] == 1
+    relay.command("estop", "test", now)
+    assert relay.command("release", "test", now)[0]
+    assert relay.locked is None
+    _leader(relay, 0.0, stranger)
+    assert relay.locked == stranger
