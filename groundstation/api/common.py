@@ -1,8 +1,10 @@
-"""What every route module shares: the token check, CommandResult -> HTTP, and the one 422 shape.
+"""What every route module shares: the token check, CommandResult -> HTTP, and the one error shape.
 
-Every 422 (a bad body caught by FastAPI's validation, or a value a route or a service refused)
-is `{"ok": false, "status": "invalid", "detail": "<text>", "errors": [{"loc", "msg", "type"}]}`
-and never echoes the input back (a NaN in it could not be encoded as JSON).
+Every error is an RFC 9457 problem (`application/problem+json`, `api.problems`): `type`,
+`title`, `status` (the HTTP status), `detail`, plus `ok: false` and `outcome` (the command's
+word: "refused", "timeout", "unavailable", "invalid") and, on a 422 (a bad body caught by
+FastAPI's validation, or a value a route or a service refused), `errors: [{"loc", "msg",
+"type"}]`. The input is never echoed back (a NaN in it could not be encoded as JSON).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 from fastapi import HTTPException, Request
 from fastapi.responses import JSONResponse
 
+from groundstation.api.problems import problem_response
 from groundstation.core.messages import CommandResult
 
 if TYPE_CHECKING:
@@ -52,10 +55,20 @@ async def require_token(request: Request) -> None:
 
 def invalid_response(detail: str, errors: list[dict[str, Any]] | None = None, **extra: Any) -> JSONResponse:
     """The 422 answer (see the module docstring); `errors` defaults to one entry for `detail`."""
-    body: dict[str, Any] = {"ok": False, "status": "invalid", "detail": detail, **extra,
-                            "errors": errors if errors is not None
-                            else [{"loc": ["body"], "msg": detail, "type": "value_error"}]}
-    return JSONResponse(body, status_code=422)
+    return _problem(422, "invalid", detail, extra,
+                    errors if errors is not None
+                    else [{"loc": ["body"], "msg": detail, "type": "value_error"}])
+
+
+# members of the problem document a route's extra data may not replace
+_PROBLEM_MEMBERS = frozenset({"type", "title", "status", "detail", "errors", "ok", "outcome"})
+
+
+def _problem(code: int, outcome: str, detail: str, extra: dict[str, Any],
+             errors: list[dict[str, Any]] | None = None) -> JSONResponse:
+    """A refusal as a problem document: RFC 9457's members, `ok: false`, `outcome`, the extras."""
+    more = {k: v for k, v in extra.items() if k not in _PROBLEM_MEMBERS}
+    return problem_response(code, detail=detail, errors=errors, ok=False, outcome=outcome, **more)
 
 
 def validation_errors(errors: Any) -> tuple[str, list[dict[str, Any]]]:
@@ -66,9 +79,17 @@ def validation_errors(errors: Any) -> tuple[str, list[dict[str, Any]]]:
     return detail or "invalid request", out
 
 
+def refusal(outcome: str, detail: str, **extra: Any) -> JSONResponse:
+    """A refusal of a route's own (not a CommandResult): "refused" 409, "timeout" 504,
+    "unavailable" 503, "invalid" 422, as a problem."""
+    if outcome == "invalid":
+        return invalid_response(detail, **extra)
+    return _problem(STATUS_CODES.get(outcome, 500), outcome, detail, extra)
+
+
 def result_response(result: CommandResult, accepted_code: int = 200) -> JSONResponse:
-    """A CommandResult as an HTTP answer: 2xx accepted, 409 refused, 504 timeout, 503 unavailable,
-    422 invalid (`invalid_response`)."""
+    """A CommandResult as an HTTP answer: 2xx accepted (`{"ok", "status", "detail", ...}`, as
+    always), else a problem: 409 refused, 504 timeout, 503 unavailable, 422 invalid."""
     extra: dict[str, Any] = {}
     if result.id:
         extra["id"] = result.id
@@ -77,6 +98,8 @@ def result_response(result: CommandResult, accepted_code: int = 200) -> JSONResp
     if not result.ok and result.status == "invalid":
         return invalid_response(result.detail, **extra)
     code = accepted_code if result.ok else STATUS_CODES.get(result.status, 500)
+    if not result.ok:
+        return _problem(code, result.status, result.detail, extra)
     body: dict[str, Any] = {"ok": result.ok, "status": result.status, "detail": result.detail}
     if result.id:
         body["id"] = result.id

@@ -11,19 +11,22 @@ import contextlib
 import logging
 import socket
 from collections.abc import Iterator
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import uvicorn
-from fastapi import FastAPI, HTTPException, Request
-from fastapi.exceptions import RequestValidationError
+from fastapi import FastAPI, HTTPException
 from fastapi.openapi.docs import get_swagger_ui_html
-from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
+from fastapi.responses import FileResponse, HTMLResponse
 
 from groundstation import __version__
-from groundstation.api.common import invalid_response, require_token, result_response, validation_errors
+from groundstation.api import errors
+from groundstation.api.common import require_token, result_response
+from groundstation.api.security import WebGuard, declare_bearer, policy_for
 from groundstation.api.state_routes import router as state_router
 from groundstation.api.webassets import web_dir
 from groundstation.core.config import ConfigError, split_hostport
+from groundstation.dashboard.service import WebSettings
+from groundstation.devices import urls
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
@@ -51,11 +54,22 @@ def create_app(gs: Station) -> FastAPI:
         ),
     )
     app.state.gs = gs
-    app.add_exception_handler(RequestValidationError, _invalid_body)  # type: ignore[arg-type]
+    errors.install(app)  # every error is an RFC 9457 problem (api/errors.py)
     app.include_router(state_router)
     for r in gs.routers:
         app.include_router(r)
     _add_docs(app)
+    # each route's error statuses in the OpenAPI schema, and the bearer scheme
+    errors.document(app, extra=lambda schema: declare_bearer(app, schema))
+    web = gs.config.section("web", WebSettings)
+    app.state.public_state = web.public_state  # GET /api/state without the token (state_routes)
+    host, port = split_hostport(gs.config.http, "http")
+    policy = policy_for(host, gs.http_port or port, tls=web.tls_cert is not None,
+                        allowed_hosts=web.allowed_hosts, allowed_origins=web.allowed_origins,
+                        max_body_bytes=web.max_body_bytes, auth_max_failures=web.auth_max_failures,
+                        auth_window_s=web.auth_window_s)
+    # Host, Origin, media type, body size and token guesses, before any route (api/security.py)
+    app.add_middleware(WebGuard, policy=policy, token=lambda: gs.config.token)
     return app
 
 
@@ -76,12 +90,6 @@ def _add_docs(app: FastAPI) -> None:
             raise HTTPException(404, f"no docs asset {name!r}")
         return FileResponse(vendor / name, media_type=DOCS_ASSETS[name],
                             headers={"Cache-Control": "max-age=86400"})
-
-
-async def _invalid_body(request: Request, exc: RequestValidationError) -> JSONResponse:
-    """The one way the API answers a bad body: 422 in `api.common`'s shape, the input not echoed."""
-    detail, errors = validation_errors(exc.errors())
-    return invalid_response(detail, errors)
 
 
 def _bind(host: str, port: int) -> socket.socket:
@@ -115,17 +123,33 @@ class _Server(uvicorn.Server):
 async def serve(gs: Station) -> None:
     """Start the HTTP server under the supervisor; returns once it accepts connections."""
     host, port = split_hostport(gs.config.http, "http")
+    web = gs.config.section("web", WebSettings)
+    tls: dict[str, Any] = {}
+    if web.tls_cert and web.tls_key:
+        tls = {"ssl_certfile": web.tls_cert, "ssl_keyfile": web.tls_key}
+    elif not urls.is_loopback(host):
+        log.warning("http: serving %s without TLS: the bearer token crosses the network in clear "
+                    "text; use --tls-cert/--tls-key (docs/security.md)", gs.config.http)
     sock = _bind(host, port)
     real_port = sock.getsockname()[1]
+    gs.http_port = real_port  # before create_app: the Host allow-list is the real port's
     app = create_app(gs)
     config = uvicorn.Config(app, log_level="warning", lifespan="off", ws_ping_interval=5.0,
-                            ws_ping_timeout=10.0, timeout_graceful_shutdown=1)
+                            ws_ping_timeout=10.0, timeout_graceful_shutdown=1,
+                            ws_max_size=web.ws_max_message_bytes, **tls)
+    if tls:
+        try:
+            config.load()  # the certificate and key are read here: a bad pair is a clear error
+        except (OSError, ValueError) as exc:
+            sock.close()
+            raise ConfigError(f"[web].tls_cert/tls_key (--tls-cert/--tls-key): cannot load "
+                              f"{web.tls_cert!r} with {web.tls_key!r}: {exc}") from None
     server = _Server(config)
     gs.http_server = server
-    shown_host = "127.0.0.1" if host in ("0.0.0.0", "") else host
-    gs.urls["dashboard"] = f"http://{shown_host}:{real_port}/"
-    gs.urls["api"] = f"http://{shown_host}:{real_port}/api/state"
-    gs.http_port = real_port
+    shown_host = "127.0.0.1" if host in ("0.0.0.0", "") else (f"[{host}]" if ":" in host else host)
+    scheme = "https" if tls else "http"
+    gs.urls["dashboard"] = f"{scheme}://{shown_host}:{real_port}/"
+    gs.urls["api"] = f"{scheme}://{shown_host}:{real_port}/api/state"
 
     async def run_server() -> None:
         try:

@@ -84,6 +84,16 @@ def _pilot(att: Attitude | None, gpos: GlobalPosition | None, hud: VfrHud | None
             "climb_mps": hud.climb_mps if hud else None}
 
 
+def _global_position(gs: Station) -> dict[str, Any] | None:
+    """GLOBAL_POSITION_INT as the autopilot sent it: WGS84 degrees, altitude above mean sea
+    level and above home, m; `t` its arrival (Unix s). None until it is heard."""
+    g: GlobalPosition | None = gs.bus.latest("vehicle/global_position")
+    if g is None:
+        return None
+    return {"t": g.t, "lat_deg": g.lat_deg, "lon_deg": g.lon_deg, "alt_m": _finite(g.alt_m),
+            "relative_alt_m": _finite(g.relative_alt_m), "age_s": gs.bus.age_s("vehicle/global_position")}
+
+
 def snapshot(gs: Station) -> dict[str, Any]:
     bus = gs.bus
     now = time.time()
@@ -126,9 +136,10 @@ def snapshot(gs: Station) -> dict[str, Any]:
         "position_source": position_source,
         "velocity": [lpos.vx, lpos.vy, lpos.vz] if lpos else None,
         "pilot": _pilot(att, bus.latest("vehicle/global_position"), bus.latest("vehicle/hud")),
+        "global_position": _global_position(gs),
         "battery": (
             {"voltage_v": bat.voltage_v, "current_a": bat.current_a,
-             "remaining_pct": bat.remaining_pct} if bat else None
+             "remaining_pct": bat.remaining_pct, "t": bat.t} if bat else None
         ),
     }
     vehicle.update(_vehicle_health(gs))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from groundstation.api.operations import operations_of
 from groundstation.dashboard.routes import make_router
 from groundstation.dashboard.service import Dashboard, WebSettings
 
@@ -22,5 +23,6 @@ def install(gs: Station) -> None:
     gs.services.register("dashboard", dash)
     gs.add_router(make_router(dash))
     gs.supervisor.start("web.frames", dash.run)
+    operations_of(gs).listeners.append(dash.push_event)  # `WS /ws` hears each operation end
 
     gs.on_stop(dash.close)

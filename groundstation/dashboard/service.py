@@ -4,7 +4,8 @@ One supervised task (`web.frames`) builds a frame at `rate_hz` from `state.snaps
 fast series (attitude, UAV and tip positions, stiffness, load) that arrived on the bus since the
 previous frame, encodes it to JSON once, and hands the same text to every client. Each client has
 a one-frame mailbox (latest frame wins): a slow or stalled client simply gets fewer frames, never
-grows memory and never delays another client; one that cannot take a frame for `send_timeout_s`
+grows memory and never delays another client (an operation's end, `{"type": "operation"}`, is
+queued beside it and always sent, api/operations.py); one that cannot take a frame for `send_timeout_s`
 is closed. The WebSocket carries telemetry only: every command goes through the HTTP API.
 
 Access (docs/interfaces.md, docs/security.md): every request first passes `api.security`'s
@@ -27,6 +28,7 @@ import json
 import logging
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 from dataclasses import field as dataclass_field
 from typing import TYPE_CHECKING, Annotated, Any
@@ -71,6 +73,8 @@ class WebSettings:
         auth_window_s: the sliding window of `auth_max_failures`, in seconds.
         tls_cert: PEM certificate file: serve HTTPS/WSS (with `tls_key`; `--tls-cert`).
         tls_key: PEM private key file of `tls_cert` (`--tls-key`).
+        public_state: with a token configured, let anyone who passes the Host/Origin check read
+            `GET /api/state` without it (the dashboard's read-only observers); off: it needs the token.
     """
 
     rate_hz: float = 25.0
@@ -85,6 +89,7 @@ class WebSettings:
     auth_window_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 60.0
     tls_cert: str | None = None
     tls_key: str | None = None
+    public_state: bool = False
 
     def __post_init__(self) -> None:
         if (self.tls_cert is None) != (self.tls_key is None):
@@ -102,6 +107,7 @@ class _Client:
         self.peer = peer
         self.ws = ws
         self.frame: str | None = None
+        self.events: deque[str] = deque(maxlen=64)  # one-off messages (an operation ended), all sent
         self.event = asyncio.Event()
         self.sent = 0
         self.skipped = 0  # frames replaced before this client could take them
@@ -114,11 +120,18 @@ class _Client:
         self.frame = frame
         self.event.set()
 
+    def push(self, message: str) -> None:
+        self.events.append(message)
+        self.event.set()
+
     async def take(self) -> str:
-        while self.frame is None:
+        while self.frame is None and not self.events:
             self.event.clear()
             await self.event.wait()
+        if self.events:
+            return self.events.popleft()
         frame, self.frame = self.frame, None
+        assert frame is not None
         return frame
 
 
@@ -272,6 +285,12 @@ class Dashboard:
             frame = await client.take()
             await asyncio.wait_for(ws.send_text(frame), self.cfg.send_timeout_s)
             client.sent += 1
+
+    def push_event(self, event: dict[str, Any]) -> None:
+        """`{"type": "operation", "operation": {...}}` to every client, never replaced by a frame."""
+        text = json.dumps({"type": "operation", "operation": _clean(event)}, separators=(",", ":"))
+        for c in list(self.clients):
+            c.push(text)
 
     def clients_info(self) -> list[dict[str, Any]]:
         return [{"peer": c.peer, "sent": c.sent, "skipped": c.skipped,

@@ -20,6 +20,7 @@ def install(gs: Station) -> None:
     from groundstation.vehicle.battery import BatterySettings, BatteryWatch
     from groundstation.vehicle.flight import FlightCommands
     from groundstation.vehicle.param_routes import router as param_router
+    from groundstation.vehicle.rate_routes import router as rate_router
     from groundstation.vehicle.routes import router
     from groundstation.vehicle.service import MavlinkSettings, VehicleService
     from groundstation.vehicle.statuslog import StatusLog
@@ -29,6 +30,8 @@ def install(gs: Station) -> None:
     check_mavlink_url(gs.config.mavlink, "mavlink")
     for i, url in enumerate(gs.config.mavlink_out):
         check_mavlink_url(url, f"mavlink_out[{i}]")
+    for i, url in enumerate(gs.config.mavlink_extra):
+        check_mavlink_url(url, f"mavlink[{i + 1}]")
     svc = VehicleService(gs, settings)
     gs.services.register("vehicle", svc)
     gs.links.add(svc.monitor)
@@ -49,8 +52,10 @@ def install(gs: Station) -> None:
     battery = BatteryWatch(gs, battery_settings)
     battery.install()
     gs.add_state("battery", battery.state)
+    gs.supervisor.start("battery.params", battery.run)  # the autopilot's BATT_* thresholds
     gs.add_router(router)
     operations_of(gs)  # takeoff/goto/land `?operation=true`: /api/operations
+    gs.add_router(rate_router)  # POST /api/vehicle/message_interval (set_rate_*)
     gs.add_router(param_router)
 
     async def run_link() -> None:

@@ -2,18 +2,23 @@
 answers with the autopilot's word.
 
 200 accepted; 422 a bad body (nothing sent); 409 refused, with the MAV_RESULT name or the
-reason; 504 no COMMAND_ACK; 503 no vehicle.
+reason; 504 no COMMAND_ACK; 503 no vehicle (each refusal an RFC 9457 problem).
+
+The long actions (takeoff, goto until there, land until touchdown) also run as operations with
+`?operation=true`: 202 at once with `Location: /api/operations/{id}` (api/operations.py,
+vehicle/actions.py); without it each answers as it always did.
 """
 
 from __future__ import annotations
 
 import math
 
-from fastapi import APIRouter, Depends, Request
+from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from groundstation.api.common import get_gs, require_token, result_response
+from groundstation.api.operations import accepted_response, operations_of
 from groundstation.core.messages import (
     ArmCommand,
     GotoCommand,
@@ -24,8 +29,13 @@ from groundstation.core.messages import (
     SetModeCommand,
     TakeoffCommand,
 )
+from groundstation.vehicle import actions
 
 router = APIRouter(prefix="/api/vehicle", tags=["vehicle"])
+
+AS_OPERATION = Query(False, description="answer 202 at once with an operation "
+                     "(`Location: /api/operations/{id}`) that ends when the action is complete")
+OPERATION_202 = {202: {"description": "with `operation=true`: started; `Location` is the operation"}}
 
 
 class ModeBody(BaseModel):
@@ -81,11 +91,21 @@ async def disarm(request: Request, body: ArmBody | None = None) -> JSONResponse:
     return result_response(await gs.bus.request("cmd/vehicle/arm", ArmCommand(False, force)))
 
 
-@router.post("/goto", dependencies=[Depends(require_token)], summary="Fly to an ENU position (GUIDED)")
-async def goto(body: GotoBody, request: Request) -> JSONResponse:
+@router.post("/goto", dependencies=[Depends(require_token)], summary="Fly to an ENU position (GUIDED)",
+             responses=OPERATION_202)  # type: ignore[arg-type]
+async def goto(body: GotoBody, request: Request, operation: bool = AS_OPERATION,
+               tolerance_m: float = Query(0.2, gt=0.0, le=50.0,
+                                          description="with operation=true: how close is there, m"),
+               timeout_s: float = Query(60.0, gt=0.0, le=600.0,
+                                        description="with operation=true: how long it may take, s"),
+               ) -> JSONResponse:
     gs = get_gs(request)
-    return result_response(await gs.bus.request(
-        "cmd/vehicle/goto", GotoCommand(body.x, body.y, body.z, body.yaw)))
+    cmd = GotoCommand(body.x, body.y, body.z, body.yaw)
+    if operation:
+        req = {**body.model_dump(), "tolerance_m": tolerance_m, "timeout_s": timeout_s}
+        return accepted_response(operations_of(gs).start(
+            "goto", req, actions.goto(gs.bus, cmd, tolerance_m, timeout_s)))
+    return result_response(await gs.bus.request("cmd/vehicle/goto", cmd))
 
 
 class TakeoffBody(BaseModel):
@@ -113,17 +133,28 @@ TAKEOFF_MARGIN_S = 30.0
 
 
 @router.post("/takeoff", dependencies=[Depends(require_token)],
-             summary="Take off from the ground (GUIDED, arm, NAV_TAKEOFF) and wait for the altitude")
-async def takeoff(body: TakeoffBody, request: Request) -> JSONResponse:
+             summary="Take off from the ground (GUIDED, arm, NAV_TAKEOFF) and wait for the altitude",
+             responses=OPERATION_202)  # type: ignore[arg-type]
+async def takeoff(body: TakeoffBody, request: Request, operation: bool = AS_OPERATION) -> JSONResponse:
     gs = get_gs(request)
+    if operation:
+        return accepted_response(operations_of(gs).start(
+            "takeoff", body.model_dump(), actions.takeoff(gs.bus, TakeoffCommand(body.alt_m, body.timeout_s))))
     return result_response(await gs.bus.request(
         "cmd/vehicle/takeoff", TakeoffCommand(body.alt_m, body.timeout_s),
         timeout_s=body.timeout_s + TAKEOFF_MARGIN_S))
 
 
-@router.post("/land", dependencies=[Depends(require_token)], summary="Land here (LAND mode)")
-async def land(request: Request, body: EmptyBody | None = None) -> JSONResponse:
+@router.post("/land", dependencies=[Depends(require_token)], summary="Land here (LAND mode)",
+             responses=OPERATION_202)  # type: ignore[arg-type]
+async def land(request: Request, body: EmptyBody | None = None, operation: bool = AS_OPERATION,
+               timeout_s: float = Query(120.0, gt=0.0, le=600.0,
+                                        description="with operation=true: how long until disarmed, s"),
+               ) -> JSONResponse:
     gs = get_gs(request)
+    if operation:
+        return accepted_response(operations_of(gs).start("land", {"timeout_s": timeout_s},
+                                                         actions.land(gs.bus, timeout_s)))
     return result_response(await gs.bus.request("cmd/vehicle/land", LandCommand()))
 
 

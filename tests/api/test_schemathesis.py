@@ -1,7 +1,8 @@
 """Property-based fuzzing of the whole HTTP API from its own OpenAPI schema (schemathesis, from
 pip) against a real `groundstation run` with its services: no 500 anywhere, every invalid
-request rejected, and an invalid request changes nothing. Bounded: a few examples per
-operation and a time budget per run."""
+request rejected, an invalid request changes nothing, and every answer's status and media type
+is one the schema declares for that route (each error an `application/problem+json` problem).
+Bounded: a few examples per operation and a time budget per run."""
 
 from __future__ import annotations
 
@@ -15,9 +16,9 @@ import pytest
 
 from tests.e2e.harness import GsProcess, Ports
 
-pytest.importorskip("schemathesis", reason="pip install schemathesis (the test extra)")
 pytestmark = pytest.mark.slow
 
+pytest.importorskip("schemathesis", reason="pip install schemathesis (the test extra)")
 
 def observable(gs: GsProcess) -> dict[str, Any]:
     """What an accepted command would change. (Not the recorder: `POST /api/record/start` with
@@ -66,7 +67,8 @@ def gs(tmp_path: Path):
 
 def test_invalid_requests_are_rejected_and_change_nothing(gs: GsProcess, tmp_path: Path) -> None:
     before = observable(gs)
-    r = schemathesis(gs, tmp_path, "--mode", "negative", "--checks", "not_a_server_error,negative_data_rejection",
+    r = schemathesis(gs, tmp_path, "--mode", "negative", "--checks", "not_a_server_error,negative_data_rejection,"
+                     "status_code_conformance,content_type_conformance",
                      "--max-examples", "15", "--phases", "examples,coverage,fuzzing", "--max-time", "50")
     print(r.stdout[-4000:])
     assert r.returncode == 0, r.stdout[-6000:] + r.stderr[-2000:]
@@ -80,7 +82,8 @@ def test_invalid_requests_are_rejected_and_change_nothing(gs: GsProcess, tmp_pat
 def test_no_server_error_anywhere(gs: GsProcess, tmp_path: Path) -> None:
     # record/start with a fuzzed path would write wherever the path points: its bodies are
     # fuzzed in the negative run above; here it is left out
-    r = schemathesis(gs, tmp_path, "--mode", "all", "--checks", "not_a_server_error",
+    r = schemathesis(gs, tmp_path, "--mode", "all", "--checks",
+                     "not_a_server_error,status_code_conformance,content_type_conformance",
                      "--max-examples", "10", "--phases", "examples,coverage,fuzzing", "--max-time", "50",
                      "--exclude-path", "/api/record/start")
     print(r.stdout[-4000:])

@@ -77,7 +77,7 @@ async def test_bad_bodies_get_a_clean_422_even_with_nan():
             r2 = await c.post("/api/test", json={"sigma": "soft"})
     finally:
         await gs.stop()
-    assert r.status_code == 422 and r.json()["status"] == "invalid"
+    assert r.status_code == 422 and r.json()["outcome"] == "invalid"
     assert r2.status_code == 422 and "sigma" in r2.json()["detail"]
     assert seen == []
 

@@ -94,7 +94,7 @@ def test_mosquitto_killed_and_restarted_everyone_reconnects(mosquitto_broker: Br
         for body in ({"mode": "rigid"}, {"sigma": 0.1}):
             code, res = gs.post("/api/vsl/stiffness", body)
             assert code == 503, res
-            assert res["status"] == "unavailable" and "MQTT" in res["detail"]
+            assert res["outcome"] == "unavailable" and "MQTT" in res["detail"]
         code, res = gs.post("/api/sim/payload", {"kg": 1.0})
         assert code == 503, res
 
@@ -151,7 +151,7 @@ def test_aircraft_process_restarted_link_lost_then_found_and_pending_command_end
         # a command sent the moment the aircraft is gone: it ends, as a lost link, never hangs
         code, res = gs.post("/api/vehicle/mode", {"mode": "GUIDED"}, timeout=60)
         t_cmd = time.monotonic() - t_kill
-        assert code == 503 and res["status"] == "unavailable" and "lost" in res["detail"], (code, res)
+        assert code == 503 and res["outcome"] == "unavailable" and "lost" in res["detail"], (code, res)
         wait_until(lambda: not gs.state()["vehicle"]["connected"], 30, "the link shown lost")
         t_lost = time.monotonic() - t_kill
         s = gs.state()
@@ -362,7 +362,7 @@ def test_vsl_serial_unplugged_and_replugged(kind: str, tmp_path: Path) -> None:
         wait_until(lambda: not gs.state()["links"]["vsl"]["up"], 30, "the GS showing the VSL offline")
         t_gs = time.monotonic() - t_pull
         code, res2 = gs.post("/api/vsl/stiffness", {"mode": "rigid"})
-        assert code == 503 and res2["status"] == "unavailable", res2
+        assert code == 503 and res2["outcome"] == "unavailable", res2
 
         plug()  # the same socket port / the same device path, a new pty behind it
         t_plug = time.monotonic()

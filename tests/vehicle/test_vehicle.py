@@ -503,7 +503,7 @@ async def test_api_status_codes() -> None:
     try:
         async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}") as c:
             r = await c.post("/api/vehicle/mode", json={"mode": "GUIDED"})
-            assert r.status_code == 503 and r.json()["status"] == "unavailable"  # no vehicle yet
+            assert r.status_code == 503 and r.json()["outcome"] == "unavailable"  # no vehicle yet
             for path, body in [("/api/vehicle/mode", {"mode": 5}), ("/api/vehicle/mode", {}),
                                ("/api/vehicle/goto", {"x": 1, "y": 2}),
                                ("/api/vehicle/goto", {"x": 1, "y": 2, "z": 1e6}),
@@ -548,7 +548,7 @@ async def test_api_status_codes() -> None:
             try:
                 await wait_for(lambda: svc.connected)
                 r = await c.post("/api/vehicle/arm", json={"force": False})
-                assert r.status_code == 504 and r.json()["status"] == "timeout"
+                assert r.status_code == 504 and r.json()["outcome"] == "timeout"
             finally:
                 await ap.stop()
     finally:

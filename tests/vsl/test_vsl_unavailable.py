@@ -53,7 +53,7 @@ async def test_stale_state_and_serial_false_are_503(embedded_broker: BrokerHandl
             mode["publish"] = False
             await wait_for(lambda: not vsl.up(), 10, what="the VSL link down")
             r = await http.post("/api/vsl/stiffness", json={"mode": "flexible"})
-            assert r.status_code == 503 and r.json()["status"] == "unavailable", r.text
+            assert r.status_code == 503 and r.json()["outcome"] == "unavailable", r.text
             assert "silent" in r.json()["detail"], r.text
             # 2. states again, but the node has lost its Arduino: still 503
             mode["serial"], mode["publish"] = True, True
@@ -63,7 +63,7 @@ async def test_stale_state_and_serial_false_are_503(embedded_broker: BrokerHandl
             n = gs.bus.latest("vsl/state")
             await wait_for(lambda: gs.bus.latest("vsl/state") is not n, 10, what="states still arriving")
             r = await http.post("/api/vsl/stiffness", json={"sigma": 0.5})
-            assert r.status_code == 503 and r.json()["status"] == "unavailable", r.text
+            assert r.status_code == 503 and r.json()["outcome"] == "unavailable", r.text
             # and the operator sees it (link health goes out at 10 Hz)
             await wait_for(lambda: (h := gs.bus.latest("link/vsl")) is not None and not h.up, 10,
                            what="the VSL shown down")
