@@ -5,12 +5,17 @@ rejected one; `LinkWatch` checks all monitors at 10 Hz, publishes `link/<name>` 
 and raises the `<name>.lost` alarm the moment a link that was up goes silent for its timeout
 (and clears it when data comes back).
 
-Quiet start: each link has a start-up grace period, from the station's start until `grace_s`
-has passed or, sooner, until the link has been up for `settle_s` without a break. While in it,
-a link that is not up is published as `connecting` (LinkHealth.connecting) and raises no
-alarm: devices and processes that are still starting are not failures. After it, a link that
-was up and goes silent alarms at once, and an expected link that was never heard alarms as
-before. `in_grace()` tells other services (motion capture's per-body alarms) the same.
+Quiet start: the start-up grace period is for links that have not come up yet. From the
+station's start until `grace_s` has passed, a link that has never been up is published as
+`connecting` (LinkHealth.connecting) and raises no alarm: devices and processes that are still
+starting are not failures. A link that has been up and is then lost raises its alarm at once,
+inside the grace or after it (it shows down, not connecting). After the grace an expected link
+that was never heard alarms. A link's grace also ends once it has been up for `settle_s`
+without a break (`link_in_grace`, which motion capture's per-body alarms use).
+
+Debounce: a monitor with `debounce_s` > 0 (motion capture's, from `[mocap].dropout_debounce_s`)
+shows down at once but raises its alarm only once it has stayed down that long; a shorter
+dropout is counted (`dropouts`, `short_dropouts`) and leaves nothing to acknowledge.
 Settings: the `[links]` table (`LinkSettings`).
 """
 
@@ -57,13 +62,19 @@ class LinkMonitor:
         severity: of the alarm raised when it goes down.
         expected: whether silence from the start is an alarm (the autopilot link is; an
             optional leader is not until it has been heard once).
+        debounce_s: a loss is an alarm only once it has lasted this long (0: at once).
     """
 
     def __init__(
-        self, name: str, timeout_s: float, severity: Severity = "warning", expected: bool = False
+        self, name: str, timeout_s: float, severity: Severity = "warning", expected: bool = False,
+        debounce_s: float = 0.0,
     ) -> None:
         self.name = name
         self.timeout_s = timeout_s
+        self.debounce_s = debounce_s
+        self.down_since: float | None = None  # monotonic, while down after having been up
+        self.dropouts = 0  # losses after having been up
+        self.short_dropouts = 0  # of which back within debounce_s: no alarm
         self.severity: Severity = severity
         self.expected = expected
         self.rx_count = 0
@@ -162,11 +173,19 @@ class LinkWatch:
                     m.up_since = now
                 if now - m.up_since >= self.settle_s:
                     m.settled = True
+                if m.down_since is not None:
+                    m.down_since = None
+                    if not self._alarms.is_active(f"{m.name}.lost"):
+                        m.short_dropouts += 1
             else:
                 m.up_since = None
+                if m.was_up and m.down_since is None:
+                    m.down_since = now
+                    m.dropouts += 1
             if not starting:
                 m.settled = True
-            connecting = not h.up and not m.settled
+            # the grace is for links that have not come up yet: one that was up is lost at once
+            connecting = not h.up and not m.settled and not m.was_up
             if connecting:
                 h = dataclasses.replace(h, connecting=True)
             self._bus.publish(f"link/{m.name}", h)
@@ -176,6 +195,8 @@ class LinkWatch:
                 self._alarms.clear(alarm_id)
             elif connecting:
                 continue  # still starting: shown as connecting, not an alarm
+            elif m.was_up and m.down_since is not None and now - m.down_since < m.debounce_s:
+                continue  # a dropout shorter than the debounce: counted, not an alarm
             elif m.was_up or (m.expected and (m.forced_down or now - self._started > m.timeout_s)):
                 # an expected link gets its timeout to show up before "never heard" is an alarm:
                 # otherwise every start-up leaves a cleared alarm for the operator to acknowledge

@@ -4,8 +4,13 @@ A supervised task (`loop_lag`) sleeps `period_ms` again and again and measures h
 than asked it wakes up. That overshoot is the time a callback (a 3D update, a dashboard frame,
 an encoder) kept the loop from everything else. `/api/state` shows `loop`: the last value, the
 p99 and the worst over the last `window_s`; the alarm `core.loop_lag` is raised while the
-window's worst is past `alarm_ms`, and cleared when it is below again. The first `grace_s`
-after the start (imports, the HTTP server's first OpenAPI build) are measured but not alarmed.
+window holds at least `alarm_stalls` stalls past `alarm_ms` (a lone stall is counted in
+`over_threshold` but is no alarm: a loaded machine descheduling the process once is nothing the
+operator can act on; a loop blocked again and again is), or at once by one stall past
+`alarm_once_ms`; it is cleared when the window holds no stall past `alarm_ms`.
+The first `grace_s` after the start (imports, the HTTP server's first OpenAPI build, the demo's
+simulator and broker starting on the same cores, the first browser clients) are measured but
+not alarmed.
 
 What it found (issue 11): a full collection of the garbage collector over what start-up built
 (~110 000 objects: FastAPI, viser, pymavlink, numpy) held the loop for 150-180 ms on this shared
@@ -14,12 +19,14 @@ the 3D view's update was next (view3d/service.py: skipped when nothing changed, 
 
 Configuration, the `[loop_lag]` table: `period_ms` (10), `window_s` (10), `alarm_ms` (100:
 the old in-loop relay's hold timeout; this shared 2-core machine shows 5-50 ms scheduling
-stalls under load, which are not the product's fault), `grace_s` (5).
+stalls under load, which are not the product's fault), `alarm_stalls` (3), `alarm_once_ms`
+(1000), `grace_s` (30).
 """
 
 from __future__ import annotations
 
 import asyncio
+import bisect
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -35,14 +42,18 @@ class LoopLagSettings:
 
     period_ms: float = 10.0  # the probe's sleep
     window_s: float = 10.0  # worst and p99 over this much time
-    alarm_ms: float = 100.0  # the window's worst past this: alarm `core.loop_lag`
-    grace_s: float = 5.0  # no alarm this long after the start (measured all the same)
+    alarm_ms: float = 100.0  # a stall past this counts towards the alarm `core.loop_lag`
+    alarm_stalls: int = 3  # this many such stalls in the window: the alarm (fewer: counted)
+    alarm_once_ms: float = 1000.0  # one stall past this: the alarm at once
+    grace_s: float = 30.0  # no alarm this long after the start (measured all the same)
 
     def check(self) -> None:
-        for name in ("period_ms", "window_s", "alarm_ms"):
+        for name in ("period_ms", "window_s", "alarm_ms", "alarm_once_ms"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ConfigError(f"[loop_lag].{name}: must be a positive number, got {v!r}")
+        if isinstance(self.alarm_stalls, bool) or not isinstance(self.alarm_stalls, int) or self.alarm_stalls < 1:
+            raise ConfigError(f"[loop_lag].alarm_stalls: must be a whole number >= 1, got {self.alarm_stalls!r}")
         if not (math.isfinite(self.grace_s) and self.grace_s >= 0):
             raise ConfigError(f"[loop_lag].grace_s: must be >= 0, got {self.grace_s!r}")
 
@@ -67,6 +78,7 @@ class LoopLag:
         self._alarmed = False
         self._p99 = 0.0
         self._worst = 0.0
+        self._stalls = 0  # samples past alarm_ms in the window
         self._t0: float | None = None  # the first sample's loop time (the grace period)
         self._now = 0.0
 
@@ -87,14 +99,16 @@ class LoopLag:
         lags = sorted(self._lags)
         self._worst = lags[-1] if lags else 0.0
         self._p99 = lags[min(len(lags) - 1, int(0.99 * len(lags)))] if lags else 0.0
+        limit = self.s.alarm_ms
+        self._stalls = len(lags) - bisect.bisect_right(lags, limit)
         if self.alarms is None or (self._t0 is not None and self._now - self._t0 < self.s.grace_s):
             return
-        if self._worst > self.s.alarm_ms and not self._alarmed:
+        if (self._stalls >= self.s.alarm_stalls or self._worst > self.s.alarm_once_ms) and not self._alarmed:
             self._alarmed = True
             self.alarms.raise_("core.loop_lag", "warning", "core",
-                               f"the main loop was blocked for {self._worst:.0f} ms "
-                               f"(threshold {self.s.alarm_ms:g} ms)")
-        elif self._worst <= self.s.alarm_ms and self._alarmed:
+                               f"the main loop was blocked {self._stalls} times past {limit:g} ms "
+                               f"in {self.s.window_s:g} s (worst {self._worst:.0f} ms)")
+        elif self._stalls == 0 and self._alarmed:
             self._alarmed = False
             self.alarms.clear("core.loop_lag")
 
@@ -103,7 +117,8 @@ class LoopLag:
         return {"lag_ms": round(self.last_ms, 3), "p99_ms": round(self._p99, 3),
                 "worst_ms": round(self._worst, 3), "window_s": self.s.window_s,
                 "max_ever_ms": round(self.max_ever_ms, 3), "over_threshold": self.over,
-                "alarm_ms": self.s.alarm_ms, "samples": self.samples}
+                "alarm_ms": self.s.alarm_ms, "alarm_stalls": self.s.alarm_stalls,
+                "stalls_in_window": self._stalls, "samples": self.samples}
 
     async def run(self) -> None:
         """The probe (supervised as `loop_lag`)."""

@@ -8,9 +8,15 @@ Consumes `mocap/uav` and `mocap/tip` (`MocapPose`, ENU, put on the bus by the MQ
 - `tip/state` (`TipState`): the tip position and alpha (docs/frames.md) from the tip pose, the
   UAV pose and the UAV's heading, whenever both bodies are fresh.
 
-Health: the link monitor `mocap` (down after `timeout_s` of silence), a per-body alarm
-`mocap.<body>.lost` within `body_timeout_s` (+ one 50 ms check) of a body's last pose, and
-rejected poses (non-finite, wrong body, out of order) counted on the link.
+Health: the link monitor `mocap` (down after `timeout_s` of silence), a per-body dropout after
+`body_timeout_s` without a pose (shown at once: `tracking` false, counted in `dropouts`), and
+rejected poses (non-finite, wrong body, out of order) counted on the link. A dropout becomes
+the alarm `mocap.<body>.lost` only once it has lasted `dropout_debounce_s` (a shorter one is
+counted in `short_dropouts` and leaves nothing to acknowledge: a loaded machine or a busy
+broker delays a few poses, and that is not something the operator must act on), and not within
+`grace_s` of the start (motion capture finding its bodies); a body still lost when the grace
+ends alarms then. The `mocap` link's own alarm (`mocap.lost`, the whole stream) has the same
+debounce.
 
 With `--mocap-to-autopilot` the UAV pose goes to ArduPilot at `vision_rate_hz` (rate limited
 from the mocap stream) through `cmd/vehicle/vision`, sent from its own supervised task through a
@@ -31,7 +37,7 @@ from groundstation.core.config import ConfigError
 from groundstation.core.links import LinkMonitor
 from groundstation.core.messages import MocapPose, TipState, VehiclePose, VisionPoseCommand
 from groundstation.devices.frames import alpha_from_poses, quat_normalize
-from groundstation.devices.tables import Positive
+from groundstation.devices.tables import NonNegative, Positive
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
@@ -52,7 +58,11 @@ class MocapSettings:
 
     Args:
         timeout_s: silence after which the `mocap` link is down.
-        body_timeout_s: silence of one body after which its dropout alarm is raised.
+        body_timeout_s: silence of one body after which it is not tracked (a dropout, counted).
+        dropout_debounce_s: a dropout (of a body, or of the whole stream) that lasts this long
+            is an alarm; a shorter one is only counted.
+        grace_s: no per-body dropout alarm this long after the start (a body still lost at its
+            end alarms then).
         vision_rate_hz: poses per second forwarded to the autopilot (ArduPilot wants >= 30).
         max_skew_s: largest time difference between the UAV and tip poses combined into alpha.
         attach_offset_m: the link's attachment point in the UAV body frame (FLU, m) relative to
@@ -61,6 +71,8 @@ class MocapSettings:
 
     timeout_s: Positive = 0.3
     body_timeout_s: Positive = 0.25
+    dropout_debounce_s: NonNegative = 1.0
+    grace_s: NonNegative = 20.0
     vision_rate_hz: Positive = 50.0
     max_skew_s: Positive = 0.05
     attach_offset_m: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
@@ -90,7 +102,9 @@ class _Body:
     q: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     rx: int = 0
     dropouts: int = 0
-    lost: bool = False
+    short_dropouts: int = 0  # over within the debounce: no alarm
+    dropout_since: float | None = None  # monotonic: when the current dropout began
+    lost: bool = False  # its alarm is raised
 
 
 class MocapService:
@@ -104,7 +118,9 @@ class MocapService:
     def __init__(self, gs: Station, settings: MocapSettings) -> None:
         self.gs = gs
         self.s = settings
-        self.monitor = gs.links.add(LinkMonitor("mocap", settings.timeout_s, "warning"))
+        self.monitor = gs.links.add(LinkMonitor("mocap", settings.timeout_s, "warning",
+                                                debounce_s=settings.dropout_debounce_s))
+        self.started = time.monotonic()  # the start-up grace's origin
         self.bodies = {b: _Body(b) for b in BODIES}
         self.rejected: dict[str, int] = {}
         self.offset = tuple(settings.attach_offset_m)
@@ -174,27 +190,35 @@ class MocapService:
     # ------------------------------------------------------------------ dropouts
 
     def check(self, now: float | None = None) -> None:
-        """Raise or clear each body's dropout alarm (called every 50 ms)."""
+        """Count each body's dropouts; raise or clear its alarm (called every 50 ms)."""
         now = time.monotonic() if now is None else now
+        in_grace = now - self.started < self.s.grace_s
         for b in self.bodies.values():
             if b.seen is None:
                 continue  # never tracked: the `mocap` link monitor says so, no alarm per body
             stale = now - b.seen > self.s.body_timeout_s
             alarm_id = f"mocap.{b.name}.lost"
-            if stale and not b.lost:
-                if self.gs.links.link_in_grace("mocap", now):
-                    continue  # still starting (docs/dashboard.md, quiet start): no alarm yet
+            if stale:
+                if b.dropout_since is None:
+                    b.dropout_since = b.seen + self.s.body_timeout_s
+                    b.dropouts += 1
+                if b.lost or in_grace or now - b.dropout_since < self.s.dropout_debounce_s:
+                    continue  # raised already; or still starting; or not long enough to matter
                 b.lost = True
-                b.dropouts += 1
                 critical = b.name == "uav" and self.vision_enabled
                 self.gs.alarms.raise_(
                     alarm_id, "critical" if critical else "warning", "mocap",
-                    f"motion capture lost the {b.name} (no pose for {self.s.body_timeout_s:g} s)"
+                    f"motion capture lost the {b.name} (no pose for "
+                    f"{self.s.body_timeout_s + self.s.dropout_debounce_s:g} s)"
                     + ("; the autopilot has no position source" if critical else ""),
                 )
-            elif not stale and b.lost:
-                b.lost = False
-                self.gs.alarms.clear(alarm_id)
+            else:
+                if b.dropout_since is not None and not b.lost:
+                    b.short_dropouts += 1
+                b.dropout_since = None
+                if b.lost:
+                    b.lost = False
+                    self.gs.alarms.clear(alarm_id)
 
     async def watch(self) -> None:
         while True:
@@ -261,7 +285,7 @@ class MocapService:
                 b.name: {"tracking": b.seen is not None and not b.lost
                          and now - b.seen <= self.s.body_timeout_s,
                          "age_s": None if b.seen is None else now - b.seen,
-                         "rx": b.rx, "dropouts": b.dropouts,
+                         "rx": b.rx, "dropouts": b.dropouts, "short_dropouts": b.short_dropouts,
                          "position": list(b.p) if b.seen is not None else None}
                 for b in self.bodies.values()
             },

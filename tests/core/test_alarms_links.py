@@ -64,8 +64,8 @@ def test_expected_link_alarms_from_the_start_and_rate():
 
 
 async def test_start_up_grace_shows_connecting_then_a_real_loss_alarms_at_once():
-    """Quiet start: during the grace a down link is `connecting` with no alarm (even an expected
-    one, even one that came up and dropped); once the link has settled a loss alarms at once."""
+    """Quiet start: during the grace a link never heard is `connecting` with no alarm (even an
+    expected one); a link that has been up and is then lost alarms at once, inside the grace."""
     bus = Bus()
     al = Alarms(bus)
     watch = LinkWatch(bus, al, settings=LinkSettings(grace_s=30.0, settle_s=0.1))
@@ -79,23 +79,49 @@ async def test_start_up_grace_shows_connecting_then_a_real_loss_alarms_at_once()
     assert watch.in_grace() and watch.link_in_grace("mavlink")
     assert bus.latest("link/mavlink").connecting and not bus.latest("link/mavlink").up
     assert bus.latest("link/mqtt").connecting
+    assert al.listed() == []  # nothing to acknowledge while the links come up
     leader.rx()
     watch.check()
     assert bus.latest("link/leader").up and not bus.latest("link/leader").connecting
-    await asyncio.sleep(0.07)  # up for less than settle_s, then silent: a start-up hiccup
+    await asyncio.sleep(0.07)  # up for less than settle_s, then silent: lost, grace or not
     watch.check()
-    assert bus.latest("link/leader").connecting
-    assert al.listed() == []  # nothing to acknowledge after a start
-    # the leader comes back and stays up past settle_s: its grace ends
-    for _ in range(8):
+    assert watch.in_grace() and not bus.latest("link/leader").connecting
+    assert al.is_active("leader.lost") and leader.dropouts == 1
+    for _ in range(8):  # it comes back and stays up past settle_s: its grace ends
         leader.rx()
         watch.check()
         await asyncio.sleep(0.02)
+    assert not al.is_active("leader.lost") and leader.short_dropouts == 0
     assert not watch.link_in_grace("leader") and watch.link_in_grace("mavlink")
     await asyncio.sleep(0.07)
     watch.check()  # a real loss after start-up: at once, though the station's grace runs on
     assert al.is_active("leader.lost") and not bus.latest("link/leader").connecting
     assert not al.is_active("mavlink.lost") and not al.is_active("mqtt.lost")
+
+
+async def test_a_dropout_shorter_than_the_debounce_is_counted_not_alarmed():
+    bus = Bus()
+    al = Alarms(bus)
+    watch = LinkWatch(bus, al, settings=LinkSettings(grace_s=0))
+    mocap = watch.add(LinkMonitor("mocap", timeout_s=0.02, debounce_s=0.2))
+    mocap.rx()
+    watch.check()
+    await asyncio.sleep(0.05)
+    watch.check()  # down (shown at once) ...
+    assert not bus.latest("link/mocap").up and not bus.latest("link/mocap").connecting
+    assert not al.is_active("mocap.lost")  # ... but no alarm yet
+    mocap.rx()
+    watch.check()
+    assert bus.latest("link/mocap").up and al.listed() == []  # nothing left to acknowledge
+    assert (mocap.dropouts, mocap.short_dropouts) == (1, 1)
+    await asyncio.sleep(0.05)
+    watch.check()
+    await asyncio.sleep(0.2)
+    watch.check()  # a loss past the debounce: the alarm
+    assert al.is_active("mocap.lost") and (mocap.dropouts, mocap.short_dropouts) == (2, 1)
+    mocap.rx()
+    watch.check()
+    assert not al.is_active("mocap.lost") and mocap.short_dropouts == 1
 
 
 async def test_grace_ends_after_grace_s_for_links_never_heard():

@@ -46,7 +46,9 @@ async def wait_for(pred: Callable[[], Any], timeout_s: float = 3.0) -> None:
 
 @contextlib.asynccontextmanager
 async def station(services: list[str] | None = None, **cfg: Any) -> AsyncIterator[GroundStation]:
-    sections = {"links": {"grace_s": 0}, **cfg.pop("sections", {})}  # alarms at once, no start-up grace
+    # alarms at once: no start-up grace, no debounce (the tests that check those set them)
+    sections = {"links": {"grace_s": 0}, "mocap": {"grace_s": 0, "dropout_debounce_s": 0},
+                **cfg.pop("sections", {})}
     gs = GroundStation(Config(http="127.0.0.1:0", mavlink="udpin:127.0.0.1:0", sections=sections, **cfg),
                        services=services or [MOCAP])
     await gs.start()
@@ -141,32 +143,43 @@ async def test_body_dropout_alarm_within_half_a_second_and_cleared():
         assert (await api_state(gs))["mocap"]["bodies"]["tip"]["dropouts"] == 2
 
 
-async def test_no_body_alarm_while_the_mocap_link_is_still_starting_then_at_once():
-    """Quiet start (docs/dashboard.md): a body dropout within the link's start-up grace is no
-    alarm; once the link has settled, the next dropout alarms as before."""
-    async with station(sections={"links": {"grace_s": 60.0, "settle_s": 2.0}}) as gs:
+async def test_no_body_alarm_within_the_mocap_grace_and_a_short_dropout_is_only_counted():
+    """Quiet start (docs/dashboard.md): a body dropout within `[mocap].grace_s` is no alarm; after
+    it a dropout shorter than `dropout_debounce_s` is counted and leaves nothing to acknowledge,
+    and a longer one is the alarm."""
+    async with station(sections={"links": {"grace_s": 0},
+                                 "mocap": {"grace_s": 0.8, "dropout_debounce_s": 0.3}}) as gs:
+        svc = gs.services["mocap"]
         await asyncio.sleep(0.05)
-        t0 = time.time()
-        for i in range(10):  # 0.1 s of both bodies, then the tip is occluded for 0.4 s
-            gs.bus.publish("mocap/uav", pose("uav", t0 + i * 0.01))
-            gs.bus.publish("mocap/tip", pose("tip", t0 + i * 0.01, (0.0, 0.0, 1.0)))
-            await asyncio.sleep(0.01)
-        for i in range(10, 50):
-            gs.bus.publish("mocap/uav", pose("uav", t0 + i * 0.01))
-            await asyncio.sleep(0.01)
-        early = gs.alarms.is_active("mocap.tip.lost")  # 0.4 s without the tip, 0.5 s after the start
-        i, deadline = 50, time.monotonic() + 15.0
-        while gs.links.link_in_grace("mocap"):  # both bodies again until the link has settled
-            assert time.monotonic() < deadline, "the mocap link never settled"
-            gs.bus.publish("mocap/uav", pose("uav", t0 + i * 0.01))
-            gs.bus.publish("mocap/tip", pose("tip", t0 + i * 0.01, (0.0, 0.0, 1.0)))
-            i += 1
-            await asyncio.sleep(0.01)
-        for k in range(i, i + 50):  # the tip occluded again: a real dropout now
-            gs.bus.publish("mocap/uav", pose("uav", t0 + k * 0.01))
-            await asyncio.sleep(0.01)
+        t0, i = time.time(), 0
+
+        async def feed(seconds: float, tip: bool) -> None:
+            nonlocal i
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                gs.bus.publish("mocap/uav", pose("uav", t0 + i * 0.01))
+                if tip:
+                    gs.bus.publish("mocap/tip", pose("tip", t0 + i * 0.01, (0.0, 0.0, 1.0)))
+                i += 1
+                await asyncio.sleep(0.01)
+
+        await feed(0.1, tip=True)
+        await feed(0.6, tip=False)  # 0.6 s without the tip inside the grace: past the debounce
+        early = gs.alarms.is_active("mocap.tip.lost")
+        await feed(0.3, tip=True)
+        await wait_for(lambda: time.monotonic() - svc.started > 0.8)
+        assert svc.bodies["tip"].dropouts == 1
+        await feed(0.4, tip=False)  # 0.15 s past the body timeout: shorter than the debounce
+        short = gs.alarms.is_active("mocap.tip.lost")
+        await feed(0.2, tip=True)
+        assert (svc.bodies["tip"].dropouts, svc.bodies["tip"].short_dropouts) == (2, 2)
+        assert not any(a.id.startswith("mocap.") for a in gs.alarms.listed())
+        await feed(0.4, tip=False)  # a real loss now: the alarm, at the debounce
+        tip_gone = time.monotonic()
         await wait_for(lambda: gs.alarms.is_active("mocap.tip.lost"), 1.0)
-    assert early is False
+        late = time.monotonic() - tip_gone
+        assert (await api_state(gs))["mocap"]["bodies"]["tip"]["short_dropouts"] == 2
+    assert early is False and short is False and late < 1.0
 
 
 async def test_bad_poses_are_rejected_and_counted():
