@@ -27,6 +27,10 @@ from groundstation.devices.jsonobj import load_object
 MODES: dict[str, float] = {"flexible": 0.0, "rigid": 1.0}
 MAX_ID_CHARS = 128
 MAX_COMMAND_BYTES = 4096
+# What a broker's client may send is bounded before it is parsed or shown (every dashboard frame
+# carries the state's `fault` and `last_cmd_id`): a state is ~300 bytes, a fault a sentence.
+MAX_STATE_BYTES = 8192
+MAX_FAULT_CHARS = 240
 ONLINE = b"online"
 OFFLINE = b"offline"
 
@@ -154,8 +158,12 @@ def encode_state(st: VslState, extra: Mapping[str, Any] | None = None) -> bytes:
 
 
 def decode_state(payload: bytes | str) -> tuple[VslState, dict[str, Any]]:
-    """A `vsl/{vehicle}/state` payload as VslState (and the raw object); ValueError if invalid."""
-    obj = load_object(payload)
+    """A `vsl/{vehicle}/state` payload as VslState (and the raw object); ValueError if invalid.
+
+    A payload over `MAX_STATE_BYTES` or a `last_cmd_id` over `MAX_ID_CHARS` is refused; a
+    `fault` over `MAX_FAULT_CHARS` is cut to that length, ending in "..." (`fault_truncated`).
+    """
+    obj = load_object(payload, MAX_STATE_BYTES, what="state")
 
     def num(name: str, lo: float = -math.inf, hi: float = math.inf) -> float:
         v = obj.get(name)
@@ -177,15 +185,27 @@ def decode_state(payload: bytes | str) -> tuple[VslState, dict[str, Any]]:
             raise ValueError(f"'{name}' must be text or null")
         return v
 
+    cmd_id = text("last_cmd_id")
+    if cmd_id is not None and len(cmd_id) > MAX_ID_CHARS:
+        raise ValueError(f"'last_cmd_id' is longer than {MAX_ID_CHARS} characters")
+    fault = text("fault")
+    if fault is not None and fault_truncated(fault):
+        fault = fault[:MAX_FAULT_CHARS - 3] + "..."
+
     moving = obj.get("moving")
     if not isinstance(moving, bool):
         raise ValueError("'moving' must be true or false")
     st = VslState(
         t=num("t"), sigma_target=num("sigma_target", 0.0, 1.0), sigma=num("sigma", 0.0, 1.0),
         encoder=integer("encoder"), motor_target=integer("motor_target"), load_n=num("load_n"),
-        moving=moving, fault=text("fault"), last_cmd_id=text("last_cmd_id"),
+        moving=moving, fault=fault, last_cmd_id=cmd_id,
     )
     return st, obj
+
+
+def fault_truncated(fault: object) -> bool:
+    """A state's `fault` text that `decode_state` cuts short (a caller counts those)."""
+    return isinstance(fault, str) and len(fault) > MAX_FAULT_CHARS
 
 
 # ---------------------------------------------------------------- status
@@ -207,6 +227,6 @@ def decode_status(payload: bytes | str) -> tuple[bool, str]:
 
 __all__ = [
     "MODES", "OFFLINE", "ONLINE", "Command", "CommandError", "VslState", "decode_command",
-    "decode_command_sent", "decode_state", "decode_status", "encode_command", "encode_state", "encode_status",
+    "decode_command_sent", "decode_state", "fault_truncated", "MAX_STATE_BYTES", "MAX_FAULT_CHARS", "decode_status", "encode_command", "encode_state", "encode_status",
     "state_object", "target_sigma",
 ]

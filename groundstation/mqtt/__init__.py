@@ -15,3 +15,4 @@ def install(gs: Station) -> None:
     link = MqttLink(gs)
     gs.services.register("mqtt", link)
     link.install()
+    gs.add_state("mqtt", link.state)

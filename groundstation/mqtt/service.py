@@ -183,6 +183,10 @@ class MqttLink:
             backoff_min_s=self.settings.reconnect_min_s, backoff_max_s=self.settings.reconnect_max_s,
             name="groundstation", logger=log, keepalive=self.settings.keepalive_s, timeout=3.0)
 
+    def state(self) -> dict[str, Any]:
+        """`/api/state`'s `mqtt`: what was refused from the broker, by reason (never the URL's password)."""
+        return {"connects": self.connects, "rejected": dict(self.rejected)}
+
     # ------------------------------------------------------------ incoming
 
     def _reject(self, what: str, monitor: LinkMonitor, why: str) -> None:
@@ -201,6 +205,8 @@ class MqttLink:
             except ValueError as exc:
                 self._reject("vsl/state", self.mon_vsl, str(exc))
                 return
+            if payloads.fault_truncated(raw.get("fault")):
+                self.rejected["vsl/state fault truncated"] = self.rejected.get("vsl/state fault truncated", 0) + 1
             self.gs.bus.publish("vsl/state", st)
             # a retained state is a snapshot of the past, not a sign of life; nor is a state of
             # a node that lost its Arduino

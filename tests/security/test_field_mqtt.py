@@ -157,3 +157,62 @@ async def test_one_future_pose_neither_locks_out_the_real_one_nor_feeds_the_ekf(
         await asyncio.gather(task, return_exceptions=True)
         await aircraft.stop()
         await gs.stop()
+
+
+# ------------------------------------------------------------------ bounded strings from the broker
+
+
+def _state(**over: object) -> bytes:
+    import json
+
+    st: dict[str, object] = {"t": time.time(), "sigma_target": 0.0, "sigma": 0.25, "encoder": 100, "motor_target": 100,
+          "load_n": 0.0, "moving": False, "fault": None, "last_cmd_id": None, "serial": True}
+    st.update(over)
+    return json.dumps(st).encode()
+
+
+def test_state_strings_are_bounded() -> None:
+    st, _ = payloads.decode_state(_state(fault="x" * 5_000))
+    assert st.fault is not None and len(st.fault) == payloads.MAX_FAULT_CHARS and st.fault.endswith("...")
+    with pytest.raises(ValueError, match="last_cmd_id"):
+        payloads.decode_state(_state(last_cmd_id="y" * 129))
+    with pytest.raises(ValueError, match="longer than"):
+        payloads.decode_state(_state(pad="z" * payloads.MAX_STATE_BYTES))
+    st, _ = payloads.decode_state(_state(fault="motor stalled", last_cmd_id="a" * 128))
+    assert st.fault == "motor stalled" and st.last_cmd_id == "a" * 128
+
+
+@pytest.mark.mosquitto
+async def test_oversized_vsl_state_from_the_broker_is_refused_or_cut_and_counted(
+        mosquitto_broker: BrokerHandle) -> None:
+    vehicle = f"b{uuid.uuid4().hex[:8]}"
+    url = mosquitto_broker.url
+    cfg = gs_config(url)
+    cfg.vehicle = vehicle
+    gs = GroundStation(cfg, services=SERVICES)
+    await gs.start()
+    topic = f"vsl/{vehicle}/state"
+    try:
+        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}") as c:
+            async def snap() -> dict[str, object]:
+                return (await c.get("/api/state")).json()  # type: ignore[no-any-return]
+
+            await wait_for(lambda: gs.links.monitors["mqtt"].up(), 10, "broker up")
+            await publish(url, topic, _state(sigma=0.5))  # positive control: a normal state shows
+            await wait_for(lambda: (s := gs.bus.latest("vsl/state")) is not None and s.sigma == 0.5, 10, "state")
+            # a 1 MB state, a 129-character id: refused, counted, the last good state stands
+            await publish(url, topic, _state(sigma=0.9, fault="f" * 1_000_000))
+            await publish(url, topic, _state(sigma=0.9, last_cmd_id="i" * 129))
+            await wait_for(lambda: gs.services["mqtt"].rejected.get("vsl/state", 0) == 2, 10, "two refusals")
+            assert gs.bus.latest("vsl/state").sigma == 0.5
+            # a long fault: cut to its bound, counted; the dashboard's frame carries the short one
+            await publish(url, topic, _state(sigma=0.6, fault="g" * 5000))
+            await wait_for(lambda: gs.bus.latest("vsl/state").sigma == 0.6, 10, "the cut state")
+            s = await snap()
+            vsl = s["vsl"]
+            assert isinstance(vsl, dict) and len(vsl["fault"]) == payloads.MAX_FAULT_CHARS
+            mqtt = s["mqtt"]
+            assert isinstance(mqtt, dict)
+            assert mqtt["rejected"] == {"vsl/state": 2, "vsl/state fault truncated": 1}
+    finally:
+        await gs.stop()
