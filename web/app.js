@@ -156,13 +156,15 @@ const GS = (() => {
     });
   }
 
-  // Observers without a token may watch GET /api/state (open by docs/interfaces.md), polled at 2 Hz.
+  // Observers without a token watch GET /api/state, polled at 2 Hz, where the server lets them
+  // (a ground station with a token answers 401 to it too: docs/security.md).
   function startReadOnly() {
     st.readOnly = true;
     clearInterval(st.pollTimer);
     const poll = async () => {
       try {
         const r = await fetch("/api/state", { headers: { "Accept": "application/json" } });
+        if (r.status === 401) { stopReadOnly(); askToken("This ground station shows its state only with the token."); return; }
         if (r.ok) {
           const s = await r.json();
           render(s);

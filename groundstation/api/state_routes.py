@@ -1,4 +1,8 @@
-"""`GET /api/state` (needs the token when one is configured, like `WS /ws`) and `GET /api/health`."""
+"""`GET /api/state` and `GET /api/health`.
+
+With a token configured, `GET /api/state` needs it, like `WS /ws`, unless the operator opened it to
+observers with `[web] public_state = true` (the dashboard's read-only mode).
+"""
 
 from __future__ import annotations
 
@@ -12,8 +16,14 @@ from groundstation.core.state import snapshot
 router = APIRouter(tags=["state"])
 
 
+async def state_access(request: Request) -> None:
+    """`require_token`, unless `[web] public_state` (set by `create_app` on `app.state`)."""
+    if not getattr(request.app.state, "public_state", False):
+        await require_token(request)
+
+
 @router.get("/api/state", summary="One snapshot of everything the ground station knows",
-            dependencies=[Depends(require_token)])
+            dependencies=[Depends(state_access)], openapi_extra={"security": [{"bearer": []}]})
 async def get_state(request: Request) -> dict[str, Any]:
     return snapshot(get_gs(request))
 

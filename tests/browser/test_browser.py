@@ -133,9 +133,12 @@ class Feeder:
             await asyncio.sleep(1 / hz)
 
 
-async def start(port: int = 0, viser: bool = False, token: str | None = None) -> tuple[GroundStation, Feeder]:
+async def start(port: int = 0, viser: bool = False, token: str | None = None,
+                public_state: bool = True) -> tuple[GroundStation, Feeder]:
     services = ["groundstation.dashboard"] + (["groundstation.view3d"] if viser else [])
-    gs = GroundStation(Config(http=f"127.0.0.1:{port}", viser="127.0.0.1:0", token=token), services=services)
+    # public_state: the read-only observers below (with a token, GET /api/state needs it by default)
+    gs = GroundStation(Config(http=f"127.0.0.1:{port}", viser="127.0.0.1:0", token=token,
+                              sections={"web": {"public_state": public_state}}), services=services)
     feeder = Feeder(gs)
     feeder.install()
     gs.links.settle_s = 0.2  # the feeder's links are up at once: their start-up grace ends quickly
