@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from groundstation.core.config import ConfigError, split_hostport
+from groundstation.devices import urls
 from groundstation.recording.recorder import LogWriter
 
 log = logging.getLogger(__name__)
@@ -37,9 +38,14 @@ class FoxgloveSettings:
         scene_hz: `/scene` updates per second on the live server.
         batch_s: how often the sending thread drains the queue.
         max_queue: messages waiting beyond which new ones are dropped (and counted).
+        allow_remote: let `live` listen off loopback. The server is read-only (no client
+            publishing, services or parameters: no command reaches the aircraft through it), but
+            it checks neither a token nor the `Origin`, so anyone who can reach it reads the
+            telemetry (docs/security.md); off: an off-loopback `live` is a start-up error.
     """
 
     live: str = ""
+    allow_remote: bool = False
     scene_hz: float = 10.0
     batch_s: float = 0.02
     max_queue: int = 200_000
@@ -99,6 +105,11 @@ class FoxgloveLive:
         self.settings = settings
         self.name = name
         self.host, self.port = split_hostport(settings.live, "foxglove.live")
+        if not urls.is_loopback(self.host) and not settings.allow_remote:
+            raise ConfigError(
+                f"foxglove.live: {settings.live} is not a loopback address; the live server has no "
+                "token, so anyone on the network would read the telemetry. Use 127.0.0.1, or set "
+                "[foxglove] allow_remote = true to accept that (docs/security.md)")
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -123,7 +134,9 @@ class FoxgloveLive:
             raise ConfigError("foxglove.live: needs foxglove-sdk: pip install 'groundstation[foxglove]'") from None
         context = foxglove.Context()
         try:
-            self.server = foxglove.start_server(name=self.name, host=self.host, port=self.port, context=context)
+            # no capabilities: clients cannot publish, call services or set parameters (read-only)
+            self.server = foxglove.start_server(name=self.name, host=self.host, port=self.port, context=context,
+                                                capabilities=[], services=None)
         except Exception as exc:  # the SDK raises its own error type for a busy port
             raise ConfigError(f"foxglove.live: cannot listen on {self.host}:{self.port} ({exc})") from None
         writer = LogWriter("(live)", foxglove=True, scene_hz=self.settings.scene_hz, sink=Sink(context))
