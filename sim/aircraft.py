@@ -153,7 +153,8 @@ class AircraftEndpoint:
     def __init__(self, model: Any, url: str = "udpout:127.0.0.1:14550", sysid: int = 1,
                  compid: int = 1, step_model: bool = False,
                  home: tuple[float, float, float] = (HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M),
-                 signing_key: bytes | None = None, battery_start: float = 1.0) -> None:
+                 signing_key: bytes | None = None, battery_start: float = 1.0,
+                 extra_urls: list[str] | tuple[str, ...] = ()) -> None:
         self.model = model
         self.url = url
         self.sysid, self.compid = sysid, compid
@@ -164,6 +165,17 @@ class AircraftEndpoint:
                                 source_component=compid, reply="all")
         if signing_key is not None:
             self.link.setup_signing(signing_key)
+        # more links to the ground station (a radio plus LTE): every frame goes out on each, the
+        # same bytes (one router feeding two radios), and commands are taken from any of them
+        self.extra_links = [MavlinkLink(u, on_message=self._on_message, source_system=sysid,
+                                        source_component=compid, reply="all") for u in extra_urls]
+        for extra in self.extra_links:
+            if signing_key is not None:
+                extra.setup_signing(signing_key)
+        self.rx_by_link: list[dict[str, int]] = [{} for _ in range(1 + len(self.extra_links))]
+        self.link.on_message = self._counted(0)
+        for i, extra in enumerate(self.extra_links):
+            extra.on_message = self._counted(i + 1)
         self.intervals: dict[str, float | None] = {k: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()}
         self._next_due: dict[str, float] = {}
         self._t0 = time.monotonic()
@@ -191,6 +203,8 @@ class AircraftEndpoint:
     async def start(self) -> None:
         """Open the socket and start the fallback timer (used when no one calls `tick`)."""
         await self.link.start()
+        for extra in self.extra_links:
+            await extra.start()
         self._t0 = time.monotonic()
         self._task = asyncio.get_running_loop().create_task(self._own_clock(), name="aircraft.clock")
         self.statustext(mavlink.MAV_SEVERITY_INFO, "ArduCopter V4.5.7 (simulated)")
@@ -202,6 +216,8 @@ class AircraftEndpoint:
                 await self._task
             self._task = None
         await self.link.stop()
+        for extra in self.extra_links:
+            await extra.stop()
 
     async def __aenter__(self) -> AircraftEndpoint:
         await self.start()
@@ -269,8 +285,20 @@ class AircraftEndpoint:
         return b
 
     def _send(self, msg: Any) -> None:
-        self.link.send(msg)
+        data = self.link.send(msg)
+        for extra in self.extra_links:
+            extra.send_bytes(data)
         self.stats["sent"] += 1
+
+    def _counted(self, index: int) -> Any:
+        """The message handler of link `index`, counting what arrived on it by type."""
+        counts = self.rx_by_link[index]
+
+        def on_message(msg: Any) -> None:
+            t = msg.get_type()
+            counts[t] = counts.get(t, 0) + 1
+            self._on_message(msg)
+        return on_message
 
     def _send_stream(self, name: str, now: float) -> None:
         mav = self.link.mav

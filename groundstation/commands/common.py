@@ -11,7 +11,8 @@ ENDPOINT_HELP = {
     "vehicle": "vehicle id, part of MQTT topics (default uav1)",
     "mavlink": "autopilot connection, pymavlink style: udpin:0.0.0.0:14550 (default), "
                "udp:HOST:PORT (listens, like MAVProxy's --master), udpout:HOST:PORT, tcp:HOST:PORT, "
-               "/dev/ttyACM0,115200",
+               "/dev/ttyACM0,115200; repeatable: more links to the same autopilot (a radio plus LTE), "
+               "de-duplicated, commands on the best live one",
     "mavlink_out": "extra MAVLink output for another GCS (QGroundControl, MAVProxy): udp:HOST:PORT "
                    "sends there (like MAVProxy's --out), udpin:HOST:PORT listens, tcpin:HOST:PORT; "
                    "repeatable",
@@ -55,6 +56,9 @@ def add_endpoint_flags(p: argparse.ArgumentParser, names: list[str]) -> None:
             flags.append(FLAG_ALIASES[name])
         if name == "mavlink_out":
             p.add_argument(*flags, dest=name, action="append", default=[], metavar="URL",
+                           help=ENDPOINT_HELP[name])
+        elif name == "mavlink":  # repeatable: several links to one autopilot (config.load splits it)
+            p.add_argument(*flags, dest=name, action="append", default=None, metavar="URL",
                            help=ENDPOINT_HELP[name])
         else:
             p.add_argument(*flags, dest=name, default=None, metavar=METAVARS.get(name, name.upper()), help=ENDPOINT_HELP[name])

@@ -62,6 +62,8 @@ class Config:
 
     vehicle: Annotated[str, AfterValidator(_check_vehicle)] = "uav1"
     mavlink: MavlinkUrl = "udpin:0.0.0.0:14550"
+    # further links to the same autopilot (every --mavlink after the first; vehicle/redundant.py)
+    mavlink_extra: list[MavlinkUrl] = field(default_factory=list)
     mavlink_out: list[MavlinkUrl] = field(default_factory=list)
     leader: HostPort = "127.0.0.1:25000"  # off loopback needs [teleop] leader_allow
     licas: HostPort = "127.0.0.1:23000"
@@ -165,9 +167,9 @@ def load(
     for key in ENDPOINT_KEYS:
         ev = env.get(f"GROUNDSTATION_{key.upper()}")
         if ev is not None:
-            endpoints[key] = ev.split(",") if key == "mavlink_out" and ev else ev
+            endpoints[key] = ev.split(",") if key in ("mavlink_out", "mavlink_extra") and ev else ev
     for key, value in (overrides or {}).items():
-        if value is None or (key == "mavlink_out" and value == []):
+        if value is None or (key in ("mavlink_out", "mavlink", "mavlink_extra") and value == []):
             continue
         if key == "sections":
             for name, table in value.items():
@@ -175,6 +177,11 @@ def load(
             continue
         endpoints[key] = value
     endpoints["sections"] = sections
+    # several links to one autopilot: a list for `mavlink` (a repeated --mavlink, or
+    # `mavlink = [...]` in the file) is the first link, then `mavlink_extra`
+    links = endpoints.get("mavlink")
+    if isinstance(links, list) and links:
+        endpoints["mavlink"], endpoints["mavlink_extra"] = links[0], list(links[1:])
     cfg = build_dataclass(Config, endpoints, where="")
     cfg.token = _read_token(cfg, env)
     return cfg

@@ -76,6 +76,7 @@ from groundstation.devices.mavlink.transport import pin_state, transport_state
 from groundstation.devices.tables import Positive
 from groundstation.vehicle.forwarder_link import ForwarderProcess
 from groundstation.vehicle.params import ParamCache
+from groundstation.vehicle.redundant import RedundantLinks, everywhere_class
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
@@ -267,6 +268,19 @@ class VehicleService:
         elif settings.require_signing:
             raise ConfigError("[mavlink].require_signing needs [mavlink].signing_key_file "
                               "(or --mavlink-signing-key): the key the aircraft and the outputs sign with")
+        # further links to the same autopilot (a repeated --mavlink): de-duplicated, the
+        # commands on the best live one (vehicle/redundant.py)
+        self.extra_links: list[MavlinkLink] = []
+        for i, url in enumerate(gs.config.mavlink_extra):
+            extra = MavlinkLink(url, source_system=settings.sysid, source_component=settings.compid,
+                                reply=settings.reply)
+            if self.signing_key is not None:
+                extra.setup_signing(self.signing_key, link_id=(settings.signing_link_id + i + 1) % 256)
+            self.extra_links.append(extra)
+        self.redundant: RedundantLinks | None = None
+        if self.extra_links:
+            self.redundant = RedundantLinks([self.link, *self.extra_links], self._on_message,
+                                            link_timeout_s=settings.link_timeout_s)
         self.outputs: list[MavlinkLink] = []
         for url in gs.config.mavlink_out:
             # an output's `udp:` sends, like MAVProxy's --out udp:
@@ -325,6 +339,8 @@ class VehicleService:
             await self.link.start()
             for out in self.outputs:
                 await out.start()
+        for extra in self.extra_links:
+            await extra.start()
         self.ready.set()
 
     async def _start_forwarder(self) -> None:
@@ -368,6 +384,8 @@ class VehicleService:
     async def stop(self) -> None:
         self.ready.clear()
         await self.link.stop()
+        for extra in self.extra_links:
+            await extra.stop()
         for out in self.outputs:
             await out.stop()
         fwd, self.forwarder = self.forwarder, None
@@ -575,12 +593,19 @@ class VehicleService:
             await asyncio.sleep(period)
 
     def send_heartbeat(self) -> None:
-        self._sent_heartbeats.append(self.link.send(self.link.mav.heartbeat_encode(
-            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)))
+        hb = self.link.mav.heartbeat_encode(
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)
+        if self.redundant is not None:  # on every link, so each channel knows its GCS
+            self._sent_heartbeats.extend(self.redundant.send_all(hb))
+            return
+        self._sent_heartbeats.append(self.link.send(hb))
 
     def send(self, msg: Any) -> None:
         """Send a command-type message to the vehicle and record it on `mavlink/raw` ("out")."""
-        data = self.link.send(msg)
+        if self.redundant is not None:  # the best live link; kill, land, stream requests on all
+            data = self.redundant.send(msg, everywhere_class(msg, FORCE_MAGIC))
+        else:
+            data = self.link.send(msg)
         self.bus.publish("mavlink/raw", MavlinkRaw(time.time(), msg.get_type(), data, "out"))
 
     async def run_watch(self) -> None:
@@ -593,6 +618,7 @@ class VehicleService:
                 + sum((pin_state(self.link.transport) or {}).get("refused", {}).values())
             self._watch_transport()
             self._watch_conflicts()
+            self._watch_links()
             self._watch_pins()
             for part in self.statustexts.expire(time.monotonic()):  # a chunk lost on the way
                 self.bus.publish("vehicle/statustext", StatusText(time.time(), part.severity, part.text))
@@ -643,6 +669,22 @@ class VehicleService:
         if self.gs.alarms.is_active("mavlink.foreign_source") and all(
                 now - t > FOREIGN_QUIET_S for (_, _, t) in self._pin_seen.values()):
             self.gs.alarms.clear("mavlink.foreign_source")
+
+    def _watch_links(self) -> None:
+        """Several links: TIMESYNC probes, the active link, and `mavlink.link_lost` for each
+        link gone silent while the vehicle is still heard (its loss is `mavlink.lost`)."""
+        red = self.redundant
+        if red is None:
+            return
+        red.tick()
+        lost = red.lost_links() if self.connected else []
+        if lost:
+            names = ", ".join(f"{h.url} (silent {time.monotonic() - (h.last_rx or 0.0):.1f} s)" for h in lost)
+            active = red.health[red.active].url
+            self.gs.alarms.raise_("mavlink.link_lost", "warning", "mavlink",
+                                  f"MAVLink link lost: {names}; flying on {active}")
+        elif self.gs.alarms.is_active("mavlink.link_lost"):
+            self.gs.alarms.clear("mavlink.link_lost")
 
     def _watch_conflicts(self) -> None:
         if not self.sysid_conflicts:
@@ -843,6 +885,8 @@ class VehicleService:
                          "local": list(a) if (a := o.local_address) else None,
                          "pin": pin_state(o.transport)} for o in self.outputs],
             "forwarder": self._forwarder_state(),
+            # several links (a repeated --mavlink): each one's health, `active` the one commands use
+            "links": self.redundant.state() if self.redundant is not None else None,
         }
 
     def _forwarder_state(self) -> dict[str, Any] | None:

@@ -1,0 +1,244 @@
+"""Two MAVLink links to one simulated aircraft (a repeated --mavlink), over real loopback UDP.
+
+Each link runs through a UDP relay the test can cut (both directions dropped, as a radio out of
+range). The aircraft sends every frame on both links (one router feeding two radios), or, as
+ArduPilot does on two serial ports, each link carries its own streams (two endpoints of one
+model, each with its own sequence numbers).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections.abc import AsyncIterator
+from typing import Any
+
+import pytest
+
+from groundstation.app import GroundStation
+from groundstation.core.config import Config
+from groundstation.core.messages import KillCommand, LandCommand, SetModeCommand
+from groundstation.devices.mavlink.link import mavlink, mode_number
+from groundstation.sim.aircraft import AircraftEndpoint
+from tests.support.waiting import wait_until_async
+from tests.vehicle.test_vehicle import FAST, StandInModel
+
+
+class Relay(asyncio.DatagramProtocol):
+    """A UDP relay between the aircraft (which sends to `port`) and the ground station's link at
+    `gs_port`; `cut` drops everything both ways. Counts our commands on the way to the aircraft."""
+
+    def __init__(self, gs_port: int) -> None:
+        self.gs = ("127.0.0.1", gs_port)
+        self.cut = False
+        self.front: asyncio.DatagramTransport | None = None
+        self.back: asyncio.DatagramTransport | None = None
+        self.aircraft: Any = None
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.to_aircraft: list[Any] = []  # what the ground station sent through this link
+        self.port = 0
+
+    async def start(self) -> Relay:
+        loop = asyncio.get_running_loop()
+        relay = self
+
+        class Back(asyncio.DatagramProtocol):
+            def datagram_received(self, data: bytes, addr: Any) -> None:
+                if relay.cut or relay.aircraft is None or relay.front is None:
+                    return
+                relay.to_aircraft.extend(m for m in relay.parser.parse_buffer(data) or []
+                                         if m.get_type() != "BAD_DATA")
+                relay.front.sendto(data, relay.aircraft)
+
+        self.front, _ = await loop.create_datagram_endpoint(lambda: self, local_addr=("127.0.0.1", 0))
+        self.back, _ = await loop.create_datagram_endpoint(Back, local_addr=("127.0.0.1", 0))
+        self.port = self.front.get_extra_info("sockname")[1]
+        return self
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.aircraft = addr
+        if not self.cut and self.back is not None:
+            self.back.sendto(data, self.gs)
+
+    def commands(self, command: int, param2: float | None = None) -> int:
+        return sum(1 for m in self.to_aircraft if m.get_type() == "COMMAND_LONG" and m.command == command
+                   and (param2 is None or m.param2 == param2))
+
+    def close(self) -> None:
+        for t in (self.front, self.back):
+            if t is not None:
+                t.close()
+
+
+def _config() -> Config:
+    return Config(mavlink="udpin:127.0.0.1:0", mavlink_extra=["udpin:127.0.0.1:0"], http="127.0.0.1:0",
+                  mavlink_out=[], sections={"mavlink": dict(FAST), "links": {"grace_s": 0}})
+
+
+@pytest.fixture
+async def two_links() -> AsyncIterator[tuple[GroundStation, Any, Relay, Relay]]:
+    gs = GroundStation(_config(), services=["groundstation.vehicle"])
+    await gs.start()
+    svc = gs.services["vehicle"]
+    await asyncio.wait_for(svc.ready.wait(), 3)
+    a = await Relay(svc.link.local_address[1]).start()
+    b = await Relay(svc.extra_links[0].local_address[1]).start()
+    try:
+        yield gs, svc, a, b
+    finally:
+        a.close()
+        b.close()
+        await gs.stop()
+
+
+def mode_number_of(name: str) -> int:
+    n = mode_number(name)
+    assert n is not None
+    return n
+
+
+def gaps_of(times: list[float], after: float, until: float) -> float:
+    ts = [t for t in times if after <= t <= until]
+    return max((y - x for x, y in zip(ts, ts[1:], strict=False)), default=float("inf"))
+
+
+async def test_mirrored_links_deduplicated_failover_without_a_gap_and_no_command_twice(two_links: Any) -> None:
+    gs, svc, a, b = two_links
+    model = StandInModel()
+    ac = AircraftEndpoint(model, url=f"udpout:127.0.0.1:{a.port}", step_model=True,
+                          extra_urls=[f"udpout:127.0.0.1:{b.port}"])
+    ac.intervals["HEARTBEAT"] = 0.05
+    await ac.start()
+    times: list[float] = []
+    try:
+        with gs.bus.subscribe("vehicle/attitude") as sub:
+            async def collect() -> None:
+                with contextlib.suppress(StopAsyncIteration):
+                    while True:
+                        await sub.get()
+                        times.append(time.monotonic())
+            collector = asyncio.get_running_loop().create_task(collect())
+            await wait_until_async(lambda: svc.connected, 5, "the aircraft's heartbeat")
+            await wait_until_async(lambda: all(h.timesync_answered > 0 for h in svc.redundant.health), 5,
+                                   "TIMESYNC answered on both links")
+            await wait_until_async(lambda: len(times) > 40, 10, "the requested ATTITUDE stream")
+            state = svc.state()["links"]  # /api/state's mavlink.links
+            assert [x["live"] for x in state] == [True, True] and state[0]["active"]
+            assert all(x["rtt_ms"] is not None and x["rtt_ms"] < 1000 for x in state), state
+            assert state[1]["duplicates"] > 0 and state[0]["mirrored"] and state[1]["mirrored"]
+            # each frame once: what the service took is at most what the aircraft sent
+            delivered = sum(h.delivered for h in svc.redundant.health)
+            assert delivered <= ac.stats["sent"] + 5
+            assert sum(h.duplicates for h in svc.redundant.health) > 0.5 * delivered
+
+            # a command goes out once, on the active link
+            assert (await gs.bus.request("cmd/vehicle/mode", SetModeCommand("GUIDED"))).ok
+            guided = float(mode_number_of("GUIDED"))
+            assert (a.commands(mavlink.MAV_CMD_DO_SET_MODE, guided),
+                    b.commands(mavlink.MAV_CMD_DO_SET_MODE, guided)) == (1, 0)
+
+            # cut the active link: telemetry goes on with no gap, a warning names the link
+            t_cut = time.monotonic()
+            a.cut = True
+            await wait_until_async(lambda: gs.alarms.is_active("mavlink.link_lost"), 5, "mavlink.link_lost")
+            await asyncio.sleep(0.5)
+            t_end = time.monotonic()
+            assert gaps_of(times, t_cut - 0.5, t_end) < 0.25, "a gap in the attitude stream"
+            assert not gs.alarms.is_active("mavlink.lost") and svc.connected
+            alarm = next(x for x in gs.alarms.listed() if x.id == "mavlink.link_lost")
+            assert alarm.severity == "warning" and svc.link.url in alarm.text
+            assert svc.redundant.active == 1
+            # after the cut a command goes out on the other link, once
+            assert (await gs.bus.request("cmd/vehicle/mode", SetModeCommand("LOITER"))).ok
+            loiter = float(mode_number_of("LOITER"))
+            assert (a.commands(mavlink.MAV_CMD_DO_SET_MODE, loiter),
+                    b.commands(mavlink.MAV_CMD_DO_SET_MODE, loiter)) == (0, 1)
+
+            # the link is back: the warning clears; land (e-stop class) goes out on both links
+            a.cut = False
+            await wait_until_async(lambda: not gs.alarms.is_active("mavlink.link_lost"), 5, "the warning cleared")
+            assert (await gs.bus.request("cmd/vehicle/land", LandCommand())).ok
+            land = float(mode_number_of("LAND"))
+            assert a.commands(mavlink.MAV_CMD_DO_SET_MODE, land) >= 1
+            assert b.commands(mavlink.MAV_CMD_DO_SET_MODE, land) >= 1
+            assert ac.mode == "LAND"
+            collector.cancel()
+    finally:
+        await ac.stop()
+
+
+async def test_both_links_cut_is_the_vehicle_lost(two_links: Any) -> None:
+    gs, svc, a, b = two_links
+    ac = AircraftEndpoint(StandInModel(), url=f"udpout:127.0.0.1:{a.port}", step_model=True,
+                          extra_urls=[f"udpout:127.0.0.1:{b.port}"])
+    ac.intervals["HEARTBEAT"] = 0.05
+    await ac.start()
+    try:
+        await wait_until_async(lambda: svc.connected, 5, "the aircraft's heartbeat")
+        a.cut = b.cut = True
+        await wait_until_async(lambda: gs.alarms.is_active("mavlink.lost"), 5, "mavlink.lost")
+        assert not svc.connected
+        # a kill with no live link still goes out on every link (nothing answers: not accepted)
+        n = a.commands(mavlink.MAV_CMD_COMPONENT_ARM_DISARM), b.commands(mavlink.MAV_CMD_COMPONENT_ARM_DISARM)
+        res = await gs.bus.request("cmd/vehicle/kill", KillCommand(True))
+        assert not res.ok and res.status == "unavailable"
+        assert (a.commands(mavlink.MAV_CMD_COMPONENT_ARM_DISARM), b.commands(mavlink.MAV_CMD_COMPONENT_ARM_DISARM)) == n
+    finally:
+        await ac.stop()
+
+
+async def test_links_with_their_own_streams_follow_the_active_one(two_links: Any) -> None:
+    """ArduPilot's SERIAL1 and SERIAL2: one autopilot, each channel its own sequence numbers."""
+    gs, svc, a, b = two_links
+    model = StandInModel()
+    ac_a = AircraftEndpoint(model, url=f"udpout:127.0.0.1:{a.port}", step_model=True)
+    ac_b = AircraftEndpoint(model, url=f"udpout:127.0.0.1:{b.port}")
+    ac_b.link.mav.seq = 100  # its own sequence (the two would otherwise send the same bytes in step)
+    for ac in (ac_a, ac_b):
+        ac.intervals["HEARTBEAT"] = 0.05
+        await ac.start()
+    times: list[float] = []
+    try:
+        with gs.bus.subscribe("vehicle/attitude") as sub:
+            async def collect() -> None:
+                with contextlib.suppress(StopAsyncIteration):
+                    while True:
+                        await sub.get()
+                        times.append(time.monotonic())
+            collector = asyncio.get_running_loop().create_task(collect())
+            await wait_until_async(lambda: svc.connected and len(times) > 40, 10, "the ATTITUDE stream")
+            st = svc.redundant.health
+            assert st[1].rx > 20 and st[1].duplicates < 0.1 * st[1].rx  # not copies: its own streams
+            held = st[1].rx - st[1].delivered
+            assert held > 0.8 * st[1].rx  # ... held back while the active link carries them
+            # one stream's rate on the bus, not two
+            t0 = time.monotonic()
+            n0 = len(times)
+            await asyncio.sleep(1.0)
+            rate = (len(times) - n0) / (time.monotonic() - t0)
+            sent = ac_a.intervals.get("ATTITUDE")
+            assert sent is not None
+            assert rate < 1.5 / sent, (rate, 1 / sent)
+            assert not st[1].mirrored and st[1].duplicates < 0.1 * st[1].rx
+            t_cut = time.monotonic()
+            a.cut = True
+            await wait_until_async(lambda: st[1].delivered > 50 and svc.redundant.active == 1, 5, "failover")
+            await asyncio.sleep(0.5)
+            # the gap is the failover's wait (0.3 s) and no more
+            assert gaps_of(times, t_cut - 0.5, time.monotonic()) < 0.6
+            assert svc.connected and not gs.alarms.is_active("mavlink.lost")
+            collector.cancel()
+    finally:
+        for ac in (ac_a, ac_b):
+            await ac.stop()
+
+
+def test_a_repeated_mavlink_flag_is_several_links() -> None:
+    from groundstation.core import config as cfgmod
+
+    cfg = cfgmod.load(overrides={"mavlink": ["/dev/ttyUSB0,57600", "udpin:0.0.0.0:14560"]}, env={})
+    assert (cfg.mavlink, cfg.mavlink_extra) == ("/dev/ttyUSB0,57600", ["udpin:0.0.0.0:14560"])
+    with pytest.raises(cfgmod.ConfigError):
+        cfgmod.load(overrides={"mavlink": ["udpin:0.0.0.0:14550", "nonsense://x"]}, env={})
