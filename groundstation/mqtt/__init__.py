@@ -15,4 +15,5 @@ def install(gs: Station) -> None:
     link = MqttLink(gs)
     gs.services.register("mqtt", link)
     link.install()
+    gs.services.register("claim", link.claim)  # the VSL service asks it before it commands
     gs.add_state("mqtt", link.state)

@@ -34,6 +34,8 @@ from groundstation.devices.mqtt import BrokerError, EmbeddedBroker, offline_will
 from groundstation.devices.tables import Positive
 from groundstation.devices.urls import MqttUrl, parse_mqtt_url, parse_mqtt_urls
 from groundstation.devices.vsl import payloads
+from groundstation.mqtt.claim import ALARM as CLAIM_ALARM
+from groundstation.mqtt.claim import VehicleClaim
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
@@ -97,6 +99,7 @@ class MqttLink:
         self.t_status = f"vsl/{self.vehicle}/status"
         self.t_mocap = f"mocap/{self.vehicle}/+/pose"
         self.t_gs = f"gs/{self.vehicle}"
+        self.claim = VehicleClaim(self.vehicle)  # one ground station per vehicle id (claim.py)
 
     # ------------------------------------------------------------ life cycle
 
@@ -123,6 +126,7 @@ class MqttLink:
         gs.bus.handle("cmd/mqtt/publish", self.on_publish)
         gs.supervisor.start("mqtt", self.run)
         gs.supervisor.start("mqtt.mirror", self.mirror)
+        gs.supervisor.start("mqtt.claim", self.announce_claim)
 
     async def watch_broker(self) -> None:
         """The embedded broker's process: if it dies, raise `mqtt.broker_down` and start it
@@ -148,7 +152,8 @@ class MqttLink:
         async def on_connect(c: aiomqtt.Client) -> None:
             self.client = c
             self.connects += 1
-            await c.subscribe([(self.t_state, 0), (self.t_status, 1), (self.t_mocap, 0)])
+            await c.subscribe([(self.t_state, 0), (self.t_status, 1), (self.t_mocap, 0),
+                               (self.claim.topic, 0)])
             self.mon_mqtt.set_down(None)
             self.mon_mqtt.rx()
             # the node's retained status arrives again; until then its freshness decides
@@ -185,7 +190,7 @@ class MqttLink:
 
     def state(self) -> dict[str, Any]:
         """`/api/state`'s `mqtt`: what was refused from the broker, by reason (never the URL's password)."""
-        return {"connects": self.connects, "rejected": dict(self.rejected)}
+        return {"connects": self.connects, "rejected": dict(self.rejected), "claim": self.claim.state()}
 
     # ------------------------------------------------------------ incoming
 
@@ -232,6 +237,9 @@ class MqttLink:
             self.node_online = online
             self.mon_vsl.set_down(None if self.node_online else "VSL node offline")
             self.gs.bus.publish("vsl/status", VslNodeStatus(time.time(), self.node_online, text))
+        elif topic.matches(self.claim.topic):
+            self.claim.on_message(payload)
+            self._claim_alarm()
         elif topic.matches(self.t_mocap):
             body = topic.value.split("/")[2]  # the `+` of mocap/{vehicle}/+/pose
             mon_mocap = self.gs.links.monitors.get("mocap")
@@ -244,6 +252,34 @@ class MqttLink:
                 self._reject("mocap", mon_mocap or self.mon_mqtt, str(exc))
                 return
             self.gs.bus.publish(f"mocap/{body}", MocapPose(t, body, p, q))
+
+    # ------------------------------------------------------------ the vehicle id's claim
+
+    def _claim_alarm(self) -> None:
+        text = self.claim.alarm_text()
+        if text is not None:
+            self.gs.alarms.raise_(CLAIM_ALARM, "critical", "mqtt", text)
+        elif self.gs.alarms.is_active(CLAIM_ALARM):
+            self.gs.alarms.clear(CLAIM_ALARM)
+
+    async def publish_claim(self) -> bool:
+        """Announce our claim now (at start, each period, after a take-over); False if offline."""
+        client = self.client
+        if client is None:
+            return False
+        self.claim.dashboard = self.gs.urls.get("dashboard", "")
+        try:
+            await asyncio.wait_for(client.publish(self.claim.topic, self.claim.payload(), qos=0), 1.0)
+        except (TimeoutError, aiomqtt.MqttError):
+            return False
+        return True
+
+    async def announce_claim(self) -> None:
+        """Our claim once a period; the alarm follows the others' (clears when they go quiet)."""
+        while not self.gs.stopping.is_set():
+            await self.publish_claim()
+            self._claim_alarm()
+            await asyncio.sleep(self.claim.period_s)
 
     # ------------------------------------------------------------ outgoing
 

@@ -1,4 +1,4 @@
-"""VSL routes: `POST /api/vsl/stiffness` and `GET /api/vsl`.
+"""VSL routes: `POST /api/vsl/stiffness`, `GET /api/vsl` and `POST /api/vsl/take-over`.
 
 The route only checks the body and sends `cmd/vsl` to the stiffness service
 (`groundstation/stiffness.py`): 202 with the command id once the broker has the command,
@@ -15,8 +15,10 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, model_validator
 
 from groundstation.api.common import get_gs, require_token, result_response
-from groundstation.core.messages import VslCommand, VslProgress, VslState, to_dict
+from groundstation.core.messages import CommandResult, VslCommand, VslProgress, VslState, to_dict
 from groundstation.devices.vsl import payloads
+from groundstation.mqtt.claim import VehicleClaim
+from groundstation.mqtt.service import MqttLink
 
 router = APIRouter(tags=["vsl"])
 
@@ -53,6 +55,29 @@ async def set_stiffness(body: StiffnessBody, request: Request) -> JSONResponse:
                      sigma=None if body.sigma is None else float(body.sigma), source="api")
     res = await gs.bus.request("cmd/vsl", cmd, timeout_s=3.0)
     return result_response(res, accepted_code=202)
+
+
+class TakeOverBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+@router.post("/api/vsl/take-over", dependencies=[Depends(require_token)],
+             summary="Take this vehicle id over from another ground station on the broker",
+             responses={200: {"description": "this ground station commands the VSL now; the other refuses"},
+                        503: {"description": "no MQTT service, or the broker is unreachable"}})
+async def take_over(body: TakeOverBody, request: Request) -> JSONResponse:
+    # the operator's explicit answer to mqtt.vehicle_claimed (groundstation/mqtt/claim.py)
+    gs = get_gs(request)
+    claim = gs.services.get("claim", VehicleClaim)
+    mqtt = gs.services.get("mqtt", MqttLink)
+    if claim is None or mqtt is None:
+        return result_response(CommandResult(False, "unavailable", "no MQTT service is installed"))
+    others = claim.take_over()
+    if not await mqtt.publish_claim():
+        return result_response(CommandResult(False, "unavailable", f"MQTT broker {mqtt.url} is not connected"))
+    who = ", ".join(f"{o.host} pid {o.pid}" for o in others) or "nobody else"
+    return result_response(CommandResult(True, "accepted", f"vehicle {gs.config.vehicle!r} taken over from {who}",
+                                         data={"overtaken": [o.instance for o in others]}))
 
 
 @router.get("/api/vsl", summary="The VSL node's last state and the transition progress")

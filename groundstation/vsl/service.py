@@ -38,6 +38,7 @@ from groundstation.core.messages import (
 from groundstation.devices.tables import NonNegative, Positive
 from groundstation.devices.vsl import payloads
 from groundstation.devices.vsl.serial import twist_from_sigma
+from groundstation.mqtt.claim import VehicleClaim
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
@@ -130,6 +131,10 @@ class Stiffness:
         except payloads.CommandError as exc:
             self.refused += 1
             return CommandResult(False, "invalid", str(exc))
+        claim = self.gs.services.get("claim", VehicleClaim)
+        if claim is not None and (held := claim.refusal()) is not None:
+            self.refused += 1  # another ground station commands this vehicle id (mqtt/claim.py)
+            return CommandResult(False, "refused", held, id=cmd_id)
         why = self._unavailable()
         if why is not None:
             self.refused += 1

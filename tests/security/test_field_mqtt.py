@@ -5,8 +5,11 @@ control through the ground station's own path.
 
 from __future__ import annotations
 
+import sys
 import time
 import uuid
+from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
@@ -18,6 +21,8 @@ from groundstation.devices.vsl.node import VslNode
 from groundstation.sim.vsl_hardware import VslHardware
 from tests.brokers import BrokerHandle
 from tests.devices.vsl.test_vsl_node import FAST, wait_for
+from tests.support import waiting
+from tests.support.procs import GsProcess, Ports, Process
 from tests.vsl.test_stiffness import SERVICES, gs_config
 
 
@@ -216,3 +221,69 @@ async def test_oversized_vsl_state_from_the_broker_is_refused_or_cut_and_counted
             assert mqtt["rejected"] == {"vsl/state": 2, "vsl/state fault truncated": 1}
     finally:
         await gs.stop()
+
+
+# ------------------------------------------------------------------ two ground stations, one vehicle id
+
+
+@pytest.mark.slow
+@pytest.mark.mosquitto
+def test_a_second_ground_station_with_the_same_vehicle_id_is_caught_and_refuses(
+        mosquitto_broker: BrokerHandle, tmp_path: Path) -> None:
+    vehicle = f"d{uuid.uuid4().hex[:8]}"
+    url = mosquitto_broker.url
+    hw = VslHardware()
+    port = hw.serve_tcp()
+    hw.start_clock()
+    node = Process([sys.executable, "-m", "groundstation", "vsl-node", "--serial", f"socket://127.0.0.1:{port}",
+                    "--mqtt", url, "--vehicle", vehicle], tmp_path / "node.log").start()
+    first = GsProcess(Ports(), tmp_path, mqtt=url, vehicle=vehicle, log="gs1.log")
+    second = GsProcess(Ports(), tmp_path, mqtt=url, vehicle=vehicle, log="gs2.log")
+    try:
+        first.start()
+        waiting.wait_until(lambda: first.state()["links"]["vsl"]["up"], 60, "the first ground station's VSL link")
+        code, body = first.post("/api/vsl/stiffness", {"sigma": 0.2, "id": "first-1"})
+        assert code == 202, body  # alone on the broker: it commands
+        second.start()
+        waiting.wait_until(lambda: second.state()["links"]["vsl"]["up"], 60, "the second ground station's VSL link")
+
+        def alarm(gs: GsProcess) -> dict[str, Any] | None:
+            return next((a for a in gs.state()["alarms"] if a["id"] == "mqtt.vehicle_claimed" and a["active"]), None)
+
+        # both see the other and raise the alarm
+        a1 = waiting.wait_for(lambda: alarm(first), 15, "the first one's alarm")
+        a2 = waiting.wait_for(lambda: alarm(second), 15, "the second one's alarm")
+        assert "keeps them" in a1["text"] and "refuses VSL commands until" in a2["text"]
+        # the later one refuses, with the reason, and the link's target does not move
+        target = hw.target
+        code, body = second.post("/api/vsl/stiffness", {"mode": "rigid", "id": "second-1"})
+        assert code == 409, body
+        assert "another ground station holds vehicle id" in str(body) and "take-over" in str(body)
+        assert hw.target == target
+        # positive control: the first one still commands the link
+        code, body = first.post("/api/vsl/stiffness", {"sigma": 0.5, "id": "first-2"})
+        assert code == 202, body
+        waiting.wait_until(lambda: hw.target == target_for(0.5), 10, "the first one's target")
+        # the operator takes the vehicle over at the second one: now the first refuses
+        code, body = second.post("/api/vsl/take-over", {})
+        assert code == 200, body
+        waiting.wait_until(lambda: not first.state()["mqtt"]["claim"]["commands"], 10, "the first one yields")
+        code, body = first.post("/api/vsl/stiffness", {"mode": "rigid", "id": "first-3"})
+        assert code == 409, body
+        code, body = second.post("/api/vsl/stiffness", {"mode": "flexible", "id": "second-2"})
+        assert code == 202, body
+        waiting.wait_until(lambda: hw.target == target_for(0.0), 10, "the second one's target")
+        # the first one stops: the alarm clears at the second
+        first.stop()
+        waiting.wait_until(lambda: alarm(second) is None, 15, "the alarm cleared")
+    finally:
+        second.stop()
+        first.stop()
+        node.stop()
+        hw.close()
+
+
+def target_for(sigma: float) -> int:
+    from groundstation.devices.vsl.node import VslNodeSettings
+
+    return VslNodeSettings().counts_for_sigma(sigma)
