@@ -107,8 +107,9 @@ DEFAULT_PARAMS: dict[str, float] = {
     "WPNAV_ACCEL": 250.0,  # cm/s/s: GUIDED's horizontal acceleration limit
     "BATT_LOW_VOLT": 21.0,
     "BATT_CRT_VOLT": 19.8,
-    "BATT_LOW_MAH": 0.0,
-    "BATT_CRT_MAH": 0.0,
+    "BATT_LOW_MAH": 0.3 * CAPACITY_MAH,  # 30 % left: the low failsafe (ArduPilot's default is 0: off)
+    "BATT_CRT_MAH": 0.15 * CAPACITY_MAH,  # 15 % left: critical
+    "BATT_LOW_TIMER": 10.0,  # s below a voltage threshold before it counts
     "BATT_FS_LOW_ACT": 2.0,  # RTL
     "BATT_FS_CRT_ACT": 1.0,  # land
     "PILOT_SPEED_UP": 250.0,
@@ -126,6 +127,7 @@ PARAM_TYPES: dict[str, int] = {
     "FRAME_TYPE": mavlink.MAV_PARAM_TYPE_INT8, "BATT_CAPACITY": mavlink.MAV_PARAM_TYPE_INT32,
     "BATT_MONITOR": mavlink.MAV_PARAM_TYPE_INT8, "BATT_LOW_MAH": mavlink.MAV_PARAM_TYPE_INT32,
     "BATT_CRT_MAH": mavlink.MAV_PARAM_TYPE_INT32, "BATT_FS_LOW_ACT": mavlink.MAV_PARAM_TYPE_INT8,
+    "BATT_LOW_TIMER": mavlink.MAV_PARAM_TYPE_INT8,
     "BATT_FS_CRT_ACT": mavlink.MAV_PARAM_TYPE_INT8, "PILOT_SPEED_UP": mavlink.MAV_PARAM_TYPE_INT16,
     "LAND_SPEED": mavlink.MAV_PARAM_TYPE_INT16, "RTL_ALT": mavlink.MAV_PARAM_TYPE_INT32,
     "EK3_SRC1_POSXY": mavlink.MAV_PARAM_TYPE_INT8, "VISO_TYPE": mavlink.MAV_PARAM_TYPE_INT8,

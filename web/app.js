@@ -546,6 +546,17 @@ const GS = (() => {
 
   // ------------------------------------------------------------------ top bar: flight-critical status
 
+  // The battery thresholds in effect and where each came from (groundstation/vehicle/battery.py):
+  // the autopilot's BATT_* parameters, a [battery] setting, or the default until they are read.
+  function batteryThresholds(bs) {
+    if (!bs || !bs.thresholds) return "";
+    const th = bs.thresholds, v = (t, unit) => (t && t.value !== null ? `${Number(t.value).toFixed(unit === "%" ? 0 : 2)} ${unit}` : "off");
+    const line = (name, key, unit) => `${name} < ${v(th[key], unit)} (${th[key] ? th[key].source : "?"})`;
+    return [`${bs.cells || "?"} cells (${bs.cells_source})`, `autopilot charge state ${bs.charge_state}`,
+            line("warn", "warn_v", "V"), line("critical", "critical_v", "V"),
+            line("warn", "warn_pct", "%"), line("critical", "critical_pct", "%")].join("\n");
+  }
+
   const GPS_FIX = ["no GPS", "no fix", "2D", "3D", "DGPS", "RTK float", "RTK fixed", "static", "PPP"];
   function chip(id, text, cls, title) {
     const el = $(id);
@@ -565,8 +576,9 @@ const GS = (() => {
       const cellV = cells && Number.isFinite(b.voltage_v) ? ` (${(b.voltage_v / cells).toFixed(2)})` : "";
       const text = `BAT ${fmt(b.remaining_pct, 0)} % ${fmt(b.voltage_v, 1)} V${cellV}`;
       const cls = lvl === "critical" ? "bad blink" : lvl === "warning" ? "warn" : lvl === "ok" ? "ok" : "info";
-      const th = s.battery ? `warn < ${s.battery.warn_pct} % or ${s.battery.warn_cell_v} V/cell, critical < ${s.battery.critical_pct} % or ${s.battery.critical_cell_v} V/cell` : "";
-      chip("tb-battery", text, cls, `battery ${lvl || "?"}; ${fmt(b.current_a, 1)} A; ${th}`);
+      chip("tb-battery", text, cls, `battery ${lvl || "?"}; ${fmt(b.current_a, 1)} A; ${batteryThresholds(s.battery)}`);
+      const cell = $("battery");
+      if (cell && s.battery) cell.title = `thresholds in effect:\n${batteryThresholds(s.battery)}`;
     } else chip("tb-battery", "BAT -", "");
     const g = veh.gps;
     if (g) {

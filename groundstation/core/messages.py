@@ -103,6 +103,10 @@ class Battery:
     voltage_v: float
     current_a: float
     remaining_pct: float
+    # BATTERY_STATUS only: the autopilot's own verdict (MAV_BATTERY_CHARGE_STATE, 0: not sent)
+    # and the per-cell voltages where its monitor measures cells (empty: the pack's only)
+    charge_state: int = 0
+    cells_v: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True, slots=True)

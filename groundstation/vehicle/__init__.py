@@ -46,7 +46,9 @@ def install(gs: Station) -> None:
     gs.bus.handle("cmd/vehicle/hold", flight.hold)
     gs.bus.handle("cmd/vehicle/kill", flight.kill)
     gs.add_state("mavlink", svc.state)
-    StatusLog(gs).install()  # STATUSTEXT by severity: alarms, the log panel, the recording
+    statuslog = StatusLog(gs)  # STATUSTEXT by severity: alarms, the log panel, the recording
+    statuslog.install()
+    gs.services.register("autopilot_log", statuslog)
     battery_settings = gs.config.section("battery", BatterySettings)
     battery_settings.check()
     battery = BatteryWatch(gs, battery_settings)

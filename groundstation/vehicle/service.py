@@ -515,10 +515,15 @@ class VehicleService:
         if m.id != 0:
             return
         cells = [v for v in m.voltages if v != 65535]
+        # ArduPilot sends cell voltages where its monitor has them, else the pack's voltage in
+        # the first entry (split over more entries above 65.534 V): cells only if all look like one
+        per_cell = tuple(v / 1000.0 for v in cells) if cells and all(500 <= v <= 5000 for v in cells) else ()
+        state = int(getattr(m, "charge_state", 0) or 0)
         self.bus.publish("vehicle/battery", Battery(
             now, sum(cells) / 1000.0,
             m.current_battery / 100.0 if m.current_battery >= 0 else math.nan,
-            float(m.battery_remaining) if m.battery_remaining >= 0 else math.nan))
+            float(m.battery_remaining) if m.battery_remaining >= 0 else math.nan,
+            state if 0 <= state <= 7 else 0, per_cell))
 
     def _on_statustext(self, m: Any, now: float) -> None:
         # chunks (MAVLink 2 `id`/`chunk_seq`) reassembled; the alarms, the log panel and the

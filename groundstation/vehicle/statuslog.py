@@ -10,6 +10,11 @@ them by MAV_SEVERITY:
   alarm list: "EKF3 IMU0 is using GPS" is news, not something to act on.
 - DEBUG (7): only in the recording.
 
+ArduPilot's pre-arm failures ("PreArm: ...", repeated every 30 s while they hold) are alarms
+that hold only while the autopilot says so: active from the first, cleared and put away (no
+acknowledgement waiting) once the text has not come again for `PREARM_HOLD_S` or the vehicle
+arms. A booting autopilot thus lists what is wrong now, not what was wrong a minute ago.
+
 Every level is recorded: the recorder writes `vehicle/statustext` as it is, and its Foxglove
 `/log` channel with the matching `foxglove.Log` level (recording/recorder.py). The log panel
 shows the alarm-level texts too, so its story has no holes.
@@ -17,11 +22,12 @@ shows the alarm-level texts too, so its story has no holes.
 
 from __future__ import annotations
 
+import time
 import zlib
 from collections import deque
 from typing import TYPE_CHECKING, Any
 
-from groundstation.core.messages import StatusText
+from groundstation.core.messages import Heartbeat, StatusText
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
@@ -30,6 +36,7 @@ if TYPE_CHECKING:
 SEVERITY_NAMES = ("emergency", "alert", "critical", "error", "warning", "notice", "info", "debug")
 ALARM_MAX = 4  # WARNING and worse are alarms
 LOG_MAX = 6  # INFO and worse go to the log panel; DEBUG only to the recording
+PREARM_HOLD_S = 35.0  # ArduPilot repeats a pre-arm failure every 30 s while it holds
 
 
 def alarm_severity(sev: int) -> str | None:
@@ -49,9 +56,11 @@ class StatusLog:
         self.entries: deque[dict[str, Any]] = deque(maxlen=keep)
         self.seq = 0  # texts logged so far: the page redraws only when it changes
         self.counts = [0] * 8  # texts heard per severity, DEBUG included
+        self.prearm: dict[str, float] = {}  # alarm id -> when its text last came (monotonic)
 
     def install(self) -> None:
         self.gs.bus.listen("vehicle/statustext", self._on_text)
+        self.gs.bus.listen("vehicle/heartbeat", self._on_heartbeat)
         self.gs.add_state("autopilot_log", self.state)
 
     def _on_text(self, topic: str, msg: Any) -> None:
@@ -61,12 +70,30 @@ class StatusLog:
         self.counts[sev] += 1
         alarm = alarm_severity(sev)
         if alarm is not None:
-            key = f"autopilot.statustext.{zlib.crc32(msg.text.encode()) & 0xffffffff:08x}"
-            self.gs.alarms.event(key, alarm, "autopilot", msg.text)  # type: ignore[arg-type]
+            crc = f"{zlib.crc32(msg.text.encode()) & 0xffffffff:08x}"
+            if msg.text.startswith("PreArm:"):
+                key = f"autopilot.prearm.{crc}"
+                self.prearm[key] = time.monotonic()
+                self.gs.alarms.raise_(key, alarm, "autopilot", msg.text)  # type: ignore[arg-type]
+            else:
+                self.gs.alarms.event(f"autopilot.statustext.{crc}", alarm, "autopilot",  # type: ignore[arg-type]
+                                     msg.text)
         if sev <= LOG_MAX:
             self.seq += 1
             self.entries.append({"seq": self.seq, "t": msg.t, "severity": sev,
                                  "level": SEVERITY_NAMES[sev], "text": msg.text})
+
+    def _on_heartbeat(self, topic: str, msg: Any) -> None:
+        if isinstance(msg, Heartbeat) and self.prearm:
+            self.expire(time.monotonic(), armed=bool(msg.armed))
+
+    def expire(self, now: float, armed: bool = False) -> None:
+        """Put away the pre-arm alarms the autopilot no longer repeats (or all, once armed)."""
+        for key, seen in list(self.prearm.items()):
+            if armed or now - seen > PREARM_HOLD_S:
+                del self.prearm[key]
+                self.gs.alarms.clear(key)
+                self.gs.alarms.ack(key)  # it held while the autopilot said so; nothing to act on now
 
     def state(self) -> dict[str, Any]:
         """`/api/state` `autopilot_log`: the last texts, oldest first, and the counts per level."""

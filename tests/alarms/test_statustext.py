@@ -15,6 +15,7 @@ import asyncio
 import json
 import socket
 import struct
+import time
 from collections.abc import AsyncIterator
 from typing import Any
 
@@ -206,3 +207,28 @@ def test_the_recording_keeps_every_level_with_foxglove_log_levels(tmp_path: Any)
         ("text 6", 2), ("text 7", 1)]
     raw = [json.loads(r.data) for r in LogReader(path).messages() if r.topic == "vehicle/statustext"]
     assert [r["severity"] for r in raw] == list(range(8))  # DEBUG kept in the recording
+
+
+async def test_prearm_failures_are_alarms_only_while_the_autopilot_repeats_them(
+        station: tuple[GroundStation, int]) -> None:
+    gs, port = station
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.sendto(heartbeat(0), ("127.0.0.1", port))
+        await wait_until_async(lambda: gs.services["vehicle"].connected, 5, "the autopilot found")
+        sock.sendto(statustext(1, CRITICAL, b"PreArm: EKF attitude is bad"), ("127.0.0.1", port))
+        sock.sendto(statustext(2, CRITICAL, b"PreArm: Gyros inconsistent"), ("127.0.0.1", port))
+        await wait_until_async(lambda: len(_autopilot_texts(gs)) == 2, 5, "two pre-arm alarms")
+        assert all(a.active for a in gs.alarms.listed() if a.source == "autopilot")
+        log = gs.services["autopilot_log"]
+        # the gyros are fine again: only the EKF's text comes again
+        key_gyro = next(a.id for a in gs.alarms.listed() if "Gyros" in a.text)
+        log.prearm[key_gyro] -= 60.0
+        sock.sendto(statustext(3, CRITICAL, b"PreArm: EKF attitude is bad"), ("127.0.0.1", port))
+        sock.sendto(heartbeat(4), ("127.0.0.1", port))
+        await wait_until_async(lambda: _autopilot_texts(gs) == ["PreArm: EKF attitude is bad"], 5,
+                               "the gyro alarm put away, the EKF's still listed")
+        log.expire(time.monotonic(), armed=True)  # armed: no pre-arm reason holds
+        assert _autopilot_texts(gs) == []
+    finally:
+        sock.close()
