@@ -13,6 +13,9 @@ ENDPOINT_HELP = {
                "udp:HOST:PORT (listens, like MAVProxy's --master), udpout:HOST:PORT, tcp:HOST:PORT, "
                "/dev/ttyACM0,115200; repeatable: more links to the same autopilot (a radio plus LTE), "
                "de-duplicated, commands on the best live one",
+    "mavlink_extra": "further links to the same autopilot, as a repeated --mavlink gives them "
+                     "(in the file: `mavlink = [\"/dev/ttyUSB0,57600\", \"udpin:0.0.0.0:14560\"]` or this list); "
+                     "de-duplicated, commands on the best live one (docs/interfaces.md)",
     "mavlink_out": "extra MAVLink output for another GCS (QGroundControl, MAVProxy): udp:HOST:PORT "
                    "sends there (like MAVProxy's --out), udpin:HOST:PORT listens, tcpin:HOST:PORT; "
                    "repeatable",

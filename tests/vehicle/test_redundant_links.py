@@ -235,10 +235,22 @@ async def test_links_with_their_own_streams_follow_the_active_one(two_links: Any
             await ac.stop()
 
 
-def test_a_repeated_mavlink_flag_is_several_links() -> None:
+def test_a_repeated_mavlink_flag_is_several_links(tmp_path: Any) -> None:
+    import argparse
+
+    from groundstation.commands import run
     from groundstation.core import config as cfgmod
 
-    cfg = cfgmod.load(overrides={"mavlink": ["/dev/ttyUSB0,57600", "udpin:0.0.0.0:14560"]}, env={})
+    p = argparse.ArgumentParser()
+    run.add_arguments(p)
+    args = p.parse_args(["--mavlink", "/dev/ttyUSB0,57600", "--master", "udpin:0.0.0.0:14560"])
+    cfg = cfgmod.load(overrides={"mavlink": args.mavlink}, env={})
     assert (cfg.mavlink, cfg.mavlink_extra) == ("/dev/ttyUSB0,57600", ["udpin:0.0.0.0:14560"])
+    toml = tmp_path / "gs.toml"
+    toml.write_text('mavlink = ["/dev/ttyUSB0,57600", "udpin:0.0.0.0:14560"]\n')
+    cfg = cfgmod.load(toml, env={})
+    assert (cfg.mavlink, cfg.mavlink_extra) == ("/dev/ttyUSB0,57600", ["udpin:0.0.0.0:14560"])
+    cfg = cfgmod.load(toml, overrides={"mavlink": ["udpin:0.0.0.0:1"]}, env={})  # flags win
+    assert (cfg.mavlink, cfg.mavlink_extra) == ("udpin:0.0.0.0:1", [])
     with pytest.raises(cfgmod.ConfigError):
         cfgmod.load(overrides={"mavlink": ["udpin:0.0.0.0:14550", "nonsense://x"]}, env={})
