@@ -5,7 +5,9 @@ same words) the same strings:
 
 - `split_hostport("127.0.0.1:8000")` -> `("127.0.0.1", 8000)`; `[::1]:8000` for IPv6.
 - `parse_mavlink_url`: pymavlink connection strings (`udpin:HOST:PORT`, `udpout:`, `udp:`,
-  `udpbcast:`, `tcp:`, `tcpin:`, a serial device `/dev/ttyX[,BAUD]` or a pyserial URL).
+  `udpbcast:`, `tcp:`, `tcpin:`, a serial device `/dev/ttyX[,BAUD]` or a pyserial URL), and
+  MAVSDK's URLs beside them (`udpin://HOST:PORT`, `udpout://`, `udp://`, `tcpin://`, `tcpout://`,
+  `tcp://`, `serial:///dev/ttyX[:BAUD]`); docs/interfaces.md has the table.
 - `parse_mqtt_url`: `mqtt://HOST:PORT`, `mqtts://HOST:PORT` (TLS), optional `user:password@`;
   `embedded` or `embedded://HOST:PORT` for the ground station's own broker (default 127.0.0.1:1883).
 
@@ -104,6 +106,42 @@ _MAVLINK_PREFIXES = (("udpin:", "udpin"), ("udpout:", "udpout"), ("udp:", "udp")
                      ("tcpin:", "tcpin"), ("tcp:", "tcp"))
 
 
+# MAVSDK's connection URLs (mavsdk.mavlink.io, "Connecting to Systems") -> our kinds. Its `udp://`
+# and `tcp://` are the older names of `udpin://` and `tcpout://`.
+_MAVSDK_SCHEMES = {"udpin://": "udpin", "udpout://": "udpout", "udp://": "udpin", "tcpin://": "tcpin",
+                   "tcpout://": "tcp", "tcp://": "tcp", "serial://": "serial"}
+MAVSDK_SERIAL_BAUD = 57600  # MAVSDK's default baud rate for `serial://` without one
+
+
+def _mavsdk_url(u: str, url: str, name: str) -> Endpoint | None:
+    """A MAVSDK-style URL as an Endpoint; None if `u` is not one."""
+    for scheme, kind in _MAVSDK_SCHEMES.items():
+        if not u.startswith(scheme):
+            continue
+        rest = u[len(scheme):]
+        if kind == "serial":  # serial:///dev/ttyUSB0:57600, serial://COM3:57600
+            device, sep, baud = rest.rpartition(":")
+            if not sep or not baud.isdigit():
+                device, baud = rest, str(MAVSDK_SERIAL_BAUD)
+            if not device or device.endswith(":"):
+                raise ValueError(_named(name, f"{url!r}: expected serial:///dev/ttyUSB0:57600"))
+            return Endpoint("serial", device=device, baud=int(baud))
+        example = f"{scheme}{'0.0.0.0' if kind in ('udpin', 'tcpin') else '127.0.0.1'}:14550"
+        host, sep, port = rest.rpartition(":")
+        if not sep or not port:
+            raise ValueError(_named(name, f"{url!r}: expected {scheme}HOST:PORT, e.g. {example}"))
+        if not host:  # MAVSDK's `udpin://:14540`: every interface
+            if kind not in ("udpin", "tcpin"):
+                raise ValueError(_named(name, f"{url!r}: a host to send to is needed, e.g. {example}"))
+            rest = "0.0.0.0" + rest
+        try:
+            h, p = split_hostport(rest)
+        except ValueError as exc:
+            raise ValueError(_named(name, f"{url!r}: {exc}")) from None
+        return Endpoint(kind, h, p)
+    return None
+
+
 def is_device_path(url: str) -> bool:
     """An absolute path that is not a regular file is a serial device, as pymavlink has it (a
     udev link like /run/autopilot, or one that is unplugged right now); a regular file is a log."""
@@ -117,7 +155,9 @@ def parse_mavlink_url(url: str, name: str = "", output: bool = False) -> Endpoin
     Args:
         url: `udpin:0.0.0.0:14550`, `udpout:127.0.0.1:14550`, `udp:...`, `tcp:HOST:PORT`,
             `tcpin:HOST:PORT`, `/dev/ttyUSB0,57600`, `COM3,57600`, any other absolute path that
-            is not a regular file, or a pyserial URL (`socket://HOST:PORT,BAUD`, `loop://`).
+            is not a regular file, or a pyserial URL (`socket://HOST:PORT,BAUD`, `loop://`);
+            or MAVSDK's form: `udpin://0.0.0.0:14550`, `udpout://HOST:PORT`, `tcpout://HOST:PORT`,
+            `tcpin://0.0.0.0:5760`, `serial:///dev/ttyUSB0:57600` (and the older `udp://`, `tcp://`).
         name: the setting's name, put in front of the message.
         output: the string names an output (`--mavlink-out`, MAVProxy's `--out`): there `udp:`
             sends (udpout); on an input (`--mavlink`, `--master`) it listens (udpin).
@@ -126,6 +166,9 @@ def parse_mavlink_url(url: str, name: str = "", output: bool = False) -> Endpoin
         ValueError: naming what is wrong and how a correct one looks.
     """
     u = str(url).strip()
+    ep = _mavsdk_url(u, url, name)
+    if ep is not None:
+        return ep
     for prefix, kind in _MAVLINK_PREFIXES:
         if u.startswith(prefix):
             rest = u[len(prefix):]
@@ -150,7 +193,8 @@ def parse_mavlink_url(url: str, name: str = "", output: bool = False) -> Endpoin
     raise ValueError(_named(name,
         f"{url!r} is not a MAVLink connection string; use udpin:0.0.0.0:14550, udpout:HOST:PORT, "
         "tcp:HOST:PORT, tcpin:HOST:PORT or a serial device like /dev/ttyUSB0,57600 "
-        "(a .tlog file is a log, not a link)"))
+        "(or MAVSDK's udpin://0.0.0.0:14550, udpout://HOST:PORT, tcpout://HOST:PORT, "
+        "serial:///dev/ttyUSB0:57600; a .tlog file is a log, not a link)"))
 
 
 # ---------------------------------------------------------------- MQTT

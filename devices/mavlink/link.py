@@ -25,7 +25,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from groundstation.devices.mavlink.transport import DataCallback, Transport, open_transport
 from groundstation.devices.urls import parse_mavlink_url
 
-__all__ = ["MavlinkLink", "LinkStats", "mavlink", "mode_number", "mode_name",
+__all__ = ["MavlinkLink", "LinkStats", "mavlink", "mode_number", "mode_name", "mode_table",
            "COPTER_MODES", "load_signing_key", "passphrase_to_key", "signing_timestamp",
            "ALLOW_UNSIGNED", "GCS_SYSID", "GCS_COMPID", "NOT_A_VEHICLE", "is_autopilot_heartbeat"]
 
@@ -39,8 +39,8 @@ GCS_SYSID = 254
 GCS_COMPID = 190  # MAV_COMP_ID_MISSIONPLANNER, what GCSs use
 
 
-def _copter_modes_from_pymavlink() -> dict[int, str]:
-    """pymavlink's own Copter table (`mavutil.mode_mapping_bynumber(MAV_TYPE_QUADROTOR)`).
+def _mavutil() -> Any:
+    """pymavlink's mavutil, imported with the ardupilotmega v2 dialect.
 
     mavutil picks its dialect from the environment when first imported (the huge "all" dialect by
     default); point it at the ardupilotmega v2 dialect we use anyway for that import, and put
@@ -59,24 +59,41 @@ def _copter_modes_from_pymavlink() -> dict[int, str]:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
-    table = mavutil.mode_mapping_bynumber(mavlink.MAV_TYPE_QUADROTOR) or mavutil.mode_mapping_acm
-    return {int(k): str(v) for k, v in table.items()}
+    return mavutil
 
 
-# ArduPilot Copter custom_mode numbers -> names, as pymavlink's mavutil maps them (not a copy:
-# a new ArduCopter mode arrives with a pymavlink upgrade).
-COPTER_MODES: dict[int, str] = _copter_modes_from_pymavlink()
-_MODE_NUMBERS = {v: k for k, v in COPTER_MODES.items()}
+_MODE_TABLES: dict[int, dict[int, str]] = {}
 
 
-def mode_name(custom_mode: int) -> str:
-    """ArduPilot Copter mode name of a custom_mode number ("MODE(n)" if unknown)."""
-    return COPTER_MODES.get(int(custom_mode), f"MODE({int(custom_mode)})")
+def mode_table(mav_type: int = mavlink.MAV_TYPE_QUADROTOR) -> dict[int, str]:
+    """ArduPilot's custom_mode numbers -> names for a vehicle type (the heartbeat's MAV_TYPE),
+    pymavlink's own table (`mavutil.mode_mapping_bynumber`: Copter for multirotors and
+    helicopters, Plane, Rover and boats, Sub, Tracker); Copter's for a type it has none for.
+    Not a copy: a new ArduPilot mode arrives with a pymavlink upgrade."""
+    table = _MODE_TABLES.get(mav_type)
+    if table is None:
+        mavutil = _mavutil()
+        raw = mavutil.mode_mapping_bynumber(mav_type) or mavutil.mode_mapping_acm
+        table = _MODE_TABLES[mav_type] = {int(k): str(v) for k, v in raw.items()}
+    return table
 
 
-def mode_number(name: str) -> int | None:
-    """custom_mode number of an ArduPilot Copter mode name, or None if unknown."""
-    return _MODE_NUMBERS.get(str(name).strip().upper())
+# ArduPilot Copter custom_mode numbers -> names (the simulator flies a Copter).
+COPTER_MODES: dict[int, str] = mode_table(mavlink.MAV_TYPE_QUADROTOR)
+
+
+def mode_name(custom_mode: int, mav_type: int = mavlink.MAV_TYPE_QUADROTOR) -> str:
+    """The ArduPilot mode name of a custom_mode number for the vehicle type ("MODE(n)" if unknown)."""
+    return mode_table(mav_type).get(int(custom_mode), f"MODE({int(custom_mode)})")
+
+
+def mode_number(name: str, mav_type: int = mavlink.MAV_TYPE_QUADROTOR) -> int | None:
+    """The custom_mode number of an ArduPilot mode name for the vehicle type, or None if unknown."""
+    want = str(name).strip().upper()
+    for number, mode in mode_table(mav_type).items():
+        if mode == want:
+            return number
+    return None
 
 
 # Heartbeat types that are never the vehicle, even with an autopilot field set.

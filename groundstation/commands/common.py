@@ -51,7 +51,8 @@ def add_endpoint_flags(p: argparse.ArgumentParser, names: list[str]) -> None:
     """Add `--NAME` flags (default None, so the config file and env can fill them).
 
     `--mavlink` also answers to `--master` and `--mavlink-out` to `--out` (MAVProxy's names);
-    with `--mavlink` comes `--mavlink-signing-key FILE` (the `[mavlink].signing_key_file` key).
+    with `--mavlink` come `--mavlink-signing-key FILE` (the `[mavlink].signing_key_file` key) and
+    `--sysid N` (alias `--source-system`, MAVProxy's name; the `[mavlink].sysid` key).
     """
     for name in names:
         flags = ["--" + name.replace("_", "-")]
@@ -81,10 +82,24 @@ def add_endpoint_flags(p: argparse.ArgumentParser, names: list[str]) -> None:
                            help="MAVLink 2 signing key file (32 bytes, 64 hex digits or a passphrase "
                                 "as in MAVProxy's `signing setup`): sign what we send, drop unsigned "
                                 "messages from the autopilot link")
+            p.add_argument("--sysid", "--source-system", dest="sysid", type=_system_id, default=None, metavar="N",
+                           help="our GCS system id, 1..255 (default 254: QGroundControl and MAVProxy use "
+                                "255, MAVSDK 245; the [mavlink].sysid key)")
+
+
+def _system_id(text: str) -> int:
+    """`--sysid`: a MAVLink system id (1..255), or argparse's usage error."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number; a system id is 1..255") from None
+    if not 1 <= n <= 255:
+        raise argparse.ArgumentTypeError(f"{n} is outside 1..255")
+    return n
 
 
 # flags that set a key of a section table: flag dest -> (table, key)
-SECTION_FLAGS = {"mavlink_signing_key": ("mavlink", "signing_key_file"), "teleop_http": ("teleop", "command_http"),
+SECTION_FLAGS = {"sysid": ("mavlink", "sysid"), "mavlink_signing_key": ("mavlink", "signing_key_file"), "teleop_http": ("teleop", "command_http"),
                  "tls_cert": ("web", "tls_cert"), "tls_key": ("web", "tls_key")}
 
 

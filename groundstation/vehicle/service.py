@@ -70,6 +70,7 @@ from groundstation.devices.mavlink.link import (
     mavlink,
     mode_name,
     mode_number,
+    mode_table,
 )
 from groundstation.devices.mavlink.statustext import StatusTextAssembler
 from groundstation.devices.mavlink.transport import pin_state, transport_state
@@ -105,8 +106,6 @@ DATA_STREAM_MESSAGES: dict[int, tuple[str, ...]] = {
     mavlink.MAV_DATA_STREAM_EXTRA3: ("BATTERY_STATUS", "EKF_STATUS_REPORT"),
 }
 
-MODE_NAMES_ALLOWED = ("STABILIZE", "ALT_HOLD", "LOITER", "POSHOLD", "GUIDED", "LAND", "RTL", "BRAKE",
-                      "AUTO", "ACRO", "SMART_RTL", "CIRCLE", "DRIFT", "SPORT", "GUIDED_NOGPS")
 
 FOREIGN_QUIET_S = 10.0  # mavlink.foreign_source clears after this long without a refused datagram
 
@@ -573,7 +572,7 @@ class VehicleService:
 
     def _on_heartbeat(self, m: Any, now: float) -> None:
         armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-        hb = Heartbeat(now, mode_name(m.custom_mode), int(m.custom_mode), armed,
+        hb = Heartbeat(now, mode_name(m.custom_mode, int(m.type)), int(m.custom_mode), armed,
                        int(m.system_status), int(m.type), int(m.autopilot),
                        m.get_srcSystem(), m.get_srcComponent())
         was = self.connected
@@ -789,10 +788,12 @@ class VehicleService:
 
     async def set_mode(self, cmd: SetModeCommand) -> CommandResult:
         name = str(getattr(cmd, "mode", "")).strip().upper()
-        number = mode_number(name)
-        if number is None or name not in MODE_NAMES_ALLOWED:
-            return CommandResult(False, "invalid", f"unknown mode {cmd.mode!r}; use one of "
-                                 + ", ".join(MODE_NAMES_ALLOWED[:8]))
+        # pymavlink's mode table for the vehicle's type (its heartbeat; Copter's before one)
+        mav_type = self.last_heartbeat.mav_type if self.last_heartbeat else mavlink.MAV_TYPE_QUADROTOR
+        number = mode_number(name, mav_type)
+        if number is None:
+            return CommandResult(False, "invalid", f"unknown mode {cmd.mode!r}; this vehicle's modes: "
+                                 + ", ".join(mode_table(mav_type).values()))
         res = await self.command_long(mavlink.MAV_CMD_DO_SET_MODE,
                                       mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number)
         unsupported = res.status == "refused" and res.data.get("result") == "MAV_RESULT_UNSUPPORTED"
@@ -876,6 +877,9 @@ class VehicleService:
             "connections": self.connections,
             "sysid": self.s.sysid,
             "compid": self.s.compid,
+            # the modes `POST /api/vehicle/mode` takes: pymavlink's table for the vehicle's type
+            "modes": list(mode_table(self.last_heartbeat.mav_type if self.last_heartbeat
+                                     else mavlink.MAV_TYPE_QUADROTOR).values()),
             "stats": self.link.stats.as_dict(),
             "signing": {"enabled": self.link.signing,
                         "unsigned_dropped": self.link.stats.unsigned_dropped,

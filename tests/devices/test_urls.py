@@ -59,3 +59,41 @@ def test_url_parsing() -> None:
     assert parse_mqtt_url("embedded").client_url == "mqtt://127.0.0.1:1883"
     with pytest.raises(ValueError):
         parse_mqtt_url("http://x")
+
+
+@pytest.mark.parametrize(("url", "kind", "host", "port"), [
+    # MAVSDK's connection URLs (issue 22), beside pymavlink's: the same endpoints
+    ("udpin://0.0.0.0:14550", "udpin", "0.0.0.0", 14550),
+    ("udpin://:14540", "udpin", "0.0.0.0", 14540),  # no host: every interface
+    ("udp://:14540", "udpin", "0.0.0.0", 14540),  # MAVSDK's older name of udpin://
+    ("udpout://127.0.0.1:14551", "udpout", "127.0.0.1", 14551),
+    ("tcpout://10.0.0.2:5760", "tcp", "10.0.0.2", 5760),
+    ("tcp://10.0.0.2:5760", "tcp", "10.0.0.2", 5760),  # MAVSDK's older name of tcpout://
+    ("tcpin://0.0.0.0:5760", "tcpin", "0.0.0.0", 5760),
+    ("udpin://[::1]:14550", "udpin", "::1", 14550),
+])
+def test_mavsdk_network_urls(url: str, kind: str, host: str, port: int) -> None:
+    ep = parse_mavlink_url(url)
+    assert (ep.kind, ep.host, ep.port) == (kind, host, port)
+    # the same meaning on an output (MAVSDK's udp:// binds, wherever it is given)
+    assert parse_mavlink_url(url, output=True).kind == kind
+
+
+def test_mavsdk_serial_urls() -> None:
+    ep = parse_mavlink_url("serial:///dev/ttyUSB0:57600")
+    assert (ep.kind, ep.device, ep.baud) == ("serial", "/dev/ttyUSB0", 57600)
+    ep = parse_mavlink_url("serial:///dev/serial/by-id/usb-ArduPilot_fmuv3:921600")
+    assert (ep.device, ep.baud) == ("/dev/serial/by-id/usb-ArduPilot_fmuv3", 921600)
+    assert parse_mavlink_url("serial:///dev/ttyACM0").baud == 57600  # MAVSDK's default baud
+    assert parse_mavlink_url("serial://COM3:115200").device == "COM3"
+
+
+@pytest.mark.parametrize(("bad", "words"), [
+    ("udpout://:14550", "a host to send to"), ("udpin://0.0.0.0", "udpin://HOST:PORT"),
+    ("tcpout://h:x", "not a number"), ("serial://", "serial:///dev/ttyUSB0:57600"),
+    ("udpin://0.0.0.0:70000", "0..65535"), ("quic://1.2.3.4:5", "MAVSDK's udpin://"),
+])
+def test_mavsdk_urls_refused_with_the_fix(bad: str, words: str) -> None:
+    with pytest.raises(ValueError, match=words) as e:
+        parse_mavlink_url(bad, "mavlink")
+    assert str(e.value).startswith("mavlink: ")
