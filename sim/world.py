@@ -28,6 +28,8 @@ class SimSettings:
     Args:
         vehicle: vehicle id (MQTT topics).
         mavlink: the autopilot's MAVLink connection string (to the ground station).
+        mavlink_extra: more links to the ground station (a repeated `--mavlink`): every frame
+            goes out on each, the same bytes, and commands are taken from any of them.
         licas: where the LiCAS control program listens for references (HOST:PORT).
         licas_keepalive: where it listens for op-codes and the keep-alive.
         licas_feedback: where it sends feedback.
@@ -50,6 +52,7 @@ class SimSettings:
 
     vehicle: str = "uav1"
     mavlink: str = "udpout:127.0.0.1:14550"
+    mavlink_extra: list[str] = field(default_factory=list)
     licas: str = "127.0.0.1:23000"
     licas_keepalive: str = "127.0.0.1:22000"
     licas_feedback: str = "127.0.0.1:24003"
@@ -111,7 +114,8 @@ class SimWorld:
             key = load_signing_key(o.mavlink_signing_key)
         if o.autopilot == "sim":
             self.parts["aircraft"] = AircraftEndpoint(self.model, url=o.mavlink, sysid=o.sysid, signing_key=key,
-                                                       battery_start=o.battery_start_pct / 100.0)
+                                                       battery_start=o.battery_start_pct / 100.0,
+                                                       extra_urls=o.mavlink_extra)
         if o.mqtt != "none":
             from groundstation.devices.vsl.node import VslNode
             from groundstation.sim.vsl_hardware import VslHardware

@@ -37,8 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FILE", help="TOML config file (its [sim] table); flags win")
     live = p.add_argument_group("live simulation endpoints (the other end of `groundstation run`)")
     live.add_argument("--vehicle", default=None, help="vehicle id (default uav1)")
-    live.add_argument("--mavlink", default=None, metavar="URL",
-                      help="autopilot MAVLink connection (default udpout:127.0.0.1:14550)")
+    live.add_argument("--mavlink", default=None, action="append", metavar="URL",
+                      help="autopilot MAVLink connection (default udpout:127.0.0.1:14550); repeatable: "
+                           "more links to the ground station, each carrying every frame")
     live.add_argument("--sysid", type=int, default=None, metavar="N",
                       help="the autopilot's MAVLink system id (default 1; one per aircraft)")
     live.add_argument("--mavlink-signing-key", default=None, metavar="FILE",
@@ -81,6 +82,9 @@ def options_from_args(args: argparse.Namespace) -> SimSettings:
     file_cfg = cfgmod.load(args.config, env={}) if args.config else None
     table = dict(file_cfg.sections.get("sim", {})) if file_cfg else {}
     opts = cfgmod.build_dataclass(SimSettings, table, where="[sim]")
+    links = getattr(args, "mavlink", None)
+    if isinstance(links, list):  # a repeated --mavlink: the first link, then the others
+        args.mavlink, opts.mavlink_extra = links[0], list(links[1:])
     for name in ("vehicle", "mavlink", "mavlink_signing_key", "licas", "licas_keepalive", "licas_feedback", "leader",
                  "leader_csv", "mqtt", "start", "sysid", "autopilot", "sitl", "sitl_instance",
                  "sitl_speedup"):
@@ -113,6 +117,10 @@ def options_from_args(args: argparse.Namespace) -> SimSettings:
 
         opts.mqtt = mqtt_client_urls(opts.mqtt)
     cfgmod.check_mavlink_url(opts.mavlink, "mavlink")
+    for i, url in enumerate(opts.mavlink_extra):
+        cfgmod.check_mavlink_url(url, f"mavlink[{i + 1}]")
+    if opts.mavlink_extra and opts.autopilot == "sitl":
+        raise SystemExit("sim: --autopilot sitl takes one --mavlink (SITL's own --serial1 gives a second link)")
     cfgmod.check_mqtt_url(opts.mqtt, "mqtt")
     for name in ("licas", "licas_keepalive", "licas_feedback"):
         cfgmod.split_hostport(getattr(opts, name), name)
