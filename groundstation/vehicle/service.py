@@ -272,7 +272,7 @@ class VehicleService:
         self.extra_links: list[MavlinkLink] = []
         for i, url in enumerate(gs.config.mavlink_extra):
             extra = MavlinkLink(url, source_system=settings.sysid, source_component=settings.compid,
-                                reply=settings.reply)
+                                reply=settings.reply, pin="vehicle", pin_silence_s=settings.link_timeout_s)
             if self.signing_key is not None:
                 extra.setup_signing(self.signing_key, link_id=(settings.signing_link_id + i + 1) % 256)
             self.extra_links.append(extra)
@@ -649,7 +649,7 @@ class VehicleService:
         """The pinned peers (devices/mavlink/transport.py): an alarm naming both addresses when
         one is replaced, and one while datagrams from others are being refused."""
         now = time.monotonic()
-        links = [(self.link.url, self.link.transport)] + [(o.url, o.transport) for o in self.outputs]
+        links = [(ln.url, ln.transport) for ln in (self.link, *self.extra_links, *self.outputs)]
         for url, tr in links:
             ps = pin_state(tr)
             if ps is None:
