@@ -5,6 +5,8 @@ control through the ground station's own path.
 
 from __future__ import annotations
 
+import os
+import pwd
 import sys
 import time
 import uuid
@@ -19,7 +21,7 @@ from groundstation.devices.mqtt import make_client
 from groundstation.devices.vsl import payloads
 from groundstation.devices.vsl.node import VslNode
 from groundstation.sim.vsl_hardware import VslHardware
-from tests.brokers import BrokerHandle
+from tests.brokers import BrokerHandle, MosquittoHandle
 from tests.devices.vsl.test_vsl_node import FAST, wait_for
 from tests.support import waiting
 from tests.support.procs import GsProcess, Ports, Process
@@ -86,8 +88,9 @@ async def test_a_retained_or_old_command_never_moves_the_link_but_the_ground_sta
         async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}") as c:
             r = await c.post("/api/vsl/stiffness", json={"mode": "rigid", "id": "mine"})
         assert r.status_code == 202, r.text
-        await wait_for(lambda: hw.target == node.opt.counts_for_sigma(1.0), 10, "the hardware target")
-        assert node.last_cmd_id == "mine" and node.commands_ok == 1
+        await wait_for(lambda: hw.target == node.opt.counts_for_sigma(1.0) and node.last_cmd_id == "mine", 10,
+                       "the hardware target")
+        assert node.commands_ok == 1
     finally:
         if gs is not None:
             await gs.stop()
@@ -287,3 +290,83 @@ def target_for(sigma: float) -> int:
     from groundstation.devices.vsl.node import VslNodeSettings
 
     return VslNodeSettings().counts_for_sigma(sigma)
+
+
+# ------------------------------------------------------------------ the password + ACL recipe (docs/mqtt.md)
+
+
+def acl_recipe() -> str:
+    """The ACL block of docs/mqtt.md, as written there."""
+    from tests import ROOT
+
+    text = (ROOT / "docs" / "mqtt.md").read_text()
+    block = text.split("<!-- acl-recipe -->", 1)[1].split("<!-- /acl-recipe -->", 1)[0]
+    return block.strip().removeprefix("```").removesuffix("```").strip() + "\n"
+
+
+class AclMosquitto(MosquittoHandle):
+    """mosquitto with docs/mqtt.md's password file and ACL (anonymous refused)."""
+
+    def __init__(self, passwords: dict[str, str], acl: str) -> None:
+        super().__init__(passwords=passwords)
+        path = self.dir / "acl"
+        path.write_text(acl)
+        self.conf.write_text(self.conf.read_text() + f"acl_file {path}\n")
+        if os.geteuid() == 0:
+            u = pwd.getpwnam("mosquitto")
+            os.chown(path, u.pw_uid, u.pw_gid)
+            os.chmod(path, 0o600)
+        self.secrets = passwords
+
+    def user_url(self, user: str | None) -> str:
+        auth = f"{user}:{self.secrets[user]}@" if user else ""
+        return f"mqtt://{auth}127.0.0.1:{self.port}"
+
+
+@pytest.mark.mosquitto
+async def test_the_acl_recipe_keeps_each_station_to_its_own_vehicle() -> None:
+    import aiomqtt
+
+    users = {u: f"pw-{u}-{uuid.uuid4().hex[:6]}" for u in ("gs-uav1", "vsl-uav1", "gs-uav2", "vsl-uav2")}
+    broker = AclMosquitto(users, acl_recipe())
+    broker.start()
+    hw = VslHardware()
+    port = hw.serve_tcp()
+    hw.start_clock()
+    node = VslNode(f"socket://127.0.0.1:{port}", broker.user_url("vsl-uav1"), "uav1", **FAST)
+    gs: GroundStation | None = None
+    try:
+        await node.start()
+        await wait_for(lambda: node.readback.is_set() and node.mqtt_up, 10, "the uav1 node up with its own user")
+        target0 = hw.target
+        # anonymous: refused by the broker
+        with pytest.raises(aiomqtt.MqttError):
+            async with make_client(broker.user_url(None), identifier=f"anon-{uuid.uuid4().hex[:6]}") as c:
+                await c.publish("vsl/uav1/cmd", payloads.encode_command(mode="rigid", t=time.time()), qos=1)
+        # the uav2 ground station's user publishing uav1's command: the broker drops it
+        async with make_client(broker.user_url("gs-uav2"), identifier=f"gs2-{uuid.uuid4().hex[:6]}") as c:
+            await c.publish("vsl/uav1/cmd", payloads.encode_command(mode="rigid", cmd_id="uav2s", t=time.time()),
+                            qos=1)
+            # nor can it pose as uav1's node
+            await c.publish("vsl/uav1/status", b"offline", qos=1, retain=True)
+        # positive control: the uav1 ground station (its own user, the real service) commands it
+        cfg = gs_config(broker.user_url("gs-uav1"))
+        cfg.vehicle = "uav1"
+        gs = GroundStation(cfg, services=SERVICES)
+        await gs.start()
+        await wait_for(lambda: gs is not None and gs.links.monitors["vsl"].up(), 10, "uav1's VSL link up")
+        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}") as http:
+            r = await http.post("/api/vsl/stiffness", json={"sigma": 0.5, "id": "uav1s"})
+        assert r.status_code == 202, r.text
+        await wait_for(lambda: hw.target == node.opt.counts_for_sigma(0.5) and node.last_cmd_id == "uav1s", 10,
+                       "uav1's own command")
+        # the uav2 user's command, published before it, never reached the node
+        assert node.last_cmd_id == "uav1s" and node.commands_ok == 1 and target0 != hw.target
+        assert node.commands_refused == 0 and node.commands_ignored == {}
+        assert gs.bus.latest("vsl/status").online is True  # the forged "offline" never arrived
+    finally:
+        if gs is not None:
+            await gs.stop()
+        await node.stop()
+        hw.close()
+        broker.cleanup()
