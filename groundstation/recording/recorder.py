@@ -14,7 +14,8 @@ Channels (see docs/recording.md):
   `bytes_encoding` metadata key existed: `messages.decode_bytes` reads both);
 - derived for Foxglove Studio: `/tf` (`foxglove.FrameTransform` world->uav, world->tip),
   `/pose/uav`, `/pose/tip` (`foxglove.PoseInFrame` in frame `world`), `/log`
-  (`foxglove.Log` from STATUSTEXT, alarms and markers) and `/scene` (`foxglove.SceneUpdate`,
+  (`foxglove.Log` from STATUSTEXT, alarms and markers), `/location` (`foxglove.LocationFix`
+  from GLOBAL_POSITION_INT, for the Map panel) and `/scene` (`foxglove.SceneUpdate`,
   `foxglove_scene.py`: the UAV, the VSL bent by alpha and coloured by sigma, the arms, at
   `scene_hz`, built here in the writer thread).
 
@@ -58,7 +59,7 @@ log = logging.getLogger(__name__)
 
 PROFILE = "groundstation"
 SCHEMA_PREFIX = "groundstation."
-FOXGLOVE_CHANNELS = ("/tf", "/pose/uav", "/pose/tip", "/log", SCENE_TOPIC)
+FOXGLOVE_CHANNELS = ("/tf", "/pose/uav", "/pose/tip", "/log", "/location", SCENE_TOPIC)
 
 
 @dataclass
@@ -73,7 +74,8 @@ class RecordSettings:
         fsync: also fsync on every flush (survives a power cut, costs disk time in the thread).
         max_queue: messages waiting for the writer beyond which new ones are counted as dropped
             (a guard against a stalled disk eating the memory; never reached in normal use).
-        foxglove: also write the derived Foxglove channels (`/tf`, `/pose/*`, `/log`, `/scene`).
+        foxglove: also write the derived Foxglove channels (`/tf`, `/pose/*`, `/log`, `/location`,
+            `/scene`).
         scene_hz: `/scene` (`foxglove.SceneUpdate`: UAV, bent VSL coloured by sigma, arms)
             updates per second of recorded time; 0: none.
         directory: where `POST /api/record/start` with no path records (auto-named files).
@@ -127,10 +129,31 @@ FOXGLOVE_SCHEMAS: dict[str, dict[str, Any]] = {
                        "file": {"type": "string"}, "line": {"type": "integer", "minimum": 0}},
     },
 }
+FOXGLOVE_SCHEMAS["foxglove.LocationFix"] = {
+    # foxglove/schemas' LocationFix (what the Map panel draws), without the optional `color`
+    "title": "foxglove.LocationFix",
+    "description": "A navigation satellite fix for any Global Navigation Satellite System",
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "frame_id": {"type": "string", "description": "Frame for the sensor"},
+        "latitude": {"type": "number", "description": "Latitude in degrees"},
+        "longitude": {"type": "number", "description": "Longitude in degrees"},
+        "altitude": {"type": "number", "description": "Altitude in meters"},
+        "position_covariance": {"type": "array", "items": {"type": "number"}, "minItems": 9, "maxItems": 9,
+                                "description": "Position covariance (m^2), ENU, row-major"},
+        "position_covariance_type": {
+            "title": "foxglove.PositionCovarianceType",
+            "description": "Type of position covariance",
+            "oneOf": [{"title": "UNKNOWN", "const": 0}, {"title": "APPROXIMATED", "const": 1},
+                      {"title": "DIAGONAL_KNOWN", "const": 2}, {"title": "KNOWN", "const": 3}]},
+    },
+}
 FOXGLOVE_SCHEMAS["foxglove.SceneUpdate"] = SCENE_UPDATE_SCHEMA
 _FOX_TOPIC_SCHEMA = {"/tf": "foxglove.FrameTransform", "/pose/uav": "foxglove.PoseInFrame",
                      "/pose/tip": "foxglove.PoseInFrame", "/log": "foxglove.Log",
-                     SCENE_TOPIC: "foxglove.SceneUpdate"}
+                     "/location": "foxglove.LocationFix", SCENE_TOPIC: "foxglove.SceneUpdate"}
+_NO_COVARIANCE = [0.0] * 9
 # MAV_SEVERITY 0..7 and our alarm severities -> foxglove.Log level
 _MAV_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}
 _ALARM_LEVEL = {"info": 2, "warning": 3, "critical": 4}
@@ -331,6 +354,15 @@ class LogWriter:
                 self._tip_q = (msg.q[0], msg.q[1], msg.q[2], msg.q[3])
         elif isinstance(msg, m.TipState) and _finite3(msg.position):
             self._pose("tip", msg.position, self._tip_q, log_ns)
+        elif isinstance(msg, m.GlobalPosition):
+            # the Map panel's track: the autopilot's fused position (GLOBAL_POSITION_INT; its
+            # altitude above mean sea level), no covariance in that message
+            if all(math.isfinite(x) for x in (msg.lat_deg, msg.lon_deg, msg.alt_m)) \
+                    and -90.0 <= msg.lat_deg <= 90.0 and -180.0 <= msg.lon_deg <= 180.0:
+                self._fox("/location", {"timestamp": _stamp(log_ns), "frame_id": "uav",
+                                        "latitude": msg.lat_deg, "longitude": msg.lon_deg,
+                                        "altitude": msg.alt_m, "position_covariance": _NO_COVARIANCE,
+                                        "position_covariance_type": 0}, log_ns)
         elif isinstance(msg, m.StatusText):
             self._fox("/log", {"timestamp": _stamp(log_ns), "level": _MAV_LEVEL.get(msg.severity, 0),
                                "message": msg.text, "name": "autopilot", "file": "", "line": 0}, log_ns)
