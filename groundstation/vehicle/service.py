@@ -892,6 +892,7 @@ class VehicleService:
             "outputs": [{"url": o.url, "rx_bytes": o.stats.rx_bytes,
                          "tx_bytes": o.transport.tx_bytes if o.transport else 0,
                          "local": list(a) if (a := o.local_address) else None,
+                         "unsigned_dropped": o.stats.unsigned_dropped, "bad_signature": o.stats.bad_signature,
                          "pin": pin_state(o.transport)} for o in self.outputs],
             "forwarder": self._forwarder_state(),
             # several links (a repeated --mavlink): each one's health, `active` the one commands use
@@ -908,6 +909,9 @@ class VehicleService:
         return {"mode": "process", "alive": fwd is not None and not fwd.dead.is_set(),
                 "pid": fwd.pid if fwd is not None else None, "starts": self.forwarder_starts,
                 "to_main_dropped": st.get("to_main_dropped", 0),
+                # require_signing: what the forwarder itself dropped from each output
+                "outputs": [{k: o.get(k, 0) for k in ("unsigned_dropped", "bad_signature")}
+                            for o in st.get("outputs") or []],
                 "send_dropped": fwd.send_dropped if fwd is not None else 0}
 
 

@@ -317,3 +317,42 @@ def test_strangers_cannot_arm_or_change_mode_past_the_pins_but_the_pilots_can(tm
         pilot.close()
         sim.stop()
         gs.stop()
+
+
+@pytest.mark.slow
+def test_require_signing_refuses_an_outputs_unsigned_arm_and_takes_its_signed_one(tmp_path: Path) -> None:
+    key_file = tmp_path / "signing.key"
+    key_file.write_text("field protocols passphrase\n")
+    key = passphrase_to_key("field protocols passphrase")
+    p = Ports()
+    listen_port = free_udp_port()
+    v = "sig"
+    gs = GsProcess(p, tmp_path, vehicle=v, config="[mavlink]\nrequire_signing = true\n", extra=[
+        "--mavlink-signing-key", str(key_file), "--mavlink-out", f"udpin:127.0.0.1:{listen_port}"]).start()
+    sim = Process(sim_args(p, f"mqtt://127.0.0.1:{p.mqtt}", v, [
+        "--leader", "none", "--start", "ground", "--mavlink-signing-key", str(key_file)]), tmp_path / "sim.log").start()
+    pilot = Sock()
+    try:
+        wait_until(lambda: gs.state()["vehicle"]["connected"], 90, "the vehicle (signed)")
+        # an unsigned heartbeat does not even lock the output; a signed one does
+        pilot.send(heartbeat(250, kind=mavlink.MAV_TYPE_GCS), listen_port)
+        wait_until(lambda: (_mav(gs)["outputs"][0]["pin"] or {}).get("refused", {}).get("unsigned", 0) >= 1, 20,
+                   "the unsigned heartbeat refused")
+        pilot.send(heartbeat(250, kind=mavlink.MAV_TYPE_GCS, key=key), listen_port)
+        wait_until(lambda: (_mav(gs)["outputs"][0]["pin"] or {}).get("peer") == pilot.addr, 20, "the signed GCS")
+        # the pinned GCS's unsigned arm: dropped, counted, the aircraft stays disarmed
+        pilot.send(arm_frame(250), listen_port)
+        wait_until(lambda: _mav(gs)["outputs"][0]["unsigned_dropped"] >= 1
+                   and _mav(gs)["forwarder"]["outputs"][0]["unsigned_dropped"] >= 1, 20,
+                   "the unsigned arm dropped by the forwarder, never sent to the aircraft")
+        rx = gs.state()["links"]["mavlink"]["rx"]
+        wait_until(lambda: gs.state()["links"]["mavlink"]["rx"] > rx + 20, 20, "fresh telemetry")
+        assert gs.state()["vehicle"]["armed"] is False
+        # positive control: the same command, signed, arms it
+        pilot.send(frame(250, mavlink.MAVLink_command_long_message(
+            1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, FORCE, 0, 0, 0, 0, 0), key), listen_port)
+        wait_until(lambda: gs.state()["vehicle"]["armed"], 30, "the signed arm")
+    finally:
+        pilot.close()
+        sim.stop()
+        gs.stop()
