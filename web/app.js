@@ -326,6 +326,19 @@ const GS = (() => {
 
   function setViser(rawUrl, info) {
     if (!rawUrl) return;
+    // Behind a token, or seen from another computer, the view comes through this page's own
+    // port (`/viser/`, the token checked there: docs/security.md), not viser's open one.
+    if (info && info.proxy && (st.token || !isLoopbackHost(location.hostname))) {
+      const proxied = new URL(info.proxy + (st.token ? `?token=${encodeURIComponent(st.token)}` : ""), location.href).href;
+      if (proxied === st.viserUrl) return;
+      st.viserUrl = proxied;
+      $("viser-link").href = proxied;
+      $("viser-note").classList.add("hidden");
+      $("viser").classList.remove("hidden");
+      $("viser").src = proxied;
+      return;
+    }
+    if (!info && st.token) return;  // the first frame's view3d section says where the view is
     const { href: url, loopbackOnly } = viserUrlFor(rawUrl, info);
     if (url === st.viserUrl) return;
     st.viserUrl = url;

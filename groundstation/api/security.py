@@ -373,15 +373,16 @@ def _client(scope: Scope) -> str:
 
 
 def _credentials(scope: Scope, headers: dict[str, str]) -> list[str]:
-    """Every token the request offers: the bearer header; on a WebSocket also the query's
-    `token` and a `bearer.` subprotocol (as `Dashboard.ws_authorized` reads them)."""
+    """Every token the request offers: the bearer header, the query's `token` and on a WebSocket
+    a `bearer.` subprotocol (as `Dashboard.ws_authorized` and the viser proxy read them)."""
     out: list[str] = []
     auth = headers.get("authorization")
     if auth is not None:
         out.append(auth[7:].strip() if auth.startswith("Bearer ") else auth)
-    if scope["type"] == "websocket":
-        query: Any = scope.get("query_string", b"")
+    query: Any = scope.get("query_string", b"")
+    if b"token=" in query:  # `/ws` and `/viser/?token=` (the dashboard's iframe)
         out += parse_qs(query.decode("latin-1")).get("token", [])
+    if scope["type"] == "websocket":
         out += [p.strip()[7:] for p in headers.get("sec-websocket-protocol", "").split(",")
                 if p.strip().startswith("bearer.")]
     return out
@@ -415,6 +416,11 @@ def declare_bearer(app: Any, schema: dict[str, Any]) -> None:
             if op is not None:
                 # with no token configured (loopback) the bearer is optional: `{}` says so
                 op["security"] = [{"bearer": []}] if required else [{"bearer": []}, {}]
+    # GET /api/state checks it too (`state_routes.state_access`), unless [web] public_state
+    state = paths.get("/api/state", {}).get("get")
+    if state is not None:
+        public = bool(getattr(app.state, "public_state", False))
+        state["security"] = [{"bearer": []}] if required and not public else [{"bearer": []}, {}]
 
 
 def _checks_token(route: Any, require_token: Any) -> bool:

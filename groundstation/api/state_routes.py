@@ -23,7 +23,7 @@ async def state_access(request: Request) -> None:
 
 
 @router.get("/api/state", summary="One snapshot of everything the ground station knows",
-            dependencies=[Depends(state_access)], openapi_extra={"security": [{"bearer": []}]})
+            dependencies=[Depends(state_access)])
 async def get_state(request: Request) -> dict[str, Any]:
     return snapshot(get_gs(request))
 

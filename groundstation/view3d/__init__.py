@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from groundstation.view3d.proxy import make_router as make_proxy_router
 from groundstation.view3d.service import View3d, View3dSettings
 
 if TYPE_CHECKING:
@@ -23,10 +24,12 @@ def install(gs: Station) -> None:
     view = View3d(gs, cfg)
     gs.services.register("view3d", view)
     gs.urls["viser"] = view.url
+    # the view through the API's own port, behind the token (proxy.py)
+    gs.add_router(make_proxy_router(gs, view.port))
     gs.add_state("view3d", lambda: {"url": view.url, "port": view.port, "bind_host": view.bind_host,
                                      "loopback_only": view.loopback_only, "updates": view.updates,
                                      "pushes": view.pushes, "skipped": view.skipped,
                                      "update_ms": round(view.update_ms, 3),
-                                     "refused": dict(view.guard.refused)})
+                                     "refused": dict(view.guard.refused), "proxy": "/viser/"})
     gs.supervisor.start("view3d", view.run)
     gs.on_stop(view.stop)

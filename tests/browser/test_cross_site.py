@@ -163,3 +163,34 @@ async def test_an_attacker_page_changes_nothing_and_reads_nothing_the_dashboard_
     code, res = gs.post("/api/record/stop")
     assert code == 200, res
     print("attacker page saw:", json.dumps(out))
+
+
+TOKEN = "cross-site-token-0123456789"
+
+
+async def test_behind_a_token_the_3d_view_comes_through_the_api_port(browser: Any) -> None:
+    """The dashboard embeds viser through `/viser/` (the token checked there); the viser page's
+    own WebSocket gets through to viser with the proxy's cookie."""
+    from groundstation.app import GroundStation
+    from groundstation.core.config import Config
+    from tests.support.waiting import wait_for_async
+
+    cfg = Config(http="127.0.0.1:0", viser="127.0.0.1:0")
+    cfg.token = TOKEN
+    gs = GroundStation(cfg, services=["groundstation.dashboard", "groundstation.view3d"])
+    await gs.start()
+    try:
+        view = gs.services["view3d"]
+        page = await browser.new_page()
+        await page.goto(gs.urls["dashboard"])
+        await page.wait_for_selector("#token-dialog:not(.hidden)", timeout=15000)
+        assert len(view.server._websock_server._live_connections) == 0  # nothing before the token
+        await page.fill("#token-input", TOKEN)
+        await page.click("#token-ok")
+        await page.wait_for_function("document.getElementById('viser').src.includes('/viser/')", timeout=15000)
+        src = await page.get_attribute("#viser", "src")
+        assert src is not None and src.startswith(gs.urls["dashboard"] + "viser/")
+        await wait_for_async(lambda: len(view.server._websock_server._live_connections) >= 1, 60,
+                             "the 3D view's socket through the proxy")
+    finally:
+        await gs.stop()

@@ -107,3 +107,71 @@ async def test_viewers_beyond_max_clients_are_closed(view: Any) -> None:
         await asyncio.wait_for(ws.recv(), 10)
     finally:
         await ws.close()
+
+
+# ------------------------------------------------------------------ through the API's port
+
+TOKEN = "viser-proxy-token-0123456789"
+
+
+@pytest.fixture
+async def proxied() -> AsyncIterator[Any]:
+    cfg = Config(http="127.0.0.1:0", viser="127.0.0.1:0")
+    cfg.token = TOKEN
+    gs = GroundStation(cfg, services=["groundstation.dashboard", "groundstation.view3d"])
+    await gs.start()
+    try:
+        yield gs
+    finally:
+        await gs.stop()
+
+
+async def test_the_proxy_needs_the_token_and_then_serves_the_view(proxied: Any) -> None:
+    import httpx
+
+    gs = proxied
+    base = f"http://127.0.0.1:{gs.http_port}"
+    async with httpx.AsyncClient(base_url=base, timeout=10) as c:
+        r = await c.get("/viser/")
+        assert r.status_code == 401 and r.headers["content-type"] == "application/problem+json"
+        r = await c.get("/viser/?token=wrong-token-0123456789")
+        assert r.status_code == 401 and "gs_viser" not in r.headers.get("set-cookie", "")
+        # positive control: the token in the query (the dashboard's iframe) sets the cookie
+        r = await c.get(f"/viser/?token={TOKEN}")
+        assert r.status_code == 200 and "<html" in r.text.lower()
+        cookie = r.cookies.get("gs_viser")
+        assert cookie and TOKEN not in cookie and "HttpOnly" in r.headers["set-cookie"]
+        assert "samesite=strict" in r.headers["set-cookie"].lower()
+        r = await c.get("/viser/", headers={"Authorization": f"Bearer {TOKEN}"})
+        assert r.status_code == 200
+    url = f"ws://127.0.0.1:{gs.http_port}/viser"
+    own = f"http://127.0.0.1:{gs.http_port}"
+    sub = [websockets.Subprotocol(SUBPROTOCOL)]
+    ws = await websockets.connect(url, origin=own, subprotocols=sub, open_timeout=10)
+    with pytest.raises(websockets.ConnectionClosed) as exc:
+        await asyncio.wait_for(ws.recv(), 10)
+    assert exc.value.rcvd is not None and exc.value.rcvd.code == 4401
+    with pytest.raises(websockets.InvalidStatus) as bad:
+        await websockets.connect(url, origin="http://attacker.example", subprotocols=sub, open_timeout=10,
+                                 additional_headers={"Cookie": f"gs_viser={cookie}"})
+    assert bad.value.response.status_code == 403
+    # positive control: the cookie lets the view's own socket through to viser, both ways
+    ws = await websockets.connect(url, origin=own, subprotocols=sub, open_timeout=10,
+                                  additional_headers={"Cookie": f"gs_viser={cookie}"})
+    try:
+        assert ws.subprotocol == SUBPROTOCOL
+        assert isinstance(await asyncio.wait_for(ws.recv(), 10), bytes)  # viser's scene messages
+        view = gs.services["view3d"]
+        for _ in range(100):
+            if view.server._websock_server._live_connections:
+                break
+            await asyncio.sleep(0.05)
+        assert len(view.server._websock_server._live_connections) == 1
+        await ws.send(msgspec.msgpack.encode({"type": "ShareUrlRequest"}))  # relayed, and refused there
+        for _ in range(100):
+            if view.guard.refused.get("share"):
+                break
+            await asyncio.sleep(0.05)
+        assert view.guard.refused.get("share") == 1
+    finally:
+        await ws.close()
