@@ -175,6 +175,7 @@ class AircraftEndpoint:
             if signing_key is not None:
                 extra.setup_signing(signing_key)
         self.rx_by_link: list[dict[str, int]] = [{} for _ in range(1 + len(self.extra_links))]
+        self._radio_seq = 0
         self.link.on_message = self._counted(0)
         for i, extra in enumerate(self.extra_links):
             extra.on_message = self._counted(i + 1)
@@ -360,12 +361,14 @@ class AircraftEndpoint:
             # a SiK radio's report, weaker with the distance from home
             dist = math.hypot(x, y)
             rssi = max(20, min(254, int(round(190 - 1.5 * dist))))
-            saved = mav.srcSystem, mav.srcComponent
-            mav.srcSystem, mav.srcComponent = RADIO_SYSID, RADIO_COMPID
+            # the radio is a MAVLink component of its own: its own sequence numbers too
+            saved = mav.srcSystem, mav.srcComponent, mav.seq
+            mav.srcSystem, mav.srcComponent, mav.seq = RADIO_SYSID, RADIO_COMPID, self._radio_seq
             try:
                 self._send(mav.radio_status_encode(rssi, max(20, rssi - 6), 100, 45, 48, 0, 0))
             finally:
-                mav.srcSystem, mav.srcComponent = saved
+                self._radio_seq = mav.seq
+                mav.srcSystem, mav.srcComponent, mav.seq = saved
 
     def _global(self, x: float, y: float, z: float) -> tuple[int, int, int]:
         lat0, lon0, alt0 = self.home

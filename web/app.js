@@ -576,6 +576,34 @@ const GS = (() => {
     setText(el, text); setClass(el, `chip${cls ? " " + cls : ""}${id === "tb-mode" ? " mode-chip" : ""}`);
     if (title !== undefined && el.title !== title) el.title = title;
   }
+  /** One chip per MAVLink link when there are several (/api/state mavlink.links): its rate, loss
+   * by sequence and TIMESYNC round trip; the active one (commands go there) marked with a dot. */
+  function renderMavlinkChips(links) {
+    const box = $("tb-mavlinks");
+    if (!box) return;
+    if (!links || !links.length) { if (box.childElementCount) box.textContent = ""; return; }
+    while (box.childElementCount < links.length) {
+      const el = document.createElement("span");
+      el.id = `tb-mavlink-${box.childElementCount}`;
+      box.appendChild(el);
+    }
+    while (box.childElementCount > links.length) box.lastChild.remove();
+    links.forEach((l, i) => {
+      const name = `MAV${i + 1}${l.active ? " \u25CF" : ""}`;
+      let text, cls;
+      if (!l.live) {
+        text = l.age_s === null ? `${name} never heard` : `${name} LOST ${l.age_s.toFixed(0)} s`;
+        cls = l.age_s === null ? "warn" : "bad";
+      } else {
+        text = `${name} ${l.rate_hz.toFixed(0)} Hz ${l.loss_pct.toFixed(0)} %${l.rtt_ms !== null ? ` ${l.rtt_ms.toFixed(0)} ms` : ""}`;
+        cls = l.loss_pct >= 10 ? "warn" : "ok";
+      }
+      chip(`tb-mavlink-${i}`, text, cls,
+           `${l.url}${l.active ? " (active: commands go here)" : ""}: ${l.rate_hz} msg/s, ${l.lost} lost by sequence (${l.loss_pct} %), ` +
+           `round trip ${l.rtt_ms === null ? "?" : l.rtt_ms + " ms"} (TIMESYNC), ${l.duplicates} copies dropped${l.mirrored ? ", mirrored" : ""}`);
+    });
+  }
+
   function renderTopBar(s) {
     const veh = s.vehicle || {};
     const connected = veh.connected;
@@ -620,6 +648,7 @@ const GS = (() => {
       chip("tb-radio", `radio ${a === null ? "?" : a}/${bb === null ? "?" : bb} %`, worst < 40 ? "bad" : worst < 60 ? "warn" : "ok",
            `RADIO_STATUS: RSSI ${r.rssi} here, ${r.remrssi} at the aircraft; noise ${r.noise}/${r.remnoise}; ${r.rxerrors} rx errors, ${r.fixed} fixed; tx buffer ${r.txbuf} %`);
     } else chip("tb-radio", "radio -", "", "no RADIO_STATUS (none from a UDP/Wi-Fi link)");
+    renderMavlinkChips((s.mavlink && s.mavlink.links) || null);
     const t = s.teleop || {};
     const ts = t.state || "disabled";
     const tcls = { tracking: "ok", aligning: "warn", hold: "warn", estop: "bad", disabled: "" }[ts] ?? "info";

@@ -39,6 +39,8 @@ class Relay(asyncio.DatagramProtocol):
         self.parser.robust_parsing = True
         self.to_aircraft: list[Any] = []  # what the ground station sent through this link
         self.port = 0
+        self.drop_every = 0  # drop every n-th datagram from the aircraft (a lossy radio); 0: none
+        self._n = 0
 
     async def start(self) -> Relay:
         loop = asyncio.get_running_loop()
@@ -59,6 +61,9 @@ class Relay(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
         self.aircraft = addr
+        self._n += 1
+        if self.drop_every and self._n % self.drop_every == 0:
+            return
         if not self.cut and self.back is not None:
             self.back.sendto(data, self.gs)
 
@@ -127,6 +132,7 @@ async def test_mirrored_links_deduplicated_failover_without_a_gap_and_no_command
             state = svc.state()["links"]  # /api/state's mavlink.links
             assert [x["live"] for x in state] == [True, True] and state[0]["active"]
             assert all(x["rtt_ms"] is not None and x["rtt_ms"] < 1000 for x in state), state
+            assert all(x["loss_pct"] < 5 and x["rate_hz"] > 20 for x in state), state  # loopback: no loss
             assert state[1]["duplicates"] > 0 and state[0]["mirrored"] and state[1]["mirrored"]
             # each frame once: what the service took is at most what the aircraft sent
             delivered = sum(h.delivered for h in svc.redundant.health)
@@ -165,6 +171,28 @@ async def test_mirrored_links_deduplicated_failover_without_a_gap_and_no_command
             assert b.commands(mavlink.MAV_CMD_DO_SET_MODE, land) >= 1
             assert ac.mode == "LAND"
             collector.cancel()
+    finally:
+        await ac.stop()
+
+
+async def test_loss_by_sequence_per_link_and_the_other_link_fills_in(two_links: Any) -> None:
+    gs, svc, a, b = two_links
+    b.drop_every = 10  # link 2 loses a tenth of the aircraft's frames
+    a.drop_every = 25  # link 1 a twenty-fifth (other ones)
+    ac = AircraftEndpoint(StandInModel(), url=f"udpout:127.0.0.1:{a.port}", step_model=True,
+                          extra_urls=[f"udpout:127.0.0.1:{b.port}"])
+    ac.intervals["HEARTBEAT"] = 0.05
+    await ac.start()
+    try:
+        await wait_until_async(lambda: svc.connected and svc.redundant.health[1].rx > 400, 15, "traffic")
+        h1, h2 = svc.redundant.health
+        assert 6.0 < h2.loss_pct() < 14.0, h2.loss_pct()
+        assert 1.5 < h1.loss_pct() < 6.5, h1.loss_pct()
+        # mirrored: what one link lost the other brought, each frame once
+        sent = ac.stats["sent"]
+        delivered = h1.delivered + h2.delivered
+        assert delivered > 0.97 * (sent - 50), (delivered, sent)
+        assert h1.delivered + h2.delivered + h1.duplicates + h2.duplicates <= h1.rx + h2.rx
     finally:
         await ac.stop()
 
