@@ -327,7 +327,8 @@ class MavlinkLink:
         Decodes with a parser of its own (the link's framing and signing state are untouched):
         at least one frame with a good CRC (and, signing on, a good signature newer than the
         stream's last); for `pin="vehicle"` from the vehicle's sysid, the first time an autopilot
-        HEARTBEAT (which sets `vehicle_sysid`).
+        HEARTBEAT (which sets `vehicle_sysid`): before it, other messages are "unproven" (the
+        vehicle's own telemetry usually comes first) and other heartbeats "not_a_vehicle".
         """
         p = self._prover
         if p is None:
@@ -353,10 +354,13 @@ class MavlinkLink:
                 return None
             sysid = m.get_srcSystem()
             if self.vehicle_sysid is None:
-                if m._type == "HEARTBEAT" and is_autopilot_heartbeat(m):
+                if m._type != "HEARTBEAT":
+                    reason = "unproven"  # the vehicle's own telemetry before its first heartbeat, often
+                elif is_autopilot_heartbeat(m):
                     self.vehicle_sysid = sysid
                     return None
-                reason = "not_a_vehicle"
+                else:
+                    reason = "not_a_vehicle"
             elif sysid == self.vehicle_sysid:
                 return None
             else:

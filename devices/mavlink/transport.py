@@ -34,7 +34,7 @@ log = logging.getLogger(__name__)
 
 DataCallback = Callable[[bytes], None]
 # A datagram's proof that its sender is the peer: None if it is, else the reason it is not
-# ("bad_frame", "unsigned", "other_sysid", "not_a_vehicle").
+# ("bad_frame", "unsigned", "other_sysid", "not_a_vehicle", "unproven").
 ProveCallback = Callable[[bytes], "str | None"]
 MAX_PEERS = 32  # remembered peers of a listening transport (reply="all")
 

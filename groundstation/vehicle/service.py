@@ -654,7 +654,9 @@ class VehicleService:
             ps = pin_state(tr)
             if ps is None:
                 continue
-            changes, refused = int(ps.get("peer_changes", 0)), sum(ps.get("refused", {}).values())
+            # "unproven": the vehicle's own telemetry before its first heartbeat, not an alarm
+            changes = int(ps.get("peer_changes", 0))
+            refused = sum(n for why, n in ps.get("refused", {}).items() if why != "unproven")
             seen_changes, seen_refused, _ = self._pin_seen.get(url, (0, 0, 0.0))
             last_refused_mono = self._pin_seen.get(url, (0, 0, 0.0))[2]
             if changes > seen_changes and (ch := ps.get("last_peer_change")):

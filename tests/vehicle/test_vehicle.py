@@ -187,7 +187,9 @@ async def test_only_the_autopilot_heartbeat_is_taken_for_the_vehicle(station: An
         await wait_for(lambda: sum(svc.link.transport.refused.values()) >= 9)
         companion.link.send(companion.link.mav.attitude_encode(0, 1.0, 1.0, 1.0, 0, 0, 0))
         await wait_for(lambda: sum(svc.link.transport.refused.values()) >= 10)
-        assert set(svc.link.transport.refused) == {"not_a_vehicle"}
+        # the companion's ATTITUDE before any vehicle: "unproven"; the three heartbeats: not a vehicle
+        await wait_for(lambda: svc.link.transport.refused.get("unproven") == 1)
+        assert set(svc.link.transport.refused) == {"not_a_vehicle", "unproven"}
         assert svc.link.stats.by_type == {}
         assert svc.target is None and not svc.connected
         assert gs.bus.latest("vehicle/heartbeat") is None
