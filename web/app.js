@@ -911,6 +911,7 @@ const GS = (() => {
     st.frames++;
     setText($("vehicle-id"), s.vehicle_id || "");
     if (s.urls) { setViser(s.urls.viser, s.view3d); setRelayCommands(s.urls.teleop_commands); }
+    setText($("viser-status"), s.view3d && s.view3d.status ? s.view3d.status : "");
     if (s.urls && !s.urls.viser && st.viserUrl === null) {
       st.viserUrl = "";
       $("viser").classList.add("hidden");

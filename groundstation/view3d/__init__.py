@@ -30,6 +30,7 @@ def install(gs: Station) -> None:
                                      "loopback_only": view.loopback_only, "updates": view.updates,
                                      "pushes": view.pushes, "skipped": view.skipped,
                                      "update_ms": round(view.update_ms, 3),
-                                     "refused": dict(view.guard.refused), "proxy": "/viser/"})
+                                     "refused": dict(view.guard.refused), "proxy": "/viser/",
+                                     "status": view.status_line})
     gs.supervisor.start("view3d", view.run)
     gs.on_stop(view.stop)

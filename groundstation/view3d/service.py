@@ -82,6 +82,9 @@ HIDE_SOFTWARE_WEBGL_NOTICE = (
     "<style>.mantine-Notification-root[style*='orange'],"
     "[class*='Notification'][style*='--mantine-color-orange']{display:none !important}</style>"
 )
+# viser's floating panel would sit over a corner of the scene in the dashboard's small frame:
+# the view's status line is shown under the frame instead (/api/state view3d.status, issue 28)
+HIDE_FLOATING_PANEL = "<style>[data-floating-window]{display:none !important}</style>"
 
 
 @dataclass
@@ -297,9 +300,14 @@ class View3d:
                    section_color=GRID_SECTION, cell_thickness=1.2, section_thickness=1.6,
                    shadow_opacity=0.35)
         s.configure_default_lights(enabled=True, cast_shadow=True)
+        # No environment map: viser's default one is decoded in the browser while the scene
+        # waits, dark, for seconds (longer on a loaded machine, issue 28). Lights alone light the
+        # scene from its first frame; the fill and the sun are as bright as the map made it
+        # (the same mean luminance, measured in Debian chromium).
+        s.configure_environment_map(None)
         # a sky/ground fill and a sun: the parts keep their colours and their shape on the dark scene
-        s.add_light_hemisphere("/light/sky", sky_color=(225, 232, 255), ground_color=(90, 96, 90), intensity=0.7)
-        s.add_light_directional("/light/sun", color=(255, 250, 240), intensity=0.7,
+        s.add_light_hemisphere("/light/sky", sky_color=(225, 232, 255), ground_color=(90, 96, 90), intensity=1.6)
+        s.add_light_directional("/light/sun", color=(255, 250, 240), intensity=1.2,
                                 position=(-3.0, -2.0, 6.0), cast_shadow=False)
         s.add_frame("/world", show_axes=True, axes_length=0.3, axes_radius=0.008)
         self.uav = s.add_frame("/uav", show_axes=False)
@@ -335,7 +343,9 @@ class View3d:
         self.server.gui.configure_theme(control_layout="floating", control_width="small",
                                         show_logo=False, show_share_button=False, dark_mode=True)
         self.server.gui.add_html(HIDE_SOFTWARE_WEBGL_NOTICE)
+        self.server.gui.add_html(HIDE_FLOATING_PANEL)
         self.status = self.server.gui.add_markdown("waiting for data")
+        self.status_line = "waiting for data"  # the dashboard shows it under the view
         # A hover at ~2 m with the tip ~1 m lower: frame both from ~2 m away, behind-left and
         # a little above, so the arms are visible even in the dashboard's small frame.
         self.server.initial_camera.position = (-1.45, -1.2, 2.0)
@@ -435,7 +445,7 @@ class View3d:
             if f["trail"] is not None:
                 self.trail.points = f["trail"]
             if f["status"] is not None:
-                self.status.content = f["status"]
+                self.status.content = self.status_line = f["status"]
         self.pushes += 1
 
     def update(self) -> None:
