@@ -450,12 +450,19 @@ const GS = (() => {
     setText($("pos-source"), veh.position_source || "no position");
   }
 
-  function renderTeleop(t) {
+  /** The active `teleop.relay_stalled` alarm (docs/teleop.md), or undefined. */
+  function relayStalled(alarms) {
+    return (alarms || []).find((a) => a.id === "teleop.relay_stalled" && a.active);
+  }
+
+  function renderTeleop(t, alarms) {
     const el = $("teleop-state");
     let s = t.state || "disabled";
     if (s === "aligning" && t.align_progress) s = `aligning ${(t.align_progress * 100).toFixed(0)} %`;
-    setText(el, s); setClass(el, `teleop-state ${t.state || "disabled"}`);
-    setText($("teleop-reason"), t.reason || (t.leader_source ? `leader ${t.leader_source}` : ""));
+    const stalled = relayStalled(alarms);
+    if (stalled) s = `relay stalled (last ${s})`;
+    setText(el, s); setClass(el, `teleop-state ${stalled ? "estop" : (t.state || "disabled")}`);
+    setText($("teleop-reason"), stalled ? stalled.text : (t.reason || (t.leader_source ? `leader ${t.leader_source}` : "")));
     const rows = $("joints").tBodies[0];
     if (!rows.children.length) {
       for (const arm of ["L", "R"]) for (let j = 1; j <= 4; j++) {
@@ -654,7 +661,9 @@ const GS = (() => {
     const tcls = { tracking: "ok", aligning: "warn", hold: "warn", estop: "bad", disabled: "" }[ts] ?? "info";
     let ttext = `teleop ${ts.toUpperCase()}`;
     if (ts === "aligning" && t.align_progress) ttext += ` ${(t.align_progress * 100).toFixed(0)} %`;
-    chip("tb-teleop", ttext, tcls, t.reason || "teleoperation");
+    const stalled = relayStalled(s.alarms);  // the relay alive but silent: its state is not known
+    if (stalled) ttext = `teleop RELAY STALLED (last ${ts})`;
+    chip("tb-teleop", ttext, stalled ? "bad" : tcls, stalled ? stalled.text : (t.reason || "teleoperation"));
   }
 
   // ------------------------------------------------------------------ spoken alerts (Web Speech API)
@@ -923,7 +932,7 @@ const GS = (() => {
     speech.update(s);
     renderVehicle(s.vehicle || {}, s.vsl || {});
     renderVsl(s.vsl || {});
-    renderTeleop(s.teleop || {});
+    renderTeleop(s.teleop || {}, s.alarms);
     renderAlarms(s.alarms || []);
     renderAutopilotLog(s.autopilot_log);
     renderRecorder(s);

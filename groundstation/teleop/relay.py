@@ -83,7 +83,7 @@ def _listen(cmd: dict[str, Any] | None, port: int | None) -> socket.socket | Non
 
 def licas_hosts(value: str) -> frozenset[str]:
     """The addresses LiCAS feedback may come from: the host of `--licas` (where the references
-    go), resolved once at start-up (`localhost` -> 127.0.0.1 and ::1)."""
+    go), resolved once at start-up; an unspecified host (0.0.0.0) is this machine's loopback."""
     host, _ = split_hostport(value, "licas")
     host = host.strip("[]")
     try:
@@ -91,6 +91,8 @@ def licas_hosts(value: str) -> frozenset[str]:
     except OSError as exc:
         raise RuntimeError(f"licas: cannot resolve {host!r} ({exc}): the LiCAS feedback source is unknown") from None
     addrs = {str(info[4][0]) for info in infos} | {host}
+    if host in ("0.0.0.0", "::", ""):  # "any": the references go to this machine
+        addrs |= {"127.0.0.1", "::1"}
     return frozenset(addrs | {a.removeprefix("::ffff:") for a in addrs})
 
 

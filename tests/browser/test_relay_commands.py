@@ -59,3 +59,33 @@ async def test_dashboard_stop_and_gate_buttons_reach_the_relay_directly(browser:
         assert errors == []
     finally:
         await close_rig(rig)
+
+
+async def test_the_dashboard_shows_a_stalled_relay(browser: Any) -> None:
+    """The relay alive but stalled (SIGSTOP): the top bar's teleop chip and the teleop panel say
+    so (its last state is not to be trusted), and go back once it reports again."""
+    import signal
+
+    rig = await make_rig(teleop=TOLERANT, services=["groundstation.dashboard"])
+    tel = rig.tel
+    try:
+        page = await browser.new_page(viewport={"width": 1600, "height": 1000})
+        await page.goto(rig.gs.urls["dashboard"])
+        await page.wait_for_function("GS.metrics.frames > 3", timeout=15000)
+        pid = tel.relay_pid
+        assert pid is not None
+        assert "STALLED" not in await page.text_content("#tb-teleop")
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            await wait_until(lambda: rig.gs.alarms.is_active("teleop.relay_stalled"), 10.0, "the alarm")
+            await page.wait_for_function(
+                "document.getElementById('tb-teleop').textContent.includes('RELAY STALLED')", timeout=10000)
+            assert "relay stalled" in await page.text_content("#teleop-state")
+            assert "bad" in (await page.get_attribute("#tb-teleop", "class") or "")
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        await page.wait_for_function(
+            "!document.getElementById('tb-teleop').textContent.includes('STALLED')", timeout=10000)
+        assert await page.text_content("#teleop-state") == "disabled"
+    finally:
+        await close_rig(rig)

@@ -44,7 +44,7 @@ from tests.e2e.harness import (
 pytestmark = pytest.mark.slow
 
 N_PER_PORT = 100_000
-LEADER_REASONS = {"size", "mode", "unsupported_mode", "non_finite"}
+LEADER_REASONS = {"size", "mode", "unsupported_mode", "non_finite", "reordered", "stale"}  # (the order: its timeStamp)
 FEEDBACK_REASONS = {"size", "non_finite", "out_of_range"}  # out_of_range: a pose no A1 can be in
 
 

@@ -278,3 +278,12 @@ def test_the_lock_survives_disable_and_only_a_release_frees_it(make_relay: MakeR
     assert relay.locked is None
     _leader(relay, 0.0, stranger)
     assert relay.locked == stranger
+
+
+def test_the_licas_host_is_where_feedback_may_come_from() -> None:
+    from groundstation.teleop.relay import licas_hosts
+
+    assert licas_hosts("127.0.0.1:23000") == {"127.0.0.1"}
+    assert "127.0.0.1" in licas_hosts("localhost:23000")
+    assert {"127.0.0.1", "::1"} <= licas_hosts("0.0.0.0:23000")
+    assert licas_hosts("192.0.2.7:23000") == {"192.0.2.7"}

@@ -533,12 +533,20 @@ async def test_random_leader_datagrams(rig: Rig) -> None:
                 valid[0] += 1
             else:
                 expected[why] = expected.get(why, 0) + 1
-        deadline = time.monotonic() + 3.0
-        while (tel.counts["leader_valid"] != valid[0] or tel.rejected != expected) and \
-                time.monotonic() < deadline:
+        # a valid datagram is taken, or dropped for its timeStamp (older than the newest, or
+        # late against the leader clock's offset: docs/teleop.md "Stale and reordered samples")
+        def taken() -> int:
+            r = tel.rejected
+            return int(tel.counts["leader_valid"] + r.get("reordered", 0) + r.get("stale", 0))
+
+        def others() -> dict[str, int]:
+            return {k: v for k, v in tel.rejected.items() if k not in ("reordered", "stale")}
+
+        deadline = time.monotonic() + 10.0
+        while (taken() != valid[0] or others() != expected) and time.monotonic() < deadline:
             time.sleep(0.001)
-        assert tel.counts["leader_valid"] == valid[0]
-        assert tel.rejected == expected
+        assert taken() == valid[0]
+        assert others() == expected
 
     try:
         # hypothesis drives blocking sockets from a worker thread while the loop serves the rig
