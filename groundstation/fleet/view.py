@@ -26,6 +26,11 @@ STALE_S = 3.0  # no mirror message for this long: shown as silent (the mirror se
 HISTORY_POINTS = 600  # at the mirror's 5 Hz: two minutes, whatever the clock does
 
 
+# What a broker's client can make the fleet view hold (it is shown in every fleet frame).
+MAX_PAYLOAD_BYTES = 64 * 1024
+MAX_VEHICLES = 64
+
+
 def _num(x: Any) -> float | None:
     return float(x) if isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) else None
 
@@ -72,6 +77,10 @@ class Fleet:
         if m is None:
             return self._reject("topic")
         vid, part = m.group(1), m.group(2)
+        if len(payload) > MAX_PAYLOAD_BYTES:
+            return self._reject("too_long")  # a mirror section is a few KiB: never a client's flood
+        if vid not in self.vehicles and len(self.vehicles) >= MAX_VEHICLES:
+            return self._reject("too_many_vehicles")
         raw = payload.decode("utf-8", "replace") if isinstance(payload, bytes | bytearray) else payload
         if part == "status":
             text = raw.strip()

@@ -27,6 +27,8 @@ from groundstation.core.messages import CommandResult, SimCommand
 from groundstation.devices.mqtt import run_session
 from groundstation.devices.urls import parse_mqtt_url, parse_mqtt_urls
 
+MAX_ACK_BYTES = 4096
+
 log = logging.getLogger(__name__)
 
 REFUSED_REAL = "no simulator on this vehicle: scenario control is refused on a real aircraft"
@@ -92,9 +94,11 @@ class SimControlLink:
             self.status_t = time.time()
             self.status_changed.set()
             return
+        if len(raw) > MAX_ACK_BYTES:
+            return  # an ack is a line of JSON; a bigger one is nobody's ack (and shown in /api/state)
         try:
             ack = json.loads(raw)
-        except (json.JSONDecodeError, UnicodeDecodeError):
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):
             return
         if not isinstance(ack, dict):
             return

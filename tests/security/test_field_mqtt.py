@@ -370,3 +370,20 @@ async def test_the_acl_recipe_keeps_each_station_to_its_own_vehicle() -> None:
         await node.stop()
         hw.close()
         broker.cleanup()
+
+
+def test_the_fleet_view_holds_only_bounded_mirror_messages() -> None:
+    import json
+
+    from groundstation.fleet.view import MAX_PAYLOAD_BYTES, MAX_VEHICLES, Fleet
+
+    fleet = Fleet()
+    ok = json.dumps({"t": time.time(), "connected": True}).encode()
+    assert fleet.on_message("gs/uav1/vehicle", ok)  # positive control
+    huge = json.dumps({"t": time.time(), "pad": "x" * MAX_PAYLOAD_BYTES}).encode()
+    assert not fleet.on_message("gs/uav1/vehicle", huge)
+    assert fleet.vehicles["uav1"].vehicle == json.loads(ok)  # unchanged
+    for i in range(MAX_VEHICLES + 10):
+        fleet.on_message(f"gs/x{i}/status", b"online")
+    assert len(fleet.vehicles) == MAX_VEHICLES
+    assert fleet.rejected == {"too_long": 1, "too_many_vehicles": 11}
