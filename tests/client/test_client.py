@@ -543,13 +543,19 @@ async def test_ground_station_gone() -> None:
 
 async def test_auth() -> None:
     async with station(token=TOKEN) as (gs, fake, url):
-        async with connect(url) as c:  # reading needs no token
-            with pytest.raises(AuthError, match="bearer token") as ei:
-                await c.teleop.enable()
-            assert ei.value.status_code == 401 and fake.teleop == []
-        async with connect(url, token="wrong-token-xxxxxxxxxx") as c:
-            with pytest.raises(AuthError):
-                await c.vsl.set("rigid", wait=False)
+        # with a token set, reading the state needs it too (docs/security.md): connect says so
+        with pytest.raises(AuthError, match="bearer token") as ei:
+            async with connect(url):
+                pass
+        assert ei.value.status_code == 401
+        c = Client(url)
+        with pytest.raises(AuthError, match="bearer token") as ei:
+            await c.teleop.enable()
+        assert ei.value.status_code == 401 and fake.teleop == []
+        await c.aclose()
+        with pytest.raises(AuthError):
+            async with connect(url, token="wrong-token-xxxxxxxxxx"):
+                pass
         async with connect(url, token=TOKEN) as c:
             await c.teleop.enable()
             assert fake.teleop == ["enable"]
