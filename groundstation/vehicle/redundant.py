@@ -69,6 +69,7 @@ class LinkHealth:
         self.tx_commands = 0
         self.mirror = 0.0  # running share of this link's frames that are (or got) copies
         self.was_live = False
+        self.live_before = False  # live at the last newly_live() call
         self._seq: dict[tuple[int, int], int] = {}
         self._stamps: deque[float] = deque(maxlen=1000)
         self._ts1: dict[int, float] = {}  # our TIMESYNC ts1 -> monotonic sent
@@ -250,6 +251,18 @@ class RedundantLinks:
                 h._ts1.pop(next(iter(h._ts1)))
             h.timesync_sent += 1
             ln.send(ln.mav.timesync_encode(0, ts1))
+
+    def newly_live(self, now: float | None = None) -> list[LinkHealth]:
+        """Links heard again (or for the first time) since the last call: they need the stream
+        requests (ArduPilot keeps message rates per channel)."""
+        now = time.monotonic() if now is None else now
+        out = []
+        for h in self.health:
+            live = h.live(now, self.link_timeout_s)
+            if live and not h.live_before:
+                out.append(h)
+            h.live_before = live
+        return out
 
     def lost_links(self, now: float | None = None) -> list[LinkHealth]:
         """Links that were live and are silent now (for the `mavlink.link_lost` warning)."""

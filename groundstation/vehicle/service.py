@@ -683,6 +683,8 @@ class VehicleService:
         if red is None:
             return
         red.tick()
+        if red.newly_live() and self.connected:
+            self._connect_event.set()  # a link (back) up: the stream requests again, on every link
         lost = red.lost_links() if self.connected else []
         if lost:
             names = ", ".join(f"{h.url} (silent {time.monotonic() - (h.last_rx or 0.0):.1f} s)" for h in lost)
