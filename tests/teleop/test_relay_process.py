@@ -232,6 +232,7 @@ async def field(tmp_path: Path) -> AsyncIterator[tuple[dict[str, int], LicasSim,
         await licas.stop()
 
 
+@pytest.mark.slow  # starts `groundstation run`
 async def test_main_stalled_past_the_watchdog_holds_until_enabled(field: Any) -> None:
     ports, licas, _leader, config = field
     run = Run(ports, licas, config)
@@ -265,6 +266,7 @@ async def test_main_stalled_past_the_watchdog_holds_until_enabled(field: Any) ->
         run.stop()
 
 
+@pytest.mark.slow  # starts `groundstation run`
 async def test_main_killed_the_relay_holds_and_exits_and_a_new_run_starts(field: Any) -> None:
     ports, licas, _leader, config = field
     run = Run(ports, licas, config)

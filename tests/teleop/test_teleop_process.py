@@ -33,6 +33,8 @@ from tests.e2e.harness import (
     wait_until,
 )
 
+pytestmark = pytest.mark.slow  # every test starts `groundstation run`
+
 # generous timeouts: this machine is shared; the default 0.1 s hold would fire on its stalls
 CONFIG = """
 [teleop]
