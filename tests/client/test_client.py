@@ -334,7 +334,7 @@ async def test_typed_streams(live) -> None:  # type: ignore[no-untyped-def]
         assert [a.t for a in atts] == sorted(a.t for a in atts) and len({a.t for a in atts}) == 6
         await c.vehicle.set_mode("GUIDED")
         await c.vehicle.goto(0.5, 0.0, 1.0, wait=False)
-        async for p in c.telemetry.position():
+        async for p in c.telemetry.position_local():  # ENU m (position() is MAVSDK's lat/lon)
             if p.z is not None and p.z > 0.9:
                 break
         async for tip in c.telemetry.tip():

@@ -1,24 +1,7 @@
-"""The mission client: drive a ground station from a Python script, over its HTTP/WS API.
-
-The same API the dashboard uses (docs/missions.md has the full reference)::
-
-    import asyncio
-    from groundstation.client import connect
-
-    async def main() -> None:
-        async with connect("http://127.0.0.1:8000") as gs:
-            print((await gs.state())["vehicle"]["mode"])
-            await gs.vsl.set("rigid")                 # returns once the MEASURED sigma is ~1
-            await gs.vehicle.goto(0.0, 1.0, 1.5)      # ENU m, returns once there
-            await gs.record.marker("rigid at the pick-up point")
-
-    asyncio.run(main())
-
-Every failure raises a `GroundStationError` subclass that says which call and why:
-`Refused` (409: the vehicle or a safety gate said no), `Timeout` (504, or a wait that did not
-complete), `Unavailable` (503: the service or the link behind it is not there), `LinkLost`
-(the ground station, or the link a wait depends on, went away), `AuthError` (401: token) and
-`InvalidRequest` (422: a bad value, nothing was sent to the vehicle).
+"""The client's core: one connection to a ground station's HTTP/WS API (`Client`), and our own
+domains over it (`vsl`, `vehicle`, `teleop`, `record`, `scheduler`, `sim`). MAVSDK's plugins
+(`telemetry`, `action`, `param`, `core`) are in their own modules; `groundstation.client`
+exports all of it (docs/missions.md).
 """
 
 from __future__ import annotations
@@ -29,87 +12,44 @@ import math
 import os
 import time
 from collections.abc import AsyncGenerator, Callable, Sequence
-from contextlib import asynccontextmanager
 from dataclasses import dataclass
 from typing import Any
 
 import httpx
 
+from groundstation.client.errors import (
+    AuthError,
+    GroundStationError,
+    InvalidRequest,
+    LinkLost,
+    NotFound,
+    Refused,
+    Timeout,
+    Unavailable,
+    error_for,
+)
+from groundstation.client.telemetry import (
+    AttitudeSample,
+    ConnectionState,
+    PositionSample,
+    Telemetry,
+    TipSample,
+)
+
 __all__ = [
-    "connect", "Client", "GroundStationError", "Refused", "Timeout", "LinkLost", "Unavailable",
-    "AuthError", "InvalidRequest", "AttitudeSample", "PositionSample", "TipSample", "VslSample",
-    "LinkStatus",
+    "Client", "GroundStationError", "Refused", "Timeout", "LinkLost", "Unavailable",
+    "NotFound", "AuthError", "InvalidRequest", "AttitudeSample", "PositionSample", "TipSample",
+    "VslSample", "LinkStatus", "Core",
 ]
+
+# the take-off's operation ends after the climb, plus mode, arming and takeoff acks (the
+# station's own margin is 30 s)
+TAKEOFF_ANSWER_MARGIN_S = 35.0
+OPERATION_POLL_S = 0.25  # GET /api/operations/{id} this often without a WebSocket
+OPERATION_CHECK_S = 5.0  # and this often with one (its event is the signal; this the safety net)
 
 State = dict[str, Any]
 Predicate = Callable[[State], bool]
-
-
-# ---------------------------------------------------------------- errors
-
-
-# the take-off's answer comes after the climb, plus mode, arming and takeoff acks (the route's
-# own TAKEOFF_MARGIN_S is 30 s)
-TAKEOFF_ANSWER_MARGIN_S = 35.0
-
-
-class GroundStationError(Exception):
-    """Anything that went wrong talking to the ground station.
-
-    Attributes:
-        call: the request, e.g. "POST /api/vehicle/goto" (None for local waits).
-        status_code: the HTTP status, if there was an answer.
-        detail: the ground station's reason, as it said it.
-    """
-
-    def __init__(self, message: str, *, call: str | None = None, status_code: int | None = None,
-                 detail: Any = None) -> None:
-        super().__init__(message)
-        self.call = call
-        self.status_code = status_code
-        self.detail = detail
-
-
-class Refused(GroundStationError):
-    """The command was refused (409): the autopilot, a pre-arm check or a safety gate said no."""
-
-
-class Timeout(GroundStationError):
-    """No answer in time (504), or what a wait was waiting for did not happen in time."""
-
-
-class Unavailable(GroundStationError):
-    """The service or the link behind a command is not there (503)."""
-
-
-class LinkLost(GroundStationError):
-    """The ground station is unreachable, or a link a wait depends on went down."""
-
-
-class AuthError(GroundStationError):
-    """The ground station wants a valid bearer token (401)."""
-
-
-class InvalidRequest(GroundStationError):
-    """A value was not acceptable (422); nothing was sent to the vehicle."""
-
-
-_BY_STATUS: dict[int, type[GroundStationError]] = {
-    401: AuthError, 403: AuthError, 409: Refused, 422: InvalidRequest, 503: Unavailable, 504: Timeout,
-}
-
-
-def _detail_text(detail: Any) -> str:
-    if isinstance(detail, list):  # FastAPI's validation errors
-        parts = []
-        for d in detail:
-            if isinstance(d, dict):
-                loc = ".".join(str(x) for x in d.get("loc", []) if x != "body")
-                parts.append(f"{loc}: {d.get('msg', d)}" if loc else str(d.get("msg", d)))
-            else:
-                parts.append(str(d))
-        return "; ".join(parts)
-    return str(detail)
 
 
 def _finite(name: str, value: Any) -> float:
@@ -141,35 +81,6 @@ def _get(d: Any, *path: str) -> Any:
 
 
 # ---------------------------------------------------------------- typed stream items
-
-
-@dataclass(frozen=True, slots=True)
-class AttitudeSample:
-    """One attitude sample: FLU rad (docs/frames.md), `t` the ground station's Unix time."""
-
-    t: float
-    roll: float | None
-    pitch: float | None
-    yaw: float | None
-
-
-@dataclass(frozen=True, slots=True)
-class PositionSample:
-    """The UAV position the ground station believes (mocap, else the autopilot's), ENU m."""
-
-    t: float
-    x: float | None
-    y: float | None
-    z: float | None
-
-
-@dataclass(frozen=True, slots=True)
-class TipSample:
-    """The VSL tip: position ENU m and deflection alpha = [alpha_x, alpha_y] rad."""
-
-    t: float
-    position: tuple[float | None, float | None, float | None]
-    alpha: tuple[float | None, float | None]
 
 
 @dataclass(frozen=True, slots=True)
@@ -229,9 +140,15 @@ class Client:
         self.started = time.monotonic()
         self.on_phase: Callable[[str, float], None] | None = self._print_phase
         self.phases: list[tuple[float, str]] = []
+        from groundstation.client.action import Action
+        from groundstation.client.param import Param
+
         self.vsl = VslApi(self)
         self.vehicle = VehicleApi(self)
-        self.telemetry = TelemetryApi(self)
+        self.telemetry = Telemetry(self)  # MAVSDK's plugins over the same connection
+        self.action = Action(self)
+        self.param = Param(self)
+        self.core = Core(self)
         self.teleop = TeleopApi(self)
         self.record = RecordApi(self)
         self.sim = SimApi(self)
@@ -243,15 +160,17 @@ class Client:
     # ------------------------------------------------------------ HTTP
 
     async def request(self, method: str, path: str, body: dict[str, Any] | None = None,
-                      timeout_s: float | None = None) -> dict[str, Any]:
+                      timeout_s: float | None = None, *, own: bool = False) -> dict[str, Any]:
         """One API call; returns the JSON body or raises the matching `GroundStationError`.
 
         Args:
-            method: "GET" or "POST".
-            path: "/api/...".
-            body: the JSON body of a POST.
-            timeout_s: this call's HTTP timeout (default: the client's), for a command that
-                answers only when it is done (a take-off).
+            method: "GET", "POST", "PUT".
+            path: "/api/..." (a query string may follow).
+            body: the JSON body of a POST or PUT.
+            timeout_s: this call's HTTP timeout (default: the client's).
+            own: the path is one of the client's own calls: a "no route" 404 under it means
+                the service is not installed (`Unavailable`); for any other path it is a
+                mistyped one (`NotFound`).
         """
         call = f"{method} {path}"
         extra: dict[str, Any] = {} if timeout_s is None else {"timeout": timeout_s}
@@ -262,9 +181,9 @@ class Client:
                           call=call) from None
         except httpx.TransportError as exc:
             raise LinkLost(f"{call}: ground station unreachable at {self.url}: {exc}", call=call) from None
-        return self._answer(call, path, r)
+        return self._answer(call, path, r, own=own)
 
-    def _answer(self, call: str, path: str, r: httpx.Response) -> dict[str, Any]:
+    def _answer(self, call: str, path: str, r: httpx.Response, own: bool = True) -> dict[str, Any]:
         """The JSON body of a 2xx/3xx answer, else the matching `GroundStationError`."""
         try:
             data = r.json()
@@ -272,16 +191,103 @@ class Client:
             data = {"detail": r.text[:200]}
         if r.status_code < 400:
             return data if isinstance(data, dict) else {"value": data}
-        detail = data.get("detail", data) if isinstance(data, dict) else data
-        cls = _BY_STATUS.get(r.status_code, GroundStationError)
-        if r.status_code == 404:
-            cls, detail = Unavailable, f"this ground station has no {path} (service not installed)"
-        raise cls(f"{call}: {r.status_code} {_detail_text(detail)}", call=call,
-                  status_code=r.status_code, detail=detail)
+        raise error_for(call, path, r.status_code, data, known_path=own)
 
     async def post(self, path: str, body: dict[str, Any] | None = None,
                    timeout_s: float | None = None) -> dict[str, Any]:
+        """`POST path` with a JSON body (default `{}`); errors as `request`'s."""
         return await self.request("POST", path, body if body is not None else {}, timeout_s)
+
+    async def _post(self, path: str, body: dict[str, Any] | None = None,
+                    timeout_s: float | None = None) -> dict[str, Any]:
+        return await self.request("POST", path, body if body is not None else {}, timeout_s, own=True)
+
+    async def _get(self, path: str, timeout_s: float | None = None) -> dict[str, Any]:
+        return await self.request("GET", path, None, timeout_s, own=True)
+
+    # ------------------------------------------------------------ operations
+
+    async def operation(self, op: dict[str, Any] | str, timeout: float = 120.0) -> dict[str, Any]:  # noqa: ASYNC109 (the documented API name)
+        """Wait for an operation (a 202's body, or its id) to end; returns its `result`.
+
+        The end comes as the `WS /ws` `{"type": "operation"}` message (with a `GET
+        /api/operations/{id}` every few seconds as a safety net), or, without a WebSocket, by
+        polling that GET. A failed operation raises what its problem maps to (`Refused`,
+        `Timeout`, `Unavailable`, ...), exactly as the synchronous call would have.
+        """
+        return await self.until_operation_or(op, None, timeout, "")  # type: ignore[return-value]
+
+    async def until_operation_or(self, op: dict[str, Any] | str, predicate: Predicate | None,
+                                 timeout: float, what: str) -> dict[str, Any] | State:  # noqa: ASYNC109
+        """The operation's `result` once it ended well, or the first state with `predicate`
+        (None: only the operation), whichever comes first; a failed operation raises."""
+        op_id = op if isinstance(op, str) else str(op["id"])
+        location = f"/api/operations/{op_id}"
+        kind = op.get("kind", "operation") if isinstance(op, dict) else "operation"
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout
+
+        def ended(cur: dict[str, Any]) -> dict[str, Any] | None:
+            if cur.get("id") != op_id or cur.get("state") == "running":
+                return None
+            if cur.get("state") == "succeeded":
+                return cur.get("result") or {}
+            prob = cur.get("problem") or {}
+            raise error_for(f"operation {kind} ({location})", location, int(prob.get("status") or 500),
+                            prob, known_path=True)
+
+        def check(st: State | None) -> State | None:
+            if predicate is None or st is None:
+                return None
+            try:
+                return st if predicate(st) else None
+            except (KeyError, TypeError, IndexError):
+                return None
+
+        gen = self._ws_messages()
+        try:
+            first = await anext(gen)
+        except (Unavailable, LinkLost, AuthError, StopAsyncIteration):
+            first = None
+        try:
+            last_get = -1e9
+            while True:
+                now = loop.time()
+                if now - last_get >= (OPERATION_CHECK_S if first is not None else OPERATION_POLL_S):
+                    last_get = now
+                    res = ended(await self._get(location))
+                    if res is not None:
+                        return res
+                    if first is None:
+                        got = check(await self.state() if predicate is not None else None)
+                        if got is not None:
+                            return got
+                left = deadline - loop.time()
+                if left <= 0:
+                    raise Timeout(f"waiting for the {kind} operation {op_id}"
+                                  + (f" or {what}" if what else "") + f": not within {timeout:g} s",
+                                  call=f"GET {location}")
+                if first is None:
+                    await asyncio.sleep(min(left, OPERATION_POLL_S))
+                    continue
+                try:
+                    async with asyncio.timeout(min(left, OPERATION_CHECK_S)):
+                        msg = await anext(gen)
+                except TimeoutError:
+                    continue
+                except (LinkLost, StopAsyncIteration):
+                    first = None  # the stream went away: poll
+                    continue
+                if msg.get("type") == "operation" and isinstance(msg.get("operation"), dict):
+                    res = ended(msg["operation"])
+                    if res is not None:
+                        return res
+                elif msg.get("type") == "frame":
+                    got = check(msg.get("state"))
+                    if got is not None:
+                        return got
+        finally:
+            await gen.aclose()
 
     async def state(self) -> State:
         """`GET /api/state`: one snapshot (docs/interfaces.md lists its fields)."""
@@ -290,12 +296,12 @@ class Client:
     def _ws_url(self) -> str:
         return "ws" + self.url[len("http"):] + "/ws"
 
-    async def frames(self) -> AsyncGenerator[dict[str, Any], None]:
-        """The raw `WS /ws` telemetry frames: `{"type": "frame", "seq", "t", "state": {...},
-        "series": {...}}` (the `hello` envelope is skipped). See docs/dashboard.md.
+    async def _ws_messages(self) -> AsyncGenerator[dict[str, Any], None]:
+        """Every `WS /ws` message (frames, operation ends), the `hello` first.
 
         Raises:
             Unavailable: this ground station has no `/ws` (or refused the connection).
+            AuthError: it wants a (valid) token.
             LinkLost: the stream was closed under us.
         """
         import websockets
@@ -318,13 +324,29 @@ class Client:
                     raise LinkLost(f"WS /ws: the ground station closed the stream ({exc})",
                                    call="WS /ws") from None
                 try:
-                    frame = json.loads(raw)
+                    msg = json.loads(raw)
                 except (json.JSONDecodeError, TypeError):
                     continue
-                if isinstance(frame, dict) and frame.get("type") == "frame" and isinstance(frame.get("state"), dict):
-                    yield frame
+                if isinstance(msg, dict):
+                    yield msg
         finally:
             await ws.close()
+
+    async def frames(self) -> AsyncGenerator[dict[str, Any], None]:
+        """The raw `WS /ws` telemetry frames: `{"type": "frame", "seq", "t", "state": {...},
+        "series": {...}}` (the `hello` and operation messages are skipped). See docs/dashboard.md.
+
+        Raises:
+            Unavailable: this ground station has no `/ws` (or refused the connection).
+            LinkLost: the stream was closed under us.
+        """
+        gen = self._ws_messages()
+        try:
+            async for msg in gen:
+                if msg.get("type") == "frame" and isinstance(msg.get("state"), dict):
+                    yield msg
+        finally:
+            await gen.aclose()
 
     async def _polled(self, rate_hz: float) -> AsyncGenerator[dict[str, Any], None]:
         """`/api/state` polled, shaped like a WS frame (`series` None: only the latest values)."""
@@ -424,6 +446,25 @@ class Client:
         finally:
             await gen.aclose()
 
+    async def _samples(self, key: str, from_state: Callable[[State], list[Any] | None],
+                       rate_hz: float) -> AsyncGenerator[list[Any], None]:
+        """Every sample of one fast series of the WS frames (`series[key]`, oldest first); polled,
+        the latest value of each snapshot (`from_state`) instead."""
+        gen = self._frames_or_polled(rate_hz)
+        try:
+            async for f in gen:
+                series = f.get("series")
+                if isinstance(series, dict):
+                    for row in series.get(key) or ():
+                        if isinstance(row, list) and row:
+                            yield row
+                else:
+                    row = from_state(f["state"])
+                    if row is not None:
+                        yield row
+        finally:
+            await gen.aclose()
+
     async def links(self, rate_hz: float = 20.0) -> AsyncGenerator[dict[str, LinkStatus], None]:
         """Every link's health, once per frame: `{"mavlink": LinkStatus(...), ...}`.
 
@@ -473,83 +514,6 @@ class _Api:
         self._c = client
 
 
-async def _samples(c: Client, key: str, from_state: Callable[[State], list[Any] | None],
-                   rate_hz: float) -> AsyncGenerator[list[Any], None]:
-    """Every sample of one fast series of the WS frames (`series[key]`, oldest first); polled,
-    the latest value of each snapshot (`from_state`) instead."""
-    gen = c._frames_or_polled(rate_hz)
-    try:
-        async for f in gen:
-            series = f.get("series")
-            if isinstance(series, dict):
-                for row in series.get(key) or ():
-                    if isinstance(row, list) and row:
-                        yield row
-            else:
-                row = from_state(f["state"])
-                if row is not None:
-                    yield row
-    finally:
-        await gen.aclose()
-
-
-class TelemetryApi(_Api):
-    """Typed live streams, in the MAVSDK style: `async for att in gs.telemetry.attitude(): ...`.
-
-    Each comes from `WS /ws` (every sample the ground station received since the previous frame,
-    in order), or, without a WebSocket, from `/api/state` polled at `rate_hz` (the latest value).
-    """
-
-    async def attitude(self, rate_hz: float = 20.0) -> AsyncGenerator[AttitudeSample, None]:
-        """Roll, pitch, yaw (FLU rad) as the autopilot sends them."""
-        def now(st: State) -> list[Any] | None:
-            a = _get(st, "vehicle", "attitude")
-            return [st.get("t"), a.get("roll"), a.get("pitch"), a.get("yaw")] if isinstance(a, dict) else None
-
-        async for r in _samples(self._c, "att", now, rate_hz):
-            yield AttitudeSample(float(r[0]), *(_f(v) for v in (r[1:4] + [None] * 3)[:3]))
-
-    async def position(self, rate_hz: float = 20.0) -> AsyncGenerator[PositionSample, None]:
-        """The UAV position, ENU m (motion capture when it is there, else the autopilot's)."""
-        def now(st: State) -> list[Any] | None:
-            p = _get(st, "vehicle", "position")
-            return [st.get("t"), *p] if isinstance(p, list) and len(p) == 3 else None
-
-        async for r in _samples(self._c, "uav", now, rate_hz):
-            yield PositionSample(float(r[0]), *(_f(v) for v in (r[1:4] + [None] * 3)[:3]))
-
-    async def tip(self, rate_hz: float = 20.0) -> AsyncGenerator[TipSample, None]:
-        """The VSL tip position (ENU m) and deflection alpha (rad)."""
-        def now(st: State) -> list[Any] | None:
-            tip = _get(st, "vsl", "tip") or {}
-            p, a = tip.get("position"), tip.get("alpha")
-            if not (isinstance(p, list) and isinstance(a, list)):
-                return None
-            return [st.get("t"), *p, *a]
-
-        async for r in _samples(self._c, "tip", now, rate_hz):
-            v = [_f(x) for x in (r[1:6] + [None] * 5)[:5]]
-            yield TipSample(float(r[0]), (v[0], v[1], v[2]), (v[3], v[4]))
-
-    async def armed(self, rate_hz: float = 20.0) -> AsyncGenerator[bool, None]:
-        """The armed flag: its value now, then each change."""
-        last: bool | None = None
-        async for st in self._c.stream(rate_hz):
-            v = bool(_get(st, "vehicle", "armed"))
-            if v != last:
-                last = v
-                yield v
-
-    async def flight_mode(self, rate_hz: float = 20.0) -> AsyncGenerator[str | None, None]:
-        """The autopilot's mode name ("LOITER", "GUIDED", ...): now, then each change."""
-        last: Any = object()
-        async for st in self._c.stream(rate_hz):
-            v = _get(st, "vehicle", "mode")
-            if v != last:
-                last = v
-                yield v
-
-
 class VslApi(_Api):
     """The Variable Stiffness Link."""
 
@@ -583,7 +547,7 @@ class VslApi(_Api):
                 raise InvalidRequest(f"vsl.set: sigma {goal} is outside [0, 1]")
             body = {"sigma": goal}
         t0 = time.monotonic()
-        res = await self._c.post("/api/vsl/stiffness", body)
+        res = await self._c._post("/api/vsl/stiffness", body)
         cmd_id = str(res.get("id", ""))
         if not wait:
             return {"id": cmd_id, "sigma": None, "elapsed_s": 0.0}
@@ -611,7 +575,7 @@ class VslApi(_Api):
             v = st.get("vsl")
             return [st.get("t"), v.get("sigma_target"), v.get("sigma"), v.get("load_n")] if isinstance(v, dict) else None
 
-        async for r in _samples(self._c, "vsl", now, rate_hz):
+        async for r in self._c._samples("vsl", now, rate_hz):
             yield VslSample(float(r[0]), *(_f(x) for x in (r[1:4] + [None] * 3)[:3]))
 
     async def sigma(self) -> float | None:
@@ -632,7 +596,7 @@ class VehicleApi(_Api):
             timeout: seconds for that wait.
         """
         mode = str(name).upper()
-        res = await self._c.post("/api/vehicle/mode", {"mode": mode})
+        res = await self._c._post("/api/vehicle/mode", {"mode": mode})
         if wait:
             await self._c.wait_for(lambda s: s["vehicle"]["mode"] == mode, timeout,
                                    f"mode {mode}", links=("mavlink",))
@@ -640,7 +604,7 @@ class VehicleApi(_Api):
 
     async def arm(self, wait: bool = True, timeout: float = 10.0) -> dict[str, Any]:  # noqa: ASYNC109 (the documented API name)
         """Arm the motors (refused with the autopilot's reason, e.g. a pre-arm check)."""
-        res = await self._c.post("/api/vehicle/arm")
+        res = await self._c._post("/api/vehicle/arm")
         if wait:
             await self._c.wait_for(lambda s: s["vehicle"]["armed"] is True, timeout, "armed",
                                    links=("mavlink",))
@@ -648,7 +612,7 @@ class VehicleApi(_Api):
 
     async def disarm(self, wait: bool = True, timeout: float = 10.0) -> dict[str, Any]:  # noqa: ASYNC109 (the documented API name)
         """Disarm the motors."""
-        res = await self._c.post("/api/vehicle/disarm")
+        res = await self._c._post("/api/vehicle/disarm")
         if wait:
             await self._c.wait_for(lambda s: s["vehicle"]["armed"] is False, timeout, "disarmed",
                                    links=("mavlink",))
@@ -657,6 +621,9 @@ class VehicleApi(_Api):
     async def goto(self, x: float, y: float, z: float, wait: bool = True, tolerance: float = 0.2,
                    timeout: float = 60.0, yaw: float | None = None) -> dict[str, Any]:  # noqa: ASYNC109 (the documented API name)
         """Fly to a local position (GUIDED), ENU metres; with `wait`, until within `tolerance`.
+
+        With `wait` it is an operation on the station (`POST /api/vehicle/goto?operation=true`,
+        202, then its end on `WS /ws`): no request stays open for the flight.
 
         Args:
             x, y, z: the target, ENU m (x east, y north, z up).
@@ -674,37 +641,49 @@ class VehicleApi(_Api):
         body: dict[str, Any] = dict(zip("xyz", target, strict=True))
         if yaw is not None:
             body["yaw"] = _finite("yaw", yaw)
-        res = await self._c.post("/api/vehicle/goto", body)
-        if wait:
-            def there(s: State) -> bool:
-                p = s["vehicle"]["position"]
-                return p is not None and math.dist(p, target) <= tolerance
+        if not wait:
+            return await self._c._post("/api/vehicle/goto", body)
+        tol, limit = _finite("tolerance", tolerance), _finite("timeout", timeout)
+        if not 0 < tol <= 50 or not 0 < limit <= 600:
+            raise InvalidRequest(f"vehicle.goto: tolerance {tol:g} m must be in (0, 50], timeout "
+                                 f"{limit:g} s in (0, 600]")
+        op = await self._c._post(f"/api/vehicle/goto?operation=true&tolerance_m={tol:g}&timeout_s={limit:g}",
+                                 body)
+        if "location" in op:
+            return await self._c.operation(op, limit + 10.0)
 
-            await self._c.wait_for(there, timeout, f"position {target} +- {tolerance:g} m",
-                                   links=("mavlink",))
-        return res
+        def there(s: State) -> bool:  # a ground station without operations: wait here
+            p = s["vehicle"]["position"]
+            return p is not None and math.dist(p, target) <= tolerance
+
+        await self._c.wait_for(there, timeout, f"position {target} +- {tolerance:g} m", links=("mavlink",))
+        return op
 
     async def takeoff(self, alt_m: float, wait: bool = True, tolerance: float = 0.2,
                       timeout: float = 30.0) -> dict[str, Any]:  # noqa: ASYNC109 (the documented API name)
-        """Take off to `alt_m` above home (`POST /api/vehicle/takeoff`); with `wait`, until the
-        vehicle is within `tolerance` m of that height.
+        """Take off to `alt_m` above home; with `wait`, until the vehicle is within `tolerance`
+        m of that height.
 
-        The ground station arms and switches to GUIDED first if needed, and answers once the
-        autopilot is near the height (or with its reasons for refusing): the call waits up to
-        `timeout` for that answer too.
+        An operation on the station (`POST /api/vehicle/takeoff?operation=true`: GUIDED, arm if
+        needed, NAV_TAKEOFF, the climb): 202 at once, its end on `WS /ws`. Without `wait` this
+        returns the running operation (`await gs.operation(op)` waits for it); a refusal to arm
+        comes as `Refused` with the autopilot's `reasons` either way once the operation ends.
 
         Args:
             alt_m: metres above home, > 0.
             wait: wait for the climb.
             tolerance: m, on the height.
-            timeout: seconds for the climb (the ground station's wait and this one's).
+            timeout: seconds for the climb (the station's limit and this wait's).
         """
         alt = _finite("alt_m", alt_m)
         if alt <= 0:
             raise InvalidRequest(f"vehicle.takeoff: alt_m {alt:g} must be above 0")
         limit = _finite("timeout", timeout)
-        res = await self._c.post("/api/vehicle/takeoff", {"alt_m": alt, "timeout_s": limit},
-                                 timeout_s=limit + TAKEOFF_ANSWER_MARGIN_S)
+        res = await self._c._post("/api/vehicle/takeoff?operation=true", {"alt_m": alt, "timeout_s": limit})
+        if "location" in res:
+            if not wait:
+                return res
+            res = await self._c.operation(res, limit + TAKEOFF_ANSWER_MARGIN_S)
         if wait:
             def there(s: State) -> bool:
                 p = s["vehicle"]["position"]
@@ -715,35 +694,45 @@ class VehicleApi(_Api):
         return res
 
     async def land(self, wait: bool = False, timeout: float = 60.0) -> dict[str, Any]:  # noqa: ASYNC109 (the documented API name)
-        """Land where it is (`POST /api/vehicle/land`); with `wait`, until the autopilot
-        disarms on touchdown."""
-        res = await self._c.post("/api/vehicle/land", {})
-        if wait:
-            await self._c.wait_for(lambda s: s["vehicle"]["armed"] is False, timeout,
-                                   "landed and disarmed", links=("mavlink",))
-        return res
+        """Land where it is (`POST /api/vehicle/land`, answered once in LAND); with `wait`, an
+        operation that ends when the autopilot disarms on touchdown."""
+        if not wait:
+            return await self._c._post("/api/vehicle/land", {})
+        limit = _finite("timeout", timeout)
+        op = await self._c._post(f"/api/vehicle/land?operation=true&timeout_s={min(max(limit, 1.0), 600.0):g}", {})
+        if "location" in op:
+            return await self._c.operation(op, limit + 10.0)
+        await self._c.wait_for(lambda s: s["vehicle"]["armed"] is False, timeout,
+                               "landed and disarmed", links=("mavlink",))
+        return op
 
     async def rtl(self) -> dict[str, Any]:
         """Return to launch (`POST /api/vehicle/rtl`)."""
-        return await self._c.post("/api/vehicle/rtl", {})
+        return await self._c._post("/api/vehicle/rtl", {})
+
+    async def return_to_launch(self) -> dict[str, Any]:
+        """`rtl()` under MAVSDK's name."""
+        return await self.rtl()
 
     async def hold(self) -> dict[str, Any]:
         """Hold position where it is (`POST /api/vehicle/hold`)."""
-        return await self._c.post("/api/vehicle/hold", {})
+        return await self._c._post("/api/vehicle/hold", {})
 
     async def kill(self, *, confirm: bool = False) -> dict[str, Any]:
         """Forced disarm, IN THE AIR TOO: the motors stop and the aircraft falls.
 
         Args:
-            confirm: must be `True`; anything else raises `ValueError` and sends nothing.
+            confirm: must be `True`; anything else raises `InvalidRequest` (a `ValueError` too)
+                and sends nothing.
 
         Example::
 
             await gs.vehicle.kill(confirm=True)
         """
         if confirm is not True:
-            raise ValueError("vehicle.kill() stops the motors in flight: call it as kill(confirm=True)")
-        return await self._c.post("/api/vehicle/kill", {"confirm": True})
+            raise InvalidRequest("vehicle.kill() stops the motors in flight: call it as kill(confirm=True)",
+                                 call="POST /api/vehicle/kill")
+        return await self._c._post("/api/vehicle/kill", {"confirm": True})
 
     async def position(self) -> list[float] | None:
         """The vehicle's position now, ENU m."""
@@ -783,8 +772,8 @@ class TeleopApi(_Api):
             except httpx.HTTPError:
                 r = None  # the relay's port is not there (restarting, firewalled): the API
             if r is not None and r.status_code != 503:  # 503: the relay has no token yet
-                return self._c._answer(f"POST {path} (the relay's command port)", path, r)
-        return await self._c.post(path, body)
+                return self._c._answer(f"POST {path} (the relay's command port)", path, r, own=True)
+        return await self._c._post(path, body)
 
     async def enable(self, source: str = "leader") -> dict[str, Any]:
         """Open the gate (the relay aligns, then tracks the leader).
@@ -797,7 +786,7 @@ class TeleopApi(_Api):
 
     async def leader(self, q_left: Sequence[float], q_right: Sequence[float]) -> dict[str, Any]:
         """One virtual leader sample (rad, q1..q4 per arm); needs `enable(source="virtual")`."""
-        return await self._c.post("/api/teleop/virtual_leader",
+        return await self._c._post("/api/teleop/virtual_leader",
                                   {"q_left": _vec("q_left", q_left, (4,)),
                                    "q_right": _vec("q_right", q_right, (4,))})
 
@@ -815,14 +804,14 @@ class RecordApi(_Api):
 
     async def start(self, path: str | None = None) -> dict[str, Any]:
         """Start recording (to `path`, or the ground station's `--record` default)."""
-        return await self._c.post("/api/record/start", {"path": path} if path else {})
+        return await self._c._post("/api/record/start", {"path": path} if path else {})
 
     async def stop(self) -> dict[str, Any]:
-        return await self._c.post("/api/record/stop")
+        return await self._c._post("/api/record/stop")
 
     async def marker(self, text: str) -> dict[str, Any]:
         """A marker in the recording (and on the dashboard's timeline)."""
-        return await self._c.post("/api/record/marker", {"text": str(text)})
+        return await self._c._post("/api/record/marker", {"text": str(text)})
 
 
 class SimApi(_Api):
@@ -831,33 +820,33 @@ class SimApi(_Api):
     async def online(self) -> bool:
         """True when a simulator answers on this vehicle."""
         try:
-            return bool((await self._c.request("GET", "/api/sim")).get("online"))
+            return bool((await self._c._get("/api/sim")).get("online"))
         except Unavailable:
             return False
 
     async def impact(self, impulse: Sequence[float]) -> dict[str, Any]:
         """A blow at the VSL tip, N s, ENU: `await gs.sim.impact([3.0, 0.0, 0.0])`."""
-        return await self._c.post("/api/sim/impact", {"impulse": _vec("impulse", impulse)})
+        return await self._c._post("/api/sim/impact", {"impulse": _vec("impulse", impulse)})
 
     async def fan(self, force: Sequence[float], gust_n: float = 0.0, gust_hz: float = 0.5) -> dict[str, Any]:
         """A steady force at the tip, N ENU, plus a gust of `gust_n` at `gust_hz`."""
-        return await self._c.post("/api/sim/fan", {"force": _vec("force", force),
+        return await self._c._post("/api/sim/fan", {"force": _vec("force", force),
                                                    "gust_n": _finite("gust_n", gust_n),
                                                    "gust_hz": _finite("gust_hz", gust_hz)})
 
     async def fan_off(self) -> dict[str, Any]:
-        return await self._c.post("/api/sim/fan", {"off": True})
+        return await self._c._post("/api/sim/fan", {"off": True})
 
     async def parcel_attach(self, kg: float = 0.6) -> dict[str, Any]:
         """The tip picks up a parcel of `kg` (adds to the payload)."""
-        return await self._c.post("/api/sim/parcel", {"action": "attach", "kg": _finite("kg", kg)})
+        return await self._c._post("/api/sim/parcel", {"action": "attach", "kg": _finite("kg", kg)})
 
     async def parcel_release(self) -> dict[str, Any]:
-        return await self._c.post("/api/sim/parcel", {"action": "release"})
+        return await self._c._post("/api/sim/parcel", {"action": "release"})
 
     async def payload(self, kg: float) -> dict[str, Any]:
         """Set the tip's payload mass (0, 2 for the plate or LiCAS, ...)."""
-        return await self._c.post("/api/sim/payload", {"kg": _finite("kg", kg)})
+        return await self._c._post("/api/sim/payload", {"kg": _finite("kg", kg)})
 
 
 class SchedulerApi(_Api):
@@ -868,41 +857,31 @@ class SchedulerApi(_Api):
         body: dict[str, Any] = {"enabled": True, **thresholds}
         if policy:
             body["policy"] = policy
-        return await self._c.post("/api/scheduler", body)
+        return await self._c._post("/api/scheduler", body)
 
     async def disable(self) -> dict[str, Any]:
-        return await self._c.post("/api/scheduler", {"enabled": False})
+        return await self._c._post("/api/scheduler", {"enabled": False})
 
     async def set_phase(self, phase: str | None) -> dict[str, Any]:
         """Tell the scheduler the mission phase ("pickup", "transit", "release", ...)."""
-        return await self._c.post("/api/scheduler/phase", {"phase": phase})
+        return await self._c._post("/api/scheduler/phase", {"phase": phase})
 
     async def set_targets(self, targets: Sequence[dict[str, Any]]) -> dict[str, Any]:
         """Pick-up / release points: [{"kind": "pickup", "x":, "y":, "z":, "radius_m":}, ...]."""
-        return await self._c.post("/api/scheduler/phase", {"targets": list(targets)})
+        return await self._c._post("/api/scheduler/phase", {"targets": list(targets)})
 
     async def status(self) -> dict[str, Any]:
-        return await self._c.request("GET", "/api/scheduler")
+        return await self._c._get("/api/scheduler")
 
 
-@asynccontextmanager
-async def connect(url: str = "http://127.0.0.1:8000", token: str | None = None,
-                  timeout_s: float = 10.0) -> AsyncGenerator[Client, None]:
-    """Connect to a ground station; `LinkLost` if nothing answers at `url`.
+class Core(_Api):
+    """MAVSDK's core plugin: whether the autopilot is connected (its heartbeat heard)."""
 
-    Args:
-        url: base URL of its HTTP API.
-        token: bearer token (needed when it does not listen on loopback).
-        timeout_s: HTTP timeout of each call.
-
-    Example::
-
-        async with connect() as gs:
-            await gs.teleop.enable()
-    """
-    client = Client(url, token, timeout_s)
-    try:
-        client.teleop.learn(await client.state())
-        yield client
-    finally:
-        await client.aclose()
+    async def connection_state(self, rate_hz: float = 20.0) -> AsyncGenerator[ConnectionState, None]:
+        """`ConnectionState(is_connected)`: now, then each change."""
+        last: bool | None = None
+        async for st in self._c.stream(rate_hz):
+            v = bool(_get(st, "vehicle", "connected"))
+            if v != last:
+                last = v
+                yield ConnectionState(v)
