@@ -265,6 +265,7 @@ def vehicle_config(base: Config, k: int, broker: str) -> Config:
         base, vehicle=vehicle_id(base.vehicle, k), mqtt=broker, record=record,
         mavlink=f"{kind}:{_shift(addr, PORT_STRIDE['mavlink'] * d)}",
         mavlink_out=[],  # another GCS (QGC) follows the first aircraft only
+        mavlink_extra=[],  # the further links (a repeated --mavlink) are the first aircraft's
         http=_shift(base.http, PORT_STRIDE["http"] * d), viser=_shift(base.viser, PORT_STRIDE["viser"] * d),
         leader=_shift(base.leader, PORT_STRIDE["leader"] * d), licas=_shift(base.licas, PORT_STRIDE["licas"] * d),
         licas_feedback=_shift(base.licas_feedback, PORT_STRIDE["licas_feedback"] * d),
