@@ -4,30 +4,26 @@ on ephemeral ports: what a newcomer does with two terminals."""
 from __future__ import annotations
 
 import json
-import os
 import signal
-import socket
-import subprocess
-import sys
 import time
+import urllib.error
 import urllib.request
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
 from tests import TRANSITION_MAX_S, TRANSITION_MIN_S
-from tests.brokers import free_port
+from tests.support.ports import free_tcp_port as free_port  # noqa: F401 - tests/fleet/test_cluster.py
+from tests.support.ports import free_udp_port  # noqa: F401 - tests/fleet/test_cluster.py
+from tests.support.procs import GsProcess, Ports, SimProcess
+from tests.support.waiting import wait_for as wait_until
 
 pytestmark = pytest.mark.slow
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def get(url: str) -> dict:
+    """GET a JSON body (raises OSError while the server is not up: `wait_until` retries)."""
     with urllib.request.urlopen(url, timeout=3) as r:
         return json.loads(r.read())
 
@@ -42,52 +38,18 @@ def post(url: str, body: dict) -> tuple[int, dict]:
         return e.code, json.loads(e.read())
 
 
-def wait_until(fn, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    last = None
-    while time.monotonic() < deadline:
-        try:
-            last = fn()
-            if last:
-                return last
-        except OSError:
-            pass
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what}; last: {last!r}")
-
-
 @pytest.fixture
-def pair() -> Iterator[dict]:
-    p = {k: free_udp_port() for k in ("mav", "leader", "licas", "fb", "ka")}
-    p["http"], p["viser"], p["mqtt"] = free_port(), free_port(), free_port()
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    gs = subprocess.Popen(
-        [sys.executable, "-m", "groundstation", "run",
-         "--mavlink", f"udpin:127.0.0.1:{p['mav']}", "--leader", f"127.0.0.1:{p['leader']}",
-         "--licas", f"127.0.0.1:{p['licas']}", "--licas-feedback", f"127.0.0.1:{p['fb']}",
-         "--licas-keepalive", f"127.0.0.1:{p['ka']}", "--mqtt", f"embedded://127.0.0.1:{p['mqtt']}",
-         "--http", f"127.0.0.1:{p['http']}", "--viser", f"127.0.0.1:{p['viser']}", "--vehicle", "e2e"],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    base = f"http://127.0.0.1:{p['http']}"
-    wait_until(lambda: get(base + "/api/state"), 30, "the ground station's API")
-    sim = subprocess.Popen(
-        [sys.executable, "-m", "groundstation", "sim", "--vehicle", "e2e",
-         "--mavlink", f"udpout:127.0.0.1:{p['mav']}", "--leader", f"127.0.0.1:{p['leader']}",
-         "--licas", f"127.0.0.1:{p['licas']}", "--licas-feedback", f"127.0.0.1:{p['fb']}",
-         "--licas-keepalive", f"127.0.0.1:{p['ka']}", "--mqtt", f"mqtt://127.0.0.1:{p['mqtt']}",
-         "--no-mocap-noise", "--no-mocap-dropouts"],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+def pair(tmp_path: Path) -> Iterator[dict]:
+    """`groundstation run` and `groundstation sim`, their output in files (tmp_path/gs.log,
+    sim.log): an unread pipe would block them once 64 KiB of log filled it."""
+    p = Ports()
+    gs = GsProcess(p, tmp_path, vehicle="e2e").start(timeout_s=30)
+    sim = SimProcess(p, tmp_path, f"mqtt://127.0.0.1:{p.mqtt}", vehicle="e2e").start()
     try:
-        yield {"base": base, "gs": gs, "sim": sim}
+        yield {"base": gs.base, "gs": gs, "sim": sim}
     finally:
-        for proc in (sim, gs):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-        for proc in (sim, gs):
-            try:
-                proc.wait(5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        sim.stop(5)
+        gs.stop(5)
 
 
 def test_run_and_sim_find_each_other_and_fly(pair):
@@ -133,7 +95,7 @@ def test_run_and_sim_find_each_other_and_fly(pair):
 def test_sigterm_stops_the_ground_station_within_2_s(pair):
     base = pair["base"]
     wait_until(lambda: get(base + "/api/state")["vehicle"]["connected"], 40, "the vehicle")
-    gs = pair["gs"]
+    gs = pair["gs"].proc
     t0 = time.monotonic()
     gs.send_signal(signal.SIGTERM)
     gs.wait(10)

@@ -1,95 +1,107 @@
-"""Every example mission, end to end: one `groundstation demo` (simulator + ground station +
-embedded broker, every endpoint on an ephemeral port) shared by the module, each mission run in
-turn as `groundstation mission run examples/X.py` in quick mode (`GS_MISSION_QUICK=1`: fewer
-impacts, shorter holds, the same structure), then `groundstation report` on the logs the
-missions recorded. Asserts the paper's directions where the quick mode keeps them meaningful."""
+"""Every example mission, end to end: each mission run as `groundstation mission run
+examples/X.py` in quick mode (`GS_MISSION_QUICK=1`: fewer impacts, shorter holds, the same
+structure) against a `groundstation demo` (simulator + ground station + embedded broker, every
+endpoint on a free port), then `groundstation report` on the logs the missions recorded.
+Asserts the paper's directions where the quick mode keeps them meaningful.
+
+The missions fly in real time (one to one and a half minutes each): they fly at the same time,
+in three demos started together by the module (`FLEETS`: the longest mission alone, the others
+two by two, each demo's missions one after the other as before), and each test waits for its own
+mission's result. A report test waits for the mission whose log it reads (it fails if that
+mission failed; it never skips).
+"""
 
 from __future__ import annotations
 
 import json
 import os
-import signal
-import socket
 import subprocess
 import sys
-import time
-import urllib.request
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from tests import ROOT, TRANSITION_MAX_S, TRANSITION_MIN_S
-from tests.brokers import free_port
+from tests.support.procs import DemoProcess, Ports
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
+pytestmark = pytest.mark.timeout(900)
 
 EXAMPLES = ROOT / "examples"
 ENV = dict(os.environ, PYTHONUNBUFFERED="1", GS_MISSION_QUICK="1")
-RESULTS: dict[str, dict[str, Any]] = {}  # mission -> its returned report (later tests read the logs)
+# the demos flown at once, and the missions each flies in turn (about 1.5, 1.5 and 1.7 min)
+FLEETS = (("licas_pick_and_place",), ("pick_and_place", "hover_impacts"), ("pick_and_place_vsl", "fans"))
+TIMEOUT_S = {"licas_pick_and_place": 300.0}
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+class Flights:
+    """The demos and their missions, flying in background threads from the module's start."""
 
+    def __init__(self, tmp: pytest.TempPathFactory) -> None:
+        self.demos: list[DemoProcess] = []
+        self.results: dict[str, Future[dict[str, Any]]] = {}
+        self.cwd: dict[str, Path] = {}
+        self._pool = ThreadPoolExecutor(2 * len(FLEETS), thread_name_prefix="demo")  # a start and a flight each
+        for i, missions in enumerate(FLEETS):
+            cwd = tmp.mktemp(f"demo{i}")
+            demo = DemoProcess(Ports(), cwd, vehicle=f"ex{i}", extra=["--duration", "1500"],
+                               environ={"GS_MISSION_QUICK": "1"})
+            self.demos.append(demo)
+            started: Future[None] = self._pool.submit(demo.start)  # type: ignore[arg-type]
+            for name in missions:
+                self.cwd[name] = cwd
+            self._chain(demo, started, list(missions))
 
-def _state(base: str) -> dict[str, Any] | None:
-    try:
-        with urllib.request.urlopen(base + "/api/state", timeout=3) as r:
-            return json.loads(r.read())  # type: ignore[no-any-return]
-    except OSError:
-        return None
+    def _chain(self, demo: DemoProcess, started: Future[Any], missions: list[str]) -> None:
+        futs = {name: Future() for name in missions}  # type: ignore[var-annotated]
+        self.results.update(futs)
+
+        def fly() -> None:
+            try:
+                started.result()
+            except BaseException as exc:  # noqa: BLE001 - every mission of this demo fails with it
+                for f in futs.values():
+                    f.set_exception(exc)
+                return
+            for name in missions:
+                try:
+                    futs[name].set_result(run_mission(demo.base, name, TIMEOUT_S.get(name, 240.0)))
+                except BaseException as exc:  # noqa: BLE001 - the test of that mission raises it
+                    futs[name].set_exception(exc)
+
+        self._pool.submit(fly)
+
+    def result(self, name: str) -> dict[str, Any]:
+        """The mission's JSON report, once it has flown (its failure, raised, if it failed)."""
+        return self.results[name].result(timeout=800)
+
+    def close(self) -> None:
+        for demo in self.demos:
+            demo.stop(15)
+        self._pool.shutdown(wait=False, cancel_futures=True)
 
 
 @pytest.fixture(scope="module")
-def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
-    """The demo, its recordings in a temporary directory (its working directory)."""
-    cwd = tmp_path_factory.mktemp("demo")
-    udp = {k: free_udp_port() for k in ("mav", "leader", "licas", "fb", "ka")}
-    http, viser, mqtt = free_port(), free_port(), free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "groundstation", "demo", "--vehicle", "ex",
-         "--mavlink", f"udpin:127.0.0.1:{udp['mav']}", "--leader", f"127.0.0.1:{udp['leader']}",
-         "--licas", f"127.0.0.1:{udp['licas']}", "--licas-feedback", f"127.0.0.1:{udp['fb']}",
-         "--licas-keepalive", f"127.0.0.1:{udp['ka']}", "--mqtt", f"embedded://127.0.0.1:{mqtt}",
-         "--http", f"127.0.0.1:{http}", "--viser", f"127.0.0.1:{viser}", "--duration", "1500"],
-        cwd=cwd, env=ENV, stdout=open(cwd / "demo.log", "w"), stderr=subprocess.STDOUT)  # noqa: SIM115
-    base = f"http://127.0.0.1:{http}"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        s = _state(base)
-        if s and s["vehicle"]["connected"] and s["vehicle"]["position"] is not None and s["vsl"]["sigma"] is not None:
-            break
-        assert proc.poll() is None, (cwd / "demo.log").read_text()[-3000:]
-        time.sleep(0.2)
-    else:
-        raise AssertionError("the demo did not come up: " + (cwd / "demo.log").read_text()[-3000:])
+def flights(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flights]:
+    fl = Flights(tmp_path_factory)
     try:
-        yield {"base": base, "cwd": cwd}
+        yield fl
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        fl.close()
 
 
-def run_mission(demo: dict[str, Any], name: str, timeout_s: float = 240) -> dict[str, Any]:
+def run_mission(base: str, name: str, timeout_s: float = 240) -> dict[str, Any]:
     """`groundstation mission run examples/NAME.py`; asserts exit 0, returns its JSON report."""
     p = subprocess.run([sys.executable, "-m", "groundstation", "mission", "run", str(EXAMPLES / f"{name}.py"),
-                        "--url", demo["base"]], env=ENV, capture_output=True, text=True, timeout=timeout_s)
+                        "--url", base], env=ENV, capture_output=True, text=True, timeout=timeout_s)
     out = p.stdout + p.stderr
     assert p.returncode == 0, f"{name} exited {p.returncode}:\n{out[-4000:]}"
     lines = p.stdout.splitlines()
     start = lines.index("{")
     end = len(lines) - 1 - lines[::-1].index("}")
     result: dict[str, Any] = json.loads("\n".join(lines[start:end + 1]))
-    RESULTS[name] = result
     return result
 
 
@@ -103,21 +115,21 @@ def report(log: str, out: Path) -> dict[str, Any]:
     return json.loads((out / "metrics.json").read_text())  # type: ignore[no-any-return]
 
 
-def test_hover_impacts(demo: dict[str, Any]) -> None:
-    res = run_mission(demo, "hover_impacts")
+@pytest.mark.slow
+def test_hover_impacts(flights: Flights) -> None:
+    res = flights.result("hover_impacts")
     f, r = res["results"]["flexible"], res["results"]["rigid"]
     assert f["samples"] > 20 and r["samples"] > 20
     # The paper: the impacts reach the UAV's attitude when rigid; the flexible link bends instead.
     assert r["uav_tilt_rms_deg"] > f["uav_tilt_rms_deg"]
     assert f["tip_bend_rms_deg"] > r["tip_bend_rms_deg"]
-    assert Path(res["log"]).is_file() and Path(res["log"]).parent.parent == demo["cwd"]
+    assert Path(res["log"]).is_file() and Path(res["log"]).parent.parent == flights.cwd["hover_impacts"]
 
 
-def test_hover_impacts_report(tmp_path: Path) -> None:
+@pytest.mark.slow
+def test_hover_impacts_report(flights: Flights, tmp_path: Path) -> None:
     """The issue-7 report on the hover_impacts log: transitions, segments, ratios."""
-    if "hover_impacts" not in RESULTS:
-        pytest.skip("hover_impacts did not run")
-    m = report(RESULTS["hover_impacts"]["log"], tmp_path)
+    m = report(flights.result("hover_impacts")["log"], tmp_path)
     trans = m["transitions"]
     assert [t["to"] for t in trans][-1] == "rigid" and all(t["complete"] for t in trans)
     # ~7.8 s in the paper; within what the product accepts without a vsl.timeout alarm
@@ -140,23 +152,26 @@ def test_hover_impacts_report(tmp_path: Path) -> None:
     assert ratios["impact_response_rigid_over_flexible"] > 1.0
 
 
-def test_fans(demo: dict[str, Any]) -> None:
-    res = run_mission(demo, "fans")
+@pytest.mark.slow
+def test_fans(flights: Flights) -> None:
+    res = flights.result("fans")
     f, r = res["results"]["flexible"], res["results"]["rigid"]
     assert f["samples"] > 20 and r["samples"] > 20
     # The paper: the fans' force is transmitted to the UAV's attitude when rigid.
     assert r["uav_tilt_rms_deg"] > f["uav_tilt_rms_deg"]
 
 
-def test_pick_and_place_vsl(demo: dict[str, Any]) -> None:
-    res = run_mission(demo, "pick_and_place_vsl")
+@pytest.mark.slow
+def test_pick_and_place_vsl(flights: Flights) -> None:
+    res = flights.result("pick_and_place_vsl")
     f, c = res["results"]["flexible"], res["results"]["combined"]
     # The paper: combined (rigid at pick-up) reduces the tip's oscillation there.
     assert c["tip_alpha_rms_pickup_deg"] < f["tip_alpha_rms_pickup_deg"]
 
 
-def test_pick_and_place_scheduler(demo: dict[str, Any]) -> None:
-    res = run_mission(demo, "pick_and_place")
+@pytest.mark.slow
+def test_pick_and_place_scheduler(flights: Flights) -> None:
+    res = flights.result("pick_and_place")
     f, s = res["results"]["flexible"], res["results"]["scheduler"]
     assert s["tip_alpha_rms_pickup_deg"] < f["tip_alpha_rms_pickup_deg"]
     # both fly the transit flexible: the peak tilt equal within one live flight's noise
@@ -165,11 +180,10 @@ def test_pick_and_place_scheduler(demo: dict[str, Any]) -> None:
     assert any("rigid" in line for line in s["automatic_switches"])
 
 
-def test_pick_and_place_report(tmp_path: Path) -> None:
+@pytest.mark.slow
+def test_pick_and_place_report(flights: Flights, tmp_path: Path) -> None:
     """The issue-8 report: per-phase windows from the mission's markers, flexible vs scheduler."""
-    if "pick_and_place" not in RESULTS:
-        pytest.skip("pick_and_place did not run")
-    m = report(RESULTS["pick_and_place"]["log"], tmp_path)
+    m = report(flights.result("pick_and_place")["log"], tmp_path)
     by = {(p["phase"], p["strategy"]): p for p in m["phases"]}
     assert {("pick-up", "flexible"), ("pick-up", "scheduler"), ("transit", "flexible"),
             ("transit", "scheduler"), ("release", "scheduler")} <= set(by)
@@ -184,8 +198,9 @@ def test_pick_and_place_report(tmp_path: Path) -> None:
     assert TRANSITION_MIN_S < claims["transition_mean_s (to 95 %)"]["value"] < TRANSITION_MAX_S
 
 
-def test_licas_pick_and_place(demo: dict[str, Any]) -> None:
-    res = run_mission(demo, "licas_pick_and_place", timeout_s=300)
+@pytest.mark.slow
+def test_licas_pick_and_place(flights: Flights) -> None:
+    res = flights.result("licas_pick_and_place")
     f, c = res["results"]["flexible"], res["results"]["combined"]
     # The paper finds only a "limited improvement" with LiCAS: only that both flights measured.
     assert f["tip_alpha_rms_pickup_deg"] is not None and c["tip_alpha_rms_pickup_deg"] is not None

@@ -11,9 +11,11 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -389,20 +391,42 @@ def test_vsl_serial_unplugged_and_replugged(kind: str, tmp_path: Path) -> None:
 # ------------------------------------------------------------------ 6. the recorder's disk fills up
 
 
+def _cannot_mount_tmpfs() -> str | None:
+    """Why a small tmpfs cannot be mounted here (None if it can): decided once, at collection,
+    so the test is skipped up front with the reason, never part-way through a run."""
+    if os.geteuid() != 0:
+        return "mounting a small tmpfs needs root"
+    probe = Path(tempfile.mkdtemp(prefix="gs-tmpfs-probe-"))
+    try:
+        r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(probe)],
+                           capture_output=True, text=True)
+        if r.returncode != 0:
+            return f"cannot mount a small tmpfs here: {r.stderr.strip() or r.returncode}"
+        subprocess.run(["umount", str(probe)], capture_output=True)
+        return None
+    except OSError as exc:
+        return f"cannot mount a small tmpfs here: {exc}"
+    finally:
+        shutil.rmtree(probe, ignore_errors=True)
+
+
+NO_TMPFS = _cannot_mount_tmpfs()
+
+
 @pytest.fixture
 def small_disk(tmp_path: Path):
-    """A 1 MiB tmpfs (needs root and mount rights; skips otherwise)."""
+    """A 1 MiB tmpfs (needs root and mount rights: the test is skipped at collection otherwise)."""
     mnt = tmp_path / "disk"
     mnt.mkdir()
     r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1M", "tmpfs", str(mnt)], capture_output=True, text=True)
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a small tmpfs here: {r.stderr.strip() or r.returncode}")
+    assert r.returncode == 0, f"the probe could mount a tmpfs, this mount failed: {r.stderr.strip()}"
     try:
         yield mnt
     finally:
         subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
 
 
+@pytest.mark.skipif(NO_TMPFS is not None, reason=NO_TMPFS or "")
 def test_recorder_disk_full_alarm_stops_cleanly_file_readable_relay_goes_on(small_disk: Path,
                                                                               tmp_path: Path) -> None:
     # most of the disk is already taken, so the recording fills the rest in seconds

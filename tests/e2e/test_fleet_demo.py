@@ -5,44 +5,28 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
 
 from tests.e2e.test_e2e import get, post, wait_until
+from tests.support.ports import free_port_block
 
 pytestmark = pytest.mark.slow
 
 
-def _free_block(width: int, kind: int) -> int:
-    """A base port whose `base + i * stride` neighbours are free now (best effort)."""
-    for _ in range(200):
-        with socket.socket(socket.AF_INET, kind) as s:
-            s.bind(("127.0.0.1", 0))
-            base = int(s.getsockname()[1])
-        if base + width >= 65000:
-            continue
-        ok = True
-        for off in (0, width):
-            with socket.socket(socket.AF_INET, kind) as t:
-                try:
-                    t.bind(("127.0.0.1", base + off))
-                except OSError:
-                    ok = False
-        if ok:
-            return base
-    raise RuntimeError("no free port block")
-
-
 @pytest.fixture
-def two() -> Iterator[dict[str, Any]]:
-    udp, tcp = _free_block(400, socket.SOCK_DGRAM), _free_block(10, socket.SOCK_STREAM)
+def two(tmp_path: Path) -> Iterator[dict[str, Any]]:
+    # vehicle i's ports are the first one's + i x the demo's strides (MAVLink 10, LiCAS and
+    # leader 100, HTTP and viser 1): whole blocks, held for this test process
+    udp, tcp = free_port_block(110), free_port_block(10)
     ports = {"mav": udp, "leader": udp + 1, "licas": udp + 2, "fb": udp + 3, "ka": udp + 4,
              "http": tcp, "viser": tcp + 4, "mqtt": tcp + 8, "fleet": tcp + 9}
+    log = open(tmp_path / "demo.log", "wb")  # noqa: SIM115 - the child owns it
     proc = subprocess.Popen(
         [sys.executable, "-m", "groundstation", "demo", "--vehicles", "2",
          "--mavlink", f"udpin:127.0.0.1:{ports['mav']}", "--leader", f"127.0.0.1:{ports['leader']}",
@@ -50,8 +34,9 @@ def two() -> Iterator[dict[str, Any]]:
          "--licas-keepalive", f"127.0.0.1:{ports['ka']}", "--mqtt", f"embedded://127.0.0.1:{ports['mqtt']}",
          "--http", f"127.0.0.1:{ports['http']}", "--viser", f"127.0.0.1:{ports['viser']}",
          "--fleet-http", f"127.0.0.1:{ports['fleet']}"],
-        env=dict(os.environ, PYTHONUNBUFFERED="1"), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-        text=True, start_new_session=True)
+        env=dict(os.environ, PYTHONUNBUFFERED="1"), stdout=log, stderr=subprocess.STDOUT,
+        start_new_session=True)  # its log in a file: an unread pipe would block it once full
+    log.close()
     try:
         yield {"proc": proc, "uav1": f"http://127.0.0.1:{ports['http']}",
                "uav2": f"http://127.0.0.1:{ports['http'] + 1}", "fleet": f"http://127.0.0.1:{ports['fleet']}"}

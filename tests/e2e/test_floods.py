@@ -189,7 +189,6 @@ def test_udp_floods_on_every_port_while_tracking(tracking: Any) -> None:
         t_sent = time.monotonic() - t_flood
         assert gs.alive()
         # after the flood the real leader is tracked again (the flood came from its socket)
-        wait_until(lambda: (t := gs.state()["teleop"])["state"] == "tracking" or t, 0.1, "a state")
         try:
             wait_until(lambda: gs.state()["teleop"]["state"] == "tracking", 30, "tracking after the flood")
         finally:
@@ -308,8 +307,14 @@ def test_http_and_websocket_load_while_tracking_at_1_khz(tracking: Any) -> None:
     ts2 = gs.state()["teleop_stats"]
     assert ts2["forwarded"] - ts0["forwarded"] > 2000
     assert ts2["send_errors"] == ts0["send_errors"]
-    time.sleep(0.5)  # the last datagrams' way through loopback to the stub's thread
-    assert len(fol.refs) == ts2["forwarded"] + ts2["aligning_refs"], (len(fol.refs), ts2)
+    # the last datagrams' way through loopback to the stub's thread: wait until as many arrived as
+    # were sent (however long a loaded machine takes), then none more than that
+    sent = ts2["forwarded"] + ts2["aligning_refs"]
+    try:
+        wait_until(lambda: len(fol.refs) >= sent, 15, f"the {sent} references the relay sent")
+    finally:
+        print("references received", len(fol.refs), "sent", sent)
+    assert len(fol.refs) == sent, (len(fol.refs), ts2)
     assert s["teleop"]["state"] == "tracking", s["teleop"]
     assert result["errors"] == [] and set(result["codes"]) == {"200"}, result
     assert ws["errors"] == [], ws  # no fast client was dropped ...

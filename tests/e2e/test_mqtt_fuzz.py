@@ -18,6 +18,7 @@ import pytest
 
 from groundstation.sim.vsl_hardware import VslHardware
 from tests.e2e.harness import GsProcess, MqttWatch, Ports, Process, all_finite, wait_until
+from tests.support.waiting import wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -117,9 +118,26 @@ def test_fuzzed_vsl_and_mocap_payloads_into_the_ground_station(tmp_path: Path) -
         watch.c.publish(f"vsl/{v}/state", json.dumps(good).encode(), qos=1).wait_for_publish(10)
         wait_until(lambda: (st := gs.get("/api/vsl")[1]["state"]) and st["last_cmd_id"] == "after-fuzz", 30,
                    "a good state after the fuzz")
-        pose = dict(POSE, t=time.time() + 10)
-        for body in ("uav", "tip"):
-            watch.c.publish(f"mocap/{v}/{body}/pose", json.dumps(pose).encode(), qos=1).wait_for_publish(10)
+        # a good UAV and tip pose after the fuzz (stamped now: the station refuses future
+        # stamps) become the vehicle's position, each body's position and the link's angle
+        uav_p, tip_p = [0.4, -0.3, 2.0], [0.4, -0.3, 1.0]  # the link hanging straight down
+        before = gs.state()["mocap"]["bodies"]
+
+        def poses_taken() -> dict[str, Any] | None:
+            t = time.time()
+            for body, pos in (("uav", uav_p), ("tip", tip_p)):
+                pose = dict(POSE, t=t, p=pos)
+                watch.c.publish(f"mocap/{v}/{body}/pose", json.dumps(pose).encode(), qos=1).wait_for_publish(10)
+            st = gs.state()
+            bodies = st["mocap"]["bodies"]
+            ok = (all(bodies[b]["rx"] > before[b]["rx"] for b in ("uav", "tip"))
+                  and bodies["uav"]["position"] == uav_p and bodies["tip"]["position"] == tip_p
+                  and st["vehicle"]["position"] == uav_p and st["vehicle"]["position_source"] == "mocap"
+                  and st["vsl"]["tip"]["alpha"] is not None and st["vsl"]["tip"]["position"] == tip_p)
+            return st if ok else None
+
+        st = wait_for(poses_taken, 30, "good poses taken after the fuzz", period_s=0.1)
+        assert all(abs(a) < 1e-6 for a in st["vsl"]["tip"]["alpha"]), st["vsl"]["tip"]
         print(f"\nRELIABILITY MQTT fuzz into the GS: {4 * N_PER_TOPIC + 500} payloads, "
               f"vsl rejected {s['links']['vsl']['rejected']}, mocap rejected {s['links']['mocap']['rejected']}, "
               f"MQTT (re)connects of the station {gs.output().count('MQTT connected')}")

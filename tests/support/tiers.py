@@ -63,10 +63,35 @@ def _guarded_popen_init(self: _Any, args: _Any, *a: _Any, **kw: _Any) -> None:
 _subprocess.Popen.__init__ = _guarded_popen_init  # type: ignore[method-assign]
 
 
+# pytest-xdist (`--dist loadgroup`): the files that load both cores (floods, fuzzers, the API
+# fuzzer, the parallel example flights) share one group, so no two of them run at once; each
+# takes a worker while the other worker runs the rest.
+_CPU_GROUP = "cpu-bound"
+_CPU_FILES = ("tests/e2e/test_floods.py", "tests/e2e/test_mqtt_fuzz.py", "tests/api/test_schemathesis.py",
+              "tests/e2e/test_examples.py")
+
+
+def _module_scoped(item: _pytest.Item) -> bool:
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return False
+    return any(defs and defs[-1].scope in ("module", "package", "class")
+               for defs in info.name2fixturedefs.values())
+
+
 def pytest_collection_modifyitems(config: _pytest.Config, items: list[_pytest.Item]) -> None:
     for item in items:
-        if item.nodeid.split("::")[0] in _SLOW_FILES:
+        path = item.nodeid.split("::")[0]
+        if path in _SLOW_FILES:
             item.add_marker(_pytest.mark.slow)
+        if item.get_closest_marker("xdist_group") is not None:
+            continue
+        if path in _CPU_FILES:
+            item.add_marker(_pytest.mark.xdist_group(_CPU_GROUP))
+        elif _module_scoped(item):
+            # a module's shared fixture (one ground station, one demo, one wheel) is set up once,
+            # in one worker: its tests go together
+            item.add_marker(_pytest.mark.xdist_group(path))
 
 
 @_pytest.hookimpl(wrapper=True)
