@@ -207,3 +207,66 @@ async def test_mavsdk_on_mavlink_out_sets_its_rate_and_the_ground_station_leaves
     finally:
         await ac.stop()
         await gs.stop()
+
+
+@needs_mavsdk
+@pytest.mark.slow
+async def test_mavsdk_and_our_client_read_the_same_fields(tmp_path: Path) -> None:
+    """MAVSDK itself on `--mavlink-out` and `groundstation.client` on the API, one
+    `groundstation sim` aircraft on the ground: the fields MAVSDK's examples print (position,
+    attitude_euler, battery, GPS info, armed, flight mode) agree, in MAVSDK's units."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    from groundstation.client import FlightMode, System
+    from tests.support.procs import GsProcess, Ports, SimProcess
+
+    out = free_udp_port()
+    p = Ports()
+    gs = GsProcess(p, tmp_path, vehicle="mvs", extra=["--mavlink-out", f"udp:127.0.0.1:{out}"]).start()
+    sim = SimProcess(p, tmp_path, f"mqtt://127.0.0.1:{p.mqtt}", vehicle="mvs",
+                     extra=["--leader", "none", "--start", "ground"]).start()
+    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    drone = System()
+
+    async def first(gen: Any) -> Any:
+        try:
+            return await asyncio.wait_for(anext(gen), 30)
+        finally:
+            await gen.aclose()
+
+    try:
+        async with Mavsdk(cfg) as sdk:
+            await sdk.add_any_connection(f"udpin://127.0.0.1:{out}")
+            tel = TelemetryAsync(await _first_autopilot(sdk))
+            await drone.connect(gs.base)
+            async for st in drone.core.connection_state():
+                if st.is_connected:
+                    break
+            theirs = await first(tel.subscribe_position())
+            ours = await first(drone.telemetry.position())
+            assert ours.latitude_deg == pytest.approx(theirs.latitude_deg, abs=1e-6)
+            assert ours.longitude_deg == pytest.approx(theirs.longitude_deg, abs=1e-6)
+            assert ours.absolute_altitude_m == pytest.approx(theirs.absolute_altitude_m, abs=0.05)
+            assert ours.relative_altitude_m == pytest.approx(theirs.relative_altitude_m, abs=0.05)
+            a_theirs = await first(tel.subscribe_attitude_euler())
+            a_ours = await first(drone.telemetry.attitude_euler())  # on the ground: it holds still
+            assert a_ours.roll_deg == pytest.approx(a_theirs.roll_deg, abs=0.5)
+            assert a_ours.pitch_deg == pytest.approx(a_theirs.pitch_deg, abs=0.5)
+            assert math.cos(math.radians(a_ours.yaw_deg - a_theirs.yaw_deg)) > math.cos(math.radians(0.5))
+            b_theirs = await first(tel.subscribe_battery())
+            b_ours = await first(drone.telemetry.battery())
+            assert b_ours.voltage_v == pytest.approx(b_theirs.voltage_v, rel=0.02)
+            assert b_ours.remaining_percent == pytest.approx(b_theirs.remaining_percent, abs=1.5)
+            g_theirs = await first(tel.subscribe_gps_info())
+            g_ours = await first(drone.telemetry.gps_info())
+            assert g_ours.num_satellites == g_theirs.num_satellites
+            assert g_ours.fix_type.name == g_theirs.fix_type.name
+            assert await first(drone.telemetry.armed()) is await first(tel.subscribe_armed()) is False
+            m_ours = await first(drone.telemetry.flight_mode())
+            m_theirs = await first(tel.subscribe_flight_mode())
+            assert isinstance(m_ours, FlightMode) and m_ours.mavsdk == m_theirs.name, (m_ours, m_theirs)
+    finally:
+        await drone.close()
+        sim.stop()
+        gs.stop()
