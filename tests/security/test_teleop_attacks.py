@@ -226,7 +226,7 @@ def test_forged_feedback_cannot_skip_aligning_nor_hide_a_lost_link(station: tupl
     gs, f = station
     # forged feedback from another host (127.0.0.2; the LiCAS is 127.0.0.1): "the arms are
     # already at the leader's pose", so aligning would start there (a jump of the real arms)
-    forged = Stranger(("127.0.0.1", f.p.fb), _feedback(flat(REAL)), rate_hz=500.0, bind="127.0.0.2")
+    forged = Stranger(("127.0.0.1", f.p.fb), _feedback(flat(REAL)), rate_hz=1000.0, bind="127.0.0.2")
     try:
         wait_until(lambda: stats(gs)["feedback_rejected"].get("foreign_source", 0) > 50, 30,
                    "the forged feedback refused")
@@ -240,8 +240,6 @@ def test_forged_feedback_cannot_skip_aligning_nor_hide_a_lost_link(station: tupl
         assert t_arrive - refs[0][0] >= 30 * D / 1.0 * 0.9
         for (_, _, qa), (_, _, qb) in zip(refs, refs[1:], strict=False):
             assert max(abs(a - b) for a, b in zip(qa, qb, strict=True)) < 0.1  # no jump
-        alarms = {a["id"] for a in gs.state()["alarms"] if a["active"]}
-        assert "teleop.feedback_foreign" in alarms
         # the real LiCAS stops: the forged stream does not keep the link up nor the tracking
         f.run(f.sim.stop())
         wait_until(lambda: not gs.state()["links"]["licas"]["up"], 30, "the LiCAS link down")
@@ -249,6 +247,8 @@ def test_forged_feedback_cannot_skip_aligning_nor_hide_a_lost_link(station: tupl
         assert "feedback" in teleop(gs)["reason"], teleop(gs)
         code, body = gs.post("/api/teleop/enable")
         assert code == 409, body  # no (real) feedback: cannot align
+        alarms = {a["id"] for a in gs.state()["alarms"] if a["active"]}
+        assert "teleop.feedback_foreign" in alarms
     finally:
         forged.close()
 
