@@ -33,7 +33,12 @@ __all__ = ["LinkHealth", "RedundantLinks", "frame_key"]
 
 MessageCallback = Callable[[Any], None]
 
-DEDUP_WINDOW = 2048  # frames remembered for de-duplication (about 6 s at ArduPilot's rates)
+# frames remembered per source (sysid, compid) for de-duplication: fewer than the 256 sequence
+# numbers, so one source's own frames never meet an earlier one with the same seq and bytes (a
+# heartbeat repeats its bytes), while a copy on a slower link has 128 of that source's frames
+# (about 1.3 s at ArduPilot's rates) to arrive
+DEDUP_WINDOW = 128
+MAX_SOURCES = 64  # sources remembered (a flood of made-up sysids cannot grow the table)
 # a link is mirrored while this share of its frames (a running mean) are copies of another's, or
 # were copied: a heartbeat's bytes can repeat by chance on channels of their own (no timestamp in
 # it, and the two sequence numbers meet now and then), a mirrored link copies nearly every frame
@@ -141,7 +146,7 @@ class RedundantLinks:
         self.switches = 0
         # frame key -> (the link it came on first, delivered)
         self._seen: dict[tuple[int, int, int, int, int], tuple[int, bool]] = {}
-        self._order: deque[tuple[int, int, int, int, int]] = deque()
+        self._order: dict[tuple[int, int], deque[tuple[int, int, int, int, int]]] = {}
         self._next_timesync = 0.0
         for i, ln in enumerate(links):
             ln.on_message = self._handler(i)
@@ -185,9 +190,16 @@ class RedundantLinks:
 
     def _remember(self, key: tuple[int, int, int, int, int], index: int, delivered: bool) -> None:
         self._seen[key] = (index, delivered)
-        self._order.append(key)
-        if len(self._order) > DEDUP_WINDOW:
-            self._seen.pop(self._order.popleft(), None)
+        src = (key[0], key[1])
+        order = self._order.get(src)
+        if order is None:
+            if len(self._order) >= MAX_SOURCES:  # forget the oldest source entirely
+                for old in self._order.pop(next(iter(self._order))):
+                    self._seen.pop(old, None)
+            order = self._order[src] = deque()
+        order.append(key)
+        if len(order) > DEDUP_WINDOW:
+            self._seen.pop(order.popleft(), None)
 
     # ------------------------------------------------------------ choosing a link
 

@@ -282,3 +282,25 @@ def test_a_repeated_mavlink_flag_is_several_links(tmp_path: Any) -> None:
     assert (cfg.mavlink, cfg.mavlink_extra) == ("udpin:0.0.0.0:1", [])
     with pytest.raises(cfgmod.ConfigError):
         cfgmod.load(overrides={"mavlink": ["udpin:0.0.0.0:14550", "nonsense://x"]}, env={})
+
+
+def test_a_sources_own_repeated_bytes_are_not_copies() -> None:
+    """A heartbeat's bytes repeat whenever its seq comes round again: never taken for a copy."""
+    from groundstation.devices.mavlink.link import MavlinkLink
+    from groundstation.vehicle.redundant import RedundantLinks
+
+    got: list[str] = []
+    a, b = MavlinkLink("udpin:127.0.0.1:0"), MavlinkLink("udpin:127.0.0.1:0")
+    red = RedundantLinks([a, b], lambda m: got.append(m.get_type()))
+    src = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    frames = []
+    for i in range(1024):  # the seq wraps four times; heartbeats every 256 frames: the same bytes
+        m = src.heartbeat_encode(2, 3, 81, 4, 4) if i % 256 == 7 else src.attitude_encode(i, 0, 0, 0, 0, 0, 0)
+        frames.append(bytes(m.pack(src)))
+        src.seq = (src.seq + 1) % 256
+    assert frames[7] == frames[7 + 256]  # the bytes do repeat
+    for f in frames:
+        a.feed(f)
+        b.feed(f)  # and every frame's copy on the other link
+    assert len(got) == 1024 and got.count("HEARTBEAT") == 4
+    assert red.health[1].duplicates == 1024 and red.health[0].duplicates == 0
