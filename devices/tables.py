@@ -16,6 +16,7 @@ expected is a list of one (an environment variable, a flag).
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import functools
 import math
 import types
@@ -100,6 +101,17 @@ def _message(err: Any, where: str) -> str:
     return f"{key}: {err['msg']} (got {value!r})"
 
 
+def did_you_mean(unknown: list[str], known: Any, fmt: str = "{}") -> str:
+    """`"; did you mean X?"` naming the closest known name of each unknown one (difflib), or ""."""
+    hints = []
+    for name in unknown:
+        close = difflib.get_close_matches(str(name), [str(k) for k in known], n=1, cutoff=0.6)
+        if close:
+            hints.append(fmt.format(close[0]) if len(unknown) == 1 else
+                         f"{fmt.format(close[0])} for {fmt.format(name)}")
+    return f"; did you mean {', '.join(hints)}?" if hints else ""
+
+
 def build(cls: type[T], data: Any, where: str) -> T:
     """The dataclass `cls` from a table, validated; TableError naming `where.key` and the fix.
 
@@ -115,7 +127,8 @@ def build(cls: type[T], data: Any, where: str) -> T:
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(data) - names)
     if unknown:
-        raise TableError(f"{label}: unknown key(s) {', '.join(unknown)}; known keys: {', '.join(sorted(names))}")
+        raise TableError(f"{label}: unknown key(s) {', '.join(unknown)}; known keys: {', '.join(sorted(names))}"
+                         + did_you_mean(unknown, names))
     table = dict(data)
     for key, value in data.items():
         allowed = kinds.get(key, {object})

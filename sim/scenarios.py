@@ -34,7 +34,7 @@ SCENARIOS = ("paper", "impacts", "fans", "pickup")
 DEFAULT_DURATION_S = {"paper": 10.0, "impacts": 40.0, "fans": 40.0, "pickup": 64.0}
 # plate, plate, empty box, bare tip (the VSL-standalone pick-and-place)
 # the full model's controller runs at 100 Hz and its sub-steps are exact: 10 ms steps are as
-# good as 2.5 ms ones to 2e-4 (tests/test_dynamics.py) and 4x cheaper
+# good as 2.5 ms ones to 2e-4 (tests/sim/test_dynamics.py) and 4x cheaper
 DEFAULT_DT_S = {"paper": 0.0025, "impacts": 0.01, "fans": 0.01, "pickup": 0.01}
 DEFAULT_PAYLOAD_KG = {"paper": 2.0, "impacts": 2.0, "fans": 0.2, "pickup": 0.0}
 # The paper's VSL-standalone pick-and-place: (time s, action, argument). Approach flexible,

@@ -13,6 +13,7 @@ names the field and the fix.
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import os
 import tomllib
 from dataclasses import dataclass, field
@@ -130,6 +131,65 @@ def build_dataclass(cls: type[T], data: dict[str, Any], where: str) -> T:
 
 ENDPOINT_KEYS = [f.name for f in dataclasses.fields(Config) if f.name not in ("sections", "token")]
 
+# Every table `--config FILE` may hold, and where its keys are declared: "module:Name" of a
+# settings dataclass (or a dict of defaults), or the key names themselves. Looked up by name
+# when the table is there, so core imports no feature. A table or key not declared is a
+# misspelling (`[telop]`): a startup error that says what was meant. docs/configuration.md is
+# generated from the same classes (scripts/gen_config_doc.py).
+TABLES: dict[str, str | tuple[str, ...]] = {
+    "mavlink": "groundstation.vehicle.service:MavlinkSettings",
+    "teleop": "groundstation.teleop.service:TeleopSettings",
+    "stiffness": "groundstation.vsl.service:StiffnessSettings",
+    "mqtt": "groundstation.mqtt.service:MqttSettings",
+    "mocap": "groundstation.mocap.service:MocapSettings",
+    "record": "groundstation.recording.recorder:RecordSettings",
+    "foxglove": "groundstation.recording.foxglove_live:FoxgloveSettings",
+    "replay": "groundstation.replay.service:ReplaySettings",
+    "scheduler": "groundstation.scheduler.service:SchedulerSettings",
+    "web": "groundstation.dashboard.service:WebSettings",
+    "view3d": "groundstation.view3d.service:View3dSettings",
+    "battery": "groundstation.vehicle.battery:BatterySettings",
+    "links": "groundstation.core.links:LinkSettings",
+    "sim": "groundstation.sim.world:SimSettings",
+    "vsl_node": "groundstation.devices.vsl.node:VslNodeSettings",
+    "loop_lag": "groundstation.core.looplag:LoopLagSettings",
+    "mocap_bridge": "groundstation.commands.mocap_bridge:DEFAULTS",
+    "fleet": ("brokers",),
+}
+# the endpoint a table of that name carries (TOML cannot hold `mavlink = "..."` and `[mavlink]`)
+TABLE_ENDPOINT = {"mavlink": "url", "mqtt": "url", "record": "path"}
+
+
+def table_keys(name: str) -> set[str]:
+    """The keys the `[name]` table takes (from its declaration in `TABLES`)."""
+    decl = TABLES[name]
+    if isinstance(decl, tuple):
+        keys = set(decl)
+    else:
+        module, _, attr = decl.partition(":")
+        obj = getattr(importlib.import_module(module), attr)
+        keys = {f.name for f in dataclasses.fields(obj)} if dataclasses.is_dataclass(obj) else set(obj)
+    if name in TABLE_ENDPOINT:
+        keys.add(TABLE_ENDPOINT[name])
+    return keys
+
+
+def check_tables(sections: dict[str, Any], where: str = "--config") -> None:
+    """Refuse a table or a key nobody reads, naming the closest known one (difflib)."""
+    for name, table in sections.items():
+        if name not in TABLES:
+            raise ConfigError(f"{where}: unknown table [{name}]"
+                              + (tables.did_you_mean([name], TABLES, "[{}]")
+                                 or f"; known tables: {', '.join(f'[{t}]' for t in TABLES)}"))
+        if not isinstance(table, dict):
+            continue
+        known = table_keys(name)
+        unknown = sorted(k for k in table if k not in known)
+        if unknown:
+            raise ConfigError(f"[{name}]: unknown key(s) {', '.join(unknown)}"
+                              + (tables.did_you_mean(unknown, known)
+                                 or f"; known keys: {', '.join(sorted(known))}"))
+
 
 def load(
     path: str | os.PathLike[str] | None = None,
@@ -155,6 +215,7 @@ def load(
             raise ConfigError(f"--config {p}: not valid TOML: {exc}") from None
     endpoints = {k: v for k, v in data.items() if not isinstance(v, dict)}
     sections = {k: dict(v) for k, v in data.items() if isinstance(v, dict)}
+    check_tables(sections, f"--config {path}")
     # TOML cannot hold both `mavlink = "..."` and a `[mavlink]` table: a table named like an
     # endpoint carries the endpoint itself as `url` (mavlink, mqtt) or `path` (record)
     for key in ("mavlink", "mqtt", "record"):

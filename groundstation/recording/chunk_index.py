@@ -9,12 +9,16 @@ at once (the same bytes `finish()` would write) into an unlinked temporary file 
 recording's folder, and read back one record at a time when the summary is written. The file
 on disk is byte for byte what the plain writer writes (tests/recording/test_chunk_index.py).
 
-The swap reaches into the writer's private attribute; `spill` checks its shape first and
-leaves a writer it does not recognise as it is (a newer `mcap` then costs memory, not data).
+The swap reaches into the writer's private attribute, so `spill` does it only for the `mcap`
+versions whose writer it was checked against (`KNOWN_MCAP`: from the floor in pyproject.toml to
+the newest tested, tests/recording/test_chunk_index.py and tests/cli/test_floors.py), and only
+when the attribute has the expected shape. Any other writer is left as it is, with one log line:
+a newer `mcap` then keeps its index in memory as it always did (it costs memory, never data).
 """
 
 from __future__ import annotations
 
+import importlib.metadata
 import logging
 import os
 import struct
@@ -28,6 +32,28 @@ from mcap.records import ChunkIndex
 log = logging.getLogger(__name__)
 
 _ATTR = "_Writer__chunk_indices"  # mcap.writer.Writer.__chunk_indices, name-mangled
+# the mcap releases whose Writer keeps `__chunk_indices` as a plain list until finish(): [lo, hi)
+KNOWN_MCAP = ((1, 5), (1, 7))
+
+
+def mcap_version() -> tuple[int, ...] | None:
+    """The installed mcap's version as numbers (None if it cannot be read)."""
+    try:
+        text = importlib.metadata.version("mcap")
+    except importlib.metadata.PackageNotFoundError:
+        return None
+    parts: list[int] = []
+    for piece in text.split("."):
+        digits = "".join(c for c in piece if c.isdigit()) if piece[:1].isdigit() else ""
+        if not digits:
+            break
+        parts.append(int(digits))
+    return tuple(parts) or None
+
+
+def version_known(version: tuple[int, ...] | None) -> bool:
+    """The shortcut was checked against this mcap version."""
+    return version is not None and KNOWN_MCAP[0] <= version[:2] < KNOWN_MCAP[1]
 _HEADER = struct.Struct("<BQ")  # a record's opcode and length
 
 
@@ -80,8 +106,15 @@ class SpilledChunkIndex:
 def spill(writer: Any, folder: str | os.PathLike[str] | None = None) -> SpilledChunkIndex | None:
     """Give `writer` (an `mcap.writer.Writer` before its first chunk) an on-disk chunk index.
 
-    Returns it (close it after `finish()`), or None if this writer keeps its index otherwise.
+    Returns it (close it after `finish()`), or None if this writer keeps its index otherwise
+    (an `mcap` version outside `KNOWN_MCAP`, or a writer of another shape).
     """
+    version = mcap_version()
+    if not version_known(version):
+        log.info("mcap %s is not a version the on-disk chunk index was checked with (%s to before %s): "
+                 "the writer keeps its index in memory", ".".join(map(str, version or ())) or "?",
+                 ".".join(map(str, KNOWN_MCAP[0])), ".".join(map(str, KNOWN_MCAP[1])))
+        return None
     current = getattr(writer, _ATTR, None)
     if not isinstance(current, list) or current:
         log.warning("mcap Writer without the expected chunk index list: it stays in memory")

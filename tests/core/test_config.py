@@ -18,12 +18,12 @@ def test_defaults_are_the_interfaces_defaults():
 def test_file_env_flag_precedence(tmp_path):
     f = tmp_path / "gs.toml"
     f.write_text('vehicle = "file"\nhttp = "127.0.0.1:9001"\nmqtt = "mqtt://10.0.0.1:1883"\n'
-                 '[teleop]\nhold_after_s = 0.2\n')
+                 '[teleop]\nhold_timeout_s = 0.2\n')
     c = load(f, overrides={"vehicle": "flag", "http": None}, env={"GROUNDSTATION_HTTP": "127.0.0.1:9002"})
     assert c.vehicle == "flag"  # flag wins
     assert c.http == "127.0.0.1:9002"  # env wins over the file
     assert c.mqtt == "mqtt://10.0.0.1:1883"  # file wins over the default
-    assert c.sections["teleop"] == {"hold_after_s": 0.2}
+    assert c.sections["teleop"] == {"hold_timeout_s": 0.2}
 
 
 @pytest.mark.parametrize(

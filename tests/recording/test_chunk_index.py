@@ -7,10 +7,12 @@ import json
 import tracemalloc
 from pathlib import Path
 
+import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from groundstation.core import messages as m
+from groundstation.recording import chunk_index
 from groundstation.recording.chunk_index import SpilledChunkIndex, spill
 from groundstation.recording.recorder import LogWriter
 
@@ -93,3 +95,44 @@ def test_a_recording_closes_with_its_summary_and_leaves_no_index_file(tmp_path: 
     with path.open("rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None and len(summary.chunk_indexes) >= 30
+
+
+def test_only_known_mcap_versions_get_the_shortcut_and_others_fall_back_cleanly(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:
+    # the installed mcap is one the shortcut was checked with
+    assert chunk_index.version_known(chunk_index.mcap_version()), chunk_index.mcap_version()
+    assert chunk_index.version_known((1, 5, 0)) and chunk_index.version_known((1, 6, 3))
+    assert not chunk_index.version_known((1, 4, 0)) and not chunk_index.version_known((1, 7, 0))
+    assert not chunk_index.version_known((2, 0)) and not chunk_index.version_known(None)
+    # an mcap it does not know (a future 1.7, 2.0): the writer keeps its own index, untouched,
+    # and the recording is the plain writer's file byte for byte
+    plain, fallback = io.BytesIO(), io.BytesIO()
+    _write(plain, 20, False, tmp_path)
+    for future in ((1, 7, 0), (2, 0, 0)):
+        monkeypatch.setattr(chunk_index, "mcap_version", lambda v=future: v)
+        w = Writer(io.BytesIO())
+        with caplog.at_level("INFO", logger="groundstation.recording.chunk_index"):
+            assert spill(w, tmp_path) is None
+        assert isinstance(getattr(w, chunk_index._ATTR), list)  # not replaced
+        assert "keeps its index in memory" in caplog.text
+        fallback = io.BytesIO()
+        assert _write(fallback, 20, True, tmp_path) is None
+        assert fallback.getvalue() == plain.getvalue()
+    # a whole recording through the recorder's LogWriter on the fallback: complete, with its summary
+    path = tmp_path / "fallback.mcap"
+    with LogWriter(path) as lw:
+        assert lw._index is None
+        for i in range(10):
+            lw.write("vehicle/attitude", m.Attitude(float(i), 0.1, 0.0, 0.0, 0.0, 0.0, 0.0), i * 1_000_000)
+            lw.flush()
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and len(summary.chunk_indexes) >= 10
+
+
+def test_a_known_version_with_a_writer_of_another_shape_is_left_alone(tmp_path: Path) -> None:
+    class Odd:
+        _Writer__chunk_indices = ("not", "a list")
+
+    assert spill(Odd(), tmp_path) is None
+    assert Odd._Writer__chunk_indices == ("not", "a list")
