@@ -99,6 +99,9 @@ class View3dSettings:
         trail_s: how long the tip's trail is kept.
         max_clients: viewers connected at once; one more is closed (1013, try again later).
         max_message_bytes: the largest message a viewer may send (viser's own limit is 50 MB).
+        open_without_token: with a token configured, let `--viser` listen off loopback anyway
+            (viser takes no token: anyone who reaches it sees the scene); off: a start-up error,
+            and the view is reached through the API's port (`/viser/`).
     """
 
     rate_hz: float = 30.0
@@ -108,6 +111,11 @@ class View3dSettings:
     trail_s: float = 20.0
     max_clients: int = 8
     max_message_bytes: int = 1 << 20
+    open_without_token: bool = False
+
+
+def _loopback(host: str) -> bool:
+    return host in ("localhost", "::1") or host.startswith("127.")
 
 
 # ------------------------------------------------------------------ small rotation helpers
@@ -253,6 +261,12 @@ class View3d:
         self.gs = gs
         self.cfg = cfg
         host, port = split_hostport(gs.config.viser, "viser")
+        if gs.config.token and not _loopback(host) and not cfg.open_without_token:
+            raise ConfigError(
+                f"viser: {gs.config.viser} is not a loopback address and viser takes no token: with "
+                "a token configured the 3D view is reached through the API's port (/viser/, behind "
+                "the token). Keep --viser on 127.0.0.1, or set [view3d] open_without_token = true "
+                "to leave it open (docs/security.md)")
         # Host/Origin like the API's, no share tunnel, a bounded number of viewers (guard.py)
         self.guard = ViewerGuard(cfg.max_message_bytes)
         self.server = start_viser(host, port, self.guard, verbose=False)
@@ -272,10 +286,10 @@ class View3d:
         self.bind_host = host
         # Whether viser is reachable only from this computer: the page then shows a note to
         # remote viewers; otherwise it embeds the view through the host the page came from.
-        self.loopback_only = host in ("localhost", "::1") or host.startswith("127.")
+        self.loopback_only = _loopback(host)
         if not self.loopback_only and gs.config.token:
             log.warning("viser: %s is off loopback and the 3D view takes no token: anyone who "
-                        "can reach it sees the scene (docs/security.md)", gs.config.viser)
+                        "can reach it sees the scene ([view3d] open_without_token)", gs.config.viser)
         shown = "127.0.0.1" if host in ("0.0.0.0", "", "::") else host
         self.url = f"http://{shown}:{real}/"
         self.updates = 0  # update ticks (at rate_hz)

@@ -175,3 +175,23 @@ async def test_the_proxy_needs_the_token_and_then_serves_the_view(proxied: Any) 
         assert view.guard.refused.get("share") == 1
     finally:
         await ws.close()
+
+
+async def test_with_a_token_viser_off_loopback_is_a_start_up_error() -> None:
+    from groundstation.core.config import ConfigError
+
+    cfg = Config(http="127.0.0.1:0", viser="0.0.0.0:0")
+    cfg.token = TOKEN
+    gs = GroundStation(cfg, services=["groundstation.view3d"])
+    with pytest.raises(ConfigError, match="open_without_token"):
+        await gs.start()
+    await gs.stop()
+    # positive control: the operator says so, and it starts
+    cfg = Config(http="127.0.0.1:0", viser="0.0.0.0:0", sections={"view3d": {"open_without_token": True}})
+    cfg.token = TOKEN
+    gs = GroundStation(cfg, services=["groundstation.view3d"])
+    await gs.start()
+    try:
+        assert gs.services["view3d"].loopback_only is False
+    finally:
+        await gs.stop()
