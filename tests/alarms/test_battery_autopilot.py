@@ -227,3 +227,37 @@ def test_an_autopilot_without_charge_state_is_judged_by_its_own_thresholds() -> 
         a.text for a in gs.alarms.listed() if a.id == ALARM_ID)
     assert w.update(Battery(0.0, 19.7, 1.0, 19.0, 0, cells), 2.0) == "critical"  # under BATT_CRT_VOLT
     assert w.state()["cells"] == 6 and w.state()["critical_cell_v"] == pytest.approx(3.3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("start_pct", "want"), [("100", "ok"), ("25", "warning")])
+def test_groundstation_sim_processes_6s_pack(tmp_path: Any, start_pct: str, want: str) -> None:
+    """`groundstation run` beside `groundstation sim --battery-start N` (the paper's 6S): full,
+    no alarm; at 25 %, the warning, from the simulated autopilot's BATT_LOW_MAH."""
+    from tests.support.procs import GsProcess, Ports, Process, sim_args
+    from tests.support.waiting import wait_for, wait_until
+
+    p = Ports()
+    gs = GsProcess(p, tmp_path, vehicle="bat").start()
+    sim = Process(sim_args(p, f"mqtt://127.0.0.1:{p.mqtt}", "bat", ["--leader", "none", "--battery-start", start_pct]),
+                  tmp_path / "sim.log").start()
+    try:
+        b = wait_for(lambda: (lambda s: s if s["params_read"] >= 1 and s["cells"] == 6 else None)(
+            gs.state()["battery"]), 90, "the simulated autopilot's BATT_* parameters and its 6 cells")
+        if want == "ok":
+            time.sleep(2.0)  # two more BATTERY_STATUS at 1 Hz: still no alarm
+        else:
+            wait_until(lambda: any(a["id"] == ALARM_ID for a in gs.state()["alarms"]), 30, "the battery alarm")
+        s = gs.state()
+    finally:
+        sim.stop()
+        gs.stop()
+    b = s["battery"]
+    assert b["level"] == want, b
+    assert b["cells_source"] == "BATTERY_STATUS cell voltages"
+    assert b["thresholds"]["warn_pct"]["source"] == "autopilot BATT_LOW_MAH / BATT_CAPACITY"
+    alarms = [a for a in s["alarms"] if a["id"] == ALARM_ID]
+    if want == "ok":
+        assert alarms == [] and b["voltage_v"] > 24.5
+    else:
+        assert alarms[0]["severity"] == "warning" and "25 %" in alarms[0]["text"]
