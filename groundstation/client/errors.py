@@ -7,8 +7,9 @@
 | `Unavailable` | 503: the device or the link behind it is not there; a service this ground station does not have |
 | `NotFound` | 404: a resource that is not there (an unknown parameter, an operation id), or a mistyped path |
 | `LinkLost` | the ground station does not answer, or a link a wait depends on went down |
-| `AuthError` | 401 (or 403): a token is needed, or this party is refused |
-| `InvalidRequest` (also a `ValueError`) | 422 or a local check: nothing was sent |
+| `AuthError` | 401: a token is needed; 403: this party (e.g. a foreign `Origin`) is refused; 429: too many wrong tokens from here |
+| `InvalidRequest` (also a `ValueError`) | 422, 413/415 (a too large or non-JSON body), or a local check: nothing was sent |
+| `GroundStationError` itself | any other status (421 a Host it does not serve, 500 a bug there) |
 """
 
 from __future__ import annotations
@@ -75,15 +76,18 @@ class LinkLost(GroundStationError):
 
 
 class AuthError(GroundStationError):
-    """The ground station wants a valid bearer token (401), or refuses this party (403)."""
+    """The ground station wants a valid bearer token (401), refuses this party (403), or has
+    seen too many wrong tokens from here (429, `Retry-After`)."""
 
 
 class InvalidRequest(GroundStationError, ValueError):
-    """A value was not acceptable (422, or checked here); nothing was sent to the vehicle."""
+    """A value was not acceptable (422; 413, 415 for the body itself; or checked here):
+    nothing was sent to the vehicle."""
 
 
 _BY_STATUS: dict[int, type[GroundStationError]] = {
-    401: AuthError, 403: AuthError, 404: NotFound, 409: Refused, 422: InvalidRequest,
+    401: AuthError, 403: AuthError, 404: NotFound, 409: Refused,
+    413: InvalidRequest, 415: InvalidRequest, 422: InvalidRequest, 429: AuthError,
     503: Unavailable, 504: Timeout,
 }
 

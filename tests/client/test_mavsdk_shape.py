@@ -349,6 +349,27 @@ async def test_auth_unavailable_timeout_from_the_real_server(guarded: GsProcess)
         with pytest.raises(Unavailable) as un:
             await d.action.arm()
         assert un.value.status_code == 503 and "no vehicle" in str(un.value)
+        # 413: a body past the station's limit is refused before it is read: nothing recorded
+        with pytest.raises(InvalidRequest) as big:
+            await d.record.marker("x" * (80 * 1024))
+        assert big.value.status_code == 413 and big.value.problem["status"] == 413
+        # 415: a body that is not JSON (a form's) is refused before any route
+        r = await d._http.post("/api/vehicle/arm", content=b"arm=1",
+                               headers={"Content-Type": "application/x-www-form-urlencoded"})
+        with pytest.raises(InvalidRequest) as form:
+            d._answer("POST /api/vehicle/arm", "/api/vehicle/arm", r)
+        assert form.value.status_code == 415 and form.value.problem["status"] == 415
+        # 403: a command from a page of another origin (what a browser would add)
+        evil = System(token=TOKEN)
+        await evil.connect(guarded.base)
+        evil._http.headers["Origin"] = "http://evil.example"
+        try:
+            with pytest.raises(AuthError) as forbidden:
+                await evil.action.arm()
+            assert forbidden.value.status_code == 403
+            await evil.state()  # a read is not a command: answered
+        finally:
+            await evil.close()
         # a wait that does not complete: Timeout, which is a TimeoutError
         with pytest.raises(TimeoutError):
             await d.wait_for(lambda s: False, timeout=0.5, what="never")
@@ -385,3 +406,24 @@ async def test_operation_wait_falls_back_to_polling_without_a_websocket(rig: GsP
     finally:
         await d.close()
     await asyncio.sleep(0)
+
+
+async def test_too_many_wrong_tokens_is_an_auth_error_with_429(tmp_path: Path) -> None:
+    """A station of its own (the guess counter is per station): after `auth_max_failures`
+    wrong tokens, the next request with one is 429, an `AuthError` that says so."""
+    token = tmp_path / "token"
+    token.write_text(TOKEN)
+    g = GsProcess(Ports(), tmp_path, vehicle="tmw", extra=["--token-file", str(token)],
+                  config="[web]\nauth_max_failures = 2\nauth_window_s = 600\n")
+    Process.start(g)
+    try:
+        wait_until(lambda: http("GET", g.base + "/api/web/auth")[0] == 200, 60, "the API")
+        codes = []
+        for _ in range(3):
+            with pytest.raises(AuthError) as exc:
+                await System(token="wrong-token-0000000000").connect(g.base)
+            codes.append(exc.value.status_code)
+        assert codes[:2] == [401, 401] and codes[2] == 429, codes
+        assert exc.value.problem["status"] == 429 and exc.value.problem["title"] == "Too Many Requests"
+    finally:
+        g.stop()
