@@ -356,3 +356,37 @@ def test_require_signing_refuses_an_outputs_unsigned_arm_and_takes_its_signed_on
         pilot.close()
         sim.stop()
         gs.stop()
+
+
+async def test_a_new_vehicle_address_after_the_link_timeout_raises_the_alarm_naming_both() -> None:
+    from tests.vehicle.test_vehicle import Peer, config, start_gs
+    from tests.vehicle.test_vehicle import wait_for as until
+
+    gs, svc, port = await start_gs(config())  # link_timeout_s 0.5
+    first = await Peer(port).start()
+    second: Peer | None = None
+    stranger = Sock()
+    try:
+        await until(lambda: svc.connected)
+        old = pin_state(svc.link.transport)["peer"]  # type: ignore[index]
+        # while the vehicle talks, a stranger's forged heartbeat is refused: the foreign alarm
+        stranger.send(heartbeat(1), port)
+        await until(lambda: gs.alarms.is_active("mavlink.foreign_source"))
+        alarm = next(a for a in gs.alarms.listed() if a.id == "mavlink.foreign_source")
+        assert f"{stranger.addr[0]}:{stranger.addr[1]}" in alarm.text and "foreign_source" in alarm.text
+        assert pin_state(svc.link.transport)["peer"] == old  # type: ignore[index]
+        # the vehicle goes silent past the link timeout and comes back from a new port
+        await first.stop()
+        await until(lambda: not svc.connected, 5)
+        second = await Peer(port).start()
+        await until(lambda: svc.connected, 5)
+        new = pin_state(svc.link.transport)["peer"]  # type: ignore[index]
+        assert new != old
+        await until(lambda: any(a.id == "mavlink.peer_changed" for a in gs.alarms.listed()), 5)
+        changed = next(a for a in gs.alarms.listed() if a.id == "mavlink.peer_changed")
+        assert f"{old[0]}:{old[1]}" in changed.text and f"{new[0]}:{new[1]}" in changed.text
+    finally:
+        stranger.close()
+        if second is not None:
+            await second.stop()
+        await gs.stop()
