@@ -419,6 +419,15 @@ const GS = (() => {
     $("vsl-fault").classList.toggle("hidden", !fault);
   }
 
+  // Every mode of the vehicle's type (pymavlink's table, `mavlink.modes`), after the usual ones.
+  function renderModes(modes) {
+    if (!Array.isArray(modes) || modes.join() === st.modesSeen) return;
+    st.modesSeen = modes.join();
+    const sel = $("mode-select");
+    const have = new Set([...sel.options].map((o) => o.value));
+    for (const name of modes) if (!have.has(name)) sel.add(new Option(name));
+  }
+
   function renderVehicle(veh, vsl) {
     setText($("mode"), veh.mode || (veh.connected ? "?" : "NO LINK"));
     // The mode select follows the aircraft's mode, unless the operator is choosing one.
@@ -931,6 +940,7 @@ const GS = (() => {
     renderTopBar(s);
     speech.update(s);
     renderVehicle(s.vehicle || {}, s.vsl || {});
+    renderModes((s.mavlink || {}).modes);
     renderVsl(s.vsl || {});
     renderTeleop(s.teleop || {}, s.alarms);
     renderAlarms(s.alarms || []);

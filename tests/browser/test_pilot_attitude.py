@@ -168,6 +168,10 @@ async def test_dashboard_attitude_row_matches_the_autopilots_attitude_in_a_goto_
         await page.goto(gs.base + "/")
         await page.wait_for_function("document.getElementById('att-heading').textContent !== '-'",
                                      timeout=30_000)
+        # the mode select offers every mode of the vehicle's type (pymavlink's Copter table)
+        await page.wait_for_function("['ZIGZAG', 'FLOWHOLD', 'AUTOTUNE'].every((m) => [...document"
+                                     ".getElementById('mode-select').options].some((o) => o.value === m))",
+                                     timeout=10_000)
         code, res = await asyncio.to_thread(gs.post, "/api/vehicle/takeoff", {"alt_m": 2.0}, 90.0)
         assert code == 200, res
         start = gs.state()["vehicle"]["position"]
