@@ -304,3 +304,50 @@ def test_a_sources_own_repeated_bytes_are_not_copies() -> None:
         b.feed(f)  # and every frame's copy on the other link
     assert len(got) == 1024 and got.count("HEARTBEAT") == 4
     assert red.health[1].duplicates == 1024 and red.health[0].duplicates == 0
+
+
+async def test_a_stream_link_beside_a_datagram_link() -> None:
+    """A radio's byte stream (here TCP, framed like serial) beside UDP: cut the UDP one and the
+    stream carries on, no gap; the next command goes out once, on the stream."""
+    cfg = Config(mavlink="udpin:127.0.0.1:0", mavlink_extra=["tcpin:127.0.0.1:0"], http="127.0.0.1:0",
+                 mavlink_out=[], sections={"mavlink": dict(FAST), "links": {"grace_s": 0}})
+    gs = GroundStation(cfg, services=["groundstation.vehicle"])
+    await gs.start()
+    svc = gs.services["vehicle"]
+    await asyncio.wait_for(svc.ready.wait(), 3)
+    a = await Relay(svc.link.local_address[1]).start()
+    tcp_port = svc.extra_links[0].local_address[1]
+    ac = AircraftEndpoint(StandInModel(), url=f"udpout:127.0.0.1:{a.port}", step_model=True,
+                          extra_urls=[f"tcp:127.0.0.1:{tcp_port}"])
+    ac.intervals["HEARTBEAT"] = 0.05
+    await ac.start()
+    times: list[float] = []
+    try:
+        with gs.bus.subscribe("vehicle/attitude") as sub:
+            async def collect() -> None:
+                with contextlib.suppress(StopAsyncIteration):
+                    while True:
+                        await sub.get()
+                        times.append(time.monotonic())
+            collector = asyncio.get_running_loop().create_task(collect())
+            red = svc.redundant
+            await wait_until_async(lambda: svc.connected and len(times) > 40 and red.health[1].rx > 40, 10,
+                                   "both links carrying the stream")
+            # the same frames on both (whichever comes first is kept): mirrored links
+            assert red.health[0].duplicates + red.health[1].duplicates > 20 and red.health[1].mirrored
+            t_cut = time.monotonic()
+            a.cut = True
+            await wait_until_async(lambda: gs.alarms.is_active("mavlink.link_lost"), 5, "mavlink.link_lost")
+            await asyncio.sleep(0.5)
+            assert gaps_of(times, t_cut - 0.5, time.monotonic()) < 0.25
+            assert svc.connected and not gs.alarms.is_active("mavlink.lost")
+            n_tcp = ac.rx_by_link[1].get("COMMAND_LONG", 0)
+            assert (await gs.bus.request("cmd/vehicle/mode", SetModeCommand("LOITER"))).ok
+            loiter = float(mode_number_of("LOITER"))
+            assert a.commands(mavlink.MAV_CMD_DO_SET_MODE, loiter) == 0
+            assert ac.rx_by_link[1].get("COMMAND_LONG", 0) == n_tcp + 1 and ac.mode == "LOITER"
+            collector.cancel()
+    finally:
+        await ac.stop()
+        a.close()
+        await gs.stop()
