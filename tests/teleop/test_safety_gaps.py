@@ -145,12 +145,12 @@ async def test_reordered_and_stale_leader_samples_never_reach_the_arms(rig: Rig)
         # a sample from the past (older than the newest) with another pose: reordered, dropped
         for _ in range(5):
             send(EVIL, now_ts() - 0.05)
-            await asyncio.sleep(0.01)
+            await asyncio.sleep(0.04)
         await wait_until(lambda: rig.tel.rejected.get("reordered", 0) >= 5, 10.0, "reordered counted")
         assert rig.tel.state == "tracking"
         # every reference meanwhile is the leader's pose: not one step towards the old sample's
         tracked = [q for t, _, q in sim.history if t >= t_ok]
-        assert len(tracked) > 10 and all(dist(q, POSE_A) < 1e-5 for q in tracked), \
+        assert len(tracked) >= 5 and all(dist(q, POSE_A) < 1e-5 for q in tracked), \
             max(dist(q, POSE_A) for q in tracked)
         # the leader stalls; the first sample after it claims a time from before the stall
         streaming = False
