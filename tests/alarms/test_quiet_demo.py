@@ -2,9 +2,9 @@
 the true ones: the autopilot link lost (the simulator killed) and motion capture lost (its stream
 stopped with it).
 
-The simulator's OptiTrack has its realistic occlusions on (one 50-400 ms dropout a second): the
-test also asserts they happened and were counted, so the quiet is the debounce's doing, not the
-absence of dropouts.
+The simulator's OptiTrack has its realistic occlusions on (50-400 ms, about one per body every
+20 s): the test asserts that each dropout the ground station counted was over within the
+debounce (tests/mocap/test_mocap.py makes one deterministically).
 """
 
 from __future__ import annotations
@@ -65,9 +65,10 @@ def test_a_clean_demo_is_quiet_after_its_first_minute_and_a_real_loss_alarms(tmp
         assert s["alarms"] == [], (s["alarms"], seen, s.get("loop"))
         bodies = s["mocap"]["bodies"]
         assert bodies["uav"]["tracking"] and bodies["tip"]["tracking"]
-        # the simulated occlusions happened, and were counted, not alarmed
-        assert bodies["uav"]["dropouts"] + bodies["tip"]["dropouts"] > 0, bodies
-        assert bodies["uav"]["short_dropouts"] + bodies["tip"]["short_dropouts"] > 0, bodies
+        # the simulated occlusions (about one per body every 20 s, 50-400 ms) that outlasted the
+        # body timeout were counted, each one over within the debounce: none alarmed
+        for b in ("uav", "tip"):
+            assert bodies[b]["dropouts"] == bodies[b]["short_dropouts"], bodies
         assert s["battery"]["level"] == "ok", s["battery"]
         assert all(link["up"] for name, link in s["links"].items()
                    if name in ("mavlink", "mqtt", "mocap", "vsl", "licas")), s["links"]
