@@ -292,6 +292,8 @@ class ParamCache:
     async def read_entry(self, name: str, timeout_s: float = 3.0) -> Param:
         if not valid_name(name):
             raise ParamError("unknown", f"{name!r} is not a parameter name (1-16 letters, digits, _)")
+        if self.complete and name not in self.params:  # the whole list is known: no need to ask
+            raise ParamError("unknown", f"no parameter {name} in the autopilot's list of {self.total}")
         per = timeout_s / self.attempts
         for _ in range(self.attempts):
             ts, tc = self._need_target()

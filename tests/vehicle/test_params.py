@@ -119,6 +119,12 @@ async def test_full_list_from_the_simulated_autopilot(sim_vehicle: Any) -> None:
     assert prog["complete"] and prog["received"] == prog["total"] == len(ac.params)
     assert {n: svc.params.get(n) for n in ac.params} == ac.params
     assert svc.params.entry("FRAME_CLASS").type == INT8  # the type the autopilot declares
+    # with the whole list known, an unknown name is known to be unknown at once
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    with pytest.raises(ParamError) as err:
+        await svc.params.read("NO_SUCH_PARAM", timeout_s=5.0)
+    assert err.value.kind == "unknown" and "list of" in err.value.detail and loop.time() - t0 < 1.0
 
 
 async def test_bad_values_are_refused_before_anything_is_sent(sim_vehicle: Any) -> None:
@@ -230,8 +236,9 @@ async def test_watchers_see_every_value_and_bad_values_are_counted() -> None:
     stop = svc.params.watch(lambda p: seen.append(p.name))
     try:
         await wait_until_async(lambda: svc.connected, 5, "the peer's heartbeat")
-        peer.link.send(peer.link.mav.param_value_encode(b"BATT_LOW_VOLT", float("nan"), REAL32, 1, 0))
-        peer.link.send(peer.link.mav.param_value_encode(b"BATT_LOW_VOLT", 21.5, REAL32, 1, 0))
+        n = len(TABLE) + 1  # an echo as after a set: the table's count, no index
+        peer.link.send(peer.link.mav.param_value_encode(b"BATT_LOW_VOLT", float("nan"), REAL32, n, 65535))
+        peer.link.send(peer.link.mav.param_value_encode(b"BATT_LOW_VOLT", 21.5, REAL32, n, 65535))
         await wait_until_async(lambda: svc.params.get("BATT_LOW_VOLT") == 21.5, 3, "BATT_LOW_VOLT")
         assert svc.params.rejected == 1 and seen == ["BATT_LOW_VOLT"]
         stop()
