@@ -280,8 +280,10 @@ def test_second_leader_at_20_khz_the_lock_holds(tracking: Any) -> None:
 def test_http_and_websocket_load_while_tracking_at_1_khz(tracking: Any) -> None:
     gs, fol, lead, ap, p = tracking
     lead.close()
-    lead1k = Leader(p, rate_hz=1000)  # the 1 kHz stream, from a new socket: re-lock by disable/enable
+    lead1k = Leader(p, rate_hz=1000)  # the 1 kHz stream, from a new socket: disable, release the lock, enable
     gs.post("/api/teleop/disable")
+    code, body = gs.post("/api/teleop/leader/release")
+    assert code == 200, body
     enable_and_track(gs)
     ws_url = gs.base.replace("http://", "ws://") + "/ws"
     ts0 = gs.state()["teleop_stats"]
