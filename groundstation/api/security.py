@@ -19,13 +19,15 @@ route runs and before a body byte is read:
   is refused even when empty;
 - a body over `[web] max_body_bytes` (413): from `Content-Length` before the app is called, and
   while a chunked body streams in (the connection is then closed, the rest never read);
+- with a token configured, a state-changing request without it (401, `WWW-Authenticate: Bearer`)
+  before its body is read (the routes check it again: `api.common.require_token`);
 - credentials after too many wrong ones from one address (429 with `Retry-After`): a wrong
   bearer token (header, or on `/ws` the `token` query parameter or `bearer.` subprotocol) counts
   as one guess; after `[web] auth_max_failures` in `auth_window_s` every request from that
   address that carries a credential is refused until the window has passed.
 
 Every refusal is RFC 9457 problem+json (`api.problems`). The routes still check the token
-themselves (`api.common.require_token`); this layer only counts and bounds.
+themselves (`api.common.require_token`).
 """
 
 from __future__ import annotations
@@ -253,6 +255,13 @@ class WebGuard:
         if kind == "websocket":
             await self.app(scope, receive, send)
             return
+        if changing and not self._bearer_ok(headers):
+            # every command needs the token (api.common.require_token): said before the body is read
+            await self._refuse(scope, receive, send, "token", 401, "Unauthorized",
+                               "a bearer token is required: send 'Authorization: Bearer TOKEN'",
+                               headers={"WWW-Authenticate": "Bearer"},
+                               close="content-length" in headers or "transfer-encoding" in headers)
+            return
         length: int | None = None
         if changing or "content-length" in headers or "transfer-encoding" in headers:
             raw_length = headers.get("content-length")
@@ -302,6 +311,14 @@ class WebGuard:
         if not any(hmac.compare_digest(c.encode(), good) for c in offered):
             self.limiter.fail(key)
         return True
+
+    def _bearer_ok(self, headers: dict[str, str]) -> bool:
+        """No token configured, or `Authorization: Bearer` carries it (as `require_token` checks)."""
+        token = self.token()
+        if not token:
+            return True
+        auth = headers.get("authorization") or ""
+        return auth.startswith("Bearer ") and hmac.compare_digest(auth[7:].strip().encode(), token.encode())
 
     async def _stream_limited(self, scope: Scope, receive: Receive, send: Send) -> None:
         """Run the app with a receive that counts the body and cuts it at the limit."""

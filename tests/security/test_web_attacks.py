@@ -429,3 +429,20 @@ def test_token_guesses_are_rate_limited(tokened: GsProcess) -> None:
     time.sleep(retry + 0.2)
     code, _, res = raw(port, "GET", "/api/web/auth", right)
     assert code == 200 and res == {"required": True, "ok": True}
+
+
+def test_without_the_token_a_command_is_refused_before_its_body_is_read(tokened: GsProcess) -> None:
+    port = tokened.p.http
+    before = observed(state(port, TOKEN))
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
+        # a body announced and never sent: the answer comes anyway, from the headers alone
+        s.sendall(f"POST /api/vehicle/mode HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n"
+                  "Content-Type: application/json\r\nContent-Length: 60000\r\n\r\n".encode())
+        answer = s.recv(65536)
+    assert answer.startswith(b"HTTP/1.1 401"), answer[:200]
+    assert b"www-authenticate: bearer" in answer.lower()
+    assert observed(state(port, TOKEN)) == before
+    # positive control: with the token the body is read and the command answered
+    code, _, res = raw(port, "POST", "/api/alarms/ack",
+                       {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"}, b'{"id": "*"}')
+    assert code == 200, res
