@@ -45,6 +45,7 @@ MAX_SOURCES = 64  # sources remembered (a flood of made-up sysids cannot grow th
 MIRROR_ALPHA = 0.05
 MIRROR_SHARE = 0.25
 TIMESYNC_PERIOD_S = 1.0
+LOSS_WINDOW_S = 10.0  # the loss shown and compared is over the last one or two of these windows
 
 
 def frame_key(m: Any) -> tuple[int, int, int, int, int]:
@@ -78,6 +79,10 @@ class LinkHealth:
         self._seq: dict[tuple[int, int], int] = {}
         self._stamps: deque[float] = deque(maxlen=1000)
         self._ts1: dict[int, float] = {}  # our TIMESYNC ts1 -> monotonic sent
+        # (rx, lost) of the current and the previous LOSS_WINDOW_S, and when the current began
+        self._win = [0, 0]
+        self._prev_win = [0, 0]
+        self._win_start = 0.0
 
     def copied(self, is_copy: bool) -> None:
         self.mirror += MIRROR_ALPHA * ((1.0 if is_copy else 0.0) - self.mirror)
@@ -90,6 +95,9 @@ class LinkHealth:
         self.rx += 1
         self.last_rx = now
         self._stamps.append(now)
+        if now - self._win_start >= LOSS_WINDOW_S:
+            self._prev_win, self._win, self._win_start = self._win, [0, 0], now
+        self._win[0] += 1
         h = m._header
         src = (h.srcSystem, h.srcComponent)
         last = self._seq.get(src)
@@ -97,6 +105,7 @@ class LinkHealth:
             gap = (h.seq - last - 1) % 256
             if gap < 128:  # a big jump backwards is a reboot or a reorder, not loss
                 self.lost += gap
+                self._win[1] += gap
         self._seq[src] = h.seq
 
     def rate_hz(self, now: float, window_s: float = 2.0) -> float:
@@ -108,8 +117,10 @@ class LinkHealth:
         return n / window_s
 
     def loss_pct(self) -> float:
-        total = self.rx + self.lost
-        return 100.0 * self.lost / total if total else 0.0
+        """Frames missing by sequence, % of those sent, over the last 10 to 20 s."""
+        rx = self._win[0] + self._prev_win[0]
+        lost = self._win[1] + self._prev_win[1]
+        return 100.0 * lost / (rx + lost) if rx + lost else 0.0
 
     def live(self, now: float, timeout_s: float) -> bool:
         return self.last_rx is not None and now - self.last_rx <= timeout_s

@@ -178,7 +178,7 @@ async def test_mirrored_links_deduplicated_failover_without_a_gap_and_no_command
 async def test_loss_by_sequence_per_link_and_the_other_link_fills_in(two_links: Any) -> None:
     gs, svc, a, b = two_links
     b.drop_every = 10  # link 2 loses a tenth of the aircraft's frames
-    a.drop_every = 25  # link 1 a twenty-fifth (other ones)
+    a.drop_every = 4  # link 1 (the preferred one) a quarter (other ones)
     ac = AircraftEndpoint(StandInModel(), url=f"udpout:127.0.0.1:{a.port}", step_model=True,
                           extra_urls=[f"udpout:127.0.0.1:{b.port}"])
     ac.intervals["HEARTBEAT"] = 0.05
@@ -187,11 +187,17 @@ async def test_loss_by_sequence_per_link_and_the_other_link_fills_in(two_links: 
         await wait_until_async(lambda: svc.connected and svc.redundant.health[1].rx > 400, 15, "traffic")
         h1, h2 = svc.redundant.health
         assert 6.0 < h2.loss_pct() < 14.0, h2.loss_pct()
-        assert 1.5 < h1.loss_pct() < 6.5, h1.loss_pct()
+        assert 19.0 < h1.loss_pct() < 31.0, h1.loss_pct()
+        # the link with less loss is the active one: commands go there
+        await wait_until_async(lambda: svc.redundant.active == 1, 5, "link 2 active")
+        assert (await gs.bus.request("cmd/vehicle/mode", SetModeCommand("LOITER"))).ok
+        loiter = float(mode_number_of("LOITER"))
+        assert (a.commands(mavlink.MAV_CMD_DO_SET_MODE, loiter), b.commands(mavlink.MAV_CMD_DO_SET_MODE, loiter)) \
+            in ((0, 1), (0, 2), (0, 3))  # on link 2 only (its own retries if an ack was lost)
         # mirrored: what one link lost the other brought, each frame once
-        sent = ac.stats["sent"]
         delivered = h1.delivered + h2.delivered
-        assert delivered > 0.97 * (sent - 50), (delivered, sent)
+        # the union is more than either link brought: what one lost, the other filled in
+        assert delivered > max(h1.rx, h2.rx) + 0.03 * ac.stats["sent"], (delivered, h1.rx, h2.rx)
         assert h1.delivered + h2.delivered + h1.duplicates + h2.duplicates <= h1.rx + h2.rx
     finally:
         await ac.stop()
