@@ -39,8 +39,9 @@ class LinkSettings:
     """The `[links]` table: the links' start-up grace period (shown as connecting, no alarm).
 
     Args:
-        grace_s: the start-up grace period: no link alarm for this long after the start ...
-        settle_s: ... unless the link has been up this long without a break (its grace then ends).
+        grace_s: the start-up grace period: no alarm for a link that has not come up yet, this
+            long after the start (a link that was up and is lost alarms at once).
+        settle_s: a link up this long without a break has ended its own grace (`link_in_grace`).
     """
 
     grace_s: float = 10.0
