@@ -11,7 +11,8 @@ ENDPOINT_HELP = {
     "vehicle": "vehicle id, part of MQTT topics (default uav1)",
     "mavlink": "autopilot connection, pymavlink style: udpin:0.0.0.0:14550 (default), "
                "udp:HOST:PORT (listens, like MAVProxy's --master), udpout:HOST:PORT, tcp:HOST:PORT, "
-               "/dev/ttyACM0,115200; repeatable: more links to the same autopilot (a radio plus LTE), "
+               "/dev/ttyACM0,115200, or MAVSDK's udpin://HOST:PORT, tcpout://HOST:PORT, "
+               "serial:///dev/ttyUSB0:57600; repeatable: more links to the same autopilot (a radio plus LTE), "
                "de-duplicated, commands on the best live one",
     "mavlink_extra": "further links to the same autopilot, as a repeated --mavlink gives them "
                      "(in the file: `mavlink = [\"/dev/ttyUSB0,57600\", \"udpin:0.0.0.0:14560\"]` or this list); "
