@@ -1340,6 +1340,12 @@ const GS = (() => {
             if (r.status === 200) { loaded = true; break; }
             continue;  // still downloading: the server waited up to 2 s; ask again
           }
+          if (r.status === 429 && list.size) {  // a download moments ago: the list shown is that one
+            toast("refused", `parameters: ${describe(r.status, r.body)}`);
+            status(`${list.size} / ${list.size}`, "pill ok");
+            break;
+          }
+          if (r.status === 401) askToken("Reading parameters from the aircraft needs the token.");
           status(r.status === 503 ? "no vehicle" : `error ${r.status}`, "pill bad");
           loaded = true; render();
           break;

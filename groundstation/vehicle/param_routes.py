@@ -10,6 +10,11 @@
   PARAM_VALUE. 200 with the echoed value; 404 unknown name; 422 wrong type or outside the
   range ArduCopter's metadata gives; 409 the autopilot echoed another value; 504 no echo;
   503 no vehicle. Errors are problem+json (api/problems.py) with `ok: false` and `outcome`.
+
+A GET that would make the aircraft's link carry a download is bounded, since any page a browser
+opens can send a GET: with a token configured, it needs the token (a cached value does not);
+a new list download at most every `REFRESH_MIN_S` (429 with `Retry-After` otherwise); at most
+`MAX_READS` reads by name in flight (429).
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from groundstation.api.common import get_gs, require_token
+from groundstation.api.common import get_gs, require_token, token_ok
 from groundstation.api.problems import problem_response
 from groundstation.vehicle.params import ParamCache, ParamError
 from groundstation.vehicle.service import VehicleService
@@ -31,6 +36,22 @@ router = APIRouter(prefix="/api/vehicle/params", tags=["parameters"])
 # ParamError.kind -> HTTP status
 CODES = {"unknown": 404, "invalid": 422, "refused": 409, "timeout": 504, "unavailable": 503}
 FETCH_TIMEOUT_S = 120.0
+REFRESH_MIN_S = 30.0  # a new list download at most this often (a download is ~1000 PARAM_VALUEs)
+MAX_READS = 4  # reads by name in flight at once
+
+
+def _needs_token(request: Request) -> JSONResponse | None:
+    """401 when a token is configured and this request does not carry it."""
+    if token_ok(get_gs(request), request.headers.get("authorization")):
+        return None
+    return problem_response(401, detail="reading from the aircraft needs the bearer token: send "
+                            "'Authorization: Bearer TOKEN' (cached values need none)", ok=False,
+                            outcome="unauthorized", headers={"WWW-Authenticate": "Bearer"})
+
+
+def _too_soon(retry_s: float, detail: str) -> JSONResponse:
+    return problem_response(429, detail=detail, ok=False, outcome="refused",
+                            headers={"Retry-After": str(max(1, int(retry_s + 0.999)))})
 
 
 def _service(request: Request) -> VehicleService:
@@ -71,6 +92,13 @@ async def list_params(request: Request,
         if not cache.available():
             return problem_response(503, detail="no vehicle: no autopilot heartbeat", ok=False,
                                     outcome="unavailable", **cache.progress())
+        denied = _needs_token(request)
+        if denied is not None:
+            return denied
+        since = cache.since_fetch()
+        if since is not None and since < REFRESH_MIN_S:
+            return _too_soon(REFRESH_MIN_S - since, f"the list was downloaded {since:.0f} s ago; "
+                             f"a new download at most every {REFRESH_MIN_S:g} s")
         cache.start_fetch(FETCH_TIMEOUT_S)
     if wait > 0 and not cache.complete:
         await cache.wait_fetch(wait)
@@ -90,10 +118,18 @@ async def get_param(name: str, request: Request,
     name = name.upper()
     p = None if refresh else svc.params.entry(name)
     if p is None:
+        denied = _needs_token(request)
+        if denied is not None:
+            return denied
+        if svc.params.reads_in_flight >= MAX_READS:
+            return _too_soon(1.0, f"{MAX_READS} reads from the aircraft are under way; try again")
+        svc.params.reads_in_flight += 1
         try:
             p = await svc.params.read_entry(name, _timeout(svc))
         except ParamError as exc:
             return _error(exc, name=name)
+        finally:
+            svc.params.reads_in_flight -= 1
     return JSONResponse(p.as_dict())
 
 

@@ -165,6 +165,8 @@ class ParamCache:
         self.fetches = 0
         self.rerequested = 0  # indices asked again by PARAM_REQUEST_READ after a list
         self.rejected = 0  # malformed PARAM_VALUEs (non-finite, bad name), counted and dropped
+        self.reads_in_flight = 0  # the HTTP routes' reads by name under way (they bound it)
+        self._fetch_started: float | None = None  # monotonic
 
     # ------------------------------------------------------------ receive
 
@@ -234,6 +236,10 @@ class ParamCache:
     def progress(self) -> dict[str, Any]:
         return {"complete": self.complete, "fetching": self.fetching, "received": len(self._indices),
                 "total": self.total, "cached": len(self.params), "error": self.fetch_error}
+
+    def since_fetch(self) -> float | None:
+        """Seconds since the last list download started (None: never)."""
+        return None if self._fetch_started is None else time.monotonic() - self._fetch_started
 
     def received_count(self) -> int:
         """How many of the list's indices have come (since the last list request)."""
@@ -401,6 +407,7 @@ class ParamCache:
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout_s
         self.fetches += 1
+        self._fetch_started = time.monotonic()
         self.fetch_error = None
         try:
             ts, tc = self._need_target()

@@ -3,6 +3,7 @@ against the simulated autopilot and scripted ones (a slow list, a set never echo
 
 from __future__ import annotations
 
+import asyncio
 from typing import Any
 
 import httpx
@@ -27,7 +28,12 @@ async def test_list_read_and_set_over_http() -> None:
             assert r.status_code == 503 and r.headers["content-type"] == PROBLEM  # no vehicle yet
             await ac.start()
             await wait_until_async(lambda: svc.connected, 5, "the simulated autopilot")
-            r = await c.get("/api/vehicle/params", params={"wait": 10})
+            # attack: a download the aircraft's link must carry, without the token; nothing is sent
+            r = await c.get("/api/vehicle/params", params={"wait": 1})
+            assert r.status_code == 401 and svc.params.fetches == 0
+            r = await c.get("/api/vehicle/params/WPNAV_ACCEL")
+            assert r.status_code == 401 and not svc.params.params
+            r = await c.get("/api/vehicle/params", params={"wait": 10}, headers=auth)
             assert r.status_code == 200, r.text
             body = r.json()
             assert body["complete"] and body["received"] == body["total"] == len(ac.params)
@@ -35,8 +41,11 @@ async def test_list_read_and_set_over_http() -> None:
             assert by_name["WPNAV_ACCEL"]["value"] == 250.0 and by_name["WPNAV_ACCEL"]["range"] == [50.0, 500.0]
             assert by_name["FRAME_CLASS"]["type"] == "INT8"
 
-            r = await c.get("/api/vehicle/params/WPNAV_ACCEL")
+            r = await c.get("/api/vehicle/params/WPNAV_ACCEL")  # cached: an observer may read it
             assert r.status_code == 200 and r.json()["value"] == 250.0
+            # a second download within 30 s: refused, the cache kept
+            r = await c.get("/api/vehicle/params", params={"refresh": "true"}, headers=auth)
+            assert r.status_code == 429 and int(r.headers["retry-after"]) > 20 and svc.params.fetches == 1
             # attack: no token; then a wrong one: nothing is sent, nothing changes
             r = await c.put("/api/vehicle/params/WPNAV_ACCEL", json={"value": 100})
             assert r.status_code == 401
@@ -51,7 +60,7 @@ async def test_list_read_and_set_over_http() -> None:
             assert r.status_code == 422 and "integer" in r.json()["detail"]
             r = await c.put("/api/vehicle/params/NO_SUCH_PARAM", json={"value": 1}, headers=auth)
             assert r.status_code == 404 and r.json()["outcome"] == "unknown"
-            r = await c.get("/api/vehicle/params/NO_SUCH_PARAM")
+            r = await c.get("/api/vehicle/params/NO_SUCH_PARAM", headers=auth)
             assert r.status_code == 404
             assert ac.stats.get("param_set", 0) == 0 and ac.params["WPNAV_ACCEL"] == 250.0
             # positive control: the right token and a good value
@@ -60,7 +69,7 @@ async def test_list_read_and_set_over_http() -> None:
             b = r.json()
             assert (b["ok"], b["name"], b["value"], b["previous"]) == (True, "WPNAV_ACCEL", 125.0, 250.0)
             assert ac.params["WPNAV_ACCEL"] == 125.0 and ac.stats["param_set"] == 1
-            r = await c.get("/api/vehicle/params/WPNAV_ACCEL", params={"refresh": "true"})
+            r = await c.get("/api/vehicle/params/WPNAV_ACCEL", params={"refresh": "true"}, headers=auth)
             assert r.json()["value"] == 125.0
     finally:
         await ac.stop()
@@ -116,6 +125,27 @@ async def test_a_set_without_echo_is_504_and_an_other_echo_409() -> None:
             await wait_until_async(lambda: svc.params.get("P_00") == 7.0, 3, "an unasked PARAM_VALUE")
             r = await c.get("/api/vehicle/params/P_00")
             assert r.json()["value"] == 7.0  # the cache follows every PARAM_VALUE
+    finally:
+        await peer.stop()
+        await gs.stop()
+
+
+async def test_reads_from_the_aircraft_are_bounded() -> None:
+    """Any page can send GETs: at most 4 reads by name in flight, the fifth is 429 at once."""
+    gs, svc, port = await start_gs(config())
+    peer = ParamPeer(port, TABLE)  # it never answers for names it does not have
+    await peer.start()
+    try:
+        await wait_until_async(lambda: svc.connected, 5, "the peer")
+        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}", timeout=30) as c:
+            slow = [asyncio.ensure_future(c.get(f"/api/vehicle/params/NOPE_{i}")) for i in range(4)]
+            await wait_until_async(lambda: svc.params.reads_in_flight == 4, 5, "four reads under way")
+            r = await c.get("/api/vehicle/params/NOPE_X")
+            assert r.status_code == 429 and r.headers["retry-after"] == "1"
+            assert [x.status_code for x in await asyncio.gather(*slow)] == [404] * 4
+            assert svc.params.reads_in_flight == 0
+            r = await c.get("/api/vehicle/params/P_03")  # positive control: a read goes through again
+            assert r.status_code == 200 and r.json()["value"] == 3.0
     finally:
         await peer.stop()
         await gs.stop()
