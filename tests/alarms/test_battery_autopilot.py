@@ -8,6 +8,8 @@
 - Then SITL's own battery is made low with PARAM_SET (SIM_BATT_VOLTAGE 11.0 V under a BATT_LOW_VOLT
   of 11.5 V, BATT_LOW_TIMER 2 s): the alarm comes when ArduCopter says so (its "PreArm: Battery 1
   low voltage failsafe"), and not before, though the voltage was under the threshold at once.
+- Armed, the same pack: ArduCopter's battery failsafe ("Battery 1 is low ...") and BATTERY_STATUS
+  charge_state LOW are the alarm.
 """
 
 from __future__ import annotations
@@ -261,3 +263,55 @@ def test_groundstation_sim_processes_6s_pack(tmp_path: Any, start_pct: str, want
         assert alarms == [] and b["voltage_v"] > 24.5
     else:
         assert alarms[0]["severity"] == "warning" and "25 %" in alarms[0]["text"]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+@SITL_SKIP
+async def test_real_arducopter_armed_battery_failsafe_charge_state_is_the_alarm() -> None:
+    """Armed (on the ground, DISARM_DELAY 0, BATT_FS_LOW_ACT 0: no action), SITL's pack under
+    BATT_LOW_VOLT: ArduCopter's failsafe ("Battery 1 is low ...") and its BATTERY_STATUS
+    charge_state LOW are the alarm, and not before them."""
+    from groundstation.core.messages import ArmCommand, Battery
+
+    port = free_udp_port()
+    gs = GroundStation(Config(mavlink=f"udpin:127.0.0.1:{port}", http="127.0.0.1:0",
+                              sections={"mavlink": {"link_timeout_s": 3.0}}),
+                       services=["groundstation.vehicle"])
+    events: list[tuple[str, Any]] = []  # in order of publication (listening before the watch)
+    gs.bus.listen("vehicle/statustext", lambda t, m: events.append(("text", m)))
+    gs.bus.listen("vehicle/battery", lambda t, m: events.append(("battery", m)))
+    gs.bus.listen("alarm", lambda t, a: events.append(("alarm", a)))
+    await gs.start()
+    proc = sitl_process(port, speedup=5).start()
+    try:
+        svc = gs.services["vehicle"]
+        await _until(lambda: svc.connected and _battery(gs)["params_read"] >= 1, 60, "SITL and its BATT_*")
+        assert await svc.params.set("DISARM_DELAY", 0.0) == 0.0
+        assert await svc.params.set("BATT_FS_LOW_ACT", 0.0) == 0.0
+        deadline = time.monotonic() + 120
+        while not (await gs.bus.request("cmd/vehicle/arm", ArmCommand(True), timeout_s=10)).ok:
+            assert time.monotonic() < deadline, "SITL never armed"
+            await asyncio.sleep(1.0)
+        assert not gs.alarms.is_active(ALARM_ID) and _battery(gs)["charge_state"] == "ok"
+        n0 = len(events)
+        assert await svc.params.set("BATT_LOW_TIMER", 2.0) == pytest.approx(2.0)
+        assert await svc.params.set("BATT_LOW_VOLT", 11.5) == pytest.approx(11.5)
+        assert await svc.params.set("SIM_BATT_VOLTAGE", 11.0) == pytest.approx(11.0)
+        await _until(lambda: gs.alarms.is_active(ALARM_ID), 60, "the battery alarm")
+        await _until(lambda: _battery(gs)["charge_state"] == "low", 10, "charge_state LOW")
+        b = _battery(gs)
+        await gs.bus.request("cmd/vehicle/arm", ArmCommand(False, force=True), timeout_s=10)
+    finally:
+        proc.stop()
+        await gs.stop()
+    later = events[n0:]
+    i_under = next(i for i, (k, m) in enumerate(later) if k == "battery" and m.voltage_v < 11.5)
+    i_said = next(i for i, (k, m) in enumerate(later)
+                  if (k == "text" and "Battery 1 is low" in m.text)
+                  or (k == "battery" and isinstance(m, Battery) and m.charge_state == 2))
+    i_alarm = next(i for i, (k, a) in enumerate(later) if k == "alarm" and a.id == ALARM_ID and a.active)
+    assert i_under < i_said < i_alarm, (i_under, i_said, i_alarm)
+    assert b["judge"] == "autopilot" and b["level"] == "warning", b
+    said = [m.text for k, m in later if k == "text" and "Battery 1" in m.text]
+    assert any(t.startswith("Battery 1 is low") for t in said), said  # ArduCopter's failsafe text
