@@ -176,6 +176,7 @@ async def test_backend_plays_the_transmitter_throttle_low_to_arm_then_centred() 
         await backend.stop()
 
 
+@pytest.mark.slow
 def test_sim_autopilot_sitl_without_a_binary_is_a_one_line_error(tmp_path: object) -> None:
     import os
     import subprocess

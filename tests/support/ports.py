@@ -126,7 +126,7 @@ def free_port_block(width: int) -> int:
 
 def free_sitl_instance(lo: int = 1, hi: int = 99) -> int:
     """An ArduCopter SITL instance number (`-I`) no other test process holds and whose ports
-    (TCP 5760 + 10 i .. 5762 + 10 i, JSON physics UDP 9002 + 10 i) are free."""
+    (TCP 5760..5763 + 10 i, RC input UDP 5501 + 10 i, JSON physics UDP 9002/9003 + 10 i) are free."""
     with _mutex:
         _lock_fd()
         if all(i in _sitl_handed for i in range(lo, hi)):
@@ -134,8 +134,9 @@ def free_sitl_instance(lo: int = 1, hi: int = 99) -> int:
         for i in range(lo, hi):
             if i in _sitl_handed or not _claim(_SITL_LOCK_BASE + i):
                 continue
-            tcp_ok = all(_bindable(5760 + 10 * i + k, (socket.SOCK_STREAM,)) for k in range(3))
-            if tcp_ok and _bindable(9002 + 10 * i, (socket.SOCK_DGRAM,)):
+            tcp_ok = all(_bindable(5760 + 10 * i + k, (socket.SOCK_STREAM,)) for k in range(4))
+            udp_ok = all(_bindable(p, (socket.SOCK_DGRAM,)) for p in (5501 + 10 * i, 9002 + 10 * i, 9003 + 10 * i))
+            if tcp_ok and udp_ok:
                 _sitl_handed.add(i)
                 return i
         raise RuntimeError(f"no free SITL instance in {lo}..{hi - 1}")

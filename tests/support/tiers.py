@@ -42,6 +42,8 @@ def _slow_kind(args: _Any) -> str | None:
         return "RabbitMQ"
     if any("chromium" in n or n == "run-driver" for n in names) or "run-driver" in argv:
         return "Chromium (Playwright)"
+    if any(n.startswith(("mavproxy", "mavsdk_server")) for n in names):
+        return "a real peer (MAVProxy, mavsdk_server)"
     if "pip" in names or ("-m" in argv and argv[argv.index("-m") + 1:argv.index("-m") + 2] == ["pip"]):
         return "pip"
     return None

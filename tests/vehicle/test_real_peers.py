@@ -25,6 +25,9 @@ from groundstation.sim.aircraft import AircraftEndpoint
 from groundstation.vehicle.service import DEFAULT_STREAM_RATES
 from tests.vehicle.test_vehicle import StandInModel, aircraft_for, config, start_gs, wait_for
 
+# real peers from pip in their own processes (MAVProxy, mavsdk_server): the slow tier
+pytestmark = pytest.mark.slow
+
 MAVPROXY = shutil.which("mavproxy.py")
 # generous for a loaded 2-core machine: a stall must not look like a lost link or a lost ack
 SLOW = {"link_timeout_s": 3.0, "ack_timeout_s": 1.0, "mode_confirm_s": 5.0}

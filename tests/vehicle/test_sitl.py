@@ -12,7 +12,6 @@ the first 1.4 s.
 from __future__ import annotations
 
 import asyncio
-import os
 import time
 from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
@@ -25,34 +24,25 @@ from groundstation.app import GroundStation
 from groundstation.core.config import Config
 from groundstation.sim.sitl import SitlProcess
 from groundstation.vehicle.service import DEFAULT_STREAM_RATES
-from tests import ROOT
 from tests.brokers import free_port
+from tests.support.sitl import BINARY, free_sitl_instance, sitl_binary  # noqa: F401 - sitl_binary: the old import path
 
 SPEEDUP = 10
+BOOT_SPEEDUP = 0.3  # the boot test's SITL: slower than real time
 SLOW = 120.0  # wall seconds: generous, the machine is shared
 
 
-def sitl_binary() -> Path | None:
-    """`GROUNDSTATION_SITL`, else `shared/sitl/arducopter` beside the repository (or beside a
-    folder above it, for a git worktree)."""
-    env = os.environ.get("GROUNDSTATION_SITL")
-    paths = [Path(env)] if env else [d / "shared" / "sitl" / "arducopter" for d in ROOT.parents]
-    for path in paths:
-        if path.is_file() and os.access(path, os.X_OK):
-            return path
-    return None
-
-
-BINARY = sitl_binary()
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(BINARY is None, reason="no ArduCopter SITL binary (set GROUNDSTATION_SITL)")]
 
 
-def sitl(instance: int, port: int, speedup: float = SPEEDUP, model: str = "quad",
+def sitl(instance: int | None, port: int, speedup: float = SPEEDUP, model: str = "quad",
          defaults: tuple[Path, ...] | None = None, extra: tuple[str, ...] = ()) -> SitlProcess:
     assert BINARY is not None
     if defaults is None:
         parm = BINARY.with_name("copter.parm")
         defaults = (parm,) if parm.is_file() else ()
+    if instance is None:  # one no other test process holds (xdist workers, other runs)
+        instance = free_sitl_instance()
     return SitlProcess(BINARY, instance, port, model=model, speedup=speedup, defaults=defaults, extra=extra)
 
 
@@ -71,14 +61,21 @@ async def wait_until(pred: Any, timeout_s: float = SLOW, what: str = "condition"
 
 async def station(port: int) -> tuple[GroundStation, Any, httpx.AsyncClient]:
     gs = GroundStation(gs_config(port), services=["groundstation.vehicle"])
+    heard: list[str] = []  # every STATUSTEXT, whatever its severity (only some are alarms)
+    gs.bus.listen("vehicle/statustext", lambda _t, m: heard.append(m.text))
+    _HEARD[id(gs)] = heard
     await gs.start()
     svc = gs.services["vehicle"]
     client = httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}", timeout=SLOW)
     return gs, svc, client
 
 
+_HEARD: dict[int, list[str]] = {}
+
+
 def texts(gs: GroundStation) -> list[str]:
-    return [a.text for a in gs.alarms.listed() if a.source == "autopilot"]
+    """The autopilot's texts: its alarms, and every STATUSTEXT the station heard."""
+    return [a.text for a in gs.alarms.listed() if a.source == "autopilot"] + _HEARD.get(id(gs), [])
 
 
 def alt(gs: GroundStation) -> float:
@@ -92,13 +89,15 @@ def alt(gs: GroundStation) -> float:
 async def test_boot_time_mode_reset_is_reported_truthfully() -> None:
     port = free_port()
     gs, svc, c = await station(port)
-    proc = sitl(1, port, speedup=1).start()
+    # below real speed: the reset comes BOOT_SPEEDUP^-1 x 1.4 s after boot, time enough on a
+    # loaded machine for the mode to be set before it (the test used to skip when it was not)
+    proc = sitl(None, port, speedup=BOOT_SPEEDUP).start()
     try:
         await wait_until(lambda: svc.connected, 30, "first heartbeat")
         t_boot = time.monotonic()
         r = await c.post("/api/vehicle/mode", json={"mode": "LOITER"})
-        if "ArduPilot Ready" in texts(gs):
-            pytest.skip("SITL booted past its mode reset before we could set a mode (machine too slow)")
+        assert "ArduPilot Ready" not in texts(gs), \
+            f"SITL at x{BOOT_SPEEDUP} booted past its mode reset before the mode was set: {texts(gs)[-5:]}"
         assert r.status_code == 200, r.text  # acknowledged and shown in the heartbeat ...
         assert svc.last_heartbeat.mode == "LOITER"
         # ... then lost at "ArduPilot Ready": the heartbeat, /api/state and the bus say so
@@ -122,7 +121,7 @@ async def test_boot_time_mode_reset_is_reported_truthfully() -> None:
 @pytest.fixture(scope="module")
 def shared_sitl() -> Iterator[tuple[SitlProcess, int]]:
     port = free_port()
-    proc = sitl(2, port).start()
+    proc = sitl(None, port).start()
     yield proc, port
     proc.stop()
 
@@ -140,26 +139,45 @@ async def gs_on_sitl(shared_sitl: tuple[SitlProcess, int]) -> AsyncIterator[tupl
         await gs.stop()
 
 
-async def test_arming_refused_with_the_autopilot_reasons_then_accepted(gs_on_sitl: Any) -> None:
+def set_sitl_param(proc: SitlProcess, name: str, value: float) -> None:
+    """PARAM_SET over SITL's SERIAL1 (TCP 5762 + 10 x instance), beside the ground station's
+    link, until SITL answers with the new value."""
+    from pymavlink import mavutil
+
+    m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{5762 + 10 * proc.instance}", source_system=250)
+    try:
+        assert m.wait_heartbeat(timeout=30) is not None, "no heartbeat on SITL's SERIAL1"
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            m.param_set_send(name, value)
+            msg = m.recv_match(type="PARAM_VALUE", blocking=True, timeout=2)
+            if msg is not None and msg.param_id == name and abs(msg.param_value - value) < 1e-3:
+                return
+        raise AssertionError(f"SITL did not take {name} = {value}")
+    finally:
+        m.close()
+
+
+async def test_arming_refused_with_the_autopilot_reasons_then_accepted(
+        shared_sitl: tuple[SitlProcess, int], gs_on_sitl: Any) -> None:
     gs, svc, c = gs_on_sitl
+    # a refusal whatever the EKF's state: a minimum arming voltage above the simulated pack's
+    # (the test used to skip when SITL was ready before its first attempt)
+    await asyncio.to_thread(set_sitl_param, shared_sitl[0], "BATT_ARM_VOLT", 30.0)
     r = await c.post("/api/vehicle/arm")
-    if r.status_code == 200:
-        pytest.skip("SITL was ready before the first arming attempt (machine too slow to see a refusal)")
     assert r.status_code == 409 and r.json()["result"] == "MAV_RESULT_FAILED", r.text
     assert any(x.startswith("Arm") for x in r.json()["reasons"]), r.text  # in the answer ...
     await wait_until(lambda: any(t.startswith(("Arm:", "PreArm:")) for t in texts(gs)), 10,
                      "an Arm: STATUSTEXT alarm")  # ... and as alarms
     # takeoff's refusal carries the reasons in its answer (not only in the alarms)
     r = await c.post("/api/vehicle/takeoff", json={"alt_m": 2.0})
-    if r.status_code == 409:
-        reasons = r.json()["reasons"]
-        assert reasons and all(isinstance(x, str) for x in reasons), r.text
-        assert any(x.startswith(("Arm", "PreArm")) for x in reasons), r.text
-        assert "arming refused" in r.json()["detail"]
-    else:  # it became ready in between: the takeoff flew, land it
-        assert r.status_code == 200, r.text
-        assert (await c.post("/api/vehicle/land")).status_code == 200
-        await wait_until(lambda: not svc.last_heartbeat.armed, SLOW, "disarm after landing")
+    assert r.status_code == 409, r.text
+    reasons = r.json()["reasons"]
+    assert reasons and all(isinstance(x, str) for x in reasons), r.text
+    assert any(x.startswith(("Arm", "PreArm")) for x in reasons), r.text
+    assert "arming refused" in r.json()["detail"]
+    assert not svc.last_heartbeat.armed
+    await asyncio.to_thread(set_sitl_param, shared_sitl[0], "BATT_ARM_VOLT", 0.0)
     # the EKF converges (GPS fix, then the EKF uses it): arming is accepted
     deadline = time.monotonic() + SLOW
     while True:

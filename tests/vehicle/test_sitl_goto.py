@@ -11,14 +11,14 @@ import asyncio
 import pytest
 
 from groundstation.sim.autopilot_compare import GotoTimeline, run_emulated, run_sitl
-from tests.vehicle.test_sitl import BINARY
+from tests.support.sitl import BINARY, free_sitl_instance
 
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(BINARY is None, reason="no ArduCopter SITL binary (set GROUNDSTATION_SITL)")]
 
 
 def test_a_flexible_transit_leans_as_much_under_arducopter_as_emulated() -> None:
     assert BINARY is not None
-    sitl = asyncio.run(run_sitl(str(BINARY), instance=4, speedup=10.0, timeout_s=300.0, log=lambda _s: None,
+    sitl = asyncio.run(run_sitl(str(BINARY), instance=free_sitl_instance(), speedup=10.0, timeout_s=300.0, log=lambda _s: None,
                                 tl=GotoTimeline(0.0)))["goto_sigma0"]
     emulated = run_emulated(tl=GotoTimeline(0.0))["goto_sigma0"]
     # ArduCopter accelerates at WPNAV_ACCEL 2.5 m/s^2: ~atan(2.5 / g) = 14 deg (measured 15.0)

@@ -27,13 +27,13 @@ import pytest
 from tests import ROOT
 from tests.brokers import free_port
 from tests.e2e.test_e2e import free_udp_port, get, wait_until
-from tests.vehicle.test_sitl import BINARY
+from tests.support.sitl import BINARY, free_sitl_instance
 
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(BINARY is None, reason="no ArduCopter SITL binary (set GROUNDSTATION_SITL)")]
 
 EXAMPLES = ROOT / "examples"
 SPEEDUP = 3  # SITL runs lock-step with our physics: as fast as both get the CPU, up to this
-INSTANCE = 3
+INSTANCE = free_sitl_instance()  # SITL instance: its own ports, held for this test process
 
 
 @pytest.fixture
