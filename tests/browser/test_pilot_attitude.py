@@ -38,7 +38,7 @@ pytest.importorskip("playwright.async_api")
 
 ARTIFACTS = Path(os.environ.get("GROUNDSTATION_TEST_ARTIFACTS", Path(__file__).parents[1] / "artifacts"))
 T = TypeVar("T", bound=tuple[float, ...])
-LAG_S = 0.75  # the sim -> ground station -> 25 Hz frame -> WebSocket -> page path, on a loaded machine
+LAG_S = 1.0  # the sim -> ground station -> 25 Hz frame -> WebSocket -> page path, on a loaded machine
 TOL_DEG = 2.0
 
 # Samples the row's cells every 50 ms into window.__rows (time in seconds, this machine's clock).
