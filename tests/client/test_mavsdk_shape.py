@@ -76,6 +76,12 @@ async def drone(rig: GsProcess) -> AsyncIterator[System]:
         await d.close()
 
 
+def problem(e: GroundStationError) -> dict[str, Any]:
+    """The server's problem document an error carries (every mapped error has one)."""
+    assert e.problem is not None, e
+    return e.problem
+
+
 async def first(gen: Any) -> Any:
     try:
         return await anext(gen)
@@ -184,7 +190,7 @@ async def test_set_rate_asks_the_autopilot(drone: System, rig: GsProcess) -> Non
     with pytest.raises(InvalidRequest) as exc:
         await drone.post("/api/vehicle/message_interval", {"message": "NOT_A_MESSAGE", "rate_hz": 1})
     assert exc.value.status_code == 422 and exc.value.problem is not None
-    assert exc.value.problem["errors"][0]["loc"] == ["body", "message"]
+    assert problem(exc.value)["errors"][0]["loc"] == ["body", "message"]
     await drone.telemetry.set_rate_position(5.0)
 
 
@@ -205,7 +211,7 @@ async def test_params_get_set_and_all(drone: System) -> None:
     # an unknown name is a missing resource (404, not "no route", not "not installed")
     with pytest.raises(NotFound) as exc:
         await drone.param.get_param_float("NO_SUCH_PRM")
-    assert exc.value.problem is not None and exc.value.problem["type"] != NO_ROUTE
+    assert exc.value.problem is not None and problem(exc.value)["type"] != NO_ROUTE
     with pytest.raises(InvalidRequest):
         await drone.param.set_param_int("WPNAV_SPEED", 1.5)  # type: ignore[arg-type]
 
@@ -218,10 +224,10 @@ async def test_refusals_are_refused_with_the_servers_problem(drone: System, rig:
     # goto on the ground, disarmed: 409 straight away, and as an operation's end
     with pytest.raises(Refused) as exc:
         await drone.vehicle.goto(1.0, 0.0, 1.0, wait=False)
-    assert exc.value.status_code == 409 and exc.value.problem["outcome"] == "refused"
+    assert exc.value.status_code == 409 and problem(exc.value)["outcome"] == "refused"
     with pytest.raises(Refused) as exc:
         await drone.vehicle.goto(1.0, 0.0, 1.0, wait=True, timeout=10)
-    assert exc.value.problem["status"] == 409 and "operation" in str(exc.value)
+    assert problem(exc.value)["status"] == 409 and "operation" in str(exc.value)
     # kill() without confirm: refused here, as an InvalidRequest (and a ValueError), not sent
     with pytest.raises(InvalidRequest) as bad:
         await drone.vehicle.kill()
@@ -339,7 +345,7 @@ async def test_auth_unavailable_timeout_from_the_real_server(guarded: GsProcess)
     with pytest.raises(AuthError) as exc:
         async with connect(guarded.base, token=""):
             pass
-    assert exc.value.status_code == 401 and exc.value.problem["title"] == "Unauthorized"
+    assert exc.value.status_code == 401 and problem(exc.value)["title"] == "Unauthorized"
     with pytest.raises(AuthError):
         await System(token="wrong-token").connect(guarded.base)
     d = System(token=TOKEN)
@@ -352,13 +358,13 @@ async def test_auth_unavailable_timeout_from_the_real_server(guarded: GsProcess)
         # 413: a body past the station's limit is refused before it is read: nothing recorded
         with pytest.raises(InvalidRequest) as big:
             await d.record.marker("x" * (80 * 1024))
-        assert big.value.status_code == 413 and big.value.problem["status"] == 413
+        assert big.value.status_code == 413 and problem(big.value)["status"] == 413
         # 415: a body that is not JSON (a form's) is refused before any route
         r = await d._http.post("/api/vehicle/arm", content=b"arm=1",
                                headers={"Content-Type": "application/x-www-form-urlencoded"})
         with pytest.raises(InvalidRequest) as form:
             d._answer("POST /api/vehicle/arm", "/api/vehicle/arm", r)
-        assert form.value.status_code == 415 and form.value.problem["status"] == 415
+        assert form.value.status_code == 415 and problem(form.value)["status"] == 415
         # 403: a command from a page of another origin (what a browser would add)
         evil = System(token=TOKEN)
         await evil.connect(guarded.base)
@@ -382,7 +388,7 @@ async def test_auth_unavailable_timeout_from_the_real_server(guarded: GsProcess)
             with pytest.raises(Timeout) as to:
                 await d.action.arm()
             assert isinstance(to.value, TimeoutError) and to.value.status_code == 504
-            assert to.value.problem["outcome"] == "timeout" and "COMMAND_ACK" in to.value.problem["detail"]
+            assert problem(to.value)["outcome"] == "timeout" and "COMMAND_ACK" in problem(to.value)["detail"]
         finally:
             peer.close()
         assert (await d.state())["vehicle"]["armed"] is False
@@ -399,7 +405,7 @@ async def test_operation_wait_falls_back_to_polling_without_a_websocket(rig: GsP
             raise Unavailable("WS /ws: not here")
             yield {}  # pragma: no cover
 
-        d._ws_messages = no_ws  # type: ignore[method-assign]
+        d._ws_messages = no_ws  # type: ignore[method-assign,assignment]
         wait_until(lambda: rig.state()["vehicle"]["armed"] is False, FLY_S, "landed")
         with pytest.raises(Refused):  # goto on the ground: the operation fails, found by polling
             await d.vehicle.goto(0.5, 0.0, 1.0, wait=True, timeout=10)
@@ -424,6 +430,6 @@ async def test_too_many_wrong_tokens_is_an_auth_error_with_429(tmp_path: Path) -
                 await System(token="wrong-token-0000000000").connect(g.base)
             codes.append(exc.value.status_code)
         assert codes[:2] == [401, 401] and codes[2] == 429, codes
-        assert exc.value.problem["status"] == 429 and exc.value.problem["title"] == "Too Many Requests"
+        assert problem(exc.value)["status"] == 429 and problem(exc.value)["title"] == "Too Many Requests"
     finally:
         g.stop()
