@@ -165,9 +165,9 @@ async def test_broker_killed_api_503_then_everything_resumes(chain: Chain) -> No
     await wait_for(lambda: chain.hw.target == chain.node.opt.counts_for_sigma(0.6), what="target after")
 
 
-async def test_transition_timeout_alarm(embedded_broker: BrokerHandle) -> None:
+async def test_transition_timeout_alarm(mqtt_broker: BrokerHandle) -> None:  # embedded and mosquitto
     # expect a 0.2 s transition: the real 7.8 s one is "late" within the test's time
-    c = await make_chain(embedded_broker, stiffness={"transition_s": 0.2, "min_timeout_s": 0.3})
+    c = await make_chain(mqtt_broker, stiffness={"transition_s": 0.2, "min_timeout_s": 0.3})
     try:
         r = await c.http.post("/api/vsl/stiffness", json={"mode": "rigid"})
         assert r.status_code == 202

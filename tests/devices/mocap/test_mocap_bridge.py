@@ -289,18 +289,18 @@ async def test_errors_retrying_cannot_fix_stop_the_bridge(embedded_broker):
         await asyncio.wait_for(bridge.run(), 5.0)
 
 
-async def test_broker_restart_reconnects(embedded_broker):
+async def test_broker_restart_reconnects(mqtt_broker):  # the embedded broker and mosquitto
     system = StandInSystem()
-    bridge = MocapBridge("vicon", "10.0.0.1", {"uav": "drone"}, embedded_broker.url, up_axis="z",
+    bridge = MocapBridge("vicon", "10.0.0.1", {"uav": "drone"}, mqtt_broker.url, up_axis="z",
                          connect=lambda kind, cfg: system)
     try:
         async with running(bridge):
-            embedded_broker.stop()
+            mqtt_broker.stop()
             await asyncio.sleep(0.3)
             assert not bridge.stats.mqtt_connected
-            embedded_broker.start()
+            mqtt_broker.start()
             await asyncio.wait_for(bridge.connected.wait(), 8.0)
-            async with listening(embedded_broker.url) as lst:
+            async with listening(mqtt_broker.url) as lst:
                 await lst.wait_for(lambda: len(lst.poses("uav")) >= 3)
     finally:
         system.closed.set()
