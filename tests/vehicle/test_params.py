@@ -181,6 +181,31 @@ async def test_wpnav_accel_changes_the_simulated_guided_acceleration() -> None:
     assert ac.params["WPNAV_ACCEL"] == 100.0
 
 
+
+def _transit_s(accel_cmss: float) -> float:
+    """The emulated ArduPilot's 8 m GUIDED move (to within 0.5 m) at WPNAV_ACCEL `accel_cmss`."""
+    model = FullModel()
+    ac = AircraftEndpoint(model, url="udpout:127.0.0.1:9", step_model=False)
+    msg = ac.link.mav.param_set_encode(1, 1, b"WPNAV_ACCEL", accel_cmss, REAL32)
+    msg._type = "PARAM_SET"
+    ac._handle(msg)
+    for _ in range(100):
+        model.step(0.01)
+    y0 = float(model.position[1])
+    model.position_setpoint = [float(model.position[0]), y0 + 8.0, float(model.position[2])]
+    t = 0.0
+    while abs(float(model.position[1]) - (y0 + 8.0)) > 0.5 and t < 60.0:
+        model.step(0.01)
+        t += 0.01
+    return t
+
+
+def test_the_emulated_autopilot_flies_with_wpnav_accel() -> None:
+    # as ArduCopter SITL flew it (tests/vehicle/test_params_sitl.py: 3.7 s and 7.0 s)
+    fast, slow = _transit_s(250.0), _transit_s(60.0)
+    assert 3.0 < fast < 4.5 and 6.0 < slow < 8.5, (fast, slow)
+
+
 # ------------------------------------------------------------------ scripted autopilots
 
 
