@@ -7,6 +7,8 @@ from __future__ import annotations
 import asyncio
 import json
 import struct
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -159,6 +161,13 @@ def test_run_record_writes_a_tlog_pymavlink_reads_whole(tmp_path: Path) -> None:
     kinds = {x.get_type() for x in msgs}
     assert {"HEARTBEAT", "ATTITUDE", "GLOBAL_POSITION_INT", "VFR_HUD"} <= kinds, kinds
     assert [x.get_msgbuf() for x in msgs] == [_packet(r) for r in received][-len(msgs):]
+    # and pymavlink's own command-line tool, as a MAVLink user runs it on a tlog
+    dump = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types", "ATTITUDE",
+                           "--format", "json", str(tlog)], capture_output=True, text=True, timeout=120)
+    assert dump.returncode == 0, dump.stderr[-2000:]
+    rows = [json.loads(line) for line in dump.stdout.splitlines() if line.startswith("{")]
+    assert len(rows) == sum(1 for x in msgs if x.get_type() == "ATTITUDE") > 50
+    assert all(r["meta"]["type"] == "ATTITUDE" and r["meta"]["timestamp"] > 1.7e9 for r in rows)
 
 
 def _packet(rec: Any) -> bytes:
