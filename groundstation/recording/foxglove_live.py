@@ -3,7 +3,7 @@
 `groundstation run --foxglove 127.0.0.1:8765` (or `[foxglove] live = "HOST:PORT"`): Foxglove or
 Lichtblick connects to `ws://HOST:PORT` ("Open connection", Foxglove WebSocket) and sees the
 same channels as a recording: every bus topic with its JSON Schema, and `/tf`, `/pose/*`,
-`/log`, `/scene`. The layout `docs/foxglove-layout.json` works on it as on a file.
+`/log`, `/location` (the Map panel's `foxglove.LocationFix`), `/scene`. The layout `docs/foxglove-layout.json` works on it as on a file.
 
 It stays off the teleop path as the recorder does: a bus listener appends to a queue (a clock
 read and an append on the publish path); a thread drains it every `batch_s` and encodes with
