@@ -159,6 +159,9 @@ class RedundantLinks:
         self._seen: dict[tuple[int, int, int, int, int], tuple[int, bool]] = {}
         self._order: dict[tuple[int, int], deque[tuple[int, int, int, int, int]]] = {}
         self._next_timesync = 0.0
+        # inline forwarding (vehicle/service.py): the frames another link delivers while the
+        # first one (whose bytes the outputs get) is silent, so a GCS beside us keeps the aircraft
+        self.on_failover_bytes: Callable[[bytes], None] | None = None
         for i, ln in enumerate(links):
             ln.on_message = self._handler(i)
 
@@ -196,6 +199,9 @@ class RedundantLinks:
                 if not allowed:
                     return  # the active link carries its own streams: it is the one we follow
             health.delivered += 1
+            fwd = self.on_failover_bytes
+            if fwd is not None and index != 0 and not self.health[0].live(now, self.failover_s):
+                fwd(bytes(m._msgbuf))
             self.deliver(m)
         return on_message
 

@@ -280,6 +280,8 @@ class VehicleService:
         if self.extra_links:
             self.redundant = RedundantLinks([self.link, *self.extra_links], self._on_message,
                                             link_timeout_s=settings.link_timeout_s)
+            if inline:  # the outputs follow the aircraft over another link while the first is silent
+                self.redundant.on_failover_bytes = self._forward_from_vehicle
         self.outputs: list[MavlinkLink] = []
         for url in gs.config.mavlink_out:
             # an output's `udp:` sends, like MAVProxy's --out udp:
@@ -398,6 +400,10 @@ class VehicleService:
             out.send_bytes(data)
 
     def _forward_to_vehicle(self, data: bytes) -> None:
+        red = self.redundant
+        if red is not None:  # what a GCS beside us sends goes out on the active link
+            red.links[red.choose()].send_bytes(data)
+            return
         self.link.send_bytes(data)
 
     def _make_output_handler(self, out: MavlinkLink) -> Any:

@@ -357,3 +357,64 @@ async def test_a_stream_link_beside_a_datagram_link() -> None:
         await ac.stop()
         a.close()
         await gs.stop()
+
+
+class Tap(asyncio.DatagramProtocol):
+    """A QGroundControl on a `--mavlink-out` output: what it hears, and a socket to command with."""
+
+    def __init__(self) -> None:
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.heartbeats: list[float] = []
+        self.transport: asyncio.DatagramTransport | None = None
+        self.peer: Any = None
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.peer = addr
+        for m in self.parser.parse_buffer(data) or []:
+            if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1:
+                self.heartbeats.append(time.monotonic())
+
+
+async def test_a_gcs_beside_us_keeps_the_aircraft_over_the_other_link_inline() -> None:
+    loop = asyncio.get_running_loop()
+    tap = Tap()
+    tap_tr, _ = await loop.create_datagram_endpoint(lambda: tap, local_addr=("127.0.0.1", 0))
+    tap.transport = tap_tr
+    tap_port = tap_tr.get_extra_info("sockname")[1]
+    cfg = Config(mavlink="udpin:127.0.0.1:0", mavlink_extra=["udpin:127.0.0.1:0"], http="127.0.0.1:0",
+                 mavlink_out=[f"udpout:127.0.0.1:{tap_port}"],
+                 sections={"mavlink": {**FAST, "forwarder": "inline"}, "links": {"grace_s": 0}})
+    gs = GroundStation(cfg, services=["groundstation.vehicle"])
+    await gs.start()
+    svc = gs.services["vehicle"]
+    await asyncio.wait_for(svc.ready.wait(), 3)
+    a = await Relay(svc.link.local_address[1]).start()
+    b = await Relay(svc.extra_links[0].local_address[1]).start()
+    ac = AircraftEndpoint(StandInModel(), url=f"udpout:127.0.0.1:{a.port}", step_model=True,
+                          extra_urls=[f"udpout:127.0.0.1:{b.port}"])
+    ac.intervals["HEARTBEAT"] = 0.05
+    await ac.start()
+    try:
+        await wait_until_async(lambda: svc.connected and len(tap.heartbeats) > 5 and tap.peer is not None, 5,
+                               "the GCS beside us hears the aircraft")
+        t_cut = time.monotonic()
+        a.cut = True
+        await asyncio.sleep(1.0)
+        # it still hears the aircraft (over link 2), after the failover's 0.3 s
+        assert gaps_of(tap.heartbeats, t_cut - 0.5, time.monotonic()) < 0.6
+        # and its command reaches the aircraft over link 2
+        qgc = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        loiter = mode_number_of("LOITER")
+        cmd = qgc.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
+                                      mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, loiter, 0, 0, 0, 0, 0)
+        tap_tr.sendto(bytes(cmd.pack(qgc)), tap.peer)
+        await wait_until_async(lambda: ac.mode == "LOITER", 5, "the GCS's mode change")
+        assert b.commands(mavlink.MAV_CMD_DO_SET_MODE, float(loiter)) == 1
+        assert a.commands(mavlink.MAV_CMD_DO_SET_MODE, float(loiter)) == 0
+    finally:
+        await ac.stop()
+        a.close()
+        b.close()
+        await gs.stop()
+        tap_tr.close()
