@@ -23,6 +23,7 @@ if TYPE_CHECKING:
 
 MOCAP_FRESH_S = 0.5  # as core/state.py: an older mocap pose yields to the autopilot's
 HEARTBEAT_FRESH_S = 3.0
+LAND_MODE_S = 5.0  # the heartbeat must show LAND within this long after the command
 # the take-off request's own margin over its climb (vehicle/routes.py TAKEOFF_MARGIN_S)
 TAKEOFF_MARGIN_S = 30.0
 
@@ -85,13 +86,16 @@ async def land(bus: Bus, timeout_s: float) -> CommandResult:
         return res
     t0 = time.monotonic()
     deadline = t0 + timeout_s
+    in_land = False  # a heartbeat said LAND since the command (an older one may still be cached)
     with bus.subscribe("vehicle/heartbeat", maxsize=8) as sub:
         while True:
             hb = bus.latest("vehicle/heartbeat")
+            if hb is not None and hb.mode == "LAND":
+                in_land = True
             if hb is not None and not hb.armed:
                 return CommandResult(True, "accepted", "landed and disarmed",
                                      data={"elapsed_s": round(time.monotonic() - t0, 3)})
-            if hb is not None and hb.mode != "LAND":
+            if hb is not None and hb.mode != "LAND" and (in_land or time.monotonic() - t0 > LAND_MODE_S):
                 return CommandResult(False, "refused", f"land: the mode changed to {hb.mode} before touchdown")
             if _link_lost(bus):
                 return CommandResult(False, "unavailable", "land: vehicle link lost: no autopilot heartbeat")
