@@ -6,6 +6,7 @@ and formats; the aircraft really took off and landed."""
 
 from __future__ import annotations
 
+import math
 import re
 import subprocess
 import sys
@@ -149,6 +150,14 @@ async def test_flight_actions_on_arducopter(sitl_gs: GsProcess) -> None:
         assert abs(att.roll_deg) < 15 and abs(att.pitch_deg) < 15 and -180 <= att.yaw_deg <= 180
         assert await anext(aiter(drone.telemetry.in_air())) is True
         assert await anext(aiter(drone.telemetry.flight_mode())) == "GUIDED"
+        # goto_location through ArduCopter's own global and local frames: 4 m east
+        lon = pos.longitude_deg + math.degrees(4.0 / (6378137.0 * math.cos(math.radians(pos.latitude_deg))))
+        await drone.action.goto_location(pos.latitude_deg, lon, pos.absolute_altitude_m, float("nan"))
+        await drone.action.wait_until_at(pos.latitude_deg, lon, pos.absolute_altitude_m, tolerance_m=0.6,
+                                         timeout=SLOW)
+        # and ours, ENU metres, waited on as an operation: back over home
+        res = await drone.vehicle.goto(0.0, 0.0, 3.0, tolerance=0.5, timeout=120)
+        assert math.dist(res["position"], [0.0, 0.0, 3.0]) <= 0.5
         await drone.action.land()
         await drone.action.wait_until_landed(timeout=SLOW)
         assert await anext(aiter(drone.telemetry.in_air())) is False
