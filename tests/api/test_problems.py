@@ -157,3 +157,22 @@ def test_successes_keep_their_shapes(gs: GsProcess, tmp_path: Path) -> None:
     st, h, body = call("POST", gs.base + "/api/teleop/disable", b"{}", {**JSON, **AUTH})
     assert st == 200 and h["content-type"] == "application/json"
     assert body["ok"] is True and body["status"] == "accepted" and isinstance(body["detail"], str)
+
+
+def test_an_operation_needs_the_token_like_any_command(gs: GsProcess) -> None:
+    before = call("GET", gs.base + "/api/operations", headers=AUTH)[2]
+    st, h, body = call("POST", gs.base + "/api/vehicle/takeoff?operation=true",
+                       json.dumps({"alt_m": 2.0}).encode(), JSON)
+    assert_problem(st, h, body, 401)
+    st, h, body = call("GET", gs.base + "/api/operations")  # reading them needs it too
+    assert_problem(st, h, body, 401)
+    after = call("GET", gs.base + "/api/operations", headers=AUTH)[2]
+    assert after == before  # nothing started
+    # positive control: with the token it starts (and, with no vehicle, fails as the sync call would)
+    st, h, op = call("POST", gs.base + "/api/vehicle/takeoff?operation=true",
+                     json.dumps({"alt_m": 2.0}).encode(), {**JSON, **AUTH})
+    assert st == 202 and h["location"] == op["location"]
+    wait_until(lambda: call("GET", gs.base + op["location"], headers=AUTH)[2]["state"] == "failed", 15,
+               "the operation to end")
+    end = call("GET", gs.base + op["location"], headers=AUTH)[2]
+    assert end["problem"]["status"] == 503 and end["problem"]["outcome"] == "unavailable"
