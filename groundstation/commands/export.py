@@ -1,6 +1,7 @@
 """Export topics of a recorded log to CSV (one row per message, fields flattened to columns:
 `position[0]`, `alpha[1]`, ...), or the raw MAVLink stream to a `.tlog` for MAVProxy, QGC or
-MAVExplorer. `--list` shows the topics in the log with their message counts; `--repair OUT.mcap`
+MAVExplorer, or to a ROS bag (`--format ros1 -o FLIGHT.bag`, `--format ros2 -o DIR`). The
+log may itself be a ROS 1 `.bag` or a ROS 2 bag folder (`--topic-map` names its topics). `--list` shows the topics in the log with their message counts; `--repair OUT.mcap`
 rewrites an interrupted recording (no footer) as a complete file other MCAP tools open.
 """
 
@@ -9,11 +10,15 @@ from __future__ import annotations
 import argparse
 import sys
 
-HELP = "export topics of an MCAP log to CSV (or the MAVLink stream to .tlog)"
+HELP = "export topics of an MCAP log to CSV, a ROS 1/ROS 2 bag, or the MAVLink stream to .tlog"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("file", metavar="FILE.mcap", help="a log written by --record")
+    p.add_argument("file", metavar="FILE.mcap", help="a log written by --record (or a ROS bag)")
+    p.add_argument("--format", choices=["csv", "ros1", "ros2"], default="csv",
+                   help="-o as CSV (default), a ROS 1 .bag, or a ROS 2 bag folder (MCAP storage, CDR)")
+    p.add_argument("--topic-map", metavar="FILE.toml",
+                   help="for a ROS bag read in: which of its topics hold what (docs/recording.md)")
     p.add_argument("--topic", action="append", default=[], metavar="T",
                    help="a topic or glob (link/*); repeatable")
     p.add_argument("-o", "--output", metavar="FILE.csv", help="CSV output (- for stdout)")
@@ -32,8 +37,11 @@ def main(args: argparse.Namespace) -> int:
     from groundstation.recording.reader import LogError
 
     try:
+        if args.format != "csv":
+            return _to_bag(args)
         if args.list:
-            for topic, count in export.topic_counts(args.file, strict=args.strict, salvage=args.salvage).items():
+            for topic, count in export.topic_counts(args.file, strict=args.strict, salvage=args.salvage,
+                                                    topic_map=args.topic_map).items():
                 print(f"{count:9d}  {topic}")
             return 0
         if args.repair:
@@ -50,7 +58,7 @@ def main(args: argparse.Namespace) -> int:
             print(f"{args.tlog}: {n} MAVLink packets", file=sys.stderr)
         if args.topic and args.output:
             n, warning = export.to_csv(args.file, args.topic, args.output, strict=args.strict,
-                                        salvage=args.salvage)
+                                        salvage=args.salvage, topic_map=args.topic_map)
             if warning:
                 print(f"groundstation export: warning: {warning}", file=sys.stderr)
             print(f"{args.output}: {n} rows", file=sys.stderr)
@@ -60,4 +68,46 @@ def main(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"groundstation export: {exc.filename or ''}: {exc.strerror}", file=sys.stderr)
         return 2
+    return 0
+
+
+def _to_bag(args: argparse.Namespace) -> int:
+    """`--format ros1|ros2 -o OUT`: the log as a ROS bag, with a progress bar on stderr."""
+    import os
+
+    from groundstation.recording.reader import LogError, Progress
+
+    if not args.output or args.output == "-":
+        print(f"groundstation export: --format {args.format} needs -o "
+              f"{'FILE.bag' if args.format == 'ros1' else 'DIR'}", file=sys.stderr)
+        return 2
+    try:
+        from groundstation.ros.export import to_bag
+    except ImportError:
+        print("groundstation export: ROS bags need rosbags: pip install 'groundstation[ros]'", file=sys.stderr)
+        return 2
+    try:
+        big = os.path.isfile(args.file) and os.path.getsize(args.file) > 5_000_000
+    except OSError:
+        big = False
+    bar = Progress("exporting") if big or sys.stderr.isatty() else None
+    try:
+        counts, warning = to_bag(args.file, args.output, args.format, strict=args.strict,
+                                 salvage=args.salvage, progress=bar, topic_map=args.topic_map)
+    except LogError as exc:
+        if bar:
+            bar.end()
+        print(f"groundstation export: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        if bar:
+            bar.end()
+        print(f"groundstation export: {exc.filename or ''}: {exc.strerror}", file=sys.stderr)
+        return 2
+    if bar:
+        bar.end()
+    if warning:
+        print(f"groundstation export: warning: {warning}", file=sys.stderr)
+    print(f"{args.output}: {sum(counts.values())} messages on {len(counts)} topics ({args.format})",
+          file=sys.stderr)
     return 0

@@ -24,7 +24,9 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("file", metavar="FILE.mcap", help="a log written by --record")
+    p.add_argument("file", metavar="FILE.mcap", help="a log written by --record (or a ROS bag)")
+    p.add_argument("--topic-map", metavar="FILE.toml",
+                   help="for a ROS 1 .bag or ROS 2 bag folder: which topics hold what (docs/recording.md)")
     add_config_flag(p)
     add_endpoint_flags(p, NAMES)
     p.add_argument("--speed", type=float, default=1.0, help="playback speed (default 1.0, real time)")
@@ -47,7 +49,7 @@ def main(args: argparse.Namespace) -> int:
         return 2
     bar = Progress("loading") if sys.stderr.isatty() else None
     try:
-        loaded = LoadedLog(args.file, progress=bar, salvage=args.salvage)
+        loaded = LoadedLog(args.file, progress=bar, salvage=args.salvage, topic_map=args.topic_map)
     except LogError as exc:
         if bar:
             bar.end()

@@ -15,7 +15,9 @@ HELP = "flight report (figures, report.html, metrics.json) from an MCAP log"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("file", metavar="FILE.mcap", help="a log written by --record")
+    p.add_argument("file", metavar="FILE.mcap", help="a log written by --record (or a ROS bag)")
+    p.add_argument("--topic-map", metavar="FILE.toml",
+                   help="for a ROS 1 .bag or ROS 2 bag folder: which topics hold what (docs/recording.md)")
     p.add_argument("-o", "--output", metavar="DIR", required=True, help="output directory")
     p.add_argument("--strict", action="store_true",
                    help="a log without a footer (an interrupted recording) is an error too")
@@ -28,12 +30,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     import os
+    from pathlib import Path
 
     from groundstation.recording.reader import LogError, Progress
     from groundstation.report.report import write_report
 
     try:
-        size = os.path.getsize(args.file)
+        size = sum(p.stat().st_size for p in Path(args.file).iterdir()) if os.path.isdir(args.file) \
+            else os.path.getsize(args.file)
     except OSError as exc:
         print(f"groundstation report: {args.file}: cannot open: {exc.strerror}", file=sys.stderr)
         return 2
@@ -41,7 +45,8 @@ def main(args: argparse.Namespace) -> int:
     bar = Progress("reading") if show else None
     try:
         metrics = write_report(args.file, args.output, strict=args.strict, progress=bar,
-                               figures_too=not args.no_figures, salvage=args.salvage)
+                               figures_too=not args.no_figures, salvage=args.salvage,
+                               topic_map=args.topic_map)
     except LogError as exc:
         if bar:
             bar.end()

@@ -20,10 +20,23 @@ from groundstation.recording.reader import LogError, LogReader
 from groundstation.recording.tlog import TlogWriter
 
 
-def topic_counts(path: str | os.PathLike[str], strict: bool = False, salvage: bool = False) -> dict[str, int]:
+def open_log(path: str | os.PathLike[str], strict: bool = False, salvage: bool = False,
+             topic_map: str | None = None) -> LogReader:
+    """Our MCAP's reader, or a ROS bag's (`ros/bag_in.py`: the same records) for a `.bag` or a
+    ROS 2 bag folder."""
+    if topic_map is None and not Path(path).is_dir() and Path(path).suffix != ".bag":
+        return LogReader(path, strict, salvage=salvage)
+    from groundstation.ros.bag_in import open_log as open_any
+
+    reader: LogReader = open_any(path, strict, salvage, topic_map=topic_map)
+    return reader
+
+
+def topic_counts(path: str | os.PathLike[str], strict: bool = False, salvage: bool = False,
+                 topic_map: str | None = None) -> dict[str, int]:
     """Messages per topic in a log."""
     counts: dict[str, int] = {}
-    for rec in LogReader(path, strict, salvage=salvage).messages():
+    for rec in open_log(path, strict, salvage, topic_map).messages():
         counts[rec.topic] = counts.get(rec.topic, 0) + 1
     return dict(sorted(counts.items()))
 
@@ -43,12 +56,12 @@ def flatten(value: Any, prefix: str = "", out: dict[str, Any] | None = None) -> 
 
 
 def to_csv(path: str | os.PathLike[str], topics: list[str], out: str, strict: bool = False,
-           salvage: bool = False) -> tuple[int, str | None]:
+           salvage: bool = False, topic_map: str | None = None) -> tuple[int, str | None]:
     """Write the messages of `topics` (names or globs) as CSV; returns (rows, truncation warning).
 
     Columns: `log_time` (Unix s), `topic`, then the union of the flattened fields in first-seen order.
     """
-    reader = LogReader(path, strict, salvage=salvage)
+    reader = open_log(path, strict, salvage, topic_map)
     rows: list[tuple[float, str, dict[str, Any]]] = []
     columns: dict[str, None] = {}
     for rec in reader.messages():

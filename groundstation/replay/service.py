@@ -20,6 +20,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from groundstation.core import messages as m
@@ -60,11 +61,19 @@ class LoadedLog:
         path: the `.mcap` file.
         progress: called with (bytes read, file size).
         salvage: read a file cut inside a record up to the cut.
+        topic_map: for a ROS bag (`.bag`, or a ROS 2 bag folder), its `--topic-map` file.
     """
 
-    def __init__(self, path: str, progress: ProgressFn | None = None, salvage: bool = False) -> None:
+    def __init__(self, path: str, progress: ProgressFn | None = None, salvage: bool = False,
+                 topic_map: str | None = None) -> None:
         self.path = path
-        reader = LogReader(path, strict=False, progress=progress, salvage=salvage)
+        reader: LogReader
+        if topic_map is None and not Path(path).is_dir() and Path(path).suffix != ".bag":
+            reader = LogReader(path, strict=False, progress=progress, salvage=salvage)
+        else:  # a ROS bag: the same records through ros/bag_in.py
+            from groundstation.ros.bag_in import open_log
+
+            reader = open_log(path, False, salvage, progress, topic_map)
         self.times: list[int] = []
         self.topics: list[str] = []
         self.data: list[bytes] = []

@@ -30,6 +30,17 @@ REPORT_TOPICS = ("vsl/state", "vehicle/attitude", "vehicle/pose", "vehicle/local
                  "tip/state", "mocap/tip", "marker", "cmd/sim")
 
 
+def _open(path: Path, strict: bool, progress: ProgressFn | None, salvage: bool,
+          topic_map: str | None) -> LogReader:
+    """Our MCAP's reader; a ROS bag's (`ros/bag_in.py`, the same records) for a bag."""
+    if topic_map is None and not path.is_dir() and path.suffix != ".bag":
+        return LogReader(path, strict, progress, salvage)
+    from groundstation.ros.bag_in import open_log
+
+    reader: LogReader = open_log(path, strict, salvage, progress, topic_map)
+    return reader
+
+
 def load_flight(reader: LogReader) -> analysis.Flight:
     """The report's time series from a log (times from its first message)."""
     cols: dict[str, list[Any]] = {k: [] for k in REPORT_TOPICS}
@@ -408,7 +419,7 @@ disturbances: {len(metrics['disturbances'])}.</p>{warn}
 
 def write_report(log: str | os.PathLike[str], out_dir: str | os.PathLike[str], *, strict: bool = False,
                  progress: ProgressFn | None = None, figures_too: bool = True,
-                 salvage: bool = False) -> dict[str, Any]:
+                 salvage: bool = False, topic_map: str | None = None) -> dict[str, Any]:
     """Analyse a log and write `metrics.json`, the CSV tables, the PNGs and `report.html`.
 
     Args:
@@ -418,10 +429,11 @@ def write_report(log: str | os.PathLike[str], out_dir: str | os.PathLike[str], *
         progress: called with (bytes read, file size).
         figures_too: False skips the PNGs (the numbers only).
         salvage: use a file cut inside a record up to the cut.
+        topic_map: for a ROS bag (`.bag`, or a ROS 2 bag folder), its `--topic-map` file.
     """
     path = Path(log)
     out = Path(out_dir)
-    reader = LogReader(path, strict, progress, salvage)
+    reader = _open(path, strict, progress, salvage, topic_map)
     flight = load_flight(reader)
     metrics = analysis.clean(analysis.analyse(flight))
     metrics["log"] = str(path)
