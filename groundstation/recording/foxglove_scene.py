@@ -4,8 +4,8 @@ Built in the recorder's writer thread from the messages it writes (never on the 
 at most `rate_hz` a second: the UAV (body box, nose, X frame), the VSL bent so that its chord
 has the measured deflection alpha (the same `vsl_chain` the viser view draws) and coloured by
 the measured sigma (blue flexible, red rigid), the LiCAS arms from `licas/feedback` (the
-leader's pose from `teleop/leader` as thin orange ghost arms) and the tip. Frame `world` (ENU),
-the frame `/tf` publishes `uav` and `tip` in.
+leader's pose from `teleop/leader` as thin orange ghost arms) and the tip. Frame `map` (ENU,
+REP-105; `world` before), the frame `/tf` publishes `base_link` and `vsl_tip` in.
 
 Each entity keeps its `id`, so every update replaces the previous one (lifetime 0).
 """
@@ -132,7 +132,7 @@ def sigma_color(sigma: float) -> dict[str, float]:
 
 
 def _entity(eid: str, stamp: dict[str, int], **primitives: list[dict[str, Any]]) -> dict[str, Any]:
-    e: dict[str, Any] = {"timestamp": stamp, "frame_id": "world", "id": eid,
+    e: dict[str, Any] = {"timestamp": stamp, "frame_id": "map", "id": eid,
                          "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": []}
     for name in _PRIMITIVES:
         e[name] = primitives.get(name, [])

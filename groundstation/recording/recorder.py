@@ -12,8 +12,8 @@ Channels (see docs/recording.md):
 - one per bus topic, `message_encoding="json"`, schema `groundstation.<Class>` (JSON Schema from
   `messages.json_schema`); `mavlink/raw` is its own channel with the raw packet as base64 (hex before the
   `bytes_encoding` metadata key existed: `messages.decode_bytes` reads both);
-- derived for Foxglove Studio: `/tf` (`foxglove.FrameTransform` world->uav, world->tip),
-  `/pose/uav`, `/pose/tip` (`foxglove.PoseInFrame` in frame `world`), `/log`
+- derived for Foxglove Studio: `/tf` (`foxglove.FrameTransform` map->base_link, map->vsl_tip:
+  REP-105 names), `/pose/uav`, `/pose/tip` (`foxglove.PoseInFrame` in frame `map`), `/log`
   (`foxglove.Log` from STATUSTEXT, alarms and markers), `/location` (`foxglove.LocationFix`
   from GLOBAL_POSITION_INT, for the Map panel) and `/scene` (`foxglove.SceneUpdate`,
   `foxglove_scene.py`: the UAV, the VSL bent by alpha and coloured by sigma, the arms, at
@@ -59,6 +59,9 @@ log = logging.getLogger(__name__)
 
 PROFILE = "groundstation"
 SCHEMA_PREFIX = "groundstation."
+# REP-105 frame ids (docs/recording.md: until issue 24 `world`, `uav`, `tip`)
+FRAME_MAP = "map"
+FRAME_OF = {"uav": "base_link", "tip": "vsl_tip"}
 FOXGLOVE_CHANNELS = ("/tf", "/pose/uav", "/pose/tip", "/log", "/location", SCENE_TOPIC)
 
 
@@ -330,12 +333,12 @@ class LogWriter:
             cid = self._channel_id(topic, name, FOXGLOVE_SCHEMAS[name])
         self._w.add_message(cid, log_ns, _JSON(value).encode(), log_ns)
 
-    def _pose(self, child: str, p: Any, q: tuple[float, float, float, float], log_ns: int) -> None:
+    def _pose(self, name: str, p: Any, q: tuple[float, float, float, float], log_ns: int) -> None:
         pos = {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
         rot = {"x": q[1], "y": q[2], "z": q[3], "w": q[0]}
-        self._fox("/tf", {"timestamp": _stamp(log_ns), "parent_frame_id": "world",
-                          "child_frame_id": child, "translation": pos, "rotation": rot}, log_ns)
-        self._fox(f"/pose/{child}", {"timestamp": _stamp(log_ns), "frame_id": "world",
+        self._fox("/tf", {"timestamp": _stamp(log_ns), "parent_frame_id": FRAME_MAP,
+                          "child_frame_id": FRAME_OF[name], "translation": pos, "rotation": rot}, log_ns)
+        self._fox(f"/pose/{name}", {"timestamp": _stamp(log_ns), "frame_id": FRAME_MAP,
                                      "pose": {"position": pos, "orientation": rot}}, log_ns)
 
     def _derive(self, topic: str, msg: Any, log_ns: int) -> None:
@@ -359,7 +362,7 @@ class LogWriter:
             # altitude above mean sea level), no covariance in that message
             if all(math.isfinite(x) for x in (msg.lat_deg, msg.lon_deg, msg.alt_m)) \
                     and -90.0 <= msg.lat_deg <= 90.0 and -180.0 <= msg.lon_deg <= 180.0:
-                self._fox("/location", {"timestamp": _stamp(log_ns), "frame_id": "uav",
+                self._fox("/location", {"timestamp": _stamp(log_ns), "frame_id": FRAME_OF["uav"],
                                         "latitude": msg.lat_deg, "longitude": msg.lon_deg,
                                         "altitude": msg.alt_m, "position_covariance": _NO_COVARIANCE,
                                         "position_covariance_type": 0}, log_ns)

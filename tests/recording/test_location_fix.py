@@ -46,7 +46,7 @@ def test_global_position_becomes_a_location_fix_and_bad_fixes_are_left_out(tmp_p
     assert [(d["latitude"], d["longitude"], d["altitude"]) for d, _, _ in fixes] == [
         (55.7855, 12.5211, 13.0), (55.78551, 12.52112, 14.0), (55.7856, 12.5213, 17.0)]
     for d, log_ns, schema_name in fixes:
-        assert schema_name == "foxglove.LocationFix" and d["frame_id"] == "uav"
+        assert schema_name == "foxglove.LocationFix" and d["frame_id"] == "base_link"
         assert d["timestamp"] == {"sec": log_ns // 1_000_000_000, "nsec": log_ns % 1_000_000_000}
         assert d["position_covariance"] == [0.0] * 9 and d["position_covariance_type"] == 0  # UNKNOWN
         _conforms(d, FOXGLOVE_SCHEMAS["foxglove.LocationFix"], "/location")

@@ -112,7 +112,7 @@ async def test_api_records_every_topic_in_order_with_markers(gs, tmp_path):
         n_att = sum(1 for _, c, _ in reader.iter_messages(topics=["vehicle/attitude"]))
         assert n_att == 300
         tf = [json.loads(msg.data) for _, c, msg in reader.iter_messages(topics=["/tf"])]
-    assert tf[5]["parent_frame_id"] == "world" and tf[5]["child_frame_id"] == "uav"
+    assert tf[5]["parent_frame_id"] == "map" and tf[5]["child_frame_id"] == "base_link"  # REP-105
     assert tf[5]["translation"] == {"x": 1.0, "y": 2.0, "z": 8.0}
     assert abs(sum(v * v for v in tf[5]["rotation"].values()) - 1.0) < 1e-9
 
