@@ -20,6 +20,7 @@ COMMANDS = [
     ("export", "groundstation.commands.export"),
     ("mission", "groundstation.commands.mission"),
     ("fleet", "groundstation.commands.fleet"),
+    ("sweep", "groundstation.commands.sweep"),
 ]
 
 EPILOG = """\
