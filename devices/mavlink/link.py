@@ -112,6 +112,34 @@ def is_autopilot_heartbeat(m: Any) -> bool:
     return bool(m.autopilot != mavlink.MAV_AUTOPILOT_INVALID and m.type not in NOT_A_VEHICLE)
 
 
+def holds_frame(data: bytes) -> bool:
+    """Does a datagram hold valid MAVLink: a frame with a good CRC, frames laid end to end from
+    its first byte (as autopilots and GCSs send them)? Cheap, no parser state: what a pinned
+    transport asks of a stranger's datagram to tell a forged frame (alarming) from garbage."""
+    i, n = 0, len(data)
+    while i + 8 <= n:
+        magic = data[i]
+        if magic == 0xFD:
+            size = data[i + 1] + 12 + (13 if data[i + 2] & 1 else 0)
+            head, msgid = 10, data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        elif magic == 0xFE:
+            size, head, msgid = data[i + 1] + 8, 6, data[i + 5]
+        else:
+            return False
+        end = i + size
+        info = mavlink.mavlink_map.get(msgid)
+        if end > n:
+            return False
+        if info is not None:
+            body_end = i + head + data[i + 1]
+            crc = mavlink.x25crc(data[i + 1:body_end])
+            crc.accumulate(bytes([info.crc_extra]))
+            if crc.crc == data[body_end] | data[body_end + 1] << 8:
+                return True
+        i = end
+    return False
+
+
 # ------------------------------------------------------------------ MAVLink 2 signing
 
 SIGNING_EPOCH = 1420070400  # 2015-01-01 00:00 UTC: signing timestamps count 10 us units from it
@@ -319,7 +347,7 @@ class MavlinkLink:
         """Pin `transport`'s peer as `pin` says (a UDP transport; the others have no source to pin)."""
         set_pinning = getattr(transport, "set_pinning", None)
         if self.pin is not None and set_pinning is not None:
-            set_pinning(self.prove, self.pin_silence_s)
+            set_pinning(self.prove, self.pin_silence_s, sniff=holds_frame)
 
     def prove(self, data: bytes) -> str | None:
         """Does this datagram prove its sender is our peer? None if so, else the reason not.

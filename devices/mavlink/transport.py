@@ -14,6 +14,14 @@ itself (the `prove` check the MAVLink link supplies: a valid frame from the vehi
 signing is on) and replies only there; a new address is adopted only after the pinned one has been
 silent for `silence_s`; a `udpout:` takes datagrams only from the address it sends to. Everything
 else is dropped before `on_data` and counted by reason (`refused`, in `transport_state`).
+
+Of the refusals, `alarming` counts those worth an alarm (`mavlink.foreign_source`): valid MAVLink
+(the `sniff` check: a frame with a good CRC) from an address that is not the peer's. Garbage
+("bad_frame") is counted but never alarms: it cannot command anything (ArduCopter SITL writes its
+boot console text to SERIAL0 before any MAVLink). A refusal while no live peer holds the pin is
+held per address and judged when one proves itself: from that same address it was the peer's own
+link (its boot text, its radio's RADIO_STATUS, a companion before the autopilot's heartbeat) and
+is dropped; from any other address it becomes alarming then.
 """
 
 from __future__ import annotations
@@ -36,6 +44,9 @@ DataCallback = Callable[[bytes], None]
 # A datagram's proof that its sender is the peer: None if it is, else the reason it is not
 # ("bad_frame", "unsigned", "other_sysid", "not_a_vehicle", "unproven").
 ProveCallback = Callable[[bytes], "str | None"]
+# Does a datagram hold valid MAVLink (a frame with a good CRC)? What makes a refusal alarming.
+SniffCallback = Callable[[bytes], bool]
+GARBAGE = "bad_frame"  # the refusal reason of a datagram that holds no valid frame: never alarming
 MAX_PEERS = 32  # remembered peers of a listening transport (reply="all")
 
 class Transport:
@@ -121,11 +132,17 @@ class UdpTransport(Transport):
         self.pinning = False
         self.silence_s = 3.0
         self._prove: ProveCallback | None = None
+        self._sniff: SniffCallback | None = None
         self._fixed: Any = None  # udpout: the resolved address we send to, the only one heard
         self._pinned: Any = None  # pinning: the peer whose datagrams are taken
         self._peer_rx = 0.0  # monotonic time of the pinned peer's last datagram
         self.refused: dict[str, int] = {}
         self.last_refused: dict[str, Any] | None = None
+        # refusals worth an alarm (valid MAVLink from an address not the peer's), and the last one
+        self.alarming = 0
+        self.last_alarming: dict[str, Any] | None = None
+        # valid MAVLink refused while no live peer held the pin, per address: judged at the next pin
+        self._pending: dict[Any, tuple[int, dict[str, Any]]] = {}
         self.peer_changes = 0
         self.last_peer_change: dict[str, Any] | None = None
 
@@ -150,15 +167,19 @@ class UdpTransport(Transport):
         # ICMP port unreachable on udpout when nobody listens yet: not fatal, keep sending.
         self.tx_errors += 1
 
-    def set_pinning(self, prove: ProveCallback, silence_s: float = 3.0) -> None:
+    def set_pinning(self, prove: ProveCallback, silence_s: float = 3.0,
+                    sniff: SniffCallback | None = None) -> None:
         """Take datagrams only from the peer that proved itself (see the module docstring).
 
         Args:
             prove: called with a datagram from an address that is not the pinned peer, while no
                 live peer holds the pin; None admits its sender, a string is why it is refused.
             silence_s: how long the pinned peer must be silent before another may take its place.
+            sniff: does a datagram refused while the peer talks hold valid MAVLink (then it is
+                "foreign_source", else "bad_frame")? None: every such datagram is "foreign_source".
         """
         self._prove = prove
+        self._sniff = sniff
         self.silence_s = float(silence_s)
         self.pinning = True
         self.peers.clear()
@@ -172,29 +193,61 @@ class UdpTransport(Transport):
             return None
         return {"peer": _show(self._pinned), "peer_changes": self.peer_changes,
                 "last_peer_change": self.last_peer_change, "refused": dict(self.refused),
-                "last_refused": self.last_refused}
+                "last_refused": self.last_refused, "alarming": self.alarming,
+                "last_alarming": self.last_alarming}
 
-    def _refuse(self, addr: Any, reason: str) -> None:
+    def _refuse(self, addr: Any, reason: str, live: bool = True) -> None:
+        """Count a refusal; `live`: a live peer holds the pin (else valid MAVLink waits, judged
+        at the next pin: see the module docstring)."""
         self.refused[reason] = self.refused.get(reason, 0) + 1
-        self.last_refused = {"from": _show(addr), "reason": reason, "t": time.time()}
+        info = {"from": _show(addr), "reason": reason, "t": time.time()}
+        self.last_refused = info
+        if reason == GARBAGE:
+            return
+        if live:
+            self._alarm(1, info)
+            return
+        n, _ = self._pending.pop(addr, (0, info))
+        self._pending[addr] = (n + 1, info)
+        if len(self._pending) > MAX_PEERS:  # bounded: the oldest address is judged foreign now
+            old = next(iter(self._pending))
+            self._alarm(*self._pending.pop(old))
+
+    def _alarm(self, n: int, info: dict[str, Any]) -> None:
+        self.alarming += n
+        self.last_alarming = info
+
+    def _judge_pending(self, peer: Any) -> None:
+        """A peer proved itself: its own earlier refusals were its link's; the others' foreign."""
+        self._pending.pop(peer, None)
+        for n, info in self._pending.values():
+            self._alarm(n, info)
+        self._pending.clear()
+
+    def _stranger(self, data: bytes, addr: Any) -> None:
+        """Refuse a datagram from an address other than the live peer's, by what it holds."""
+        sniff = self._sniff
+        self._refuse(addr, "foreign_source" if sniff is None or sniff(data) else GARBAGE)
 
     def _admit(self, data: bytes, addr: Any) -> bool:
         """A datagram from an address that is not the pinned peer: adopt its sender or refuse it."""
         if not self.listen and not self.broadcast:
-            self._refuse(addr, "foreign_source")  # udpout: only the address we send to
+            self._stranger(data, addr)  # udpout: only the address we send to
             return False
         now = time.monotonic()
         old = self._pinned
         silent_s = now - self._peer_rx
         if old is not None and silent_s < self.silence_s and self.reply != "all":
-            # the pinned peer is talking: no decoding work for a stranger's datagrams
-            self._refuse(addr, "foreign_source")
+            # the pinned peer is talking: no decoding work for a stranger's datagrams beyond a CRC
+            self._stranger(data, addr)
             return False
         prove = self._prove
         reason = prove(data) if prove is not None else None
         if reason is not None:
-            self._refuse(addr, reason)
+            # no live peer: held until one proves itself (reply="all" keeps its peers: live)
+            self._refuse(addr, reason, live=old is not None and silent_s < self.silence_s)
             return False
+        self._judge_pending(addr)
         self._pinned = addr
         self._peer_rx = now
         if self.reply != "all":

@@ -78,6 +78,7 @@ from groundstation.devices.tables import Positive
 from groundstation.vehicle.forwarder_link import ForwarderProcess
 from groundstation.vehicle.params import ParamCache
 from groundstation.vehicle.redundant import RedundantLinks, everywhere_class
+from groundstation.vehicle.timesync import BootClock
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
@@ -329,7 +330,11 @@ class VehicleService:
             "GPS_RAW_INT": self._on_gps_raw,
             "COMMAND_ACK": self._on_command_ack,
             "PARAM_VALUE": self._on_param_value,
+            "TIMESYNC": self._on_timesync,
+            "SYSTEM_TIME": self._on_system_time,
         }
+        self.clock = BootClock()  # the autopilot's boot clock on ours (vehicle/timesync.py)
+        self._next_clock_probe = 0.0
 
     # ------------------------------------------------------------ lifecycle
 
@@ -540,6 +545,14 @@ class VehicleService:
     def _on_param_value(self, m: Any, now: float) -> None:
         self.params.on_param_value(m)
 
+    def _on_timesync(self, m: Any, now: float) -> None:
+        est = self.clock.on_timesync(m)
+        if est is not None:
+            self.bus.publish("vehicle/clock", est)
+
+    def _on_system_time(self, m: Any, now: float) -> None:
+        self.clock.on_system_time(m)
+
     def _param_target(self) -> tuple[int, int] | None:
         return self.target if self._unavailable() is None else None
 
@@ -600,6 +613,10 @@ class VehicleService:
         period = 1.0 / max(self.s.heartbeat_hz, 0.01)
         while True:
             self.send_heartbeat()
+            mono = time.monotonic()
+            if self.target is not None and mono >= self._next_clock_probe:
+                self._next_clock_probe = mono + 1.0  # TIMESYNC at 1 Hz: the boot clock's offset
+                self.send(self.clock.probe(self.link.mav))
             await asyncio.sleep(period)
 
     def send_heartbeat(self) -> None:
@@ -660,9 +677,10 @@ class VehicleService:
             ps = pin_state(tr)
             if ps is None:
                 continue
-            # "unproven": the vehicle's own telemetry before its first heartbeat, not an alarm
+            # only valid MAVLink from an address not the peer's alarms (the transport judges:
+            # garbage, and the peer's own link before it proved itself, are counted, not alarmed)
             changes = int(ps.get("peer_changes", 0))
-            refused = sum(n for why, n in ps.get("refused", {}).items() if why != "unproven")
+            refused = int(ps.get("alarming", 0))
             seen_changes, seen_refused, _ = self._pin_seen.get(url, (0, 0, 0.0))
             last_refused_mono = self._pin_seen.get(url, (0, 0, 0.0))[2]
             if changes > seen_changes and (ch := ps.get("last_peer_change")):
@@ -672,7 +690,7 @@ class VehicleService:
                     f"after {float(ch.get('silent_s') or 0):.1f} s of silence")
             if refused > seen_refused:
                 last_refused_mono = now
-                lr = ps.get("last_refused") or {}
+                lr = ps.get("last_alarming") or {}
                 self.gs.alarms.raise_(
                     "mavlink.foreign_source", "warning", "mavlink",
                     f"{url}: datagrams refused from {_addr(lr.get('from'))} ({lr.get('reason')}); "

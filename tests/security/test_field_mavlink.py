@@ -113,16 +113,22 @@ async def test_garbage_bad_crc_and_other_sysids_never_move_the_reply_target() ->
         await wait_until_async(lambda: sum(tr.refused.values()) == 4, 5, "4 refusals")
         assert tr.refused == {"bad_frame": 2, "not_a_vehicle": 2}
         assert tr.last_peer is None and got == []
+        assert tr.alarming == 0  # no vehicle yet: nothing to be foreign to (judged at the pin)
         link.send(link.mav.heartbeat_encode(6, 8, 0, 0, 4))
         assert tr.tx_bytes == 0  # nobody proved itself: nothing is sent anywhere
         # the vehicle proves itself with its heartbeat: pinned, answered
         vehicle.send(heartbeat(1), port)
         await wait_until_async(lambda: tr.last_peer is not None, 5, "the pin")
         assert list(tr.last_peer or ()) == vehicle.addr and link.vehicle_sysid == 1
-        # a stranger with the vehicle's own sysid, another sysid, garbage: refused, unmoved
+        # the stranger's two heartbeats were from another address than the vehicle's: alarming now
+        assert tr.alarming == 2 and tr.last_alarming is not None and tr.last_alarming["from"] == stranger.addr
+        # a stranger with the vehicle's own sysid, another sysid, garbage: refused, unmoved;
+        # its valid frames alarm, its garbage is only counted
         for d in (heartbeat(1), heartbeat(7), b"junk", arm_frame()):
             stranger.send(d, port)
-        await wait_until_async(lambda: tr.refused.get("foreign_source", 0) == 4, 5, "foreign refusals")
+        await wait_until_async(lambda: tr.refused.get("foreign_source", 0) == 3 and tr.refused["bad_frame"] == 3,
+                               5, "foreign refusals")
+        assert tr.alarming == 5
         link.send(link.mav.heartbeat_encode(6, 8, 0, 0, 4))
         await wait_until_async(lambda: len(vehicle.received()) == 1, 5, "our heartbeat at the vehicle")
         assert stranger.received() == [] and list(tr.last_peer or ()) == vehicle.addr
@@ -132,7 +138,8 @@ async def test_garbage_bad_crc_and_other_sysids_never_move_the_reply_target() ->
         await asyncio.sleep(0.6)
         stranger.send(heartbeat(7), port)
         stranger.send(b"\xfd\x01garbage", port)
-        await wait_until_async(lambda: tr.refused.get("other_sysid", 0) == 1 and tr.refused["bad_frame"] == 3, 5)
+        await wait_until_async(lambda: tr.refused.get("other_sysid", 0) == 1 and tr.refused["bad_frame"] == 4, 5)
+        assert tr.alarming == 5  # no live peer: held, judged when an address proves itself
         assert list(tr.last_peer or ()) == vehicle.addr and tr.peer_changes == 0
         # ...the vehicle's sysid from a new address does (a radio that came back on a new port)
         stranger.send(heartbeat(1), port)
@@ -140,6 +147,7 @@ async def test_garbage_bad_crc_and_other_sysids_never_move_the_reply_target() ->
         ch = tr.last_peer_change
         assert ch is not None and ch["from"] == vehicle.addr and ch["to"] == stranger.addr
         assert ch["silent_s"] >= 0.5
+        assert tr.alarming == 5  # its other sysid came from the address that then proved itself
     finally:
         vehicle.close()
         stranger.close()
@@ -389,4 +397,99 @@ async def test_a_new_vehicle_address_after_the_link_timeout_raises_the_alarm_nam
         stranger.close()
         if second is not None:
             await second.stop()
+        await gs.stop()
+
+
+# ------------------------------------------------------------------ what alarms, what does not
+
+
+def radio_status(sysid: int = 51, compid: int = 68) -> bytes:
+    """A SiK radio's own RADIO_STATUS (its ids: 51 '3', 68 'D'), as it injects it into the link."""
+    mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    return bytes(mavlink.MAVLink_radio_status_message(180, 170, 100, 45, 48, 0, 0).pack(mav))
+
+
+# ArduCopter SITL's boot console on SERIAL0, written as datagrams before any MAVLink
+SITL_CONSOLE = [b"Init ArduCopter V4.5.7 (2a3dc4b7)\n\nFree RAM: 8192\n", b"Init Gyro**\n",
+                b"----------------------------------------\n"]
+
+
+async def _vehicle_gs() -> tuple[Any, Any, int]:
+    from tests.vehicle.test_vehicle import config, start_gs
+    return await start_gs(config())  # link_timeout_s 0.5
+
+
+def _foreign(gs: Any) -> Any:
+    return next((a for a in gs.alarms.listed() if a.id == "mavlink.foreign_source" and a.active), None)
+
+
+async def test_the_vehicles_boot_text_radio_and_companion_before_its_heartbeat_raise_no_alarm() -> None:
+    """The false alarms of issue 28: the vehicle's own address before it proves itself (SITL's
+    console text, its radio's RADIO_STATUS, a companion's heartbeat) is counted, not alarmed, and
+    the pin is then taken; after it, the radio's sysid 51 from that address is part of the link.
+    Positive control: a stranger's forged heartbeat still raises mavlink.foreign_source, its
+    garbage is only counted, and neither moves the pin."""
+    gs, svc, port = await _vehicle_gs()
+    tr = svc.link.transport
+    vehicle, stranger = Sock(), Sock()
+    try:
+        for text in SITL_CONSOLE:
+            vehicle.send(text, port)
+        vehicle.send(radio_status(), port)
+        vehicle.send(frame(1, mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3)), port)
+        await wait_until_async(lambda: sum(tr.refused.values()) == 5, 5, "the boot text refused")
+        assert tr.refused == {"bad_frame": 3, "unproven": 1, "not_a_vehicle": 1}
+        assert tr.last_peer is None  # none of it proved anything
+        vehicle.send(heartbeat(1), port)
+        await wait_until_async(lambda: svc.connected, 5, "the vehicle")
+        assert pin_state(tr)["peer"] == vehicle.addr  # type: ignore[index]
+        vehicle.send(radio_status(), port)  # the radio, from the pinned address: taken, not refused
+        vehicle.send(heartbeat(1), port)
+        await wait_until_async(lambda: svc.link.stats.by_type.get("RADIO_STATUS", 0) >= 1, 5, "the radio's status")
+        svc._watch_pins()  # the alarm watch, now (it also runs every 0.1 s)
+        assert tr.alarming == 0 and sum(tr.refused.values()) == 5
+        assert _foreign(gs) is None, [a.text for a in gs.alarms.listed()]
+        # a stranger's garbage: counted, still no alarm (it cannot command anything)
+        stranger.send(b"Init Gyro**\n", port)
+        stranger.send(b"\xfd\x09" + bytes(20), port)  # a MAVLink magic, a bad CRC
+        await wait_until_async(lambda: tr.refused["bad_frame"] == 5, 5, "the stranger's garbage")
+        svc._watch_pins()
+        assert _foreign(gs) is None and tr.alarming == 0
+        # positive control: the stranger's forged heartbeat and arm command alarm, naming it
+        stranger.send(heartbeat(1), port)
+        stranger.send(arm_frame(), port)
+        await wait_until_async(lambda: _foreign(gs) is not None, 5, "mavlink.foreign_source")
+        text = _foreign(gs).text
+        assert f"{stranger.addr[0]}:{stranger.addr[1]}" in text and "foreign_source" in text
+        assert tr.refused["foreign_source"] == 2 and tr.alarming == 2
+        assert pin_state(tr)["peer"] == vehicle.addr  # type: ignore[index]
+        assert tuple(stranger.addr) not in tr.peers and tr.peer_changes == 0
+    finally:
+        vehicle.close()
+        stranger.close()
+        await gs.stop()
+
+
+async def test_a_strangers_frames_before_the_vehicle_alarm_once_the_vehicle_proves_itself_elsewhere() -> None:
+    """Refusals before any vehicle are held, not dropped: a stranger's valid MAVLink (a forged
+    GCS heartbeat, an arm command) alarms as soon as the vehicle proves itself from another
+    address; the stranger's garbage in the same window does not."""
+    gs, svc, port = await _vehicle_gs()
+    tr = svc.link.transport
+    vehicle, stranger = Sock(), Sock()
+    try:
+        stranger.send(SITL_CONSOLE[0], port)
+        stranger.send(heartbeat(9, kind=mavlink.MAV_TYPE_GCS), port)
+        stranger.send(arm_frame(), port)
+        await wait_until_async(lambda: sum(tr.refused.values()) == 3, 5, "the stranger refused")
+        svc._watch_pins()
+        assert tr.alarming == 0 and _foreign(gs) is None  # nothing to be foreign to yet
+        vehicle.send(heartbeat(1), port)
+        await wait_until_async(lambda: _foreign(gs) is not None, 5, "mavlink.foreign_source")
+        assert f"{stranger.addr[0]}:{stranger.addr[1]}" in _foreign(gs).text
+        assert tr.alarming == 2 and pin_state(tr)["peer"] == vehicle.addr  # type: ignore[index]
+    finally:
+        vehicle.close()
+        stranger.close()
         await gs.stop()

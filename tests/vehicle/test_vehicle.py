@@ -32,6 +32,7 @@ from groundstation.core.messages import (
     VisionPoseCommand,
 )
 from groundstation.devices.mavlink.link import MavlinkLink, mavlink
+from groundstation.devices.mavlink.transport import pin_state
 from groundstation.sim.aircraft import AircraftEndpoint
 from groundstation.vehicle.service import DEFAULT_STREAM_RATES
 
@@ -255,7 +256,10 @@ async def test_garbage_and_bad_crc_are_counted_not_fatal(station: Any) -> None:
             s.sendto(d, ("127.0.0.1", port))  # from a stranger: refused at the socket, counted
         await wait_for(lambda: gs.bus.latest("vehicle/attitude") is not None)
         assert svc.link.stats.bad_data >= 3
-        assert svc.link.transport.refused.get("foreign_source", 0) == 4
+        # the stranger's garbage is counted as such; its one valid frame is a foreign source
+        await wait_for(lambda: sum(svc.link.transport.refused.values()) == 4)
+        assert svc.link.transport.refused == {"bad_frame": 3, "foreign_source": 1}
+        assert svc.link.transport.alarming == 1
         await wait_for(lambda: gs.bus.latest("link/mavlink").rejected >= 3)
         assert gs.bus.latest("link/mavlink").up
         assert gs.bus.latest("vehicle/attitude").roll == pytest.approx(0.5)
@@ -545,10 +549,13 @@ async def test_api_status_codes() -> None:
                 assert state["links"]["mavlink"]["up"] and state["mavlink"]["target"] == [1, 1], (state["links"]["mavlink"], state.get("mavlink"))
             finally:
                 await ac.stop()
-            # a vehicle that hears but never answers: 504
+            # a vehicle that hears but never answers: 504. It comes back on a new port, which is
+            # adopted only after the old one's silence for the link timeout (the reply target's pin)
+            await wait_for(lambda: not svc.connected)
             ap = await Peer(port, ack=lambda m: None).start()
             try:
                 await wait_for(lambda: svc.connected)
+                assert pin_state(svc.link.transport)["peer"][1] == ap.link.local_address[1]  # type: ignore[index]
                 r = await c.post("/api/vehicle/arm", json={"force": False})
                 assert r.status_code == 504 and r.json()["outcome"] == "timeout"
             finally:
