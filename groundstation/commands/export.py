@@ -24,6 +24,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--output", metavar="FILE.csv", help="CSV output (- for stdout)")
     p.add_argument("--tlog", metavar="FILE.tlog", help="write mavlink/raw as a telemetry log")
     p.add_argument("--list", action="store_true", help="list the topics and counts")
+    p.add_argument("--clock", action="store_true",
+                   help="the autopilot's boot clock on ours (TIMESYNC): a time_boot_ms stamp's Unix time")
     p.add_argument("--repair", metavar="OUT.mcap",
                    help="rewrite an interrupted recording as a complete MCAP (for Foxglove, mcap readers)")
     p.add_argument("--strict", action="store_true",
@@ -39,6 +41,8 @@ def main(args: argparse.Namespace) -> int:
     try:
         if args.format != "csv":
             return _to_bag(args)
+        if args.clock:
+            return _clock(args)
         if args.list:
             for topic, count in export.topic_counts(args.file, strict=args.strict, salvage=args.salvage,
                                                     topic_map=args.topic_map).items():
@@ -110,4 +114,23 @@ def _to_bag(args: argparse.Namespace) -> int:
         print(f"groundstation export: warning: {warning}", file=sys.stderr)
     print(f"{args.output}: {sum(counts.values())} messages on {len(counts)} topics ({args.format})",
           file=sys.stderr)
+    return 0
+
+
+def _clock(args: argparse.Namespace) -> int:
+    """`--clock`: the recording's `autopilot_clock` metadata (vehicle/timesync.py)."""
+    from groundstation.recording.reader import LogReader
+
+    reader = LogReader(args.file, args.strict, salvage=args.salvage)
+    for _ in reader.messages(["vehicle/clock"]):
+        pass  # the metadata records come with the messages; the last one holds
+    c = reader.metadata.get("autopilot_clock")
+    if not c:
+        print(f"groundstation export: {args.file}: no autopilot clock in the recording (no TIMESYNC answer)",
+              file=sys.stderr)
+        return 2
+    boot, rtt = float(c["boot_unix_s"]), float(c["rtt_ms"])
+    print(f"boot_unix_s {boot:.6f}\nrtt_ms {rtt:.3f}\nsamples {c['samples']}\n"
+          f"system_boot_unix_s {c.get('system_boot_unix_s', 'nan')}\n"
+          f"# unix_s = boot_unix_s + time_boot_ms / 1000 (dataflash TimeUS / 1e6), within rtt_ms / 2")
     return 0

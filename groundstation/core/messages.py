@@ -476,6 +476,22 @@ class Marker:
     text: str
 
 
+@dataclass(frozen=True, slots=True)
+class AutopilotClock:
+    """`vehicle/clock`: the autopilot's boot clock on ours (vehicle/timesync.py), from TIMESYNC.
+
+    `boot_unix_s` is our Unix time at the autopilot's boot (time_boot_ms 0): a `time_boot_ms`
+    stamp is at `boot_unix_s + time_boot_ms / 1000` on our clock, to within `rtt_ms / 2`.
+    `system_boot_unix_s` is the same from the autopilot's own SYSTEM_TIME (its GPS clock; NaN
+    until it has one)."""
+
+    t: float
+    boot_unix_s: float
+    rtt_ms: float  # the round trip of the probe the estimate comes from (the shortest lately)
+    samples: int
+    system_boot_unix_s: float = math.nan
+
+
 # ---------------------------------------------------------------- topics
 
 TOPICS: dict[str, type] = {
@@ -505,6 +521,7 @@ TOPICS: dict[str, type] = {
     "tip/state": TipState,
     "alarm": Alarm,  # published once per change of an alarm
     "marker": Marker,
+    "vehicle/clock": AutopilotClock,  # vehicle/timesync.py
     # link/<name>: LinkHealth, one topic per link
 }
 

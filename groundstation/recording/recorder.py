@@ -324,7 +324,19 @@ class LogWriter:
         self.last_ns = log_ns
         if self._foxglove:
             self._derive(topic, msg, log_ns)
+        if isinstance(msg, m.AutopilotClock):
+            self._clock_metadata(msg)
         return True
+
+    def _clock_metadata(self, c: m.AutopilotClock) -> None:
+        """The autopilot's boot clock (vehicle/timesync.py) as metadata `autopilot_clock`: at the
+        1st, 2nd, 4th, 8th ... estimate and then every 64th (a reader keeps the last)."""
+        n = c.samples
+        if n <= 0 or not (n & (n - 1) == 0 or n % 64 == 0) or not hasattr(self._w, "add_metadata"):
+            return
+        self._w.add_metadata("autopilot_clock", {
+            "boot_unix_s": repr(c.boot_unix_s), "rtt_ms": repr(c.rtt_ms), "samples": str(n),
+            "system_boot_unix_s": repr(c.system_boot_unix_s), "t": repr(c.t)})
 
     def _fox(self, topic: str, value: dict[str, Any], log_ns: int) -> None:
         name = _FOX_TOPIC_SCHEMA[topic]

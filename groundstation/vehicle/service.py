@@ -78,6 +78,7 @@ from groundstation.devices.tables import Positive
 from groundstation.vehicle.forwarder_link import ForwarderProcess
 from groundstation.vehicle.params import ParamCache
 from groundstation.vehicle.redundant import RedundantLinks, everywhere_class
+from groundstation.vehicle.timesync import BootClock
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
@@ -329,7 +330,11 @@ class VehicleService:
             "GPS_RAW_INT": self._on_gps_raw,
             "COMMAND_ACK": self._on_command_ack,
             "PARAM_VALUE": self._on_param_value,
+            "TIMESYNC": self._on_timesync,
+            "SYSTEM_TIME": self._on_system_time,
         }
+        self.clock = BootClock()  # the autopilot's boot clock on ours (vehicle/timesync.py)
+        self._next_clock_probe = 0.0
 
     # ------------------------------------------------------------ lifecycle
 
@@ -540,6 +545,14 @@ class VehicleService:
     def _on_param_value(self, m: Any, now: float) -> None:
         self.params.on_param_value(m)
 
+    def _on_timesync(self, m: Any, now: float) -> None:
+        est = self.clock.on_timesync(m)
+        if est is not None:
+            self.bus.publish("vehicle/clock", est)
+
+    def _on_system_time(self, m: Any, now: float) -> None:
+        self.clock.on_system_time(m)
+
     def _param_target(self) -> tuple[int, int] | None:
         return self.target if self._unavailable() is None else None
 
@@ -600,6 +613,10 @@ class VehicleService:
         period = 1.0 / max(self.s.heartbeat_hz, 0.01)
         while True:
             self.send_heartbeat()
+            mono = time.monotonic()
+            if self.target is not None and mono >= self._next_clock_probe:
+                self._next_clock_probe = mono + 1.0  # TIMESYNC at 1 Hz: the boot clock's offset
+                self.send(self.clock.probe(self.link.mav))
             await asyncio.sleep(period)
 
     def send_heartbeat(self) -> None:
