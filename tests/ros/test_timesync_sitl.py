@@ -37,13 +37,15 @@ def test_the_estimate_is_the_shortest_round_trips_and_strangers_are_ignored() ->
         p = c.probe(_Mav(), sent)
         est = c.on_timesync(SimpleNamespace(tc1=sent + up - boot, ts1=p.ts1), sent + up + down)
         assert est is not None
+    assert est is not None
     assert est.boot_unix_s == pytest.approx(boot / 1e9, abs=1e-6) and est.rtt_ms == pytest.approx(10.0)
     assert est.samples == 2
     # the autopilot's own request (tc1 0) and an answer to a probe we never sent: no estimate
     assert c.on_timesync(SimpleNamespace(tc1=0, ts1=123), boot + 7 * 10**9) is None
     assert c.on_timesync(SimpleNamespace(tc1=5, ts1=boot + 1), boot + 7 * 10**9) is None
     c.on_system_time(SimpleNamespace(time_unix_usec=1_800_000_100_000_000, time_boot_ms=100_000))
-    assert c.state() is not None and c.state().system_boot_unix_s == pytest.approx(1_800_000_000.0)  # type: ignore[union-attr]
+    st = c.state()
+    assert st is not None and st.system_boot_unix_s == pytest.approx(1_800_000_000.0)
 
 
 @pytest.mark.slow
