@@ -24,6 +24,7 @@ from typing import Any
 
 import aiomqtt
 
+from groundstation.devices.process import Helper, HelperStartError
 from groundstation.devices.urls import DEFAULT_EMBEDDED, MqttUrl, parse_mqtt_url, parse_mqtt_urls
 
 
@@ -201,7 +202,7 @@ class EmbeddedBroker:
         self._asked_port = port
         self.port = port
         self.process = process
-        self._proc: Any = None
+        self._proc: Helper | None = None  # the broker's process (devices/process.py)
         self._thread: threading.Thread | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._ready = threading.Event()
@@ -216,7 +217,7 @@ class EmbeddedBroker:
     @property
     def running(self) -> bool:
         if self.process:
-            return self._proc is not None and self._proc.poll() is None
+            return self._proc is not None and self._proc.running()
         return self._thread is not None and self._thread.is_alive() and self._error is None
 
     @property
@@ -227,7 +228,7 @@ class EmbeddedBroker:
     @property
     def exit_code(self) -> int | None:
         """The broker process's exit code once it has exited (None while it runs, or as a thread)."""
-        return self._proc.poll() if self._proc is not None else None
+        return self._proc.returncode if self._proc is not None else None
 
     def start(self, timeout_s: float = 10.0) -> None:
         """Start the broker; returns once it accepts connections.
@@ -267,38 +268,28 @@ class EmbeddedBroker:
         """
         if not self.process or self.running:
             return
-        old, self._proc = self._proc, None
-        if old is not None and old.stdout is not None:
-            old.stdout.close()
-        proc = self._spawn(self.port)
-        await asyncio.to_thread(self._await_port, proc, timeout_s)
+        helper = self._spawn(self.port)
+        await asyncio.to_thread(self._await_port, helper, timeout_s)
 
-    def _spawn(self, port: int) -> Any:
-        import subprocess
-
-        from groundstation.devices.process import spawn_module
-
+    def _spawn(self, port: int) -> Helper:
         # from the thread that starts the ground station: the child's parent-death signal
         # follows that thread (devices.process.die_with_parent)
-        return spawn_module("groundstation.devices.mqtt_broker", ["--host", self.host, "--port", str(port)],
-                            stdout=subprocess.PIPE)
+        if self._proc is not None:
+            self._proc.detach()
+        self._proc = helper = Helper("groundstation.devices.mqtt_broker", "embedded MQTT broker")
+        helper.spawn({"host": self.host, "port": port})
+        return helper
 
-    def _await_port(self, proc: Any, timeout_s: float) -> None:
-        import select
-
-        ready, _, _ = select.select([proc.stdout], [], [], timeout_s)
-        line = proc.stdout.readline().decode(errors="replace").strip() if ready else ""
+    def _await_port(self, helper: Helper, timeout_s: float) -> None:
         where = f"embedded MQTT broker on {self.host}:{self._asked_port}"
-        if line.startswith("PORT "):
-            self._proc = proc
-            self.port = int(line.split()[1])
-            return
-        proc.kill()
-        proc.wait()
-        proc.stdout.close()
-        if not line:
-            raise BrokerError(f"{where} did not start within {timeout_s:g} s")
-        raise BrokerError(f"{where} failed to start: {line.removeprefix('ERROR ')}")
+        try:
+            info = helper.wait_ready_blocking(timeout_s)
+        except HelperStartError as exc:
+            self._proc = None
+            if exc.kind == "error":
+                raise BrokerError(f"{where} failed to start: {exc}") from None
+            raise BrokerError(f"{where} did not start within {timeout_s:g} s") from None
+        self.port = int(info["port"])
 
     def _probe_port(self) -> None:
         """Fail early, and clearly, when something already listens on the port."""
@@ -345,19 +336,9 @@ class EmbeddedBroker:
 
     def stop(self, timeout_s: float = 5.0) -> None:
         """Stop the broker, its process or thread (clients see the connection drop)."""
-        proc, self._proc = self._proc, None
-        if proc is not None:
-            import subprocess
-
-            if proc.poll() is None:
-                proc.terminate()
-            try:
-                proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-            if proc.stdout is not None:
-                proc.stdout.close()
+        helper, self._proc = self._proc, None
+        if helper is not None:
+            helper.close_blocking(timeout_s)  # EOF on its channel: it shuts down, or is killed
             return
         loop, stopped, thread = self._loop, self._stopped, self._thread
         if loop is not None and stopped is not None:

@@ -2,7 +2,7 @@
 
 `SitlProcess` starts an `arducopter` binary (ArduPilot's firmware built for Linux, SITL board)
 in a fresh working directory, with its MAVLink SERIAL0 sent to one UDP address (a ground
-station listening with `udpin:`), and stops it by its pid. Every other port it opens is
+station listening with `udpin:`), and stops it by its pid (the helper kit's `start_process`/`stop_process`, devices/process.py). Every other port it opens is
 `base + 10 * instance` (JSON physics on UDP 9002 + 10 * instance): give each one running at
 the same time its own instance number.
 
@@ -20,14 +20,12 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
-import signal
 import subprocess
-import sys
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from groundstation.devices.process import die_with_parent
+from groundstation.devices.process import start_process, stop_process
 
 JSON_BASE_PORT = 9002
 RC_BASE_PORT = 5501
@@ -87,9 +85,8 @@ class SitlProcess:
         self.workdir = Path(tempfile.mkdtemp(prefix=f"sitl-{self.instance}-"))
         self.log_path = self.workdir / "arducopter.log"
         with open(self.log_path, "wb") as log:
-            self.proc = subprocess.Popen(self.argv(), cwd=self.workdir, stdin=subprocess.DEVNULL,
-                                         stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                                         preexec_fn=die_with_parent if sys.platform == "linux" else None)
+            self.proc = start_process(self.argv(), cwd=self.workdir, stdin=subprocess.DEVNULL,
+                                      stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
         return self
 
     def running(self) -> bool:
@@ -103,14 +100,7 @@ class SitlProcess:
 
     def stop(self, timeout_s: float = 5.0) -> None:
         """SIGTERM it (it takes 1-3 s to exit), SIGKILL if it does not; remove its directory."""
-        p = self.proc
-        if p is not None and p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-            try:
-                p.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(2.0)
+        stop_process(self.proc, timeout_s)
         if self.workdir is not None:
             with contextlib.suppress(OSError):
                 shutil.rmtree(self.workdir)

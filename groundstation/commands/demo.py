@@ -138,13 +138,12 @@ class SimProcess:
 
     def start(self, timeout_s: float = 30.0) -> None:
         """Start it and wait for its ready line; SystemExit with its output if it fails."""
-        from groundstation.devices.process import die_with_parent
+        from groundstation.devices.process import start_process
 
         # its own session (our Ctrl-C reaches it through stop()), but it dies with us: a killed
         # demo leaves no simulator holding the LiCAS ports
-        self.proc = subprocess.Popen(self.argv(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                     preexec_fn=die_with_parent,
-                                     start_new_session=True)  # our Ctrl-C stops it through stop()
+        self.proc = start_process(self.argv(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                  start_new_session=True)
         lines: list[str] = []
         deadline = time.monotonic() + timeout_s
         assert self.proc.stdout is not None
@@ -166,14 +165,9 @@ class SimProcess:
             sys.stderr.write("[sim] " + line)
 
     def stop(self, timeout_s: float = 3.0) -> None:
-        if self.proc is None or self.proc.poll() is not None:
-            return
-        self.proc.send_signal(signal.SIGTERM)
-        try:
-            self.proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(1.0)
+        from groundstation.devices.process import stop_process
+
+        stop_process(self.proc, timeout_s, kill_wait_s=1.0)
 
 
 async def _enable_teleop(gs: GroundStation, timeout_s: float = 20.0) -> None:

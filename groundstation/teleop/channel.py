@@ -2,14 +2,15 @@
 
 A Unix `SOCK_SEQPACKET` socketpair keeps message boundaries, is reliable and ordered, and
 reports the peer's death as EOF (a `recv` of b""): the relay's proof that main is gone. The
-relay's end is passed to it with `subprocess.Popen(pass_fds=...)`. Every message starts with a
+relay's end is passed to it with `subprocess.Popen(pass_fds=...)` (`devices/process.py`'s `Helper`). Every message starts with a
 one-byte tag:
 
 | tag | direction | body |
 | --- | --- | --- |
 | `H` | main -> relay | nothing: the heartbeat (`[teleop] heartbeat_hz`) |
+| `I` | main -> relay | JSON: the init, first (`devices/process.py`'s helper kit): settings, endpoints, ports to bind |
 | `C` | main -> relay | JSON `{"op": ..., "id": n, ...}`: a command (`enable`, `disable`, `estop`, `opcode`, `virtual`, `stop`), or `auth` (the token and the API's port, for the command port) |
-| `P` | relay -> main | JSON `{"leader": port, "feedback": port, "pid": n}` once bound, or `{"error": text}` |
+| `P` | relay -> main | READY, JSON `{"leader": port, "feedback": port, "command": port, "pid": n}` once bound, or `{"error": text}` |
 | `A` | relay -> main | JSON `{"id": n, "ok", "status", "detail", "data"}`: the answer to a command |
 | `S` | relay -> main | JSON status: state, counters, alarms, link counters (`status_hz`, and at once on a change) |
 | `L` | relay -> main | `LEADER` struct + the source as UTF-8: a leader sample (rate-limited, `bus_rate_hz`) |
@@ -28,10 +29,11 @@ from typing import Any
 
 # the channel's primitives are shared with the MAVLink forwarder's: their one home is devices/channel.py
 from groundstation.devices.channel import MAX_MESSAGE, decode_json, encode_json, receive, socketpair  # noqa: F401
+from groundstation.devices.process import INIT, READY  # noqa: F401  (the helper kit's two tags)
 
 HEARTBEAT = b"H"
 CMD = b"C"
-PORTS = b"P"
+PORTS = READY
 ANSWER = b"A"
 STATUS = b"S"
 LEADER_TAG = b"L"

@@ -1,10 +1,10 @@
 """The relay process: the AC1 leader -> LiCAS A1 relay's loop (its gates: `gates.py`).
 
-Run by the main process as `python -m groundstation.teleop.relay --fd N --init JSON` (see
-`groundstation/teleop/service.py`), so that nothing else in the product (the 3D view, the
-dashboard, the recorder, MAVLink) can stall it. It binds the leader and feedback UDP ports
-itself (they die with it), reports the real ports to main, and then runs one blocking
-`selectors` loop: no asyncio, no bus, no threads. Data flow (docs/teleop.md):
+Run by the main process as `python -m groundstation.teleop.relay --fd N`, its settings in the
+channel's init message (the helper kit, `devices/process.py`; see `groundstation/teleop/service.py`),
+so that nothing else in the product (the 3D view, the dashboard, the recorder, MAVLink) can stall
+it. It binds the leader and feedback UDP ports itself (they die with it), reports the real ports
+to main, and then runs one blocking `selectors` loop: no asyncio, no bus, no threads. Data flow (docs/teleop.md):
 
     leader UDP (ECI mode 1) -> validate -> source gate -> map -> joint limits -> speed limit
         -> send to LiCAS (ECI mode 1) -> then, rate-limited, the samples to main (channel.py)
@@ -25,25 +25,21 @@ States:
     any --disable--> disabled
 
 Main gone (EOF on the channel): hold, stop everything and exit (the ports are freed; LiCAS,
-no longer kept alive, stops itself 1.5 s later). PR_SET_PDEATHSIG is a second guard.
+no longer kept alive, stops itself 1.5 s later). PR_SET_PDEATHSIG is a second guard
+(`helper_main`).
 """
 
 from __future__ import annotations
 
-import argparse
-import gc
-import json
 import logging
-import os
 import selectors
-import signal
 import socket
 import sys
 import time
 from typing import Any
 
 from groundstation.core.config import split_hostport
-from groundstation.devices.process import die_with_parent, renice
+from groundstation.devices.process import helper_failed, helper_main, helper_ready
 from groundstation.devices.udp import bind_udp, open_sender
 from groundstation.teleop import channel as ch
 from groundstation.teleop.command_port import CommandPort, listen
@@ -94,14 +90,6 @@ def licas_hosts(value: str) -> frozenset[str]:
     if host in ("0.0.0.0", "::", ""):  # "any": the references go to this machine
         addrs |= {"127.0.0.1", "::1"}
     return frozenset(addrs | {a.removeprefix("::ffff:") for a in addrs})
-
-
-def _die_with_parent(parent: int) -> None:
-    """PR_SET_PDEATHSIG(SIGTERM): the kernel signals us when main dies (a second guard, after
-    the channel's EOF). Linux only; elsewhere the EOF alone does it."""
-    die_with_parent()
-    if os.getppid() != parent:  # main died before the guard was set
-        raise SystemExit(0)
 
 
 def _order(event: tuple[selectors.SelectorKey, int]) -> int:
@@ -167,24 +155,8 @@ def serve(relay: Relay, chan: socket.socket, leader: socket.socket, feedback: so
         sel.close()
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m groundstation.teleop.relay",
-                                description="the teleop relay process (started by the ground station)")
-    p.add_argument("--fd", type=int, required=True, help="the relay's end of the channel to main")
-    p.add_argument("--init", required=True, help="JSON: settings, endpoints, ports, parent pid")
-    args = p.parse_args(argv)
-    init = json.loads(args.init)
-    logging.basicConfig(level=init.get("log_level", logging.INFO),
-                        format="%(asctime)s relay %(levelname)s %(message)s")
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is main's: it closes the channel
-
-    def _term(_sig: int, _frame: Any) -> None:
-        raise SystemExit(0)
-
-    signal.signal(signal.SIGTERM, _term)
-    _die_with_parent(int(init["parent"]))
-    chan = socket.socket(fileno=args.fd)
-    chan.setblocking(False)
+def run(chan: socket.socket, init: dict[str, Any]) -> int:
+    """Bind the relay's ports, report them (`helper_ready`), and serve until main goes."""
     socks: list[socket.socket] = []
     try:
         settings = settings_from_dict(init["settings"])
@@ -202,29 +174,30 @@ def main(argv: list[str] | None = None) -> int:
         if listener is not None:
             socks.append(listener)
     except Exception as exc:
-        chan.setblocking(True)
-        chan.send(ch.encode_json(ch.PORTS, {"error": str(exc)}))
+        helper_failed(chan, str(exc))
         for s in socks:
             s.close()
         return 2
-    renice(settings.relay_nice, "teleop relay")  # when a datagram wakes the relay, it runs before the rest
     relay = Relay(settings, ref_sock, op_sock, chan, reason=str(init.get("reason", "")), feedback_from=feedback_from)
     port = None
     if listener is not None:
         port = CommandPort(listener, relay.port_command, relay.port_command_done, lambda: (relay.state, relay.reason),
                            bool(init["command"]["token_required"]))
         relay.command_port = port
-    gc.collect()
-    gc.freeze()  # what start-up built is never scanned again: shorter collections in the hot loop
-    chan.send(ch.encode_json(ch.PORTS, {"leader": leader.getsockname()[1],
-                                        "feedback": feedback.getsockname()[1], "pid": os.getpid(),
-                                        "command": port.port if port is not None else None}))
+    # when a datagram wakes the relay, it runs before the rest (relay_nice)
+    helper_ready(chan, {"leader": leader.getsockname()[1], "feedback": feedback.getsockname()[1],
+                        "command": port.port if port is not None else None}, settings.relay_nice, "teleop relay")
     try:
         serve(relay, chan, leader, feedback, port)
     finally:
-        for s in (*socks, chan):
+        for s in socks:
             s.close()
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return helper_main("relay", run, argv, prog="python -m groundstation.teleop.relay",
+                       description="the teleop relay process (started by the ground station)")
 
 
 if __name__ == "__main__":

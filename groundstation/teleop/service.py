@@ -23,13 +23,8 @@ from __future__ import annotations
 
 import asyncio
 import itertools
-import json
 import logging
 import math
-import os
-import select
-import socket
-import subprocess
 import time
 from collections import deque
 from typing import TYPE_CHECKING, Any
@@ -45,14 +40,13 @@ from groundstation.core.messages import (
     TeleopCommand,
     TeleopState,
 )
-from groundstation.devices.channel import serve
 from groundstation.devices.licas.codec import (
     OPCODE_TERMINATE,
     LicasDecodeError,
     decode_feedback,
     encode_opcode,
 )
-from groundstation.devices.process import spawn_module
+from groundstation.devices.process import Helper, HelperStartError
 from groundstation.devices.urls import is_loopback
 from groundstation.teleop import channel as ch
 from groundstation.teleop.settings import TeleopSettings, settings_to_dict
@@ -131,17 +125,15 @@ class Teleop:
         self.licas_link = RelayLinkMonitor("licas", settings.licas_timeout_s)
         gs.links.add(self.leader_link)
         gs.links.add(self.licas_link)
-        # the relay process
-        self.proc: subprocess.Popen[bytes] | None = None
+        # the relay process (the helper kit: devices/process.py)
+        self.relay = Helper("groundstation.teleop.relay", "relay", dispatch=self._dispatch,
+                            on_eof=self._on_relay_eof)
         self.relay_pid: int | None = None
         self.relay_starts = 0
         self.relay_alive = False
-        self._sock: socket.socket | None = None
-        self._dead = asyncio.Event()
         self._closing = False
         self._ids = itertools.count(1)
         self._waiting: dict[int, asyncio.Future[dict[str, Any]]] = {}
-        self._ready: asyncio.Future[dict[str, Any]] | None = None
         self.leader_port: int | None = None
         self.feedback_port: int | None = None
         self.command_port: int | None = None  # the relay's own HTTP command port (command_port.py)
@@ -157,28 +149,18 @@ class Teleop:
 
     # ------------------------------------------------------------ the relay process
 
-    def _popen(self, reason: str) -> socket.socket:
-        mine, theirs = ch.socketpair()
+    def _init(self, reason: str) -> dict[str, Any]:
+        """The relay's init message (on the channel: the settings, endpoints, the ports to bind)."""
         cfg = self.gs.config
-        init = {"settings": settings_to_dict(self.s), "leader": cfg.leader,
+        self.relay_starts += 1
+        self._access_sent = None  # a new relay gets the token and the API's port again
+        return {"settings": settings_to_dict(self.s), "leader": cfg.leader,
                 "licas_feedback": cfg.licas_feedback, "licas": cfg.licas,
-                "licas_keepalive": cfg.licas_keepalive, "parent": os.getpid(), "reason": reason,
+                "licas_keepalive": cfg.licas_keepalive, "reason": reason,
                 "ports": ({"leader": self.leader_port, "feedback": self.feedback_port,
                            "command": self.command_port}
                           if self.leader_port is not None else None),
-                "command": self._command_endpoint(),
-                "log_level": logging.getLogger("groundstation").getEffectiveLevel() or logging.INFO}
-        try:
-            # from the loop's thread: PR_SET_PDEATHSIG fires when the *thread* that forked exits
-            self.proc = spawn_module("groundstation.teleop.relay",
-                                     ["--fd", str(theirs.fileno()), "--init", json.dumps(init)],
-                                     pass_fds=(theirs.fileno(),))
-        finally:
-            theirs.close()
-        self.relay_starts += 1
-        self._sock = mine
-        self._access_sent = None  # a new relay gets the token and the API's port again
-        return mine
+                "command": self._command_endpoint()}
 
     def _check_exposure(self) -> None:
         """Refuse to start with a port that lets anyone on the network drive the arms: the leader
@@ -221,48 +203,23 @@ class Teleop:
 
     def _spawn_sync(self) -> None:
         """Start the first relay and wait (blocking, at start-up only) for its ports."""
-        sock = self._popen("")
-        deadline = time.monotonic() + self.s.relay_start_timeout_s
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0 or not select.select([sock], [], [], left)[0]:
-                self._kill()
+        try:
+            # from the loop's thread: PR_SET_PDEATHSIG fires when the *thread* that forked exits
+            info = self.relay.start_blocking(self._init(""), self.s.relay_start_timeout_s)
+        except HelperStartError as exc:
+            if exc.kind == "timeout":
                 raise ConfigError(f"teleop: the relay process did not start within "
-                                  f"{self.s.relay_start_timeout_s:g} s ([teleop] relay_start_timeout_s)")
-            try:
-                msg = sock.recv(ch.MAX_MESSAGE)
-            except BlockingIOError:
-                continue
-            if not msg:
-                self._kill()
-                raise ConfigError("teleop: the relay process exited at start-up (see its log above)")
-            if msg[:1] == ch.PORTS:
-                info = ch.decode_json(msg)
-                if "error" in info:
-                    self._kill()
-                    raise ConfigError(str(info["error"]))
-                self._started(info)
-                break
-        asyncio.get_running_loop().add_reader(sock.fileno(), self._readable)
+                                  f"{self.s.relay_start_timeout_s:g} s ([teleop] relay_start_timeout_s)") from None
+            raise ConfigError(f"teleop: {exc}" if exc.kind == "exited" else str(exc)) from None
+        self.relay.attach()
+        self._started(info)
         self._publish_state()
 
     async def _spawn(self, reason: str) -> None:
-        loop = asyncio.get_running_loop()
-        sock = self._popen(reason)
-        self._ready = loop.create_future()
-        loop.add_reader(sock.fileno(), self._readable)
         try:
-            info = await asyncio.wait_for(self._ready, self.s.relay_start_timeout_s)
-        except TimeoutError:
-            self._detach()
-            self._kill()
-            raise RelayDied(f"the relay process did not start within {self.s.relay_start_timeout_s:g} s") from None
-        finally:
-            self._ready = None
-        if "error" in info:
-            self._detach()
-            self._kill()
-            raise RelayDied(str(info["error"]))
+            info = await self.relay.start(self._init(reason), self.s.relay_start_timeout_s)
+        except HelperStartError as exc:
+            raise RelayDied(str(exc)) from None
         self._started(info)
 
     def _started(self, info: dict[str, Any]) -> None:
@@ -271,7 +228,6 @@ class Teleop:
         self.relay_pid = int(info["pid"])
         self.relay_alive = True
         self._status_rx = time.monotonic()
-        self._dead.clear()
         cmd = info.get("command")
         self.command_port = int(cmd) if cmd is not None else None
         if self.command_port is not None:
@@ -283,39 +239,18 @@ class Teleop:
                  f", commands on TCP port {self.command_port}" if self.command_port is not None else "")
         self._send_access()
 
-    def _detach(self) -> None:
-        if self._sock is not None:
-            try:
-                asyncio.get_running_loop().remove_reader(self._sock.fileno())
-            except (RuntimeError, ValueError):
-                pass
-            self._sock.close()
-            self._sock = None
-
-    def _kill(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.kill()
-            try:
-                self.proc.wait(2.0)
-            except subprocess.TimeoutExpired:
-                pass
-
     def _on_relay_eof(self) -> None:
         """The relay's end closed: it died (or was stopped by `close`)."""
-        self._detach()
         was_alive = self.relay_alive
         self.relay_alive = False
         for fut in self._waiting.values():
             if not fut.done():
                 fut.set_result({"ok": False, "status": "unavailable", "detail": "the teleop relay process died"})
         self._waiting.clear()
-        if self._ready is not None and not self._ready.done():
-            self._ready.set_result({"error": "the relay process exited at start-up"})
-        self._dead.set()
         self.gs.alarms.clear("teleop.relay_stalled")  # dead, not stalled: teleop.relay_down says so
         if self._closing or not was_alive:
             return
-        code = self.proc.poll() if self.proc is not None else None
+        code = self.relay.returncode
         why = f"exit code {code}" if code is not None else "channel closed"
         self.gs.alarms.raise_("teleop.relay_down", "critical", "teleop",
                               f"the teleop relay process died ({why}): restarting it, disabled")
@@ -325,14 +260,12 @@ class Teleop:
     async def relay_task(self) -> None:
         """`teleop.relay`: (re)start the relay process, then wait for it to die."""
         if not self.relay_alive:
-            code = self.proc.returncode if self.proc is not None else None
+            code = self.relay.returncode
             await self._spawn(f"relay restarted after a failure (exit code {code})")
             self.gs.alarms.clear("teleop.relay_down")
-        await self._dead.wait()
+        code = await self.relay.wait_exit()
         if self._closing:
             return
-        proc = self.proc
-        code = await asyncio.to_thread(proc.wait) if proc is not None else None
         raise RelayDied(f"the teleop relay process exited (code {code})")
 
     async def heartbeat_task(self) -> None:
@@ -360,26 +293,9 @@ class Teleop:
             log.error("teleop: the relay process %s has sent no status for %.0f ms", self.relay_pid, age * 1000)
 
     def _send(self, msg: bytes) -> bool:
-        sock = self._sock
-        if sock is None or not self.relay_alive:
-            return False
-        try:
-            sock.send(msg)
-            return True
-        except (BlockingIOError, InterruptedError, OSError):
-            return False
+        return self.relay_alive and self.relay.send(msg)
 
     # ------------------------------------------------------------ the relay's messages
-
-    def _readable(self) -> None:
-        sock = self._sock
-        if sock is not None:
-            serve(sock, 512, self._dispatch, self._on_relay_eof, self._bad_message)
-
-    def _bad_message(self, msg: bytes) -> None:
-        self.stream_errors += 1
-        if self.stream_errors < 10:
-            log.exception("teleop: bad message from the relay (%d bytes)", len(msg))
 
     def _dispatch(self, msg: bytes) -> None:
         tag = msg[:1]
@@ -414,9 +330,6 @@ class Teleop:
             if op in ("enable", "disable", "estop"):
                 self.bus.publish("cmd/teleop", TeleopCommand(op, source=str(cmd.get("source", "relay-http"))))
                 log.info("teleop: %s on the relay's command port: %s %s", op, cmd.get("status"), cmd.get("detail"))
-        elif tag == ch.PORTS:
-            if self._ready is not None and not self._ready.done():
-                self._ready.set_result(ch.decode_json(msg))
         else:
             self.stream_errors += 1
 
@@ -561,7 +474,7 @@ class Teleop:
             "relay": {"pid": self.relay_pid, "alive": self.relay_alive, "starts": self.relay_starts,
                       "status_age_s": now - self._status_rx if self.relay_alive else None,
                       "stalls": self.stalls,
-                      "stream_errors": self.stream_errors,
+                      "stream_errors": self.stream_errors + self.relay.stream_errors,
                       "command_ms_p99": lat[int(0.99 * (len(lat) - 1))] if lat else None,
                       "command_to_relay_ms_p99": one_way[int(0.99 * (len(one_way) - 1))] if one_way else None,
                       "command_to_relay_ms_max": one_way[-1] if one_way else None},
@@ -571,10 +484,4 @@ class Teleop:
         """Stop the relay: ask it, close the channel (EOF: it exits), wait, kill if it must."""
         self._closing = True
         self._send(ch.encode_json(ch.CMD, {"op": "stop", "id": 0}))
-        self._detach()
-        proc = self.proc
-        if proc is not None and proc.poll() is None:
-            try:
-                await asyncio.wait_for(asyncio.to_thread(proc.wait), 1.0)
-            except TimeoutError:
-                proc.kill()
+        await self.relay.close(1.0)

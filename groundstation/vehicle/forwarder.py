@@ -29,39 +29,31 @@ dies). Every message starts with a one-byte tag:
 
 A copy for main that does not fit the channel (main stalled for seconds) is dropped and counted
 (`to_main_dropped`); forwarding never waits for main. Main gone (EOF): close everything and
-exit, freeing the ports; PR_SET_PDEATHSIG is a second guard.
+exit, freeing the ports; PR_SET_PDEATHSIG is a second guard. Start-up, init and readiness are
+the helper kit's (`devices/process.py`: `Helper` in main, `helper_main` here).
 """
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import contextlib
-import gc
 import logging
-import os
-import signal
 import socket
 import sys
 from typing import Any
 
-from groundstation.devices import channel
-from groundstation.devices.channel import decode_json, encode_json, receive
+from groundstation.devices.channel import encode_json, receive
 from groundstation.devices.mavlink.link import MavlinkLink
 from groundstation.devices.mavlink.transport import open_transport, transport_state
-from groundstation.devices.process import die_with_parent, renice
+from groundstation.devices.process import helper_failed, helper_main, helper_ready
 from groundstation.devices.urls import parse_mavlink_url
 
 log = logging.getLogger("groundstation.vehicle.forwarder")
 
-INIT, TO_VEHICLE, PORTS, FROM_VEHICLE, FROM_OUTPUT, STATUS = b"I", b"T", b"P", b"V", b"O", b"S"
+# and I (the init), P (ready): the helper kit's (devices/process.py)
+TO_VEHICLE, FROM_VEHICLE, FROM_OUTPUT, STATUS = b"T", b"V", b"O", b"S"
 CHANNEL_BUFFER = 4 * 1024 * 1024  # bytes queued for a stalled main before copies are dropped
 STATUS_PERIOD_S = 0.5
-
-
-def socketpair() -> tuple[socket.socket, socket.socket]:
-    """(main's end, the forwarder's end), with room for a second or more of traffic each way."""
-    return channel.socketpair(CHANNEL_BUFFER)
 
 
 class Forwarder:
@@ -139,7 +131,7 @@ class Forwarder:
 
     def ports(self) -> dict[str, Any]:
         v = self.vehicle.local_address if self.vehicle is not None else None
-        return {"pid": os.getpid(), "vehicle": list(v) if v else None,
+        return {"vehicle": list(v) if v else None,
                 "transport": transport_state(self.vehicle.transport if self.vehicle else None),
                 "outputs": [list(a) if (a := o.local_address) else None for o in self.outputs]}
 
@@ -184,37 +176,16 @@ class Forwarder:
             await out.stop()
 
 
-def _read_init(chan: socket.socket) -> dict[str, Any]:
-    chan.setblocking(True)
-    chan.settimeout(10.0)
-    msg = chan.recv(channel.MAX_MESSAGE)
-    chan.settimeout(None)
-    chan.setblocking(False)
-    if not msg:
-        raise SystemExit(0)  # main gone before it said anything
-    if msg[:1] != INIT:
-        raise SystemExit(f"forwarder: expected the init message, got tag {msg[:1]!r}")
-    try:
-        return decode_json(msg)
-    except ValueError as exc:
-        raise SystemExit(f"forwarder: a bad init message ({exc})") from None
-
-
-async def amain(chan: socket.socket, init: dict[str, Any]) -> int:
+async def run(chan: socket.socket, init: dict[str, Any]) -> int:
+    """Open the links, report them (`helper_ready`), and forward until main goes."""
     fw = Forwarder(chan, init)
     try:
         await fw.open()
     except Exception as exc:
         await fw.close()
-        chan.setblocking(True)
-        chan.send(encode_json(PORTS, {"error": f"MAVLink: cannot open {init['url']!r}: {exc}"}))
+        helper_failed(chan, f"MAVLink: cannot open {init['url']!r}: {exc}")
         return 2
-    renice(int(init.get("nice", 0)), "MAVLink forwarder")  # woken by a datagram, it runs first
-    gc.collect()
-    gc.freeze()
-    chan.setblocking(True)
-    chan.send(encode_json(PORTS, fw.ports()))
-    chan.setblocking(False)
+    helper_ready(chan, fw.ports(), int(init.get("nice", 0)), "MAVLink forwarder")  # woken by a datagram, it runs first
     try:
         await fw.run()
     finally:
@@ -223,27 +194,8 @@ async def amain(chan: socket.socket, init: dict[str, Any]) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m groundstation.vehicle.forwarder",
-                                description="the MAVLink forwarder process (started by the ground station)")
-    p.add_argument("--fd", type=int, required=True, help="the forwarder's end of the channel to main")
-    args = p.parse_args(argv)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is main's: it closes the channel
-
-    def _term(_sig: int, _frame: Any) -> None:
-        raise SystemExit(0)
-
-    signal.signal(signal.SIGTERM, _term)
-    chan = socket.socket(fileno=args.fd)
-    init = _read_init(chan)
-    die_with_parent()
-    if os.getppid() != int(init.get("parent", os.getppid())):
-        return 0  # main died before the guard was set
-    logging.basicConfig(level=init.get("log_level", logging.INFO),
-                        format="%(asctime)s forwarder %(levelname)s %(message)s")
-    try:
-        return asyncio.run(amain(chan, init))
-    finally:
-        chan.close()
+    return helper_main("forwarder", run, argv, prog="python -m groundstation.vehicle.forwarder",
+                       description="the MAVLink forwarder process (started by the ground station)")
 
 
 if __name__ == "__main__":

@@ -12,16 +12,14 @@ starts a new one.
 
 from __future__ import annotations
 
-import asyncio
 import logging
-import os
 import subprocess
 from collections.abc import Callable
 from typing import Any
 
-from groundstation.devices.channel import decode_json, serve
+from groundstation.devices.channel import decode_json
 from groundstation.devices.mavlink.transport import Transport
-from groundstation.devices.process import spawn_module
+from groundstation.devices.process import Helper, HelperStartError
 from groundstation.vehicle import forwarder as fw
 
 log = logging.getLogger(__name__)
@@ -96,17 +94,15 @@ class ForwarderProcess:
         self.reply = reply
         self.signing_key = signing_key
         self.on_output = on_output
-        self.proc: subprocess.Popen[bytes] | None = None
+        self.helper = Helper("groundstation.vehicle.forwarder", "MAVLink forwarder", dispatch=self._dispatch,
+                             on_eof=self._on_eof, buffer=fw.CHANNEL_BUFFER)
         self.pid: int | None = None
         self.vehicle = _Remote(url, None, self._to_vehicle)
         self.outputs: list[_Remote] = []
         self.status: dict[str, Any] = {}
-        self.dead = asyncio.Event()
+        self.dead = self.helper.dead
         self.closing = False
         self.send_dropped = 0
-        self.stream_errors = 0
-        self._sock: Any = None
-        self._ready: asyncio.Future[dict[str, Any]] | None = None
 
     # ------------------------------------------------------------ lifecycle
 
@@ -116,33 +112,17 @@ class ForwarderProcess:
         Raises:
             OSError: it could not open them (the message names the link and the reason).
         """
-        loop = asyncio.get_running_loop()
-        mine, theirs = fw.socketpair()
-        try:
-            # from the loop's thread: PR_SET_PDEATHSIG fires when the *thread* that forked exits
-            self.proc = spawn_module("groundstation.vehicle.forwarder", ["--fd", str(theirs.fileno())],
-                                     pass_fds=(theirs.fileno(),))
-        finally:
-            theirs.close()
-        self._sock = mine
-        init = {"url": self.url, "outputs": self.output_urls, "reply": self.reply, "parent": os.getpid(),
+        init = {"url": self.url, "outputs": self.output_urls, "reply": self.reply,
                 "nice": self.nice, "pin_silence_s": self.pin_silence_s,
                 "require_signing": self.require_signing,
-                "signing_key": self.signing_key.hex() if self.signing_key else None,
-                "log_level": logging.getLogger("groundstation").getEffectiveLevel() or logging.INFO}
-        mine.send(fw.encode_json(fw.INIT, init))  # the key goes on the channel, never on argv
-        self._ready = loop.create_future()
-        loop.add_reader(mine.fileno(), self._readable)
+                "signing_key": self.signing_key.hex() if self.signing_key else None}
         try:
-            info = await asyncio.wait_for(self._ready, START_TIMEOUT_S)
-        except TimeoutError:
-            await self.close()
-            raise OSError(f"the MAVLink forwarder process did not start within {START_TIMEOUT_S:g} s") from None
-        finally:
-            self._ready = None
-        if "error" in info:
-            await self.close()
-            raise OSError(str(info["error"]))
+            # from the loop's thread: PR_SET_PDEATHSIG fires when the *thread* that forked exits;
+            # the key goes on the channel, never on argv
+            info = await self.helper.start(init, START_TIMEOUT_S)
+        except HelperStartError as exc:
+            self.closing = True
+            raise OSError(str(exc)) from None
         self.pid = int(info["pid"])
         self.vehicle = _Remote(self.url, info.get("vehicle"), self._to_vehicle)
         self.vehicle.update(info.get("transport") or {})
@@ -151,38 +131,28 @@ class ForwarderProcess:
                         for i, u in enumerate(self.output_urls)]
         log.info("MAVLink forwarder process %d: %s -> %d output(s)", self.pid, self.url, len(self.outputs))
 
+    @property
+    def proc(self) -> subprocess.Popen[bytes] | None:
+        return self.helper.proc
+
+    @property
+    def stream_errors(self) -> int:
+        return self.helper.stream_errors
+
     async def close(self) -> None:
         """Close the channel (the forwarder exits on its EOF) and reap the process."""
         self.closing = True
-        self._detach()
-        proc = self.proc
-        if proc is not None and proc.poll() is None:
-            try:
-                await asyncio.wait_for(asyncio.to_thread(proc.wait), 2.0)
-            except TimeoutError:
-                proc.kill()
-                await asyncio.to_thread(proc.wait)
+        await self.helper.close(2.0)
 
     async def wait_dead(self) -> None:
         """Return never while the process lives; raise `ForwarderDied` when it exits."""
-        await self.dead.wait()
-        proc = self.proc
-        code = await asyncio.to_thread(proc.wait) if proc is not None else None
+        code = await self.helper.wait_exit()
         raise ForwarderDied(f"the MAVLink forwarder process exited (code {code})")
-
-    def _detach(self) -> None:
-        if self._sock is not None:
-            try:
-                asyncio.get_running_loop().remove_reader(self._sock.fileno())
-            except (RuntimeError, ValueError):
-                pass
-            self._sock.close()
-            self._sock = None
 
     # ------------------------------------------------------------ the channel
 
     def _to_vehicle(self, data: bytes) -> None:
-        sock = self._sock
+        sock = self.helper.sock
         if sock is None:
             self.send_dropped += 1
             return
@@ -192,17 +162,6 @@ class ForwarderProcess:
         except (BlockingIOError, InterruptedError, OSError):
             self.send_dropped += 1
             self.vehicle.tx_errors += 1
-
-    def _readable(self) -> None:
-        sock = self._sock
-        if sock is None:
-            return
-        serve(sock, 512, self._dispatch, self._on_eof, self._bad_message)
-
-    def _bad_message(self, msg: bytes) -> None:
-        self.stream_errors += 1
-        if self.stream_errors < 10:
-            log.exception("MAVLink forwarder: bad message (%d bytes)", len(msg))
 
     def _dispatch(self, msg: bytes) -> None:
         tag = msg[:1]
@@ -217,14 +176,6 @@ class ForwarderProcess:
             for out, ost in zip(self.outputs, st.get("outputs") or [], strict=False):
                 out.update(ost)
                 out.tx_bytes = int(ost.get("tx_bytes", 0))
-        elif tag == fw.PORTS:
-            info = decode_json(msg)
-            if self._ready is not None and not self._ready.done():
-                self._ready.set_result(info)
 
     def _on_eof(self) -> None:
-        self._detach()
-        if self._ready is not None and not self._ready.done():
-            self._ready.set_result({"error": "the MAVLink forwarder process exited at start-up (see its log above)"})
         self.vehicle.connected = False
-        self.dead.set()

@@ -27,9 +27,9 @@ import pytest
 
 from groundstation.app import GroundStation
 from groundstation.core import config
+from groundstation.devices import process as helper_process
 from groundstation.devices.licas.codec import pack_reference
 from groundstation.sim.world import SimSettings, SimWorld
-from groundstation.teleop import service as teleop_service
 from tests.e2e.harness import Follower, Leader, Ports
 from tests.support.waiting import wait_until_async
 
@@ -52,7 +52,7 @@ def step_the_relays_clock(monkeypatch: pytest.MonkeyPatch, offset_file: Path) ->
     clock, and the relay never sleeps, it selects) starts with libfaketime reading its wall
     clock offset from `offset_file` at every call; the monotonic clock stays real."""
     offset_file.write_text("+0\n")
-    real_spawn = teleop_service.spawn_module
+    real_spawn = helper_process.spawn_module
 
     def spawn(module: str, args: list[str], pass_fds: tuple[int, ...] = (), stdout: int | None = None) -> Any:
         if module != "groundstation.teleop.relay":
@@ -66,7 +66,7 @@ def step_the_relays_clock(monkeypatch: pytest.MonkeyPatch, offset_file: Path) ->
             os.environ.clear()
             os.environ.update(saved)
 
-    monkeypatch.setattr(teleop_service, "spawn_module", spawn)
+    monkeypatch.setattr(helper_process, "spawn_module", spawn)
 
 
 class OwnClockLeader(Leader):

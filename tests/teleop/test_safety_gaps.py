@@ -15,7 +15,6 @@ get is read at the simulator:
 from __future__ import annotations
 
 import asyncio
-import json
 import math
 import os
 import signal
@@ -28,7 +27,7 @@ import httpx
 import pytest
 
 from groundstation.devices.licas import codec as lc
-from groundstation.devices.process import spawn_module
+from groundstation.devices.process import INIT, spawn_module
 from groundstation.teleop import channel as ch
 from groundstation.teleop.settings import TeleopSettings, settings_to_dict
 from tests.support.ports import free_tcp_port
@@ -279,9 +278,9 @@ def test_the_relay_answers_503_until_mains_token_arrives() -> None:
     init = {"settings": settings_to_dict(TeleopSettings()), "leader": "127.0.0.1:0",
             "licas_feedback": "127.0.0.1:0", "licas": sp, "licas_keepalive": sp, "parent": os.getpid(),
             "reason": "", "ports": None, "command": {"host": "127.0.0.1", "port": 0, "token_required": True}}
-    proc = spawn_module("groundstation.teleop.relay", ["--fd", str(theirs.fileno()), "--init", json.dumps(init)],
-                        pass_fds=(theirs.fileno(),))
+    proc = spawn_module("groundstation.teleop.relay", ["--fd", str(theirs.fileno())], pass_fds=(theirs.fileno(),))
     theirs.close()
+    mine.send(ch.encode_json(INIT, init))  # the init goes on the channel (devices/process.py)
     try:
         mine.settimeout(20)
         info: dict[str, Any] = {}
