@@ -107,6 +107,7 @@ class BagLog:
         self.vsl: dict[str, float | None] = {}
         self.tip: dict[str, Any] = {}
         self.uav_p: list[float | None] | None = None
+        self.pending: list[tuple[int, str, Callable[[], dict[str, Any]]]] = []
 
     def _handlers(self, topics: set[str]) -> dict[str, list[Callable[[Any, int], Emit]]]:
         h: dict[str, list[Callable[[Any, int], Emit]]] = {}
@@ -196,11 +197,15 @@ class BagLog:
             self.tip[key] = _num(_field(msg, path))
             if not primary:
                 return []
-            # the tip's position from its pose topic; without one, the UAV's (docs/recording.md)
-            pos = self.tip.get("p") or self.uav_p or [None, None, None]
-            return [("tip/state", {"t": _stamp_s(msg, ns), "position": pos,
-                                   "alpha": [self.tip.get("alpha_x"), self.tip.get("alpha_y", 0.0)],
-                                   "source": "mocap"})]
+            t = _stamp_s(msg, ns)
+
+            def build() -> dict[str, Any]:
+                # the tip's position from its pose topic; without one, the UAV's (docs/recording.md)
+                pos = self.tip.get("p") or self.uav_p or [None, None, None]
+                return {"t": t, "position": pos, "source": "mocap",
+                        "alpha": [self.tip.get("alpha_x"), self.tip.get("alpha_y", 0.0)]}
+            self._defer("tip/state", ns, build)
+            return []
         return fn
 
     def _vsl(self, key: str, path: tuple[str, ...], primary: bool) -> Callable[[Any, int], Emit]:
@@ -208,13 +213,29 @@ class BagLog:
             self.vsl[key] = _num(_field(msg, path))
             if not primary:
                 return []
-            v = self.vsl
-            enc = v.get("encoder")
-            return [("vsl/state", {
-                "t": _stamp_s(msg, ns), "sigma_target": v.get("sigma_target"), "sigma": v.get("sigma"),
-                "encoder": int(enc) if enc is not None else 0, "motor_target": 0,
-                "load_n": v.get("load_n"), "moving": False, "fault": None, "last_cmd_id": None})]
+            t = _stamp_s(msg, ns)
+
+            def build() -> dict[str, Any]:
+                v = self.vsl
+                enc = v.get("encoder")
+                return {"t": t, "sigma_target": v.get("sigma_target"), "sigma": v.get("sigma"),
+                        "encoder": int(enc) if enc is not None else 0, "motor_target": 0,
+                        "load_n": v.get("load_n"), "moving": False, "fault": None, "last_cmd_id": None}
+            self._defer("vsl/state", ns, build)
+            return []
         return fn
+
+    def _defer(self, topic: str, ns: int, build: Callable[[], dict[str, Any]]) -> None:
+        """A record made of several topics goes out once every message of its time is in (the
+        VSL node's sigma, target and load published at one stamp, in any order)."""
+        self.pending.append((ns, topic, build))
+
+    def _flush(self, before_ns: int | None) -> list[tuple[int, str, dict[str, Any]]]:
+        out = []
+        while self.pending and (before_ns is None or self.pending[0][0] < before_ns):
+            ns, topic, build = self.pending.pop(0)
+            out.append((ns, topic, build()))
+        return out
 
     def _joints(self, role: str) -> Callable[[Any, int], Emit]:
         def arr(msg: Any, name: str, order: list[int] | None) -> list[list[float | None]]:
@@ -285,15 +306,22 @@ class BagLog:
                 except Exception as exc:
                     raise LogError(f"{self.path}: message {i} on {conn.topic} ({conn.msgtype}) does not "
                                    f"decode: {exc}") from None
+                if self.pending and self.pending[0][0] < ns:
+                    yield from self._records(self._flush(ns), wanted)
                 for fn in handlers[conn.topic]:
-                    for topic, d in fn(msg, ns):
-                        if wanted is None or topic in wanted:
-                            yield LogRecord(topic, ns, ns, json.dumps(d).encode(),
-                                            f"groundstation.{_CLASS[topic]}", "json")
+                    yield from self._records([(ns, topic, d) for topic, d in fn(msg, ns)], wanted)
+            yield from self._records(self._flush(None), wanted)
             if self.progress is not None:
                 self.progress(total, total)
         finally:
             r.close()
+
+
+    @staticmethod
+    def _records(emit: list[tuple[int, str, dict[str, Any]]], wanted: set[str] | None) -> Iterator[LogRecord]:
+        for ns, topic, d in emit:
+            if wanted is None or topic in wanted:
+                yield LogRecord(topic, ns, ns, json.dumps(d).encode(), f"groundstation.{_CLASS[topic]}", "json")
 
 
 _CLASS = {"vehicle/pose": "VehiclePose", "vehicle/attitude": "Attitude", "vehicle/heartbeat": "Heartbeat",

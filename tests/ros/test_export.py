@@ -18,6 +18,7 @@ import pytest
 
 from groundstation import cli
 from groundstation.recording.reader import LogReader
+from groundstation.report.report import write_report
 from groundstation.ros import names
 from tests import ROOT
 from tests.support.ports import free_tcp_port, free_udp_port
@@ -181,3 +182,24 @@ def test_the_topic_table_in_the_docs_is_the_exported_one() -> None:
         row = next((line for line in text.splitlines() if line.startswith(f"| `{t.topic}` |")), None)
         assert row is not None, t.topic
         assert t.ros1.replace("/msg/", "/") in row and t.ros2.replace("/msg/", "/") in row, row
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fmt", ["ros1", "ros2"])
+def test_the_report_on_the_exported_bag_is_the_report_on_the_mcap(flight: Path, tmp_path: Path, fmt: str) -> None:
+    """Out and back in: the bag read by our adapter gives the MCAP's report (times on the
+    recorded clock; the same segments, transitions and numbers)."""
+    out = tmp_path / ("f.bag" if fmt == "ros1" else "f")
+    assert cli.main(["export", str(flight), "--format", fmt, "-o", str(out)]) == 0
+    a = write_report(flight, tmp_path / "a", figures_too=False)
+    b = write_report(out, tmp_path / "b", figures_too=False)
+    assert len(a["segments"]) == len(b["segments"]) > 0
+    assert len(a["transitions"]) == len(b["transitions"])
+    for x, y in zip(a["transitions"], b["transitions"], strict=True):
+        assert a["t0"] + x["t_start"] == pytest.approx(b["t0"] + y["t_start"], abs=0.05)
+        assert (x["from"], x["to"]) == (y["from"], y["to"])
+    for x, y in zip(a["segments"], b["segments"], strict=True):
+        assert x["mode"] == y["mode"]
+        for k in ("attitude_rms_rad", "position_dev_rms_m", "alpha_rms_rad"):
+            if x[k] is not None:
+                assert y[k] == pytest.approx(x[k], rel=0.05, abs=1e-4), k
