@@ -456,13 +456,17 @@ async def test_the_vehicles_boot_text_radio_and_companion_before_its_heartbeat_r
         await wait_until_async(lambda: tr.refused["bad_frame"] == 5, 5, "the stranger's garbage")
         svc._watch_pins()
         assert _foreign(gs) is None and tr.alarming == 0
-        # positive control: the stranger's forged heartbeat and arm command alarm, naming it
-        stranger.send(heartbeat(1), port)
-        stranger.send(arm_frame(), port)
+        # positive control: the stranger's forged heartbeat and arm command alarm, naming it (as
+        # MAVLink 1, and signed with some key, too: valid frames all)
+        v1 = bytes(mavlink.MAVLink_heartbeat_message(2, 3, 81, 4, 3, 3).pack(
+            mavlink.MAVLink(None, srcSystem=1, srcComponent=1), force_mavlink1=True))
+        for d in (heartbeat(1), arm_frame(), v1, heartbeat(1, key=passphrase_to_key("any"))):
+            stranger.send(d, port)
         await wait_until_async(lambda: _foreign(gs) is not None, 5, "mavlink.foreign_source")
         text = _foreign(gs).text
         assert f"{stranger.addr[0]}:{stranger.addr[1]}" in text and "foreign_source" in text
-        assert tr.refused["foreign_source"] == 2 and tr.alarming == 2
+        await wait_until_async(lambda: tr.refused["foreign_source"] == 4, 5, "4 forged frames")
+        assert tr.alarming == 4 and tr.refused["bad_frame"] == 5
         assert pin_state(tr)["peer"] == vehicle.addr  # type: ignore[index]
         assert tuple(stranger.addr) not in tr.peers and tr.peer_changes == 0
     finally:
