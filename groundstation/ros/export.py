@@ -238,7 +238,31 @@ class Converter:
     def _follower(self, d: dict[str, Any], ns: int) -> list[tuple[str, Any]]:
         def both(key: str) -> list[float]:
             return vec(d.get(f"{key}_left"), 4) + vec(d.get(f"{key}_right"), 4)
-        return [("/licas/joint_states", self._joints(ns, both("q"), both("dq"), both("tau")))]
+        out = [("/licas/joint_states", self._joints(ns, both("q"), both("dq"), both("tau")))]
+        arms = self._arm_frames(ns, vec(d.get("q_left"), 4), vec(d.get("q_right"), 4))
+        if arms is not None:
+            out.append(("/tf", arms))
+        return out
+
+    def _arm_frames(self, ns: int, left: list[float], right: list[float]) -> Any:
+        """`vsl_tip` -> each arm's shoulder, elbow and wrist (positions from the arms' kinematics,
+        `view3d.service.arm_points`, the LiCAS base taken as the tip's frame; no rotation)."""
+        from groundstation.view3d.service import arm_points
+
+        if not all(math.isfinite(x) for x in left + right):
+            return None
+        T = self.T
+        transforms = []
+        for side, q, name in ((+1, left, "left"), (-1, right, "right")):
+            pts = arm_points(q, side)
+            for frame, p in zip(n.ARM_FRAMES, pts[1:], strict=False):
+                if frame == "q2":
+                    continue
+                transforms.append(T["geometry_msgs/msg/TransformStamped"](
+                    header=self._header(ns, n.VSL_TIP), child_frame_id=f"licas_{name}_{frame}",
+                    transform=T["geometry_msgs/msg/Transform"](
+                        translation=self._vec3([float(x) for x in p]), rotation=self._quat(_IDENTITY))))
+        return T["tf2_msgs/msg/TFMessage"](transforms=transforms)
 
     def _alarm(self, d: dict[str, Any], ns: int) -> list[tuple[str, Any]]:
         T = self.T

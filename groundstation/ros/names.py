@@ -15,6 +15,8 @@ RENAMED_FRAMES = {"world": MAP, "uav": BASE_LINK, "tip": VSL_TIP}
 
 # LiCAS arms: four joints each (shoulder yaw, shoulder pitch, shoulder roll, elbow)
 JOINTS = tuple(f"{side}_joint{i}" for side in ("left", "right") for i in range(1, 5))
+# the points of `view3d.service.arm_points` after the base: frames licas_<side>_<name> ("q2" skipped)
+ARM_FRAMES = ("shoulder", "q2", "elbow", "wrist")
 
 
 @dataclass(frozen=True)
@@ -33,9 +35,11 @@ def _same(topic: str, typ: str, bus: str, content: str) -> RosTopic:
 
 
 EXPORT_TOPICS: tuple[RosTopic, ...] = (
-    _same("/tf", "tf2_msgs/msg/TFMessage", "vehicle/pose, tip/state",
+    _same("/tf", "tf2_msgs/msg/TFMessage", "vehicle/pose, tip/state, licas/feedback",
           "`map` -> `base_link` (each UAV pose, orientation from the last attitude); "
-          "`base_link` -> `vsl_tip` (each tip state after the first UAV pose)"),
+          "`base_link` -> `vsl_tip` (each tip state after the first UAV pose); "
+          "`vsl_tip` -> `licas_{left,right}_{shoulder,elbow,wrist}` (each `licas/feedback`, "
+          "positions from the arms' kinematics, the LiCAS base as the tip's frame)"),
     _same("/mavros/local_position/pose", "geometry_msgs/msg/PoseStamped", "vehicle/pose",
           "the UAV in `map` (ENU), orientation from the last `vehicle/attitude`"),
     _same("/mavros/imu/data", "sensor_msgs/msg/Imu", "vehicle/attitude",

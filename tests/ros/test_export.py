@@ -75,7 +75,7 @@ def _expected_counts(rec: dict[str, list[tuple[int, dict[str, Any]]]]) -> dict[s
         if t.topic == "/tf":
             first_pose = rec["vehicle/pose"][0][0] if rec.get("vehicle/pose") else None
             tips = sum(1 for ns, _ in rec.get("tip/state", []) if first_pose is not None and ns >= first_pose)
-            exp["/tf"] = n.get("vehicle/pose", 0) + tips
+            exp["/tf"] = n.get("vehicle/pose", 0) + tips + n.get("licas/feedback", 0)
         elif t.topic == "/rosout":
             exp["/rosout"] = sum(n.get(b, 0) for b in ("vehicle/statustext", "alarm", "marker"))
         elif t.topic.startswith("/vrpn_client_node/"):
@@ -115,8 +115,9 @@ def _check(rec: dict[str, list[tuple[int, dict[str, Any]]]], got: dict[str, list
         # the time span: first and last stamp equal the recorded first and last log_time
         assert (dst[0][0], dst[-1][0]) == (src[0][0], src[-1][0])
     # the frames: map -> base_link and base_link -> vsl_tip, nothing else
-    pairs = {(m.transforms[0].header.frame_id, m.transforms[0].child_frame_id) for _, m in got["/tf"]}
-    assert pairs == {(names.MAP, names.BASE_LINK), (names.BASE_LINK, names.VSL_TIP)}
+    pairs = {(t.header.frame_id, t.child_frame_id) for _, m in got["/tf"] for t in m.transforms}
+    arms = {(names.VSL_TIP, f"licas_{s}_{f}") for s in ("left", "right") for f in ("shoulder", "elbow", "wrist")}
+    assert pairs == {(names.MAP, names.BASE_LINK), (names.BASE_LINK, names.VSL_TIP)} | arms
     state = [m for _, m in got["/mavros/state"]]
     assert [s.mode for s in state] == [d["mode"] for _, d in rec["vehicle/heartbeat"]]
     assert [s.armed for s in state] == [d["armed"] for _, d in rec["vehicle/heartbeat"]]
