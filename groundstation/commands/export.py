@@ -8,6 +8,7 @@ rewrites an interrupted recording (no footer) as a complete file other MCAP tool
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 HELP = "export topics of an MCAP log to CSV, a ROS 1/ROS 2 bag, or the MAVLink stream to .tlog"
@@ -41,6 +42,10 @@ def main(args: argparse.Namespace) -> int:
     try:
         if args.format != "csv":
             return _to_bag(args)
+        if (args.repair or args.tlog or args.clock) and (os.path.isdir(args.file) or args.file.endswith(".bag")):
+            print(f"groundstation export: {args.file}: a ROS bag; --repair, --tlog and --clock are for "
+                  "our MCAP recordings (--list, --topic, --format work on bags)", file=sys.stderr)
+            return 2
         if args.clock:
             return _clock(args)
         if args.list:
@@ -77,8 +82,6 @@ def main(args: argparse.Namespace) -> int:
 
 def _to_bag(args: argparse.Namespace) -> int:
     """`--format ros1|ros2 -o OUT`: the log as a ROS bag, with a progress bar on stderr."""
-    import os
-
     from groundstation.recording.reader import LogError, Progress
 
     if not args.output or args.output == "-":
