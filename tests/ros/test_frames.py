@@ -80,7 +80,9 @@ def test_a_recording_from_before_the_rename_still_opens_and_exports_with_the_new
         w.finish()
     loaded = LoadedLog(str(path))
     assert len(loaded) == 10 and loaded.decode(9).position == (0.0, 0.0, 10.0)
-    counts, _ = to_bag(path, tmp_path / "old.bag", "ros1")
+    seen: list[tuple[int, int]] = []
+    counts, _ = to_bag(path, tmp_path / "old.bag", "ros1", progress=lambda done, total: seen.append((done, total)))
+    assert seen and seen[-1][0] == seen[-1][1] == path.stat().st_size  # the progress bar reaches its end
     assert counts == {"/mavros/local_position/pose": 10, "/tf": 10}
     from rosbags.highlevel import AnyReader
 
