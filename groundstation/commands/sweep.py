@@ -95,9 +95,10 @@ def main(args: argparse.Namespace) -> int:
         wall = time.monotonic() - t0
         files = [f.name for f in runner.write_results(out, rows, spec, args.csv)]
         cs = summary.cells(rows, spec)
+        design = summary.cells(rows, spec, summary.design_axes(spec))
         files.append(summary.write_summary(out, cs, spec).name)
-        figs = [] if args.no_plots else summary.plots(out, rows, cs, spec)
-        index = summary.write_index(out, rows, cs, spec, figs, wall, files)
+        figs = [] if args.no_plots else summary.plots(out, rows, design, spec)
+        index = summary.write_index(out, rows, cs, spec, figs, wall, files, design)
     except (runner.SweepError, spec_mod.SpecError) as exc:
         print(f"groundstation sweep: {exc}", file=sys.stderr)
         return 2
@@ -105,9 +106,9 @@ def main(args: argparse.Namespace) -> int:
     print(f"{len(rows)} runs ({computed} computed now, {len(rows) - computed} from earlier part files) in "
           f"{wall:.1f} s wall ({computed / wall if wall > 0 else 0:.1f} runs/s); {len(cs)} cells")
     x, y = summary.PARETO[spec.scenario]
-    print(f"Pareto front ({x} against {y}):")
-    for i in summary.pareto(cs, x, y):
-        c = cs[i]
+    print(f"Pareto front ({x} against {y}; per policy and setting, over every condition and seed):")
+    for i in summary.pareto(design, x, y):
+        c = design[i]
         print(f"  {summary.cell_name(c, spec)}: {x} {c[x]:.4g} [{c[x + '_lo']:.4g}, {c[x + '_hi']:.4g}], "
               f"{y} {c[y]:.4g} [{c[y + '_lo']:.4g}, {c[y + '_hi']:.4g}]")
     print(f"wrote {index}")

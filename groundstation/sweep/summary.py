@@ -38,9 +38,19 @@ def bootstrap_mean(x: np.ndarray, rng: np.random.Generator, n_boot: int = BOOT) 
     return m, float(lo), float(hi)
 
 
-def cells(rows: Sequence[dict[str, Any]], spec: Spec) -> list[dict[str, Any]]:
-    """One entry per cell: its axes, `n` (runs), and per metric mean / lo / hi."""
-    keys = spec.cell_axes()
+def design_axes(spec: Spec) -> list[str]:
+    """What a lab chooses (the policy, the scheduler's settings), not the conditions it meets."""
+    return ["policy"] + [f"scheduler.{k}" for k in spec.scheduler_axes]
+
+
+def cells(rows: Sequence[dict[str, Any]], spec: Spec, keys: Sequence[str] | None = None) -> list[dict[str, Any]]:
+    """One entry per cell: its axes, `n` (runs), and per metric mean / lo / hi.
+
+    Args:
+        keys: the axes that make a cell (default: every axis but the seed); `design_axes(spec)`
+            pools the conditions (payload, gust, blow, transition) with the seeds.
+    """
+    keys = list(keys) if keys is not None else spec.cell_axes()
     groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for r in rows:
         k = tuple("" if isinstance(r[c], float) and math.isnan(r[c]) else r[c] for c in keys)
@@ -71,6 +81,8 @@ def cell_name(c: dict[str, Any], spec: Spec) -> str:
     """A cell's axes that vary in this sweep, as `policy payload_kg=1 ...`."""
     parts = [str(c["policy"])]
     for k in spec.cell_axes()[1:]:
+        if k not in c:
+            continue
         short = k.removeprefix("scheduler.")
         varies = (len(spec.scheduler_axes.get(short, [])) > 1 if k.startswith("scheduler.")
                   else len(spec.axes.get(k, [])) > 1)
@@ -95,7 +107,8 @@ def _fmt(v: float, nd: int = 3) -> str:
 
 
 def plots(out: Path, rows: Sequence[dict[str, Any]], cs: list[dict[str, Any]], spec: Spec) -> list[tuple[str, str]]:
-    """boxes.png (every metric, a box per policy) and pareto.png; [(file, caption)]."""
+    """boxes.png (every metric, a box per policy) and pareto.png (`cs`: the design cells);
+    [(file, caption)]."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -120,36 +133,58 @@ def plots(out: Path, rows: Sequence[dict[str, Any]], cs: list[dict[str, Any]], s
     plt.close(fig)
     x, y = PARETO[spec.scenario]
     front = pareto(cs, x, y)
-    fig, ax = plt.subplots(figsize=(7.5, 5.0))
+    fig, (ax, zx) = plt.subplots(1, 2, figsize=(12, 5.0))
     colors = dict(zip(sc.POLICIES, ("tab:blue", "tab:orange", "tab:green", "tab:red"), strict=True))
-    for p in policies:
-        pts = [c for c in cs if c["policy"] == p]
-        ax.errorbar([c[x] for c in pts], [c[y] for c in pts],
-                    xerr=[[c[x] - c[f"{x}_lo"] for c in pts], [c[f"{x}_hi"] - c[x] for c in pts]],
-                    yerr=[[c[y] - c[f"{y}_lo"] for c in pts], [c[f"{y}_hi"] - c[y] for c in pts]],
-                    fmt="o", ms=4, lw=0.6, alpha=0.7, color=colors[p], label=p)
+
+    def draw(a: Any, pts_of: Sequence[str], label: bool) -> None:
+        for p in pts_of:
+            pts = [c for c in cs if c["policy"] == p]
+            a.errorbar([c[x] for c in pts], [c[y] for c in pts],
+                       xerr=[[c[x] - c[f"{x}_lo"] for c in pts], [c[f"{x}_hi"] - c[x] for c in pts]],
+                       yerr=[[c[y] - c[f"{y}_lo"] for c in pts], [c[f"{y}_hi"] - c[y] for c in pts]],
+                       fmt="o", ms=4, lw=0.6, alpha=0.7, color=colors[p], label=p)
+            if label:
+                for c in pts:
+                    name = cell_name(c, spec).removeprefix(p).strip()
+                    name = name.replace("attitude_on_rad=", "a=").replace("swing_on_j_per_kg=", "s=")
+                    if name:
+                        a.annotate(name, (c[x], c[y]), fontsize=6, xytext=(3, 2), textcoords="offset points")
+        a.set_xlabel(f"{x} (mean, 95 % interval)")
+        a.set_ylabel(f"{y} (mean, 95 % interval)")
+        a.grid(alpha=0.3)
+
+    draw(ax, policies, False)
     fx, fy = [cs[i][x] for i in front], [cs[i][y] for i in front]
     ax.step(fx, fy, where="post", color="k", lw=1, label="Pareto front")
-    ax.set_xlabel(f"{x} (cell mean, 95 % interval)")
-    ax.set_ylabel(f"{y} (cell mean, 95 % interval)")
-    ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    ax.set_title(f"{spec.scenario}: {len(cs)} cells, smaller is better on both axes", fontsize=10)
+    ax.set_title(f"{spec.scenario}: {len(cs)} policies/settings, each over all its conditions and seeds;"
+                 " smaller is better", fontsize=9)
+    near = [p for p in ("combined", "scheduler") if p in policies]
+    if near:
+        draw(zx, near, True)
+        zf = [i for i in front if cs[i]["policy"] in near]
+        zx.plot([cs[i][x] for i in zf], [cs[i][y] for i in zf], "k-", lw=1)
+        zx.set_title("zoom: combined and the scheduler's settings (front in black)", fontsize=9)
+    else:
+        zx.axis("off")
     fig.tight_layout()
     fig.savefig(out / "pareto.png", dpi=70)
     plt.close(fig)
     return [("boxes.png", "Every run's metrics, one box per policy (whiskers 1.5 IQR, outliers hidden)"),
-            ("pareto.png", f"Cell means of {x} against {y}, the Pareto front in black")]
+            ("pareto.png", f"Mean {x} against mean {y} per policy and scheduler setting (over every "
+                           "condition and seed), 95 % intervals, the Pareto front in black")]
 
 
 def write_index(out: Path, rows: Sequence[dict[str, Any]], cs: list[dict[str, Any]], spec: Spec,
-                figs: list[tuple[str, str]], wall_s: float | None, files: list[str]) -> Path:
-    """index.html: what ran, the cells with intervals, the front, the figures."""
+                figs: list[tuple[str, str]], wall_s: float | None, files: list[str],
+                design: list[dict[str, Any]] | None = None) -> Path:
+    """index.html: what ran, the front (of the `design` cells), the figures, every cell."""
     metrics = list(sc.METRICS[spec.scenario])
     x, y = PARETO[spec.scenario]
-    front = pareto(cs, x, y)
+    design = design if design is not None else cells(rows, spec, design_axes(spec))
+    front = pareto(design, x, y)
 
-    def table(idx: Sequence[int]) -> str:
+    def table(idx: Sequence[int], cs: list[dict[str, Any]] = cs) -> str:
         head = "<tr><th>cell</th><th>runs</th>" + "".join(f"<th>{html.escape(m)}</th>" for m in metrics) + "</tr>"
         body = []
         for i in idx:
@@ -179,7 +214,9 @@ th{{background:#f3f3f3}}img{{max-width:100%}}.warn{{color:#a33}}figcaption{{colo
 Each cell's value is the mean over its seeds, with its 95 % bootstrap interval
 ({BOOT} resamples, seeded).</p>
 <h2>Axes</h2><ul>{axes}</ul>
-<h2>Pareto front ({html.escape(x)} against {html.escape(y)})</h2>{table(front)}
+<h2>Pareto front ({html.escape(x)} against {html.escape(y)})</h2>
+<p>Per policy and scheduler setting, over every condition and seed of the sweep.</p>{table(front, design)}
+<h2>Every policy and setting</h2>{table(range(len(design)), design)}
 {imgs}
 <h2>Every cell</h2>{table(range(len(cs)))}
 <h2>Metrics</h2><ul>{doc}</ul>
