@@ -103,3 +103,11 @@ def pytest_runtest_protocol(item: _pytest.Item, nextitem: _pytest.Item | None) -
         return (yield)
     finally:
         _current.pop()
+
+
+def pytest_xdist_auto_num_workers(config: _pytest.Config) -> int:
+    """`-n auto`: one worker per core, plus one. Most of the suite waits on real-time peers
+    (simulators flying, timeouts running out) rather than computing: the serial run used 0.4 of
+    the 2 cores on average. `GS_TEST_WORKERS` (scripts/test) sets the number instead."""
+    return (_os.cpu_count() or 1) + 1
+

@@ -102,7 +102,8 @@ async def test_boot_time_mode_reset_is_reported_truthfully() -> None:
         assert svc.last_heartbeat.mode == "LOITER"
         # ... then lost at "ArduPilot Ready": the heartbeat, /api/state and the bus say so
         await wait_until(lambda: svc.last_heartbeat.mode == "STABILIZE", 30, "the boot-time mode reset")
-        assert "ArduPilot Ready" in texts(gs)
+        # its text comes with the reset (the heartbeat may show the mode a moment before)
+        await wait_until(lambda: "ArduPilot Ready" in texts(gs), 10, "ArduPilot Ready")
         state = (await c.get("/api/state")).json()
         assert state["vehicle"]["mode"] == "STABILIZE"
         assert time.monotonic() - t_boot < 30
