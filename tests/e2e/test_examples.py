@@ -5,9 +5,8 @@ endpoint on a free port), then `groundstation report` on the logs the missions r
 Asserts the paper's directions where the quick mode keeps them meaningful.
 
 The missions fly in real time (one to one and a half minutes each): they fly at the same time,
-in three demos started together by the module (`FLEETS`: the longest mission alone, the others
-two by two, each demo's missions one after the other as before), and each test waits for its own
-mission's result. A report test waits for the mission whose log it reads (it fails if that
+in two demos started together by the module (`FLEETS`; each demo's missions one after the other
+as before), and each test waits for its own mission's result. A report test waits for the mission whose log it reads (it fails if that
 mission failed; it never skips).
 """
 
@@ -31,8 +30,9 @@ pytestmark = pytest.mark.timeout(900)
 
 EXAMPLES = ROOT / "examples"
 ENV = dict(os.environ, PYTHONUNBUFFERED="1", GS_MISSION_QUICK="1")
-# the demos flown at once, and the missions each flies in turn (about 1.5, 1.5 and 1.7 min)
-FLEETS = (("licas_pick_and_place",), ("pick_and_place", "hover_impacts"), ("pick_and_place_vsl", "fans"))
+# the demos flown at once, and the missions each flies in turn (about 2 and 2.6 min; a third
+# demo would save half a minute and load the 2-core machine past what a real-time flight bears)
+FLEETS = (("licas_pick_and_place", "fans"), ("pick_and_place", "pick_and_place_vsl", "hover_impacts"))
 TIMEOUT_S = {"licas_pick_and_place": 300.0}
 
 
