@@ -134,6 +134,10 @@ async def test_top_bar_and_a_battery_alarm_from_a_simulated_low_battery(browser:
         await page.wait_for_function("document.getElementById('tb-gps').textContent.includes('3D')", timeout=20000)
         await page.wait_for_function("document.getElementById('tb-battery').className.includes('warn')", timeout=20000)
         await page.wait_for_function("document.getElementById('tb-radio').textContent.includes('%')", timeout=20000)
+        # where each threshold came from (issue 28): the autopilot's BATT_* in the battery chip's tooltip
+        await page.wait_for_function(
+            "document.getElementById('tb-battery').title.includes('autopilot BATT_LOW_VOLT')", timeout=20000)
+        batt_title = await page.get_attribute("#tb-battery", "title")
         bar = {k: await page.text_content(f"#tb-{k}") for k in ("mode", "armed", "battery", "gps", "ekf", "radio", "teleop")}
         chip = await page.text_content("#alarm-chip")
         chip_cls = await page.get_attribute("#alarm-chip", "class")
@@ -148,6 +152,8 @@ async def test_top_bar_and_a_battery_alarm_from_a_simulated_low_battery(browser:
         await gs.stop()
     assert bar["mode"] == "POSHOLD" and bar["armed"] == "ARMED"
     assert (bar["battery"] or "").startswith("BAT 25 %")
+    assert "6 cells (BATTERY_STATUS cell voltages)" in (batt_title or ""), batt_title
+    assert "critical < 19.80 V (autopilot BATT_CRT_VOLT)" in (batt_title or ""), batt_title
     assert "14 sat" in (bar["gps"] or "") and bar["ekf"] == "EKF ok"
     assert (bar["teleop"] or "").startswith("teleop DISABLED")
     assert "battery low" in (chip or "") and "warning" in (chip_cls or "")

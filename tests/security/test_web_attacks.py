@@ -145,7 +145,7 @@ def test_cross_site_simple_requests_are_refused_and_change_nothing(station: GsPr
             assert is_problem(code, hdrs, res, want), (path, headers, code, res)
     time.sleep(0.5)  # anything that got through would have reached the aircraft by now
     assert observed(state(port)) == before
-    # the refusals were counted by reason, and the page cannot read the answer's data either
+    # and the page cannot read the answer's data either (no CORS header on a refusal)
     code, hdrs, _ = raw(port, "POST", "/api/vehicle/arm", {"Origin": ATTACKER})
     assert "access-control-allow-origin" not in hdrs
 
