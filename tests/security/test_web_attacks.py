@@ -21,6 +21,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 import psutil
 import pytest
@@ -174,6 +175,37 @@ def test_positive_control_the_dashboards_own_requests_arm_land_and_record(statio
     assert code in (200, 409), res  # landed and disarmed, or disarmed by the autopilot already
 
 
+def test_the_relays_command_port_without_a_token_refuses_other_pages(station: GsProcess) -> None:
+    """The relay's own e-stop/enable port (`urls.teleop_commands`, no token as shipped on loopback):
+    a form, a no-cors fetch, a JSON fetch from another page and a rebound name's same-origin
+    request are refused and move nothing; the dashboard's own origin e-stops (positive control)."""
+    port = station.p.http
+    s = state(port)
+    relay = urlsplit(s["urls"]["teleop_commands"])
+    assert relay.hostname == "127.0.0.1" and relay.port and relay.port != port, relay
+    rport, path = relay.port, relay.path
+    before = observed(s)
+    rebound = f"rebind.attacker.example:{rport}"
+    attacks = [({"Origin": ATTACKER, "Content-Type": "text/plain"}, b'{"op": "enable"}'),
+               ({"Origin": ATTACKER, "Content-Type": "application/x-www-form-urlencoded"}, b"op=estop"),
+               ({"Origin": ATTACKER, "Content-Type": "application/json"}, b'{"op": "estop"}'),
+               ({"Origin": "null", "Content-Type": "text/plain"}, b'{"op": "enable"}'),
+               ({"Origin": f"http://127.0.0.1:{rport}", "Content-Type": "application/json"}, b'{"op": "estop"}'),
+               ({"Host": rebound, "Origin": f"http://{rebound}", "Content-Type": "application/json"},
+                b'{"op": "enable"}')]
+    for headers, body in attacks:
+        code, hdrs, res = raw(rport, "POST", path, headers, body)
+        assert code == 403, (headers, code, res)
+        assert "access-control-allow-origin" not in hdrs
+    time.sleep(0.5)
+    assert observed(state(port)) == before
+    # positive control: the dashboard's page (its origin is the API's port) e-stops the arms
+    code, hdrs, res = raw(rport, "POST", path, own(port), b'{"op": "estop"}')
+    assert code == 200, (code, res)
+    assert hdrs.get("access-control-allow-origin") == f"http://127.0.0.1:{port}"
+    wait_for(lambda: state(port)["teleop"]["state"] == "estop", 10, "the e-stop at main")
+
+
 # ------------------------------------------------------------------ DNS rebinding
 
 
@@ -203,7 +235,8 @@ def test_foreign_host_is_refused_on_reads_and_commands(station: GsProcess) -> No
 
 
 async def _ws(port: int, origin: str | None, **kw: Any) -> Any:
-    return await websockets.connect(f"ws://127.0.0.1:{port}/ws", origin=origin, open_timeout=10, **kw)
+    return await websockets.connect(f"ws://127.0.0.1:{port}/ws", origin=origin,  # type: ignore[arg-type]
+                                    open_timeout=10, **kw)
 
 
 def test_foreign_origin_websocket_is_refused_own_origin_gets_frames(station: GsProcess) -> None:
