@@ -51,8 +51,7 @@ FEEDBACK_MARGIN = 0.5  # rad past the A1's joint limits that a measured pose may
 TS_CREEP = 1e-3
 JOINTS = tuple(f"{side} q{i}" for side in ("left", "right") for i in range(1, 5))
 
-def _fmt(addr: tuple[Any, ...]) -> str:
-    return f"{addr[0]}:{addr[1]}"
+_fmt = ch.fmt_addr
 
 
 class _Rate:
@@ -121,7 +120,7 @@ class Relay:
         self._fb_from = feedback_from
         self._fb_from_text = ", ".join(sorted(feedback_from)) if feedback_from else ""
         # state
-        self.state = "disabled"
+        self.state: ch.State = "disabled"
         self.reason = reason
         self.selected = "leader"  # or VIRTUAL
         self.locked: tuple[str, int] | None = None
@@ -155,7 +154,7 @@ class Relay:
         self._main_armed = False  # the watchdog runs from main's first message (start-up is slow)
         self.exit = False
         # alarms this relay has active: id -> [severity, text] (main mirrors them)
-        self.alarms: dict[str, list[str]] = {}
+        self.alarms: dict[str, tuple[ch.Severity, str]] = {}
         # timers
         self._next_keepalive = time.monotonic()
         self._next_status = 0.0
@@ -172,9 +171,7 @@ class Relay:
         # counters
         self.rejected: dict[str, int] = {}
         self.feedback_rejected: dict[str, int] = {}
-        self.counts = {"leader_valid": 0, "forwarded": 0, "aligning_refs": 0, "clamped": 0,
-                       "speed_limited": 0, "send_errors": 0, "feedback": 0, "keepalive": 0,
-                       "opcodes": 0, "virtual": 0, "holds": 0, "main_lost": 0}
+        self.counts = dict.fromkeys(ch.COUNTERS[:-1], 0)  # and tcp_non_finite, below
         # link counters (main turns them into its `leader` and `licas` link monitors)
         self.leader_rx = 0
         self.leader_rejected = 0
@@ -398,7 +395,7 @@ class Relay:
 
     # ------------------------------------------------------------ states
 
-    def _set_state(self, state: str, reason: str = "") -> None:
+    def _set_state(self, state: ch.State, reason: str = "") -> None:
         changed = state != self.state or reason != self.reason
         self.state = state
         self.reason = reason
@@ -715,10 +712,10 @@ class Relay:
 
     # ------------------------------------------------------------ the stream to main
 
-    def _alarm(self, alarm_id: str, severity: str, text: str) -> None:
+    def _alarm(self, alarm_id: str, severity: ch.Severity, text: str) -> None:
         old = self.alarms.get(alarm_id)
         if old is None or old[1] != text:
-            self.alarms[alarm_id] = [severity, text]
+            self.alarms[alarm_id] = (severity, text)
             self._dirty = True
 
     def _clear(self, alarm_id: str) -> None:
@@ -758,24 +755,23 @@ class Relay:
                 if not self._send(msg):
                     self.dropped[kind] += 1
 
-    def status(self) -> dict[str, Any]:
-        return {
-            "state": self.state, "reason": self.reason, "selected": self.selected,
-            "locked": _fmt(self.locked) if self.locked else None,
-            "align_progress": self.align_progress, "period_s": self.period_s, "play": self._play,
-            "last_rx": self._last_rx, "last_sent_t": self._last_sent_t, "follower_t": self._follower_t,
-            "counts": {**self.counts, "tcp_non_finite": self.tcp_non_finite[0]}, "rejected": self.rejected, "feedback_rejected": self.feedback_rejected,
-            "leader_link": [self.leader_rx, self.leader_rejected, self.leader_last_rx],
-            "licas_link": [self.licas_rx, self.licas_rejected, self._follower_t],
-            "alarms": self.alarms, "dropped": self.dropped, "main_stale": self.main_stale,
-            "command_port": self.command_port.stats() if self.command_port is not None else None,
-            "t_mono": time.monotonic(),
-        }
+    def status(self) -> ch.RelayStatus:
+        return ch.RelayStatus(
+            state=self.state, reason=self.reason, selected=self.selected, locked=self.locked,
+            align_progress=self.align_progress, period_s=self.period_s, play=self._play,
+            last_rx=self._last_rx, last_sent_t=self._last_sent_t, follower_t=self._follower_t,
+            counts={**self.counts, "tcp_non_finite": self.tcp_non_finite[0]}, rejected=self.rejected,
+            feedback_rejected=self.feedback_rejected, dropped=self.dropped,
+            leader_link=ch.LinkCounters(self.leader_rx, self.leader_rejected, self.leader_last_rx),
+            licas_link=ch.LinkCounters(self.licas_rx, self.licas_rejected, self._follower_t),
+            alarms=self.alarms, main_stale=self.main_stale,
+            command_port=self.command_port.stats() if self.command_port is not None else None,
+            t_mono=time.monotonic())
 
     def flush_status(self) -> None:
         """Send the status if something changed since the last one (or the period is due)."""
         if self._dirty and self.chan is not None:
-            if self._send(ch.encode_json(ch.STATUS, self.status())):
+            if self._send(self.status().encode()):
                 self._dirty = False
 
     def _answer(self, mid: int, ok: bool, status: str, detail: str, data: dict[str, Any] | None = None) -> None:

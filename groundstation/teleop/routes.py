@@ -80,7 +80,7 @@ async def opcode(request: Request, body: OpcodeBody) -> JSONResponse:
 async def virtual_leader(request: Request, body: VirtualLeaderBody) -> JSONResponse:
     if not all(math.isfinite(x) for x in body.q_left + body.q_right):
         return invalid_response("q_left and q_right must hold finite numbers")
-    sample = LeaderSample(time.time(), "virtual", 0.0, tuple(body.q_left),  # type: ignore[arg-type]
-                          tuple(body.q_right), 0.0)  # type: ignore[arg-type]
+    ql, qr = body.q_left, body.q_right
+    sample = LeaderSample(time.time(), "virtual", 0.0, (ql[0], ql[1], ql[2], ql[3]), (qr[0], qr[1], qr[2], qr[3]), 0.0)
     res = await get_gs(request).bus.request("cmd/teleop/virtual_leader", sample)
     return result_response(res)

@@ -15,8 +15,9 @@ in this process can stall it. This module:
   `licas/feedback` (`feedback_publish_hz`), `teleop/state`, the `leader` and `licas` links,
   the relay's alarms, and the `teleop_stats` section (with every sample dropped on the way).
 
-Attributes mirror the relay's (`state`, `reason`, `counts`, `rejected`, `locked`, ...) as of
-its last status (`status_hz`, and at once on a state change).
+`status` is the relay's last `RelayStatus` (`channel.py`; `status_hz`, and at once on a state
+change), one object: `stats()` and the properties (`state`, `reason`, `counts`, `locked`, ...)
+read from it.
 """
 
 from __future__ import annotations
@@ -24,10 +25,11 @@ from __future__ import annotations
 import asyncio
 import itertools
 import logging
-import math
 import time
 from collections import deque
-from typing import TYPE_CHECKING, Any
+from collections.abc import Mapping
+from dataclasses import replace
+from typing import TYPE_CHECKING, Any, Literal
 
 from groundstation.core.config import ConfigError, split_hostport
 from groundstation.core.links import LinkMonitor
@@ -44,7 +46,6 @@ from groundstation.devices.licas.codec import (
     OPCODE_TERMINATE,
     LicasDecodeError,
     decode_feedback,
-    encode_opcode,
 )
 from groundstation.devices.process import Helper, HelperStartError
 from groundstation.devices.urls import is_loopback
@@ -57,7 +58,11 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 VIRTUAL = "virtual"
+ResultStatus = Literal["accepted", "refused", "timeout", "unavailable", "invalid"]
 MODE_JOINT_POSITION = 1
+
+
+_STATUSES: dict[Any, ResultStatus] = {s: s for s in ("accepted", "refused", "timeout", "unavailable", "invalid")}
 
 
 class RelayDied(RuntimeError):
@@ -99,27 +104,11 @@ class Teleop:
         self.gs = gs
         self.bus = gs.bus
         self.s = settings
-        # the relay's state as of its last status
-        self.state = "disabled"
-        self.reason = ""
-        self.selected = "leader"
-        self.locked: tuple[str, int] | None = None
-        self._locked_text: str | None = None
-        self.period_s: float | None = None
-        self._play = 1.0 / settings.align_rate_hz
-        self._last_rx: float | None = None
-        self._last_sent_t = 0.0
-        self._follower_t: float | None = None
-        self.align_progress = 0.0
-        self.rejected: dict[str, int] = {}
-        self.feedback_rejected: dict[str, int] = {}
-        self.counts: dict[str, int] = {k: 0 for k in (
-            "leader_valid", "forwarded", "aligning_refs", "clamped", "speed_limited", "send_errors",
-            "feedback", "keepalive", "opcodes", "virtual", "holds", "main_lost")}
-        self.relay_dropped: dict[str, int] = {}  # samples the relay did not pass to main
+        # the relay's state as of its last status (one object: the API reads from it)
+        self.status = ch.RelayStatus(play=1.0 / settings.align_rate_hz)
+        self._ref_t_mono = 0.0  # the last reference main got (its monotonic send time)
         self.stream_errors = 0  # undecodable messages from the relay
         self._published: tuple[Any, ...] | None = None
-        self._relay_alarms: dict[str, list[str]] = {}
         # links
         self.leader_link = RelayLinkMonitor("leader", settings.leader_timeout_s)
         self.licas_link = RelayLinkMonitor("licas", settings.licas_timeout_s)
@@ -138,7 +127,6 @@ class Teleop:
         self.feedback_port: int | None = None
         self.command_port: int | None = None  # the relay's own HTTP command port (command_port.py)
         self._access_sent: tuple[Any, ...] | None = None
-        self.command_port_stats: dict[str, Any] | None = None
         self.cmd_latency_ms: deque[float] = deque(maxlen=1000)  # main -> relay -> main, per command
         self.cmd_to_relay_ms: deque[float] = deque(maxlen=1000)  # main's send -> the relay applies it
         self._status_rx = time.monotonic()  # the relay's last status (`teleop.relay_stalled`)
@@ -230,8 +218,9 @@ class Teleop:
         self._status_rx = time.monotonic()
         cmd = info.get("command")
         self.command_port = int(cmd) if cmd is not None else None
-        if self.command_port is not None:
-            host = str(self._command_endpoint()["host"])  # type: ignore[index]
+        endpoint = self._command_endpoint()
+        if self.command_port is not None and endpoint is not None:
+            host = str(endpoint["host"])
             shown = "127.0.0.1" if host in ("0.0.0.0", "") else (f"[{host}]" if ":" in host else host)
             self.gs.urls["teleop_commands"] = f"http://{shown}:{self.command_port}/api/teleop/command"
         log.info("teleop: relay process %d on leader port %d, feedback port %d%s", self.relay_pid,
@@ -254,7 +243,7 @@ class Teleop:
         why = f"exit code {code}" if code is not None else "channel closed"
         self.gs.alarms.raise_("teleop.relay_down", "critical", "teleop",
                               f"the teleop relay process died ({why}): restarting it, disabled")
-        self.state, self.reason = "disabled", f"relay process died ({why}): restarting"
+        self.status = replace(self.status, state="disabled", reason=f"relay process died ({why}): restarting")
         self._publish_state()
 
     async def relay_task(self) -> None:
@@ -300,13 +289,14 @@ class Teleop:
     def _dispatch(self, msg: bytes) -> None:
         tag = msg[:1]
         if tag == ch.LEADER_TAG:
-            v, src = ch.decode_leader(msg)
-            self.bus.publish("teleop/leader", LeaderSample(v[0], src, v[2], v[3:7], v[7:11], v[11]))  # type: ignore[arg-type]
+            lf = ch.decode_leader(msg)
+            self.bus.publish("teleop/leader", LeaderSample(lf.t, lf.source, lf.play, lf.q_left, lf.q_right,
+                                                           lf.timestamp))
         elif tag == ch.REF_TAG:
             r = ch.decode_ref(msg)
-            self._last_sent_t = r[1]
+            self._ref_t_mono = r.t_mono
             self.bus.publish("teleop/reference", FollowerReference(
-                r[0], MODE_JOINT_POSITION, r[2], r[3:7], r[7:11], bool(r[11])))  # type: ignore[arg-type]
+                r.t, MODE_JOINT_POSITION, r.play, r.q_left, r.q_right, r.clamped))
         elif tag == ch.FEEDBACK_TAG:
             t, data = ch.decode_feedback_message(msg)
             try:
@@ -318,7 +308,7 @@ class Teleop:
                 t, fb.packet_id, fb.p_left, fb.p_right, fb.q_left, fb.q_right, fb.dq_left,
                 fb.dq_right, fb.tau_left, fb.tau_right, fb.pwm_left, fb.pwm_right))
         elif tag == ch.STATUS:
-            self._on_status(ch.decode_json(msg))
+            self._on_status(ch.RelayStatus.decode(msg))
         elif tag == ch.ANSWER:
             ans = ch.decode_json(msg)
             fut = self._waiting.pop(int(ans.get("id", 0)), None)
@@ -333,47 +323,79 @@ class Teleop:
         else:
             self.stream_errors += 1
 
-    def _on_status(self, st: dict[str, Any]) -> None:
+    def _on_status(self, st: ch.RelayStatus) -> None:
         now = time.monotonic()
         self._status_rx = now
         if self.gs.alarms.is_active("teleop.relay_stalled"):
             self.gs.alarms.clear("teleop.relay_stalled")
             log.info("teleop: the relay process is reporting again")
-        self.state, self.reason, self.selected = st["state"], st["reason"], st["selected"]
-        locked = st["locked"]
-        if locked != self._locked_text:
-            self._locked_text = locked
-            host, _, port = locked.rpartition(":") if locked else ("", "", "")
-            self.locked = (host, int(port)) if locked else None
-        self.align_progress = st["align_progress"]
-        self.period_s, self._play = st["period_s"], st["play"]
-        self._last_rx, self._follower_t = st["last_rx"], st["follower_t"]
-        self._last_sent_t = max(self._last_sent_t, st["last_sent_t"])
-        self.counts.update(st["counts"])
-        self.rejected, self.feedback_rejected = st["rejected"], st["feedback_rejected"]
-        self.relay_dropped = st["dropped"]
-        self.command_port_stats = st.get("command_port")
-        for link, counters in ((self.leader_link, st["leader_link"]), (self.licas_link, st["licas_link"])):
+        old, self.status = self.status, st
+        for link, counters in ((self.leader_link, st.leader_link), (self.licas_link, st.licas_link)):
             rejected = link.rejected
-            link.update(int(counters[0]), int(counters[1]), counters[2], now)
+            link.update(counters.rx, counters.rejected, counters.last_rx, now)
             if link.rejected != rejected:  # a rejection shows at once, not at the next link check
                 self.bus.publish(f"link/{link.name}", link.health(now))
-        alarms: dict[str, list[str]] = st["alarms"]
-        for alarm_id in self._relay_alarms.keys() - alarms.keys():
+        for alarm_id in old.alarms.keys() - st.alarms.keys():
             self.gs.alarms.clear(alarm_id)
-        for alarm_id, (severity, text) in alarms.items():
-            self.gs.alarms.raise_(alarm_id, severity, "teleop", text)  # type: ignore[arg-type]
-        self._relay_alarms = alarms
+        for alarm_id, (severity, text) in st.alarms.items():
+            self.gs.alarms.raise_(alarm_id, severity, "teleop", text)
         self._publish_state()
 
+    # the relay's state, as of its last status
+    @property
+    def state(self) -> ch.State:
+        return self.status.state
+
+    @property
+    def reason(self) -> str:
+        return self.status.reason
+
+    @property
+    def selected(self) -> str:
+        return self.status.selected
+
+    @property
+    def locked(self) -> tuple[str, int] | None:
+        return self.status.locked
+
+    @property
+    def counts(self) -> Mapping[str, int]:
+        return self.status.counts
+
+    @property
+    def rejected(self) -> Mapping[str, int]:
+        return self.status.rejected
+
+    @property
+    def feedback_rejected(self) -> Mapping[str, int]:
+        return self.status.feedback_rejected
+
+    @property
+    def period_s(self) -> float | None:
+        return self.status.period_s
+
+    @property
+    def align_progress(self) -> float:
+        return self.status.align_progress
+
+    @property
+    def last_rx(self) -> float | None:
+        """When the relay last took a leader sample (monotonic)."""
+        return self.status.last_rx
+
+    @property
+    def last_sent_t(self) -> float:
+        """When the relay last sent a reference (monotonic): its last status, or a later sample."""
+        return max(self._ref_t_mono, self.status.last_sent_t)
+
     def _publish_state(self) -> None:
-        source = VIRTUAL if self.selected == VIRTUAL else self._locked_text
-        key = (self.state, self.reason, source, round(self.align_progress, 2))
+        st = self.status
+        source = VIRTUAL if st.selected == VIRTUAL else st.locked_text
+        key = (st.state, st.reason, source, round(st.align_progress, 2))
         if key == self._published:
             return
         self._published = key
-        self.bus.publish("teleop/state", TeleopState(time.time(), self.state, self.reason,  # type: ignore[arg-type]
-                                                     source, self.align_progress))
+        self.bus.publish("teleop/state", TeleopState(time.time(), st.state, st.reason, source, st.align_progress))
 
     # ------------------------------------------------------------ requests
 
@@ -384,7 +406,12 @@ class Teleop:
         fut: asyncio.Future[dict[str, Any]] = asyncio.get_running_loop().create_future()
         self._waiting[mid] = fut
         t0 = time.perf_counter()
-        if not self._send(ch.encode_json(ch.CMD, {"op": op, "id": mid, "t_mono": time.monotonic(), **kw})):
+        try:
+            msg = ch.encode_json(ch.CMD, {"op": op, "id": mid, "t_mono": time.monotonic(), **kw})
+        except (TypeError, ValueError):  # not JSON: the relay would refuse it anyway
+            self._waiting.pop(mid, None)
+            return CommandResult(False, "invalid", f"teleop {op!r}: the values are not numbers")
+        if not self._send(msg):
             self._waiting.pop(mid, None)
             return CommandResult(False, "unavailable", "the teleop relay process does not take commands")
         try:
@@ -395,11 +422,8 @@ class Teleop:
         self.cmd_latency_ms.append((time.perf_counter() - t0) * 1e3)
         if isinstance(ans.get("rx_delay_ms"), float):
             self.cmd_to_relay_ms.append(ans["rx_delay_ms"])
-        status = ans.get("status")
-        if status not in ("accepted", "refused", "timeout", "unavailable", "invalid"):
-            status = "invalid"
-        return CommandResult(bool(ans.get("ok")), status, str(ans.get("detail", "")),  # type: ignore[arg-type]
-                             data=ans.get("data") or {})
+        return CommandResult(bool(ans.get("ok")), _STATUSES.get(ans.get("status"), "invalid"),
+                             str(ans.get("detail", "")), data=ans.get("data") or {})
 
     async def on_teleop_command(self, cmd: TeleopCommand) -> CommandResult:
         """`cmd/teleop`: enable (source "virtual" selects the virtual leader), disable, estop,
@@ -410,29 +434,18 @@ class Teleop:
         return await self._request(action, source=str(cmd.source))
 
     async def on_virtual_leader(self, sample: LeaderSample) -> CommandResult:
-        """`cmd/teleop/virtual_leader`: a dashboard sample through the same relay and gates."""
-        if self.selected != VIRTUAL:
-            return CommandResult(False, "refused",
-                                 "the virtual leader is not selected: enable with source 'virtual'")
+        """`cmd/teleop/virtual_leader`: a dashboard sample through the same relay and gates
+        (the route checks the values; the relay checks them again, and whether it is selected)."""
         try:
-            ql = tuple(float(x) for x in sample.q_left)
-            qr = tuple(float(x) for x in sample.q_right)
-        except (TypeError, ValueError):
-            return CommandResult(False, "invalid", "q_left and q_right must be 4 numbers each")
-        if len(ql) != 4 or len(qr) != 4 or not math.isfinite(sum(ql) + sum(qr)):
-            return CommandResult(False, "invalid", "q_left and q_right must be 4 finite numbers each")
-        return await self._request("virtual", q=[*ql, *qr])
+            q = [*sample.q_left, *sample.q_right]
+        except TypeError:
+            q = []  # the relay refuses it, with its reason
+        return await self._request("virtual", q=q)
 
     async def on_opcode(self, cmd: OpcodeCommand) -> CommandResult:
-        """`cmd/licas/opcode`: terminate (-1) needs confirm and is sent 3 times 100 ms apart."""
+        """`cmd/licas/opcode`: terminate (-1) needs confirm and is sent 3 times 100 ms apart (the
+        relay checks the code)."""
         code = getattr(cmd, "code", None)
-        try:
-            encode_opcode(code)  # type: ignore[arg-type]
-        except ValueError as exc:
-            return CommandResult(False, "invalid", str(exc))
-        if code is None or code < OPCODE_TERMINATE:
-            return CommandResult(False, "invalid",
-                                 f"op-code {code}: use 0 keep-alive, -1 terminate or > 0 a task")
         if code == OPCODE_TERMINATE and not cmd.confirm:
             return CommandResult(False, "refused", "terminate (-1) stops the LiCAS control program; "
                                  "send it again with confirm=true")
@@ -447,30 +460,33 @@ class Teleop:
 
     def feedback_fresh(self, now: float | None = None) -> bool:
         now = time.monotonic() if now is None else now
-        return self._follower_t is not None and now - self._follower_t <= self.s.feedback_max_age_s
+        t = self.status.follower_t
+        return t is not None and now - t <= self.s.feedback_max_age_s
 
     def play_time(self) -> float:
         """playTime sent with references: the configured override, else the leader's period."""
-        return self._play
+        play = self.status.play
+        return play if play is not None else 1.0 / self.s.align_rate_hz
 
     def stats(self) -> dict[str, Any]:
         """The `teleop_stats` section of `/api/state`."""
         now = time.monotonic()
         lat = sorted(self.cmd_latency_ms)
         one_way = sorted(self.cmd_to_relay_ms)
+        st = self.status
         return {
-            "state": self.state,
-            "selected": self.selected,
-            "locked": self._locked_text,
-            "period_s": self.period_s,
+            "state": st.state,
+            "selected": st.selected,
+            "locked": st.locked_text,
+            "period_s": st.period_s,
             "play_time_s": self.play_time(),
-            "leader_rejected": dict(self.rejected),
-            "feedback_rejected": dict(self.feedback_rejected),
-            "feedback_age_s": None if self._follower_t is None else now - self._follower_t,
+            "leader_rejected": dict(st.rejected),
+            "feedback_rejected": dict(st.feedback_rejected),
+            "feedback_age_s": None if st.follower_t is None else now - st.follower_t,
             "ports": {"leader": self.leader_port, "feedback": self.feedback_port, "command": self.command_port},
-            "command_port": self.command_port_stats,
-            **self.counts,
-            "dropped_to_consumers": dict(self.relay_dropped),
+            "command_port": dict(st.command_port) if st.command_port is not None else None,
+            **st.counts,
+            "dropped_to_consumers": dict(st.dropped),
             "relay": {"pid": self.relay_pid, "alive": self.relay_alive, "starts": self.relay_starts,
                       "status_age_s": now - self._status_rx if self.relay_alive else None,
                       "stalls": self.stalls,

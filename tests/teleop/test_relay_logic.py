@@ -169,7 +169,7 @@ def test_unset_tcp_fields_from_the_authors_client_do_not_stop_teleop(make_relay:
         1, 0.01, 0, 0, 0, 0, 0, 0, *POSE, 5.0)[29:]
     relay.on_leader_datagram(nan_tcp, LEADER)
     assert relay.counts["leader_valid"] == 1 and relay.rejected == {}
-    assert relay.status()["counts"]["tcp_non_finite"] == 1
+    assert relay.status().counts["tcp_non_finite"] == 1
     assert relay._target == pytest.approx(list(POSE))
 
 

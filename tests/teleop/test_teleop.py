@@ -240,7 +240,7 @@ async def test_speed_limit_on_a_leader_jump(rig: Rig) -> None:
         # (the relay's own clock reading for this reference, q1 left): the listener runs inside
         # the relay's publish, right after the send
         sent: list[tuple[float, float]] = []
-        rig.gs.bus.listen("teleop/reference", lambda _t, m: sent.append((rig.tel._last_sent_t, m.q_left[0])))
+        rig.gs.bus.listen("teleop/reference", lambda _t, m: sent.append((rig.tel.last_sent_t, m.q_left[0])))
         leader.pose = ((POSE_A[0][0] + 1.0, *POSE_A[0][1:]), POSE_A[1])  # +1 rad in one sample
         await wait_until(lambda: bool(sent) and sent[-1][1] == pytest.approx(POSE_A[0][0] + 1.0, abs=1e-6),
                          3.0, "the follower reference at the new pose")
@@ -294,7 +294,7 @@ async def _hold_and_rejoin(rig: Rig) -> None:
         await rig.wait_state("tracking", 5.0)
         leader.pause()
         t_hold = await rig.wait_state("hold", 5.0)
-        delay = t_hold - rig.tel._last_rx
+        delay = t_hold - rig.tel.last_rx
         print(f"\nsilent leader -> hold after {delay * 1000:.1f} ms (timeout 100 ms)")
         # never before the 100 ms timeout; after it, as soon as the relay's loop runs and its
         # state reaches this process (a shared, loaded machine: up to hundreds of ms)
