@@ -1,7 +1,7 @@
 """LiCAS teleoperation, the main process's side: the relay process, its proxy and its samples.
 
 The relay itself (validation, source lock, joint limits, 6 rad/s, aligning, hold, e-stop,
-keep-alive, op-codes) runs in its own process, `groundstation/teleop/relay.py`, so that nothing
+keep-alive, op-codes) runs in its own process, `groundstation/teleop/relay/`, so that nothing
 in this process can stall it. This module:
 
 - starts it (`python -m groundstation.teleop.relay`) with one end of a socketpair

@@ -1,4 +1,4 @@
-"""The relay's own HTTP command port (groundstation/teleop/command_port.py), against a real relay
+"""The relay's own HTTP command port (groundstation/teleop/relay/command_port.py), against a real relay
 process with the LiCAS simulator over loopback: e-stop, enable and disable without the main
 process; the token and the dashboard's origin; bad HTTP never reaches the arms nor stops the
 relay; an e-stop still works while main is stopped (SIGSTOP).

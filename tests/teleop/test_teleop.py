@@ -21,7 +21,7 @@ from groundstation.core.messages import OpcodeCommand, TeleopCommand
 from groundstation.devices.licas import codec as lc
 from groundstation.sim.leader import LeaderSim
 from groundstation.sim.licas import Q_MAX, Q_MIN, LicasSim
-from groundstation.teleop.gates import FEEDBACK_MARGIN
+from groundstation.teleop.relay.relay import FEEDBACK_MARGIN
 
 D = math.pi / 180
 

@@ -222,7 +222,7 @@ def test_alignment_never_starts_outside_the_joint_limits(rig: Rig) -> None:
     def corrupt_feedback() -> None:
         while not stop.is_set():
             # 0.3 rad past every joint's limit: an overshoot an arm can report (further out than
-            # FEEDBACK_MARGIN, the relay refuses the packet: tests/teleop/test_relay_logic.py)
+            # FEEDBACK_MARGIN, the relay refuses the packet: tests/teleop/test_relay.py)
             sock.sendto(FEEDBACK.pack(7, *([0.0] * 6 + [hi + 0.3 for hi in Q_MAX] + [0.0] * 24)),
                         ("127.0.0.1", rig.p.fb))
             time.sleep(0.01)

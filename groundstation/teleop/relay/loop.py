@@ -1,4 +1,4 @@
-"""The relay process: the AC1 leader -> LiCAS A1 relay's loop (its gates: `gates.py`).
+"""The relay process: the AC1 leader -> LiCAS A1 relay's loop (its gates: `relay.py`).
 
 Run by the main process as `python -m groundstation.teleop.relay --fd N`, its settings in the
 channel's init message (the helper kit, `devices/process.py`; see `groundstation/teleop/service.py`),
@@ -42,8 +42,8 @@ from groundstation.core.config import split_hostport
 from groundstation.devices.process import helper_failed, helper_main, helper_ready
 from groundstation.devices.udp import bind_udp, open_sender
 from groundstation.teleop import channel as ch
-from groundstation.teleop.command_port import CommandPort, listen
-from groundstation.teleop.gates import Relay
+from groundstation.teleop.relay.command_port import CommandPort, listen
+from groundstation.teleop.relay.relay import Relay
 from groundstation.teleop.settings import settings_from_dict
 
 log = logging.getLogger("groundstation.teleop.relay")

@@ -12,7 +12,7 @@ import pytest
 
 from groundstation.devices.licas import codec as lc
 from groundstation.teleop import channel as ch
-from groundstation.teleop.gates import Relay
+from groundstation.teleop.relay.relay import Relay
 from groundstation.teleop.settings import TeleopSettings
 
 POSE = (0.1, 0.2, 0.0, 0.3, 0.1, -0.2, 0.0, 0.3)
@@ -150,7 +150,7 @@ def test_a_leader_in_degrees_is_converted_once_at_the_input(make_relay: MakeRela
 
 
 def test_degrees_read_as_radians_raise_an_alarm_not_a_silent_clamp(make_relay: MakeRelay) -> None:
-    from groundstation.teleop.gates import UNITS_STEADY
+    from groundstation.teleop.relay.relay import UNITS_STEADY
 
     relay, _ = make_relay()  # leader_unit "rad", the default
     deg = (45.0, 30.0, -60.0, 0.0, 10.0, -20.0, 90.0, 120.0)
@@ -281,7 +281,7 @@ def test_the_lock_survives_disable_and_only_a_release_frees_it(make_relay: MakeR
 
 
 def test_the_licas_host_is_where_feedback_may_come_from() -> None:
-    from groundstation.teleop.relay import licas_hosts
+    from groundstation.teleop.relay.loop import licas_hosts
 
     assert licas_hosts("127.0.0.1:23000") == {"127.0.0.1"}
     assert "127.0.0.1" in licas_hosts("localhost:23000")

@@ -1,9 +1,9 @@
 """The relay's logic: the gates, the state machine and the timers, with sockets injected.
 
-`Relay` is what `groundstation/teleop/relay.py` (the relay process) runs; it knows no process,
+`Relay` is what `groundstation/teleop/relay/loop.py` (the relay process) runs; it knows no process,
 no asyncio and no bus, so it can also be driven in-process (tests, benchmarks): feed it
 `on_leader_datagram`, `on_feedback_datagram` and `on_main_message`, call `timers(now)` by
-`next_deadline(now)`. States and data flow: docs/teleop.md and `relay.py`'s docstring.
+`next_deadline(now)`. States and data flow: docs/teleop.md and `loop.py`'s docstring.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from groundstation.teleop import channel as ch
 from groundstation.teleop.settings import TeleopSettings, parse_allow
 
 if TYPE_CHECKING:
-    from groundstation.teleop.command_port import CommandPort
+    from groundstation.teleop.relay.command_port import CommandPort
 
 log = logging.getLogger("groundstation.teleop.relay")
 
