@@ -488,7 +488,9 @@ class AircraftEndpoint:
                                                               0, msg.mission_type))
         elif t == "TIMESYNC":
             if msg.tc1 == 0:  # a request: answer with our clock, as ArduPilot does
-                self._send(self.link.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
+                # the boot clock time_boot_ms counts on (ArduPilot: micros64() * 1000)
+                boot_ns = time.monotonic_ns() - int(self._t0 * 1e9)
+                self._send(self.link.mav.timesync_encode(max(1, boot_ns), msg.ts1))
         elif t == "VISION_POSITION_ESTIMATE":
             now = time.monotonic()
             self._vision_last = now

@@ -15,7 +15,7 @@ HELP = "export topics of an MCAP log to CSV, a ROS 1/ROS 2 bag, or the MAVLink s
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("file", metavar="FILE.mcap", help="a log written by --record (or a ROS bag)")
+    p.add_argument("file", metavar="FILE.mcap", help="a log written by --record (or a ROS bag; a .tlog for --clock)")
     p.add_argument("--format", choices=["csv", "ros1", "ros2"], default="csv",
                    help="-o as CSV (default), a ROS 1 .bag, or a ROS 2 bag folder (MCAP storage, CDR)")
     p.add_argument("--topic-map", metavar="FILE.toml",
@@ -27,6 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--list", action="store_true", help="list the topics and counts")
     p.add_argument("--clock", action="store_true",
                    help="the autopilot's boot clock on ours (TIMESYNC): a time_boot_ms stamp's Unix time")
+    p.add_argument("--autopilot-time", action="store_true",
+                   help="the autopilot's own stamps (time_boot_ms) on our clock: a t_autopilot_wall "
+                        "column (CSV), the tlog stamps, the ROS header stamps")
     p.add_argument("--repair", metavar="OUT.mcap",
                    help="rewrite an interrupted recording as a complete MCAP (for Foxglove, mcap readers)")
     p.add_argument("--strict", action="store_true",
@@ -42,8 +45,10 @@ def main(args: argparse.Namespace) -> int:
     try:
         if args.format != "csv":
             return _to_bag(args)
-        if (args.repair or args.tlog or args.clock) and (os.path.isdir(args.file) or args.file.endswith(".bag")):
-            print(f"groundstation export: {args.file}: a ROS bag; --repair, --tlog and --clock are for "
+        if (args.repair or args.tlog or args.clock or args.autopilot_time) \
+                and (os.path.isdir(args.file) or args.file.endswith(".bag")):
+            print(f"groundstation export: {args.file}: a ROS bag; --repair, --tlog, --clock and "
+                  "--autopilot-time are for "
                   "our MCAP recordings (--list, --topic, --format work on bags)", file=sys.stderr)
             return 2
         if args.clock:
@@ -63,11 +68,13 @@ def main(args: argparse.Namespace) -> int:
                   "or --list", file=sys.stderr)
             return 2
         if args.tlog:
-            n = export.to_tlog(args.file, args.tlog, strict=args.strict, salvage=args.salvage)
+            n = export.to_tlog(args.file, args.tlog, strict=args.strict, salvage=args.salvage,
+                               autopilot_time=args.autopilot_time)
             print(f"{args.tlog}: {n} MAVLink packets", file=sys.stderr)
         if args.topic and args.output:
             n, warning = export.to_csv(args.file, args.topic, args.output, strict=args.strict,
-                                        salvage=args.salvage, topic_map=args.topic_map)
+                                        salvage=args.salvage, topic_map=args.topic_map,
+                                        autopilot_time=args.autopilot_time)
             if warning:
                 print(f"groundstation export: warning: {warning}", file=sys.stderr)
             print(f"{args.output}: {n} rows", file=sys.stderr)
@@ -84,6 +91,10 @@ def _to_bag(args: argparse.Namespace) -> int:
     """`--format ros1|ros2 -o OUT`: the log as a ROS bag, with a progress bar on stderr."""
     from groundstation.recording.reader import LogError, Progress
 
+    if args.autopilot_time and (os.path.isdir(args.file) or args.file.endswith(".bag")):
+        print(f"groundstation export: {args.file}: a ROS bag; --autopilot-time is for our MCAP recordings",
+              file=sys.stderr)
+        return 2
     if not args.output or args.output == "-":
         print(f"groundstation export: --format {args.format} needs -o "
               f"{'FILE.bag' if args.format == 'ros1' else 'DIR'}", file=sys.stderr)
@@ -100,7 +111,8 @@ def _to_bag(args: argparse.Namespace) -> int:
     bar = Progress("exporting") if big or sys.stderr.isatty() else None
     try:
         counts, warning = to_bag(args.file, args.output, args.format, strict=args.strict,
-                                 salvage=args.salvage, progress=bar, topic_map=args.topic_map)
+                                 salvage=args.salvage, progress=bar, topic_map=args.topic_map,
+                                 autopilot_time=args.autopilot_time)
     except LogError as exc:
         if bar:
             bar.end()
@@ -124,6 +136,8 @@ def _clock(args: argparse.Namespace) -> int:
     """`--clock`: the recording's `autopilot_clock` metadata (vehicle/timesync.py)."""
     from groundstation.recording.reader import LogReader
 
+    if args.file.endswith(".tlog"):
+        return _tlog_clock(args)
     reader = LogReader(args.file, args.strict, salvage=args.salvage)
     for _ in reader.messages(["vehicle/clock"]):
         pass  # the metadata records come with the messages; the last one holds
@@ -135,5 +149,22 @@ def _clock(args: argparse.Namespace) -> int:
     boot, rtt = float(c["boot_unix_s"]), float(c["rtt_ms"])
     print(f"boot_unix_s {boot:.6f}\nrtt_ms {rtt:.3f}\nsamples {c['samples']}\n"
           f"system_boot_unix_s {c.get('system_boot_unix_s', 'nan')}\n"
+          f"# unix_s = boot_unix_s + time_boot_ms / 1000 (dataflash TimeUS / 1e6), within rtt_ms / 2")
+    return 0
+
+
+def _tlog_clock(args: argparse.Namespace) -> int:
+    """`FLIGHT.tlog --clock`: the same, from the TIMESYNC answers the tlog holds (autopilot_time.py)."""
+    from groundstation.recording.autopilot_time import clock_from_tlog
+
+    if not os.path.isfile(args.file):
+        print(f"groundstation export: {args.file}: no such file", file=sys.stderr)
+        return 2
+    c = clock_from_tlog(args.file)
+    if c is None:
+        print(f"groundstation export: {args.file}: no TIMESYNC answer in the tlog", file=sys.stderr)
+        return 2
+    print(f"boot_unix_s {c.boot_unix_s:.6f}\nrtt_ms {c.rtt_ms:.3f}\nsamples {c.samples}\n"
+          f"system_boot_unix_s {c.system_boot_unix_s}\n"
           f"# unix_s = boot_unix_s + time_boot_ms / 1000 (dataflash TimeUS / 1e6), within rtt_ms / 2")
     return 0

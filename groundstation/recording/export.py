@@ -16,6 +16,7 @@ from typing import Any
 from mcap.writer import CompressionType, Writer
 
 from groundstation.core.messages import decode_bytes
+from groundstation.recording.autopilot_time import COLUMN, AutopilotTime, PacketDecoder, boot_seconds
 from groundstation.recording.reader import LogError, LogReader
 from groundstation.recording.tlog import TlogWriter
 
@@ -56,11 +57,16 @@ def flatten(value: Any, prefix: str = "", out: dict[str, Any] | None = None) -> 
 
 
 def to_csv(path: str | os.PathLike[str], topics: list[str], out: str, strict: bool = False,
-           salvage: bool = False, topic_map: str | None = None) -> tuple[int, str | None]:
+           salvage: bool = False, topic_map: str | None = None,
+           autopilot_time: bool = False) -> tuple[int, str | None]:
     """Write the messages of `topics` (names or globs) as CSV; returns (rows, truncation warning).
 
-    Columns: `log_time` (Unix s), `topic`, then the union of the flattened fields in first-seen order.
+    Columns: `log_time` (Unix s), `topic`, then the union of the flattened fields in first-seen
+    order; with `autopilot_time` (an MCAP recording only) a `t_autopilot_wall` column after
+    `log_time`: the autopilot's own stamp of the message on our clock (`autopilot_time.py`),
+    empty for a message without one.
     """
+    at = AutopilotTime.from_log(path, strict, salvage) if autopilot_time else None
     reader = open_log(path, strict, salvage, topic_map)
     rows: list[tuple[float, str, dict[str, Any]]] = []
     columns: dict[str, None] = {}
@@ -73,26 +79,40 @@ def to_csv(path: str | os.PathLike[str], topics: list[str], out: str, strict: bo
             raise LogError(f"{path}: message on {rec.topic} at {rec.log_ns / 1e9:.3f} is not JSON") from None
         for k in flat:
             columns.setdefault(k, None)
+        if at is not None:
+            d = rec.json()
+            wall = at.for_record(rec.topic, d) if isinstance(d, dict) else None
+            flat[COLUMN] = "" if wall is None else f"{wall:.6f}"
         rows.append((rec.log_ns / 1e9, rec.topic, flat))
     if not rows:
         raise LogError(f"{path}: no messages on {', '.join(topics)} (see --list)")
     fh = sys.stdout if out == "-" else open(out, "w", newline="", encoding="utf-8")  # noqa: SIM115
     try:
         w = csv.writer(fh)
-        w.writerow(["log_time", "topic", *columns])
+        extra = [COLUMN] if at is not None else []
+        w.writerow(["log_time", *extra, "topic", *columns])
         for t, topic, flat in rows:
-            w.writerow([f"{t:.6f}", topic, *("" if flat.get(c) is None else flat[c] for c in columns)])
+            w.writerow([f"{t:.6f}", *(flat[c] for c in extra), topic,
+                        *("" if flat.get(c) is None else flat[c] for c in columns)])
     finally:
         if fh is not sys.stdout:
             fh.close()
     return len(rows), reader.truncated
 
 
-def to_tlog(path: str | os.PathLike[str], out: str, strict: bool = False, salvage: bool = False) -> int:
+def to_tlog(path: str | os.PathLike[str], out: str, strict: bool = False, salvage: bool = False,
+            autopilot_time: bool = False) -> int:
     """Write `mavlink/raw` (received packets) as a .tlog: each packet after its big-endian u64
     timestamp in microseconds, the format MAVProxy writes and QGC/MAVExplorer read (`tlog.py`,
-    the same writer as the recorder's live `.tlog`)."""
+    the same writer as the recorder's live `.tlog`).
+
+    The stamp is the packet's receive time; with `autopilot_time`, a packet that carries the
+    autopilot's own stamp (`time_boot_ms`, a boot-relative `time_usec`) is stamped with it on
+    our clock instead (`autopilot_time.py`), so its tlog time is when the autopilot sampled it;
+    the file keeps the order of reception."""
     n = 0
+    at = AutopilotTime.from_log(path, strict, salvage) if autopilot_time else None
+    dec = PacketDecoder() if autopilot_time else None
     with TlogWriter(out) as fh:
         reader = LogReader(path, strict, salvage=salvage)
         for rec in reader.messages(["mavlink/raw"]):
@@ -108,7 +128,13 @@ def to_tlog(path: str | os.PathLike[str], out: str, strict: bool = False, salvag
                 packet = decode_bytes(d["data"], encoding)
             except ValueError:
                 continue
-            fh.write(rec.log_ns // 1000, packet)
+            t_us = rec.log_ns // 1000
+            if at is not None and dec is not None and d.get("msg_type") in dec.types:
+                m = dec.decode(packet)
+                b = boot_seconds(m) if m is not None else None
+                if b is not None:
+                    t_us = round(at.wall(b, rec.log_ns / 1e9) * 1e6)
+            fh.write(t_us, packet)
             n += 1
     return n
 

@@ -3,7 +3,10 @@
 `to_bag(path, out, "ros1"|"ros2")` reads the bus topics of a log (any our readers open: our
 MCAP, or a ROS bag through `ros/bag_in.py`) and writes the topics of `names.EXPORT_TOPICS` with
 standard message types (plus `mavros_msgs/State`, whose definition the bag carries). Every
-message's header stamp and bag time is the recorded `log_time`. Values: JSON `null` (a
+message's header stamp and bag time is the recorded `log_time`; with `autopilot_time`, the header
+stamp of a message made of an autopilot packet with its own stamp (`/mavros/imu/data` from
+ATTITUDE, `/mavros/global_position/global` from GLOBAL_POSITION_INT) is that stamp on our clock
+(`recording/autopilot_time.py`), the bag time still the recorded one. Values: JSON `null` (a
 non-finite float) becomes NaN.
 """
 
@@ -291,7 +294,7 @@ class Converter:
 
 def to_bag(path: str | os.PathLike[str], out: str | os.PathLike[str], fmt: Format, *,
            strict: bool = False, salvage: bool = False, progress: ProgressFn | None = None,
-           topic_map: str | None = None) -> tuple[dict[str, int], str | None]:
+           topic_map: str | None = None, autopilot_time: bool = False) -> tuple[dict[str, int], str | None]:
     """Write the log at `path` as a ROS bag.
 
     Args:
@@ -301,6 +304,7 @@ def to_bag(path: str | os.PathLike[str], out: str | os.PathLike[str], fmt: Forma
         strict, salvage: as for every reader (`recording.reader.LogReader`).
         progress: called with (bytes read, size).
         topic_map: for a ROS bag read in, its `--topic-map` file.
+        autopilot_time: header stamps from the autopilot's own stamps where there are (our MCAP only).
 
     Returns:
         (messages per ROS topic, where an interrupted log stops or None).
@@ -314,6 +318,11 @@ def to_bag(path: str | os.PathLike[str], out: str | os.PathLike[str], fmt: Forma
     target = Path(out)
     if target.exists():
         raise LogError(f"{target}: exists already (a bag is never overwritten)")
+    at = None
+    if autopilot_time:
+        from groundstation.recording.autopilot_time import AutopilotTime
+
+        at = AutopilotTime.from_log(path, strict, salvage)
     reader = open_log(path, strict=strict, salvage=salvage, progress=progress, topic_map=topic_map)
     conv = Converter(fmt)
     counts: dict[str, int] = {}
@@ -330,7 +339,11 @@ def to_bag(path: str | os.PathLike[str], out: str | os.PathLike[str], fmt: Forma
                 continue
             if not isinstance(d, dict):
                 continue
-            for topic, msg in conv.convert(rec.topic, d, rec.log_ns):
+            stamp_ns = rec.log_ns
+            if at is not None:
+                wall = at.for_record(rec.topic, d)
+                stamp_ns = rec.log_ns if wall is None else round(wall * 1e9)
+            for topic, msg in conv.convert(rec.topic, d, stamp_ns):
                 conn = connections.get(topic)
                 if conn is None:
                     conn = connections[topic] = writer.add_connection(topic, msg.__msgtype__, typestore=conv.ts)

@@ -8,7 +8,9 @@ datagram only makes a probe look slower). SYSTEM_TIME gives the autopilot's own 
 (`time_unix_usec - time_boot_ms`, its GPS clock; 0 without one). The recorder writes the
 estimate in the recording's metadata (`autopilot_clock`); `groundstation export --clock` shows
 it, and a dataflash log's `TimeUS` (boot microseconds) goes on our clock by
-`boot_unix_s + TimeUS / 1e6`. With several links, `redundant.py` keeps its own probes (per-link
+`boot_unix_s + TimeUS / 1e6` (`export --autopilot-time` does this for the recorded packets,
+`recording/autopilot_time.py`; a `.tlog` holds the answers too: `export FLIGHT.tlog --clock`).
+With several links, `redundant.py` keeps its own probes (per-link
 latency, monotonic `ts1`); an answer to ours passes through it to here.
 """
 

@@ -204,3 +204,40 @@ def test_the_report_on_the_exported_bag_is_the_report_on_the_mcap(flight: Path, 
         for k in ("attitude_rms_rad", "position_dev_rms_m", "alpha_rms_rad"):
             if x[k] is not None:
                 assert y[k] == pytest.approx(x[k], rel=0.05, abs=1e-4), k
+
+
+@pytest.mark.slow
+def test_autopilot_time_on_the_demo_flight(flight: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`--autopilot-time` on a real recording: the simulated autopilot answers TIMESYNC on the
+    clock its time_boot_ms counts on (as ArduPilot does); each ATTITUDE's own stamp on our clock
+    lands just before we received it, and is the time_boot_ms that mavutil reads in the tlog
+    beside the recording, on the boot epoch the tlog's own TIMESYNC answers give."""
+    import csv
+
+    from devices.mavlink.link import _mavutil
+
+    tlog = flight.with_suffix(".tlog")
+    assert cli.main(["export", str(flight), "--clock"]) == 0
+    out = capsys.readouterr().out
+    boot, rtt_ms = (float(out.split(k + " ", 1)[1].split()[0]) for k in ("boot_unix_s", "rtt_ms"))
+    assert cli.main(["export", str(tlog), "--clock"]) == 0  # the offset from the tlog alone
+    from_tlog = float(capsys.readouterr().out.split("boot_unix_s ", 1)[1].split()[0])
+    assert abs(from_tlog - boot) < rtt_ms / 2000 + 1e-5, (from_tlog, boot)
+    csv_path = tmp_path / "att.csv"
+    assert cli.main(["export", str(flight), "--topic", "vehicle/attitude", "--autopilot-time",
+                     "-o", str(csv_path)]) == 0
+    with open(csv_path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert rows and all(r["t_autopilot_wall"] for r in rows)
+    lag = [float(r["log_time"]) - float(r["t_autopilot_wall"]) for r in rows]
+    # never before it was sampled (within half the round trip and the whole millisecond), and
+    # within the simulator's tick and a loaded machine's scheduling after
+    assert min(lag) > -(rtt_ms / 2000 + 0.002) and max(lag) < 0.5, (min(lag), max(lag))
+    conn = _mavutil().mavlink_connection(str(tlog))
+    boot_ms = []
+    while (msg := conn.recv_match(type="ATTITUDE")) is not None:
+        boot_ms.append(msg.time_boot_ms)
+    conn.close()
+    assert len(boot_ms) == len(rows)
+    # the estimates differ by well under a millisecond over the flight on loopback
+    assert all(abs(float(r["t_autopilot_wall"]) - boot - ms / 1000) < 0.001 for r, ms in zip(rows, boot_ms, strict=True))

@@ -209,7 +209,7 @@ def test_a_bad_topic_map_or_bag_is_one_clear_error(bag: tuple[Path, Path], tmp_p
     assert cli.main(["report", str(path), "--topic-map", str(bad), "-o", str(tmp_path / "r")]) == 2
     assert "sigmma" in capsys.readouterr().err
     assert cli.main(["export", str(path), "--tlog", str(tmp_path / "x.tlog")]) == 2
-    assert "a ROS bag; --repair, --tlog and --clock are for our MCAP recordings" in capsys.readouterr().err
+    assert "a ROS bag; --repair, --tlog, --clock and --autopilot-time are for our MCAP recordings" in capsys.readouterr().err
     junk = tmp_path / "junk.bag"
     junk.write_bytes(b"#ROSBAG V2.0\n" + b"\x00" * 64)
     assert cli.main(["report", str(junk), "-o", str(tmp_path / "r2")]) == 2

@@ -6,6 +6,7 @@ packet's few milliseconds). SITL runs at speed 1: its boot clock is simulated ti
 
 from __future__ import annotations
 
+import csv
 import math
 import statistics
 import time
@@ -18,6 +19,7 @@ import pytest
 from groundstation import cli
 from groundstation.app import GroundStation
 from groundstation.core.config import Config
+from groundstation.recording.autopilot_time import clock_from_tlog
 from groundstation.vehicle.timesync import BootClock
 from tests.support.ports import free_udp_port
 from tests.support.sitl import SITL_SKIP, sitl_process
@@ -90,3 +92,14 @@ async def test_the_boot_clock_offset_against_arducopter_sitl(tmp_path: Path, cap
     out = capsys.readouterr().out
     boot = float(out.split("boot_unix_s ", 1)[1].split()[0])
     assert abs(boot - est.boot_unix_s) < 0.05 and abs(boot - time.time()) < 3600
+    # the exports: ATTITUDE's time_boot_ms on our clock as a CSV column (from the recording's
+    # estimates and its mavlink/raw packets), and the same offset from the tlog alone (mavutil)
+    csv_path = tmp_path / "att.csv"
+    assert cli.main(["export", str(path), "--topic", "vehicle/attitude", "--autopilot-time", "-o", str(csv_path)]) == 0
+    rows = [r for r in csv.DictReader(csv_path.read_text().splitlines()) if r["t_autopilot_wall"]]
+    assert len(rows) > 200
+    lag_csv = [float(r["log_time"]) - float(r["t_autopilot_wall"]) for r in rows]
+    assert min(lag_csv) > -(est.rtt_ms / 2000.0 + 0.02), min(lag_csv)
+    assert abs(statistics.median(lag_csv)) < 0.05 + est.rtt_ms / 2000.0, statistics.median(lag_csv)
+    tlog = clock_from_tlog(path.with_suffix(".tlog"))
+    assert tlog is not None and abs(tlog.boot_unix_s - boot) < 0.01, (tlog, boot)
