@@ -24,6 +24,7 @@ from typing import Any
 
 import aiomqtt
 
+from groundstation.devices.backoff import Backoff
 from groundstation.devices.process import Helper, HelperStartError
 from groundstation.devices.urls import DEFAULT_EMBEDDED, MqttUrl, parse_mqtt_url, parse_mqtt_urls
 
@@ -73,7 +74,8 @@ async def run_session(
     below applies once every node has been tried.
 
     A lost connection (or another `retry_on` error) is logged, reported to `on_disconnect` and
-    retried after `backoff_min_s`, doubled after every failed try up to `backoff_max_s`; a
+    retried after `backoff_min_s`, doubled after every failed try up to `backoff_max_s` (each
+    delay drawn from the upper half of its step: `devices/backoff.py`); a
     connection that worked starts the backoff over. Returns when `serve` returns.
 
     Args:
@@ -99,7 +101,7 @@ async def run_session(
     log = logger or _log
     targets = (parse_mqtt_urls(url) if isinstance(url, str)  # logged without their passwords
                else [url] if isinstance(url, MqttUrl) else list(url))
-    delay = backoff_min_s
+    backoff = Backoff(backoff_min_s, max(backoff_min_s, backoff_max_s))
     index = 0
     attempt = 0
     while True:
@@ -114,7 +116,7 @@ async def run_session(
             ident = identifier if identifier is None or attempt == 0 else f"{identifier}-{attempt}"
             attempt += 1
             async with make_client(u, identifier=ident, will=will, **client_kwargs) as client:
-                delay = backoff_min_s
+                backoff.reset()
                 if on_connect is not None:
                     await on_connect(client)
                 try:
@@ -131,7 +133,7 @@ async def run_session(
                 # aiomqtt turns a cancellation inside `async with` into MqttError: stop
                 raise asyncio.CancelledError() from exc
             error = exc
-            log.log(log_level, "%s: MQTT %s: %s (retrying in %.1f s)", name, u, exc, delay,
+            log.log(log_level, "%s: MQTT %s: %s (retrying within %.1f s)", name, u, exc, backoff.step_s,
                     exc_info=not isinstance(exc, aiomqtt.MqttError))
         finally:
             if on_disconnect is not None:
@@ -140,8 +142,7 @@ async def run_session(
         if index % len(targets):
             await asyncio.sleep(backoff_min_s)  # the next node of the cluster, at once
             continue
-        await asyncio.sleep(delay)
-        delay = min(delay * 2.0, backoff_max_s)
+        await asyncio.sleep(backoff.next())
 
 
 async def serve_broker(host: str, port: int, on_ready: Callable[[int], None], stopped: asyncio.Event) -> None:

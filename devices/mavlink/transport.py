@@ -35,6 +35,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from groundstation.devices.backoff import Backoff
 from groundstation.devices.udp import DrainingReceiver, bind_udp
 from groundstation.devices.urls import parse_mavlink_url
 
@@ -366,7 +367,7 @@ class TcpClientTransport(Transport):
 
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
-        delay = 0.5
+        backoff = Backoff(0.5, 5.0)
         while True:
             try:
                 self._lost.clear()
@@ -375,14 +376,13 @@ class TcpClientTransport(Transport):
                 self._proto = proto
                 self.connected = True
                 self.connects += 1
-                delay = 0.5
+                backoff.reset()
                 await self._lost.wait()
             except OSError as exc:
                 log.debug("tcp %s:%s: %s", self.host, self.port, exc)
             self.connected = False
             self._proto = None
-            await asyncio.sleep(delay)
-            delay = min(delay * 2, 5.0)
+            await asyncio.sleep(backoff.next())
 
     def _on_lost(self, proto: _StreamProtocol) -> None:
         self._lost.set()
@@ -499,7 +499,7 @@ class SerialTransport(Transport):
                         port.close()
 
     def _read_loop(self, loop: asyncio.AbstractEventLoop) -> None:
-        delay = 0.2
+        backoff = Backoff(0.2, max(0.2, self.max_backoff_s))
         while not self._stop.is_set():
             port = self._port
             if port is None:
@@ -507,8 +507,7 @@ class SerialTransport(Transport):
                     port = self._open()
                 except Exception as exc:  # still unplugged
                     self.last_error = str(exc)
-                    self._stop.wait(delay)
-                    delay = min(delay * 2, self.max_backoff_s)
+                    self._stop.wait(backoff.next())
                     continue
                 if self._stop.is_set():
                     with contextlib.suppress(Exception):
@@ -518,7 +517,7 @@ class SerialTransport(Transport):
                 self.connected = True
                 self.connects += 1
                 self.last_error = None
-                delay = 0.2
+                backoff.reset()
                 log.info("serial %s: reconnected", self.device)
             try:
                 data = port.read(port.in_waiting or 1)

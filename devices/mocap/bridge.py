@@ -32,6 +32,7 @@ from typing import Any
 
 import aiomqtt
 
+from groundstation.devices.backoff import Backoff
 from groundstation.devices.frames import UP_AXES, is_finite_pose, system_to_enu
 from groundstation.devices.mocap import codec as codec
 from groundstation.devices.mqtt import make_client, offline_will, run_session
@@ -150,12 +151,12 @@ class MocapBridge:
         loop = self._loop
         assert loop is not None
         names = [b.name for b in self.bodies]
-        backoff = 0.5
+        backoff = Backoff(0.5, 10.0)
         while not self._stop.is_set():
             try:
                 mc = self._connect(self.system, dict(self.options))
                 self._post(self._on_system, True, None)
-                backoff = 0.5
+                backoff.reset()
                 while not self._stop.is_set():
                     mc.waitForNextFrame()
                     t = time.time()
@@ -180,8 +181,7 @@ class MocapBridge:
                     return
                 if not self._post(self._on_system, False, f"{type(exc).__name__}: {exc}"):
                     return
-                self._stop.wait(backoff)
-                backoff = min(backoff * 2.0, 10.0)
+                self._stop.wait(backoff.next())
 
     def _post(self, fn: Callable[..., None], *args: Any) -> bool:
         """Hand a call to the loop; False once the loop is gone (shutdown)."""

@@ -11,8 +11,8 @@ Safety: a command becomes a motor target only through the calibration, clipped t
 `[flexible_counts, max_safe_counts]`; invalid commands change nothing and set `fault` until an
 accepted command on a healthy device clears it. On (re)connecting to the Arduino the node asks
 for its current target (`QRY`) instead of sending one, so a restarted node never moves the link.
-Both links reconnect with exponential backoff. The same code runs on the aircraft, in the
-simulator and in tests: only the URLs differ.
+Both links reconnect with exponential backoff, jittered (`devices/backoff.py`). The same code
+runs on the aircraft, in the simulator and in tests: only the URLs differ.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ import aiomqtt
 from pydantic import Field
 
 from groundstation.devices import tables
+from groundstation.devices.backoff import Backoff
 from groundstation.devices.mqtt import offline_will, run_session
 from groundstation.devices.tables import Positive
 from groundstation.devices.vsl import payloads
@@ -248,7 +249,7 @@ class VslNode:
     async def _serial_loop(self) -> None:
         import serial  # pyserial
 
-        delay = self.opt.reconnect_min_s
+        backoff = Backoff(self.opt.reconnect_min_s, max(self.opt.reconnect_min_s, self.opt.reconnect_max_s))
         loop = asyncio.get_running_loop()
         while True:
             queue: asyncio.Queue[bytes | None] = asyncio.Queue()
@@ -259,8 +260,7 @@ class VslNode:
             except (serial.SerialException, OSError, ValueError) as exc:
                 self.serial_fault = f"serial {self.serial_url}: {exc}"
                 self.serial_up = False
-                await asyncio.sleep(delay)
-                delay = min(delay * 2.0, self.opt.reconnect_max_s)
+                await asyncio.sleep(backoff.next())
                 continue
             self._port = _SerialPort(ser, loop, queue)
             self.serial_up = True
@@ -273,7 +273,7 @@ class VslNode:
                 # read the Arduino's own target back: a restarted node must not move the link
                 await self._write(vp.encode(vp.INF) + vp.encode(vp.QRY))
                 await self._read_lines(queue)
-                delay = self.opt.reconnect_min_s  # it worked: the next loss starts the backoff over
+                backoff.reset()  # it worked: the next loss starts the backoff over
             except (serial.SerialException, OSError) as exc:
                 log.info("serial write failed: %s", exc)
             finally:
@@ -282,8 +282,7 @@ class VslNode:
                 port, self._port = self._port, None
                 if port is not None:
                     await asyncio.to_thread(port.close)
-            await asyncio.sleep(delay)
-            delay = min(delay * 2.0, self.opt.reconnect_max_s)
+            await asyncio.sleep(backoff.next())
 
     async def _read_lines(self, queue: asyncio.Queue[bytes | None]) -> None:
         buf = bytearray()

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 from groundstation.core.bus import Bus
 from groundstation.core.messages import TaskHealth
+from groundstation.devices.backoff import Backoff
 
 log = logging.getLogger(__name__)
 
@@ -71,7 +72,9 @@ class Supervisor:
         entry.task = asyncio.get_running_loop().create_task(self._run(entry), name=name)
 
     async def _run(self, e: _Entry) -> None:
-        delay = e.backoff_s
+        # no jitter: a restart of one of our own tasks is no crowd at a shared server (the
+        # links that reconnect to one have it), and its delays stay the documented ones
+        backoff = Backoff(e.backoff_s, max(e.backoff_s, e.max_backoff_s), jitter=0.0)
         while True:
             e.state = "running"
             self._report(e)
@@ -93,12 +96,11 @@ class Supervisor:
                     self._report(e)
                     return
                 if asyncio.get_running_loop().time() - started > 30.0:
-                    delay = e.backoff_s  # it ran fine for a while: start the backoff over
+                    backoff.reset()  # it ran fine for a while: start the backoff over
                 e.state = "restarting"
                 e.restarts += 1
                 self._report(e)
-                await asyncio.sleep(delay)
-                delay = min(delay * 2.0, e.max_backoff_s)
+                await asyncio.sleep(backoff.next())
 
     def _report(self, e: _Entry) -> None:
         if self._bus is not None:
