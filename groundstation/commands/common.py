@@ -18,8 +18,8 @@ ENDPOINT_HELP = {
                      "(in the file: `mavlink = [\"/dev/ttyUSB0,57600\", \"udpin:0.0.0.0:14560\"]` or this list); "
                      "de-duplicated, commands on the best live one (docs/interfaces.md)",
     "mavlink_out": "extra MAVLink output for another GCS (QGroundControl, MAVProxy): udp:HOST:PORT "
-                   "sends there (like MAVProxy's --out), udpin:HOST:PORT listens, tcpin:HOST:PORT; "
-                   "repeatable",
+                   "sends there (like MAVProxy's --out), udpin:HOST:PORT listens, tcpin:HOST:PORT, "
+                   "or MAVSDK's udpout://HOST:PORT, udpin://HOST:PORT, tcpin://HOST:PORT; repeatable",
     "leader": "UDP HOST:PORT where the LiCAS AC1 leader stream arrives (default 127.0.0.1:25000; off loopback needs [teleop] leader_allow)",
     "licas": "UDP HOST:PORT of the LiCAS control program's reference port (default 127.0.0.1:23000)",
     "licas_feedback": "UDP HOST:PORT where LiCAS feedback arrives (default 0.0.0.0:24003)",

@@ -28,6 +28,9 @@ examples:
                                                       a real aircraft, dashboard on the LAN
   groundstation run --mavlink-out udpout:127.0.0.1:14551
                                                       QGroundControl beside it (UDP link on 14551)
+  groundstation run --mavlink serial:///dev/ttyUSB0:57600 --mavlink udpin://0.0.0.0:14560 --sysid 253
+                                                      a radio plus an LTE link to one aircraft (MAVSDK's
+                                                      URLs), our GCS system id 253
   groundstation run --foxglove 127.0.0.1:8765         Foxglove/Lichtblick live on ws://127.0.0.1:8765
 
 every flag can also be set in --config FILE or as GROUNDSTATION_<NAME> (docs/configuration.md).
