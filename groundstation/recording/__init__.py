@@ -64,7 +64,11 @@ def install(gs: Station) -> None:
 
     fox = gs.config.section("foxglove", FoxgloveSettings)
     if fox.live:  # `run --foxglove HOST:PORT`: the same channels, live
-        live = FoxgloveLive(gs.bus, fox, name=f"groundstation {gs.config.vehicle}")
+        from groundstation.dashboard.service import WebSettings
+
+        web = gs.config.section("web", WebSettings)  # the API's Host/Origin allow-list, on this port too
+        live = FoxgloveLive(gs.bus, fox, name=f"groundstation {gs.config.vehicle}",
+                            allowed_hosts=web.allowed_hosts, allowed_origins=web.allowed_origins)
         gs.urls["foxglove"] = live.start()
 
         async def stop_live() -> None:

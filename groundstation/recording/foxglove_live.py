@@ -8,7 +8,9 @@ same channels as a recording: every bus topic with its JSON Schema, and `/tf`, `
 It stays off the teleop path as the recorder does: a bus listener appends to a queue (a clock
 read and an append on the publish path); a thread drains it every `batch_s` and encodes with
 the recorder's own `LogWriter`, whose output goes to the SDK's channels instead of a file. The
-SDK serves its clients from its own (native) threads. Needs the `foxglove` extra
+SDK serves its clients from its own (native) threads, on an internal TLS-only loopback port;
+the operator's port is `foxglove_guard.FoxgloveGuard` (the API's Host/Origin allow-list, then a
+relay to the SDK), on its own thread and event loop. Needs the `foxglove` extra
 (`pip install 'groundstation[foxglove]'`).
 """
 
@@ -23,6 +25,7 @@ from typing import Any
 
 from groundstation.core.config import ConfigError, split_hostport
 from groundstation.devices import urls
+from groundstation.recording.foxglove_guard import FoxgloveGuard, internal_tls
 from groundstation.recording.recorder import LogWriter
 
 log = logging.getLogger(__name__)
@@ -39,13 +42,16 @@ class FoxgloveSettings:
         batch_s: how often the sending thread drains the queue.
         max_queue: messages waiting beyond which new ones are dropped (and counted).
         allow_remote: let `live` listen off loopback. The server is read-only (no client
-            publishing, services or parameters: no command reaches the aircraft through it), but
-            it checks neither a token nor the `Origin`, so anyone who can reach it reads the
-            telemetry (docs/security.md); off: an off-loopback `live` is a start-up error.
+            publishing, services or parameters: no command reaches the aircraft through it) and
+            refuses a foreign `Host` or browser `Origin` (`foxglove_guard.py`), but it has no
+            token, so any program that can reach it reads the telemetry (docs/security.md); off:
+            an off-loopback `live` is a start-up error.
+        max_clients: Foxglove clients at once; more are refused (503).
     """
 
     live: str = ""
     allow_remote: bool = False
+    max_clients: int = 16
     scene_hz: float = 10.0
     batch_s: float = 0.02
     max_queue: int = 200_000
@@ -98,10 +104,17 @@ class FoxgloveLive:
         bus: the ground station's bus.
         settings: the `[foxglove]` table (`live` must be set).
         name: the server name Foxglove shows.
+        allowed_hosts, allowed_origins: `[web] allowed_hosts` / `allowed_origins` (the API's
+            allow-list, applied on this port by `foxglove_guard.FoxgloveGuard`).
     """
 
-    def __init__(self, bus: Any, settings: FoxgloveSettings, name: str = "groundstation") -> None:
+    def __init__(self, bus: Any, settings: FoxgloveSettings, name: str = "groundstation", *,
+                 allowed_hosts: tuple[str, ...] | list[str] = (),
+                 allowed_origins: tuple[str, ...] | list[str] = ()) -> None:
         self.bus = bus
+        self.allowed_hosts = list(allowed_hosts)
+        self.allowed_origins = list(allowed_origins)
+        self.guard: FoxgloveGuard | None = None
         self.settings = settings
         self.name = name
         self.host, self.port = split_hostport(settings.live, "foxglove.live")
@@ -133,11 +146,23 @@ class FoxgloveLive:
         except ImportError:
             raise ConfigError("foxglove.live: needs foxglove-sdk: pip install 'groundstation[foxglove]'") from None
         context = foxglove.Context()
+        cert, key, trust = internal_tls()
         try:
-            # no capabilities: clients cannot publish, call services or set parameters (read-only)
-            self.server = foxglove.start_server(name=self.name, host=self.host, port=self.port, context=context,
-                                                capabilities=[], services=None)
-        except Exception as exc:  # the SDK raises its own error type for a busy port
+            # no capabilities: clients cannot publish, call services or set parameters (read-only);
+            # on an internal loopback port, TLS with this process's certificate: only the guard
+            # reads it (foxglove_guard.py)
+            self.server = foxglove.start_server(name=self.name, host="127.0.0.1", port=0, context=context,
+                                                capabilities=[], services=None, tls_cert=cert, tls_key=key)
+        except Exception as exc:  # the SDK raises its own error type
+            raise ConfigError(f"foxglove.live: the SDK's server did not start ({exc})") from None
+        self.guard = FoxgloveGuard(self.host, self.port, f"wss://127.0.0.1:{self.server.port}", trust,
+                                   allowed_hosts=self.allowed_hosts, allowed_origins=self.allowed_origins,
+                                   max_clients=self.settings.max_clients)
+        try:
+            self.guard.start()
+        except OSError as exc:
+            self.server.stop()
+            self.server = None
             raise ConfigError(f"foxglove.live: cannot listen on {self.host}:{self.port} ({exc})") from None
         writer = LogWriter("(live)", foxglove=True, scene_hz=self.settings.scene_hz, sink=Sink(context))
         for topic in self.bus.topics():  # the latest value of everything, as a recording starts
@@ -145,7 +170,7 @@ class FoxgloveLive:
         self._undo = self.bus.listen("*", self._on_publish)
         self._thread = threading.Thread(target=self._run, args=(writer,), name="foxglove-live", daemon=True)
         self._thread.start()
-        url = f"ws://{self.host}:{self.server.port}"
+        url = f"ws://{self.host}:{self.guard.port}"
         log.info("Foxglove live server on %s", url)
         return url
 
@@ -175,10 +200,12 @@ class FoxgloveLive:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(2.0)
+        if self.guard is not None:
+            self.guard.stop()
         if self.server is not None:
             self.server.stop()
             self.server = None
 
     @property
     def port_bound(self) -> int | None:
-        return None if self.server is None else int(self.server.port)
+        return None if self.server is None or self.guard is None else self.guard.port
