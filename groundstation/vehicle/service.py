@@ -661,7 +661,9 @@ class VehicleService:
         tr = self.link.transport
         if tr is None or not hasattr(tr, "last_error"):
             return
-        if not tr.connected:
+        # gone = an error to show: the forwarder process's link (a UDP one too) has no report
+        # yet while it starts, which is not a serial device that went away
+        if not tr.connected and tr.last_error is not None:
             self.gs.alarms.raise_("mavlink.serial", "critical", "mavlink",
                                   f"serial link {self.link.url} gone ({tr.last_error}); reopening")
         elif self.gs.alarms.is_active("mavlink.serial"):
