@@ -255,6 +255,52 @@ def quat_angle(a: Sequence[float], b: Sequence[float]) -> float:
     return 2.0 * math.acos(min(1.0, dot))
 
 
+# ----------------------------------------------------------------- elementary rotations
+
+Mat3 = tuple[Vec3, Vec3, Vec3]
+
+
+def rot_x(a: float) -> Mat3:
+    """The rotation by `a` rad about +x (active, right-handed), as rows."""
+    c, s = math.cos(a), math.sin(a)
+    return ((1.0, 0.0, 0.0), (0.0, c, -s), (0.0, s, c))
+
+
+def rot_y(a: float) -> Mat3:
+    """The rotation by `a` rad about +y, as rows."""
+    c, s = math.cos(a), math.sin(a)
+    return ((c, 0.0, s), (0.0, 1.0, 0.0), (-s, 0.0, c))
+
+
+def rot_z(a: float) -> Mat3:
+    """The rotation by `a` rad about +z, as rows."""
+    c, s = math.cos(a), math.sin(a)
+    return ((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0))
+
+
+def world_to_heading(c: float, s: float, x: float, y: float) -> tuple[float, float]:
+    """A horizontal world (ENU) vector in the heading frame (x forward, y left) of the yaw whose
+    cosine and sine are `c`, `s` (passed in: a caller that rotates many keeps them)."""
+    return (c * x + s * y, -s * x + c * y)
+
+
+def heading_to_world(c: float, s: float, x: float, y: float) -> tuple[float, float]:
+    """The inverse of `world_to_heading`: a heading-frame horizontal vector in ENU."""
+    return (c * x - s * y, s * x + c * y)
+
+
+def world_to_body(v: Sequence[float], roll: float, pitch: float, yaw: float) -> Vec3:
+    """A world (ENU) vector in body FLU axes, for ZYX Euler angles: `R^T v` with
+    `R = Rz(yaw) Ry(pitch) Rx(roll)`, undone one rotation at a time."""
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    x, y = world_to_heading(math.cos(yaw), math.sin(yaw), x, y)
+    c, s = math.cos(pitch), math.sin(pitch)
+    x, z = c * x - s * z, s * x + c * z
+    c, s = math.cos(roll), math.sin(roll)
+    y, z = c * y + s * z, -s * y + c * z
+    return (x, y, z)
+
+
 # ----------------------------------------------------------------- system frames -> ENU
 
 # p_enu = M p_system, rows of M. A motion-capture system's rigid-body axes are its world axes

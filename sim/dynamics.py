@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.devices.frames import quat_from_euler, wrap_pi
+from groundstation.devices.frames import heading_to_world, quat_from_euler, world_to_heading, wrap_pi
 from groundstation.sim.params import PaperParams, SimParams
 
 CONTROL_MODES = ("position", "land", "attitude", "off", "external")
@@ -578,8 +578,7 @@ class FullModel:
         jx, jy, jz = _vec(impulse, "impulse")
         if self.on_ground:
             return
-        c, s = math.cos(self._yaw), math.sin(self._yaw)
-        jh = (c * jx + s * jy, -s * jx + c * jy)  # heading frame
+        jh = world_to_heading(math.cos(self._yaw), math.sin(self._yaw), jx, jy)
         jq = (jh[1], -jh[0])  # roll axis: +y_h; pitch axis: -x_h
         l_ = self.params.vsl.length_m
         qd, ald = list(self._qd), list(self._ald)
@@ -1066,7 +1065,7 @@ class FullModel:
                     self._dv = (dvx, dvy, evx, evy)
                     ax += pos.velxy_d * dvx
                     ay += pos.velxy_d * dvy
-                af, al_ = cy * ax + sy * ay, -sy * ax + cy * ay  # heading frame
+                af, al_ = world_to_heading(cy, sy, ax, ay)
                 amag = math.hypot(af, al_)
                 if amag > amax:
                     af, al_ = af * amax / amag, al_ * amax / amag
@@ -1168,8 +1167,9 @@ class FullModel:
                 + d[45] * fq1 + d[46] * u_pitch + d[47] * fa1)
         th1, al1, thd1 = n_th, n_al, n_thd
         # heading-frame displacement (x_h, y_h) = (-dq_pitch, dq_roll) -> world
-        self._x += -cy * dq1 - sy * dq0
-        self._y += -sy * dq1 + cy * dq0
+        dx, dy = heading_to_world(cy, sy, -dq1, dq0)
+        self._x += dx
+        self._y += dy
 
         # ---- vertical translation (whole vehicle + link as one mass)
         mt = self._mt

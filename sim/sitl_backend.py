@@ -36,6 +36,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from groundstation.devices import frames
 from groundstation.sim.motors import Quad
 
 log = logging.getLogger(__name__)
@@ -65,14 +66,7 @@ def parse_frame(data: bytes) -> tuple[int, int, tuple[int, ...]] | None:
 def specific_force_frd(acc_enu: tuple[float, float, float], roll: float, pitch: float, yaw: float,
                        g: float) -> tuple[float, float, float]:
     """What an accelerometer reads (body FRD) for a world acceleration (ENU) and attitude (FLU/ENU)."""
-    fx, fy, fz = acc_enu[0], acc_enu[1], acc_enu[2] + g
-    # R = Rz(yaw) Ry(pitch) Rx(roll): the body vector is R^T f, undone one rotation at a time
-    c, s = math.cos(yaw), math.sin(yaw)
-    fx, fy = c * fx + s * fy, -s * fx + c * fy
-    c, s = math.cos(pitch), math.sin(pitch)
-    fx, fz = c * fx - s * fz, s * fx + c * fz
-    c, s = math.cos(roll), math.sin(roll)
-    fy, fz = c * fy + s * fz, -s * fy + c * fz
+    fx, fy, fz = frames.world_to_body((acc_enu[0], acc_enu[1], acc_enu[2] + g), roll, pitch, yaw)
     return fx, -fy, -fz  # FLU -> FRD
 
 

@@ -18,7 +18,7 @@ from groundstation.api.webassets import web_dir
 from groundstation.core.messages import AlarmAck
 from groundstation.core.state import LINK_LABELS
 from groundstation.dashboard.service import Dashboard
-from groundstation.teleop.service import TeleopSettings
+from groundstation.teleop.settings import TeleopSettings
 
 WEB_DIR = web_dir()  # the dashboard assets, shipped as package data (`groundstation.web` in a wheel)
 

@@ -18,17 +18,9 @@ from typing import Any
 import numpy as np
 
 from groundstation.core import messages as m
-from groundstation.view3d.service import (
-    ARM_M,
-    BLUE,
-    RED,
-    View3dSettings,
-    arm_points,
-    matrix_quat,
-    quat_matrix,
-    rpy_matrix,
-    vsl_chain,
-)
+from groundstation.devices.licas.kinematics import arm_points
+from groundstation.devices.vsl.shape import matrix_quat, quat_matrix, rpy_matrix, vsl_chain
+from groundstation.view3d.settings import ARM_M, BLUE, RED, View3dSettings
 
 SCENE_TOPIC = "/scene"
 

@@ -4,9 +4,6 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from groundstation.view3d.proxy import make_router as make_proxy_router
-from groundstation.view3d.service import View3d, View3dSettings
-
 if TYPE_CHECKING:
     from groundstation.core.station import Station
 
@@ -20,6 +17,10 @@ def install(gs: Station) -> None:
     Raises:
         ConfigError: when the requested port is busy (viser would silently move).
     """
+    # imported here: the package stays viser-free for the recorder (view3d/settings.py)
+    from groundstation.view3d.proxy import make_router as make_proxy_router
+    from groundstation.view3d.service import View3d, View3dSettings
+
     cfg = gs.config.section("view3d", View3dSettings)
     view = View3d(gs, cfg)
     gs.services.register("view3d", view)

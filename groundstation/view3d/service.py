@@ -24,6 +24,10 @@ Geometry (world ENU, body FLU, see docs/frames.md):
   (positive bends the forearm forward); 0.132 m forearm:
   `p = P(q1) [(0,0,-0.04) + Rx(q2) Rz(q3) ((0,0,-0.143) + P(q4) (0,0,-0.132))]`.
   Follower joints from `licas/feedback`, the leader's (`teleop/leader`) as thin orange ghost arms.
+
+The geometry is `devices/`'s (`vsl/shape.py`: the chain; `licas/kinematics.py`: the arms;
+`frames.py`: the rotations), shared with the recorder's Foxglove scene; the `[view3d]` table
+and the colours are in `settings.py` (viser-free). Their names are re-exported here.
 """
 
 from __future__ import annotations
@@ -33,7 +37,6 @@ import logging
 import math
 import time
 from collections import deque
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -51,21 +54,25 @@ from groundstation.core.messages import (
     VslState,
 )
 from groundstation.dashboard.service import WebSettings
-from groundstation.devices import frames
+from groundstation.devices.licas.kinematics import A1_SEGMENTS_M as A1_SEGMENTS_M
+from groundstation.devices.licas.kinematics import SHOULDER_Y_M as SHOULDER_Y_M
+from groundstation.devices.licas.kinematics import arm_points as arm_points
+from groundstation.devices.vsl.shape import direction_of as direction_of
+from groundstation.devices.vsl.shape import matrix_quat as matrix_quat
+from groundstation.devices.vsl.shape import quat_matrix as quat_matrix
+from groundstation.devices.vsl.shape import rpy_matrix as rpy_matrix
+from groundstation.devices.vsl.shape import tilt_of as tilt_of
+from groundstation.devices.vsl.shape import vsl_chain as vsl_chain
 from groundstation.view3d.guard import ViewerGuard, bound_clients, refuse_share, start_viser
+from groundstation.view3d.settings import ARM_M, BLUE, RED
+from groundstation.view3d.settings import View3dSettings as View3dSettings
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
 
 log = logging.getLogger(__name__)
 
-SHOULDER_Y_M = 0.14
-A1_SEGMENTS_M = (0.04, 0.143, 0.132)
-ARM_M = 0.25
 ROTOR_R_M = 0.12
-# The link's colour follows sigma as the dashboard plots' bands do: blue flexible, red rigid.
-BLUE = np.array([47, 111, 228], dtype=float)
-RED = np.array([217, 54, 54], dtype=float)
 # A dark scene, as the dashboard, with a ground that is not white: every part reads in software
 # WebGL (headless Chromium), where the default white background washed the scene out.
 GROUND = (88, 100, 90)  # olive-grey plane: not white, lighter than the sky
@@ -87,138 +94,8 @@ HIDE_SOFTWARE_WEBGL_NOTICE = (
 HIDE_FLOATING_PANEL = "<style>[data-floating-window]{display:none !important}</style>"
 
 
-@dataclass
-class View3dSettings:
-    """`[view3d]` table of the config file.
-
-    Args:
-        rate_hz: scene updates per second.
-        segments: vertebrae drawn along the VSL.
-        link_length_m: VSL length, attachment to tip.
-        attach_z: attachment below the UAV's centre along body -z, m.
-        trail_s: how long the tip's trail is kept.
-        max_clients: viewers connected at once; one more is closed (1013, try again later).
-        max_message_bytes: the largest message a viewer may send (viser's own limit is 50 MB).
-        open_without_token: with a token configured, let `--viser` listen off loopback anyway
-            (viser takes no token: anyone who reaches it sees the scene); off: a start-up error,
-            and the view is reached through the API's port (`/viser/`).
-    """
-
-    rate_hz: float = 30.0
-    segments: int = 10
-    link_length_m: float = 1.0
-    attach_z: float = 0.08
-    trail_s: float = 20.0
-    max_clients: int = 8
-    max_message_bytes: int = 1 << 20
-    open_without_token: bool = False
-
-
 def _loopback(host: str) -> bool:
     return host in ("localhost", "::1") or host.startswith("127.")
-
-
-# ------------------------------------------------------------------ small rotation helpers
-
-
-def rot_x(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def rot_y(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
-
-
-def rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-
-
-def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Body FLU -> world ENU for ZYX Euler angles (docs/frames.md)."""
-    return np.array(frames.quat_to_matrix(frames.quat_from_euler(roll, pitch, yaw)))
-
-
-def quat_matrix(q: tuple[float, float, float, float] | np.ndarray) -> np.ndarray:
-    try:
-        u = frames.quat_normalize([float(v) for v in q])
-    except ValueError:  # not a rotation: draw it level rather than fail the frame
-        u = frames.IDENTITY
-    return np.array(frames.quat_to_matrix(u))
-
-
-def matrix_quat(m: np.ndarray) -> np.ndarray:
-    """Rotation matrix -> (w, x, y, z)."""
-    return np.array(frames.quat_from_matrix(m.tolist()))
-
-
-def tilt_of(d: np.ndarray) -> tuple[float, float]:
-    """(alpha_x, alpha_y) of a heading-frame direction that points down (docs/frames.md)."""
-    return frames.tilt_of(float(d[0]), float(d[1]), float(d[2]))
-
-
-def direction_of(ax: float, ay: float) -> np.ndarray:
-    """The unit heading-frame direction with tilt (alpha_x, alpha_y): inverse of `tilt_of`."""
-    return np.array(frames.direction_of(ax, ay))
-
-
-# ------------------------------------------------------------------ kinematics (pure, tested)
-
-
-def vsl_chain(position: np.ndarray, body: np.ndarray, yaw: float, alpha: tuple[float, float] | None,
-              cfg: View3dSettings) -> tuple[np.ndarray, np.ndarray]:
-    """Joint points (N+1, 3) and per-vertebra rotations (N, 3, 3) of the bent link, world ENU.
-
-    Args:
-        position: UAV centre, ENU m.
-        body: body FLU -> world rotation.
-        yaw: heading, ENU rad (for the heading frame alpha is resolved in).
-        alpha: measured deflection, or None (drawn straight along the body's -z).
-        cfg: segments, length and attachment.
-    """
-    heading = rot_z(yaw)
-    attach = position + body @ np.array([0.0, 0.0, -cfg.attach_z])
-    theta0 = np.array(tilt_of(heading.T @ body @ np.array([0.0, 0.0, -1.0])))
-    want = theta0 if alpha is None else np.clip(np.array(alpha, dtype=float), -1.2, 1.2)
-    n = max(1, cfg.segments)
-    frac = ((np.arange(n) + 0.5) / n * 2.0)[:, None]
-    end_tilt = want
-    dirs = np.zeros((n, 3))
-    # The arc's chord matches alpha only to first order when both axes bend: a few fixed-point
-    # corrections of the end tilt bring it within 2 mrad for |alpha|, |tilt| up to 0.6 rad.
-    for _ in range(5):
-        a = np.clip(theta0 + frac * (end_tilt - theta0), -1.45, 1.45)  # tan() stays finite
-        dirs = np.column_stack([-np.tan(a[:, 1]), np.tan(a[:, 0]), -np.ones(n)])
-        dirs /= np.linalg.norm(dirs, axis=1)[:, None]
-        end_tilt = end_tilt + (want - np.array(tilt_of(dirs.sum(axis=0))))
-    d = dirs @ heading.T  # heading frame -> world
-    points = np.vstack([attach, attach + np.cumsum(d * (cfg.link_length_m / n), axis=0)])
-    z = -d
-    x = heading[:, 0] - (z @ heading[:, 0])[:, None] * z
-    x /= np.linalg.norm(x, axis=1)[:, None]
-    rots = np.stack([x, np.cross(z, x), z], axis=2)  # columns x, y, z
-    return points, rots
-
-
-def arm_points(q: tuple[float, ...] | list[float], side: int) -> np.ndarray:
-    """Points base-shoulder-q2-elbow-wrist of one LiCAS A1 arm in the LiCAS base frame.
-
-    Args:
-        q: the arm's 4 joint angles, rad (see the module docstring for the axes).
-        side: +1 left arm, -1 right arm.
-    """
-    q1, q2, q3, q4 = (float(v) for v in q[:4])
-    down = np.array([0.0, 0.0, -1.0])
-    shoulder = np.array([0.0, side * SHOULDER_Y_M, 0.0])
-    r = rot_y(-q1)
-    p1 = shoulder + r @ (A1_SEGMENTS_M[0] * down)
-    r = r @ rot_x(q2) @ rot_z(q3)  # the same axes on both arms (sim/licas.py, docs/teleop.md)
-    elbow = p1 + r @ (A1_SEGMENTS_M[1] * down)
-    r = r @ rot_y(-q4)
-    wrist = elbow + r @ (A1_SEGMENTS_M[2] * down)
-    return np.array([np.zeros(3), shoulder, p1, elbow, wrist])
 
 
 def _box_mesh(dx: float, dy: float, dz: float) -> tuple[np.ndarray, np.ndarray]:
