@@ -35,10 +35,12 @@ def open_log(path: str | os.PathLike[str], strict: bool = False, salvage: bool =
 
 def topic_counts(path: str | os.PathLike[str], strict: bool = False, salvage: bool = False,
                  topic_map: str | None = None) -> dict[str, int]:
-    """Messages per topic in a log."""
+    """Messages per topic in a log, by the names in the file (`/vehicle/attitude`, or
+    `vehicle/attitude` in a recording from before the leading slash)."""
     counts: dict[str, int] = {}
     for rec in open_log(path, strict, salvage, topic_map).messages():
-        counts[rec.topic] = counts.get(rec.topic, 0) + 1
+        name = rec.channel or rec.topic
+        counts[name] = counts.get(name, 0) + 1
     return dict(sorted(counts.items()))
 
 
@@ -71,7 +73,10 @@ def to_csv(path: str | os.PathLike[str], topics: list[str], out: str, strict: bo
     rows: list[tuple[float, str, dict[str, Any]]] = []
     columns: dict[str, None] = {}
     for rec in reader.messages():
-        if not any(rec.topic == t or fnmatch.fnmatchcase(rec.topic, t) for t in topics):
+        name = rec.channel or rec.topic
+        # a bus topic is matched by either name (`vehicle/attitude`, `/vehicle/attitude`)
+        forms = {name, rec.topic} | (set() if rec.topic.startswith("/") else {"/" + rec.topic})
+        if not any(f == t or fnmatch.fnmatchcase(f, t) for t in topics for f in forms):
             continue
         try:
             flat = flatten(rec.json())
@@ -83,7 +88,7 @@ def to_csv(path: str | os.PathLike[str], topics: list[str], out: str, strict: bo
             d = rec.json()
             wall = at.for_record(rec.topic, d) if isinstance(d, dict) else None
             flat[COLUMN] = "" if wall is None else f"{wall:.6f}"
-        rows.append((rec.log_ns / 1e9, rec.topic, flat))
+        rows.append((rec.log_ns / 1e9, name, flat))
     if not rows:
         raise LogError(f"{path}: no messages on {', '.join(topics)} (see --list)")
     fh = sys.stdout if out == "-" else open(out, "w", newline="", encoding="utf-8")  # noqa: SIM115

@@ -30,6 +30,15 @@ MAGIC = b"\x89MCAP0\r\n"
 _KNOWN_OPCODES = {int(o) for o in Opcode}
 
 
+def bus_topic(channel: str, schema: str = "") -> str:
+    """The bus topic of a recorded channel: `/vehicle/attitude` (recordings since the rename) and
+    `vehicle/attitude` (before) are both `vehicle/attitude`; a Foxglove view (`/tf`, `/log`,
+    `/pose/uav`, `/scene`, `/location`: a `foxglove.*` schema) keeps its name."""
+    if channel.startswith("/") and not schema.startswith("foxglove."):
+        return channel[1:]
+    return channel
+
+
 class LogError(Exception):
     """A log cannot be read; the message says what is wrong and where (byte offset)."""
 
@@ -44,6 +53,7 @@ class LogRecord:
     data: bytes
     schema: str  # "groundstation.Attitude", "foxglove.Log", or "" (schema-less)
     encoding: str  # "json"
+    channel: str = ""  # the name in the file: `/vehicle/attitude` (or `vehicle/attitude` before)
 
     def json(self) -> Any:
         return json.loads(self.data)
@@ -102,12 +112,14 @@ class LogReader:
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[LogRecord]:
         """Every message in file order (which is recording order), optionally only `topics`."""
         for ch, sc, msg in self.raw(topics):
-            yield LogRecord(ch.topic, msg.log_time, msg.publish_time, bytes(msg.data),
-                            sc.name if sc else "", ch.message_encoding)
+            yield LogRecord(bus_topic(ch.topic, sc.name if sc else ""), msg.log_time, msg.publish_time,
+                            bytes(msg.data), sc.name if sc else "", ch.message_encoding, ch.topic)
 
     def raw(self, topics: Iterable[str] | None = None) -> Iterator[tuple[Channel, Schema | None, Message]]:
-        """The MCAP records of every message: (channel, schema or None, message)."""
+        """The MCAP records of every message: (channel, schema or None, message); `topics` are
+        bus topics (`vehicle/attitude`), which match either name in the file (`bus_topic`)."""
         wanted = set(topics) if topics is not None else None
+        names: dict[int, str] = {}  # channel id -> its bus topic
         try:
             f = open(self.path, "rb")  # noqa: SIM115 - closed in finally
         except OSError as exc:
@@ -164,7 +176,10 @@ class LogReader:
                 for rec in records:
                     if isinstance(rec, Message):
                         ch = self.channels.get(rec.channel_id)
-                        if ch is not None and (wanted is None or ch.topic in wanted):
+                        if ch is not None and wanted is not None and rec.channel_id not in names:
+                            sc = self.schemas.get(ch.schema_id)
+                            names[rec.channel_id] = bus_topic(ch.topic, sc.name if sc else "")
+                        if ch is not None and (wanted is None or names[rec.channel_id] in wanted):
                             yield ch, self.schemas.get(ch.schema_id), rec
                     else:
                         self._register(rec)

@@ -9,7 +9,8 @@ that much; a crashed file is read back by `report.iter_log`, which stops at the 
 
 Channels (see docs/recording.md):
 
-- one per bus topic, `message_encoding="json"`, schema `groundstation.<Class>` (JSON Schema from
+- one per bus topic, named with a leading slash (`/vehicle/attitude`; the live sink keeps the bus
+  name), `message_encoding="json"`, schema `groundstation.<Class>` (JSON Schema from
   `messages.json_schema`); `mavlink/raw` is its own channel with the raw packet as base64 (hex before the
   `bytes_encoding` metadata key existed: `messages.decode_bytes` reads both);
 - derived for Foxglove Studio: `/tf` (`foxglove.FrameTransform` map->base_link, map->vsl_tip:
@@ -216,6 +217,8 @@ class LogWriter:
             `add_message`, `flush`, `finish`: the live Foxglove server's `foxglove_live.Sink`).
         tlog: also write the received `mavlink/raw` packets to this `.tlog` file (`tlog.py`),
             flushed and closed with the MCAP file.
+        bus_prefix: put before a bus topic for its channel's name; default "/" for a file and
+            "" for a `sink` (the live server keeps the bus names).
     """
 
     def __init__(
@@ -228,8 +231,13 @@ class LogWriter:
         scene_hz: float = 10.0,
         sink: Any = None,
         tlog: str | os.PathLike[str] | None = None,
+        bus_prefix: str | None = None,
     ) -> None:
         self.path = Path(path)
+        # a file's channels are the bus topics with a leading slash (`/vehicle/attitude`, as
+        # `/tf` and `/log`; files before had none: the readers take both, `reader.bus_topic`);
+        # the live Foxglove sink keeps the bus names
+        self.bus_prefix = ("/" if sink is None else "") if bus_prefix is None else bus_prefix
         self.tlog = TlogWriter(tlog, fsync) if tlog is not None else None
         self._f: IO[bytes] | _NullFile
         if sink is None:
@@ -269,13 +277,13 @@ class LogWriter:
         return sid
 
     def _channel_id(self, topic: str, schema_name: str, schema: dict[str, Any] | None,
-                    encoding: str = "json") -> int:
+                    encoding: str = "json", channel: str | None = None) -> int:
         key = (topic, schema_name)
         cid = self._channels.get(key)
         if cid is None:
             sid = self._schema_id(schema_name, schema) if schema is not None else 0
             meta = {"class": schema_name.removeprefix(SCHEMA_PREFIX)} if schema_name else {}
-            cid = self._w.register_channel(topic, encoding, sid, meta)
+            cid = self._w.register_channel(topic if channel is None else channel, encoding, sid, meta)
             self._channels[key] = cid
         return cid
 
@@ -287,7 +295,7 @@ class LogWriter:
         Returns False (and counts it in `skipped`) for a value that cannot be encoded.
 
         Args:
-            topic: the bus topic, which becomes the MCAP channel's topic.
+            topic: the bus topic; the MCAP channel's is `bus_prefix + topic` (`/vehicle/attitude`).
             msg: the message; a non-dataclass is written schema-less if it is JSON, else skipped.
             log_ns: when the ground station saw it, nanoseconds since the Unix epoch.
             live: False for a topic's last value repeated at the start of a file (the state
@@ -301,7 +309,7 @@ class LogWriter:
             name = SCHEMA_PREFIX + cls.__name__
             cid = self._channels.get((topic, name))
             if cid is None:
-                cid = self._channel_id(topic, name, m.json_schema(cls))
+                cid = self._channel_id(topic, name, m.json_schema(cls), channel=self.bus_prefix + topic)
             try:
                 data = _encode(msg)
             except (TypeError, ValueError):  # a field JSON cannot hold (a numpy array, ...)
@@ -314,7 +322,7 @@ class LogWriter:
             except (TypeError, ValueError):
                 self.skipped += 1
                 return False
-            cid = self._channel_id(topic, "", None)
+            cid = self._channel_id(topic, "", None, channel=self.bus_prefix + topic)
             t = None
         pub_ns = int(t * 1e9) if isinstance(t, float) and math.isfinite(t) and t > 0 else log_ns
         self._w.add_message(cid, log_ns, data, pub_ns, self.messages & 0xFFFFFFFF)

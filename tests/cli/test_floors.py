@@ -107,7 +107,7 @@ def test_a_venv_at_the_floors_imports_and_records_a_flight(tmp_path: Path) -> No
     got = json.loads(r.stdout)
     assert (got["pymavlink"], got["mcap"]) == (FLOORS["pymavlink"], FLOORS["mcap"])
     assert got["known"] is True  # mcap 1.5 takes the on-disk chunk index
-    assert {"vehicle/attitude", "mavlink/raw", "/location", "vsl/state"} <= set(got["topics"]), got["topics"]
+    assert {"/vehicle/attitude", "/mavlink/raw", "/location", "/vsl/state"} <= set(got["topics"]), got["topics"]
     assert got["messages"] > 1500 and got["chunks"] >= 2
     assert got["tlog"].get("HEARTBEAT", 0) > 0 and got["tlog"].get("ATTITUDE", 0) > 50, got["tlog"]
 

@@ -293,7 +293,7 @@ def test_gs_killed_while_tracking_comes_back_disabled_and_its_recording_is_reada
                               str(fixed)], capture_output=True, text=True, timeout=60)
         assert out.returncode == 0, out.stdout + out.stderr
         with open(fixed, "rb") as fh:  # a file the mcap tools open
-            n_fixed = sum(1 for _, c, _m in make_reader(fh).iter_messages() if c.topic == "teleop/reference")
+            n_fixed = sum(1 for _, c, _m in make_reader(fh).iter_messages() if c.topic == "/teleop/reference")
         assert n_fixed == len(refs)
     finally:
         lead.close()

@@ -25,6 +25,7 @@ from mcap.writer import Writer
 from groundstation.core import messages as m
 from groundstation.recording.export import to_tlog
 from groundstation.recording.foxglove_scene import SCENE_UPDATE_SCHEMA, SceneBuilder, sigma_color
+from groundstation.recording.reader import bus_topic
 from groundstation.recording.recorder import FOXGLOVE_SCHEMAS
 from groundstation.replay.service import LoadedLog
 from tests import ROOT
@@ -148,11 +149,12 @@ def test_every_channel_of_a_real_recording_passes(recording: Path) -> None:
             check_schema(schema, name)
         except Rejected as exc:
             pytest.fail(f"{topic} ({name}) would be dropped by Foxglove: {exc}")
-    # the paper's variables are all there, and each has data
-    for topic in ("vsl/state", "vsl/progress", "tip/state", "vehicle/pose", "vehicle/attitude",
-                  "mocap/uav", "mocap/tip", "link/mavlink", "teleop/state", "teleop/reference",
-                  "licas/feedback", "mavlink/raw", "/tf", "/scene"):
+    # the paper's variables are all there, and each has data; the bus topics with a leading slash
+    for topic in ("/vsl/state", "/vsl/progress", "/tip/state", "/vehicle/pose", "/vehicle/attitude",
+                  "/mocap/uav", "/mocap/tip", "/link/mavlink", "/teleop/state", "/teleop/reference",
+                  "/licas/feedback", "/mavlink/raw", "/tf", "/scene"):
         assert counts[topic] > 0, f"{topic}: not recorded ({sorted(counts)})"
+    assert all(t.startswith("/") for t in channels), sorted(channels)
     assert channels["/scene"][0] == "foxglove.SceneUpdate"
     assert meta.get("bytes_encoding") == "base64"
 
@@ -167,13 +169,13 @@ def test_recorded_data_matches_its_schema(recording: Path) -> None:
                 continue
             seen[ch.topic] += 1
             _conforms(json.loads(msg.data), channels[ch.topic][1], ch.topic)
-    assert seen["mavlink/raw"] == 20
+    assert seen["/mavlink/raw"] == 20
 
 
 @pytest.mark.slow
 def test_raw_mavlink_is_base64_and_exports_as_before(recording: Path, tmp_path: Path) -> None:
     with open(recording, "rb") as f:
-        raws = [json.loads(msg.data) for _, _, msg in make_reader(f).iter_messages(topics=["mavlink/raw"])]
+        raws = [json.loads(msg.data) for _, _, msg in make_reader(f).iter_messages(topics=["/mavlink/raw"])]
     packets = [base64.b64decode(r["data"], validate=True) for r in raws]
     assert packets and all(p[0] in (0xFD, 0xFE) for p in packets)  # MAVLink 2 / 1 magic
     n = to_tlog(recording, str(tmp_path / "x.tlog"))
@@ -270,12 +272,17 @@ def test_the_shipped_layout_plots_what_the_recording_has(recording: Path) -> Non
     cfg = layout["configById"]
     plots = [v for k, v in cfg.items() if k.startswith("Plot!")]
     assert len(plots) == 4
+    # each series twice: the recorded name (`/vsl/state`) and the bus name that the live server
+    # and the recordings from before the leading slash have (`vsl/state`, the same schema)
+    old_names = {bus_topic(t, v[0]): v for t, v in channels.items()}
     for p in plots:
         for s in p["paths"]:
-            _resolve(s["value"], channels)
+            _resolve(s["value"], channels if s["value"].startswith("/") else old_names)
     values = {s["value"] for p in plots for s in p["paths"]}
-    assert {"vsl/state.sigma", "vsl/state.sigma_target", "vsl/state.load_n", "tip/state.alpha[0]",
-            "vehicle/attitude.pitch", "vehicle/pose.position[2]", "tip/state.position[2]"} <= values
+    paper = {"vsl/state.sigma", "vsl/state.sigma_target", "vsl/state.load_n", "tip/state.alpha[0]",
+             "vehicle/attitude.pitch", "vehicle/pose.position[2]", "tip/state.position[2]"}
+    assert paper | {"/" + v for v in paper} <= values
+    assert {v for v in values if not v.startswith("/")} == {v[1:] for v in values if v.startswith("/")}
     three_d = next(v for k, v in cfg.items() if k.startswith("3D!"))
     assert three_d["topics"]["/scene"]["visible"] and channels["/scene"][0] == "foxglove.SceneUpdate"
     log = next(v for k, v in cfg.items() if k.startswith("RosOut!"))
@@ -293,7 +300,9 @@ def test_the_plot_paths_in_the_docs_resolve(recording: Path) -> None:
     text = (ROOT / "docs" / "recording.md").read_text()
     section = text[text.index("Plot paths"):]
     section = section[:section.index("\n\n")]
-    found = re.findall(r"`([a-z_]+/[a-z_/]+(?:\.[a-z_0-9]+(?:\[\d+\])?)+)`", section)
+    found = re.findall(r"`(/[a-z_]+/[a-z_/]+(?:\.[a-z_0-9]+(?:\[\d+\])?)+)`", section)
     assert len(found) >= 5, section
     for p in found:
         _resolve(p, channels)
+        # the same without the slash in a recording from before it (the same schemas)
+        _resolve(p[1:], {bus_topic(t, v[0]): v for t, v in channels.items()})

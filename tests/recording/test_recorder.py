@@ -103,13 +103,13 @@ async def test_api_records_every_topic_in_order_with_markers(gs, tmp_path):
         summary = reader.get_summary()
         assert summary is not None
         by_topic = {ch.topic: ch for ch in summary.channels.values()}
-        ch = by_topic["vehicle/attitude"]
+        ch = by_topic["/vehicle/attitude"]
         assert ch.message_encoding == "json"
         assert json.loads(summary.schemas[ch.schema_id].data) == m.json_schema(m.Attitude)
         assert summary.schemas[by_topic["/tf"].schema_id].name == "foxglove.FrameTransform"
         assert summary.schemas[by_topic["/pose/uav"].schema_id].name == "foxglove.PoseInFrame"
         assert summary.schemas[by_topic["/log"].schema_id].name == "foxglove.Log"
-        n_att = sum(1 for _, c, _ in reader.iter_messages(topics=["vehicle/attitude"]))
+        n_att = sum(1 for _, c, _ in reader.iter_messages(topics=["/vehicle/attitude"]))
         assert n_att == 300
         tf = [json.loads(msg.data) for _, c, msg in reader.iter_messages(topics=["/tf"])]
     assert tf[5]["parent_frame_id"] == "map" and tf[5]["child_frame_id"] == "base_link"  # REP-105
@@ -258,7 +258,7 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path):
     assert where is not None and n >= len(ts)
     with open(fixed, "rb") as fh:
         got = [json.loads(msg.data)["t"] for _, c, msg in make_reader(fh).iter_messages()
-               if c.topic == "vehicle/attitude"]
+               if c.topic == "/vehicle/attitude"]
     assert got == ts
 
 

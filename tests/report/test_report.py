@@ -148,7 +148,7 @@ def test_export_flattens_fields_to_csv_and_mavlink_to_tlog(tmp_path):
     assert n == 2 and warning is None
     assert lines[0] == ("log_time,topic,t,position[0],position[1],position[2],alpha[0],alpha[1],source,"
                         "name,up,age_s,rate_hz,rx,rejected,detail,connecting")
-    assert lines[1] == "1.000000,tip/state,1.0,1.0,2.0,3.0,0.1,0.2,mocap,,,,,,,,"
+    assert lines[1] == "1.000000,/tip/state,1.0,1.0,2.0,3.0,0.1,0.2,mocap,,,,,,,,"  # the name in the file
     tlog = tmp_path / "x.tlog"
     assert to_tlog(log, str(tlog)) == 1
     # tlog: big-endian u64 microseconds, then the packet as received

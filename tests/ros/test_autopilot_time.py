@@ -86,13 +86,13 @@ def test_csv_gets_the_autopilot_stamp_on_our_clock(tmp_path: Path, capsys: pytes
                      "--autopilot-time", "-o", str(out)]) == 0
     rows = _csv(out)
     assert list(rows[0])[:3] == ["log_time", "t_autopilot_wall", "topic"]
-    att = [r for r in rows if r["topic"] == "vehicle/attitude"]
+    att = [r for r in rows if r["topic"] == "/vehicle/attitude"]  # the name in the file
     assert len(att) == len(truth) == 20
     for r, (t, boot_ms) in zip(att, truth, strict=True):
         # the estimate nearest in time: the first one for the first second, then the drifted one
         assert float(r["t_autopilot_wall"]) == pytest.approx(_boot_at(t) + boot_ms / 1000, abs=2e-6)
         assert float(r["log_time"]) - float(r["t_autopilot_wall"]) == pytest.approx(LAG, abs=1e-3)
-    assert {r["t_autopilot_wall"] for r in rows if r["topic"] == "vehicle/battery"} == {""}  # no stamp
+    assert {r["t_autopilot_wall"] for r in rows if r["topic"] == "/vehicle/battery"} == {""}  # no stamp
     # without the option: no such column (the CSV as before)
     plain = tmp_path / "p.csv"
     assert cli.main(["export", str(path), "--topic", "vehicle/attitude", "-o", str(plain)]) == 0

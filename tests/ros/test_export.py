@@ -230,9 +230,10 @@ def test_autopilot_time_on_the_demo_flight(flight: Path, tmp_path: Path, capsys:
         rows = list(csv.DictReader(f))
     assert rows and all(r["t_autopilot_wall"] for r in rows)
     lag = [float(r["log_time"]) - float(r["t_autopilot_wall"]) for r in rows]
-    # never before it was sampled (within half the round trip and the whole millisecond), and
-    # within the simulator's tick and a loaded machine's scheduling after
-    assert min(lag) > -(rtt_ms / 2000 + 0.002) and max(lag) < 0.5, (min(lag), max(lag))
+    # never before it was sampled, within half the round trip and the simulator's 10 ms tick
+    # (its stamps are the tick's time; ArduCopter SITL's are held tighter in
+    # test_timesync_sitl.py), and within a loaded machine's scheduling after
+    assert min(lag) > -(rtt_ms / 2000 + 0.012) and max(lag) < 0.5, (min(lag), max(lag))
     conn = _mavutil().mavlink_connection(str(tlog))
     boot_ms = []
     while (msg := conn.recv_match(type="ATTITUDE")) is not None:

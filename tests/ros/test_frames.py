@@ -1,7 +1,8 @@
 """REP-105 frame ids in recordings (and so in live Foxglove: the same `LogWriter`): `map`,
 `base_link`, `vsl_tip`; the shipped Foxglove layout names those frames. A recording from
 before the rename (frames `world`/`uav`/`tip`) still reports, replays and exports to ROS with
-the new names: the readers use the bus topics, whose names did not change."""
+the new names: the readers use the bus topics. A new recording's bus channels have a leading
+slash (`/vehicle/attitude`); the readers give the bus topic for either name."""
 
 from __future__ import annotations
 
@@ -89,3 +90,46 @@ def test_a_recording_from_before_the_rename_still_opens_and_exports_with_the_new
     with AnyReader([tmp_path / "old.bag"]) as r:
         tf: list[Any] = [r.deserialize(raw, c.msgtype) for c, _, raw in r.messages() if c.topic == "/tf"]
     assert {(x.transforms[0].header.frame_id, x.transforms[0].child_frame_id) for x in tf} == {(MAP, BASE_LINK)}
+
+
+def test_recorded_channels_have_a_leading_slash_and_both_names_read(tmp_path: Path,
+                                                                    capsys: Any) -> None:
+    """A new recording's bus channels are `/vehicle/attitude`, ...; readers give the bus topics
+    for it and for an old-named file alike, and `export --topic` takes either name."""
+    from groundstation import cli
+    from groundstation.recording.reader import LogReader
+    from groundstation.report.report import write_report
+
+    new, old = tmp_path / "new.mcap", tmp_path / "old.mcap"
+    with LogWriter(new, scene_hz=10.0) as w:
+        _flight(w)
+    with LogWriter(old, scene_hz=10.0, bus_prefix="") as w:  # as the recorder wrote them before
+        _flight(w)
+    with open(new, "rb") as f:
+        names = {ch.topic for ch in (make_reader(f).get_summary() or _no_summary()).channels.values()}
+    assert names >= {"/vehicle/attitude", "/vehicle/pose", "/tip/state", "/vehicle/global_position", "/tf"}
+    assert all(t.startswith("/") for t in names)
+    with open(old, "rb") as f:
+        old_names = {ch.topic for ch in (make_reader(f).get_summary() or _no_summary()).channels.values()}
+    assert "vehicle/attitude" in old_names and "/vehicle/attitude" not in old_names
+    for path in (new, old):
+        recs = list(LogReader(path).messages(["vehicle/attitude", "tip/state", "/tf"]))
+        assert {r.topic for r in recs} == {"vehicle/attitude", "tip/state", "/tf"}
+        assert len([r for r in recs if r.topic == "vehicle/attitude"]) == 20
+        loaded = LoadedLog(str(path))
+        assert len(loaded.by_topic["vehicle/attitude"]) == 20 and "/vehicle/attitude" not in loaded.by_topic
+        counts, _ = to_bag(path, tmp_path / f"{path.stem}.bag", "ros1")
+        assert counts["/mavros/imu/data"] == 20 and counts["/vsl/tip/pose"] == 20
+        rep = write_report(path, tmp_path / f"r_{path.stem}", figures_too=False)
+        assert rep["t0"] == T
+        for name in ("vehicle/attitude", "/vehicle/attitude"):
+            out = tmp_path / f"{path.stem}{name.count('/')}.csv"
+            assert cli.main(["export", str(path), "--topic", name, "-o", str(out)]) == 0
+            assert len(out.read_text().splitlines()) == 21
+    assert cli.main(["export", str(new), "--list"]) == 0
+    listed = capsys.readouterr().out
+    assert "  /vehicle/attitude\n" in listed and "  vehicle/attitude\n" not in listed
+
+
+def _no_summary() -> Any:
+    raise AssertionError("no summary")
