@@ -82,16 +82,20 @@ def sim_options(config: Config, args: argparse.Namespace) -> SimSettings:
     from groundstation.devices.urls import mqtt_client_urls, parse_mavlink_url
     from groundstation.sim.world import SimSettings
 
-    ep = parse_mavlink_url(config.mavlink)
-    if ep.kind == "udpin":
-        sim_mavlink = "udpout:" + _peer(f"{ep.host}:{ep.port}")
-    elif ep.kind == "tcpin":
-        sim_mavlink = "tcp:" + _peer(f"{ep.host}:{ep.port}")
-    else:
-        raise SystemExit(f"demo: --mavlink {config.mavlink} is not a listening address (udpin:HOST:PORT)")
+    def sim_end(url: str) -> str:
+        """The simulated aircraft's end of a ground-station link that listens."""
+        ep = parse_mavlink_url(url)
+        if ep.kind == "udpin":
+            return "udpout:" + _peer(f"{ep.host}:{ep.port}")
+        if ep.kind == "tcpin":
+            return "tcp:" + _peer(f"{ep.host}:{ep.port}")
+        raise SystemExit(f"demo: --mavlink {url} is not a listening address (udpin:HOST:PORT)")
+
     return SimSettings(
         vehicle=config.vehicle,
-        mavlink=sim_mavlink,
+        mavlink=sim_end(config.mavlink),
+        # a repeated --mavlink: the aircraft sends every frame on each link (a radio plus LTE)
+        mavlink_extra=[sim_end(u) for u in config.mavlink_extra],
         licas=config.licas,
         licas_keepalive=config.licas_keepalive,
         licas_feedback=_peer(config.licas_feedback),
@@ -126,7 +130,8 @@ class SimProcess:
         return [sys.executable, "-m", "groundstation", "sim", "--vehicle", o.vehicle, "--mavlink", o.mavlink,
                 "--licas", o.licas, "--licas-keepalive", o.licas_keepalive, "--licas-feedback",
                 o.licas_feedback, "--leader", o.leader, "--mqtt", o.mqtt, "--payload-kg", str(o.payload_kg),
-                "--start", o.start, "--sysid", str(o.sysid), "--battery-start", f"{o.battery_start_pct:g}"] + (
+                "--start", o.start, "--sysid", str(o.sysid), "--battery-start", f"{o.battery_start_pct:g}",
+                *[a for url in o.mavlink_extra for a in ("--mavlink", url)]] + (
                     ["--mavlink-signing-key", o.mavlink_signing_key] if o.mavlink_signing_key else []) + self.sitl_argv()
 
     def sitl_argv(self) -> list[str]:
