@@ -1,6 +1,6 @@
 """Runs per second of the sweep's vectorised path against the plain per-run path, same run.
 
-    python bench/bench_sweep.py             # N = 1, 10, 100, 1000 (~2 min on a loaded 2-core machine)
+    python bench/bench_sweep.py             # N = 1, 10, 100, 1000, 5000 (~2 min on a loaded 2-core machine)
     python bench/bench_sweep.py --quick     # N = 1, 10, 100, fewer serial runs (~30 s)
     python bench/bench_sweep.py --sizes 2000 --serial-runs 8
 
@@ -42,11 +42,12 @@ def timed(fn: object) -> tuple[float, float]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="N = 1, 10, 100 and 4 serial runs per N")
-    ap.add_argument("--sizes", type=int, nargs="+", help="batch sizes (default 1 10 100 1000)")
+    ap.add_argument("--sizes", type=int, nargs="+", help="batch sizes (default 1 10 100 1000 5000)")
     ap.add_argument("--serial-runs", type=int, default=None, help="plain-path runs per N (default 12, quick 4)")
     ap.add_argument("--repeats", type=int, default=1, help="batches per N (median)")
     args = ap.parse_args(argv)
-    sizes = args.sizes or ([1, 10, 100] if args.quick else [1, 10, 100, 1000])
+    # 5000: the sweep's default batch
+    sizes = args.sizes or ([1, 10, 100] if args.quick else [1, 10, 100, 1000, 5000])
     serial_n = args.serial_runs or (4 if args.quick else 12)
     print(f"load average at start: {' '.join(f'{x:.2f}' for x in os.getloadavg())} "
           f"({os.cpu_count()} cores)")

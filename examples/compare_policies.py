@@ -59,7 +59,12 @@ def compare(seeds: int, serial: bool = False) -> list[Run]:
                                                        "seed": {"start": 0, "stop": seeds}}})
     rows = runner.run_sweep(sp, None, executor=runner.local_executor(not serial), progress=False)
     fields = [f for f in Run.__dataclass_fields__ if f not in ("strategy", "seed", "switches")]
-    return [Run(r["policy"], r["seed"], *(r[f] for f in fields), int(r["switches"])) for r in rows]
+    crashed = [r for r in rows if r["crashed"]]
+    if crashed:  # none at the paper's conditions; the table is of the runs that finished
+        which = ", ".join(f"{r['policy']} seed {r['seed']}" for r in crashed)
+        print(f"({len(crashed)} runs crashed and are left out: {which})")
+    return [Run(r["policy"], r["seed"], *(r[f] for f in fields), int(r["switches"]))
+            for r in rows if not r["crashed"]]
 
 
 def table(runs: list[Run]) -> str:

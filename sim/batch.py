@@ -210,6 +210,35 @@ class BatchModel:
             self.ald[a, i] += m[4 * a + 2] * jq[a] + m[4 * a + 3] * jq[a] * l_
         self.vz[i] += 0.0 / self.mt[i]
 
+    def landed(self) -> np.ndarray:
+        """Runs that touched the ground in the last step (where `FullModel` lands: z <= 0 while
+        not climbing); the batch model has no ground: a headless run ends there."""
+        return (self.z <= 0.0) & (self.vz <= 0.0)
+
+    def park(self, idx: np.ndarray) -> None:
+        """Hold the runs `idx` still in a hover at their position (runs that ended on the
+        ground: their numbers no longer matter, and must not overflow)."""
+        for a in (self.vz, self.az, self.ptx, self.pty, self.vtx, self.vty, self.atx, self.aty, self.dvx, self.dvy,
+                  self.ivx, self.ivy, self.ivz, self.iaz):
+            a[idx] = 0.0
+        for b in (self.th, self.thd, self.al, self.ald, self.qd, self.u):
+            b[:, idx] = 0.0
+        self.ex0[idx] = self.ey0[idx] = INF
+        self.z[idx] = self.params.hover_z_m
+        self.sp[0, idx], self.sp[1, idx], self.sp[2, idx] = self.x[idx], self.y[idx], self.params.hover_z_m
+        self.ptx[idx], self.pty[idx] = self.x[idx], self.y[idx]
+        self.thrust[idx] = self.mt[idx] * self.params.g
+        self.fan[:, idx] = 0.0
+        self.gust_n[idx] = 0.0
+
+    def keep(self, idx: np.ndarray) -> None:
+        """Keep only the runs `idx` (in that order): the batch shrinks as its runs finish."""
+        idx = np.asarray(idx, dtype=np.int64)
+        for k, v in list(vars(self).items()):
+            if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[-1] == self.n:
+                setattr(self, k, v[..., idx])
+        self.n = int(idx.size)
+
     # ------------------------------------------------------------ outputs
 
     def velocity_norm(self) -> np.ndarray:

@@ -50,7 +50,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="output folder (default: SPEC's name with .sweep, in the current folder)")
     p.add_argument("--csv", action="store_true", help="also write runs.csv")
     p.add_argument("--batch", type=int, metavar="N",
-                   help="runs stepped together (default: the spec's `batch`, else 1000)")
+                   help="runs stepped together (default: the spec's `batch`, else 5000; bigger batches "
+                        "amortise numpy's per-call cost)")
     p.add_argument("--restart", action="store_true",
                    help="discard the folder's finished batches of this spec and start over")
     where = p.add_mutually_exclusive_group()

@@ -10,11 +10,12 @@ workers, with the same groundstation version.
 
 from __future__ import annotations
 
+import logging
 import uuid
 from collections.abc import Iterator
 from typing import Any
 
-from groundstation.sweep.runner import Executor, Plan, SweepError, compute_batch
+from groundstation.sweep.runner import Executor, Plan, Progress, SweepError, compute_batch
 
 
 def dask_executor(address: str | None = None, workers: int | None = None, vectorised: bool = True,
@@ -22,18 +23,26 @@ def dask_executor(address: str | None = None, workers: int | None = None, vector
     """An executor on the cluster at `address` (tcp://HOST:8786), or on a local cluster of
     `workers` processes (one thread each) started for the sweep and closed after it."""
     try:
+        import dask
         import distributed
     except ImportError:
         raise SweepError("--dask and --workers need dask[distributed]: pip install 'groundstation[sweep]'") from None
 
-    def run(plan: Plan, pending: list[int]) -> Iterator[tuple[int, list[dict[str, Any]]]]:
+    def run(plan: Plan, pending: list[int], bar: Progress) -> Iterator[tuple[int, list[dict[str, Any]]]]:
         if not pending:
             return
+        # the cluster's own INFO lines (workers joining, leaving) would bury the progress bar
+        logging.getLogger("distributed").setLevel(max(logging.WARNING, logging.getLogger().level))
         cluster: Any = None
         try:
             if address is None:
-                cluster = distributed.LocalCluster(n_workers=workers or 1, threads_per_worker=1, processes=True,
-                                                   dashboard_address=None)
+                # its diagnostics page on a free loopback port (None still means :8787); no
+                # statistical profiler in the workers: its thread takes the GIL every 10 ms from a
+                # batch that is one long Python loop (on a loaded machine that costs up to 2x)
+                with dask.config.set({"distributed.worker.profile.enabled": False}):
+                    cluster = distributed.LocalCluster(n_workers=workers or 1, threads_per_worker=1,
+                                                       processes=True, dashboard_address="127.0.0.1:0",
+                                                       host="127.0.0.1")
                 client = distributed.Client(cluster)
             else:
                 client = distributed.Client(address, timeout=connect_timeout_s)

@@ -39,9 +39,13 @@ def row_columns(spec: Spec) -> list[str]:
 
 
 def compute_batch(first: int, runs: Sequence[sc.RunParams], sched_keys: Sequence[str],
-                  vectorised: bool = True) -> list[dict[str, Any]]:
-    """The rows of runs `first`, `first + 1`, ... (what a worker computes)."""
-    metrics = run_batch(runs) if vectorised else sc.run_serial(list(runs))
+                  vectorised: bool = True, on_done: Callable[[int], None] | None = None) -> list[dict[str, Any]]:
+    """The rows of runs `first`, `first + 1`, ... (what a worker computes).
+
+    Args:
+        on_done: told how many of these runs have finished, now and then (a progress bar).
+    """
+    metrics = run_batch(runs, on_done) if vectorised else sc.run_serial(list(runs))
     rows = []
     for k, (p, m) in enumerate(zip(runs, metrics, strict=True)):
         sched = dict(p.scheduler)
@@ -88,28 +92,40 @@ class Progress:
         self.t0 = time.monotonic()
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self._last = 0.0
+        self.partial = 0  # runs finished in the batch being computed here (not yet written)
 
     def rate(self) -> float:
         dt = time.monotonic() - self.t0
-        return (self.done - self.start_done) / dt if dt > 0 else 0.0
+        return (self.done + self.partial - self.start_done) / dt if dt > 0 else 0.0
 
     def line(self) -> str:
         rate = self.rate()
-        left = (self.total - self.done) / rate if rate > 0 else math.inf
+        done = self.done + self.partial
+        left = (self.total - done) / rate if rate > 0 else math.inf
         width = 30
-        filled = int(width * self.done / self.total) if self.total else width
+        filled = int(width * done / self.total) if self.total else width
         eta = "--:--" if not math.isfinite(left) else f"{int(left) // 60:d}:{int(left) % 60:02d}"
-        return (f"sweep [{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} runs  "
+        return (f"sweep [{'#' * filled}{'.' * (width - filled)}] {done}/{self.total} runs  "
                 f"{rate:.1f} runs/s  {eta} left")
 
     def update(self, n: int) -> None:
+        """`n` more runs written."""
         self.done += n
+        self.partial = 0
+        self._draw()
+
+    def in_batch(self, k: int) -> None:
+        """`k` runs of the batch in progress have finished (shown, not counted as written)."""
+        self.partial = k
+        self._draw(final=False)
+
+    def _draw(self, final: bool = True) -> None:
         if not self.enabled:
             return
         now = time.monotonic()
         if self.tty:
             self.stream.write("\r" + self.line())
-        elif now - self._last >= 1.0 or self.done >= self.total:
+        elif now - self._last >= 1.0 or (final and self.done >= self.total):
             self.stream.write(self.line() + "\n")
             self._last = now
         self.stream.flush()
@@ -177,16 +193,17 @@ def done_batches(parts: Path, plan: Plan) -> set[int]:
     return done
 
 
-Executor = Callable[[Plan, list[int]], Iterator[tuple[int, list[dict[str, Any]]]]]
+# (plan, pending batches, progress bar) -> (batch, rows) as they finish
+Executor = Callable[[Plan, list[int], Progress], Iterator[tuple[int, list[dict[str, Any]]]]]
 
 
 def local_executor(vectorised: bool = True) -> Executor:
-    """Batches one after the other in this process."""
-    def run(plan: Plan, pending: list[int]) -> Iterator[tuple[int, list[dict[str, Any]]]]:
+    """Batches one after the other in this process (the bar follows the runs inside a batch)."""
+    def run(plan: Plan, pending: list[int], bar: Progress) -> Iterator[tuple[int, list[dict[str, Any]]]]:
         keys = list(plan.spec.scheduler_axes)
         for b in pending:
             first, runs = plan.batch(b)
-            yield b, compute_batch(first, runs, keys, vectorised)
+            yield b, compute_batch(first, runs, keys, vectorised, bar.in_batch)
     return run
 
 
@@ -221,7 +238,7 @@ def run_sweep(spec: Spec, out: str | Path | None = None, *, executor: Executor |
     bar.done = bar.start_done = already
     computed = 0
     try:
-        for b, rows in executor(plan, pending):
+        for b, rows in executor(plan, pending, bar):
             if b in results or b in done:
                 continue  # a batch delivered twice (a retried task): written once
             first, batch_runs = plan.batch(b)

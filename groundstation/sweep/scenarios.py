@@ -51,9 +51,9 @@ POLICIES = ("flexible", "rigid", "combined", "scheduler")
 # the metrics of each scenario's row, in order (all floats)
 METRICS: dict[str, tuple[str, ...]] = {
     "pickplace": ("tip_osc_pickup_m", "alpha_rms_pickup_deg", "tilt_rms_transit_deg", "tilt_max_transit_deg",
-                  "tilt_max_upset_deg", "tilt_rms_upset_deg", "task_time_s", "switches"),
-    "hover_impacts": ("tilt_rms_deg", "tilt_max_deg", "alpha_rms_deg", "tip_swing_rms_m", "switches"),
-    "fans": ("tilt_rms_deg", "tilt_max_deg", "alpha_rms_deg", "tip_swing_rms_m", "switches"),
+                  "tilt_max_upset_deg", "tilt_rms_upset_deg", "task_time_s", "switches", "crashed"),
+    "hover_impacts": ("tilt_rms_deg", "tilt_max_deg", "alpha_rms_deg", "tip_swing_rms_m", "switches", "crashed"),
+    "fans": ("tilt_rms_deg", "tilt_max_deg", "alpha_rms_deg", "tip_swing_rms_m", "switches", "crashed"),
 }
 METRIC_DOC = {
     "tip_osc_pickup_m": "RMS of the tip's horizontal motion relative to the UAV at pick-up, m",
@@ -68,6 +68,7 @@ METRIC_DOC = {
     "tilt_max_deg": "peak UAV tilt over the hover, deg",
     "alpha_rms_deg": "RMS tip angle from the vertical over the hover, deg",
     "tip_swing_rms_m": "RMS of the tip's horizontal motion relative to the UAV over the hover, m",
+    "crashed": "1 when the UAV hit the ground before the end (the run stops there; its other metrics are NaN)",
 }
 # the scheduler settings a sweep may vary (numbers of `[scheduler]`)
 SCHEDULER_AXES = ("attitude_on_rad", "attitude_off_rad", "swing_on_j_per_kg", "swing_off_j_per_kg",
@@ -144,6 +145,16 @@ class Window:
     tilt: list[float] = field(default_factory=list)
 
 
+class Crash(Exception):
+    """The UAV touched the ground before the end of the program (a lean-limit transit with a
+    heavy box in a strong gust can do that): the run stops."""
+
+
+def crashed_row(scenario: str) -> dict[str, float]:
+    """A crashed run's metrics: NaN, and `crashed` 1."""
+    return {k: (1.0 if k == "crashed" else math.nan) for k in METRICS[scenario]}
+
+
 def metrics(scenario: str, windows: dict[str, Window], task_s: float, switches: int) -> dict[str, float]:
     """A run's row of metrics from its windows (the definitions of compare_policies)."""
     def swing(w: Window | None) -> float:
@@ -167,6 +178,7 @@ def metrics(scenario: str, windows: dict[str, Window], task_s: float, switches: 
             "tilt_rms_upset_deg": math.degrees(rms(up.tilt if up else None)),
             "task_time_s": task_s,
             "switches": float(switches),
+            "crashed": 0.0,
         }
     hv = windows.get("hover")
     return {
@@ -175,6 +187,7 @@ def metrics(scenario: str, windows: dict[str, Window], task_s: float, switches: 
         "alpha_rms_deg": math.degrees(rms(hv.alpha if hv else None)),
         "tip_swing_rms_m": swing(hv),
         "switches": float(switches),
+        "crashed": 0.0,
     }
 
 
@@ -209,6 +222,8 @@ class Flight:
         rate = DT / self.p.transition_s
         m.sigma = m.sigma + max(-rate, min(rate, self.sigma_target - m.sigma))
         m.step(DT)
+        if m.on_ground:
+            raise Crash(f"touched the ground at t = {m.t:.2f} s")
         self.k += 1
         if self.policy is not None and self.k % (100 // POLICY_HZ) == 0:
             d = self.policy.step(Inputs(
@@ -270,7 +285,14 @@ class Flight:
         self.m.position_setpoint = base
 
     def fly(self) -> dict[str, float]:
-        """The whole program; the run's metrics."""
+        """The whole program; the run's metrics (`crashed_row` when the UAV hit the ground)."""
+        try:
+            self._program()
+        except Crash:
+            return crashed_row(self.p.scenario)
+        return metrics(self.p.scenario, self.windows, self.m.t - self.t0, self.switches)
+
+    def _program(self) -> None:
         for op, *args in program(self.p.scenario):
             if op == "run":
                 self.run_for(args[0])
@@ -292,7 +314,6 @@ class Flight:
                                           float(self.rng.normal(0, side)) * self.p.blow_scale])
             elif op == "end":
                 break
-        return metrics(self.p.scenario, self.windows, self.m.t - self.t0, self.switches)
 
 
 def run_serial(runs: list[RunParams]) -> list[dict[str, float]]:

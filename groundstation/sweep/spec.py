@@ -1,7 +1,7 @@
 """The sweep's spec (a TOML file): the scenario, the axes, and the runs they expand to.
 
     scenario = "pickplace"          # pickplace | hover_impacts | fans
-    batch = 1000                    # runs stepped together (optional)
+    batch = 5000                    # runs stepped together (optional, default 5000)
 
     [axes]
     policy = ["flexible", "rigid", "combined", "scheduler"]
@@ -37,7 +37,7 @@ from typing import Any
 from groundstation.devices.tables import TableError
 from groundstation.sweep.scenarios import POLICIES, SCENARIOS, SCHEDULER_AXES, RunParams
 
-DEFAULT_BATCH = 1000
+DEFAULT_BATCH = 5000
 # axis -> (default, kind, check, what it is)
 AXES: dict[str, tuple[Any, str, str]] = {
     "policy": ("scheduler", "policy", "flexible, rigid, combined or scheduler"),

@@ -25,8 +25,10 @@ PARETO = {"pickplace": ("tip_osc_pickup_m", "tilt_rms_transit_deg"),
 
 
 def bootstrap_mean(x: np.ndarray, rng: np.random.Generator, n_boot: int = BOOT) -> tuple[float, float, float]:
-    """(mean, low, high): the 95 % percentile bootstrap interval of the mean."""
+    """(mean, low, high): the 95 % percentile bootstrap interval of the mean (of the finite
+    values: a crashed run's metrics are NaN)."""
     x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
     if x.size == 0:
         return math.nan, math.nan, math.nan
     m = float(x.mean())
@@ -70,8 +72,11 @@ def cells(rows: Sequence[dict[str, Any]], spec: Spec, keys: Sequence[str] | None
 def pareto(cs: Sequence[dict[str, Any]], x: str, y: str) -> list[int]:
     """Indices of the cells no other cell beats in both `x` and `y` (smaller is better), by x."""
     front = []
+    ok = [c for c in cs if math.isfinite(c[x]) and math.isfinite(c[y])]
     for i, a in enumerate(cs):
-        dominated = any((b[x] <= a[x] and b[y] <= a[y]) and (b[x] < a[x] or b[y] < a[y]) for b in cs)
+        if a not in ok:
+            continue
+        dominated = any((b[x] <= a[x] and b[y] <= a[y]) and (b[x] < a[x] or b[y] < a[y]) for b in ok)
         if not dominated:
             front.append(i)
     return sorted(front, key=lambda i: cs[i][x])
@@ -114,13 +119,13 @@ def plots(out: Path, rows: Sequence[dict[str, Any]], cs: list[dict[str, Any]], s
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    metrics = [m for m in sc.METRICS[spec.scenario] if m != "switches"]
+    metrics = [m for m in sc.METRICS[spec.scenario] if m not in ("switches", "crashed")]
     policies = [p for p in sc.POLICIES if any(r["policy"] == p for r in rows)]
     cols = 3
     nrow = math.ceil(len(metrics) / cols)
     fig, axs = plt.subplots(nrow, cols, figsize=(11, 3.0 * nrow), squeeze=False)
     for ax, m in zip(axs.ravel(), metrics, strict=False):
-        data = [[r[m] for r in rows if r["policy"] == p] for p in policies]
+        data = [[r[m] for r in rows if r["policy"] == p and math.isfinite(r[m])] or [math.nan] for p in policies]
         ax.boxplot(data, showfliers=False)
         ax.set_xticks(range(1, len(policies) + 1), policies, fontsize=8)
         ax.set_title(m, fontsize=9)

@@ -24,6 +24,13 @@ RUN, GOTO, WAIT, DONE = 0, 1, 2, 3
 PHASES = ("pickup", "release", "transit", "hover")  # codes 0..3; -1: no explicit phase
 
 
+def _keep(obj: object, idx: np.ndarray, n: int) -> None:
+    """Subset every per-run array of `obj` (last axis of length n) to `idx`."""
+    for k, v in list(vars(obj).items()):
+        if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[-1] == n:
+            setattr(obj, k, v[..., idx])
+
+
 class VectorPolicy:
     """`StiffnessPolicy.step` for N runs (policy "combined"/"phase"/"disturbance", no operator
     override: the headless scenarios have none).
@@ -139,8 +146,12 @@ class _Stats:
         return np.where(self.n > 0, self.tmax, 0.0)
 
 
-def run_batch(runs: Sequence[sc.RunParams], on_step: Callable[[int], None] | None = None) -> list[dict[str, float]]:
-    """Fly every run of `runs` (one scenario) at once; each run's metrics, as `Flight.fly`."""
+def run_batch(runs: Sequence[sc.RunParams], on_done: Callable[[int], None] | None = None) -> list[dict[str, float]]:
+    """Fly every run of `runs` (one scenario) at once; each run's metrics, as `Flight.fly`.
+
+    Args:
+        on_done: called now and then with how many of the runs have finished so far.
+    """
     if not runs:
         return []
     scenario = runs[0].scenario
@@ -153,7 +164,7 @@ def run_batch(runs: Sequence[sc.RunParams], on_step: Callable[[int], None] | Non
     if bad:
         raise ValueError(f"unknown policy {sorted(bad)[0]!r}")
     combined = np.array([p == "combined" for p in pol])
-    sched_idx = np.array([i for i, p in enumerate(pol) if p == "scheduler"], dtype=np.int64)
+    sched_idx: np.ndarray = np.array([i for i, p in enumerate(pol) if p == "scheduler"], dtype=np.int64)
     rngs = [np.random.default_rng(r.seed) for r in runs]
     bm = BatchModel(n, [sc.initial_payload(r) for r in runs])
     bm.sp[0], bm.sp[1], bm.sp[2] = sc.A[0], sc.A[1], sc.CRUISE_Z
@@ -171,6 +182,7 @@ def run_batch(runs: Sequence[sc.RunParams], on_step: Callable[[int], None] | Non
         if scenario != "pickplace":
             policy.phase[:] = PHASES.index("hover")
     switches = np.zeros(n)
+    crashed = np.zeros(n, dtype=bool)
     labels: dict[str, _Stats] = {}
     lab = np.full(n, -1)  # the open window's code per run (-1: none)
     codes: dict[str, int] = {}
@@ -254,6 +266,35 @@ def run_batch(runs: Sequence[sc.RunParams], on_step: Callable[[int], None] | Non
                 return
             pc[i] += 1
 
+    names = sc.METRICS[scenario]
+
+    def metrics_now() -> dict[str, np.ndarray]:
+        """Every metric of the runs now in the batch (final for those that are done)."""
+        size = kind.size
+        out = _metric_arrays(size)
+        nan_row = crashed_row_arrays(size)
+        return {k_: np.where(crashed, nan_row[k_], v) for k_, v in out.items()}
+
+    def crashed_row_arrays(size: int) -> dict[str, np.ndarray]:
+        return {k_: np.full(size, v) for k_, v in sc.crashed_row(scenario).items()}
+
+    def _metric_arrays(size: int) -> dict[str, np.ndarray]:
+        if scenario == "pickplace":
+            pick, tr, up = (labels.get(k_, _Stats(size)) for k_ in ("pickup", "transit", "upset"))
+            return {
+                "tip_osc_pickup_m": pick.swing(), "alpha_rms_pickup_deg": np.degrees(pick.rms(pick.a2)),
+                "tilt_rms_transit_deg": np.degrees(tr.rms(tr.t2)), "tilt_max_transit_deg": np.degrees(tr.max()),
+                "tilt_max_upset_deg": np.degrees(up.max()), "tilt_rms_upset_deg": np.degrees(up.rms(up.t2)),
+                "task_time_s": t_done - t0, "switches": switches, "crashed": np.zeros(size),
+            }
+        hv = labels.get("hover", _Stats(size))
+        return {"tilt_rms_deg": np.degrees(hv.rms(hv.t2)), "tilt_max_deg": np.degrees(hv.max()),
+                "alpha_rms_deg": np.degrees(hv.rms(hv.a2)), "tip_swing_rms_m": hv.swing(), "switches": switches,
+                "crashed": np.zeros(size)}
+
+    n_all = n
+    orig = np.arange(n)  # the run (index in `runs`) at each position of the shrinking batch
+    final_parts: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []
     for i in range(n):
         advance(i)
     k = 0
@@ -265,11 +306,17 @@ def run_batch(runs: Sequence[sc.RunParams], on_step: Callable[[int], None] | Non
         steps += 1
         k += 1
         t = bm.t
+        down = bm.landed() & (kind != DONE)
+        if down.any():  # Flight: Crash (the run ends, its row is crashed_row)
+            idx = np.nonzero(down)[0]
+            kind[idx] = DONE
+            crashed[idx] = True
+            bm.park(idx)
         if policy is not None and k % (100 // sc.POLICY_HZ) == 0:
             s = sched_idx
             d = policy.step(t, bm.th[:, s], bm.al[:, s], bm.ald[:, s], bm.link_tension_n()[s], bm.x[s], bm.y[s],
                             bm.sigma[s])
-            hit = d >= 0
+            hit = (d >= 0) & (kind[s] != DONE)  # a run that finished has stopped switching
             target[s[hit]] = d[hit].astype(float)
             switches[s[hit]] += 1
         if (lab >= 0).any():
@@ -297,23 +344,41 @@ def run_batch(runs: Sequence[sc.RunParams], on_step: Callable[[int], None] | Non
             if not (prog[pc[i]][0] == "window" and kind[i] == RUN):
                 pc[i] += 1
             advance(i)
-        if on_step is not None:
-            on_step(steps)
-    names = sc.METRICS[scenario]
-    out: dict[str, np.ndarray] = {}
-    if scenario == "pickplace":
-        pick, tr, up = (labels.get(k_, _Stats(n)) for k_ in ("pickup", "transit", "upset"))
-        out = {
-            "tip_osc_pickup_m": pick.swing(), "alpha_rms_pickup_deg": np.degrees(pick.rms(pick.a2)),
-            "tilt_rms_transit_deg": np.degrees(tr.rms(tr.t2)), "tilt_max_transit_deg": np.degrees(tr.max()),
-            "tilt_max_upset_deg": np.degrees(up.max()), "tilt_rms_upset_deg": np.degrees(up.rms(up.t2)),
-            "task_time_s": t_done - t0, "switches": switches,
-        }
-    else:
-        hv = labels.get("hover", _Stats(n))
-        out = {"tilt_rms_deg": np.degrees(hv.rms(hv.t2)), "tilt_max_deg": np.degrees(hv.max()),
-               "alpha_rms_deg": np.degrees(hv.rms(hv.a2)), "tip_swing_rms_m": hv.swing(), "switches": switches}
-    cols = [out[k_].tolist() for k_ in names]
+        if steps % 50 == 0:
+            done_now = kind == DONE
+            n_done = int(np.count_nonzero(done_now))
+            if on_done is not None and steps % 100 == 0:
+                on_done(n_all - kind.size + n_done)
+            if 0 < n_done and kind.size - n_done <= kind.size // 2:
+                # half the batch has finished: its rows are final; step only the others
+                keep = np.nonzero(~done_now)[0]
+                gone = np.nonzero(done_now)[0]
+                m_now = metrics_now()
+                final_parts.append((orig[gone], {k_: v[gone] for k_, v in m_now.items()}))
+                orig = orig[keep]
+                size = kind.size
+                bm.keep(keep)
+                for st in labels.values():
+                    _keep(st, keep, size)
+                if policy is not None:
+                    s_kept = np.isin(sched_idx, keep)
+                    _keep(policy, np.nonzero(s_kept)[0], sched_idx.size)
+                    sched_idx = np.searchsorted(keep, sched_idx[s_kept])
+                combined, target, rate, switches = combined[keep], target[keep], rate[keep], switches[keep]
+                crashed = crashed[keep]
+                pc, kind, count, lab = pc[keep], kind[keep], count[keep], lab[keep]
+                t_end, tol, lo, hi, t0, t_done = t_end[keep], tol[keep], lo[keep], hi[keep], t0[keep], t_done[keep]
+                win_on, win_end = win_on[keep], win_end[keep]
+                win_base = win_base[:, keep]
+                runs = [runs[j] for j in keep.tolist()]
+                rngs = [rngs[j] for j in keep.tolist()]
+                pol = [pol[j] for j in keep.tolist()]
+                n = kind.size
+    final = {k_: np.zeros(n_all) for k_ in names}
+    for where, vals in final_parts + [(orig, metrics_now())]:
+        for k_, v in vals.items():
+            final[k_][where] = v
+    cols = [final[k_].tolist() for k_ in names]
     return [dict(zip(names, vals, strict=True)) for vals in zip(*cols, strict=True)]
 
 

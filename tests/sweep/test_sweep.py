@@ -173,7 +173,7 @@ def test_command_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
 
 
 def test_help_teaches() -> None:
-    sub = build_parser()._subparsers._group_actions[0].choices["sweep"]  # type: ignore[union-attr]
+    sub = build_parser()._subparsers._group_actions[0].choices["sweep"]  # type: ignore[union-attr,index]
     text = sub.format_help()
     for needle in ("[axes]", "seed = {start = 0, stop = 100}", "--dask", "--workers", "runs.parquet",
                    "resume", "[axes.scheduler]", "bootstrap"):

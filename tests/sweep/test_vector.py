@@ -6,6 +6,8 @@ every metric, for every scenario and every policy, with the axes off their defau
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from groundstation.sweep.scenarios import METRICS, POLICIES, SCENARIOS, Flight, RunParams
@@ -32,7 +34,7 @@ def test_batch_equals_runs_stepped_alone(scenario: str) -> None:
         want = Flight(p).fly()
         assert list(got) == list(METRICS[scenario])
         for k in want:
-            assert got[k] == pytest.approx(want[k], abs=1e-9, rel=0), (p, k)
+            assert got[k] == pytest.approx(want[k], abs=1e-9, rel=0, nan_ok=True), (p, k)
 
 
 def test_the_policies_differ() -> None:
@@ -71,3 +73,50 @@ def test_vector_policy_dwell_and_hysteresis() -> None:
         assert vp.step(t, att=z, **calm).tolist() == [-1, -1]  # settling (1 s from 0.6)
     assert vp.step(2.0, att=z, **calm).tolist() == [-1, -1]  # settled, but the dwell: 2 s from 0.5
     assert vp.step(2.6, att=z, **calm).tolist() == [1, -1]
+
+
+def test_batch_shrinks_as_its_runs_finish(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Runs that finished leave the batch (flexible's pick-and-place ends ~20 s before combined's);
+    the rows of the runs that left and of those that stayed are still each run's own."""
+    from groundstation.sim.batch import BatchModel
+
+    sizes: list[int] = []
+    keep = BatchModel.keep
+
+    def spy(self: BatchModel, idx: object) -> None:
+        sizes.append(len(idx))  # type: ignore[arg-type]
+        keep(self, idx)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(BatchModel, "keep", spy)
+    runs = [RunParams(policy=p, seed=s) for s in (2, 5) for p in ("flexible", "flexible", "flexible", "combined")]
+    rows = run_batch(runs)
+    assert sizes and sizes[0] < len(runs)
+    for p, got in zip(runs, rows, strict=True):
+        want = Flight(p).fly()
+        for k in want:
+            assert got[k] == pytest.approx(want[k], abs=1e-9, rel=0, nan_ok=True), (p, k)
+
+
+def test_a_finished_run_stops_switching() -> None:
+    """A scheduler run that has finished while a longer run of its batch flies on (combined
+    with a 30 s actuator: three long waits for the link) keeps the switches it had at its end."""
+    sched = RunParams(policy="scheduler", seed=31, payload_kg=0.0, gust_scale=0.5)
+    long_run = RunParams(policy="combined", seed=21, transition_s=30.0)  # three long waits for the link
+    got = run_batch([sched, long_run])
+    want = [Flight(sched).fly(), Flight(long_run).fly()]
+    assert want[1]["task_time_s"] > want[0]["task_time_s"] + 30
+    for g, w in zip(got, want, strict=True):
+        for k in w:
+            assert g[k] == pytest.approx(w[k], abs=1e-9, rel=0, nan_ok=True), k
+
+
+def test_a_crash_ends_the_run() -> None:
+    """A rigid transit with the 2 kg box in a 2 x gust reaches the lean limit and hits the
+    ground: both paths end the run there, NaN metrics and crashed = 1; its batch mate flies on."""
+    crash = RunParams(policy="rigid", seed=64, payload_kg=2.0, gust_scale=2.0)
+    mate = RunParams(policy="flexible", seed=64, payload_kg=2.0, gust_scale=2.0)
+    want = Flight(crash).fly()
+    assert want["crashed"] == 1.0 and math.isnan(want["task_time_s"])
+    got = run_batch([crash, mate])
+    assert got[0]["crashed"] == 1.0 and all(math.isnan(v) for k, v in got[0].items() if k != "crashed")
+    assert got[1] == pytest.approx(Flight(mate).fly(), abs=1e-9, rel=0) and got[1]["crashed"] == 0.0
