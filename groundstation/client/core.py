@@ -118,6 +118,37 @@ def _f(v: Any) -> float | None:
 # ---------------------------------------------------------------- the client
 
 
+class _Decimator:
+    """Keeps about `rate_hz` of a stream's items a second, on the items' own time stamps.
+
+    Each kept item moves the next due time on by one period (not to now + a period), so a
+    10 Hz request over 25 Hz frames keeps 10 a second on average, not every third frame
+    (8.3 Hz); a gap longer than a period does not bunch the items after it. An item with no
+    usable time stamp is kept (nothing to thin it by)."""
+
+    def __init__(self, rate_hz: float) -> None:
+        rate = float(rate_hz)
+        self.period = 1.0 / rate if math.isfinite(rate) and rate > 0 else 0.0
+        self.due: float | None = None
+
+    def __call__(self, t: Any) -> bool:
+        if self.period <= 0.0:
+            return True
+        try:
+            now = float(t)
+        except (TypeError, ValueError):
+            return True
+        if not math.isfinite(now):
+            return True
+        if self.due is None or now < self.due - 1.0:  # the first, or the station's clock went back
+            self.due = now + self.period
+            return True
+        if now + 1e-9 < self.due:
+            return False
+        self.due = self.due + self.period if now < self.due + self.period else now + self.period
+        return True
+
+
 class Client:
     """A connection to one ground station. Make it with `connect()`.
 
@@ -355,8 +386,15 @@ class Client:
             yield {"type": "frame", "t": st.get("t"), "state": st, "series": None}
             await asyncio.sleep(1.0 / rate_hz)
 
-    async def _frames_or_polled(self, rate_hz: float) -> AsyncGenerator[dict[str, Any], None]:
-        """WS frames, or `/api/state` polled at `rate_hz` where the WebSocket is not there."""
+    async def _frames_or_polled(self, rate_hz: float,
+                                decimate: bool = True) -> AsyncGenerator[dict[str, Any], None]:
+        """WS frames, or `/api/state` polled at `rate_hz` where the WebSocket is not there.
+
+        With `decimate` (the streams), the WS frames are thinned to `rate_hz` on their own
+        station time `t` (the `/ws` protocol has one rate for every client): a 2 Hz stream yields
+        about 2 frames a second, not the station's 25. `rate_hz` at or above the frame rate
+        yields every frame. `wait_for` and the operation waits read every frame (`decimate`
+        False)."""
         try:
             gen = self.frames()
             first = await anext(gen)
@@ -365,10 +403,13 @@ class Client:
             async for f in self._polled(rate_hz):
                 yield f
             return
+        keep = _Decimator(rate_hz if decimate else math.inf)
         try:
-            yield first
+            if keep(first.get("t")):
+                yield first
             async for f in gen:
-                yield f
+                if keep(f.get("t")):
+                    yield f
         finally:
             await gen.aclose()
 
@@ -377,7 +418,9 @@ class Client:
         when the ground station has no WebSocket.
 
         Args:
-            rate_hz: the polling rate when the ground station has no WebSocket.
+            rate_hz: about this many snapshots a second: the WS frames thinned to it (on the
+                frames' own time; at or above the station's frame rate, every frame), or the
+                polling rate when the ground station has no WebSocket.
 
         Example::
 
@@ -415,7 +458,7 @@ class Client:
         deadline = loop.time() + timeout
         last: State = {}
         down_since: dict[str, float] = {}
-        gen = self._frames_or_polled(1.0 / max(self.poll_s, 1e-3))
+        gen = self._frames_or_polled(1.0 / max(self.poll_s, 1e-3), decimate=False)
         try:
             while True:
                 try:
@@ -450,13 +493,15 @@ class Client:
                        rate_hz: float) -> AsyncGenerator[list[Any], None]:
         """Every sample of one fast series of the WS frames (`series[key]`, oldest first); polled,
         the latest value of each snapshot (`from_state`) instead."""
-        gen = self._frames_or_polled(rate_hz)
+        gen = self._frames_or_polled(rate_hz, decimate=False)
+        keep = _Decimator(rate_hz)
         try:
             async for f in gen:
                 series = f.get("series")
                 if isinstance(series, dict):
+                    # every sample of every frame, thinned to `rate_hz` on the samples' own time
                     for row in series.get(key) or ():
-                        if isinstance(row, list) and row:
+                        if isinstance(row, list) and row and keep(row[0]):
                             yield row
                 else:
                     row = from_state(f["state"])

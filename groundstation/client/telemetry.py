@@ -8,8 +8,9 @@ capture when there) and `attitude_enu()` (FLU rad, yaw counter-clockwise from ea
 
 Each stream yields its value now, then each new one: a sample stream (position, attitude) every
 message the autopilot sent (so `set_rate_*`, which asks the autopilot through the station,
-changes how often it yields), a state stream (armed, in_air, flight mode, health, connection)
-each change. Without a WebSocket the client polls `/api/state` (the latest value of each).
+changes how often it yields), at most about `rate_hz` a second (thinned on the messages' own
+time), a state stream (armed, in_air, flight mode, health, connection) each change. Without a
+WebSocket the client polls `/api/state` at `rate_hz` (the latest value of each).
 """
 
 from __future__ import annotations

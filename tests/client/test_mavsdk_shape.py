@@ -194,6 +194,53 @@ async def test_set_rate_asks_the_autopilot(drone: System, rig: GsProcess) -> Non
     await drone.telemetry.set_rate_position(5.0)
 
 
+async def test_rate_hz_is_honoured_with_the_websocket_up(drone: System) -> None:
+    """`stream(rate_hz)` and the telemetry generators thin the 25 Hz `/ws` frames to the rate
+    asked for: a 2 Hz stream yields about a fifth of a 10 Hz one over the same window (a ratio,
+    not a timing on this machine), and the polled fallback is never used (the WebSocket is up)."""
+    async def not_polled(rate_hz: float) -> AsyncIterator[dict[str, Any]]:
+        raise AssertionError("polled /api/state: the WebSocket should be up")
+        yield {}  # pragma: no cover
+
+    drone._polled = not_polled  # type: ignore[method-assign,assignment]
+    await first(drone.frames())  # the WebSocket is there
+
+    async def ratio(slow_gen: Any, fast_gen: Any, fast_n: int) -> tuple[int, int]:
+        counts = [0, 0]
+
+        async def count(i: int, gen: Any) -> None:
+            try:
+                async for _ in gen:
+                    counts[i] += 1
+            finally:
+                await gen.aclose()
+
+        slow = asyncio.create_task(count(0, slow_gen))
+        try:
+            fast = fast_gen
+            try:
+                async for _ in fast:
+                    counts[1] += 1
+                    if counts[1] >= fast_n:
+                        break
+            finally:
+                await fast.aclose()
+        finally:
+            slow.cancel()
+            await asyncio.gather(slow, return_exceptions=True)
+        return counts[0], counts[1]
+
+    n_slow, n_fast = await ratio(drone.stream(2.0), drone.stream(10.0), 40)
+    assert n_fast == 40 and 4 <= n_slow <= 14, (n_slow, n_fast)  # 2/10 of 40 is 8
+    # and a sample stream (every ATTITUDE in the frames' series, 10 Hz or more in the sim)
+    n_slow, n_fast = await ratio(drone.telemetry.attitude_euler(2.0),
+                                 drone.telemetry.attitude_euler(10.0), 40)
+    assert 4 <= n_slow <= 14, (n_slow, n_fast)
+    # a rate above the frame rate keeps every frame: 50 Hz against the raw frames
+    n_all, n_raw = await ratio(drone.stream(50.0), drone.frames(), 40)
+    assert n_all >= 32, (n_all, n_raw)
+
+
 # ------------------------------------------------------------------ the param plugin
 
 
