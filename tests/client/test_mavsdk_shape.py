@@ -287,6 +287,31 @@ async def test_refusals_are_refused_with_the_servers_problem(drone: System, rig:
         await drone._get("/api/replay")
 
 
+async def test_a_foreign_host_is_a_ground_station_error_with_the_problems_detail(rig: GsProcess) -> None:
+    """A name the station does not serve (a DNS-rebinding name pointing at 127.0.0.1) is the
+    station's 421 problem: the client raises the documented class (`GroundStationError` itself,
+    no narrower one) with the problem's `detail`, for a read and for a command; nothing changed.
+    The positive control: the same client with the station's own Host reads the state."""
+    before = rig.state()["vehicle"]
+    d = Client(rig.base)
+    try:
+        assert (await d.state())["vehicle"]["connected"] is True  # own Host: answered
+        port = rig.base.rsplit(":", 1)[1]
+        d._http.headers["Host"] = f"rebound.attacker.example:{port}"
+        for call in (d.state(), d.post("/api/vehicle/arm", {})):
+            with pytest.raises(GroundStationError) as exc:
+                await call
+            e = exc.value
+            assert type(e) is GroundStationError and e.status_code == 421, repr(e)
+            prob = problem(e)
+            assert prob["status"] == 421 and prob["detail"] and e.detail == prob["detail"]
+            assert prob["detail"] in str(e) and "421" in str(e)
+    finally:
+        await d.aclose()
+    after = rig.state()["vehicle"]
+    assert after["armed"] is before["armed"] is False and after["mode"] == before["mode"]
+
+
 # ------------------------------------------------------------------ the flight actions
 
 
