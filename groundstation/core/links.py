@@ -23,15 +23,14 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-import math
 import time
 from collections import deque
 from dataclasses import dataclass
 
 from groundstation.core.alarms import Alarms, Severity
 from groundstation.core.bus import Bus
-from groundstation.core.config import ConfigError
 from groundstation.core.messages import LinkHealth
+from groundstation.devices.tables import NonNegative
 
 
 @dataclass
@@ -44,14 +43,8 @@ class LinkSettings:
         settle_s: a link up this long without a break has ended its own grace (`link_in_grace`).
     """
 
-    grace_s: float = 10.0
-    settle_s: float = 3.0
-
-    def check(self) -> None:
-        for key in ("grace_s", "settle_s"):
-            v = getattr(self, key)
-            if isinstance(v, bool) or not math.isfinite(v) or v < 0:
-                raise ConfigError(f"[links].{key}: {v!r} must be a number of seconds >= 0")
+    grace_s: NonNegative = 10.0
+    settle_s: NonNegative = 3.0
 
 
 class LinkMonitor:
@@ -138,8 +131,7 @@ class LinkWatch:
         self._bus = bus
         self._alarms = alarms
         self._period_s = period_s
-        s = settings or LinkSettings()
-        s.check()
+        s = settings or LinkSettings()  # validated as the config file's table is built
         self.grace_s = s.grace_s
         self.settle_s = s.settle_s
         self.monitors: dict[str, LinkMonitor] = {}
@@ -162,7 +154,8 @@ class LinkWatch:
         m = self.monitors.get(name)
         return m is not None and not m.settled and self.in_grace(now)
 
-    def check(self) -> None:
+    def poll(self) -> None:
+        """One round: publish every monitor's health, raise and clear the link alarms."""
         now = time.monotonic()
         if self._started is None:
             self._started = now
@@ -210,5 +203,5 @@ class LinkWatch:
 
     async def run(self) -> None:
         while True:
-            self.check()
+            self.poll()
             await asyncio.sleep(self._period_s)

@@ -27,35 +27,26 @@ from __future__ import annotations
 
 import asyncio
 import bisect
-import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
+
+from pydantic import Field
 
 from groundstation.core.alarms import Alarms
-from groundstation.core.config import ConfigError
+from groundstation.devices.tables import NonNegative, Positive
 
 
 @dataclass
 class LoopLagSettings:
     """The `[loop_lag]` table."""
 
-    period_ms: float = 10.0  # the probe's sleep
-    window_s: float = 10.0  # worst and p99 over this much time
-    alarm_ms: float = 100.0  # a stall past this counts towards the alarm `core.loop_lag`
-    alarm_stalls: int = 3  # this many such stalls in the window: the alarm (fewer: counted)
-    alarm_once_ms: float = 1000.0  # one stall past this: the alarm at once
-    grace_s: float = 30.0  # no alarm this long after the start (measured all the same)
-
-    def check(self) -> None:
-        for name in ("period_ms", "window_s", "alarm_ms", "alarm_once_ms"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ConfigError(f"[loop_lag].{name}: must be a positive number, got {v!r}")
-        if isinstance(self.alarm_stalls, bool) or not isinstance(self.alarm_stalls, int) or self.alarm_stalls < 1:
-            raise ConfigError(f"[loop_lag].alarm_stalls: must be a whole number >= 1, got {self.alarm_stalls!r}")
-        if not (math.isfinite(self.grace_s) and self.grace_s >= 0):
-            raise ConfigError(f"[loop_lag].grace_s: must be >= 0, got {self.grace_s!r}")
+    period_ms: Positive = 10.0  # the probe's sleep
+    window_s: Positive = 10.0  # worst and p99 over this much time
+    alarm_ms: Positive = 100.0  # a stall past this counts towards the alarm `core.loop_lag`
+    alarm_stalls: Annotated[int, Field(ge=1)] = 3  # this many such stalls in the window: the alarm (fewer: counted)
+    alarm_once_ms: Positive = 1000.0  # one stall past this: the alarm at once
+    grace_s: NonNegative = 30.0  # no alarm this long after the start (measured all the same)
 
 
 class LoopLag:

@@ -115,8 +115,7 @@ class Station:
         for install in self.installs:
             install(self)
         self.supervisor.start("links", self.links.run)
-        lag = self.config.section("loop_lag", LoopLagSettings)
-        lag.check()
+        lag = self.config.section("loop_lag", LoopLagSettings)  # validated as it is built
         self.loop_lag = LoopLag(lag, self.alarms)
         self.add_state("loop", self.loop_lag.stats)  # /api/state `loop`: the main loop's lag
         self.supervisor.start("loop_lag", self.loop_lag.run)

@@ -189,7 +189,7 @@ class MocapService:
 
     # ------------------------------------------------------------------ dropouts
 
-    def check(self, now: float | None = None) -> None:
+    def poll(self, now: float | None = None) -> None:
         """Count each body's dropouts; raise or clear its alarm (called every 50 ms)."""
         now = time.monotonic() if now is None else now
         in_grace = now - self.started < self.s.grace_s
@@ -222,7 +222,7 @@ class MocapService:
 
     async def watch(self) -> None:
         while True:
-            self.check()
+            self.poll()
             await asyncio.sleep(0.05)
 
     async def consume(self) -> None:

@@ -18,8 +18,7 @@ def install(gs: Station) -> None:
     from groundstation.teleop.service import Teleop
     from groundstation.teleop.settings import TeleopSettings
 
-    settings = gs.config.section("teleop", TeleopSettings)
-    settings.check()
+    settings = gs.config.section("teleop", TeleopSettings)  # validated as it is built
     svc = Teleop(gs, settings)
     gs.services.register("teleop", svc)
     gs.bus.handle("cmd/teleop", svc.on_teleop_command)

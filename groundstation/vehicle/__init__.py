@@ -49,8 +49,7 @@ def install(gs: Station) -> None:
     statuslog = StatusLog(gs)  # STATUSTEXT by severity: alarms, the log panel, the recording
     statuslog.install()
     gs.services.register("autopilot_log", statuslog)
-    battery_settings = gs.config.section("battery", BatterySettings)
-    battery_settings.check()
+    battery_settings = gs.config.section("battery", BatterySettings)  # validated as it is built
     battery = BatteryWatch(gs, battery_settings)
     battery.install()
     gs.add_state("battery", battery.state)

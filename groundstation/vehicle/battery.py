@@ -42,10 +42,12 @@ import math
 import re
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
-from groundstation.core.config import ConfigError
+from pydantic import Field
+
 from groundstation.core.messages import Battery, StatusText
+from groundstation.devices.tables import NonNegative
 
 if TYPE_CHECKING:
     from groundstation.core.station import Station
@@ -93,31 +95,21 @@ class BatterySettings:
         param_timeout_s: how long to wait for the autopilot's answer to each parameter read.
     """
 
-    cells: int | None = None
-    warn_pct: float | None = None
-    critical_pct: float | None = None
-    warn_cell_v: float | None = None
-    critical_cell_v: float | None = None
-    sag_s: float | None = None
-    clear_margin_pct: float = 2.0
-    clear_margin_cell_v: float = 0.05
-    param_timeout_s: float = 3.0
+    cells: Annotated[int, Field(ge=1, le=24)] | None = None  # cells in series, e.g. 6
+    warn_pct: NonNegative | None = None
+    critical_pct: NonNegative | None = None
+    warn_cell_v: NonNegative | None = None
+    critical_cell_v: NonNegative | None = None
+    sag_s: NonNegative | None = None
+    clear_margin_pct: NonNegative = 2.0
+    clear_margin_cell_v: NonNegative = 0.05
+    param_timeout_s: NonNegative = 3.0
 
-    def check(self) -> None:
-        if self.cells is not None and (isinstance(self.cells, bool) or not 1 <= self.cells <= 24):
-            raise ConfigError(f"[battery].cells: {self.cells} must be 1..24 (cells in series, e.g. 6)")
-        for key in ("warn_pct", "critical_pct", "warn_cell_v", "critical_cell_v", "sag_s",
-                    "clear_margin_pct", "clear_margin_cell_v", "param_timeout_s"):
-            v = getattr(self, key)
-            if v is None:
-                continue
-            if isinstance(v, bool) or not math.isfinite(v) or v < 0:
-                raise ConfigError(f"[battery].{key}: {v!r} must be a number >= 0")
+    def __post_init__(self) -> None:
         for lo, hi in (("critical_pct", "warn_pct"), ("critical_cell_v", "warn_cell_v")):
             a, b = getattr(self, lo), getattr(self, hi)
             if a is not None and b is not None and a > b:
-                raise ConfigError(f"[battery]: {lo} {a:g} is above {hi} {b:g}; the critical level "
-                                  "must be the lower one")
+                raise ValueError(f"{lo} {a:g} is above {hi} {b:g}; the critical level must be the lower one")
 
 
 @dataclass(frozen=True)

@@ -101,6 +101,6 @@ def test_bad_settings_are_a_clear_error() -> None:
     import pytest
 
     with pytest.raises(config.ConfigError, match="alarm_ms"):
-        LoopLagSettings(alarm_ms=0).check()
+        config.build_dataclass(LoopLagSettings, {"alarm_ms": 0}, "[loop_lag]")
     with pytest.raises(config.ConfigError, match="alarm_stalls"):
-        LoopLagSettings(alarm_stalls=0).check()
+        config.build_dataclass(LoopLagSettings, {"alarm_stalls": 0}, "[loop_lag]")

@@ -86,7 +86,7 @@ async def test_vehicle_pose_tip_and_alpha_reach_api_state():
         assert vp == VehiclePose(t, (1.0, 2.0, 3.0), "mocap")
         assert tip.position == (0.5, 2.0, 2.0) and tip.source == "mocap"
         assert tip.alpha == pytest.approx((math.atan(0.5), 0.0))
-        gs.links.check()  # publish link/mocap now rather than at the next 10 Hz tick
+        gs.links.poll()  # publish link/mocap now rather than at the next 10 Hz tick
         s = await api_state(gs)
     assert s["vehicle"]["position"] == [1.0, 2.0, 3.0]
     assert s["vehicle"]["position_source"] == "mocap"
@@ -194,7 +194,7 @@ async def test_bad_poses_are_rejected_and_counted():
         gs.bus.publish("mocap/uav", "garbage")
         gs.bus.publish("mocap/uav", pose("uav", math.inf))
         await wait_for(lambda: sum(gs.services["mocap"].rejected.values()) == 6)
-        gs.links.check()
+        gs.links.poll()
         s = await api_state(gs)
         vp: VehiclePose = gs.bus.latest("vehicle/pose")
     assert vp.position == (0.0, 0.0, 2.0) and gs.bus.count("vehicle/pose") == 1

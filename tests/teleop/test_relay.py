@@ -92,7 +92,7 @@ def test_every_sample_not_passed_to_main_is_counted(make_relay: MakeRelay) -> No
 
 
 def test_a_lost_main_holds_and_only_a_new_enable_resumes(make_relay: MakeRelay) -> None:
-    relay, main = make_relay(main_watchdog_s=0.05)
+    relay, main = make_relay(main_watchdog_s=0.05, heartbeat_hz=100.0)  # a valid table: beats inside the watchdog
     tracking(relay, main)
     relay.main_rx = time.monotonic() - 1.0  # main silent for a second
     relay.timers(time.monotonic())

@@ -418,7 +418,7 @@ def test_bad_teleop_config_is_a_clear_error() -> None:
         with pytest.raises(config.ConfigError, match=word):
             from groundstation.teleop.service import TeleopSettings
 
-            cfg.section("teleop", TeleopSettings).check()
+            cfg.section("teleop", TeleopSettings)
 
 
 # ------------------------------------------------------------------ bad packets

@@ -9,7 +9,7 @@ from typing import Any
 import httpx
 import pytest
 
-from groundstation.core.config import ConfigError
+from groundstation.core.config import ConfigError, build_dataclass
 from groundstation.core.messages import Battery
 from groundstation.devices.mavlink.link import mavlink
 from groundstation.sim.aircraft import EKF_HEALTHY_FLAGS, AircraftEndpoint
@@ -98,9 +98,9 @@ def test_battery_watch_levels_by_percent_and_by_cell_voltage_with_sag_and_hyster
 
 def test_battery_settings_are_checked() -> None:
     with pytest.raises(ConfigError, match="critical_pct"):
-        BatterySettings(warn_pct=10, critical_pct=20).check()
+        build_dataclass(BatterySettings, {"warn_pct": 10, "critical_pct": 20}, "[battery]")
     with pytest.raises(ConfigError, match="cells"):
-        BatterySettings(cells=0).check()
+        build_dataclass(BatterySettings, {"cells": 0}, "[battery]")
 
 
 def test_ekf_flags() -> None:
