@@ -178,3 +178,29 @@ def test_help_teaches() -> None:
     for needle in ("[axes]", "seed = {start = 0, stop = 100}", "--dask", "--workers", "runs.parquet",
                    "resume", "[axes.scheduler]", "bootstrap"):
         assert needle in text, needle
+
+
+def test_progress_follows_the_runs_inside_a_batch() -> None:
+    """In one process the bar moves while a batch flies (runs finished so far), and the batch's
+    rows count once when they are written."""
+    s = io.StringIO()
+    bar = runner.Progress(10, stream=s)
+    bar.t0 -= 1.0
+    bar.in_batch(4)
+    assert "4/10 runs" in s.getvalue() and bar.done == 0
+    bar._last = 0.0
+    bar.update(5)
+    assert bar.done == 5 and bar.partial == 0 and s.getvalue().rstrip().endswith("left")
+    seen: list[int] = []
+    sp = parse(_small())
+    bar2 = runner.Progress(len(sp.runs()), stream=io.StringIO())
+    orig = bar2.in_batch
+
+    def spy(k: int) -> None:
+        seen.append(k)
+        orig(k)
+
+    bar2.in_batch = spy  # type: ignore[method-assign]
+    sp.batch = 6
+    runner.run_sweep(sp, None, progress=bar2)
+    assert seen and max(seen) <= 6 and bar2.done == 6
