@@ -6,6 +6,8 @@ and formats; the aircraft really took off and landed."""
 
 from __future__ import annotations
 
+import asyncio
+import importlib.util
 import math
 import re
 import subprocess
@@ -19,6 +21,7 @@ import pytest
 
 from groundstation.client import Refused, System
 from tests import ROOT
+from tests.support.ports import free_udp_port
 from tests.support.procs import DemoProcess, GsProcess, Ports, env
 from tests.support.sitl import SITL_SKIP, sitl_process
 from tests.support.waiting import wait_until
@@ -103,10 +106,17 @@ def test_the_examples_against_the_demo(demo: DemoProcess) -> None:
 
 
 @pytest.fixture(scope="module")
-def sitl_gs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GsProcess]:
+def mavsdk_port() -> int:
+    """Where the SITL station's `--mavlink-out` sends, for MAVSDK's own mavsdk_server."""
+    return free_udp_port()
+
+
+@pytest.fixture(scope="module")
+def sitl_gs(tmp_path_factory: pytest.TempPathFactory, mavsdk_port: int) -> Iterator[GsProcess]:
     tmp = tmp_path_factory.mktemp("sitl")
     p = Ports()
-    gs = GsProcess(p, tmp, vehicle="sitl", config="[mavlink]\nmode_confirm_s = 5.0\n").start()
+    gs = GsProcess(p, tmp, vehicle="sitl", config="[mavlink]\nmode_confirm_s = 5.0\n",
+                   extra=["--mavlink-out", f"udp:127.0.0.1:{mavsdk_port}"]).start()
     proc = sitl_process(p.mav, speedup=5).start()
     try:
         wait_until(lambda: bool(gs.state()["vehicle"]["connected"]), 60, "SITL's heartbeat")
@@ -178,3 +188,98 @@ async def test_the_examples_against_arducopter(sitl_gs: GsProcess) -> None:
     check_telemetry(run_example(TELEMETRY, sitl_gs.base, "--seconds", "4"), sitl_gs.state())
     check_takeoff_and_land(run_example(TAKEOFF_AND_LAND, sitl_gs.base))
     wait_until(lambda: sitl_gs.state()["vehicle"]["armed"] is False, SLOW, "the landing and disarm")
+
+
+NEEDS_MAVSDK = pytest.mark.skipif(importlib.util.find_spec("mavsdk") is None,
+                                  reason="mavsdk not installed (pip install mavsdk)")
+BATTERY = re.compile(r"^Battery: (-?[\d.]+)$")
+
+
+@SITL_SKIP
+@NEEDS_MAVSDK
+async def test_the_telemetry_example_matches_mavsdk_on_the_same_sitl(sitl_gs: GsProcess,
+                                                                    mavsdk_port: int) -> None:
+    """MAVSDK-Python itself (its mavsdk_server) on the station's `--mavlink-out`, the same
+    ArduCopter SITL: what examples/mavsdk_telemetry.py prints (position, battery, GPS info, in
+    air where MAVSDK has it) and our attitude_euler, flight mode and armed agree with MAVSDK's own values of the
+    same moment (the aircraft on the ground, holding still), in MAVSDK's units."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    from groundstation.client import FlightMode
+
+    drone = System()
+    await drone.connect(sitl_gs.base)
+
+    async def first(gen: Any) -> Any:
+        try:
+            return await asyncio.wait_for(anext(gen), 30)
+        finally:
+            await gen.aclose()
+
+    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    try:
+        await ready(drone)
+        await drone.wait_for(lambda s: s["vehicle"]["armed"] is False, SLOW, "on the ground, disarmed")
+        async with Mavsdk(cfg) as sdk:
+            await sdk.add_any_connection(f"udpin://127.0.0.1:{mavsdk_port}")
+            system = await sdk.first_autopilot(timeout_s=60.0)
+            assert system is not None, "MAVSDK found no autopilot on --mavlink-out"
+            tel = TelemetryAsync(system)
+            theirs: dict[str, Any] = {}
+
+            async def keep(name: str, gen: Any) -> None:
+                async for v in gen:
+                    theirs[name] = v
+
+            watch = [asyncio.create_task(keep("position", tel.subscribe_position())),
+                     asyncio.create_task(keep("battery", tel.subscribe_battery())),
+                     asyncio.create_task(keep("gps", tel.subscribe_gps_info())),
+                     asyncio.create_task(keep("in_air", tel.subscribe_in_air()))]
+            try:
+                # the example, as a script, while MAVSDK reads the same aircraft beside it
+                proc = await asyncio.create_subprocess_exec(
+                    sys.executable, str(TELEMETRY), "--url", sitl_gs.base, "--seconds", "6",
+                    stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, env=env(), cwd=ROOT)
+                out, err = await asyncio.wait_for(proc.communicate(), SLOW)
+                assert proc.returncode == 0, out.decode()[-3000:] + err.decode()[-3000:]
+            finally:
+                for t in watch:
+                    t.cancel()
+                await asyncio.gather(*watch, return_exceptions=True)
+            lines = out.decode().splitlines()
+            # MAVSDK's in_air is EXTENDED_SYS_STATE, which ArduCopter sends only when asked for
+            # it (`In air` is then compared below); the others it always has
+            assert {"position", "battery", "gps"} <= theirs.keys(), theirs.keys()
+            pos = [m for m in (POSITION.match(x) for x in lines) if m]
+            assert pos, lines[:10]
+            lat, lon, amsl, rel = (float(v) for v in pos[-1].groups())
+            p = theirs["position"]
+            assert lat == pytest.approx(p.latitude_deg, abs=2e-6)  # ~0.2 m
+            assert lon == pytest.approx(p.longitude_deg, abs=2e-6)
+            assert amsl == pytest.approx(p.absolute_altitude_m, abs=0.3)
+            assert rel == pytest.approx(p.relative_altitude_m, abs=0.3)
+            bat = [float(m.group(1)) for m in (BATTERY.match(x) for x in lines) if m]
+            assert bat and bat[-1] == pytest.approx(theirs["battery"].remaining_percent, abs=2.0)
+            gps = [m for m in (GPS.match(x) for x in lines) if m]
+            assert gps, lines[:10]
+            assert int(gps[-1].group(1)) == theirs["gps"].num_satellites
+            assert gps[-1].group(2) == theirs["gps"].fix_type.name
+            assert "In air: False" in lines
+            if "in_air" in theirs:
+                assert theirs["in_air"] is False
+            # the fields the example does not print: ours from the client, theirs from MAVSDK
+            a_theirs = await first(tel.subscribe_attitude_euler())
+            a_ours = await first(drone.telemetry.attitude_euler())
+            assert a_ours.roll_deg == pytest.approx(a_theirs.roll_deg, abs=2.0)
+            assert a_ours.pitch_deg == pytest.approx(a_theirs.pitch_deg, abs=2.0)
+            assert math.cos(math.radians(a_ours.yaw_deg - a_theirs.yaw_deg)) > math.cos(math.radians(3.0))
+            b_ours = await first(drone.telemetry.battery())
+            b_theirs = await first(tel.subscribe_battery())
+            assert b_ours.voltage_v == pytest.approx(b_theirs.voltage_v, rel=0.02)
+            m_ours = await first(drone.telemetry.flight_mode())
+            m_theirs = await first(tel.subscribe_flight_mode())
+            assert isinstance(m_ours, FlightMode) and m_ours.mavsdk == m_theirs.name, (m_ours, m_theirs)
+            assert await first(drone.telemetry.armed()) is await first(tel.subscribe_armed()) is False
+    finally:
+        await drone.close()
