@@ -25,7 +25,6 @@ the mission; in a hover the phase "hover").
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -319,7 +318,3 @@ class Flight:
 def run_serial(runs: list[RunParams]) -> list[dict[str, float]]:
     """The plain path: each run alone, one after the other."""
     return [Flight(p).fly() for p in runs]
-
-
-def replace(p: RunParams, **changes: Any) -> RunParams:
-    return dataclasses.replace(p, **changes)

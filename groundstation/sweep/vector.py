@@ -12,7 +12,6 @@ arrays (`VectorPolicy`: the same decisions, every run with its own settings).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any
 
 import numpy as np
 
@@ -380,7 +379,3 @@ def run_batch(runs: Sequence[sc.RunParams], on_done: Callable[[int], None] | Non
             final[k_][where] = v
     cols = [final[k_].tolist() for k_ in names]
     return [dict(zip(names, vals, strict=True)) for vals in zip(*cols, strict=True)]
-
-
-def describe() -> dict[str, Any]:
-    return {"scenarios": sc.SCENARIOS, "policies": sc.POLICIES}
