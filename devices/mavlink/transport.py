@@ -479,11 +479,20 @@ class SerialTransport(Transport):
 
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
-        # The first opening fails loudly (a wrong device name is a configuration error);
-        # only a device that was there and went away is waited for.
-        self._port = await loop.run_in_executor(None, self._open)
-        self.connected = True
-        self.connects = 1
+        # A device that is not there yet (a radio not plugged in, a wrong name) is one clear
+        # line, then waited for like one that went away: the reader thread reopens it with
+        # backoff, `connected` stays False with `last_error` (the `mavlink.serial` alarm and
+        # the lost link show it), and a radio plugged in later is picked up.
+        try:
+            self._port = await loop.run_in_executor(None, self._open)
+        except Exception as exc:
+            self.last_error = str(exc)
+            self.connected = False
+            log.error("serial %s: cannot open it (%s); retrying every %g s at most until it "
+                      "appears (the MAVLink link is down meanwhile)", self.device, exc, self.max_backoff_s)
+        else:
+            self.connected = True
+            self.connects = 1
         self._thread = threading.Thread(target=self._run, args=(loop,), name=f"serial:{self.device}",
                                         daemon=True)
         self._thread.start()
@@ -518,7 +527,7 @@ class SerialTransport(Transport):
                 self.connects += 1
                 self.last_error = None
                 backoff.reset()
-                log.info("serial %s: reconnected", self.device)
+                log.info("serial %s: %s", self.device, "reconnected" if self.connects > 1 else "opened")
             try:
                 data = port.read(port.in_waiting or 1)
             except Exception as exc:  # device unplugged: close, then reopen with backoff

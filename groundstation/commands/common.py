@@ -24,8 +24,8 @@ ENDPOINT_HELP = {
     "licas": "UDP HOST:PORT of the LiCAS control program's reference port (default 127.0.0.1:23000)",
     "licas_feedback": "UDP HOST:PORT where LiCAS feedback arrives (default 0.0.0.0:24003)",
     "licas_keepalive": "UDP HOST:PORT for LiCAS op-codes and keep-alive (default 127.0.0.1:22000)",
-    "mqtt": "MQTT broker: embedded (default: our own broker, started with us), mqtt://HOST:PORT, mqtts://HOST:PORT, "
-            "mqtt://user:password@HOST:PORT",
+    "mqtt": "MQTT broker: embedded (default: our own broker, started with us; embedded://HOST:0 picks a free "
+            "port and prints it), mqtt://HOST:PORT, mqtts://HOST:PORT, mqtt://user:password@HOST:PORT",
     "http": "HOST:PORT of the dashboard and API (default 127.0.0.1:8000); not loopback needs a token",
     "viser": "HOST:PORT of the viser 3D view (default 127.0.0.1:8080)",
     "token_file": "file holding the API bearer token (or set GROUNDSTATION_TOKEN)",

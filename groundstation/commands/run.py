@@ -59,6 +59,8 @@ def print_urls(gs: GroundStation, config: Config, title: str) -> None:
         print(f"  arms stop  {gs.urls['teleop_commands']}  (the relay's own e-stop/enable/disable port)", flush=True)
     if "foxglove" in gs.urls:
         print(f"  Foxglove   {gs.urls['foxglove']}", flush=True)
+    if "mqtt" in gs.urls:  # the embedded broker (its port picked when asked for port 0)
+        print(f"  MQTT       {gs.urls['mqtt']}  (the embedded broker)", flush=True)
     if config.record:
         print(f"  recording  {config.record}", flush=True)
     print("Ctrl-C to stop.", flush=True)

@@ -41,6 +41,16 @@ def _checked(parse: Any) -> Any:
     return AfterValidator(check)
 
 
+def _check_mqtt(v: str) -> str:
+    """`--mqtt`: URLs that parse; port 0 only for the embedded broker (it picks a free port and
+    `run` prints it): a broker to connect to needs its real port."""
+    for u in urls.parse_mqtt_urls(v):
+        if u.port == 0 and not u.embedded:
+            raise ValueError(f"{v!r}: port 0 is not a broker's port; give the port it listens on "
+                             "(only embedded://HOST:0 picks a free one, e.g. --mqtt embedded://127.0.0.1:0)")
+    return v
+
+
 def _check_vehicle(v: str) -> str:
     if not v or not all(c.isalnum() or c in "-_" for c in v):
         raise ValueError(
@@ -70,7 +80,7 @@ class Config:
     licas: HostPort = "127.0.0.1:23000"
     licas_feedback: HostPort = "0.0.0.0:24003"
     licas_keepalive: HostPort = "127.0.0.1:22000"
-    mqtt: Annotated[str, _checked(urls.parse_mqtt_urls)] = "embedded"  # one broker, or a cluster's nodes
+    mqtt: Annotated[str, AfterValidator(_check_mqtt)] = "embedded"  # one broker, or a cluster's nodes
     http: HostPort = "127.0.0.1:8000"
     viser: HostPort = "127.0.0.1:8080"
     token_file: str | None = None

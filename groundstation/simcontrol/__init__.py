@@ -13,7 +13,8 @@ if TYPE_CHECKING:
 
 def install(gs: Station) -> None:
     """Add scenario control: the `cmd/sim` handler, its MQTT task, `/api/sim/*`, `sim` in state."""
-    link = SimControlLink(gs.config.mqtt, gs.config.vehicle)
+    # the embedded broker's own address once it listens (`embedded://HOST:0` picks its port)
+    link = SimControlLink(gs.urls.get("mqtt") or gs.config.mqtt, gs.config.vehicle)
     gs.services.register("simcontrol", link)
     gs.bus.handle("cmd/sim", link.send)
     gs.add_state("sim", link.state)

@@ -664,10 +664,13 @@ class VehicleService:
         # gone = an error to show: the forwarder process's link (a UDP one too) has no report
         # yet while it starts, which is not a serial device that went away
         if not tr.connected and tr.last_error is not None:
-            self.gs.alarms.raise_("mavlink.serial", "critical", "mavlink",
-                                  f"serial link {self.link.url} gone ({tr.last_error}); reopening")
+            why = f"serial link {self.link.url} gone ({tr.last_error}); reopening"
+            self.gs.alarms.raise_("mavlink.serial", "critical", "mavlink", why)
+            self.monitor.set_down(why)  # the link shows lost, with why (a heartbeat releases it)
         elif self.gs.alarms.is_active("mavlink.serial"):
             self.gs.alarms.clear("mavlink.serial")
+            if (self.monitor.forced_down or "").startswith("serial link"):
+                self.monitor.set_down(None)  # the device is back: up on its first heartbeat
             log.info("mavlink: serial link %s back", self.link.url)
 
     def _watch_pins(self) -> None:
