@@ -46,7 +46,7 @@ def install(gs: Station) -> None:
             except RecordError as exc:
                 gs.alarms.raise_("record.error", "warning", "recorder", str(exc))
         while True:
-            rec.check()
+            rec.poll()
             if rec.error:
                 gs.alarms.raise_("record.error", "warning", "recorder", f"recording failed: {rec.error}")
             if rec.dropped:

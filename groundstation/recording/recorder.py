@@ -707,7 +707,7 @@ class Recorder:
             self._undo()
             self._undo = None
 
-    def check(self) -> None:
+    def poll(self) -> None:
         """Called periodically on the loop: a writer that died stops feeding its queue."""
         if self._thread is not None and self._thread.done.done() and self._undo is not None:
             self._detach()

@@ -249,8 +249,8 @@ class Converter:
 
     def _arm_frames(self, ns: int, left: list[float], right: list[float]) -> Any:
         """`vsl_tip` -> each arm's shoulder, elbow and wrist (positions from the arms' kinematics,
-        `view3d.service.arm_points`, the LiCAS base taken as the tip's frame; no rotation)."""
-        from groundstation.view3d.service import arm_points
+        `devices/licas/kinematics.py`, the LiCAS base taken as the tip's frame; no rotation)."""
+        from groundstation.devices.licas.kinematics import arm_points
 
         if not all(math.isfinite(x) for x in left + right):
             return None

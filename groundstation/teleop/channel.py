@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
 # the channel's primitives are shared with the MAVLink forwarder's: their one home is devices/channel.py
@@ -107,7 +107,11 @@ class RelayStatus:
         return fmt_addr(self.locked) if self.locked else None
 
     def encode(self) -> bytes:
-        return encode_json(STATUS, asdict(self))
+        # by hand, not `asdict` (its deep copy is 4x the cost): the relay sends one at status_hz
+        d = {name: getattr(self, name) for name in _STATUS_FIELDS}
+        d["leader_link"] = _link_json(self.leader_link)
+        d["licas_link"] = _link_json(self.licas_link)
+        return encode_json(STATUS, d)
 
     @classmethod
     def decode(cls, msg: bytes) -> RelayStatus:
@@ -134,6 +138,13 @@ class RelayStatus:
             dropped=ints(d["dropped"]), leader_link=link(d["leader_link"]), licas_link=link(d["licas_link"]),
             alarms={str(k): (_SEVERITIES[v[0]], str(v[1])) for k, v in d["alarms"].items()},
             main_stale=bool(d["main_stale"]), command_port=d.get("command_port"), t_mono=float(d["t_mono"]))
+
+
+_STATUS_FIELDS = tuple(f.name for f in fields(RelayStatus))
+
+
+def _link_json(c: LinkCounters) -> dict[str, Any]:
+    return {"rx": c.rx, "rejected": c.rejected, "last_rx": c.last_rx}
 
 
 @dataclass(frozen=True, slots=True)
