@@ -196,7 +196,8 @@ async def run_demo(config: Config, args: argparse.Namespace) -> int:
 
     gs = GroundStation(config)
     await gs.start()  # starts the embedded broker first: the simulator's VSL node needs it
-    sim = SimProcess(sim_options(config, args))
+    # the broker's own address once it listens (`embedded://HOST:0` picked its port)
+    sim = SimProcess(sim_options(dataclasses.replace(config, mqtt=gs.urls.get("mqtt") or config.mqtt), args))
     try:
         await asyncio.get_running_loop().run_in_executor(None, sim.start)
     except SystemExit:

@@ -16,7 +16,7 @@ import pytest
 from pymavlink import mavutil
 
 from groundstation.cli import main
-from tests.support.procs import GsProcess, Ports
+from tests.support.procs import DemoProcess, GsProcess, Ports
 from tests.support.waiting import wait_until
 
 PRINTED_MQTT = re.compile(r"^  MQTT       mqtt://127\.0\.0\.1:(\d+)  \(the embedded broker\)$", re.M)
@@ -46,6 +46,21 @@ def test_embedded_broker_on_port_0_picks_a_port_prints_it_and_every_client_uses_
         assert "Invalid port" not in out and "Traceback" not in out, out[-3000:]
     finally:
         gs.stop()
+
+
+@pytest.mark.slow
+def test_demo_with_its_broker_on_port_0_flies_the_simulator_through_it(tmp_path: Path) -> None:
+    """`demo --mqtt embedded://127.0.0.1:0`: the simulated aircraft's VSL node is given the port
+    the broker picked (the VSL link comes up over it), as is sim control."""
+    demo = DemoProcess(Ports(), tmp_path, extra=["--mqtt", "embedded://127.0.0.1:0", "--start", "ground",
+                                                 "--leader-sim", "off"]).start()
+    try:
+        wait_until(lambda: (s := demo.state())["links"]["vsl"]["up"] and s["sim"]["broker_connected"], 60,
+                   "the VSL node and sim control on the picked port")
+        out = demo.output()
+        assert "Invalid port" not in out and "Traceback" not in out, out[-3000:]
+    finally:
+        demo.stop()
 
 
 @pytest.mark.slow
