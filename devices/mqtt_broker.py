@@ -48,10 +48,6 @@ async def run(chan: socket.socket, init: dict[str, Any]) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    return helper_main("mqtt-broker", run, argv, prog="python -m groundstation.devices.mqtt_broker",
-                       description="the embedded MQTT broker (started by the ground station)")
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(helper_main("mqtt-broker", run, prog="python -m groundstation.devices.mqtt_broker",
+                         description="the embedded MQTT broker (started by the ground station)"))

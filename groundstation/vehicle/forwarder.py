@@ -193,10 +193,6 @@ async def run(chan: socket.socket, init: dict[str, Any]) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    return helper_main("forwarder", run, argv, prog="python -m groundstation.vehicle.forwarder",
-                       description="the MAVLink forwarder process (started by the ground station)")
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(helper_main("forwarder", run, prog="python -m groundstation.vehicle.forwarder",
+                         description="the MAVLink forwarder process (started by the ground station)"))

@@ -1,8 +1,8 @@
 """The teleop relay process (`python -m groundstation.teleop.relay`): everything here runs there,
 never in the main process.
 
-- `loop.py`: the process (its `main`, through the helper kit `devices/process.py`) and its one
-  blocking `selectors` loop;
+- `loop.py`: the process (`run`, which `__main__.py` hands to the helper kit's `helper_main`,
+  `devices/process.py`) and its one blocking `selectors` loop;
 - `relay.py`: `Relay`, the gates, states and timers the loop drives (no process, no sockets of
   its own: the tests drive it directly, `tests/teleop/test_relay.py`);
 - `command_port.py`: the relay's own HTTP command port (e-stop, enable, disable).

@@ -2,6 +2,8 @@
 
 import sys
 
-from groundstation.teleop.relay.loop import main
+from groundstation.devices.process import helper_main
+from groundstation.teleop.relay.loop import run
 
-sys.exit(main())
+sys.exit(helper_main("relay", run, prog="python -m groundstation.teleop.relay",
+                     description="the teleop relay process (started by the ground station)"))

@@ -34,12 +34,11 @@ from __future__ import annotations
 import logging
 import selectors
 import socket
-import sys
 import time
 from typing import Any
 
 from groundstation.core.config import split_hostport
-from groundstation.devices.process import helper_failed, helper_main, helper_ready
+from groundstation.devices.process import helper_failed, helper_ready
 from groundstation.devices.udp import bind_udp, open_sender
 from groundstation.teleop import channel as ch
 from groundstation.teleop.relay.command_port import CommandPort, listen
@@ -193,12 +192,3 @@ def run(chan: socket.socket, init: dict[str, Any]) -> int:
         for s in socks:
             s.close()
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    return helper_main("relay", run, argv, prog="python -m groundstation.teleop.relay",
-                       description="the teleop relay process (started by the ground station)")
-
-
-if __name__ == "__main__":
-    sys.exit(main())
