@@ -278,7 +278,8 @@ class EmbeddedBroker:
         if self._proc is not None:
             self._proc.detach()
         self._proc = helper = Helper("groundstation.devices.mqtt_broker", "embedded MQTT broker")
-        helper.spawn({"host": self.host, "port": port})
+        # its log at WARNING, as before it had a channel (amqtt and its parts are chatty at INFO)
+        helper.spawn({"host": self.host, "port": port, "log_level": logging.WARNING})
         return helper
 
     def _await_port(self, helper: Helper, timeout_s: float) -> None:
