@@ -1261,8 +1261,8 @@ const GS = (() => {
   // ------------------------------------------------------------------ parameters panel
 
   /** The autopilot's parameters (GET /api/vehicle/params, 202 with progress while downloading):
-   * a filtered list; a row selects, the value is written with a hold-to-confirm (PUT, confirmed
-   * by the autopilot's echoed PARAM_VALUE). */
+   * a filtered list; a row selects, the value is written with a hold-to-confirm: a PUT, confirmed
+   * by the autopilot's echoed PARAM_VALUE. */
   const params = (() => {
     const MAX_ROWS = 300;
     let list = new Map();  // name -> {name, value, type, range}
