@@ -177,7 +177,7 @@ def clock_from_tlog(path: str | os.PathLike[str], max_rtt_s: float = 2.0) -> Tlo
     [0, `max_rtt_s`] and is left out. SYSTEM_TIME gives the autopilot's own (GPS) idea.
     None without an answer.
     """
-    from devices.mavlink.link import _mavutil
+    from groundstation.devices.mavlink.link import _mavutil
 
     best: tuple[float, float] | None = None  # (rtt s, boot epoch s)
     n = 0

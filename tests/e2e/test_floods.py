@@ -147,7 +147,7 @@ def tracking(tmp_path: Path):
     fol = Follower(p)
     lead = Leader(p, rate_hz=200)
     ap = Autopilot(p.mav)
-    gs = GsProcess(p, tmp_path, vehicle="fld", config="[web]\nmax_clients = 64\n").start()
+    gs = GsProcess(p, tmp_path, vehicle="fld", config="[web]\nmax_clients = 64\nmax_clients_per_origin = 64\n").start()
     try:
         wait_until(lambda: (s := gs.state())["vehicle"]["connected"] and s["links"]["licas"]["up"], 60,
                    "vehicle and feedback")

@@ -100,7 +100,7 @@ def test_csv_gets_the_autopilot_stamp_on_our_clock(tmp_path: Path, capsys: pytes
 
 
 def test_the_tlog_export_stamps_packets_with_the_autopilots_time(tmp_path: Path) -> None:
-    from devices.mavlink.link import _mavutil
+    from groundstation.devices.mavlink.link import _mavutil
 
     path = tmp_path / "f.mcap"
     truth = _recording(path)

@@ -214,7 +214,7 @@ def test_autopilot_time_on_the_demo_flight(flight: Path, tmp_path: Path, capsys:
     beside the recording, on the boot epoch the tlog's own TIMESYNC answers give."""
     import csv
 
-    from devices.mavlink.link import _mavutil
+    from groundstation.devices.mavlink.link import _mavutil
 
     tlog = flight.with_suffix(".tlog")
     assert cli.main(["export", str(flight), "--clock"]) == 0

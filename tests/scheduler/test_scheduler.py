@@ -227,8 +227,8 @@ def test_compare_policies_reproduces_the_ranking() -> None:
     mod = importlib.util.module_from_spec(spec)
     sys.modules["compare_policies"] = mod  # dataclasses look their module up there
     spec.loader.exec_module(mod)
-    sched = mod.Flight("scheduler", 0).fly()
-    flex = mod.Flight("flexible", 0).fly()
+    runs = {r.strategy: r for r in mod.compare(1, serial=True)}  # seed 0, one FullModel per run
+    sched, flex = runs["scheduler"], runs["flexible"]
     assert sched.switches >= 3
     assert sched.tip_osc_pickup_m < 0.8 * flex.tip_osc_pickup_m
 

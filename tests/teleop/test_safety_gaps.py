@@ -196,9 +196,11 @@ async def test_aligning_that_does_not_converge_holds_and_names_the_joint() -> No
     try:
         await wait_until(lambda: rig.tel.feedback_fresh(), 10.0, "feedback")
         async with rig.leader(POSE_A):
+            # enabled before the relay has the leader's stream, teleop holds "waiting for the
+            # leader" first (a loaded machine): the hold this test is about is the aligning one's
             assert (await rig.enable()).ok
-            await rig.wait_state("hold", 20.0)
-            assert "align" in rig.tel.reason, rig.tel.reason
+            await wait_until(lambda: rig.tel.state == "hold" and "align" in rig.tel.reason, 20.0,
+                             "hold after aligning timed out")
             alarm = next(a for a in rig.gs.alarms.listed() if a.id == "teleop.align_timeout")
             assert alarm.active and "left q4" in alarm.text, alarm
             # the leader goes on streaming: no new aligning by itself

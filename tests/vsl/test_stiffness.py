@@ -150,7 +150,9 @@ async def test_node_offline_is_503_and_an_alarm(embedded_broker: BrokerHandle) -
 
 async def test_broker_killed_api_503_then_everything_resumes(chain: Chain) -> None:
     chain.broker.stop()
-    await wait_for(lambda: not chain.gs.links.monitors["mqtt"].up(), what="mqtt link down")
+    # the broker's process is stopped, then killed if it lingers: on a loaded machine that and
+    # the session's reconnect attempt take seconds, not the 5 s default
+    await wait_for(lambda: not chain.gs.links.monitors["mqtt"].up(), timeout_s=15, what="mqtt link down")
     r = await chain.http.post("/api/vsl/stiffness", json={"mode": "rigid"})
     assert r.status_code == 503
     await wait_for(lambda: (h := chain.gs.bus.latest("link/mqtt")) and not h.up, what="link/mqtt down")
