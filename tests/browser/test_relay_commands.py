@@ -1,7 +1,9 @@
 """The dashboard's ARMS STOP, enable and disable go to the teleop relay's own command port
 (a real relay process, the LiCAS simulator, the AC1 leader simulator, Debian chromium), with
 the API's token (a CORS preflight the relay answers), and fall back to the API when that port
-does not answer.
+does not answer. After ARMS STOP the relay's state is e-stop and no reference reaches the LiCAS
+simulator while the leader keeps streaming (the feeder-based test in test_browser.py keeps the
+Space shortcut and the page's e-stop display against a bus stand-in).
 """
 
 from __future__ import annotations
@@ -25,6 +27,12 @@ TOKEN = "relay-button-token"
 async def test_dashboard_stop_and_gate_buttons_reach_the_relay_directly(browser: Any) -> None:
     rig = await make_rig(teleop=TOLERANT, token=TOKEN, services=["groundstation.dashboard"])
     tel = rig.tel
+    sim = rig.sim
+    assert sim is not None
+
+    def refs() -> int:  # every reference datagram the simulator got, applied, ignored or rejected
+        return sim.refs_applied + sim.refs_ignored + sum(sim.rejected.values())
+
     try:
         await wait_until(lambda: tel.feedback_fresh(), what="feedback")
         page = await browser.new_page(viewport={"width": 1600, "height": 1000})
@@ -38,9 +46,18 @@ async def test_dashboard_stop_and_gate_buttons_reach_the_relay_directly(browser:
         async with rig.leader(POSE_A):
             await page.click("#btn-teleop-enable")
             await rig.wait_state("tracking", 15.0)
+            await wait_until(lambda: sim.refs_applied > 0, 10.0, "references at the LiCAS simulator")
             await page.click("#estop")
             await rig.wait_state("estop", 5.0)
             assert tel.reason == "emergency stop (relay-http)"
+            # no reference reaches the LiCAS simulator after it, while the leader keeps streaming
+            # to the relay (what was on the wire before the stop lands within the first samples)
+            seen = tel.counts["leader_valid"]
+            await wait_until(lambda: tel.counts["leader_valid"] > seen + 5, 10.0, "the leader, stopped")
+            n, seen = refs(), tel.counts["leader_valid"]
+            await wait_until(lambda: tel.counts["leader_valid"] > seen + 30, 10.0, "more leader samples")
+            assert refs() == n, "a reference reached the LiCAS simulator after the e-stop"
+            assert tel.state == "estop"
             await page.wait_for_function("document.getElementById('teleop-state').textContent === 'estop'")
             await page.click("#btn-teleop-disable")
             await rig.wait_state("disabled", 5.0)
