@@ -2,25 +2,27 @@
 
 from __future__ import annotations
 
-import asyncio
 import math
 import time
+from collections.abc import AsyncIterator
 
-import httpx
 import pytest
 
-from groundstation.app import GroundStation
-from groundstation.core.config import Config
-from groundstation.core.messages import Attitude, CommandResult, TipState, VslCommand, VslState
+from groundstation.core.messages import Attitude, TipState, VslCommand
+from groundstation.devices.vsl.node import VslNodeSettings
 from groundstation.scheduler.service import (
     Decision,
     Inputs,
+    SchedulerService,
     SchedulerSettings,
     StiffnessPolicy,
     Target,
     swing_energy,
 )
 from tests import ROOT
+from tests.brokers import BrokerHandle
+from tests.devices.vsl.test_vsl_node import wait_for
+from tests.vsl.test_stiffness import SERVICES, Chain, close_chain, make_chain
 
 CALM = {"attitude": (0.0, 0.0), "alpha": (0.0, 0.0), "alpha_dot": (0.0, 0.0), "load_n": 20.0}
 
@@ -156,63 +158,99 @@ def test_config_rejects_inverted_hysteresis() -> None:
 
 
 # ---------------------------------------------------------------- the service, on a live bus
+# The real stiffness service (groundstation.vsl) behind `cmd/vsl`, the real VSL node on the
+# simulated Arduino, over the embedded broker (tests/vsl/test_stiffness.py's chain), at the real
+# link's pace: 7.8 s flexible -> rigid. A shorter calibration is not an honest link: the
+# firmware's PID, tuned for 58000 counts, overshoots a short one into the ropes' saturation
+# (about 100 N of pull at 8000 counts against 66 N), and the load cell's jump reads as a snag.
+# So the tests wait for what they need (a target taken, sigma past 0.5), not for a whole step.
+
+SCHED = {"min_dwell_s": 0.5, "settle_s": 0.3, "override_s": 0.0}
+LINK_S = 20.0  # a wait on the link: up to a 7.8 s transition and the 10 Hz mirror, under load
+RIGID = VslNodeSettings().counts_for_sigma(1.0)
 
 
 @pytest.fixture
-async def station():
-    cfg = Config(http="127.0.0.1:0", sections={"scheduler": {"min_dwell_s": 0.5, "settle_s": 0.3,
-                                                               "override_s": 0.0}})
-    gs = GroundStation(cfg, services=["groundstation.scheduler"])
-    got: list[VslCommand] = []
-    arrived = asyncio.Event()
-
-    async def on_vsl(cmd: VslCommand) -> CommandResult:  # stand-in for groundstation.vsl.service
-        got.append(cmd)
-        arrived.set()
-        return CommandResult(True, "accepted", id=cmd.id)
-
-    gs.bus.handle("cmd/vsl", on_vsl)
-    await gs.start()
-    url = f"http://127.0.0.1:{gs.http_port}"
+async def chain(embedded_broker: BrokerHandle) -> AsyncIterator[Chain]:
+    c = await make_chain(embedded_broker, services=SERVICES + ["groundstation.scheduler"],
+                         scheduler=SCHED)
     try:
-        yield gs, url, got, arrived
+        yield c
     finally:
-        await gs.stop()
+        await close_chain(c)
 
 
-async def test_service_switches_logs_and_yields_to_operator(station) -> None:  # type: ignore[no-untyped-def]
-    gs, url, got, arrived = station
-    gs.bus.publish("vsl/state", VslState(0, 0.0, 0.0, 0, 0, 20.0, False, None, None))
+def sent_log(c: Chain) -> list[VslCommand]:
+    """Every `cmd/vsl` request on the bus, the scheduler's and the operator's, in order."""
+    got: list[VslCommand] = []
+    c.gs.bus.listen("cmd/vsl", lambda _t, cmd: got.append(cmd) if isinstance(cmd, VslCommand) else None)
+    return got
+
+
+async def at_least(c: Chain, sigma: float, cmd_id: str) -> None:
+    """The node reports `cmd_id` taken and the link's stiffness at `sigma` or more."""
+    await wait_for(lambda: (s := c.gs.bus.latest("vsl/state")) is not None and s.last_cmd_id == cmd_id
+                   and s.sigma >= sigma, LINK_S,
+                   what=lambda: f"{cmd_id} and sigma >= {sigma} ({c.gs.bus.latest('vsl/state')})")
+
+
+async def taken(c: Chain, counts: int, cmd_id: str) -> None:
+    """The Arduino's target is `counts` and the node's state names `cmd_id`."""
+    await wait_for(lambda: c.hw.target == counts and (s := c.gs.bus.latest("vsl/state")) is not None
+                   and s.last_cmd_id == cmd_id, 10,
+                   what=lambda: f"target {counts} for {cmd_id} (Arduino {c.hw.target}, "
+                                f"{c.gs.bus.latest('vsl/state')})")
+
+
+async def test_service_switches_logs_and_yields_to_operator(chain: Chain) -> None:
+    gs, http, svc = chain.gs, chain.http, chain.gs.services.get("scheduler", SchedulerService)
+    assert svc is not None
+    got = sent_log(chain)
     gs.bus.publish("vehicle/attitude", Attitude(0, 0, 0, 0, 0, 0, 0))
-    async with httpx.AsyncClient(base_url=url) as http:
-        r = await http.post("/api/scheduler", json={"enabled": True, "policy": "bogus"})
-        assert r.status_code == 422
-        r = await http.post("/api/scheduler", json={"enabled": True, "policy": "combined"})
-        assert r.status_code == 200 and r.json()["enabled"] is True
-        r = await http.post("/api/scheduler/phase", json={"phase": "pickup"})
-        assert r.status_code == 200
-        await asyncio.wait_for(arrived.wait(), 3.0)
-        assert got[0].mode == "rigid" and got[0].source == "scheduler" and "pickup" in got[0].reason
-        alarms = [a for a in gs.alarms.listed() if a.id == "scheduler.switch"]
-        assert alarms and "rigid" in alarms[0].text
-        state = (await http.get("/api/state")).json()["scheduler"]
-        assert state["enabled"] and state["history"][-1]["mode"] == "rigid"
-        # an operator's command wins: it suspends the scheduler until re-enabled
-        await gs.bus.request("cmd/vsl", VslCommand("op1", 0.0, mode="flexible", source="api"))
-        n = len(got)
-        await asyncio.sleep(0.8)  # longer than the dwell: the scheduler would have acted by now
-        assert len(got) == n
-        assert (await http.get("/api/scheduler")).json()["overridden"] is True
-        # a disturbance while in pickup would switch flexible, once re-enabled
-        gs.bus.publish("vsl/state", VslState(0, 1.0, 1.0, 0, 0, 20.0, False, None, None))
-        gs.bus.publish("tip/state", TipState(1.0, (0, 0, 0), (0.3, 0.0)))
-        gs.bus.publish("vehicle/attitude", Attitude(0, 0.25, 0, 0, 0, 0, 0))
-        arrived.clear()
-        r = await http.post("/api/scheduler", json={"enabled": True})
-        await asyncio.wait_for(arrived.wait(), 3.0)
-        assert got[-1].mode == "flexible" and "disturbance" in got[-1].reason
-        r = await http.post("/api/scheduler/phase", json={"targets": [{"kind": "pickup", "x": "nan", "y": 0}]})
-        assert r.status_code == 422
+    r = await http.post("/api/scheduler", json={"enabled": True, "policy": "bogus"})
+    assert r.status_code == 422
+    r = await http.post("/api/scheduler", json={"enabled": True, "policy": "combined"})
+    assert r.status_code == 200 and r.json()["enabled"] is True
+    r = await http.post("/api/scheduler/phase", json={"phase": "pickup"})
+    assert r.status_code == 200
+    await wait_for(lambda: svc.history and svc.history[-1]["result"] is not None, 10, what="the switch answered")
+    assert [(c.mode, c.source) for c in got] == [("rigid", "scheduler")] and "pickup" in got[0].reason
+    assert svc.history[-1]["result"] == "accepted", svc.history
+    # the node took it: the Arduino's target is the rigid twist, and the link is on its way
+    await taken(chain, RIGID, got[0].id)
+    await wait_for(lambda: (s := gs.bus.latest("vsl/state")) and s.moving and s.sigma_target > 0.999,
+                   what="the link moving towards rigid")
+    alarms = [a for a in gs.alarms.listed() if a.id == "scheduler.switch"]
+    assert alarms and "rigid" in alarms[0].text
+    state = (await http.get("/api/state")).json()["scheduler"]
+    assert state["enabled"] and state["history"][-1]["mode"] == "rigid"
+    # an operator's command wins: it suspends the scheduler until re-enabled (in pickup it would
+    # go rigid again once the dwell is over)
+    res = await gs.bus.request("cmd/vsl", VslCommand("op1", time.time(), mode="flexible", source="api"))
+    assert res.ok, res
+    await taken(chain, 0, "op1")
+    await wait_for(lambda: (t := svc.policy.last_switch_t) is not None
+                   and time.monotonic() > t + 2 * SCHED["min_dwell_s"],
+                   what="twice the dwell since the operator's command")
+    assert [c.source for c in got] == ["scheduler", "api"], got
+    assert (await http.get("/api/scheduler")).json()["overridden"] is True
+    # the operator makes it rigid again; a disturbance while in pickup then switches it flexible,
+    # once the scheduler is re-enabled and has read the link's real stiffness
+    res = await gs.bus.request("cmd/vsl", VslCommand("op2", time.time(), mode="rigid", source="api"))
+    assert res.ok, res
+    await at_least(chain, 0.6, "op2")  # what the scheduler reads as rigid (sigma >= 0.5)
+    gs.bus.publish("tip/state", TipState(time.time(), (0, 0, 0), (0.3, 0.0)))
+    gs.bus.publish("vehicle/attitude", Attitude(0, 0.25, 0, 0, 0, 0, 0))
+    n = len(got)
+    r = await http.post("/api/scheduler", json={"enabled": True})
+    assert r.status_code == 200
+    await wait_for(lambda: len(got) > n and svc.history[-1]["result"] is not None, 10,
+                   what="the scheduler's switch after re-enabling")
+    assert got[-1].source == "scheduler" and got[-1].mode == "flexible" and "disturbance" in got[-1].reason
+    assert svc.history[-1]["result"] == "accepted", svc.history
+    await taken(chain, 0, got[-1].id)
+    r = await http.post("/api/scheduler/phase", json={"targets": [{"kind": "pickup", "x": "nan", "y": 0}]})
+    assert r.status_code == 422
 
 
 def test_compare_policies_reproduces_the_ranking() -> None:
@@ -233,35 +271,35 @@ def test_compare_policies_reproduces_the_ranking() -> None:
     assert sched.tip_osc_pickup_m < 0.8 * flex.tip_osc_pickup_m
 
 
-async def test_a_refused_switch_is_reported_and_retried_not_believed() -> None:
-    """The real stiffness service behind `cmd/vsl`, with no VSL node: every switch is refused
-    (503 "unavailable"). The scheduler reports it, and does not take the link as switched."""
-    from tests.brokers import free_port
+async def test_a_refused_switch_is_reported_and_retried_not_believed(chain: Chain) -> None:
+    """The real node, its Arduino's port closed (a pulled USB cable: states go on with serial:
+    false): the stiffness service refuses every switch (503 "unavailable"). The scheduler reports
+    it, does not take the link as switched and retries; with the Arduino back, a retry lands."""
+    gs, http, svc = chain.gs, chain.http, chain.gs.services.get("scheduler", SchedulerService)
+    assert svc is not None
+    port = int(chain.node.serial_url.rsplit(":", 1)[1])
+    chain.hw.stop_serving()
+    await wait_for(lambda: not gs.links.monitors["vsl"].up(), 10, what="the VSL link down (serial: false)")
+    gs.bus.publish("vehicle/attitude", Attitude(0, 0, 0, 0, 0, 0, 0))
+    r = await http.post("/api/scheduler", json={"enabled": True, "policy": "phase"})
+    assert r.status_code == 200
+    r = await http.post("/api/scheduler/phase", json={"phase": "pickup"})
+    assert r.status_code == 200
 
-    cfg = Config(http="127.0.0.1:0", mqtt=f"embedded://127.0.0.1:{free_port()}",
-                 sections={"scheduler": {"min_dwell_s": 0.5, "settle_s": 0.3, "override_s": 0.0}})
-    gs = GroundStation(cfg, services=["groundstation.mqtt", "groundstation.vsl", "groundstation.scheduler"])
-    await gs.start()
-    try:
-        gs.bus.publish("vsl/state", VslState(0, 0.0, 0.0, 0, 0, 20.0, False, None, None))
-        gs.bus.publish("vehicle/attitude", Attitude(0, 0, 0, 0, 0, 0, 0))
-        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}") as http:
-            r = await http.post("/api/scheduler", json={"enabled": True, "policy": "phase"})
-            assert r.status_code == 200
-            r = await http.post("/api/scheduler/phase", json={"phase": "pickup"})
-            assert r.status_code == 200
+    def done() -> list[dict]:
+        return [e for e in svc.history if e["result"] is not None]
 
-            async def history() -> list[dict]:
-                return (await http.get("/api/scheduler")).json()["history"]
-
-            deadline = time.monotonic() + 30
-            while len([e for e in await history() if e["result"] is not None]) < 2:
-                assert time.monotonic() < deadline, await history()
-                await asyncio.sleep(0.05)
-            done = [e for e in await history() if e["result"] is not None]
-            assert all(e["mode"] == "rigid" and e["result"] == "unavailable" for e in done), done
-            failed = [a for a in gs.alarms.listed() if a.id == "scheduler.failed"]
-            assert failed and "unavailable" in failed[-1].text
-            assert (await http.get("/api/scheduler")).json()["commanded"] != "rigid"
-    finally:
-        await gs.stop()
+    await wait_for(lambda: len(done()) >= 2, 30, what=lambda: f"two answered switches ({svc.history})")
+    assert all(e["mode"] == "rigid" and e["result"] == "unavailable" for e in done()), done()
+    failed = [a for a in gs.alarms.listed() if a.id == "scheduler.failed"]
+    assert failed and "unavailable" in failed[-1].text
+    assert (await http.get("/api/scheduler")).json()["commanded"] != "rigid"
+    assert chain.node.commands_ok == 0 and chain.hw.target == 0  # nothing reached the Arduino
+    # the control: the cable back in, the node reconnects, and the next retry is taken
+    chain.hw.serve_tcp(port=port)
+    await wait_for(lambda: gs.links.monitors["vsl"].up(), 20, what="the VSL link up again")
+    await wait_for(lambda: done()[-1]["result"] == "accepted", 30,
+                   what=lambda: f"a retry accepted ({svc.history})")
+    assert done()[-1]["mode"] == "rigid"
+    await taken(chain, RIGID, done()[-1]["id"])
+    assert (await http.get("/api/scheduler")).json()["commanded"] == "rigid"

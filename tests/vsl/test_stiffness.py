@@ -41,7 +41,9 @@ class Chain:
         return self.node.tgt_sent
 
 
-async def make_chain(broker: BrokerHandle, **sections: dict[str, Any]) -> Chain:
+async def make_chain(broker: BrokerHandle, services: list[str] = SERVICES,
+                     **sections: dict[str, Any]) -> Chain:
+    """The chain on `broker`; `services` may add others to the ground station's (the scheduler)."""
     hw = VslHardware()
     port = hw.serve_tcp()
     hw.start_clock()
@@ -52,7 +54,7 @@ async def make_chain(broker: BrokerHandle, **sections: dict[str, Any]) -> Chain:
     await node.start()
     cfg = gs_config(broker.url, **sections)
     cfg.vehicle = vehicle
-    gs = GroundStation(cfg, services=SERVICES)
+    gs = GroundStation(cfg, services=services)
     await gs.start()
     http = httpx.AsyncClient(base_url=f"http://127.0.0.1:{gs.http_port}")
     c = Chain(broker, hw, node, gs, http)
