@@ -77,8 +77,11 @@ async def test_relay_killed_raises_an_alarm_and_comes_back_disabled(rig: Rig) ->
         assert tel.leader_port == port  # the same ports, bound again
         # it comes back disabled: the leader streams, nothing is forwarded until enabled
         n = rig.sim.refs_applied  # type: ignore[union-attr]
-        await wait_until(lambda: tel.counts["leader_valid"] > 10, 5.0, "the leader at the new relay")
-        assert tel.state == "disabled" and "restarted" in tel.reason
+        # the new relay's own status (until its first one, main still shows the dead relay's
+        # counters and "restarting"): its reason, and the leader counted by it
+        await wait_until(lambda: "restarted" in tel.reason and tel.counts["leader_valid"] > 10, 5.0,
+                         "the leader at the new relay")
+        assert tel.state == "disabled"
         assert rig.sim.refs_applied == n  # type: ignore[union-attr]
         task = {t.name: t for t in rig.gs.supervisor.health()}["teleop.relay"]
         assert task.restarts >= 1 and "exited" in (task.last_error or "")
