@@ -5,12 +5,7 @@ import pytest
 
 from groundstation.app import GroundStation
 from groundstation.core.config import Config, ConfigError
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.support.ports import free_port
 
 
 async def test_state_snapshot_has_the_interfaces_minimum():

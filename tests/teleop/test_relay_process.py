@@ -29,15 +29,10 @@ import pytest
 from groundstation.sim.leader import LeaderSim
 from groundstation.sim.licas import LicasSim
 from tests.brokers import free_port
+from tests.support.ports import free_udp_port
 from tests.teleop.test_teleop import POSE_A, TOLERANT, Rig, close_rig, make_rig, wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def alive(pid: int) -> bool:

@@ -12,7 +12,6 @@ import importlib.util
 import math
 import os
 import shutil
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -23,6 +22,7 @@ import pytest
 from groundstation.core.messages import SetModeCommand
 from groundstation.sim.aircraft import AircraftEndpoint
 from groundstation.vehicle.service import DEFAULT_STREAM_RATES
+from tests.support.ports import free_udp_port
 from tests.vehicle.test_vehicle import StandInModel, aircraft_for, config, start_gs, wait_for
 
 # real peers from pip in their own processes (MAVProxy, mavsdk_server): the slow tier
@@ -31,12 +31,6 @@ pytestmark = pytest.mark.slow
 MAVPROXY = shutil.which("mavproxy.py")
 # generous for a loaded 2-core machine: a stall must not look like a lost link or a lost ack
 SLOW = {"link_timeout_s": 3.0, "ack_timeout_s": 1.0, "mode_confirm_s": 5.0}
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class MavProxy:
