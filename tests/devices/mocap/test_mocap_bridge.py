@@ -296,8 +296,12 @@ async def test_broker_restart_reconnects(mqtt_broker):  # the embedded broker an
     try:
         async with running(bridge):
             mqtt_broker.stop()
-            await asyncio.sleep(0.3)
-            assert not bridge.stats.mqtt_connected
+            # the broker's process stops, then the session sees its socket close: an event,
+            # waited for (a loaded machine takes longer than any fixed sleep)
+            deadline = asyncio.get_running_loop().time() + 10.0
+            while bridge.stats.mqtt_connected:
+                assert asyncio.get_running_loop().time() < deadline, "the bridge never saw the broker go"
+                await asyncio.sleep(0.02)
             mqtt_broker.start()
             await asyncio.wait_for(bridge.connected.wait(), 8.0)
             async with listening(mqtt_broker.url) as lst:
