@@ -28,6 +28,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from groundstation.api.common import invalid_response, require_token, validation_errors
 from groundstation.api.problems import PROBLEM_JSON, problem_response
+from groundstation.api.security import _checks_token
 
 __all__ = ["NO_ROUTE", "install", "document", "PROBLEM_SCHEMA", "problem_responses"]
 
@@ -127,20 +128,10 @@ def install(app: FastAPI) -> None:
 # ------------------------------------------------------------------ OpenAPI
 
 
-def _needs_token(route: APIRoute) -> bool:
-    stack = list(route.dependant.dependencies)
-    while stack:
-        dep = stack.pop()
-        if dep.call is require_token:
-            return True
-        stack.extend(dep.dependencies)
-    return False
-
-
 def _error_statuses(route: APIRoute, path: str, method: str) -> list[int]:
     """The error statuses this route can answer (besides what a route declared itself)."""
     out = {421, 500}  # the Host check (api/security.py) comes before any route
-    if _needs_token(route):
+    if _checks_token(route, require_token):
         out.update({401, 429})
     d = route.dependant
     if d.path_params or d.query_params or d.body_params or d.header_params:

@@ -34,6 +34,7 @@ from groundstation.client.telemetry import (
     PositionSample,
     Telemetry,
     TipSample,
+    _get,
 )
 
 __all__ = [
@@ -70,14 +71,6 @@ def _vec(name: str, value: Sequence[float], n: tuple[int, ...] = (2, 3)) -> list
     if len(items) not in n:
         raise InvalidRequest(f"{name}: expected {' or '.join(map(str, n))} numbers, got {len(items)}")
     return [_finite(f"{name}[{i}]", v) for i, v in enumerate(items)]
-
-
-def _get(d: Any, *path: str) -> Any:
-    for p in path:
-        if not isinstance(d, dict):
-            return None
-        d = d.get(p)
-    return d
 
 
 # ---------------------------------------------------------------- typed stream items

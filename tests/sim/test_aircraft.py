@@ -127,7 +127,9 @@ async def test_mavutil_sees_an_arducopter_gets_50hz_attitude_sets_guided_and_arm
         conn.set_mode("GUIDED")
         ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=3)
         out["mode_ack"] = (ack.command, ack.result) if ack else None
-        deadline = time.monotonic() + 3
+        # heartbeats come at 1 Hz, and the one already on its way shows the old mode: a few of
+        # them on a loaded machine, not 3 s
+        deadline = time.monotonic() + 8
         while time.monotonic() < deadline and conn.recv_match(
                 type="HEARTBEAT", blocking=True, timeout=1) is not None and conn.flightmode != "GUIDED":
             pass
@@ -135,14 +137,14 @@ async def test_mavutil_sees_an_arducopter_gets_50hz_attitude_sets_guided_and_arm
         conn.arducopter_arm()
         ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=3)
         out["arm_ack"] = (ack.command, ack.result) if ack else None
-        deadline = time.monotonic() + 3
+        deadline = time.monotonic() + 8
         while time.monotonic() < deadline and not conn.motors_armed():
             conn.recv_match(type="HEARTBEAT", blocking=True, timeout=1)
         out["armed1"] = bool(conn.motors_armed())
         return out
 
     try:
-        out = await asyncio.wait_for(asyncio.to_thread(client), 20)
+        out = await asyncio.wait_for(asyncio.to_thread(client), 40)
     finally:
         await ac.stop()
         conn.close()
