@@ -106,8 +106,10 @@ def pytest_runtest_protocol(item: _pytest.Item, nextitem: _pytest.Item | None) -
 
 
 def pytest_xdist_auto_num_workers(config: _pytest.Config) -> int:
-    """`-n auto`: one worker per core, plus one. Most of the suite waits on real-time peers
-    (simulators flying, timeouts running out) rather than computing: the serial run used 0.4 of
-    the 2 cores on average. `GS_TEST_WORKERS` (scripts/test) sets the number instead."""
-    return (_os.cpu_count() or 1) + 1
+    """`-n auto`: one worker per core. A third worker on the 2-core machine finished the suite
+    a few minutes sooner (most of it waits on real-time peers), but the simulators flying the
+    example missions then fell behind real time now and then (a 7.8 s VSL transition measured
+    at 24 s): a suite that fails on load is worse than a slower one. `GS_TEST_WORKERS`
+    (scripts/test) sets the number instead."""
+    return _os.cpu_count() or 1
 
